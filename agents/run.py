@@ -1,0 +1,122 @@
+"""One EPOS run as data: build the agents of a run, and collect what every iteration gave.
+
+This is the glue both buses share: ``build_agents`` makes the agents (tree, generators,
+local costs) and ``collect`` turns their histories into the per-iteration series the Java
+EPOS logs (global cost, selections, local cost, unfairness, complex cost, response).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from agents.agent import EposAgent
+from agents.costs import GlobalCost, local_costs, lsum, make_global_cost, unfairness
+from agents.javarandom import agent_generators
+from agents.memory_bus import MemoryBus
+from agents.params import EposParams
+from agents.tree import build_tree
+
+
+@dataclass
+class EposRun:
+    """Per-iteration results of one run (rows = iterations, columns = agents or dims)."""
+
+    params: EposParams
+    selections: np.ndarray
+    global_response: np.ndarray
+    global_cost: np.ndarray
+    local_cost: np.ndarray
+    unfairness: np.ndarray
+    complex_cost: np.ndarray
+    seconds: float = 0.0
+    messages: int = 0
+
+    @property
+    def terminal_iteration(self) -> int:
+        """1 + the last iteration at which the global cost strictly decreased."""
+        last = 0
+        for t in range(1, len(self.global_cost)):
+            if self.global_cost[t] < self.global_cost[t - 1]:
+                last = t
+        return last + 1
+
+    @property
+    def final_selection(self) -> list[int]:
+        return [int(v) for v in self.selections[-1]]
+
+
+def build_agents(
+    plans: Sequence[np.ndarray],
+    scores: Sequence[np.ndarray],
+    params: EposParams,
+    target: np.ndarray | None = None,
+    members: Sequence[int] | None = None,
+    experiment_seed: int = 0,
+) -> tuple[list[EposAgent], GlobalCost]:
+    """Agents for plan sets ``plans[k]`` (``(M_k, D)``) with plan scores ``scores[k]``.
+
+    ``members`` are the agent ids (default ``0..N-1``); the EPOS index of an agent is its
+    rank among them, which decides its tie-breaking generator as in Java.
+    """
+    count = len(plans)
+    ids = list(range(count)) if members is None else sorted(members)
+    if len(ids) != count:
+        raise ValueError("one plan set per member is needed")
+    cost = make_global_cost(params.global_cost, target, params.scaling, params.java_compat)
+    tree = build_tree(ids, params.num_children)
+    rngs = agent_generators(count, experiment_seed)
+    agents = []
+    for index, agent_id in enumerate(ids):
+        plan_costs = local_costs(params.local_cost, scores[index])
+        agents.append(
+            EposAgent(
+                node=tree[agent_id],
+                plans=plans[index],
+                plan_costs=plan_costs,
+                params=params,
+                cost=cost,
+                rng=rngs[index],
+            )
+        )
+    return agents, cost
+
+
+def collect(agents: Sequence[EposAgent], cost: GlobalCost, params: EposParams) -> EposRun:
+    """Turn finished agents' histories into the per-iteration series (agents in index order)."""
+    root = next(a for a in agents if a.node.is_root)
+    iterations = len(root.history)
+    selections = np.array([[a.history[t].selected for a in agents] for t in range(iterations)], dtype=np.int64)
+    local = np.array([[a.history[t].local_cost for a in agents] for t in range(iterations)])
+    responses = np.array([rec.global_response for rec in root.history])
+    global_cost = cost.batch(responses.T) if iterations else np.zeros(0)
+    n = float(len(agents))
+    local_sum = lsum(local.T)
+    local_sq = lsum((local * local).T)
+    local_mean = local_sum / n
+    spread = unfairness(local_sum, local_sq, n)
+    a, b = params.alpha, params.beta
+    complex_cost = (1 - a - b) * global_cost + a * spread + b * local_mean
+    return EposRun(params, selections, responses, global_cost, local_mean, spread, complex_cost)
+
+
+def run_epos(
+    plans: Sequence[np.ndarray],
+    scores: Sequence[np.ndarray],
+    params: EposParams,
+    target: np.ndarray | None = None,
+    members: Sequence[int] | None = None,
+    on_iteration: Callable[[int], None] | None = None,
+) -> EposRun:
+    """Run EPOS in-process on the in-memory bus and return its per-iteration results."""
+    agents, cost = build_agents(plans, scores, params, target, members)
+    started = time.perf_counter()
+    messages = MemoryBus(agents).run(on_iteration)
+    seconds = time.perf_counter() - started
+    result = collect(agents, cost, params)
+    result.seconds = seconds
+    result.messages = messages
+    return result

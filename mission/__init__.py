@@ -1,0 +1,1 @@
+"""The application: mission file, sensing map, energy model, plan generation, CLI."""

@@ -1,0 +1,354 @@
+"""The mission file (TOML), validated by pydantic.
+
+A researcher edits this file more than any code, so every mistake must come back as one
+line that names the field and the problem (``MissionError``), never a traceback.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import sys
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from agents.costs import GLOBAL_COSTS, LOCAL_COSTS, SCALINGS
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - exercised on Python 3.10 only
+    import tomli as tomllib
+
+
+class MissionError(ValueError):
+    """A mission file that cannot be used; ``str()`` is the one-line message for the user."""
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_default=True)
+
+
+class MissionInfo(_Section):
+    id: str = Field(pattern=r"^[A-Za-z0-9_\-]+$", min_length=1, max_length=64)
+    """Also the mesh key-space prefix (``swarmsense/<id>``), hence the restricted alphabet."""
+
+
+class MapSpec(_Section):
+    width_cm: float = Field(gt=0)
+    height_cm: float = Field(gt=0)
+    rows: int = Field(ge=1, le=64)
+    cols: int = Field(ge=1, le=64)
+    sensing_height_cm: float = Field(default=40.0, gt=0)
+    base_cell: int = 0
+    requirements: list[float] | None = None
+    density_file: str | None = None
+    total_seconds: float | None = Field(default=None, gt=0)
+
+    @field_validator("requirements")
+    @classmethod
+    def _non_negative(cls, values: list[float] | None) -> list[float] | None:
+        if values is not None:
+            for index, value in enumerate(values):
+                if not math.isfinite(value) or value < 0:
+                    raise ValueError(f"requirement of cell {index} must be a finite number >= 0, got {value}")
+        return values
+
+    @model_validator(mode="after")
+    def _consistent(self) -> MapSpec:
+        cells = self.rows * self.cols
+        if not 0 <= self.base_cell < cells:
+            raise ValueError(
+                f"base_cell: {self.base_cell} is outside the {self.rows} x {self.cols} grid (0..{cells - 1})"
+            )
+        if (self.requirements is None) == (self.density_file is None):
+            raise ValueError(
+                "requirements: give either 'requirements' (a list) or 'density_file' (with 'total_seconds')"
+            )
+        if self.requirements is not None:
+            if len(self.requirements) != cells:
+                raise ValueError(
+                    f"requirements: {len(self.requirements)} values for a "
+                    f"{self.rows} x {self.cols} grid ({cells} cells)"
+                )
+            if sum(self.requirements) <= 0:
+                raise ValueError("requirements: at least one cell must require sensing")
+        elif self.total_seconds is None:
+            raise ValueError("total_seconds: required with density_file (equation 1: t(n) = f(n) / sum f * T)")
+        return self
+
+    @property
+    def cells(self) -> int:
+        return self.rows * self.cols
+
+
+class DroneSpec(_Section):
+    """The drone type. Defaults are the DJI Tello EDU of the paper (Table 2: 31.80 W / 31.92 W)."""
+
+    model: str = "tello-edu"
+    mass_kg: float = Field(default=0.1, gt=0)
+    propeller_diameter_cm: float = Field(default=7.26, gt=0)
+    rotors: int = Field(default=4, ge=1)
+    battery_mah: float = Field(default=1100.0, gt=0)
+    battery_voltage: float = Field(default=3.8, gt=0)
+    usable_battery_fraction: float = Field(default=0.8, gt=0, le=1)
+    ground_speed_mps: float = Field(default=0.1, gt=0)
+    air_speed_mps: float = Field(default=3.0, ge=0)
+    efficiency: float = Field(default=0.28464, gt=0, le=1)
+    body_area_m2: float = Field(default=0.0599, ge=0)
+    drag_coefficient: float = Field(default=1.49, ge=0)
+    battery_area_m2: float = Field(default=0.0037, ge=0)
+    air_density: float = Field(default=1.225, gt=0)
+    gravity: float = Field(default=9.8, gt=0)
+    hover_power_w: float | None = Field(default=None, gt=0)
+    maneuver_power_w: float | None = Field(default=None, gt=0)
+
+    @property
+    def battery_energy_j(self) -> float:
+        """Pack energy: capacity x nominal voltage."""
+        return self.battery_mah / 1000.0 * 3600.0 * self.battery_voltage
+
+    @property
+    def usable_energy_j(self) -> float:
+        return self.battery_energy_j * self.usable_battery_fraction
+
+
+class PlanSpec(_Section):
+    count: int = Field(default=16, ge=1, le=4096)
+    min_cells: int = Field(default=5, ge=1)
+    max_cells: int = Field(default=6, ge=1)
+    hover_seconds: float = Field(default=13.0, gt=0)
+    seed: int = Field(default=1, ge=0)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> PlanSpec:
+        if self.max_cells < self.min_cells:
+            raise ValueError(f"max_cells: {self.max_cells} is below min_cells {self.min_cells}")
+        if self.max_cells > 12:
+            raise ValueError(f"max_cells: {self.max_cells} is above 12, the largest exact tour computed here")
+        return self
+
+
+class EposSpec(_Section):
+    iterations: int = Field(default=40, ge=1, le=100000)
+    children: int = Field(default=2, ge=1, le=16)
+    global_cost: str = "RSS"
+    scaling: str = "UNIT-LENGTH"
+    local_cost: str = "DISC"
+    alpha: float = Field(default=0.0, ge=0, le=1)
+    beta: float = Field(default=0.0, ge=0, le=1)
+    java_compat: bool = False
+
+    @field_validator("global_cost", "scaling", "local_cost")
+    @classmethod
+    def _known(cls, value: str, info: Any) -> str:
+        allowed = {"global_cost": GLOBAL_COSTS, "scaling": SCALINGS, "local_cost": LOCAL_COSTS}[info.field_name]
+        if value.upper() not in allowed:
+            raise ValueError(f"{value!r} is not one of {', '.join(allowed)}")
+        return value.upper()
+
+    @model_validator(mode="after")
+    def _weights(self) -> EposSpec:
+        if self.alpha + self.beta > 1:
+            raise ValueError(f"beta: alpha + beta = {self.alpha + self.beta} exceeds 1")
+        return self
+
+
+class DroneEntry(_Section):
+    id: int = Field(ge=0, le=65535)
+    host: str = "127.0.0.1"
+
+
+class FleetSpec(_Section):
+    driver: Literal["emulator", "tello", "none"] = "emulator"
+    drones: list[DroneEntry] = Field(min_length=1)
+
+    @field_validator("drones")
+    @classmethod
+    def _distinct(cls, drones: list[DroneEntry]) -> list[DroneEntry]:
+        seen: set[int] = set()
+        for drone in drones:
+            if drone.id in seen:
+                raise ValueError(f"drone id {drone.id} appears twice")
+            seen.add(drone.id)
+        return drones
+
+    @property
+    def ids(self) -> list[int]:
+        return sorted(d.id for d in self.drones)
+
+
+class ExecutionSpec(BaseModel):
+    """Reserved for the flight issues; accepted as given."""
+
+    model_config = ConfigDict(extra="allow")
+
+
+class Mission(_Section):
+    mission: MissionInfo
+    map: MapSpec
+    drone: DroneSpec = DroneSpec()
+    plans: PlanSpec = PlanSpec()
+    epos: EposSpec = EposSpec()
+    fleet: FleetSpec
+    execution: ExecutionSpec = ExecutionSpec()
+    source_dir: str = Field(default=".", exclude=True)
+
+    @model_validator(mode="after")
+    def _feasible(self) -> Mission:
+        if self.map.requirements is not None:
+            wanted = sum(1 for r in self.map.requirements if r > 0)
+            if self.plans.min_cells > wanted:
+                raise ValueError(
+                    f"plans.min_cells: {self.plans.min_cells} cells per plan, but only {wanted} cells require sensing"
+                )
+        from mission.energy import power_model  # local: energy imports this module's types
+
+        power = power_model(self.drone)
+        smallest = power.hover_w * self.plans.hover_seconds * self.plans.min_cells
+        if smallest > self.drone.usable_energy_j:
+            raise ValueError(
+                f"drone.battery_mah: {self.drone.usable_energy_j:.0f} J usable cannot cover even the smallest plan "
+                f"({self.plans.min_cells} cells x {self.plans.hover_seconds:g} s hovering = {smallest:.0f} J)"
+            )
+        return self
+
+    def requirements(self) -> list[float]:
+        """Hover seconds required per cell: the list, or equation (1) over the density grid."""
+        if self.map.requirements is not None:
+            return list(self.map.requirements)
+        path = Path(self.source_dir) / str(self.map.density_file)
+        density = read_density_grid(path, self.map.rows, self.map.cols)
+        total = sum(density)
+        assert self.map.total_seconds is not None
+        return [f / total * self.map.total_seconds for f in density]
+
+    def effective_toml(self) -> str:
+        """The mission as used (defaults filled in, density resolved), for the run folder."""
+        data = self.model_dump(mode="json", exclude_none=True)
+        data["map"].pop("density_file", None)
+        data["map"].pop("total_seconds", None)
+        data["map"]["requirements"] = self.requirements()
+        return dump_toml(data)
+
+
+def read_density_grid(path: Path, rows: int, cols: int) -> list[float]:
+    """A ``rows`` x ``cols`` CSV of kernel-density values f(n), row 0 first."""
+    if not path.is_file():
+        raise MissionError(f"map.density_file: {path} does not exist")
+    values: list[float] = []
+    with open(path, encoding="utf-8", newline="") as handle:
+        lines = [row for row in csv.reader(handle) if row and not row[0].lstrip().startswith("#")]
+    if len(lines) != rows:
+        raise MissionError(f"map.density_file: {path} has {len(lines)} rows, the map has {rows}")
+    for number, row in enumerate(lines, start=1):
+        if len(row) != cols:
+            raise MissionError(
+                f"map.density_file: {path} row {number} has {len(row)} values, the map has {cols} columns"
+            )
+        for text in row:
+            try:
+                value = float(text)
+            except ValueError:
+                raise MissionError(f"map.density_file: {path} row {number}: {text.strip()!r} is not a number") from None
+            if not math.isfinite(value) or value < 0:
+                raise MissionError(f"map.density_file: {path} row {number}: density must be >= 0, got {value}")
+            values.append(value)
+    if sum(values) <= 0:
+        raise MissionError(f"map.density_file: {path} has no positive density")
+    return values
+
+
+def _field_path(location: tuple[Any, ...]) -> str:
+    parts: list[str] = []
+    for part in location:
+        if isinstance(part, int):
+            parts.append(f"[{part}]")
+        else:
+            parts.append(("." if parts else "") + str(part))
+    return "".join(parts) or "mission"
+
+
+def _describe(error: dict[str, Any]) -> str:
+    message = str(error.get("msg", "invalid"))
+    for prefix in ("Value error, ", "Assertion failed, "):
+        if message.startswith(prefix):
+            message = message[len(prefix) :]
+    where = _field_path(tuple(error.get("loc", ())))
+    # Model-level validators put the field name in front of their message themselves.
+    head, sep, rest = message.partition(": ")
+    if sep and " " not in head and head.replace(".", "").replace("_", "").isalnum():
+        where = f"{where}.{head}" if where != "mission" and not head.startswith(where) else head
+        message = rest
+    if error.get("type") == "missing":
+        message = "is missing"
+    elif error.get("type") == "extra_forbidden":
+        message = "is not a known field"
+    return f"{where}: {message}"
+
+
+def parse_mission(data: dict[str, Any], source: str = "<mission>", source_dir: str = ".") -> Mission:
+    try:
+        mission = Mission.model_validate({**data, "source_dir": source_dir})
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        more = len(exc.errors()) - 1
+        suffix = f" (and {more} more problem{'s' if more > 1 else ''})" if more else ""
+        raise MissionError(f"{source}: {_describe(first)}{suffix}") from None
+    if mission.map.density_file is not None:
+        try:
+            mission.requirements()
+        except MissionError as exc:
+            raise MissionError(f"{source}: {exc}") from None
+    return mission
+
+
+def load_mission(path: str | Path) -> Mission:
+    """Read and validate a mission file; raises ``MissionError`` with a one-line message."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise MissionError(f"{path}: cannot read the mission file ({exc.strerror})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise MissionError(f"{path}: not valid TOML: {exc}") from None
+    return parse_mission(data, str(path), str(path.parent))
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(value)
+    if isinstance(value, str):
+        escaped = value.replace("\\", "\\\\").replace('"', '\\"')
+        return f'"{escaped}"'
+    if isinstance(value, list):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise TypeError(f"cannot write {type(value).__name__} to TOML")
+
+
+def dump_toml(data: dict[str, Any]) -> str:
+    """A small TOML writer for the mission's shape: tables, arrays of tables, scalars, lists."""
+    lines: list[str] = []
+    for section, body in data.items():
+        if isinstance(body, dict):
+            lines.append(f"[{section}]")
+            nested = []
+            for key, value in body.items():
+                if isinstance(value, list) and value and isinstance(value[0], dict):
+                    nested.append((key, value))
+                elif value is not None:
+                    lines.append(f"{key} = {_toml_value(value)}")
+            for key, items in nested:
+                for item in items:
+                    lines.append("")
+                    lines.append(f"[[{section}.{key}]]")
+                    lines.extend(f"{k} = {_toml_value(v)}" for k, v in item.items() if v is not None)
+            lines.append("")
+        elif body is not None:
+            lines.insert(0, f"{section} = {_toml_value(body)}")
+    return "\n".join(lines).rstrip() + "\n"

@@ -1,0 +1,61 @@
+"""The drone power model after Stolaroff et al. (2018), as the paper uses it.
+
+* body and battery drag at the air speed: ``D = rho v_a^2 (A_body C_d + A_batt) / 2``,
+  pitch ``theta = atan(D / mg)``, thrust ``T = mg + D``;
+* hovering: ``P_h = T^(3/2) / (eta sqrt(0.5 pi d^2 n rho))``;
+* manoeuvring at ground speed v: induced velocity ``v_i``, the positive root of
+  ``C^2 x^4 + 2 C^2 v sin(theta) x^3 + (C v)^2 x^2 - 4 T^2 = 0`` with ``C = pi d^2 n rho``,
+  and ``P_f = (v sin(theta) + v_i) T / eta``.
+
+With the Tello EDU defaults (air speed 3.0 m/s, eta 0.28464) this gives the paper's
+Table 2: 31.80 W hovering and 31.92 W manoeuvring. Fixed powers in the mission override it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from mission.config import DroneSpec
+
+
+@dataclass(frozen=True)
+class PowerModel:
+    hover_w: float
+    maneuver_w: float
+    ground_speed_mps: float
+
+    def energy_j(self, distance_m: float, hover_s: float) -> float:
+        """Planned energy of a route: ``P_f * L / v + P_h * t_hover``."""
+        return self.maneuver_w * distance_m / self.ground_speed_mps + self.hover_w * hover_s
+
+
+def induced_velocity(thrust: float, speed: float, pitch: float, c: float) -> float:
+    """The positive real root of the induced-velocity quartic."""
+    coefficients = [c * c, 2 * c * c * speed * math.sin(pitch), (c * speed) ** 2, 0.0, -4 * thrust * thrust]
+    roots = np.roots(coefficients)
+    positive = [r.real for r in roots if abs(r.imag) < 1e-9 * max(1.0, abs(r.real)) and r.real > 0]
+    if not positive:
+        raise ValueError("the induced-velocity equation has no positive root")
+    return float(max(positive))
+
+
+def power_model(drone: DroneSpec) -> PowerModel:
+    """Hover and manoeuvring power of ``drone`` (fixed values in the mission take precedence)."""
+    d = drone.propeller_diameter_cm / 100.0
+    rho = drone.air_density
+    weight = drone.mass_kg * drone.gravity
+    drag = rho * drone.air_speed_mps**2 * (drone.body_area_m2 * drone.drag_coefficient + drone.battery_area_m2) / 2
+    pitch = math.atan(drag / weight)
+    thrust = weight + drag
+    hover = thrust**1.5 / (drone.efficiency * math.sqrt(0.5 * math.pi * d * d * drone.rotors * rho))
+    c = math.pi * d * d * drone.rotors * rho
+    v = drone.ground_speed_mps
+    maneuver = (v * math.sin(pitch) + induced_velocity(thrust, v, pitch, c)) * thrust / drone.efficiency
+    return PowerModel(
+        hover_w=drone.hover_power_w if drone.hover_power_w is not None else hover,
+        maneuver_w=drone.maneuver_power_w if drone.maneuver_power_w is not None else maneuver,
+        ground_speed_mps=v,
+    )

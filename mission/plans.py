@@ -1,0 +1,81 @@
+"""Plan generation, per agent and locally: candidate routes with their energy cost.
+
+Each plan draws k distinct sensing cells (k uniform in [min, max]) among the cells that
+require sensing, orders them as the shortest closed tour from the base, hovers the
+configured seconds at each and costs ``E = P_f * L / v + P_h * t_hover``. A plan over the
+usable battery energy is redrawn. The draw is reproducible from (mission seed, agent id).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mission.config import Mission, MissionError
+from mission.energy import PowerModel, power_model
+from mission.grid import Grid
+from mission.tour import shortest_tour
+
+MAX_DRAWS_PER_PLAN = 200
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A route: cells in visiting order, hover seconds per cell, its length and energy."""
+
+    route: tuple[int, ...]
+    hover: np.ndarray
+    distance_m: float
+    travel_s: float
+    hover_s: float
+    energy_j: float
+
+    @property
+    def flight_s(self) -> float:
+        return self.hover_s + self.travel_s
+
+
+def agent_rng(seed: int, agent_id: int) -> np.random.Generator:
+    """A generator of its own per (mission seed, agent): plans do not depend on fleet order."""
+    return np.random.default_rng(np.random.SeedSequence([seed, agent_id, 0x5E45]))
+
+
+def make_plan(cells: list[int], mission: Mission, grid: Grid, power: PowerModel, hover_seconds: float) -> Plan:
+    route, length = shortest_tour(mission.map.base_cell, cells, grid.distance_m)
+    hover = np.zeros(grid.cells)
+    hover[list(route)] = hover_seconds
+    hover_s = hover_seconds * len(route)
+    travel_s = length / power.ground_speed_mps
+    return Plan(tuple(route), hover, length, travel_s, hover_s, power.energy_j(length, hover_s))
+
+
+def generate_plans(mission: Mission, agent_id: int, seed: int | None = None) -> list[Plan]:
+    """``plans.count`` plans of agent ``agent_id``; raises ``MissionError`` if the battery forbids it."""
+    spec = mission.plans
+    grid = Grid.of(mission.map)
+    power = power_model(mission.drone)
+    requirements = mission.requirements()
+    candidates = [cell for cell, need in enumerate(requirements) if need > 0]
+    if spec.min_cells > len(candidates):
+        raise MissionError(
+            f"plans.min_cells: {spec.min_cells} cells per plan, but only {len(candidates)} cells require sensing"
+        )
+    high = min(spec.max_cells, len(candidates))
+    rng = agent_rng(spec.seed if seed is None else seed, agent_id)
+    usable = mission.drone.usable_energy_j
+    plans: list[Plan] = []
+    draws = 0
+    while len(plans) < spec.count:
+        draws += 1
+        if draws > MAX_DRAWS_PER_PLAN * spec.count:
+            raise MissionError(
+                f"drone.battery_mah: only {len(plans)} of {spec.count} plans of agent {agent_id} fit in "
+                f"{usable:.0f} J usable after {draws - 1} draws"
+            )
+        k = int(rng.integers(spec.min_cells, high + 1))
+        cells = sorted(int(c) for c in rng.choice(candidates, size=k, replace=False))
+        plan = make_plan(cells, mission, grid, power, spec.hover_seconds)
+        if plan.energy_j <= usable:
+            plans.append(plan)
+    return plans

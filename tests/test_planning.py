@@ -1,0 +1,81 @@
+"""``swarmsense plan`` on the paper's mission: the paper's figures, and the run folder."""
+
+from __future__ import annotations
+
+import json
+import statistics
+from pathlib import Path
+
+from conftest import EXAMPLES
+
+from mission.cli import main
+from mission.config import load_mission
+from mission.planning import plan_mission, results_document
+
+PAPER = EXAMPLES / "paper.toml"
+
+
+def test_coordinated_planning_meets_the_papers_quality_over_ten_seeds() -> None:
+    mission = load_mission(PAPER)
+    docs = [results_document(plan_mission(mission, seed=seed)) for seed in range(1, 11)]
+    rss = [d["rss"] for d in docs]
+    waste = [d["inefficiency"] for d in docs]
+    energy = [d["energy_planned_j"] for d in docs]
+    assert statistics.median(rss) <= 0.012
+    assert statistics.median(waste) <= 0.05
+    assert max(rss) <= 0.02
+    assert 33_000 <= statistics.median(energy) <= 38_000  # the paper: 35.53 kJ
+
+
+def test_greedy_baseline_saves_energy_and_loses_the_match() -> None:
+    mission = load_mission(PAPER)
+    for seed in (1, 2, 3):
+        coordinated = results_document(plan_mission(mission, seed=seed))
+        greedy = results_document(plan_mission(mission, beta=1.0, seed=seed))
+        assert greedy["energy_planned_j"] < coordinated["energy_planned_j"]
+        assert greedy["rss"] >= 0.15
+
+
+def test_plan_writes_a_complete_run_folder_that_epos_reproduces(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    assert main(["plan", str(PAPER), "--out", str(out), "--seed", "4"]) == 0
+    document = json.loads((out / "results.json").read_text())
+    for key in ("rss", "inefficiency", "energy_planned_j", "drones", "epos"):
+        assert key in document
+    assert len(document["drones"]) == 10 and document["seed"] == 4
+    assert {"id", "plan_index", "cells", "energy_planned_j"} <= set(document["drones"][0])
+    assert len(document["epos"]["global_cost"]) == 40 and document["epos"]["seconds"] > 0
+    assert sorted(p.name for p in (out / "plans").iterdir()) == sorted(
+        [f"agent_{k}.plans" for k in range(10)] + ["requirements.target"]
+    )
+    assert load_mission(out / "mission.toml").requirements() == load_mission(PAPER).requirements()
+    # The plans folder is an EPOS dataset: the Java-compatible command selects exactly the same.
+    again = tmp_path / "again"
+    (tmp_path / "datasets").mkdir()
+    (out / "plans").rename(tmp_path / "datasets" / "plans")
+    assert main(["epos", str(out / "epos.properties"), "--datasets", str(tmp_path), "--out", str(again)]) == 0
+    for name in ("selected-plans.csv", "global-cost.csv", "global-response.csv"):
+        assert (again / name).read_text() == (out / "epos" / name).read_text(), name
+    selected = [int(v) for v in (again / "selected-plans.csv").read_text().splitlines()[-1].split(",")[2:]]
+    assert selected == [d["plan_index"] for d in document["drones"]]
+
+
+def test_beta_override_changes_the_objective(tmp_path: Path) -> None:
+    out = tmp_path / "greedy"
+    assert main(["plan", str(PAPER), "--out", str(out), "--beta", "1"]) == 0
+    document = json.loads((out / "results.json").read_text())
+    assert document["beta"] == 1.0 and document["rss"] >= 0.15
+
+
+def test_epos_reports_unsupported_properties_clearly(datasets_root: Path, tmp_path: Path, capsys) -> None:
+    from conftest import write_conf
+
+    conf = write_conf(datasets_root, numSimulations=3)
+    assert main(["epos", str(conf), "--datasets", str(datasets_root), "--out", str(tmp_path / "o")]) == 2
+    assert "numSimulations: 3 is not supported" in capsys.readouterr().err
+    conf = write_conf(datasets_root, globalCostFunction="RSS")
+    assert main(["epos", str(conf), "--datasets", str(datasets_root), "--out", str(tmp_path / "o")]) == 2
+    assert "needs exactly one .target file" in capsys.readouterr().err
+    conf = write_conf(datasets_root, globalCostFunction="ENTROPY")
+    assert main(["epos", str(conf), "--datasets", str(datasets_root), "--out", str(tmp_path / "o")]) == 2
+    assert "unknown global cost function 'ENTROPY'" in capsys.readouterr().err
