@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 from agents.costs import GLOBAL_COSTS, LOCAL_COSTS, SCALINGS, CostConfigError
 
+MAX_CHILDREN = 16
+
 
 @dataclass(frozen=True, slots=True)
 class EposParams:
@@ -27,8 +29,9 @@ class EposParams:
     def __post_init__(self) -> None:
         if self.num_iterations < 1:
             raise CostConfigError(f"num_iterations must be at least 1, got {self.num_iterations}")
-        if self.num_children < 1:
-            raise CostConfigError(f"num_children must be at least 1, got {self.num_children}")
+        if not 1 <= self.num_children <= MAX_CHILDREN:
+            # Each parent evaluates 2^children approval combinations per iteration.
+            raise CostConfigError(f"numChildren must be between 1 and {MAX_CHILDREN}, got {self.num_children}")
         if self.global_cost.upper() not in GLOBAL_COSTS:
             raise CostConfigError(
                 f"unknown global cost function {self.global_cost!r}; expected one of {', '.join(GLOBAL_COSTS)}"

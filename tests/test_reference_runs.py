@@ -59,3 +59,31 @@ def test_global_response_is_written_per_iteration_with_every_dimension(datasets_
     run_cli(datasets_root, write_conf(datasets_root), out)
     rows = read_csv(out / "global-response.csv")
     assert len(rows) == 40 and list(rows[0])[:3] == ["Run", "Iteration", "dim-0"] and len(rows[0]) == 102
+
+
+def test_java_compat_switches_rss_to_the_java_defect_and_nothing_else(datasets_root: Path, tmp_path: Path) -> None:
+    import shutil
+
+    linear = datasets_root / "datasets" / "linear"
+    linear.mkdir()
+    for agent in range(10):
+        shutil.copy(datasets_root / "datasets" / "gaussian" / f"agent_{agent}.plans", linear)
+    shutil.copy(datasets_root / "datasets" / "gaussian" / "linear increase.target", linear)
+    conf = write_conf(datasets_root, dataset="linear", globalCostFunction="RSS", scaling="UNIT-LENGTH")
+    run_cli(datasets_root, conf, tmp_path / "intended")
+    run_cli(datasets_root, conf, tmp_path / "java", "--java-compat")
+    intended = [float(r["Run-0"]) for r in read_csv(tmp_path / "intended" / "global-cost.csv")]
+    java = [float(r["Run-0"]) for r in read_csv(tmp_path / "java" / "global-cost.csv")]
+    assert max(intended) <= 4.0 and intended[-1] < intended[0]  # ||u(x) - u(y)||^2 <= 4
+    assert min(java) >= 81.0  # ||u(x) - z(y)||^2 >= (sqrt(100) - 1)^2 = 81 for 100 dims
+    # VAR does not use the target: the switch must not change it.
+    var = write_conf(datasets_root, dataset="linear")
+    run_cli(datasets_root, var, tmp_path / "var")
+    run_cli(datasets_root, var, tmp_path / "var-java", "--java-compat")
+    assert (tmp_path / "var" / "global-cost.csv").read_text() == (tmp_path / "var-java" / "global-cost.csv").read_text()
+
+
+def test_too_many_children_is_a_clear_error(datasets_root: Path, tmp_path: Path, capsys) -> None:
+    conf = write_conf(datasets_root, numChildren=40)
+    assert main(["epos", str(conf), "--datasets", str(datasets_root), "--out", str(tmp_path / "o")]) == 2
+    assert "numChildren must be between 1 and 16, got 40" in capsys.readouterr().err
