@@ -169,6 +169,8 @@ class EposAgent:
         self.global_d = 0.0
         self.global_d2 = 0.0
         self._inbox: dict[int, Up] = {}
+        self._last_others: np.ndarray | None = None
+        self._last_costs = np.zeros(0)
 
     # ------------------------------------------------------------------ public API
     @property
@@ -286,14 +288,22 @@ class EposAgent:
         at 0.0; skipping that changes at most the sign of a zero, which no cost can see.)
         """
         k = len(ups)
-        bits = _BITS[k]
-        combos = np.where(bits[0], ups[0].response[:, None], self.sub_prev[0][:, None])
-        for j in range(1, k):
-            combos = combos + np.where(bits[j], ups[j].response[:, None], self.sub_prev[j][:, None])
         others = self.global_response
         for j in range(k):
             others = others - self.sub_prev[j]
-        costs = self.cost.batch(others[:, None] + combos)
+        if all(np.array_equal(up.response, self.sub_prev[j]) for j, up in enumerate(ups)):
+            # Every child re-sent its previous response (common once EPOS settles): all 2^k
+            # combinations are the same vector, so one evaluation gives every cost bit for bit.
+            combo = self.sub_prev[0]
+            for j in range(1, k):
+                combo = combo + self.sub_prev[j]
+            costs = np.repeat(self.cost.batch((others + combo)[:, None]), 1 << k)
+        else:
+            bits = _BITS[k]
+            combos = np.where(bits[0], ups[0].response[:, None], self.sub_prev[0][:, None])
+            for j in range(1, k):
+                combos = combos + np.where(bits[j], ups[j].response[:, None], self.sub_prev[j][:, None])
+            costs = self.cost.batch(others[:, None] + combos)
         if self._weighted:
             scan = weighted_objective(
                 costs, *self._combination_sums(ups), self.num_agents, self.params.alpha, self.params.beta
@@ -331,7 +341,11 @@ class EposAgent:
         else:
             # A leaf's aggregates are zero vectors: adding them changes at most a zero's sign.
             others = self.global_response - self.prev_vec
-        costs = self.cost.batch(others[:, None] + self._plans_by_column)
+        if self._last_others is not None and np.array_equal(others, self._last_others):
+            costs = self._last_costs  # same candidates as last iteration: the same costs, bit for bit
+        else:
+            costs = self.cost.batch(others[:, None] + self._plans_by_column)
+            self._last_others, self._last_costs = others, costs
         if self._weighted:
             prev_cost = self.prev_cost
             cur_d = ((self.global_d - self.agg_d_prev) + self.agg_d) - prev_cost
