@@ -18,7 +18,7 @@ import numpy as np
 from agents.costs import GlobalCost, unfairness
 from agents.javarandom import JavaRandom
 from agents.messages import Down, Send, Up
-from agents.params import EposParams
+from agents.params import MAX_CHILDREN, EposParams
 from agents.tree import TreeNode
 
 
@@ -40,7 +40,7 @@ def _combination_bits(k: int) -> list[np.ndarray]:
     return [((xs >> j) & 1).astype(bool) for j in range(k)]
 
 
-_BITS = [_combination_bits(k) for k in range(17)]
+_BITS = [_combination_bits(k) for k in range(MAX_CHILDREN + 1)]
 
 
 class Phase(Enum):

@@ -15,6 +15,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from agents.costs import GLOBAL_COSTS, LOCAL_COSTS, SCALINGS
+from agents.params import MAX_CHILDREN
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -132,7 +133,7 @@ class PlanSpec(_Section):
 
 class EposSpec(_Section):
     iterations: int = Field(default=40, ge=1, le=100000)
-    children: int = Field(default=2, ge=1, le=16)
+    children: int = Field(default=2, ge=1, le=MAX_CHILDREN)
     global_cost: str = "RSS"
     scaling: str = "UNIT-LENGTH"
     local_cost: str = "DISC"
