@@ -181,6 +181,14 @@ class EposAgent:
     def done(self) -> bool:
         return self.phase is Phase.DONE
 
+    def waiting_for(self) -> tuple[int, ...]:
+        """Who this agent needs a message from to make progress (for timeout messages)."""
+        if self.phase is Phase.WAIT_CHILDREN:
+            return tuple(c for c in self.node.children if c not in self._inbox)
+        if self.phase is Phase.WAIT_PARENT and self.node.parent is not None:
+            return (self.node.parent,)
+        return ()
+
     def start(self) -> list[Send]:
         """Begin iteration 0. Leaves answer with their first UP at once."""
         if self.iteration != -1:

@@ -8,7 +8,7 @@ EPOS logs (global cost, selections, local cost, unfairness, complex cost, respon
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -66,17 +66,43 @@ def build_agents(
     ids = list(range(count)) if members is None else sorted(members)
     if len(ids) != count:
         raise ValueError("one plan set per member is needed")
+    hosted = {m: (plans[k], scores[k]) for k, m in enumerate(ids)}
+    return build_hosted_agents(ids, hosted, params, target, experiment_seed)
+
+
+def build_hosted_agents(
+    members: Sequence[int],
+    hosted: Mapping[int, tuple[np.ndarray, np.ndarray]],
+    params: EposParams,
+    target: np.ndarray | None = None,
+    experiment_seed: int = 0,
+) -> tuple[list[EposAgent], GlobalCost]:
+    """The agents of ``hosted`` (id -> (plans, scores)) as members of a round of ``members``.
+
+    Each process of the mesh builds only its own agents, yet every agent gets the tree
+    position and the tie-breaking generator it has in the one-process run: that is what
+    makes the buses agree bit for bit. Agents come back in EPOS index order.
+    """
+    ids = sorted(members)
+    if len(set(ids)) != len(ids):
+        raise ValueError("members must be distinct")
+    strangers = sorted(set(hosted) - set(ids))
+    if strangers:
+        raise ValueError(f"agents {strangers} are not members")
     cost = make_global_cost(params.global_cost, target, params.scaling, params.java_compat)
     tree = build_tree(ids, params.num_children)
-    rngs = agent_generators(count, experiment_seed)
+    last = max((ids.index(m) for m in hosted), default=-1)
+    rngs = agent_generators(last + 1, experiment_seed)
     agents = []
     for index, agent_id in enumerate(ids):
-        plan_costs = local_costs(params.local_cost, scores[index])
+        if agent_id not in hosted:
+            continue
+        plans, scores = hosted[agent_id]
         agents.append(
             EposAgent(
                 node=tree[agent_id],
-                plans=plans[index],
-                plan_costs=plan_costs,
+                plans=plans,
+                plan_costs=local_costs(params.local_cost, scores),
                 params=params,
                 cost=cost,
                 rng=rngs[index],
@@ -92,8 +118,17 @@ def collect(agents: Sequence[EposAgent], cost: GlobalCost, params: EposParams) -
     selections = np.array([[a.history[t].selected for a in agents] for t in range(iterations)], dtype=np.int64)
     local = np.array([[a.history[t].local_cost for a in agents] for t in range(iterations)])
     responses = np.array([rec.global_response for rec in root.history])
+    return series(selections, local, responses, cost, params)
+
+
+def series(
+    selections: np.ndarray, local: np.ndarray, responses: np.ndarray, cost: GlobalCost, params: EposParams
+) -> EposRun:
+    """The run's series from per-iteration selections and local costs (iterations x agents) and
+    global responses (iterations x dims), wherever they were recorded (one process or many)."""
+    iterations = len(responses)
     global_cost = cost.batch(responses.T) if iterations else np.zeros(0)
-    n = float(len(agents))
+    n = float(selections.shape[1])
     local_sum = lsum(local.T)
     local_sq = lsum((local * local).T)
     local_mean = local_sum / n

@@ -7,7 +7,9 @@ one line on stderr and exit code 2, never a traceback.
 from __future__ import annotations
 
 import argparse
+import asyncio
 import json
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -21,6 +23,7 @@ from agents.outputs import write_outputs
 from agents.properties import PropertiesError, load_experiment
 from agents.run import run_epos
 from mission.config import MissionError, load_mission
+from transport.config import MeshConfig, MeshConfigError
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
@@ -130,6 +133,144 @@ def cmd_demo(args: argparse.Namespace, console: Console) -> int:
     return 0
 
 
+def _mesh_config(args: argparse.Namespace, mode: str | None = None, admin: bool = False) -> MeshConfig:
+    config_file = Path(args.config) if args.config else None
+    if config_file is not None and not config_file.is_file():
+        raise UsageError(f"--config: {config_file} is not a file")
+    return MeshConfig(
+        mode=mode or args.mode,
+        listen=tuple(args.listen),
+        connect=tuple(args.connect),
+        admin_space=admin,
+        config_file=config_file,
+    )
+
+
+def _round_config(args: argparse.Namespace):
+    from agents.mesh_bus import RoundConfig
+
+    for name in ("join_timeout", "step_timeout", "finish_timeout"):
+        if getattr(args, name) <= 0:
+            raise UsageError(f"--{name.replace('_', '-')} must be positive")
+    if args.run < 0:
+        raise UsageError("--run must be >= 0")
+    return RoundConfig(
+        run=args.run, join_timeout=args.join_timeout, step_timeout=args.step_timeout, finish_timeout=args.finish_timeout
+    )
+
+
+def cmd_agent(args: argparse.Namespace, console: Console) -> int:
+    from mission.agent_process import run_agents_blocking
+
+    mission = load_mission(args.mission)
+    mesh_config = _mesh_config(args)
+    out = Path(args.out) if args.out else Path("runs") / f"{mission.mission.id}-agents"
+    outcome = run_agents_blocking(mission, args.drone, mesh_config, out, _round_config(args), args.seed)
+    errors = Console(stderr=True)
+    if outcome.code == 0 and outcome.report is not None:
+        report = outcome.report
+        chosen = ", ".join(f"drone {d}: plan {k}" for d, k in outcome.selections.items())
+        dropped = sum(report.dropped.values())
+        console.print(
+            f"run {report.run}: {chosen}; EPOS {report.epos_seconds:.3f} s, {report.sent} messages sent, "
+            f"{dropped} dropped; wrote {out}/",
+            markup=False,
+            highlight=False,
+        )
+    else:
+        errors.print(f"swarmsense agent {args.drone}: {outcome.message}", markup=False, highlight=False, soft_wrap=True)
+    if not outcome.clean_close:
+        # Zenoh did not close in time: its threads would keep the interpreter from exiting.
+        errors.print("swarmsense agent: the Zenoh session did not close in time; exiting hard", markup=False)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(outcome.code or 1)
+    return outcome.code
+
+
+def cmd_launch(args: argparse.Namespace, console: Console) -> int:
+    from mission.launch import LaunchFailed, LaunchOptions, launch
+    from transport.bridge import MeshError
+
+    mission = load_mission(args.mission)
+    if args.mode == "client" and not args.connect:
+        raise UsageError("--mode client needs --connect (a router's endpoint)")
+    if args.agents_per_process < 1:
+        raise UsageError("--agents-per-process must be at least 1")
+    config_file = Path(args.config) if args.config else None
+    out = Path(args.out) if args.out else Path("runs") / f"{mission.mission.id}-launch"
+    options = LaunchOptions(
+        mission_path=Path(args.mission),
+        out=out,
+        agents_per_process=args.agents_per_process,
+        mode=args.mode,
+        connect=tuple(args.connect),
+        listen=tuple(args.listen),
+        round=_round_config(args),
+        seed=args.seed,
+        config_file=config_file,
+    )
+    if not args.plan_only:
+        console.print("flying comes with the flight executor (next issue): planning only, as with --plan-only")
+    iterations = mission.epos.iterations
+    members = len(mission.fleet.ids)
+    with _progress(console) as progress:
+        joined = progress.add_task("agents joined", total=members)
+        epos = progress.add_task("EPOS iterations", total=iterations)
+
+        def update(p) -> None:
+            progress.update(joined, completed=p.joined)
+            progress.update(epos, completed=iterations if p.done == members else max(0, p.iteration + 1))
+
+        try:
+            document = asyncio.run(launch(mission, options, update))
+        except (LaunchFailed, MeshError) as exc:
+            Console(stderr=True).print(f"swarmsense launch: {exc}", markup=False, highlight=False, soft_wrap=True)
+            return 3
+    console.print(_summary_table(f"{mission.mission.id}: {members} agents over Zenoh", document))
+    console.print(_totals(document))
+    mesh = document["epos"]["mesh"]
+    console.print(
+        f"EPOS phase {document['epos']['seconds']:.3f} s ({document['epos']['seconds'] / iterations * 1000:.2f} ms per "
+        f"iteration) in {mesh['processes']} processes; {mesh['messages_per_iteration']:.0f} messages and "
+        f"{mesh['bytes_per_iteration'] / 1000:.1f} kB per iteration; dropped {sum(mesh['dropped'].values())}"
+    )
+    console.print(f"wrote {out}/")
+    return 0
+
+
+def cmd_router(args: argparse.Namespace, console: Console) -> int:
+    from transport.router import DEFAULT_LISTEN, serve
+
+    if not args.listen and not args.config:
+        args.listen = [DEFAULT_LISTEN]
+    config = _mesh_config(args, mode="router", admin=True)
+
+    def ready(zid: str, locators: list[str]) -> None:
+        print(f"router {zid} listening on {' '.join(locators)}", flush=True)
+
+    asyncio.run(serve(config, ready))
+    return 0
+
+
+def _zenoh_flags(parser: argparse.ArgumentParser, modes: bool = True) -> None:
+    if modes:
+        parser.add_argument("--mode", choices=["peer", "client"], default="peer", help="Zenoh mode (default peer)")
+    parser.add_argument("--connect", action="append", default=[], metavar="EP", help="Zenoh endpoint to connect to")
+    parser.add_argument("--listen", action="append", default=[], metavar="EP", help="Zenoh endpoint to listen on")
+    parser.add_argument("--config", metavar="FILE", help="Zenoh JSON5 configuration file (zenohd's keys)")
+
+
+def _round_flags(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--run", type=int, default=1, help="round number (grows with every re-planning; default 1)")
+    parser.add_argument("--seed", type=int, help="override plans.seed")
+    parser.add_argument("--join-timeout", type=float, default=60.0, help="seconds to wait for every member (60)")
+    parser.add_argument("--step-timeout", type=float, default=10.0, help="longest silence mid-round, seconds (10)")
+    parser.add_argument(
+        "--finish-timeout", type=float, default=30.0, help="seconds to wait for the others after finishing (30)"
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="swarmsense", description="UAV swarm intelligence for distributed sensing.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -157,6 +298,29 @@ def build_parser() -> argparse.ArgumentParser:
     demo = sub.add_parser("demo", help="the paper's mission, coordinated and greedy")
     demo.add_argument("--out", default="runs/demo", help="output folder (default runs/demo)")
     demo.set_defaults(handler=cmd_demo)
+
+    agent = sub.add_parser("agent", help="the per-device agent process: plan, coordinate over Zenoh, record")
+    agent.add_argument("mission", help="mission file (TOML)")
+    agent.add_argument(
+        "--drone", type=int, action="append", required=True, metavar="K", help="drone id (repeat to host several)"
+    )
+    agent.add_argument("--out", help="run folder for agent-<K>/ (default runs/<mission>-agents)")
+    _zenoh_flags(agent)
+    _round_flags(agent)
+    agent.set_defaults(handler=cmd_agent)
+
+    launch = sub.add_parser("launch", help="start every agent process on this machine and collect the run")
+    launch.add_argument("mission", help="mission file (TOML)")
+    launch.add_argument("--plan-only", action="store_true", help="stop after planning (flying: next issue)")
+    launch.add_argument("--agents-per-process", type=int, default=1, metavar="M", help="drones per process (1)")
+    launch.add_argument("--out", help="run folder (default runs/<mission>-launch)")
+    _zenoh_flags(launch)
+    _round_flags(launch)
+    launch.set_defaults(handler=cmd_launch)
+
+    router = sub.add_parser("router", help="a Zenoh router for multi-machine deployments")
+    _zenoh_flags(router, modes=False)
+    router.set_defaults(handler=cmd_router)
     return parser
 
 
@@ -167,7 +331,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     errors = Console(stderr=True)
     try:
         return int(args.handler(args, console))
-    except (MissionError, PropertiesError, UsageError) as exc:
+    except (MissionError, PropertiesError, UsageError, MeshConfigError) as exc:
         errors.print(f"swarmsense {args.command}: {exc}", markup=False, highlight=False, soft_wrap=True)
         return 2
     except NoPlanSelectable as exc:

@@ -116,8 +116,11 @@ def results_document(result: PlanningResult) -> dict[str, Any]:
     }
 
 
-def write_run_folder(result: PlanningResult, out: Path) -> dict[str, Any]:
-    """Write the whole run folder; returns the ``results.json`` document."""
+def write_run_folder(result: PlanningResult, out: Path, epos_extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Write the whole run folder; returns the ``results.json`` document.
+
+    ``epos_extra`` adds keys to ``results.json: epos`` (``launch`` records how the mesh did).
+    """
     out.mkdir(parents=True, exist_ok=True)
     (out / "mission.toml").write_text(result.mission.effective_toml(), encoding="utf-8")
     plans_dir = out / "plans"
@@ -137,5 +140,6 @@ def write_run_folder(result: PlanningResult, out: Path) -> dict[str, Any]:
     )
     write_outputs(out / "epos", [result.run])
     document = results_document(result)
+    document["epos"].update(epos_extra or {})
     (out / "results.json").write_text(json.dumps(document, indent=2) + "\n", encoding="utf-8")
     return document

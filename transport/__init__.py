@@ -1,4 +1,5 @@
-"""The Zenoh mesh: configuration, the asyncio bridge, key-space, envelope and membership.
+"""The Zenoh mesh: configuration, the asyncio bridge, key-space, envelope codec, membership.
 
-Knows nothing of EPOS or drones. Filled in by the distributed-runtime issue.
+This package knows nothing of EPOS or of missions: it moves validated envelopes between
+processes and tells who is present.
 """

@@ -1,0 +1,183 @@
+"""The agent process (``swarmsense agent``): plan locally, coordinate over the mesh, report.
+
+One process per drone on a laptop or an edge device, or several drones per process for
+scale tests. Its plans never leave it: only EPOS aggregates go on the mesh. Everything it
+does is appended to ``agent-<id>/records.jsonl`` as it happens; the chosen plan goes to
+``agent-<id>/selection.json`` and is published on ``drone/<id>/plan``.
+
+Exit codes: 0 the round completed on every member; 3 the round failed (a member left or the
+mesh went silent: the message says which); 2 a usage error (bad mission, unknown drone).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import signal
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agents.agent import EposAgent, IterationRecord
+from agents.mesh_bus import BusReport, MeshBus, RoundConfig, RoundFailed
+from agents.run import build_hosted_agents
+from mission.config import Mission, MissionError
+from mission.planning import epos_params
+from mission.plans import Plan, generate_plans
+from mission.records import RecordWriter, agent_dir, plan_to_json, write_plans_json
+from transport.bridge import Mesh, MeshError
+from transport.config import MeshConfig
+from transport.envelope import pack
+from transport.keys import KeySpace
+
+EXIT_ROUND_FAILED = 3
+
+
+@dataclass
+class AgentOutcome:
+    """How the process ended: exit code, the one-line reason if it failed, and the bus report."""
+
+    code: int
+    message: str = ""
+    report: BusReport | None = None
+    selections: dict[int, int] = field(default_factory=dict)
+    clean_close: bool = True
+
+
+def _hosted_plans(mission: Mission, drones: list[int], seed: int) -> dict[int, list[Plan]]:
+    fleet = set(mission.fleet.ids)
+    unknown = sorted(set(drones) - fleet)
+    if unknown:
+        raise MissionError(f"fleet.drones: drone {unknown[0]} is not in the mission's fleet ({sorted(fleet)})")
+    if len(set(drones)) != len(drones):
+        raise MissionError("--drone: a drone is given twice")
+    return {d: generate_plans(mission, d, seed) for d in drones}
+
+
+async def run_agents(
+    mission: Mission,
+    drones: list[int],
+    mesh_config: MeshConfig,
+    out: Path,
+    round_config: RoundConfig | None = None,
+    seed: int | None = None,
+) -> AgentOutcome:
+    """Plan, join the mesh, run the EPOS round for ``drones`` and write their records."""
+    round_config = round_config or RoundConfig()
+    seed = mission.plans.seed if seed is None else seed
+    plans = _hosted_plans(mission, drones, seed)
+    members = mission.fleet.ids
+    params = epos_params(mission)
+    required = np.asarray(mission.requirements(), dtype=np.float64)
+    writers: dict[int, RecordWriter] = {}
+    for drone in drones:
+        folder = agent_dir(out, drone)
+        write_plans_json(folder / "plans.json", plans[drone])
+        writers[drone] = RecordWriter(folder / "records.jsonl")
+        writers[drone].write(
+            "planned",
+            run=round_config.run,
+            mission=mission.mission.id,
+            drone=drone,
+            seed=seed,
+            plans=len(plans[drone]),
+            members=members,
+        )
+    hosted = {d: (np.array([p.hover for p in plans[d]]), np.array([p.energy_j for p in plans[d]])) for d in drones}
+    agents, _ = build_hosted_agents(members, hosted, params, required)
+    keys = KeySpace(mission.mission.id)
+    root = max(members)
+
+    def on_iteration(agent: EposAgent, record: IterationRecord) -> None:
+        fields: dict[str, Any] = {
+            "run": round_config.run,
+            "t": record.iteration,
+            "selected": record.selected,
+            "local_cost": record.local_cost,
+        }
+        if agent.agent == root:
+            fields["global_response"] = record.global_response.tolist()
+        writers[agent.agent].write("iteration", **fields)
+
+    def on_joined() -> None:
+        for writer in writers.values():
+            writer.write("joined", run=round_config.run, members=members)
+
+    def log_all(event: str, **fields: Any) -> None:
+        for writer in writers.values():
+            writer.write(event, **fields)
+
+    outcome = AgentOutcome(0)
+    try:
+        mesh = await Mesh.open(mesh_config)
+    except MeshError as exc:
+        log_all("failed", run=round_config.run, reason=str(exc))
+        for writer in writers.values():
+            writer.close()
+        return AgentOutcome(EXIT_ROUND_FAILED, str(exc))
+    bus = MeshBus(mesh, keys, agents, members, round_config, on_iteration=on_iteration, on_joined=on_joined)
+    log_all("mesh-open", zid=mesh.zid, mode=mesh_config.mode)
+    try:
+        report = await bus.run()
+        for agent in agents:
+            chosen = plans[agent.agent][agent.selected]
+            selection = {
+                "mission": mission.mission.id,
+                "run": round_config.run,
+                "drone": agent.agent,
+                "plan_index": agent.selected,
+                "plan": plan_to_json(chosen),
+            }
+            (agent_dir(out, agent.agent) / "selection.json").write_text(
+                json.dumps(selection, indent=2) + "\n", encoding="utf-8"
+            )
+            mesh.put(
+                keys.plan(agent.agent),
+                pack(mission.mission.id, round_config.run, agent.iteration, agent.agent, selection),
+            )
+            outcome.selections[agent.agent] = agent.selected
+        outcome.report = report
+        log_all("done", run=round_config.run, **_report_fields(report))
+    except RoundFailed as exc:
+        outcome = AgentOutcome(EXIT_ROUND_FAILED, str(exc), bus.report)
+        log_all("failed", run=round_config.run, reason=str(exc), **_report_fields(bus.report))
+    except asyncio.CancelledError:
+        log_all("failed", run=round_config.run, reason="terminated (SIGTERM or Ctrl-C)", **_report_fields(bus.report))
+        raise
+    finally:
+        outcome.clean_close = await mesh.close()
+        for writer in writers.values():
+            writer.close()
+    return outcome
+
+
+def _report_fields(report: BusReport) -> dict[str, Any]:
+    return {
+        "epos_seconds": report.epos_seconds if report.finished_s else None,
+        "busy_seconds": report.busy_s,
+        "cpu_seconds": report.cpu_s,
+        "sent": report.sent,
+        "sent_bytes": report.sent_bytes,
+        "received": report.received,
+        "received_bytes": report.received_bytes,
+        "dropped": dict(report.dropped),
+        "drop_examples": report.drop_examples,
+    }
+
+
+def run_agents_blocking(*args: Any, **kwargs: Any) -> AgentOutcome:
+    """``run_agents`` under ``asyncio.run``, with SIGTERM turned into a clean shutdown."""
+
+    async def main() -> AgentOutcome:
+        task = asyncio.current_task()
+        loop = asyncio.get_running_loop()
+        assert task is not None
+        loop.add_signal_handler(signal.SIGTERM, task.cancel)
+        return await run_agents(*args, **kwargs)
+
+    try:
+        return asyncio.run(main())
+    except asyncio.CancelledError:
+        return AgentOutcome(143, "terminated", clean_close=True)

@@ -1,0 +1,279 @@
+"""``swarmsense launch``: the whole mission on one machine, one agent process per drone.
+
+The launcher starts the agent processes (``swarmsense agent``), joins the mesh itself as an
+observer (membership, the root's feedback for progress, the ``done`` tokens for the end of
+the round), and when every process has exited assembles the run folder of
+``swarmsense plan`` from what the agents wrote: the same ``plans/``, ``epos/`` and
+``results.json``, plus how the mesh did.
+
+Nothing waits unboundedly: when one process fails, the others get ``grace_s`` to notice and
+exit by themselves (they do, within the lease or a step timeout) before the rest are
+killed; and the whole launch has a deadline derived from the round's timeouts.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agents.costs import make_global_cost
+from agents.mesh_bus import RoundConfig
+from agents.run import series
+from mission.config import Mission
+from mission.planning import PlanningResult, epos_params, write_run_folder
+from mission.records import agent_dir, read_plans_json, read_records
+from transport.bridge import Mesh
+from transport.config import MeshConfig
+from transport.envelope import EnvelopeError, decode
+from transport.keys import KeySpace
+from transport.membership import Membership
+
+LOOPBACK_ANY_PORT = "tcp/127.0.0.1:0"
+
+
+class LaunchFailed(RuntimeError):
+    """The round did not complete; ``str()`` is the explanation for the user (several lines)."""
+
+
+@dataclass
+class LaunchOptions:
+    mission_path: Path
+    out: Path
+    agents_per_process: int = 1
+    mode: str = "peer"
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    round: RoundConfig = field(default_factory=RoundConfig)
+    seed: int | None = None
+    grace_s: float = 10.0
+    settings: dict[str, Any] = field(default_factory=dict)
+    config_file: Path | None = None
+
+
+@dataclass
+class Progress:
+    """What the observer saw, for the progress bar."""
+
+    joined: int = 0
+    iteration: int = -1
+    done: int = 0
+
+
+def process_groups(members: list[int], per_process: int) -> list[list[int]]:
+    """Drones per process: consecutive ids, ``per_process`` at a time."""
+    if per_process < 1:
+        raise ValueError("--agents-per-process must be at least 1")
+    return [members[i : i + per_process] for i in range(0, len(members), per_process)]
+
+
+def agent_command(options: LaunchOptions, drones: list[int], connect: tuple[str, ...]) -> list[str]:
+    command = [sys.executable, "-m", "mission.cli", "agent", str(options.mission_path.resolve())]
+    for drone in drones:
+        command += ["--drone", str(drone)]
+    command += ["--mode", options.mode, "--out", str((options.out / "agents").resolve())]
+    for endpoint in connect:
+        command += ["--connect", endpoint]
+    if options.mode == "peer":
+        command += ["--listen", LOOPBACK_ANY_PORT]
+    if options.config_file is not None:
+        command += ["--config", str(options.config_file.resolve())]
+    r = options.round
+    command += [
+        "--run",
+        str(r.run),
+        "--join-timeout",
+        str(r.join_timeout),
+        "--step-timeout",
+        str(r.step_timeout),
+        "--finish-timeout",
+        str(r.finish_timeout),
+    ]
+    if options.seed is not None:
+        command += ["--seed", str(options.seed)]
+    return command
+
+
+async def launch(
+    mission: Mission,
+    options: LaunchOptions,
+    on_progress: Callable[[Progress], None] | None = None,
+) -> dict[str, Any]:
+    """Run the round with local agent processes; returns the ``results.json`` document."""
+    members = mission.fleet.ids
+    groups = process_groups(members, options.agents_per_process)
+    keys = KeySpace(mission.mission.id)
+    run = options.round.run
+    observer_config = MeshConfig(
+        mode="client" if options.mode == "client" else "peer",
+        listen=options.listen or ((LOOPBACK_ANY_PORT,) if options.mode == "peer" and not options.connect else ()),
+        connect=options.connect,
+        admin_space=True,
+        config_file=options.config_file,
+        settings=options.settings,
+    )
+    options.out.mkdir(parents=True, exist_ok=True)
+    logs = options.out / "logs"
+    logs.mkdir(exist_ok=True)
+    async with await Mesh.open(observer_config) as mesh:
+        connect = options.connect or tuple(await mesh.locators())
+        inbox = mesh.inbox()
+        alive = Membership.of(members)
+        done = Membership.of(members)
+        mesh.watch_liveliness(keys.alive_all, inbox)
+        mesh.watch_liveliness(keys.done_all(run), inbox)
+        mesh.subscribe(keys.down(run, max(members)), inbox)
+        progress = Progress()
+        done_prefix = keys.done_all(run)[:-1]
+        processes: list[tuple[list[int], asyncio.subprocess.Process, Path]] = []
+        for drones in groups:
+            err = logs / f"agents-{drones[0]}.log"
+            with err.open("wb") as sink:
+                proc = await asyncio.create_subprocess_exec(
+                    *agent_command(options, drones, connect),
+                    stdin=asyncio.subprocess.DEVNULL,
+                    stdout=sink,
+                    stderr=sink,
+                )
+            processes.append((drones, proc, err))
+        r = options.round
+        deadline = time.monotonic() + r.join_timeout + r.step_timeout * 3 + r.finish_timeout + 60.0
+        first_failure: float | None = None
+        all_done_at: float | None = None
+        try:
+            while any(p.returncode is None for _, p, _ in processes):
+                now = time.monotonic()
+                if first_failure is None and any(p.returncode not in (None, 0) for _, p, _ in processes):
+                    first_failure = now
+                if (first_failure is not None and now - first_failure > options.grace_s) or now > deadline:
+                    break
+                try:
+                    key, value = await inbox.get(0.1)
+                except TimeoutError:
+                    continue
+                if isinstance(value, bool):
+                    if key.startswith(done_prefix):
+                        done.update(key, value)
+                        if done.all_seen and all_done_at is None:
+                            all_done_at = time.monotonic()
+                    else:
+                        alive.update(key, value)
+                else:
+                    with contextlib.suppress(EnvelopeError):
+                        envelope = decode(value)
+                        if envelope.run == run and envelope.mission == keys.mission:
+                            progress.iteration = max(progress.iteration, envelope.iteration)
+                progress.joined = len(alive.present)
+                progress.done = len(done.seen)
+                if on_progress is not None:
+                    on_progress(progress)
+        finally:
+            await _stop(proc for _, proc, _ in processes)
+    failures = [(drones, proc.returncode, err) for drones, proc, err in processes if proc.returncode != 0]
+    if failures:
+        lines = [f"run {run} failed ({len(failures)} of {len(processes)} agent processes did not complete):"]
+        for drones, code, err in failures:
+            lines.append(f"  drones {drones}: exit {code}: {_last_line(err)}")
+        raise LaunchFailed("\n".join(lines))
+    epos_seconds = (all_done_at - alive.complete_at) if (all_done_at and alive.complete_at) else float("nan")
+    return assemble(mission, options, epos_seconds, len(processes))
+
+
+async def _stop(processes, grace_s: float = 2.0) -> None:
+    """SIGTERM what still runs (agents record why they stop), then SIGKILL what ignores it."""
+    running = [p for p in processes if p.returncode is None]
+    for proc in running:
+        with contextlib.suppress(ProcessLookupError):
+            proc.terminate()
+    try:
+        await asyncio.wait_for(asyncio.gather(*(p.wait() for p in running)), grace_s)
+    except TimeoutError:
+        for proc in running:
+            if proc.returncode is None:
+                with contextlib.suppress(ProcessLookupError):
+                    proc.kill()
+        await asyncio.gather(*(p.wait() for p in running))
+
+
+def _last_line(path: Path) -> str:
+    text = path.read_text(encoding="utf-8", errors="replace").strip().splitlines()
+    return text[-1] if text else "(no output; killed)"
+
+
+def assemble(mission: Mission, options: LaunchOptions, epos_seconds: float, process_count: int) -> dict[str, Any]:
+    """Build the ``plan`` run folder from the agents' own records (plans, iterations, totals)."""
+    members = mission.fleet.ids
+    run = options.round.run
+    params = epos_params(mission)
+    required = np.asarray(mission.requirements(), dtype=np.float64)
+    agents_out = options.out / "agents"
+    plans = {m: read_plans_json(agent_dir(agents_out, m) / "plans.json") for m in members}
+    records = {m: read_records(agent_dir(agents_out, m) / "records.jsonl") for m in members}
+    iterations = params.num_iterations
+    selections = np.zeros((iterations, len(members)), dtype=np.int64)
+    local = np.zeros((iterations, len(members)))
+    responses = np.zeros((iterations, required.size))
+    seed = mission.plans.seed if options.seed is None else options.seed
+    for column, member in enumerate(members):
+        seen = 0
+        for rec in records[member]:
+            if rec.get("run") != run:
+                continue
+            if rec["event"] == "iteration":
+                t = rec["t"]
+                selections[t, column] = rec["selected"]
+                local[t, column] = rec["local_cost"]
+                if "global_response" in rec:
+                    responses[t] = rec["global_response"]
+                seen += 1
+            elif rec["event"] == "planned":
+                seed = rec["seed"]
+        if seen != iterations:
+            raise LaunchFailed(f"agent {member} recorded {seen} of {iterations} iterations of run {run}")
+    cost = make_global_cost(params.global_cost, required, params.scaling, params.java_compat)
+    result_run = series(selections, local, responses, cost, params)
+    result_run.seconds = epos_seconds
+    result_run.messages = _process_total(records)
+    result = PlanningResult(mission, seed, params, members, plans, result_run, required)
+    mesh = {
+        "run": run,
+        "processes": process_count,
+        "agents_per_process": options.agents_per_process,
+        "mode": options.mode,
+        "messages": result_run.messages,
+        "bytes": _process_total(records, "sent_bytes"),
+        "messages_per_iteration": result_run.messages / iterations,
+        "bytes_per_iteration": _process_total(records, "sent_bytes") / iterations,
+        "dropped": _process_drops(records),
+    }
+    return write_run_folder(result, options.out, epos_extra={"mesh": mesh})
+
+
+def _done_records(records: dict[int, list[dict[str, Any]]]) -> dict[str, dict[str, Any]]:
+    """One ``done`` record per process (agents of one process log the same bus report)."""
+    by_process: dict[str, dict[str, Any]] = {}
+    for recs in records.values():
+        zid = next((r["zid"] for r in recs if r["event"] == "mesh-open"), None)
+        done = next((r for r in reversed(recs) if r["event"] == "done"), None)
+        if zid is not None and done is not None:
+            by_process[zid] = done
+    return by_process
+
+
+def _process_total(records: dict[int, list[dict[str, Any]]], name: str = "sent") -> int:
+    return sum(int(d[name]) for d in _done_records(records).values())
+
+
+def _process_drops(records: dict[int, list[dict[str, Any]]]) -> dict[str, int]:
+    drops: dict[str, int] = {}
+    for done in _done_records(records).values():
+        for reason, count in done["dropped"].items():
+            drops[reason] = drops.get(reason, 0) + int(count)
+    return drops

@@ -1,0 +1,89 @@
+"""What an agent process leaves in the run folder, written as it goes.
+
+``agent-<id>/`` holds ``plans.json`` (the agent's candidate plans, written before it joins
+the mesh), ``records.jsonl`` (one JSON object per event, flushed line by line, so a killed
+process leaves everything up to its last step) and ``selection.json`` (the chosen plan,
+written when the round completed). Floats are written with ``repr`` precision, so a reader
+gets the very bits the agent had.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+from mission.plans import Plan
+
+
+def agent_dir(out: Path, agent: int) -> Path:
+    return out / f"agent-{agent}"
+
+
+class RecordWriter:
+    """An append-only JSONL log; every line carries the wall and monotonic time of the event."""
+
+    def __init__(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.path = path
+        self._file: IO[str] = path.open("a", encoding="utf-8", buffering=1)
+
+    def write(self, event: str, **fields: Any) -> None:
+        line = {"event": event, "time": time.time(), "monotonic": time.monotonic(), **fields}
+        self._file.write(json.dumps(line, default=_plain) + "\n")
+
+    def close(self) -> None:
+        self._file.close()
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+
+
+def plan_to_json(plan: Plan) -> dict[str, Any]:
+    return {
+        "route": list(plan.route),
+        "hover": plan.hover.tolist(),
+        "distance_m": plan.distance_m,
+        "travel_s": plan.travel_s,
+        "hover_s": plan.hover_s,
+        "energy_j": plan.energy_j,
+    }
+
+
+def plan_from_json(data: dict[str, Any]) -> Plan:
+    return Plan(
+        tuple(int(c) for c in data["route"]),
+        np.array(data["hover"], dtype=np.float64),
+        float(data["distance_m"]),
+        float(data["travel_s"]),
+        float(data["hover_s"]),
+        float(data["energy_j"]),
+    )
+
+
+def write_plans_json(path: Path, plans: list[Plan]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps([plan_to_json(p) for p in plans]) + "\n", encoding="utf-8")
+
+
+def read_plans_json(path: Path) -> list[Plan]:
+    return [plan_from_json(d) for d in json.loads(path.read_text(encoding="utf-8"))]
+
+
+def read_records(path: Path) -> list[dict[str, Any]]:
+    """Every complete line of a records file (a line cut by a kill is skipped)."""
+    records = []
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            records.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return records

@@ -1,0 +1,112 @@
+"""Helpers for tests on real Zenoh sessions over loopback: a hub, rounds of in-process buses.
+
+Every session listens on ``tcp/127.0.0.1:0`` (an ephemeral loopback port) with multicast
+scouting off; peers find each other through the hub by gossip.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import textwrap
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from agents.mesh_bus import BusReport, MeshBus, RoundConfig
+from agents.params import EposParams
+from agents.run import build_hosted_agents, collect
+from transport.bridge import Mesh
+from transport.config import MeshConfig
+
+LOOPBACK = "tcp/127.0.0.1:0"
+
+
+async def open_hub() -> tuple[Mesh, tuple[str, ...]]:
+    hub = await Mesh.open(MeshConfig(listen=(LOOPBACK,), admin_space=True))
+    return hub, tuple(await hub.locators())
+
+
+async def open_peer(connect: Sequence[str]) -> Mesh:
+    return await Mesh.open(MeshConfig(listen=(LOOPBACK,), connect=tuple(connect)))
+
+
+def random_problem(n: int, plans: int = 8, dim: int = 12, seed: int = 0, ties: bool = False):
+    """Plans, scores and a target for ``n`` agents; ``ties`` makes many identical plans."""
+    rng = np.random.default_rng(seed)
+    if ties:
+        sets = [rng.integers(0, 3, size=(plans, dim)).astype(float) for _ in range(n)]
+    else:
+        sets = [rng.random((plans, dim)) for _ in range(n)]
+    scores = [rng.random(plans) for _ in range(n)]
+    target = rng.random(dim) * n * 0.5
+    return sets, scores, target
+
+
+def make_buses(
+    meshes: Sequence[Mesh],
+    groups: Sequence[Sequence[int]],
+    members: Sequence[int],
+    problem,
+    params: EposParams,
+    keys,
+    config: RoundConfig,
+) -> tuple[list[MeshBus], object]:
+    sets, scores, target = problem
+    index = {m: k for k, m in enumerate(sorted(members))}
+    buses = []
+    cost = None
+    for mesh, group in zip(meshes, groups, strict=True):
+        hosted = {m: (sets[index[m]], scores[index[m]]) for m in group}
+        agents, cost = build_hosted_agents(members, hosted, params, target)
+        buses.append(MeshBus(mesh, keys, agents, members, config))
+    return buses, cost
+
+
+def mesh_result(buses: Sequence[MeshBus], cost, params: EposParams):
+    agents = sorted((a for b in buses for a in b.agents.values()), key=lambda a: a.agent)
+    return collect(agents, cost, params)
+
+
+async def close_all(meshes: Sequence[Mesh]) -> None:
+    await asyncio.gather(*(m.close() for m in meshes))
+
+
+def total_drops(reports: Sequence[BusReport]) -> dict[str, int]:
+    drops: dict[str, int] = {}
+    for report in reports:
+        for reason, count in report.dropped.items():
+            drops[reason] = drops.get(reason, 0) + count
+    return drops
+
+
+def write_mission(folder: Path, drones: int, iterations: int = 40, mission_id: str = "meshtest") -> Path:
+    """A small mission (4 x 4 map, 8 plans per drone) with ``drones`` drones on loopback hosts."""
+    fleet = ",\n".join(f'  {{ id = {k}, host = "127.0.0.{k}" }}' for k in range(1, drones + 1))
+    text = textwrap.dedent(
+        f"""\
+        [mission]
+        id = "{mission_id}"
+
+        [map]
+        width_cm = 168
+        height_cm = 118
+        rows = 4
+        cols = 4
+        requirements = [60, 0, 0, 0, 60, 0, 60, 60, 60, 60, 60, 60, 60, 60, 60, 60]
+
+        [plans]
+        count = 8
+        seed = 3
+
+        [epos]
+        iterations = {iterations}
+
+        [fleet]
+        driver = "none"
+        drones = [
+        """
+    )
+    path = folder / "mission.toml"
+    path.write_text(text + fleet + "\n]\n", encoding="utf-8")
+    return path

@@ -1,0 +1,147 @@
+"""Agent processes that die or freeze mid-round: the others stop within 5 s, clearly, and exit.
+
+The agents are real ``swarmsense agent`` processes meeting through a hub session of the test
+on loopback; the round is long (100,000 iterations) so that it is surely under way when one
+process is killed (SIGKILL: its sockets close) or frozen (SIGSTOP: only the 1 s lease notices).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from meshkit import open_hub, write_mission
+
+CLI = [sys.executable, "-m", "mission.cli"]
+DRONES = 6  # tree: 6 -> (5, 4); 5 -> (3, 2); 4 -> (1)
+DETECTION_BOUND_S = 5.0
+
+
+def _iterations(out: Path, drone: int) -> int:
+    path = out / f"agent-{drone}" / "records.jsonl"
+    if not path.is_file():
+        return 0
+    return path.read_text(encoding="utf-8").count('"event": "iteration"')
+
+
+def _spawn(mission: Path, out: Path, endpoints: tuple[str, ...]) -> dict[int, subprocess.Popen]:
+    processes = {}
+    for drone in range(1, DRONES + 1):
+        command = [*CLI, "agent", str(mission), "--drone", str(drone), "--out", str(out), "--listen", "tcp/127.0.0.1:0"]
+        for endpoint in endpoints:
+            command += ["--connect", endpoint]
+        processes[drone] = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return processes
+
+
+def _wait_under_way(out: Path, processes: dict[int, subprocess.Popen]) -> None:
+    deadline = time.monotonic() + 90
+    while time.monotonic() < deadline:
+        if all(_iterations(out, d) >= 20 for d in processes):
+            return
+        if any(p.poll() is not None for p in processes.values()):
+            break
+        time.sleep(0.05)
+    pytest.fail(
+        "the round did not get under way: "
+        + "; ".join(p.stderr.read() for p in processes.values() if p.poll() is not None)
+    )
+
+
+def _wait_others(processes: dict[int, subprocess.Popen], victim: int, since: float) -> dict[int, tuple[int, str]]:
+    ended = {}
+    for drone, proc in processes.items():
+        if drone == victim:
+            continue
+        remaining = max(0.1, since + DETECTION_BOUND_S - time.monotonic())
+        try:
+            proc.wait(remaining)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f"agent {drone} still running {DETECTION_BOUND_S} s after agent {victim} failed")
+        ended[drone] = (proc.returncode, proc.stderr.read())
+    return ended
+
+
+def _cleanup(processes: dict[int, subprocess.Popen]) -> None:
+    for proc in processes.values():
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait(10)
+
+
+@pytest.mark.parametrize(
+    ("sig", "victim"), [(signal.SIGKILL, 5), (signal.SIGSTOP, 2)], ids=["sigkill-parent", "sigstop-leaf"]
+)
+async def test_a_killed_or_frozen_agent_stops_every_other_agent_within_5_s(tmp_path, sig, victim):
+    mission = write_mission(tmp_path, drones=DRONES, iterations=100_000)
+    out = tmp_path / "agents"
+    hub, endpoints = await open_hub()
+    processes = _spawn(mission, out, endpoints)
+    try:
+        _wait_under_way(out, processes)
+        os.kill(processes[victim].pid, sig)
+        killed_at = time.monotonic()
+        ended = _wait_others(processes, victim, killed_at)
+        for drone, (code, stderr) in ended.items():
+            assert code == 3, (drone, code, stderr)
+            assert "left the mesh mid-round" in stderr, stderr
+            failed = json.loads((out / f"agent-{drone}" / "records.jsonl").read_text().splitlines()[-1])
+            assert failed["event"] == "failed" and "left the mesh" in failed["reason"]
+        if sig == signal.SIGSTOP:
+            assert processes[victim].poll() is None  # frozen, so only a kill ends it
+            processes[victim].kill()
+            assert processes[victim].wait(10) == -signal.SIGKILL
+    finally:
+        _cleanup(processes)
+        await hub.close()
+
+
+def _agent_pids(out: Path) -> dict[int, int]:
+    """Agent processes whose command line names ``out`` (from /proc), by drone."""
+    found = {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            argv = (entry / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        words = [a.decode(errors="replace") for a in argv]
+        if "agent" in words and str(out) in " ".join(words) and "--drone" in words:
+            found[int(words[words.index("--drone") + 1])] = int(entry.name)
+    return found
+
+
+def test_launch_reports_a_killed_agent_and_ends_every_process(tmp_path):
+    mission = write_mission(tmp_path, drones=DRONES, iterations=100_000)
+    out = tmp_path / "run"
+    launch = subprocess.Popen(
+        [*CLI, "launch", str(mission), "--plan-only", "--out", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline and _iterations(out / "agents", 3) < 20:
+            assert launch.poll() is None, launch.stderr.read()
+            time.sleep(0.05)
+        pids = _agent_pids((out / "agents").resolve())
+        assert sorted(pids) == list(range(1, DRONES + 1))
+        os.kill(pids[3], signal.SIGKILL)
+        code = launch.wait(30)
+        stderr = launch.stderr.read()
+        assert code == 3
+        assert "run 1 failed" in stderr and "drones [3]: exit -9" in stderr
+        assert "member 3 left the mesh mid-round" in stderr
+        assert not any(Path(f"/proc/{pid}").exists() for pid in pids.values())
+    finally:
+        if launch.poll() is None:
+            launch.kill()
+        launch.wait(10)

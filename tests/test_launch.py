@@ -1,0 +1,139 @@
+"""``swarmsense launch`` over Zenoh on loopback gives exactly what ``swarmsense plan`` gives."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import pytest
+from conftest import EXAMPLES, ROOT
+from meshkit import write_mission
+
+from mission.cli import main
+
+PAPER = EXAMPLES / "paper.toml"
+CLI = [sys.executable, "-m", "mission.cli"]
+
+
+@pytest.fixture(scope="module")
+def planned(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("plan") / "run"
+    assert main(["plan", str(PAPER), "--out", str(out)]) == 0
+    return out
+
+
+def _launch(out: Path, *extra: str, mission: Path = PAPER) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [*CLI, "launch", str(mission), "--plan-only", "--out", str(out), *extra],
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
+
+
+def _assert_same_run(planned: Path, launched: Path) -> dict:
+    for csv in sorted((planned / "epos").iterdir()):
+        assert (launched / "epos" / csv.name).read_bytes() == csv.read_bytes(), csv.name
+    for plans in sorted((planned / "plans").iterdir()):
+        assert (launched / "plans" / plans.name).read_bytes() == plans.read_bytes(), plans.name
+    a = json.loads((planned / "results.json").read_text())
+    b = json.loads((launched / "results.json").read_text())
+    assert [d["plan_index"] for d in b["drones"]] == [d["plan_index"] for d in a["drones"]]
+    assert b["epos"]["global_cost"] == a["epos"]["global_cost"]
+    assert (b["rss"], b["inefficiency"], b["energy_planned_j"]) == (a["rss"], a["inefficiency"], a["energy_planned_j"])
+    return b
+
+
+def test_launch_with_one_process_per_drone_equals_plan(planned, tmp_path):
+    done = _launch(tmp_path / "run")
+    assert done.returncode == 0, done.stderr
+    document = _assert_same_run(planned, tmp_path / "run")
+    mesh = document["epos"]["mesh"]
+    assert mesh["processes"] == 10 and mesh["dropped"] == {}
+    assert mesh["messages_per_iteration"] == 14  # 9 UPs and 5 DOWNs (one per parent)
+    assert 0 < document["epos"]["seconds"] < 60
+    for drone in range(1, 11):
+        folder = tmp_path / "run" / "agents" / f"agent-{drone}"
+        selection = json.loads((folder / "selection.json").read_text())
+        assert selection["plan_index"] == document["drones"][drone - 1]["plan_index"]
+        events = [json.loads(line)["event"] for line in (folder / "records.jsonl").read_text().splitlines()]
+        assert events[:3] == ["planned", "mesh-open", "joined"] and events[-1] == "done"
+        assert events.count("iteration") == 40
+
+
+def test_launch_with_several_agents_per_process_equals_plan(planned, tmp_path):
+    done = _launch(tmp_path / "run", "--agents-per-process", "4")
+    assert done.returncode == 0, done.stderr
+    assert _assert_same_run(planned, tmp_path / "run")["epos"]["mesh"]["processes"] == 3
+
+
+def _start_router(*extra: str) -> tuple[subprocess.Popen, str]:
+    command = [*CLI, "router", "--listen", "tcp/127.0.0.1:0", *extra]
+    router = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    line: list[str] = []
+    reader = threading.Thread(target=lambda: line.append(router.stdout.readline()), daemon=True)
+    reader.start()
+    reader.join(30)
+    if not line or "listening on" not in line[0]:
+        router.kill()
+        pytest.fail(f"router did not start: {line} {router.stderr.read() if router.poll() is not None else ''}")
+    return router, line[0].split("listening on", 1)[1].split()[0]
+
+
+def test_launch_with_agents_as_clients_of_a_router_equals_plan(planned, tmp_path):
+    # The site router's deployment file, with its endpoint overridden to an ephemeral loopback port.
+    router, endpoint = _start_router("--config", str(ROOT / "deploy" / "router-site.json5"))
+    try:
+        assert endpoint.startswith("tcp/127.0.0.1:")
+        done = _launch(tmp_path / "run", "--mode", "client", "--connect", endpoint)
+        assert done.returncode == 0, done.stderr
+        assert _assert_same_run(planned, tmp_path / "run")["epos"]["mesh"]["mode"] == "client"
+    finally:
+        router.terminate()
+        assert router.wait(10) == 0  # SIGTERM closes the router cleanly
+
+
+def test_an_agent_for_a_drone_outside_the_fleet_is_a_usage_error(tmp_path, capsys):
+    mission = write_mission(tmp_path, drones=3)
+    assert main(["agent", str(mission), "--drone", "9", "--out", str(tmp_path / "o")]) == 2
+    assert "drone 9 is not in the mission's fleet" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
+def test_launch_as_client_without_a_router_endpoint_is_a_usage_error(tmp_path, capsys):
+    assert main(["launch", str(PAPER), "--mode", "client", "--out", str(tmp_path / "o")]) == 2
+    assert "--mode client needs --connect" in capsys.readouterr().err
+
+
+def test_a_bad_timeout_is_a_usage_error(tmp_path, capsys):
+    assert main(["launch", str(PAPER), "--step-timeout", "0", "--out", str(tmp_path / "o")]) == 2
+    assert "--step-timeout must be positive" in capsys.readouterr().err
+
+
+def test_a_lone_agent_reports_the_members_that_never_joined(tmp_path):
+    mission = write_mission(tmp_path, drones=3)
+    done = subprocess.run(
+        [
+            *CLI,
+            "agent",
+            str(mission),
+            "--drone",
+            "2",
+            "--listen",
+            "tcp/127.0.0.1:0",
+            "--join-timeout",
+            "1",
+            "--out",
+            str(tmp_path / "o"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 3
+    assert "members 1, 3 did not join within 1 s" in done.stderr
+    records = (tmp_path / "o" / "agent-2" / "records.jsonl").read_text().splitlines()
+    assert json.loads(records[-1])["event"] == "failed"

@@ -1,0 +1,157 @@
+"""The mesh layer on its own: envelope codec, key-space, configuration, bridge, membership."""
+
+from __future__ import annotations
+
+import asyncio
+
+import msgpack
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from meshkit import LOOPBACK, open_hub, open_peer
+
+from transport.bridge import Mesh
+from transport.config import MeshConfig, MeshConfigError
+from transport.envelope import MAX_PAYLOAD, Envelope, EnvelopeError, decode, encode, pack
+from transport.keys import KeySpace, last_id
+from transport.membership import Membership
+
+msgpack_values = st.recursive(
+    st.none()
+    | st.booleans()
+    | st.integers(-(2**63), 2**64 - 1)
+    | st.floats()
+    | st.text(max_size=20)
+    | st.binary(max_size=40),
+    lambda inner: (
+        st.lists(inner, max_size=5)
+        | st.dictionaries(st.text(max_size=8) | st.integers(-(2**63), 2**63 - 1), inner, max_size=5)
+    ),
+    max_leaves=20,
+)
+
+
+def test_an_envelope_survives_the_round_trip():
+    envelope = Envelope(mission="paper", run=2, iteration=7, sender=4, body={"x": b"\x00" * 8, "n": 3})
+    assert decode(encode(envelope)) == envelope
+    assert decode(pack("paper", 2, 7, 4, {"x": b"\x00" * 8, "n": 3})) == envelope
+
+
+@pytest.mark.parametrize(
+    ("data", "reason", "where"),
+    [
+        ({"version": 2, "mission": "m", "run": 1, "iteration": 0, "sender": 1, "body": {}}, "invalid", "version"),
+        ({"version": 1, "mission": "m", "run": True, "iteration": 0, "sender": 1, "body": {}}, "invalid", "run"),
+        ({"version": 1, "mission": "m", "run": 1, "iteration": -1, "sender": 1, "body": {}}, "invalid", "iteration"),
+        ({"version": 1, "mission": "m", "run": 1, "iteration": 0, "body": {}}, "invalid", "sender"),
+        ({"version": 1, "mission": "m", "run": 1, "iteration": 0, "sender": 1, "body": [1]}, "invalid", "body"),
+        ([1, 2, 3], "invalid", "not a map"),
+    ],
+)
+def test_a_malformed_envelope_is_refused_with_the_field_named(data, reason, where):
+    with pytest.raises(EnvelopeError) as caught:
+        decode(msgpack.packb(data))
+    assert caught.value.reason == reason
+    assert where in str(caught.value)
+
+
+def test_undecodable_and_oversize_payloads_are_refused():
+    with pytest.raises(EnvelopeError, match="undecodable"):
+        decode(b"\xc1")
+    with pytest.raises(EnvelopeError, match="oversize"):
+        decode(b"\x00" * (MAX_PAYLOAD + 1))
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=200) | msgpack_values.map(lambda v: msgpack.packb(v, use_bin_type=True)))
+def test_no_payload_makes_decode_raise_anything_but_an_envelope_error(payload):
+    try:
+        decode(payload)
+    except EnvelopeError as exc:
+        assert exc.reason in {"undecodable", "invalid", "oversize"}
+
+
+def test_keys_carry_the_publishers_id_and_parse_strictly():
+    keys = KeySpace("paper")
+    assert keys.up(3, 7) == "swarmsense/paper/epos/3/up/7"
+    assert keys.down(3, 9) == "swarmsense/paper/epos/3/down/9"
+    assert keys.alive(4) == "swarmsense/paper/alive/4"
+    assert keys.plan(4) == "swarmsense/paper/drone/4/plan"
+    assert last_id(keys.done(1, 12)) == 12
+    assert last_id("swarmsense/paper/alive/x") is None
+    assert last_id("swarmsense/paper/alive/-1") is None
+    with pytest.raises(ValueError, match="key chunk"):
+        KeySpace("a/b")
+
+
+def test_a_bad_zenoh_setting_names_the_key():
+    with pytest.raises(MeshConfigError, match="no/such/key"):
+        MeshConfig(settings={"no/such/key": 1}).to_zenoh()
+
+
+def test_a_zenoh_config_file_is_read_and_explicit_endpoints_win(tmp_path):
+    path = tmp_path / "zenoh.json5"
+    path.write_text('{ mode: "peer", connect: { endpoints: ["tcp/127.0.0.1:9"] } }', encoding="utf-8")
+    config = MeshConfig(config_file=path, listen=(LOOPBACK,)).to_zenoh()
+    assert '"tcp/127.0.0.1:9"' in config.get_json("connect/endpoints")
+    assert config.get_json("transport/link/tx/lease") == "1000"
+    assert config.get_json("scouting/multicast/enabled") == "false"
+    broken = tmp_path / "broken.json5"
+    broken.write_text("{ mode: ", encoding="utf-8")
+    with pytest.raises(MeshConfigError, match=r"broken\.json5"):
+        MeshConfig(config_file=broken).to_zenoh()
+
+
+async def test_samples_cross_sessions_through_the_bridge_in_order():
+    hub, endpoints = await open_hub()
+    peer = await open_peer(endpoints)
+    try:
+        inbox = hub.inbox()
+        hub.subscribe("test/bridge/*", inbox)
+        publisher = peer.publisher("test/bridge/1")
+        assert await peer.wait_matching([publisher], 5.0) == []
+        for k in range(50):
+            publisher.put(bytes([k]))
+        got = [await inbox.get(5.0) for _ in range(50)]
+        assert got == [("test/bridge/1", bytes([k])) for k in range(50)]
+        with pytest.raises(TimeoutError):
+            await inbox.get(0.05)
+    finally:
+        assert await peer.close()
+        assert await hub.close()
+
+
+async def test_liveliness_reports_tokens_present_before_and_gone_after():
+    hub, endpoints = await open_hub()
+    peer = await open_peer(endpoints)
+    try:
+        peer.declare_token("test/alive/7")
+        await asyncio.sleep(0.1)
+        inbox = hub.inbox()
+        hub.watch_liveliness("test/alive/*", inbox)
+        assert await inbox.get(5.0) == ("test/alive/7", True)
+        await peer.close()
+        assert await inbox.get(5.0) == ("test/alive/7", False)
+    finally:
+        await peer.close()
+        await hub.close()
+
+
+async def test_opening_a_session_on_a_bad_endpoint_fails_clearly():
+    from transport.bridge import MeshError
+
+    with pytest.raises((MeshError, MeshConfigError)):
+        await Mesh.open(MeshConfig(listen=("tcp/not-an-address:x",)))
+
+
+def test_membership_tells_expected_members_from_strangers():
+    members = Membership.of([1, 2, 3])
+    assert members.update("swarmsense/m/alive/1", True) == (1, True)
+    assert members.update("swarmsense/m/alive/9", True) is None
+    assert members.strangers == {9}
+    members.update("swarmsense/m/alive/2", True)
+    assert not members.complete and members.missing == [3]
+    members.update("swarmsense/m/alive/3", True)
+    assert members.complete and members.complete_at is not None
+    assert members.update("swarmsense/m/alive/2", False) == (2, False)
+    assert members.missing == [2] and members.all_seen and 2 in members.departed

@@ -1,0 +1,86 @@
+"""Zenoh session configuration: mode, endpoints, scouting, lease, and room for security.
+
+A ``MeshConfig`` is a plain value; ``to_zenoh()`` turns it into a ``zenoh.Config`` with the
+same JSON5 keys ``zenohd`` uses. The defaults are the safe ones for a testbed: multicast
+scouting off (explicit endpoints only), and a 1 s lease so that a hung or cut-off peer is
+noticed in about a second instead of Zenoh's default ten.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Literal
+
+import zenoh
+
+Mode = Literal["peer", "client", "router"]
+
+DEFAULT_LEASE_MS = 1000
+"""Lease of every link: a peer silent for this long is declared gone (tokens vanish)."""
+
+DEFAULT_KEEP_ALIVE = 4
+"""Keep-alives per lease (Zenoh's default), so one lost keep-alive does not drop a link."""
+
+
+class MeshConfigError(ValueError):
+    """A configuration Zenoh refuses; ``str()`` names the key."""
+
+
+@dataclass(frozen=True)
+class MeshConfig:
+    """How one process joins the mesh.
+
+    ``settings`` holds any further JSON5 keys (``transport/link/tls/...``,
+    ``transport/auth/usrpwd/...``, ``access_control``): the security profiles of ``deploy/``
+    are applied through it, after ``config_file`` and before the explicit fields.
+    """
+
+    mode: Mode = "peer"
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    multicast_scouting: bool = False
+    gossip_scouting: bool = True
+    lease_ms: int = DEFAULT_LEASE_MS
+    admin_space: bool = False
+    config_file: Path | None = None
+    settings: dict[str, Any] = field(default_factory=dict)
+
+    def with_endpoints(
+        self, listen: tuple[str, ...] | None = None, connect: tuple[str, ...] | None = None
+    ) -> MeshConfig:
+        return replace(
+            self,
+            listen=self.listen if listen is None else tuple(listen),
+            connect=self.connect if connect is None else tuple(connect),
+        )
+
+    def to_zenoh(self) -> zenoh.Config:
+        if self.config_file is not None:
+            try:
+                config = zenoh.Config.from_file(str(self.config_file))
+            except Exception as exc:  # zenoh raises ZError for both unreadable and invalid files
+                raise MeshConfigError(f"zenoh config {self.config_file}: {exc}") from exc
+        else:
+            config = zenoh.Config()
+        entries: list[tuple[str, Any]] = list(self.settings.items())
+        entries.append(("mode", self.mode))
+        if self.listen or self.config_file is None:
+            entries.append(("listen/endpoints", list(self.listen)))
+        if self.connect or self.config_file is None:
+            entries.append(("connect/endpoints", list(self.connect)))
+        entries += [
+            ("scouting/multicast/enabled", self.multicast_scouting),
+            ("scouting/gossip/enabled", self.gossip_scouting),
+            ("transport/link/tx/lease", self.lease_ms),
+            ("transport/link/tx/keep_alive", DEFAULT_KEEP_ALIVE),
+        ]
+        if self.admin_space:
+            entries.append(("adminspace/enabled", True))
+        for key, value in entries:
+            try:
+                config.insert_json5(key, json.dumps(value))
+            except Exception as exc:
+                raise MeshConfigError(f"zenoh config key {key!r} = {value!r}: {exc}") from exc
+        return config
