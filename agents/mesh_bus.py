@@ -49,12 +49,14 @@ class RoundConfig:
 
     ``run`` grows with every (re)planning round; traffic of any other run is dropped, so
     a later round can restart with the survivors while stragglers of the old one still
-    publish. Timeouts are per phase, on the monotonic clock.
+    publish. Timeouts are per phase, on the monotonic clock. ``step_timeout`` is the backstop
+    behind liveliness: after a cut link, Zenoh (1.10.2, peer mode) was seen to keep one of the
+    links, and the tokens behind it, open on the isolated side; silence still ends the round.
     """
 
     run: int = 1
     join_timeout: float = 60.0
-    step_timeout: float = 10.0
+    step_timeout: float = 5.0
     finish_timeout: float = 30.0
 
 

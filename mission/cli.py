@@ -137,10 +137,14 @@ def _mesh_config(args: argparse.Namespace, mode: str | None = None, admin: bool 
     config_file = Path(args.config) if args.config else None
     if config_file is not None and not config_file.is_file():
         raise UsageError(f"--config: {config_file} is not a file")
+    if args.lease < 100:
+        raise UsageError("--lease must be at least 100 ms")
     return MeshConfig(
         mode=mode or args.mode,
         listen=tuple(args.listen),
         connect=tuple(args.connect),
+        multicast_scouting=args.multicast,
+        lease_ms=args.lease,
         admin_space=admin,
         config_file=config_file,
     )
@@ -209,6 +213,7 @@ def cmd_launch(args: argparse.Namespace, console: Console) -> int:
         round=_round_config(args),
         seed=args.seed,
         config_file=config_file,
+        mesh=_mesh_config(args),
     )
     if not args.plan_only:
         console.print("flying comes with the flight executor (next issue): planning only, as with --plan-only")
@@ -259,13 +264,19 @@ def _zenoh_flags(parser: argparse.ArgumentParser, modes: bool = True) -> None:
     parser.add_argument("--connect", action="append", default=[], metavar="EP", help="Zenoh endpoint to connect to")
     parser.add_argument("--listen", action="append", default=[], metavar="EP", help="Zenoh endpoint to listen on")
     parser.add_argument("--config", metavar="FILE", help="Zenoh JSON5 configuration file (zenohd's keys)")
+    parser.add_argument(
+        "--multicast", action="store_true", help="enable Zenoh multicast scouting (off: explicit endpoints only)"
+    )
+    parser.add_argument(
+        "--lease", type=int, default=1000, metavar="MS", help="link lease: a silent peer is gone after MS ms (1000)"
+    )
 
 
 def _round_flags(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--run", type=int, default=1, help="round number (grows with every re-planning; default 1)")
     parser.add_argument("--seed", type=int, help="override plans.seed")
     parser.add_argument("--join-timeout", type=float, default=60.0, help="seconds to wait for every member (60)")
-    parser.add_argument("--step-timeout", type=float, default=10.0, help="longest silence mid-round, seconds (10)")
+    parser.add_argument("--step-timeout", type=float, default=5.0, help="longest silence mid-round, seconds (5)")
     parser.add_argument(
         "--finish-timeout", type=float, default=30.0, help="seconds to wait for the others after finishing (30)"
     )

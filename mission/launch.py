@@ -56,6 +56,8 @@ class LaunchOptions:
     grace_s: float = 10.0
     settings: dict[str, Any] = field(default_factory=dict)
     config_file: Path | None = None
+    mesh: MeshConfig = field(default_factory=MeshConfig)
+    """Scouting and lease for every session (the launcher's and the agents')."""
 
 
 @dataclass
@@ -85,6 +87,9 @@ def agent_command(options: LaunchOptions, drones: list[int], connect: tuple[str,
         command += ["--listen", LOOPBACK_ANY_PORT]
     if options.config_file is not None:
         command += ["--config", str(options.config_file.resolve())]
+    if options.mesh.multicast_scouting:
+        command.append("--multicast")
+    command += ["--lease", str(options.mesh.lease_ms)]
     r = options.round
     command += [
         "--run",
@@ -118,6 +123,8 @@ async def launch(
         admin_space=True,
         config_file=options.config_file,
         settings=options.settings,
+        multicast_scouting=options.mesh.multicast_scouting,
+        lease_ms=options.mesh.lease_ms,
     )
     options.out.mkdir(parents=True, exist_ok=True)
     logs = options.out / "logs"

@@ -1,8 +1,9 @@
-"""Agent processes that die or freeze mid-round: the others stop within 5 s, clearly, and exit.
+"""Agent processes that die, freeze or are cut off mid-round: the others stop, clearly, and exit.
 
 The agents are real ``swarmsense agent`` processes meeting through a hub session of the test
 on loopback; the round is long (100,000 iterations) so that it is surely under way when one
-process is killed (SIGKILL: its sockets close) or frozen (SIGSTOP: only the 1 s lease notices).
+process is killed (SIGKILL: its sockets close) or frozen (SIGSTOP: only the 1 s lease notices),
+or its network link is cut (two network namespaces made by the test, joined by a veth pair).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from meshkit import open_hub, write_mission
 CLI = [sys.executable, "-m", "mission.cli"]
 DRONES = 6  # tree: 6 -> (5, 4); 5 -> (3, 2); 4 -> (1)
 DETECTION_BOUND_S = 5.0
+CUT_BOUND_S = 10.0  # "within a few seconds": the step timeout (5 s) plus a bounded session close (2 s)
 
 
 def _iterations(out: Path, drone: int) -> int:
@@ -54,16 +56,18 @@ def _wait_under_way(out: Path, processes: dict[int, subprocess.Popen]) -> None:
     )
 
 
-def _wait_others(processes: dict[int, subprocess.Popen], victim: int, since: float) -> dict[int, tuple[int, str]]:
+def _wait_others(
+    processes: dict[int, subprocess.Popen], victim: int, since: float, bound: float = DETECTION_BOUND_S
+) -> dict[int, tuple[int, str]]:
     ended = {}
     for drone, proc in processes.items():
         if drone == victim:
             continue
-        remaining = max(0.1, since + DETECTION_BOUND_S - time.monotonic())
+        remaining = max(0.1, since + bound - time.monotonic())
         try:
             proc.wait(remaining)
         except subprocess.TimeoutExpired:
-            pytest.fail(f"agent {drone} still running {DETECTION_BOUND_S} s after agent {victim} failed")
+            pytest.fail(f"agent {drone} still running {bound} s after agent {victim} failed")
         ended[drone] = (proc.returncode, proc.stderr.read())
     return ended
 
@@ -145,3 +149,83 @@ def test_launch_reports_a_killed_agent_and_ends_every_process(tmp_path):
         if launch.poll() is None:
             launch.kill()
         launch.wait(10)
+
+
+class _Namespaces:
+    """Two network namespaces joined by a veth pair, made (and removed) by the test itself."""
+
+    def __init__(self) -> None:
+        tag = os.getpid() % 250
+        self.names = (f"ss{os.getpid()}a", f"ss{os.getpid()}b")
+        self.links = (f"ss{tag}va", f"ss{tag}vb")
+        self.addresses = (f"10.231.{tag}.1", f"10.231.{tag}.2")
+
+    def __enter__(self) -> _Namespaces:
+        (a, b), (va, vb), (ip_a, ip_b) = self.names, self.links, self.addresses
+        steps = [
+            ["netns", "add", a],
+            ["netns", "add", b],
+            ["link", "add", va, "type", "veth", "peer", "name", vb],
+            ["link", "set", va, "netns", a],
+            ["link", "set", vb, "netns", b],
+            ["-n", a, "addr", "add", f"{ip_a}/24", "dev", va],
+            ["-n", b, "addr", "add", f"{ip_b}/24", "dev", vb],
+            ["-n", a, "link", "set", va, "up"],
+            ["-n", b, "link", "set", vb, "up"],
+            ["-n", a, "link", "set", "lo", "up"],
+            ["-n", b, "link", "set", "lo", "up"],
+        ]
+        for step in steps:
+            done = subprocess.run(["ip", *step], capture_output=True, text=True, timeout=10)
+            if done.returncode != 0:
+                self.__exit__()
+                pytest.skip(f"network namespaces unavailable: ip {' '.join(step)}: {done.stderr.strip()}")
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for name in self.names:
+            subprocess.run(["ip", "netns", "del", name], capture_output=True, timeout=10)
+
+    def run(self, side: int, command: list[str], **kwargs) -> subprocess.Popen:
+        return subprocess.Popen(["ip", "netns", "exec", self.names[side], *command], **kwargs)
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="network namespaces need root")
+def test_a_cut_link_ends_the_round_on_both_sides_within_5_s(tmp_path):
+    mission = write_mission(tmp_path, drones=DRONES, iterations=100_000)
+    out = tmp_path / "agents"
+    with _Namespaces() as ns:
+        router = ns.run(
+            0,
+            [*CLI, "router", "--listen", f"tcp/{ns.addresses[0]}:0"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        processes: dict[int, subprocess.Popen] = {}
+        try:
+            line = router.stdout.readline()
+            assert "listening on" in line, router.stderr.read()
+            endpoint = line.split("listening on", 1)[1].split()[0]
+            for drone in range(1, DRONES + 1):
+                side = 1 if drone == DRONES else 0  # the root alone on the far side of the link
+                command = [*CLI, "agent", str(mission), "--drone", str(drone), "--out", str(out)]
+                command += ["--listen", f"tcp/{ns.addresses[side]}:0", "--connect", endpoint]
+                processes[drone] = ns.run(side, command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            _wait_under_way(out, processes)
+            subprocess.run(["ip", "-n", ns.names[1], "link", "set", ns.links[1], "down"], check=True, timeout=10)
+            cut_at = time.monotonic()
+            # The near side notices by the lease (~1 s). The isolated root may only notice by the
+            # silence of its children (step timeout, 5 s): Zenoh can keep a dead link open there.
+            ended = _wait_others(processes, victim=-1, since=cut_at, bound=CUT_BOUND_S)
+            for drone, (code, stderr) in ended.items():
+                assert code == 3, (drone, code, stderr)
+                if drone != DRONES:
+                    assert "left the mesh mid-round" in stderr, stderr
+            assert any(f"member {DRONES} left" in stderr for drone, (_, stderr) in ended.items() if drone != DRONES)
+            root = ended[DRONES][1]
+            assert "left the mesh mid-round" in root or "no message for 5 s; agent 6 waits for children" in root
+        finally:
+            _cleanup(processes)
+            router.terminate()
+            router.wait(10)

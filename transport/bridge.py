@@ -230,7 +230,7 @@ class Mesh:
         return await in_daemon_thread(query, timeout + 1.0)
 
     # ------------------------------------------------------------------ shutdown
-    async def close(self, timeout: float = 5.0) -> bool:
+    async def close(self, timeout: float = 2.0) -> bool:
         """Close the session; ``False`` if Zenoh did not finish within ``timeout`` (caller may hard-exit)."""
         if self._closed:
             return True

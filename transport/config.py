@@ -75,6 +75,8 @@ class MeshConfig:
             ("scouting/gossip/enabled", self.gossip_scouting),
             ("transport/link/tx/lease", self.lease_ms),
             ("transport/link/tx/keep_alive", DEFAULT_KEEP_ALIVE),
+            # A put blocked on a dead link gives up after one lease (Zenoh's default: 5 s).
+            ("transport/link/tx/queue/congestion_control/block/wait_before_close", self.lease_ms * 1000),
         ]
         if self.admin_space:
             entries.append(("adminspace/enabled", True))
