@@ -5,8 +5,13 @@ scale tests. Its plans never leave it: only EPOS aggregates go on the mesh. Ever
 does is appended to ``agent-<id>/records.jsonl`` as it happens; the chosen plan goes to
 ``agent-<id>/selection.json`` and is published on ``drone/<id>/plan``.
 
-Exit codes: 0 the round completed on every member; 3 the round failed (a member left or the
-mesh went silent: the message says which); 2 a usage error (bad mission, unknown drone).
+Then, unless planning only, it flies the plan on its own drone in its turn (``mission.flying``)
+and publishes telemetry and events.
+
+Exit codes: 0 the round completed on every member (and every hosted drone landed); 3 the
+round failed (a member left or the mesh went silent: the message says which); 4 a hosted
+drone's flight failed (refused or unresponsive: the flight record says why); 2 a usage
+error (bad mission, unknown drone).
 """
 
 from __future__ import annotations
@@ -24,6 +29,8 @@ from agents.agent import EposAgent, IterationRecord
 from agents.mesh_bus import BusReport, MeshBus, RoundConfig, RoundFailed
 from agents.run import build_hosted_agents
 from mission.config import Mission, MissionError
+from mission.flight import FlightResult
+from mission.flying import fly_hosted, listen_for_trips
 from mission.planning import epos_params
 from mission.plans import Plan, generate_plans
 from mission.records import RecordWriter, agent_dir, plan_to_json, write_plans_json
@@ -33,6 +40,7 @@ from transport.envelope import pack
 from transport.keys import KeySpace
 
 EXIT_ROUND_FAILED = 3
+EXIT_FLIGHT_FAILED = 4
 
 
 @dataclass
@@ -43,6 +51,7 @@ class AgentOutcome:
     message: str = ""
     report: BusReport | None = None
     selections: dict[int, int] = field(default_factory=dict)
+    flights: dict[int, FlightResult] = field(default_factory=dict)
     clean_close: bool = True
 
 
@@ -63,13 +72,18 @@ async def run_agents(
     out: Path,
     round_config: RoundConfig | None = None,
     seed: int | None = None,
+    fly: bool = False,
+    time_factor: float = 1.0,
+    beta: float | None = None,
 ) -> AgentOutcome:
-    """Plan, join the mesh, run the EPOS round for ``drones`` and write their records."""
+    """Plan, join the mesh, run the EPOS round for ``drones``, fly if asked, write the records."""
     round_config = round_config or RoundConfig()
+    if fly and mission.fleet.driver == "none":
+        fly = False
     seed = mission.plans.seed if seed is None else seed
     plans = _hosted_plans(mission, drones, seed)
     members = mission.fleet.ids
-    params = epos_params(mission)
+    params = epos_params(mission, beta)
     required = np.asarray(mission.requirements(), dtype=np.float64)
     writers: dict[int, RecordWriter] = {}
     for drone in drones:
@@ -119,6 +133,7 @@ async def run_agents(
         return AgentOutcome(EXIT_ROUND_FAILED, str(exc))
     bus = MeshBus(mesh, keys, agents, members, round_config, on_iteration=on_iteration, on_joined=on_joined)
     log_all("mesh-open", zid=mesh.zid, mode=mesh_config.mode)
+    trips = listen_for_trips(mesh, keys) if fly else None
     try:
         report = await bus.run()
         for agent in agents:
@@ -140,6 +155,14 @@ async def run_agents(
             outcome.selections[agent.agent] = agent.selected
         outcome.report = report
         log_all("done", run=round_config.run, **_report_fields(report))
+        if fly and trips is not None:
+            chosen = {a.agent: plans[a.agent][a.selected] for a in agents}
+            flights = await fly_hosted(mission, mesh, keys, round_config.run, chosen, trips, writers, out, time_factor)
+            outcome.flights = flights
+            failed = [d for d, f in flights.items() if f.status != "landed"]
+            if failed:
+                outcome.code = EXIT_FLIGHT_FAILED
+                outcome.message = "; ".join(f"drone {d}: {flights[d].error}" for d in failed)
     except RoundFailed as exc:
         outcome = AgentOutcome(EXIT_ROUND_FAILED, str(exc), bus.report)
         log_all("failed", run=round_config.run, reason=str(exc), **_report_fields(bus.report))

@@ -23,6 +23,7 @@ from agents.outputs import write_outputs
 from agents.properties import PropertiesError, load_experiment
 from agents.run import run_epos
 from mission.config import MissionError, load_mission
+from mission.launch import LaunchOptions
 from transport.config import MeshConfig, MeshConfigError
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
@@ -113,23 +114,49 @@ def cmd_plan(args: argparse.Namespace, console: Console) -> int:
 
 
 def cmd_demo(args: argparse.Namespace, console: Console) -> int:
-    from mission.planning import plan_mission, write_run_folder
+    from mission.launch import LaunchOptions
 
     path = EXAMPLES / "paper.toml"
     if not path.is_file():
         raise UsageError(f"demo: {path} is missing (run from a checkout of the repository)")
     mission = load_mission(path)
     out = Path(args.out)
-    console.print(f"[bold]The paper's mission[/bold]: {path}")
-    for name, beta in (("coordinated", 0.0), ("greedy", 1.0)):
-        result = plan_mission(mission, beta=beta)
-        document = write_run_folder(result, out / name)
-        console.print(_summary_table(f"{name} (beta {beta:g})", document))
-        console.print(f"{name}: {_totals(document)}")
-    console.print("paper (one run): coordinated RSS 0.0057, 2.22 %, 35.53 kJ; greedy RSS 0.265, 26.11 %, 27.61 kJ")
+    speed = _speed(args, mission)
     console.print(
-        f"wrote {out}/coordinated and {out}/greedy (plans only: flying the plans comes with the flight executor)"
+        f"[bold]The paper's mission[/bold] ({path.name}): 10 agent processes plan over Zenoh, then fly "
+        f"10 emulated Tello EDUs one trip at a time, time x{speed:g}; coordinated (beta 0), then greedy (beta 1)"
     )
+    documents = {}
+    for name, beta in (("coordinated", 0.0), ("greedy", 1.0)):
+        options = LaunchOptions(mission_path=path, out=out / name, plan_only=args.plan_only, speed=speed, beta=beta)
+        code, document = run_launch(mission, options, console, name)
+        if document is None:
+            return code
+        documents[name] = document
+    coordinated, greedy = documents["coordinated"], documents["greedy"]
+    table = Table(title="coordinated vs greedy (the paper's single run in brackets)")
+    for column in ("", "RSS", "inefficiency", "planned energy (kJ)", "measured energy (kJ)"):
+        table.add_column(column, justify="right")
+    paper = {"coordinated": ("0.0057", "2.22 %", "35.53"), "greedy": ("0.265", "26.11 %", "27.61")}
+    for name, document in documents.items():
+        measured = document.get("energy_measured_j")
+        table.add_row(
+            name,
+            f"{document['rss']:.4f} ({paper[name][0]})",
+            f"{document['inefficiency'] * 100:.2f} % ({paper[name][1]})",
+            f"{document['energy_planned_j'] / 1000:.2f} ({paper[name][2]})",
+            "-" if measured is None else f"{measured / 1000:.2f}",
+        )
+    console.print(table)
+    if "energy_measured_j" in coordinated:
+        console.print(
+            "measured energy = battery % drop x capacity x nominal voltage (1 % = "
+            f"{mission.drone.battery_energy_j / 100:.0f} J); it includes takeoff and landing, which the plans do not"
+        )
+    saving = 1 - greedy["energy_planned_j"] / coordinated["energy_planned_j"]
+    ratio = greedy["rss"] / max(coordinated["rss"], 1e-12)
+    console.print(f"greedy plans {saving * 100:.1f} % less energy and misses the requirements {ratio:.0f}x more (RSS)")
+    console.print(f"wrote {out}/coordinated and {out}/greedy")
     return 0
 
 
@@ -169,9 +196,20 @@ def cmd_agent(args: argparse.Namespace, console: Console) -> int:
     mission = load_mission(args.mission)
     mesh_config = _mesh_config(args)
     out = Path(args.out) if args.out else Path("runs") / f"{mission.mission.id}-agents"
-    outcome = run_agents_blocking(mission, args.drone, mesh_config, out, _round_config(args), args.seed)
+    speed = _speed(args, mission)
+    outcome = run_agents_blocking(
+        mission,
+        args.drone,
+        mesh_config,
+        out,
+        _round_config(args),
+        args.seed,
+        fly=not args.plan_only,
+        time_factor=speed,
+        beta=args.beta,
+    )
     errors = Console(stderr=True)
-    if outcome.code == 0 and outcome.report is not None:
+    if outcome.report is not None and outcome.code in (0, 4):
         report = outcome.report
         chosen = ", ".join(f"drone {d}: plan {k}" for d, k in outcome.selections.items())
         dropped = sum(report.dropped.values())
@@ -181,7 +219,14 @@ def cmd_agent(args: argparse.Namespace, console: Console) -> int:
             markup=False,
             highlight=False,
         )
-    else:
+        for drone, flight in outcome.flights.items():
+            console.print(
+                f"drone {drone}: {flight.status}, {len(flight.visits)} cells, {flight.time_s:.1f} s, "
+                f"battery {flight.battery_start} -> {flight.battery_end} %",
+                markup=False,
+                highlight=False,
+            )
+    if outcome.code != 0:
         errors.print(f"swarmsense agent {args.drone}: {outcome.message}", markup=False, highlight=False, soft_wrap=True)
     if not outcome.clean_close:
         # Zenoh did not close in time: its threads would keep the interpreter from exiting.
@@ -192,18 +237,23 @@ def cmd_agent(args: argparse.Namespace, console: Console) -> int:
     return outcome.code
 
 
-def cmd_launch(args: argparse.Namespace, console: Console) -> int:
-    from mission.launch import LaunchFailed, LaunchOptions, launch
-    from transport.bridge import MeshError
+def _speed(args: argparse.Namespace, mission) -> float:
+    speed = float(getattr(args, "speed", 1.0) or 1.0)
+    if not 0.1 <= speed <= 1000:
+        raise UsageError("--speed must be within 0.1..1000")
+    if speed != 1.0 and mission.fleet.driver == "tello" and not getattr(args, "plan_only", False):
+        raise UsageError("--speed: real Tellos fly in real time (only emulated drones can be accelerated)")
+    return speed
 
-    mission = load_mission(args.mission)
+
+def _launch_options(args: argparse.Namespace, mission, out: Path, **overrides) -> LaunchOptions:
+    from mission.launch import LaunchOptions
+
     if args.mode == "client" and not args.connect:
         raise UsageError("--mode client needs --connect (a router's endpoint)")
     if args.agents_per_process < 1:
         raise UsageError("--agents-per-process must be at least 1")
-    config_file = Path(args.config) if args.config else None
-    out = Path(args.out) if args.out else Path("runs") / f"{mission.mission.id}-launch"
-    options = LaunchOptions(
+    settings = dict(
         mission_path=Path(args.mission),
         out=out,
         agents_per_process=args.agents_per_process,
@@ -212,35 +262,122 @@ def cmd_launch(args: argparse.Namespace, console: Console) -> int:
         listen=tuple(args.listen),
         round=_round_config(args),
         seed=args.seed,
-        config_file=config_file,
+        config_file=Path(args.config) if args.config else None,
         mesh=_mesh_config(args),
+        plan_only=args.plan_only,
+        speed=_speed(args, mission),
+        beta=args.beta,
     )
-    if not args.plan_only:
-        console.print("flying comes with the flight executor (next issue): planning only, as with --plan-only")
+    settings.update(overrides)
+    return LaunchOptions(**settings)
+
+
+def run_launch(mission, options, console: Console, title: str) -> tuple[int, dict | None]:
+    """Launch with progress bars and print the tables; (exit code, results document)."""
+    from mission.launch import LaunchFailed, launch
+    from transport.bridge import MeshError
+
     iterations = mission.epos.iterations
     members = len(mission.fleet.ids)
+    flying = not options.plan_only and mission.fleet.driver != "none"
     with _progress(console) as progress:
-        joined = progress.add_task("agents joined", total=members)
-        epos = progress.add_task("EPOS iterations", total=iterations)
+        joined = progress.add_task(f"{title}: agents joined", total=members)
+        epos = progress.add_task(f"{title}: EPOS iterations", total=iterations)
+        trips = progress.add_task(f"{title}: trips done", total=members, visible=flying)
 
         def update(p) -> None:
             progress.update(joined, completed=p.joined)
             progress.update(epos, completed=iterations if p.done == members else max(0, p.iteration + 1))
+            progress.update(trips, completed=len(p.landed))
 
         try:
             document = asyncio.run(launch(mission, options, update))
         except (LaunchFailed, MeshError) as exc:
             Console(stderr=True).print(f"swarmsense launch: {exc}", markup=False, highlight=False, soft_wrap=True)
-            return 3
-    console.print(_summary_table(f"{mission.mission.id}: {members} agents over Zenoh", document))
-    console.print(_totals(document))
+            return 3, None
+    console.print(_summary_table(f"{title}: {members} agents over Zenoh", document))
+    if flying:
+        console.print(_flight_table(f"{title}: flights", document))
+    console.print(f"{title}: {_totals(document)}")
     mesh = document["epos"]["mesh"]
     console.print(
-        f"EPOS phase {document['epos']['seconds']:.3f} s ({document['epos']['seconds'] / iterations * 1000:.2f} ms per "
-        f"iteration) in {mesh['processes']} processes; {mesh['messages_per_iteration']:.0f} messages and "
-        f"{mesh['bytes_per_iteration'] / 1000:.1f} kB per iteration; dropped {sum(mesh['dropped'].values())}"
+        f"{title}: EPOS phase {document['epos']['seconds']:.3f} s "
+        f"({document['epos']['seconds'] / iterations * 1000:.2f} ms per iteration) in {mesh['processes']} processes; "
+        f"{mesh['messages_per_iteration']:.0f} messages and {mesh['bytes_per_iteration'] / 1000:.1f} kB per iteration; "
+        f"dropped {sum(mesh['dropped'].values())}"
     )
-    console.print(f"wrote {out}/")
+    if flying:
+        console.print(
+            f"{title}: measured energy {document['energy_measured_j'] / 1000:.2f} kJ "
+            "(battery % x capacity x nominal voltage: 1 % = "
+            f"{mission.drone.battery_energy_j / 100:.0f} J per drone)"
+        )
+        failed = document.get("failed_drones", [])
+        if failed:
+            errors = Console(stderr=True)
+            for drone in document["drones"]:
+                if drone["id"] in failed:
+                    errors.print(
+                        f"drone {drone['id']}: flight {drone.get('flight')}: {drone.get('error')}", markup=False
+                    )
+            return 4, document
+    return 0, document
+
+
+def _flight_table(title: str, document: dict) -> Table:
+    """The paper's Table 2: battery, visited cells, time, measured and planned power per drone."""
+    table = Table(title=title)
+    columns = ("drone", "battery %", "cells", "time s", "measured W", "hover W", "manoeuvre W", "")
+    for column in columns:
+        table.add_column(column, justify="right")
+    power = document["power"]
+    for drone in document["drones"]:
+        if drone.get("battery_end") is None:
+            table.add_row(str(drone["id"]), *["-"] * 6, str(drone.get("flight")))
+            continue
+        measured = drone["energy_measured_j"] / drone["time_s"] if drone["time_s"] else 0.0
+        start, end = drone["battery_start"], drone["battery_end"]
+        table.add_row(
+            str(drone["id"]),
+            f"{start}->{end} ({start - end})",
+            ",".join(str(v["cell"]) for v in drone["visits"]),
+            f"{drone['time_s']:.1f}",
+            f"{measured:.2f}",
+            f"{power['hover_w']:.2f}",
+            f"{power['maneuver_w']:.2f}",
+            str(drone["flight"]),
+        )
+    return table
+
+
+def cmd_launch(args: argparse.Namespace, console: Console) -> int:
+    mission = load_mission(args.mission)
+    out = Path(args.out) if args.out else Path("runs") / f"{mission.mission.id}-launch"
+    options = _launch_options(args, mission, out)
+    code, _ = run_launch(mission, options, console, mission.mission.id)
+    if code in (0, 4):
+        console.print(f"wrote {out}/")
+    return code
+
+
+def cmd_emulate(args: argparse.Namespace, console: Console) -> int:
+    from mission.emulation import FaultSpecError, emulator_configs, parse_faults, serve
+
+    mission = load_mission(args.mission)
+    try:
+        faults = parse_faults(args.drop_reply, args.silent, args.sag)
+        configs = emulator_configs(mission, _speed(args, mission), faults)
+    except FaultSpecError as exc:
+        raise UsageError(str(exc)) from None
+
+    def ready(fleet) -> None:
+        hosts = " ".join(c.host for c in configs)
+        print(f"emulating {len(configs)} Tello drones at speed {configs[0].time_factor:g}: {hosts}", flush=True)
+
+    try:
+        asyncio.run(serve(configs, ready, Path(args.log) if args.log else None))
+    except OSError as exc:
+        raise UsageError(f"cannot bind an emulated drone: {exc}") from None
     return 0
 
 
@@ -306,8 +443,10 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--json", action="store_true", help="print the headline figures as JSON")
     plan.set_defaults(handler=cmd_plan)
 
-    demo = sub.add_parser("demo", help="the paper's mission, coordinated and greedy")
+    demo = sub.add_parser("demo", help="the paper's mission end to end on 10 emulated drones, coordinated and greedy")
     demo.add_argument("--out", default="runs/demo", help="output folder (default runs/demo)")
+    demo.add_argument("--speed", type=float, default=50.0, help="time factor of the emulated flights (50)")
+    demo.add_argument("--plan-only", action="store_true", help="plan over the mesh but do not fly")
     demo.set_defaults(handler=cmd_demo)
 
     agent = sub.add_parser("agent", help="the per-device agent process: plan, coordinate over Zenoh, record")
@@ -316,18 +455,32 @@ def build_parser() -> argparse.ArgumentParser:
         "--drone", type=int, action="append", required=True, metavar="K", help="drone id (repeat to host several)"
     )
     agent.add_argument("--out", help="run folder for agent-<K>/ (default runs/<mission>-agents)")
+    agent.add_argument("--plan-only", action="store_true", help="stop after planning (do not fly)")
+    agent.add_argument("--speed", type=float, default=1.0, help="time factor of an emulated fleet (1)")
+    agent.add_argument("--beta", type=float, help="override epos.beta (1 = the greedy baseline)")
     _zenoh_flags(agent)
     _round_flags(agent)
     agent.set_defaults(handler=cmd_agent)
 
     launch = sub.add_parser("launch", help="start every agent process on this machine and collect the run")
     launch.add_argument("mission", help="mission file (TOML)")
-    launch.add_argument("--plan-only", action="store_true", help="stop after planning (flying: next issue)")
+    launch.add_argument("--plan-only", action="store_true", help="stop after planning (do not fly)")
+    launch.add_argument("--speed", type=float, default=1.0, help="time factor of an emulated fleet (1)")
+    launch.add_argument("--beta", type=float, help="override epos.beta (1 = the greedy baseline)")
     launch.add_argument("--agents-per-process", type=int, default=1, metavar="M", help="drones per process (1)")
     launch.add_argument("--out", help="run folder (default runs/<mission>-launch)")
     _zenoh_flags(launch)
     _round_flags(launch)
     launch.set_defaults(handler=cmd_launch)
+
+    emulate = sub.add_parser("emulate", help="Tello SDK emulators for the mission's fleet (UDP, 127.0.0.x:8889)")
+    emulate.add_argument("mission", help="mission file (TOML)")
+    emulate.add_argument("--speed", type=float, default=1.0, help="time factor: motions take 1/X of real time (1)")
+    emulate.add_argument("--log", help="write every drone's command log (JSON) here on exit")
+    emulate.add_argument("--drop-reply", action="append", default=[], metavar="DRONE:N", help="never send reply N")
+    emulate.add_argument("--silent", action="append", default=[], metavar="DRONE:S", help="stop answering after S s")
+    emulate.add_argument("--sag", action="append", default=[], metavar="DRONE:S:P", help="battery drops P %% at S s")
+    emulate.set_defaults(handler=cmd_emulate)
 
     router = sub.add_parser("router", help="a Zenoh router for multi-machine deployments")
     _zenoh_flags(router, modes=False)

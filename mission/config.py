@@ -159,11 +159,25 @@ class EposSpec(_Section):
 class DroneEntry(_Section):
     id: int = Field(ge=0, le=65535)
     host: str = "127.0.0.1"
+    command_port: int | None = Field(default=None, ge=1025, le=65535)
+    """Local UDP port the agent sends commands from (default 9000 + 3 x the drone's rank in the fleet)."""
+    state_port: int | None = Field(default=None, ge=1025, le=65535)
+    video_port: int | None = Field(default=None, ge=1025, le=65535)
+
+
+class EmulatorSpec(_Section):
+    """The emulated drones (``fleet.driver = "emulator"``)."""
+
+    battery_start: int = Field(default=100, ge=1, le=100)
+    power_deviation: float = Field(default=0.05, ge=-0.5, le=0.5)
+    """The emulated drone draws the model's power x (1 + this): measured and planned energy differ."""
+    takeoff_height_cm: int = Field(default=80, ge=50, le=200)
 
 
 class FleetSpec(_Section):
     driver: Literal["emulator", "tello", "none"] = "emulator"
     drones: list[DroneEntry] = Field(min_length=1)
+    emulator: EmulatorSpec = EmulatorSpec()
 
     @field_validator("drones")
     @classmethod
@@ -179,11 +193,28 @@ class FleetSpec(_Section):
     def ids(self) -> list[int]:
         return sorted(d.id for d in self.drones)
 
+    def entry(self, drone: int) -> DroneEntry:
+        return next(d for d in self.drones if d.id == drone)
 
-class ExecutionSpec(BaseModel):
-    """Reserved for the flight issues; accepted as given."""
+    def ports(self, drone: int) -> tuple[int, int, int]:
+        """(command, state, video) UDP ports of the agent driving ``drone``: fixed, per drone."""
+        entry = self.entry(drone)
+        base = 9000 + 3 * self.ids.index(drone)
+        return (entry.command_port or base, entry.state_port or base + 1, entry.video_port or base + 2)
 
-    model_config = ConfigDict(extra="allow")
+
+class ExecutionSpec(_Section):
+    """How the selected plans are flown."""
+
+    max_airborne: int = Field(default=1, ge=1)
+    """Drones in the air at once: 1 = one trip at a time in agent order (the paper's small map)."""
+    telemetry_hz: float = Field(default=4.0, ge=1.0, le=20.0)
+    keepalive_s: float = Field(default=5.0, gt=0, le=10.0)
+    """Seconds between ``keepalive``s while hovering (a Tello lands after 15 s without a command)."""
+    capture_frames: bool | None = None
+    """Save the downward camera's frame at each cell (default: on real Tellos, off when emulated)."""
+    wait_timeout_s: float = Field(default=3600.0, gt=0)
+    """Longest wait (virtual seconds) for the drones ahead in the trip order."""
 
 
 class Mission(_Section):
@@ -329,6 +360,8 @@ def _toml_value(value: Any) -> str:
         return f'"{escaped}"'
     if isinstance(value, list):
         return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    if isinstance(value, dict):  # a nested table, written inline
+        return "{ " + ", ".join(f"{k} = {_toml_value(v)}" for k, v in value.items() if v is not None) + " }"
     raise TypeError(f"cannot write {type(value).__name__} to TOML")
 
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import sys
 import time
 from collections.abc import Callable
@@ -58,15 +59,23 @@ class LaunchOptions:
     config_file: Path | None = None
     mesh: MeshConfig = field(default_factory=MeshConfig)
     """Scouting and lease for every session (the launcher's and the agents')."""
+    plan_only: bool = True
+    speed: float = 1.0
+    """Time factor of an emulated fleet (the emulator's and the agents' clocks)."""
+    beta: float | None = None
+    emulator_args: list[str] = field(default_factory=list)
+    """Extra ``swarmsense emulate`` flags (fault injection in tests)."""
 
 
 @dataclass
 class Progress:
-    """What the observer saw, for the progress bar."""
+    """What the observer saw, for the progress bars."""
 
     joined: int = 0
     iteration: int = -1
     done: int = 0
+    landed: set[int] = field(default_factory=set)
+    """Drones whose trip ended (landed or failed)."""
 
 
 def process_groups(members: list[int], per_process: int) -> list[list[int]]:
@@ -103,7 +112,33 @@ def agent_command(options: LaunchOptions, drones: list[int], connect: tuple[str,
     ]
     if options.seed is not None:
         command += ["--seed", str(options.seed)]
+    if options.plan_only:
+        command.append("--plan-only")
+    else:
+        command += ["--speed", str(options.speed)]
+    if options.beta is not None:
+        command += ["--beta", str(options.beta)]
     return command
+
+
+async def start_emulator(mission_path: Path, options: LaunchOptions, logs: Path) -> asyncio.subprocess.Process:
+    """``swarmsense emulate`` for the fleet; returns once every emulated drone is bound."""
+    command = [sys.executable, "-m", "mission.cli", "emulate", str(mission_path.resolve())]
+    command += ["--speed", str(options.speed), "--log", str((options.out / "emulator.json").resolve())]
+    command += options.emulator_args
+    with (logs / "emulator.log").open("wb") as sink:
+        proc = await asyncio.create_subprocess_exec(
+            *command, stdin=asyncio.subprocess.DEVNULL, stdout=asyncio.subprocess.PIPE, stderr=sink
+        )
+    assert proc.stdout is not None
+    try:
+        line = await asyncio.wait_for(proc.stdout.readline(), 30.0)
+    except TimeoutError:
+        line = b""
+    if not line.startswith(b"emulating"):
+        await _stop([proc])
+        raise LaunchFailed(f"the emulator did not start: {_last_line(logs / 'emulator.log')}")
+    return proc
 
 
 async def launch(
@@ -111,11 +146,16 @@ async def launch(
     options: LaunchOptions,
     on_progress: Callable[[Progress], None] | None = None,
 ) -> dict[str, Any]:
-    """Run the round with local agent processes; returns the ``results.json`` document."""
+    """Run the mission with local agent processes; returns the ``results.json`` document.
+
+    Raises ``LaunchFailed`` if the round failed. Flight failures do not raise: the run
+    folder is written with the failed drones marked, and ``document["failed_drones"]`` lists them.
+    """
     members = mission.fleet.ids
     groups = process_groups(members, options.agents_per_process)
     keys = KeySpace(mission.mission.id)
     run = options.round.run
+    flying = not options.plan_only and mission.fleet.driver != "none"
     observer_config = MeshConfig(
         mode="client" if options.mode == "client" else "peer",
         listen=options.listen or ((LOOPBACK_ANY_PORT,) if options.mode == "peer" and not options.connect else ()),
@@ -129,68 +169,90 @@ async def launch(
     options.out.mkdir(parents=True, exist_ok=True)
     logs = options.out / "logs"
     logs.mkdir(exist_ok=True)
-    async with await Mesh.open(observer_config) as mesh:
-        connect = options.connect or tuple(await mesh.locators())
-        inbox = mesh.inbox()
-        alive = Membership.of(members)
-        done = Membership.of(members)
-        mesh.watch_liveliness(keys.alive_all, inbox)
-        mesh.watch_liveliness(keys.done_all(run), inbox)
-        mesh.subscribe(keys.down(run, max(members)), inbox)
-        progress = Progress()
-        done_prefix = keys.done_all(run)[:-1]
-        processes: list[tuple[list[int], asyncio.subprocess.Process, Path]] = []
-        for drones in groups:
-            err = logs / f"agents-{drones[0]}.log"
-            with err.open("wb") as sink:
-                proc = await asyncio.create_subprocess_exec(
-                    *agent_command(options, drones, connect),
-                    stdin=asyncio.subprocess.DEVNULL,
-                    stdout=sink,
-                    stderr=sink,
-                )
-            processes.append((drones, proc, err))
-        r = options.round
-        deadline = time.monotonic() + r.join_timeout + r.step_timeout * 3 + r.finish_timeout + 60.0
-        first_failure: float | None = None
-        all_done_at: float | None = None
-        try:
-            while any(p.returncode is None for _, p, _ in processes):
-                now = time.monotonic()
-                if first_failure is None and any(p.returncode not in (None, 0) for _, p, _ in processes):
-                    first_failure = now
-                if (first_failure is not None and now - first_failure > options.grace_s) or now > deadline:
-                    break
-                try:
-                    key, value = await inbox.get(0.1)
-                except TimeoutError:
-                    continue
-                if isinstance(value, bool):
-                    if key.startswith(done_prefix):
-                        done.update(key, value)
-                        if done.all_seen and all_done_at is None:
-                            all_done_at = time.monotonic()
-                    else:
-                        alive.update(key, value)
-                else:
-                    with contextlib.suppress(EnvelopeError):
-                        envelope = decode(value)
-                        if envelope.run == run and envelope.mission == keys.mission:
-                            progress.iteration = max(progress.iteration, envelope.iteration)
-                progress.joined = len(alive.present)
-                progress.done = len(done.seen)
-                if on_progress is not None:
-                    on_progress(progress)
-        finally:
-            await _stop(proc for _, proc, _ in processes)
-    failures = [(drones, proc.returncode, err) for drones, proc, err in processes if proc.returncode != 0]
+    emulator = None
+    if flying and mission.fleet.driver == "emulator":
+        emulator = await start_emulator(options.mission_path, options, logs)
+    try:
+        async with await Mesh.open(observer_config) as mesh:
+            result = await _observe(mission, options, mesh, keys, run, groups, logs, flying, on_progress)
+    finally:
+        if emulator is not None:
+            await _stop([emulator], grace_s=5.0)
+    processes, epos_seconds = result
+    failures = [(drones, proc.returncode, err) for drones, proc, err in processes if proc.returncode not in (0, 4)]
     if failures:
         lines = [f"run {run} failed ({len(failures)} of {len(processes)} agent processes did not complete):"]
         for drones, code, err in failures:
             lines.append(f"  drones {drones}: exit {code}: {_last_line(err)}")
         raise LaunchFailed("\n".join(lines))
+    return assemble(mission, options, epos_seconds, len(processes), flying)
+
+
+async def _observe(mission, options, mesh, keys, run, groups, logs, flying, on_progress):
+    """Start the agents, follow the round (and the flights) on the mesh, stop them on failure."""
+    members = mission.fleet.ids
+    connect = options.connect or tuple(await mesh.locators())
+    inbox = mesh.inbox()
+    alive = Membership.of(members)
+    done = Membership.of(members)
+    mesh.watch_liveliness(keys.alive_all, inbox)
+    mesh.watch_liveliness(keys.done_all(run), inbox)
+    mesh.subscribe(keys.down(run, max(members)), inbox)
+    mesh.subscribe(f"{keys.root}/drone/*/event", inbox)
+    progress = Progress()
+    done_prefix = keys.done_all(run)[:-1]
+    down_key = keys.down(run, max(members))
+    processes: list[tuple[list[int], asyncio.subprocess.Process, Path]] = []
+    for drones in groups:
+        err = logs / f"agents-{drones[0]}.log"
+        with err.open("wb") as sink:
+            proc = await asyncio.create_subprocess_exec(
+                *agent_command(options, drones, connect),
+                stdin=asyncio.subprocess.DEVNULL,
+                stdout=sink,
+                stderr=sink,
+            )
+        processes.append((drones, proc, err))
+    r = options.round
+    deadline = time.monotonic() + r.join_timeout + r.step_timeout * 3 + r.finish_timeout + 60.0
+    if flying:
+        deadline += mission.execution.wait_timeout_s / options.speed + 120.0
+    first_failure: float | None = None
+    all_done_at: float | None = None
+    try:
+        while any(p.returncode is None for _, p, _ in processes):
+            now = time.monotonic()
+            if first_failure is None and any(p.returncode not in (None, 0, 4) for _, p, _ in processes):
+                first_failure = now
+            if (first_failure is not None and now - first_failure > options.grace_s) or now > deadline:
+                break
+            try:
+                key, value = await inbox.get(0.1)
+            except TimeoutError:
+                continue
+            if isinstance(value, bool):
+                if key.startswith(done_prefix):
+                    done.update(key, value)
+                    if done.all_seen and all_done_at is None:
+                        all_done_at = time.monotonic()
+                else:
+                    alive.update(key, value)
+            else:
+                with contextlib.suppress(EnvelopeError):
+                    envelope = decode(value)
+                    if envelope.run == run and envelope.mission == keys.mission:
+                        if key == down_key:
+                            progress.iteration = max(progress.iteration, envelope.iteration)
+                        elif envelope.body.get("kind") in ("landed", "failure"):
+                            progress.landed.add(envelope.sender)
+            progress.joined = len(alive.present)
+            progress.done = len(done.seen)
+            if on_progress is not None:
+                on_progress(progress)
+    finally:
+        await _stop(proc for _, proc, _ in processes)
     epos_seconds = (all_done_at - alive.complete_at) if (all_done_at and alive.complete_at) else float("nan")
-    return assemble(mission, options, epos_seconds, len(processes))
+    return processes, epos_seconds
 
 
 async def _stop(processes, grace_s: float = 2.0) -> None:
@@ -214,11 +276,13 @@ def _last_line(path: Path) -> str:
     return text[-1] if text else "(no output; killed)"
 
 
-def assemble(mission: Mission, options: LaunchOptions, epos_seconds: float, process_count: int) -> dict[str, Any]:
-    """Build the ``plan`` run folder from the agents' own records (plans, iterations, totals)."""
+def assemble(
+    mission: Mission, options: LaunchOptions, epos_seconds: float, process_count: int, flying: bool = False
+) -> dict[str, Any]:
+    """Build the ``plan`` run folder from the agents' own records (plans, iterations, flights)."""
     members = mission.fleet.ids
     run = options.round.run
-    params = epos_params(mission)
+    params = epos_params(mission, options.beta)
     required = np.asarray(mission.requirements(), dtype=np.float64)
     agents_out = options.out / "agents"
     plans = {m: read_plans_json(agent_dir(agents_out, m) / "plans.json") for m in members}
@@ -260,7 +324,43 @@ def assemble(mission: Mission, options: LaunchOptions, epos_seconds: float, proc
         "bytes_per_iteration": _process_total(records, "sent_bytes") / iterations,
         "dropped": _process_drops(records),
     }
-    return write_run_folder(result, options.out, epos_extra={"mesh": mesh})
+    document = write_run_folder(result, options.out, epos_extra={"mesh": mesh})
+    if flying:
+        add_flights(document, records, required)
+        (options.out / "results.json").write_text(json.dumps(document, indent=2) + "\n", encoding="utf-8")
+    return document
+
+
+def add_flights(document: dict[str, Any], records: dict[int, list[dict[str, Any]]], required: np.ndarray) -> None:
+    """Measured figures per drone from its ``flight`` record; sensed seconds per cell in total."""
+    sensed = np.zeros(required.size)
+    failed = []
+    measured_total = 0.0
+    for drone in document["drones"]:
+        flight = next((r for r in reversed(records[drone["id"]]) if r["event"] == "flight"), None)
+        if flight is None:
+            drone["flight"] = "missing"
+            failed.append(drone["id"])
+            continue
+        drone["flight"] = flight["status"]
+        drone["battery_start"] = flight["battery_start"]
+        drone["battery_end"] = flight["battery_end"]
+        drone["time_s"] = flight["time_s"]
+        drone["energy_measured_j"] = flight["energy_measured_j"]
+        drone["takeoff_to_first_cell_s"] = flight["takeoff_to_first_cell_s"]
+        drone["last_cell_to_landed_s"] = flight["last_cell_to_landed_s"]
+        drone["visits"] = flight["visits"]
+        drone["lost_replies"] = flight["lost_replies"]
+        if flight["status"] != "landed":
+            drone["error"] = flight["error"]
+            failed.append(drone["id"])
+        else:
+            measured_total += flight["energy_measured_j"]
+        for visit in flight["visits"]:
+            sensed[visit["cell"]] += visit["sensed_s"]
+    document["energy_measured_j"] = measured_total
+    document["sensed_s"] = sensed.tolist()
+    document["failed_drones"] = failed
 
 
 def _done_records(records: dict[int, list[dict[str, Any]]]) -> dict[str, dict[str, Any]]:

@@ -80,9 +80,25 @@ def total_drops(reports: Sequence[BusReport]) -> dict[str, int]:
     return drops
 
 
-def write_mission(folder: Path, drones: int, iterations: int = 40, mission_id: str = "meshtest") -> Path:
+def write_mission(
+    folder: Path,
+    drones: int,
+    iterations: int = 40,
+    mission_id: str = "meshtest",
+    driver: str = "none",
+    max_airborne: int = 1,
+    host_prefix: str = "127.0.0.",
+    port_base: int | None = None,
+) -> Path:
     """A small mission (4 x 4 map, 8 plans per drone) with ``drones`` drones on loopback hosts."""
-    fleet = ",\n".join(f'  {{ id = {k}, host = "127.0.0.{k}" }}' for k in range(1, drones + 1))
+    entries = []
+    for k in range(1, drones + 1):
+        ports = ""
+        if port_base is not None:
+            base = port_base + 3 * k
+            ports = f", command_port = {base}, state_port = {base + 1}, video_port = {base + 2}"
+        entries.append(f'  {{ id = {k}, host = "{host_prefix}{k}"{ports} }}')
+    fleet = ",\n".join(entries)
     text = textwrap.dedent(
         f"""\
         [mission]
@@ -102,8 +118,11 @@ def write_mission(folder: Path, drones: int, iterations: int = 40, mission_id: s
         [epos]
         iterations = {iterations}
 
+        [execution]
+        max_airborne = {max_airborne}
+
         [fleet]
-        driver = "none"
+        driver = "{driver}"
         drones = [
         """
     )

@@ -1,0 +1,392 @@
+"""The Tello driver: djitellopy 2.5.0 over UDP, made safe for several agents on one laptop.
+
+djitellopy binds 0.0.0.0:8889 and 0.0.0.0:8890 once per process, which breaks a second agent
+process on the same host (and an emulator on 127.0.0.x:8889). So, before the first ``Tello``,
+``TelloLink`` binds a fixed per-process command port and a state port itself, hands the
+command socket to djitellopy (``client_socket``), marks its threads as started, and runs its
+own receivers (a malformed datagram is skipped, never fatal). Each drone is then told
+``port <state> <video>`` (SDK 3.0) so its state comes to this process's port.
+
+Rules from ``docs/platform-notes.md``: every command goes through one single-worker executor
+per drone (djitellopy's reply list is unlocked); motions are sent **once** with a timeout of
+distance/speed x 1.5 + a margin, and stale replies are drained before each command; a lost
+``ok`` is never answered by resending the move; state is stamped on arrival and its age
+checked; ``keepalive`` while hovering; ``emergency`` bypasses the queue; arguments are cast to
+``int`` and range-checked before anything is sent.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import socket
+import threading
+import time
+from collections.abc import AsyncIterator, Callable
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any
+
+import djitellopy
+import djitellopy.tello as tello_module
+
+from drivers.base import DroneError, DroneUnresponsive
+from drivers.state import DroneState, StateError, parse_state
+
+log = logging.getLogger(__name__)
+djitellopy.Tello.LOGGER.setLevel(logging.WARNING)
+
+ABORTED = "Aborting command"
+"""Prefix of a reply that never came (the wording djitellopy uses for the same case)."""
+
+
+class TelloLink:
+    """This process's UDP sockets for every Tello it drives; replies and state by drone IP."""
+
+    _current: TelloLink | None = None
+
+    def __init__(self, command_port: int, state_port: int, bind_host: str = "") -> None:
+        if tello_module.threads_initialized and TelloLink._current is None:
+            raise DroneError("djitellopy already bound its own sockets in this process")
+        self.command_socket = _bind(bind_host, command_port, "command")
+        self.state_socket = _bind(bind_host, state_port, "state")
+        # The ports really bound (0 = any free port, as in tests).
+        self.command_port = self.command_socket.getsockname()[1]
+        self.state_port = self.state_socket.getsockname()[1]
+        self._listeners: dict[str, Callable[[DroneState], None]] = {}
+        self.bad_datagrams = 0
+        self._closed = False
+        tello_module.client_socket = self.command_socket
+        tello_module.threads_initialized = True
+        for target, name in ((self._receive_replies, "tello-replies"), (self._receive_state, "tello-state")):
+            threading.Thread(target=target, name=name, daemon=True).start()
+        TelloLink._current = self
+
+    @classmethod
+    def shared(cls, command_port: int, state_port: int) -> TelloLink:
+        """The process's link, created on first use (djitellopy has one command socket per process)."""
+        if cls._current is None or cls._current._closed:
+            cls._current = None
+            return cls(command_port, state_port)
+        return cls._current
+
+    def listen(self, host: str, on_state: Callable[[DroneState], None]) -> None:
+        self._listeners[host] = on_state
+
+    def _datagrams(self, sock: socket.socket):
+        """(host, bytes) of every datagram until the socket is closed."""
+        while not self._closed:
+            try:
+                data, address = sock.recvfrom(2048)
+            except OSError:
+                return
+            if address is None:  # the socket was shut down
+                return
+            yield address[0], data
+
+    def _receive_replies(self) -> None:
+        for host, data in self._datagrams(self.command_socket):
+            drone = tello_module.drones.get(host)
+            if drone is not None:
+                drone["responses"].append(data)
+
+    def _receive_state(self) -> None:
+        for host, data in self._datagrams(self.state_socket):
+            try:
+                state = parse_state(data)
+            except StateError:
+                self.bad_datagrams += 1  # one bad packet must not end the stream (djitellopy's would)
+                continue
+            drone = tello_module.drones.get(host)
+            if drone is not None:
+                drone["state"] = dict(state.values)
+            listener = self._listeners.get(host)
+            if listener is not None:
+                listener(state)
+
+    def close(self) -> None:
+        self._closed = True
+        for sock in (self.command_socket, self.state_socket):
+            with contextlib.suppress(OSError):
+                sock.shutdown(socket.SHUT_RDWR)
+            sock.close()
+        tello_module.threads_initialized = False
+        if TelloLink._current is self:
+            TelloLink._current = None
+
+
+def _bind(host: str, port: int, what: str) -> socket.socket:
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.bind((host, port))
+    except OSError as exc:
+        sock.close()
+        raise DroneError(f"cannot bind the Tello {what} port {port}: {exc}") from None
+    return sock
+
+
+class TelloDrone:
+    """One Tello (or emulated Tello) at ``host``, driven through djitellopy."""
+
+    def __init__(
+        self,
+        name: str,
+        host: str,
+        link: TelloLink,
+        video_port: int = 11111,
+        time_factor: float = 1.0,
+        response_timeout: float = 3.0,
+        stale_after_s: float = 1.5,
+        keepalive_s: float = 5.0,
+    ) -> None:
+        self.name = name
+        self.host = host
+        self.link = link
+        self.video_port = video_port
+        self.time_factor = time_factor
+        self.response_timeout = response_timeout
+        self.stale_after_s = stale_after_s
+        self.keepalive_s = keepalive_s
+        self.tello = djitellopy.Tello(host, retry_count=1)
+        self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"tello-{name}")
+        self._latest: DroneState | None = None
+        self._subscribers: list[asyncio.Queue[DroneState]] = []
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self.lost_replies: list[str] = []
+        self._frames: asyncio.Future | None = None
+        self._last_reply_at = 0.0
+        self._abandon = threading.Event()
+        """Set by ``emergency`` and ``close``: a command still waiting for its reply gives up."""
+        link.listen(host, self._on_state)
+
+    # ------------------------------------------------------------------ state
+    def _on_state(self, state: DroneState) -> None:
+        self._latest = state
+        loop = self._loop
+        if loop is not None:
+            with contextlib.suppress(RuntimeError):
+                loop.call_soon_threadsafe(self._fan_out, state)
+
+    def _fan_out(self, state: DroneState) -> None:
+        for queue in self._subscribers:
+            if queue.qsize() < 100:
+                queue.put_nowait(state)
+
+    async def next_state(self, timeout: float = 1.5) -> DroneState:
+        """The first state packet that arrives from now on (a reply can precede the state it implies)."""
+        since = time.monotonic()
+        deadline = since + timeout
+        while (state := self._latest) is None or state.received <= since:
+            if time.monotonic() > deadline:
+                raise DroneUnresponsive(f"{self.name}: no state packet for {timeout:g} s")
+            await asyncio.sleep(0.02)
+        return state
+
+    def latest(self) -> DroneState | None:
+        """The last state packet if it is fresh (younger than ``stale_after_s``), else None."""
+        state = self._latest
+        if state is None or state.age() > self.stale_after_s:
+            return None
+        return state
+
+    async def states(self) -> AsyncIterator[DroneState]:
+        queue: asyncio.Queue[DroneState] = asyncio.Queue()
+        self._subscribers.append(queue)
+        try:
+            while True:
+                yield await queue.get()
+        finally:
+            self._subscribers.remove(queue)
+
+    # ------------------------------------------------------------------ plumbing
+    def _send(self, command: str, timeout: float) -> str:
+        """In the drone's worker thread: drain stale replies, send once, wait for one reply.
+
+        Sent with djitellopy's ``send_command_without_return``; the reply is awaited here
+        rather than in ``send_command_with_return``, which polls every 100 ms. At a time
+        factor of 50 those 100 ms are 5 virtual seconds of hovering per command, which made
+        emulated trips 30 % longer (and costlier) than the plan said. The pause between
+        commands the Tello needs (djitellopy's 0.1 s) is kept, scaled like every other time.
+        """
+        gap = self.tello.TIME_BTW_COMMANDS / self.time_factor
+        wait = self._last_reply_at + gap - time.monotonic()
+        if wait > 0:
+            time.sleep(wait)
+        responses = self.tello.get_own_udp_object()["responses"]
+        responses.clear()
+        self.tello.send_command_without_return(command)
+        deadline = time.monotonic() + timeout
+        while not responses:
+            if time.monotonic() > deadline:
+                return f"{ABORTED} {command!r}: no reply within {timeout:.1f} s"
+            if self._abandon.is_set():
+                return f"{ABORTED} {command!r}: abandoned (emergency or close)"
+            time.sleep(0.002)
+        self._last_reply_at = time.monotonic()
+        return responses.pop(0).decode("utf-8", errors="replace").strip()
+
+    async def _command(self, command: str, timeout: float) -> str:
+        """Send ``command`` through the worker; raise ``DroneUnresponsive`` if the state goes stale meanwhile."""
+        self._loop = asyncio.get_running_loop()
+        future = asyncio.wrap_future(self._worker.submit(self._send, command, timeout))
+        deadline = time.monotonic() + timeout + 2.0
+        while True:
+            done, _ = await asyncio.wait({future}, timeout=0.25)
+            if done:
+                return future.result()
+            if self._latest is not None and self.latest() is None:
+                raise DroneUnresponsive(f"{self.name}: no state for {self.stale_after_s:g} s during {command!r}")
+            if time.monotonic() > deadline:
+                raise DroneUnresponsive(f"{self.name}: {command!r} did not return within {timeout + 2:g} s")
+
+    async def _control(self, command: str, timeout: float | None = None) -> None:
+        reply = await self._command(command, timeout or self.response_timeout)
+        if reply.startswith(ABORTED):
+            raise DroneUnresponsive(
+                f"{self.name}: no reply to {command!r} within {timeout or self.response_timeout:g} s"
+            )
+        if reply.strip().lower() != "ok":
+            raise DroneError(f"{self.name}: {command!r} refused: {reply!r}")
+
+    async def _query(self, command: str, parse: Callable[[str], Any]) -> Any:
+        """A read command; a reply that does not parse (a late ``ok`` of an earlier motion) is skipped."""
+        deadline = time.monotonic() + self.response_timeout
+        reply = await self._command(command, self.response_timeout)
+        while True:
+            if reply.startswith(ABORTED):
+                raise DroneUnresponsive(f"{self.name}: no reply to {command!r}")
+            try:
+                return parse(reply)
+            except ValueError:
+                pass
+            responses = self.tello.get_own_udp_object()["responses"]
+            while not responses:
+                if time.monotonic() > deadline:
+                    raise DroneError(f"{self.name}: {command!r} answered {reply!r}")
+                await asyncio.sleep(0.02)
+            reply = responses.pop(0).decode("utf-8", errors="replace").strip()
+
+    async def _motion(self, command: str, distance_cm: float, speed_cm_s: float) -> None:
+        """Send a motion once. If its reply is lost but the drone still answers, it is not resent."""
+        duration = distance_cm / max(speed_cm_s, 1.0) / self.time_factor
+        timeout = duration * 1.5 + max(1.0, 5.0 / self.time_factor)
+        reply = await self._command(command, timeout)
+        if self._abandon.is_set():
+            raise DroneError(f"{self.name}: {command!r} abandoned (emergency or close)")
+        if reply.startswith(ABORTED):
+            await self._query("battery?", int)  # raises DroneUnresponsive if the drone is gone
+            self.lost_replies.append(command)
+            log.warning(
+                "%s: the reply to %r was lost; the drone answers, so the move is not resent", self.name, command
+            )
+            return
+        if reply.strip().lower() != "ok":
+            raise DroneError(f"{self.name}: {command!r} refused: {reply!r}")
+
+    # ------------------------------------------------------------------ the interface
+    async def connect(self) -> None:
+        self._loop = asyncio.get_running_loop()
+        await self._control("command")
+        await self._control(f"port {self.link.state_port} {self.video_port}")
+        deadline = time.monotonic() + 3.0
+        while self.latest() is None:
+            if time.monotonic() > deadline:
+                raise DroneUnresponsive(f"{self.name}: no state packet on port {self.link.state_port} within 3 s")
+            await asyncio.sleep(0.05)
+
+    async def set_speed(self, speed_cm_s: int) -> None:
+        await self._control(f"speed {_in_range('speed', speed_cm_s, 10, 100)}")
+
+    async def takeoff(self) -> None:
+        await self._motion("takeoff", 100.0, 40.0)
+
+    async def move(self, x_cm: int, y_cm: int, z_cm: int, speed_cm_s: int) -> None:
+        x, y, z = (_in_range(axis, v, -500, 500) for axis, v in (("x", x_cm), ("y", y_cm), ("z", z_cm)))
+        speed = _in_range("speed", speed_cm_s, 10, 100)
+        if all(abs(v) <= 20 for v in (x, y, z)):
+            raise DroneError(f"{self.name}: go {x} {y} {z}: at least one of |x|, |y|, |z| must exceed 20 cm")
+        await self._motion(f"go {x} {y} {z} {speed}", math.sqrt(x * x + y * y + z * z), speed)
+
+    async def up(self, cm: int, speed_cm_s: float = 10.0) -> None:
+        await self._motion(f"up {_in_range('up', cm, 20, 500)}", cm, speed_cm_s)
+
+    async def down(self, cm: int, speed_cm_s: float = 10.0) -> None:
+        await self._motion(f"down {_in_range('down', cm, 20, 500)}", cm, speed_cm_s)
+
+    async def hover(self, seconds: float) -> None:
+        """Hover for ``seconds`` (virtual: divided by the time factor), sending ``keepalive``s."""
+        end = time.monotonic() + seconds / self.time_factor
+        next_keepalive = time.monotonic() + self.keepalive_s
+        while (remaining := end - time.monotonic()) > 0:
+            await asyncio.sleep(min(remaining, 0.25))
+            if self.latest() is None:
+                raise DroneUnresponsive(f"{self.name}: no state for {self.stale_after_s:g} s while hovering")
+            if time.monotonic() >= next_keepalive:
+                await self._control("keepalive")
+                next_keepalive = time.monotonic() + self.keepalive_s
+
+    async def capture_frame(self, timeout: float = 6.0) -> bytes | None:
+        """A PNG of the downward camera, or None if no frame arrives within ``timeout``.
+
+        The first call switches to the downward camera and starts the H.264 stream to this
+        drone's video port, decoded by djitellopy's PyAV reader in its own thread (opening the
+        stream blocks for up to 5 s, so not in the command worker). The emulator sends no video.
+        """
+        if self._frames is None:
+            await self._control("downvision 1")
+            await self._control("streamon")
+            self.tello.vs_udp_port = self.video_port
+            self._frames = asyncio.get_running_loop().run_in_executor(
+                None, lambda: self.tello.get_frame_read(with_queue=True)
+            )
+        try:
+            reader = await asyncio.wait_for(asyncio.shield(self._frames), timeout)
+        except Exception:  # TelloException (no stream), TimeoutError
+            return None
+        deadline = time.monotonic() + timeout
+        while (frame := reader.frame) is None:
+            if time.monotonic() > deadline:
+                return None
+            await asyncio.sleep(0.05)
+        return await asyncio.get_running_loop().run_in_executor(None, _png, frame)
+
+    async def land(self) -> None:
+        height = self.latest().height_cm if self.latest() is not None else 100
+        await self._motion("land", max(height, 20), 40.0)
+
+    async def emergency(self) -> None:
+        """Motors off at once: sent directly, ahead of anything queued in the worker (which is abandoned)."""
+        self.tello.send_command_without_return("emergency")
+        self._abandon.set()
+
+    async def battery(self) -> int:
+        state = self.latest()
+        if state is not None:
+            return state.battery
+        return await self._query("battery?", int)
+
+    async def close(self) -> None:
+        self._abandon.set()
+        self._worker.shutdown(wait=False, cancel_futures=True)
+        self.link.listen(self.host, lambda state: None)
+        tello_module.drones.pop(self.host, None)
+
+
+def _png(frame: Any) -> bytes:
+    import io
+
+    from PIL import Image
+
+    buffer = io.BytesIO()
+    Image.fromarray(frame).save(buffer, format="PNG")
+    return buffer.getvalue()
+
+
+def _in_range(name: str, value: Any, low: int, high: int) -> int:
+    number = int(value)
+    if number != value:
+        raise DroneError(f"{name} {value!r}: not a whole number of cm")
+    if not low <= number <= high:
+        raise DroneError(f"{name} {number}: must be within {low}..{high}")
+    return number

@@ -1,0 +1,148 @@
+"""Flying: agent processes fly their selected plans on emulated Tellos (real djitellopy over UDP),
+one trip at a time or several at once, with live telemetry on the mesh and faults injected."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from meshkit import LOOPBACK, open_hub, write_mission
+
+from mission.config import load_mission
+from transport.envelope import decode
+from transport.keys import KeySpace
+
+CLI = [sys.executable, "-m", "mission.cli"]
+SPEED = "50"
+
+
+class Mission:
+    """An emulator process, a hub in the test, agent processes; what the mesh carried, time-stamped."""
+
+    def __init__(self, tmp_path: Path, drones: int, max_airborne: int = 1, emulator_flags: tuple[str, ...] = ()):
+        self.path = write_mission(
+            tmp_path, drones=drones, iterations=10, driver="emulator", max_airborne=max_airborne,
+            host_prefix="127.0.78.", port_base=23000 + 30 * max_airborne,
+        )  # fmt: skip
+        self.mission = load_mission(self.path)
+        self.out = tmp_path / "agents"
+        self.log = tmp_path / "emulator.json"
+        self.drones = drones
+        self.emulator_flags = emulator_flags
+        self.telemetry: dict[int, list[tuple[float, dict]]] = {d: [] for d in range(1, drones + 1)}
+        self.events: list[tuple[float, int, str, dict]] = []
+
+    async def run(self, timeout: float = 120.0) -> dict[int, tuple[int, str]]:
+        emulator = subprocess.Popen(
+            [*CLI, "emulate", str(self.path), "--speed", SPEED, "--log", str(self.log), *self.emulator_flags],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        hub, endpoints = await open_hub()
+        keys = KeySpace(self.mission.mission.id)
+        inbox = hub.inbox()
+        hub.subscribe(f"{keys.root}/drone/*/telemetry", inbox)
+        hub.subscribe(f"{keys.root}/drone/*/event", inbox)
+        agents = {}
+        try:
+            assert emulator.stdout.readline().startswith("emulating"), emulator.stderr.read()
+            for drone in range(1, self.drones + 1):
+                command = [*CLI, "agent", str(self.path), "--drone", str(drone), "--out", str(self.out)]
+                command += ["--speed", SPEED, "--listen", LOOPBACK, "--connect", endpoints[0]]
+                agents[drone] = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            deadline = time.monotonic() + timeout
+            while any(p.poll() is None for p in agents.values()):
+                assert time.monotonic() < deadline, "the agents did not finish"
+                try:
+                    key, payload = await inbox.get(0.1)
+                except TimeoutError:
+                    continue
+                envelope = decode(payload)
+                if key.endswith("/telemetry"):
+                    self.telemetry[envelope.sender].append((time.monotonic(), envelope.body))
+                else:
+                    self.events.append((time.monotonic(), envelope.sender, envelope.body["kind"], envelope.body))
+            return {d: (p.returncode, p.stderr.read()) for d, p in agents.items()}
+        finally:
+            for proc in agents.values():
+                if proc.poll() is None:
+                    proc.kill()
+                proc.wait(10)
+            emulator.terminate()
+            emulator.wait(10)
+            await hub.close()
+
+    def event_time(self, drone: int, kind: str) -> float:
+        return next(t for t, d, k, _ in self.events if d == drone and k == kind)
+
+    def flight(self, drone: int) -> dict:
+        return json.loads((self.out / f"agent-{drone}" / "flight.json").read_text())
+
+    def selection(self, drone: int) -> dict:
+        return json.loads((self.out / f"agent-{drone}" / "selection.json").read_text())
+
+    def emulator_log(self, drone: int) -> dict:
+        return json.loads(self.log.read_text())[f"127.0.78.{drone}"]
+
+
+async def test_two_agent_processes_fly_their_own_drones_one_trip_at_a_time_with_live_telemetry(tmp_path):
+    run = Mission(tmp_path, drones=2)
+    ended = await run.run()
+    assert all(code == 0 for code, _ in ended.values()), ended
+    # One trip at a time, in agent order.
+    assert run.event_time(1, "takeoff") < run.event_time(1, "landed") < run.event_time(2, "takeoff")
+    assert run.event_time(2, "takeoff") < run.event_time(2, "landed")
+    for drone in (1, 2):
+        flight, plan = run.flight(drone), run.selection(drone)["plan"]
+        assert flight["status"] == "landed"
+        # Every planned cell was sensed for its planned time (measured on the agent's clock).
+        assert [v["cell"] for v in flight["visits"]] == plan["route"]
+        for visit in flight["visits"]:
+            assert visit["sensed_s"] == pytest.approx(plan["hover"][visit["cell"]], rel=0.05)
+        assert abs(flight["energy_measured_j"] / plan["energy_j"] - 1) <= 0.20
+        # Live telemetry reached this (other) process at >= 2 Hz during the flight.
+        start, end = run.event_time(drone, "takeoff"), run.event_time(drone, "landed")
+        samples = [b for t, b in run.telemetry[drone] if start <= t <= end]
+        assert len(samples) >= 2 * (end - start)
+        assert {"flying", "sensing"} <= {b["state"] for b in samples}
+        assert samples[-1]["energy_planned_j"] > 0 and samples[-1]["battery"] < 100
+        # Each move was sent once: one `go` per leg of the route (none for a leg that stays put).
+        commands = [c["command"] for c in run.emulator_log(drone)["commands"]]
+        assert commands.count("takeoff") == 1 and commands.count("land") == 1
+        stops = [0, *plan["route"], 0]
+        legs = sum(1 for a, b in itertools.pairwise(stops) if a != b)
+        assert sum(c.startswith("go ") for c in commands) == legs
+        records = [json.loads(line) for line in (run.out / f"agent-{drone}" / "records.jsonl").read_text().splitlines()]
+        assert sum(r["event"] == "telemetry" for r in records) >= 2 * (end - start)
+
+
+async def test_with_max_airborne_two_the_trips_overlap(tmp_path):
+    run = Mission(tmp_path, drones=2, max_airborne=2)
+    ended = await run.run()
+    assert all(code == 0 for code, _ in ended.values()), ended
+    assert run.event_time(2, "takeoff") < run.event_time(1, "landed")
+
+
+async def test_a_lost_reply_and_a_silent_drone_are_handled_without_a_hang(tmp_path):
+    # Drone 1 loses the reply to its first `go`; drone 2 stops answering 1.5 s into the mission.
+    run = Mission(tmp_path, drones=2, max_airborne=2, emulator_flags=("--drop-reply", "1:6", "--silent", "2:1.5"))
+    started = time.monotonic()
+    ended = await run.run()
+    assert ended[1][0] == 0, ended[1]
+    assert ended[2][0] == 4 and "drone 2" in ended[2][1], ended[2]
+    assert time.monotonic() - started < 60
+    one = run.flight(1)
+    assert one["status"] == "landed" and len(one["lost_replies"]) == 1
+    lost = one["lost_replies"][0]
+    log = run.emulator_log(1)["commands"]
+    assert [c["command"] for c in log].count(lost) == 1  # sent once, even though its `ok` never came
+    assert next(c for c in log if c["command"] == lost)["reply"] == "(dropped)"
+    two = run.flight(2)
+    assert two["status"] == "failed" and "no state" in two["error"]
+    assert run.event_time(2, "failure") - run.event_time(2, "takeoff") < 10
