@@ -235,6 +235,14 @@ class Mission(_Section):
                 raise ValueError(
                     f"plans.min_cells: {self.plans.min_cells} cells per plan, but only {wanted} cells require sensing"
                 )
+        if self.fleet.driver != "none":
+            cell_w, cell_h = self.map.width_cm / self.map.cols, self.map.height_cm / self.map.rows
+            if min(cell_w, cell_h) <= 20:
+                raise ValueError(
+                    f"map.cols: cells of {cell_w:.1f} x {cell_h:.1f} cm are too small to fly: a Tello 'go' must "
+                    "move more than 20 cm along some axis, so each cell side must exceed 20 cm "
+                    '(or set fleet.driver = "none")'
+                )
         from mission.energy import power_model  # local: energy imports this module's types
 
         power = power_model(self.drone)

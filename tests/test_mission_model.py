@@ -135,6 +135,21 @@ BAD_MISSIONS = [
         "fleet.drones: Value error, drone id 1 appears twice",
     ),
     ("bad toml", lambda t: t.replace("[map]", "[map"), "not valid TOML"),
+    (
+        "cells too small to fly",
+        lambda t: t.replace("width_cm = 168", "width_cm = 60"),
+        "map.cols: cells of 15.0 x 29.5 cm are too small to fly",
+    ),
+    (
+        "no drone may fly",
+        lambda t: t + "\n[execution]\nmax_airborne = 0\n",
+        "execution.max_airborne: Input should be greater than or equal to 1",
+    ),
+    (
+        "emulator deviation",
+        lambda t: t.replace('driver = "emulator"', 'driver = "emulator"\nemulator = { power_deviation = 2 }'),
+        "fleet.emulator.power_deviation: Input should be less than or equal to 0.5",
+    ),
 ]
 
 
