@@ -17,6 +17,7 @@ error (bad mission, unknown drone).
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import signal
 from dataclasses import dataclass, field
@@ -29,7 +30,7 @@ from agents.agent import EposAgent, IterationRecord
 from agents.mesh_bus import BusReport, MeshBus, RoundConfig, RoundFailed
 from agents.run import build_hosted_agents
 from mission.config import Mission, MissionError
-from mission.flight import FlightResult
+from mission.flight import FlightResult, map_summary
 from mission.flying import fly_hosted, listen_for_trips
 from mission.planning import epos_params
 from mission.plans import Plan, generate_plans
@@ -100,9 +101,11 @@ async def run_agents(
             members=members,
         )
     hosted = {d: (np.array([p.hover for p in plans[d]]), np.array([p.energy_j for p in plans[d]])) for d in drones}
-    agents, _ = build_hosted_agents(members, hosted, params, required)
+    agents, cost = build_hosted_agents(members, hosted, params, required)
     keys = KeySpace(mission.mission.id)
     root = max(members)
+
+    progress: dict[str, Any] = {"run": round_config.run, "iteration": -1, "iterations": params.num_iterations}
 
     def on_iteration(agent: EposAgent, record: IterationRecord) -> None:
         fields: dict[str, Any] = {
@@ -113,6 +116,8 @@ async def run_agents(
         }
         if agent.agent == root:
             fields["global_response"] = record.global_response.tolist()
+            progress["global_cost"] = cost.single(record.global_response)
+        progress["iteration"] = max(progress["iteration"], record.iteration)
         writers[agent.agent].write("iteration", **fields)
 
     def on_joined() -> None:
@@ -134,8 +139,17 @@ async def run_agents(
     bus = MeshBus(mesh, keys, agents, members, round_config, on_iteration=on_iteration, on_joined=on_joined)
     log_all("mesh-open", zid=mesh.zid, mode=mesh_config.mode)
     trips = listen_for_trips(mesh, keys) if fly else None
+    planning = asyncio.create_task(
+        _planning_telemetry(mesh, keys, mission, drones, progress, writers, mission.execution.telemetry_hz)
+    )
     try:
-        report = await bus.run()
+        try:
+            report = await bus.run()
+        finally:
+            planning.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await planning
+        _planning_sample(mesh, keys, mission, drones, progress, writers, "waiting")
         for agent in agents:
             chosen = plans[agent.agent][agent.selected]
             selection = {
@@ -174,6 +188,20 @@ async def run_agents(
         for writer in writers.values():
             writer.close()
     return outcome
+
+
+async def _planning_telemetry(mesh, keys, mission, drones, progress, writers, hz: float) -> None:
+    """While EPOS runs: each hosted drone's telemetry says "planning" and how far the round is."""
+    while True:
+        _planning_sample(mesh, keys, mission, drones, progress, writers, "planning")
+        await asyncio.sleep(1.0 / hz)
+
+
+def _planning_sample(mesh, keys, mission, drones, progress, writers, state: str) -> None:
+    for drone in drones:
+        body = {"state": state, "epos": dict(progress), "map": map_summary(mission)}
+        writers[drone].write("telemetry", run=progress["run"], drone=drone, **body)
+        mesh.put(keys.telemetry(drone), pack(keys.mission, progress["run"], 0, drone, body))
 
 
 def _report_fields(report: BusReport) -> dict[str, Any]:

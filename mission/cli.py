@@ -8,11 +8,14 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import os
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import NoReturn
 
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
@@ -27,6 +30,18 @@ from mission.launch import LaunchOptions
 from transport.config import MeshConfig, MeshConfigError
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+
+
+def _exit_now(code: int) -> NoReturn:
+    """End a process that used Zenoh, once everything is written, without interpreter finalisation.
+
+    Zenoh's native threads that call into a finalising interpreter (a late sample) abort the
+    process with "FATAL: exception not rethrown" (seen once in 20 agent exits). Records are
+    flushed line by line and sessions are closed by now, so nothing is lost by skipping it.
+    """
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 class UsageError(Exception):
@@ -156,8 +171,13 @@ def cmd_demo(args: argparse.Namespace, console: Console) -> int:
     saving = 1 - greedy["energy_planned_j"] / coordinated["energy_planned_j"]
     ratio = greedy["rss"] / max(coordinated["rss"], 1e-12)
     console.print(f"greedy plans {saving * 100:.1f} % less energy and misses the requirements {ratio:.0f}x more (RSS)")
-    console.print(f"wrote {out}/coordinated and {out}/greedy")
-    return 0
+    from mission.report import write_comparison, write_report
+
+    for name in documents:
+        write_report(out / name)
+    index = write_comparison(out, list(documents))
+    console.print(f"wrote {out}/coordinated and {out}/greedy; the report: {index}")
+    _exit_now(0)
 
 
 def _mesh_config(args: argparse.Namespace, mode: str | None = None, admin: bool = False) -> MeshConfig:
@@ -229,12 +249,8 @@ def cmd_agent(args: argparse.Namespace, console: Console) -> int:
     if outcome.code != 0:
         errors.print(f"swarmsense agent {args.drone}: {outcome.message}", markup=False, highlight=False, soft_wrap=True)
     if not outcome.clean_close:
-        # Zenoh did not close in time: its threads would keep the interpreter from exiting.
         errors.print("swarmsense agent: the Zenoh session did not close in time; exiting hard", markup=False)
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(outcome.code or 1)
-    return outcome.code
+    _exit_now(outcome.code if outcome.clean_close else (outcome.code or 1))
 
 
 def _speed(args: argparse.Namespace, mission) -> float:
@@ -280,21 +296,43 @@ def run_launch(mission, options, console: Console, title: str) -> tuple[int, dic
     iterations = mission.epos.iterations
     members = len(mission.fleet.ids)
     flying = not options.plan_only and mission.fleet.driver != "none"
-    with _progress(console) as progress:
-        joined = progress.add_task(f"{title}: agents joined", total=members)
-        epos = progress.add_task(f"{title}: EPOS iterations", total=iterations)
-        trips = progress.add_task(f"{title}: trips done", total=members, visible=flying)
+    from rich.console import Group
+    from rich.live import Live
 
-        def update(p) -> None:
-            progress.update(joined, completed=p.joined)
-            progress.update(epos, completed=iterations if p.done == members else max(0, p.iteration + 1))
-            progress.update(trips, completed=len(p.landed))
+    from mission.dashboard import Dashboard
 
-        try:
-            document = asyncio.run(launch(mission, options, update))
-        except (LaunchFailed, MeshError) as exc:
-            Console(stderr=True).print(f"swarmsense launch: {exc}", markup=False, highlight=False, soft_wrap=True)
-            return 3, None
+    progress = Progress(
+        TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), console=console
+    )
+    joined = progress.add_task(f"{title}: agents joined", total=members)
+    epos = progress.add_task(f"{title}: EPOS iterations", total=iterations)
+    trips = progress.add_task(f"{title}: trips done", total=members, visible=flying)
+    # On a terminal, the same live view as `swarmsense watch`, under the progress bars.
+    dashboard = Dashboard(mission.mission.id) if console.is_terminal else None
+    live = Live(console=console, refresh_per_second=4, transient=True) if console.is_terminal else None
+    last_draw = [0.0]
+    announced: list[str] = []
+
+    def update(p) -> None:
+        if p.endpoint and not announced:
+            announced.append(p.endpoint)
+            console.print(
+                f"{title}: to follow it from another terminal: "
+                f"swarmsense watch {mission.mission.id} --connect {p.endpoint}"
+            )
+        progress.update(joined, completed=p.joined)
+        progress.update(epos, completed=iterations if p.done == members else max(0, p.iteration + 1))
+        progress.update(trips, completed=len(p.landed))
+        if live is not None and dashboard is not None and time.monotonic() - last_draw[0] > 0.25:
+            live.update(Group(progress, dashboard.render()))
+            last_draw[0] = time.monotonic()
+
+    try:
+        with live if live is not None else contextlib.nullcontext():
+            document = asyncio.run(launch(mission, options, update, dashboard))
+    except (LaunchFailed, MeshError) as exc:
+        Console(stderr=True).print(f"swarmsense launch: {exc}", markup=False, highlight=False, soft_wrap=True)
+        return 3, None
     console.print(_summary_table(f"{title}: {members} agents over Zenoh", document))
     if flying:
         console.print(_flight_table(f"{title}: flights", document))
@@ -356,8 +394,11 @@ def cmd_launch(args: argparse.Namespace, console: Console) -> int:
     options = _launch_options(args, mission, out)
     code, _ = run_launch(mission, options, console, mission.mission.id)
     if code in (0, 4):
-        console.print(f"wrote {out}/")
-    return code
+        from mission.report import write_report
+
+        index = write_report(out)
+        console.print(f"wrote {out}/ (report: {index})")
+    _exit_now(code)
 
 
 def cmd_emulate(args: argparse.Namespace, console: Console) -> int:
@@ -381,6 +422,69 @@ def cmd_emulate(args: argparse.Namespace, console: Console) -> int:
     return 0
 
 
+def cmd_report(args: argparse.Namespace, console: Console) -> int:
+    from mission.report import ReportError, write_comparison, write_report
+
+    run_dir = Path(args.run_dir)
+    cases = [c for c in ("coordinated", "greedy") if (run_dir / c / "results.json").is_file()]
+    try:
+        if not (run_dir / "results.json").is_file() and cases:
+            for case in cases:
+                console.print(f"wrote {write_report(run_dir / case)}")
+            index = write_comparison(run_dir, cases)
+        else:
+            index = write_report(run_dir)
+    except (ReportError, KeyError) as exc:
+        raise UsageError(str(exc)) from None
+    console.print(f"wrote {index}")
+    return 0
+
+
+def cmd_watch(args: argparse.Namespace, console: Console) -> int:
+    from mission.watch import watch
+    from transport.keys import KeySpace
+
+    try:
+        KeySpace(args.mission_id)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    if not args.connect:
+        args.connect = ["tcp/127.0.0.1:7447"]  # a router on this machine (swarmsense router's default)
+    config = _mesh_config(args)
+    if args.snapshot:
+        console = Console(width=args.width, force_terminal=False, color_system=None)
+    try:
+        dashboard = asyncio.run(watch(args.mission_id, config, console, duration=args.duration, live=not args.snapshot))
+    except KeyboardInterrupt:
+        return 130
+    if args.snapshot:
+        console.print(dashboard.render())
+    _exit_now(0)
+
+
+def cmd_replay(args: argparse.Namespace, console: Console) -> int:
+    from mission.report import ReportError, load_run
+    from mission.watch import replay
+    from transport.bridge import Mesh
+
+    try:
+        mission, _ = load_run(Path(args.run_dir))
+    except ReportError as exc:
+        raise UsageError(str(exc)) from None
+
+    if not args.connect:
+        args.connect = ["tcp/127.0.0.1:7447"]
+
+    async def main() -> int:
+        async with await Mesh.open(_mesh_config(args)) as mesh:
+            await asyncio.sleep(args.wait)  # let watchers connect and subscribe
+            return await replay(Path(args.run_dir), mesh, mission.mission.id, args.speed)
+
+    count = asyncio.run(main())
+    console.print(f"replayed {count} samples of {args.run_dir} as mission {mission.mission.id}")
+    _exit_now(0)
+
+
 def cmd_router(args: argparse.Namespace, console: Console) -> int:
     from transport.router import DEFAULT_LISTEN, serve
 
@@ -392,12 +496,14 @@ def cmd_router(args: argparse.Namespace, console: Console) -> int:
         print(f"router {zid} listening on {' '.join(locators)}", flush=True)
 
     asyncio.run(serve(config, ready))
-    return 0
+    _exit_now(0)
 
 
-def _zenoh_flags(parser: argparse.ArgumentParser, modes: bool = True) -> None:
+def _zenoh_flags(parser: argparse.ArgumentParser, modes: bool = True, default_mode: str = "peer") -> None:
     if modes:
-        parser.add_argument("--mode", choices=["peer", "client"], default="peer", help="Zenoh mode (default peer)")
+        parser.add_argument(
+            "--mode", choices=["peer", "client"], default=default_mode, help=f"Zenoh mode (default {default_mode})"
+        )
     parser.add_argument("--connect", action="append", default=[], metavar="EP", help="Zenoh endpoint to connect to")
     parser.add_argument("--listen", action="append", default=[], metavar="EP", help="Zenoh endpoint to listen on")
     parser.add_argument("--config", metavar="FILE", help="Zenoh JSON5 configuration file (zenohd's keys)")
@@ -481,6 +587,27 @@ def build_parser() -> argparse.ArgumentParser:
     emulate.add_argument("--silent", action="append", default=[], metavar="DRONE:S", help="stop answering after S s")
     emulate.add_argument("--sag", action="append", default=[], metavar="DRONE:S:P", help="battery drops P %% at S s")
     emulate.set_defaults(handler=cmd_emulate)
+
+    report = sub.add_parser("report", help="regenerate a run folder's report/ from its records (no mesh, no drones)")
+    report.add_argument("run_dir", help="a run folder of plan, launch or demo (a demo folder: both cases)")
+    report.set_defaults(handler=cmd_report)
+
+    watch = sub.add_parser("watch", help="a live dashboard of a mission on the mesh (read-only)")
+    watch.add_argument("mission_id", help="the mission's id (its key-space swarmsense/<id>)")
+    watch.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
+    watch.add_argument("--snapshot", action="store_true", help="no live view: print the final frame as text")
+    watch.add_argument("--width", type=int, default=120, help="width of the --snapshot frame (120)")
+    # A client: a read-only observer reaches everything through the router or peer it connects to
+    # (a peer without listen endpoints would get nothing routed through a router).
+    _zenoh_flags(watch, default_mode="client")
+    watch.set_defaults(handler=cmd_watch)
+
+    replay = sub.add_parser("replay", help="publish a recorded run's telemetry and events on the mesh again")
+    replay.add_argument("run_dir", help="a run folder of launch or demo")
+    replay.add_argument("--speed", type=float, default=1.0, help="replay this many times faster (1)")
+    replay.add_argument("--wait", type=float, default=1.0, help="seconds to wait for watchers before starting (1)")
+    _zenoh_flags(replay, default_mode="client")
+    replay.set_defaults(handler=cmd_replay)
 
     router = sub.add_parser("router", help="a Zenoh router for multi-machine deployments")
     _zenoh_flags(router, modes=False)

@@ -61,6 +61,8 @@ class FlightResult:
     last_cell_to_landed_s: float | None = None
     lost_replies: list[str] = field(default_factory=list)
     error: str | None = None
+    started_at: float | None = None
+    """Wall-clock time (epoch s) of the takeoff command: orders the trips of different drones."""
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -76,6 +78,11 @@ def split_move(dx: float, dy: float) -> list[tuple[int, int]]:
         parts.append((x - done_x, y - done_y))
         done_x, done_y = x, y
     return parts
+
+
+def map_summary(mission: Mission) -> dict[str, Any]:
+    """The map's shape and requirements, in every telemetry sample (``watch`` needs nothing else)."""
+    return {"rows": mission.map.rows, "cols": mission.map.cols, "required": mission.requirements()}
 
 
 class Flight:
@@ -130,7 +137,9 @@ class Flight:
             "energy_planned_j": self.energy_planned_j,
             "energy_measured_j": measured,
             "time_s": self.mission_s(),
-            "state_age_s": self.drone.latest() and round(self.drone.latest().age(), 3),
+            "state_age_s": None if state is None else round(state.age(), 3),
+            "plan_s": self.plan.hover_s,
+            "map": map_summary(self.mission),
         }
 
     def _event(self, kind: str, **fields: Any) -> None:
@@ -158,6 +167,7 @@ class Flight:
             result.battery_start = self.battery_start
             self.state = "flying"
             self._started = time.monotonic()
+            result.started_at = time.time()
             self._event("takeoff", battery=self.battery_start)
             await self.drone.takeoff()
             height = (await self.drone.next_state()).height_cm

@@ -28,7 +28,10 @@ import numpy as np
 from agents.costs import make_global_cost
 from agents.mesh_bus import RoundConfig
 from agents.run import series
+from mission.accounting import account_energy
 from mission.config import Mission
+from mission.dashboard import Dashboard
+from mission.opendata import write_open_data
 from mission.planning import PlanningResult, epos_params, write_run_folder
 from mission.records import agent_dir, read_plans_json, read_records
 from transport.bridge import Mesh
@@ -76,6 +79,8 @@ class Progress:
     done: int = 0
     landed: set[int] = field(default_factory=set)
     """Drones whose trip ended (landed or failed)."""
+    endpoint: str = ""
+    """Where a ``swarmsense watch`` can connect to follow the mission."""
 
 
 def process_groups(members: list[int], per_process: int) -> list[list[int]]:
@@ -145,6 +150,7 @@ async def launch(
     mission: Mission,
     options: LaunchOptions,
     on_progress: Callable[[Progress], None] | None = None,
+    dashboard: Dashboard | None = None,
 ) -> dict[str, Any]:
     """Run the mission with local agent processes; returns the ``results.json`` document.
 
@@ -174,7 +180,7 @@ async def launch(
         emulator = await start_emulator(options.mission_path, options, logs)
     try:
         async with await Mesh.open(observer_config) as mesh:
-            result = await _observe(mission, options, mesh, keys, run, groups, logs, flying, on_progress)
+            result = await _observe(mission, options, mesh, keys, run, groups, logs, flying, on_progress, dashboard)
     finally:
         if emulator is not None:
             await _stop([emulator], grace_s=5.0)
@@ -188,7 +194,7 @@ async def launch(
     return assemble(mission, options, epos_seconds, len(processes), flying)
 
 
-async def _observe(mission, options, mesh, keys, run, groups, logs, flying, on_progress):
+async def _observe(mission, options, mesh, keys, run, groups, logs, flying, on_progress, dashboard=None):
     """Start the agents, follow the round (and the flights) on the mesh, stop them on failure."""
     members = mission.fleet.ids
     connect = options.connect or tuple(await mesh.locators())
@@ -199,7 +205,10 @@ async def _observe(mission, options, mesh, keys, run, groups, logs, flying, on_p
     mesh.watch_liveliness(keys.done_all(run), inbox)
     mesh.subscribe(keys.down(run, max(members)), inbox)
     mesh.subscribe(f"{keys.root}/drone/*/event", inbox)
-    progress = Progress()
+    if dashboard is not None:
+        mesh.subscribe(f"{keys.root}/drone/*/telemetry", inbox)
+    telemetry_suffix = "/telemetry"
+    progress = Progress(endpoint=connect[0] if connect else "")
     done_prefix = keys.done_all(run)[:-1]
     down_key = keys.down(run, max(members))
     processes: list[tuple[list[int], asyncio.subprocess.Process, Path]] = []
@@ -230,6 +239,8 @@ async def _observe(mission, options, mesh, keys, run, groups, logs, flying, on_p
                 key, value = await inbox.get(0.1)
             except TimeoutError:
                 continue
+            if dashboard is not None and (isinstance(value, bool) or "/drone/" in key):
+                dashboard.feed(key, value)
             if isinstance(value, bool):
                 if key.startswith(done_prefix):
                     done.update(key, value)
@@ -237,7 +248,7 @@ async def _observe(mission, options, mesh, keys, run, groups, logs, flying, on_p
                         all_done_at = time.monotonic()
                 else:
                     alive.update(key, value)
-            else:
+            elif not key.endswith(telemetry_suffix):
                 with contextlib.suppress(EnvelopeError):
                     envelope = decode(value)
                     if envelope.run == run and envelope.mission == keys.mission:
@@ -327,6 +338,8 @@ def assemble(
     document = write_run_folder(result, options.out, epos_extra={"mesh": mesh})
     if flying:
         add_flights(document, records, required)
+        account_energy(document, mission)
+        write_open_data(options.out, records, run)
         (options.out / "results.json").write_text(json.dumps(document, indent=2) + "\n", encoding="utf-8")
     return document
 
@@ -351,6 +364,7 @@ def add_flights(document: dict[str, Any], records: dict[int, list[dict[str, Any]
         drone["last_cell_to_landed_s"] = flight["last_cell_to_landed_s"]
         drone["visits"] = flight["visits"]
         drone["lost_replies"] = flight["lost_replies"]
+        drone["started_at"] = flight.get("started_at")
         if flight["status"] != "landed":
             drone["error"] = flight["error"]
             failed.append(drone["id"])

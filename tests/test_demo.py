@@ -2,12 +2,24 @@
 
 from __future__ import annotations
 
+import asyncio
+import csv
 import json
+import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
+from meshkit import open_hub
+from PIL import Image
+
+from mission.cli import main
+from mission.dashboard import Dashboard
+from mission.opendata import VISIT_COLUMNS
+from mission.watch import replay
+from transport.envelope import pack
 
 
 @pytest.fixture(scope="module")
@@ -46,3 +58,145 @@ def test_every_drone_flew_its_plan_and_measured_energy_is_within_20_percent(demo
     assert document["energy_measured_j"] == pytest.approx(sum(d["energy_measured_j"] for d in document["drones"]))
     # The seconds sensed per cell, summed over the drones' records, are what the plans said.
     assert np.allclose(document["sensed_s"], document["planned_s"], rtol=0.05, atol=0.5)
+
+
+# ---------------------------------------------------------------------------------------- the report
+
+CHROMIUM = shutil.which("chromium")
+CHROMIUM_FLAGS = [
+    "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+    "--disable-background-networking", "--disable-component-update", "--disable-sync",
+]  # fmt: skip
+
+
+def _figures(folder: Path) -> list[Path]:
+    return sorted(folder.glob("*.png"))
+
+
+@pytest.mark.parametrize("where", ["coordinated/report", "greedy/report", "report"])
+def test_every_report_has_its_figures_non_empty_and_readable(demo, where):
+    out, _ = demo
+    folder = out / where
+    figures = _figures(folder)
+    assert len(figures) >= 3
+    for figure in figures:
+        with Image.open(figure) as image:
+            width, height = image.size
+            grey = np.asarray(image.convert("L"), dtype=float)
+        assert width >= 700 and height >= 300, figure.name
+        assert grey.std() > 10, f"{figure.name} looks blank"
+    index = (folder / "index.html").read_text()
+    assert all(f"src='{f.name}'" in index for f in figures)
+    assert (folder / "report.md").read_text().count("![") == len(figures)
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium (apt-get install chromium; .ci/run does)")
+@pytest.mark.parametrize("where", ["report", "coordinated/report"])
+def test_the_report_page_opens_offline_in_headless_chromium_and_shows_every_figure(demo, where, tmp_path):
+    out, _ = demo
+    page = (out / where / "index.html").resolve().as_uri()
+    dom = subprocess.run(
+        [CHROMIUM, *CHROMIUM_FLAGS, f"--user-data-dir={tmp_path / 'a'}", "--dump-dom", page],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    count = len(_figures(out / where))
+    assert f"{count} of {count} figures shown" in dom.stdout, dom.stdout[-500:]
+    shot = tmp_path / "page.png"
+    subprocess.run(
+        [CHROMIUM, *CHROMIUM_FLAGS, f"--user-data-dir={tmp_path / 'b'}", "--window-size=1400,2400",
+         f"--screenshot={shot}", page],
+        capture_output=True, timeout=120, check=True,
+    )  # fmt: skip
+    with Image.open(shot) as image:
+        assert image.size == (1400, 2400)
+        assert np.asarray(image.convert("L"), dtype=float).std() > 10
+
+
+def test_results_carry_the_energy_accounting(demo):
+    out, _ = demo
+    document = _results(out, "coordinated")
+    uncalibrated = calibrated = 0.0
+    for drone in document["drones"]:
+        assert drone["calibration_s"] > 0
+        assert drone["energy_calibrated_j"] == pytest.approx(drone["energy_planned_j"] + drone["calibration_j"])
+        assert drone["error_j"] == pytest.approx(drone["energy_measured_j"] - drone["energy_calibrated_j"])
+        assert drone["measurement_quantum_j"] == pytest.approx(150.48)
+        uncalibrated += abs(drone["error_uncalibrated_j"])
+        calibrated += abs(drone["error_j"])
+    assert calibrated < uncalibrated  # the calibration explains part of the gap
+    assert document["energy_calibrated_j"] == pytest.approx(sum(d["energy_calibrated_j"] for d in document["drones"]))
+    assert "battery %" in document["energy_note"]
+
+
+def test_open_data_is_in_every_flown_run_folder(demo):
+    out, _ = demo
+    document = _results(out, "greedy")
+    with (out / "greedy" / "data" / "visits.csv").open() as handle:
+        visits = list(csv.DictReader(handle))
+    assert list(visits[0]) == list(VISIT_COLUMNS)
+    assert len(visits) == sum(len(d["visits"]) for d in document["drones"])
+    with (out / "greedy" / "data" / "telemetry.csv").open() as handle:
+        telemetry = list(csv.DictReader(handle))
+    assert {r["state"] for r in telemetry} >= {"planning", "flying", "sensing", "landed"}
+    assert {int(r["drone"]) for r in telemetry} == set(range(1, 11))
+
+
+def test_swarmsense_report_regenerates_everything_from_the_records_alone(demo, tmp_path):
+    out, _ = demo
+    run = tmp_path / "run"
+    shutil.copytree(out / "coordinated", run)
+    shutil.rmtree(run / "report")
+    shutil.rmtree(run / "data")
+    document = json.loads((run / "results.json").read_text())
+    for drone in document["drones"]:  # keep only what plan would write: flights come from the records
+        for key in [k for k in drone if k not in ("id", "epos_index", "plan_index", "cells", "distance_m",
+                                                   "flight_s", "energy_planned_j")]:  # fmt: skip
+            del drone[key]
+    (run / "results.json").write_text(json.dumps(document))
+    assert main(["report", str(run)]) == 0
+    assert len(_figures(run / "report")) == 3 and (run / "report" / "index.html").is_file()
+    rebuilt = json.loads((run / "results.json").read_text())
+    assert rebuilt["drones"] == _results(out, "coordinated")["drones"]
+    assert (run / "data" / "visits.csv").read_text() == (out / "coordinated" / "data" / "visits.csv").read_text()
+
+
+def test_report_of_a_folder_that_is_not_a_run_says_so(tmp_path, capsys):
+    assert main(["report", str(tmp_path)]) == 2
+    assert "no mission.toml (not a run folder" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------------------- watch
+
+
+async def test_watch_renders_a_frame_of_the_recorded_mission_replayed_on_a_loopback_mesh(demo):
+    out, _ = demo
+    hub, endpoints = await open_hub()
+    try:
+        watcher = subprocess.Popen(
+            [sys.executable, "-m", "mission.cli", "watch", "paper", "--connect", endpoints[0], "--duration", "6",
+             "--snapshot", "--width", "140"],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        await asyncio.sleep(2.5)  # the watcher starts and subscribes
+        replayed = await replay(out / "coordinated", hub, "paper", speed=40)
+        assert replayed > 100
+        frame, errors = await asyncio.get_running_loop().run_in_executor(None, watcher.communicate, None, 30)
+    finally:
+        await hub.close()
+    assert watcher.returncode == 0, errors
+    assert "swarmsense watch: mission paper" in frame and "EPOS run 1, iteration 40/40" in frame
+    rows = [line for line in frame.splitlines() if "landed" in line]
+    assert len(rows) == 10 and all("%" in row and "#" in row for row in rows)
+    assert "sensing map (sensed / required s)" in frame and "/60" in frame
+
+
+def test_the_dashboard_counts_malformed_and_foreign_samples_and_ignores_them():
+    dashboard = Dashboard("paper")
+    dashboard.feed("swarmsense/paper/drone/3/telemetry", b"\x00garbage")
+    dashboard.feed("swarmsense/paper/drone/3/telemetry", pack("other", 1, 0, 3, {"state": "flying"}))
+    dashboard.feed("swarmsense/paper/drone/3/telemetry", pack("paper", 1, 0, 4, {"state": "flying"}))
+    dashboard.feed("swarmsense/paper/drone/3/telemetry", pack("paper", 1, 0, 3, {"state": "flying", "battery": "x"}))
+    assert dashboard.ignored == 4
+    dashboard.feed("swarmsense/paper/drone/3/telemetry", pack("paper", 1, 0, 3, {"state": "sensing", "battery": 80}))
+    dashboard.feed("swarmsense/paper/alive/3", False)
+    assert dashboard.drones[3].battery == 80 and dashboard.drones[3].state == "left"

@@ -59,7 +59,8 @@ def test_launch_with_one_process_per_drone_equals_plan(planned, tmp_path):
         folder = tmp_path / "run" / "agents" / f"agent-{drone}"
         selection = json.loads((folder / "selection.json").read_text())
         assert selection["plan_index"] == document["drones"][drone - 1]["plan_index"]
-        events = [json.loads(line)["event"] for line in (folder / "records.jsonl").read_text().splitlines()]
+        lines = (folder / "records.jsonl").read_text().splitlines()
+        events = [e for e in (json.loads(line)["event"] for line in lines) if e != "telemetry"]
         assert events[:3] == ["planned", "mesh-open", "joined"] and events[-1] == "done"
         assert events.count("iteration") == 40
 

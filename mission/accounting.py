@@ -1,0 +1,52 @@
+"""Energy accounting as in the paper: planned, measured, calibrated, and the error per drone.
+
+* planned: the power model's energy of the plan (travel at the manoeuvre power, hover at the
+  hover power);
+* measured: battery drop x capacity x nominal voltage. A Tello reports whole percent, so every
+  measured figure carries +-1 % of the pack (150 J for 1100 mAh x 3.8 V);
+* calibration: what a trip does that its plan does not: taking off, reaching the sensing
+  height and landing. It is the time from the takeoff command to the first cell and from the
+  last cell to touchdown, minus the planned travel of those two legs, at the manoeuvre power
+  (the paper calibrated its Fig. 5 the same way);
+* calibrated = planned + calibration; error = measured - calibrated.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from mission.config import Mission
+from mission.energy import power_model
+from mission.grid import Grid
+
+
+def account_energy(document: dict[str, Any], mission: Mission) -> None:
+    """Add the calibration and error fields to a flown run's ``results.json`` document, in place."""
+    power = power_model(mission.drone)
+    grid = Grid.of(mission.map)
+    base = mission.map.base_cell
+    quantum = mission.drone.battery_energy_j / 100.0
+    calibrated_total = 0.0
+    for drone in document["drones"]:
+        if drone.get("flight") != "landed":
+            continue
+        cells = drone["cells"]
+        first_leg = grid.distance_m(base, cells[0]) / power.ground_speed_mps if cells else 0.0
+        last_leg = grid.distance_m(cells[-1], base) / power.ground_speed_mps if cells else 0.0
+        calibration_s = max(0.0, drone["takeoff_to_first_cell_s"] - first_leg) + max(
+            0.0, drone["last_cell_to_landed_s"] - last_leg
+        )
+        calibration_j = calibration_s * power.maneuver_w
+        drone["calibration_s"] = calibration_s
+        drone["calibration_j"] = calibration_j
+        drone["energy_calibrated_j"] = drone["energy_planned_j"] + calibration_j
+        drone["error_j"] = drone["energy_measured_j"] - drone["energy_calibrated_j"]
+        drone["error_uncalibrated_j"] = drone["energy_measured_j"] - drone["energy_planned_j"]
+        drone["measurement_quantum_j"] = quantum
+        calibrated_total += drone["energy_calibrated_j"]
+    document["energy_calibrated_j"] = calibrated_total
+    document["energy_note"] = (
+        "energy_measured_j = battery % drop x capacity x nominal voltage (whole percent: +-"
+        f"{quantum:.0f} J per drone); energy_calibrated_j = planned + (takeoff, climb/descent and landing time "
+        "not in the plan) x manoeuvre power"
+    )

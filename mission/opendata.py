@@ -1,0 +1,43 @@
+"""Open data: every flown run folder gets ``data/visits.csv`` and ``data/telemetry.csv``.
+
+Plain CSV with a header, one row per cell visit and one per telemetry sample, so that others
+can use a run without this software (like the paper's open dataset).
+"""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+from typing import Any
+
+VISIT_COLUMNS = ("drone", "run", "cell", "arrive_s", "leave_s", "battery_at_arrival", "battery_at_leave", "sensed_s")
+TELEMETRY_COLUMNS = (
+    "drone", "run", "time", "mission_s", "state", "battery", "height_cm", "cell",
+    "energy_planned_j", "energy_measured_j",
+)  # fmt: skip
+
+
+def write_open_data(out: Path, records: dict[int, list[dict[str, Any]]], run: int) -> tuple[Path, Path]:
+    """Write both CSVs from the agents' records; returns their paths."""
+    folder = out / "data"
+    folder.mkdir(parents=True, exist_ok=True)
+    visits_path, telemetry_path = folder / "visits.csv", folder / "telemetry.csv"
+    with visits_path.open("w", newline="", encoding="utf-8") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(VISIT_COLUMNS)
+        for drone in sorted(records):
+            flight = next((r for r in reversed(records[drone]) if r["event"] == "flight" and r.get("run") == run), None)
+            for visit in flight["visits"] if flight else []:
+                writer.writerow([drone, run, *(visit[c] for c in VISIT_COLUMNS[2:])])
+    with telemetry_path.open("w", newline="", encoding="utf-8") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(TELEMETRY_COLUMNS)
+        for drone in sorted(records):
+            for rec in records[drone]:
+                if rec["event"] != "telemetry" or rec.get("run") != run:
+                    continue
+                writer.writerow(
+                    [drone, run, rec["time"], rec.get("time_s"), rec.get("state"), rec.get("battery"),
+                     rec.get("height_cm"), rec.get("cell"), rec.get("energy_planned_j"), rec.get("energy_measured_j")]
+                )  # fmt: skip
+    return visits_path, telemetry_path
