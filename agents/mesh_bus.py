@@ -347,8 +347,10 @@ class MeshBus:
         if change is None or present:
             return
         agent = change[0]
-        if joining or agent in self.done.seen:
-            return  # left before the round started (may come back), or after finishing it
+        if agent in self.done.seen:
+            return  # it finished the round: everything it sent is out
+        if joining:
+            raise RoundFailed(f"run {self.config.run}: member {agent} left the mesh before the round started")
         raise RoundFailed(
             f"run {self.config.run}: member {agent} left the mesh mid-round (process killed, hung or cut off)"
         )

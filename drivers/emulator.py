@@ -45,6 +45,10 @@ class Faults:
     """Real seconds after the first command from which the drone answers nothing (no state either)."""
     battery_sag: tuple[float, int] | None = None
     """(virtual second, percent): the battery drops by that much at that time."""
+    silent_after_takeoff_s: float | None = None
+    """Virtual seconds into the trip (from the takeoff command) after which the drone answers nothing."""
+    drain_factor: float = 1.0
+    """The battery drains this many times faster than the power figures say (a worn pack)."""
 
 
 @dataclass(frozen=True)
@@ -101,6 +105,7 @@ class EmulatedTello(asyncio.DatagramProtocol):
         self.motion: asyncio.Task | None = None
         self._tasks: list[asyncio.Task] = []
         self._sagged = False
+        self.takeoff_at_s: float | None = None
 
     # ------------------------------------------------------------------ lifecycle
     async def start(self) -> None:
@@ -225,6 +230,7 @@ class EmulatedTello(asyncio.DatagramProtocol):
         if verb == "takeoff":
             if self.flying:
                 return "error"
+            self.takeoff_at_s = self.virtual_s
             return self._run(entry, addr, self.config.takeoff_s, takeoff=True)
         if not self.flying:
             return "error Motor stop"
@@ -307,7 +313,7 @@ class EmulatedTello(asyncio.DatagramProtocol):
             self.virtual_s += dt
             if self.flying:
                 watts = power.maneuver_w if self.moving else power.hover_w
-                used = watts * (1 + power.deviation) * dt
+                used = watts * (1 + power.deviation) * self.config.faults.drain_factor * dt
                 self.energy_used_j += used
                 self.energy_left_j = max(0.0, self.energy_left_j - used)
                 self.motor_time_s += dt

@@ -20,7 +20,7 @@ import asyncio
 import contextlib
 import json
 import signal
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -38,7 +38,7 @@ from mission.records import RecordWriter, agent_dir, plan_to_json, write_plans_j
 from transport.bridge import Mesh, MeshError
 from transport.config import MeshConfig
 from transport.envelope import pack
-from transport.keys import KeySpace
+from transport.keys import KeySpace, last_id
 
 EXIT_ROUND_FAILED = 3
 EXIT_FLIGHT_FAILED = 4
@@ -101,28 +101,26 @@ async def run_agents(
             members=members,
         )
     hosted = {d: (np.array([p.hover for p in plans[d]]), np.array([p.energy_j for p in plans[d]])) for d in drones}
-    agents, cost = build_hosted_agents(members, hosted, params, required)
     keys = KeySpace(mission.mission.id)
-    root = max(members)
-
+    state: dict[str, Any] = {}
     progress: dict[str, Any] = {"run": round_config.run, "iteration": -1, "iterations": params.num_iterations}
 
     def on_iteration(agent: EposAgent, record: IterationRecord) -> None:
         fields: dict[str, Any] = {
-            "run": round_config.run,
+            "run": state["run"],
             "t": record.iteration,
             "selected": record.selected,
             "local_cost": record.local_cost,
         }
-        if agent.agent == root:
+        if agent.agent == state["root"]:
             fields["global_response"] = record.global_response.tolist()
-            progress["global_cost"] = cost.single(record.global_response)
+            fields["global_cost"] = progress["global_cost"] = state["cost"].single(record.global_response)
         progress["iteration"] = max(progress["iteration"], record.iteration)
         writers[agent.agent].write("iteration", **fields)
 
     def on_joined() -> None:
         for writer in writers.values():
-            writer.write("joined", run=round_config.run, members=members)
+            writer.write("joined", run=state["run"], members=progress["members"])
 
     def log_all(event: str, **fields: Any) -> None:
         for writer in writers.values():
@@ -136,25 +134,68 @@ async def run_agents(
         for writer in writers.values():
             writer.close()
         return AgentOutcome(EXIT_ROUND_FAILED, str(exc))
-    bus = MeshBus(mesh, keys, agents, members, round_config, on_iteration=on_iteration, on_joined=on_joined)
     log_all("mesh-open", zid=mesh.zid, mode=mesh_config.mode)
     trips = listen_for_trips(mesh, keys) if fly else None
-    planning = asyncio.create_task(
-        _planning_telemetry(mesh, keys, mission, drones, progress, writers, mission.execution.telemetry_hz)
-    )
+    execution = mission.execution
+    run, reason, rounds_left = round_config.run, "initial", execution.max_rounds
+    bus: MeshBus | None = None
     try:
-        try:
-            report = await bus.run()
-        finally:
-            planning.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await planning
+        while True:
+            # A round: the EPOS tree of ``members``. If a member is lost during it, the survivors
+            # start the next round (run + 1) among themselves, when the mission allows re-planning.
+            this_round = replace(
+                round_config,
+                run=run,
+                join_timeout=round_config.join_timeout
+                if run == round_config.run
+                else min(round_config.join_timeout, 15.0),
+            )
+            progress.update(run=run, iteration=-1, members=members)
+            progress.pop("global_cost", None)
+            log_all("round", run=run, members=members, reason=reason)
+            if run != round_config.run:
+                # Fewer drones: each one hovers longer per cell, so the swarm keeps its sensing
+                # capacity (battery permitting); the plans are regenerated and recorded per round.
+                stretch = len(mission.fleet.ids) / len(members)
+                for d in drones:
+                    plans[d] = generate_plans(mission, d, seed + run, mission.plans.hover_seconds * stretch)
+                    write_plans_json(agent_dir(out, d) / "plans.json", plans[d])
+                hosted = {
+                    d: (np.array([p.hover for p in plans[d]]), np.array([p.energy_j for p in plans[d]])) for d in drones
+                }
+            for d in drones:
+                write_plans_json(agent_dir(out, d) / f"plans-run{run}.json", plans[d])
+            agents, cost = build_hosted_agents(members, hosted, params, required)
+            root = max(members)
+            state["run"], state["root"], state["cost"] = run, root, cost
+            bus = MeshBus(mesh, keys, agents, members, this_round, on_iteration=on_iteration, on_joined=on_joined)
+            planning = asyncio.create_task(
+                _planning_telemetry(mesh, keys, mission, drones, progress, writers, execution.telemetry_hz)
+            )
+            try:
+                report = await bus.run()
+                break
+            except RoundFailed as exc:
+                log_all("failed", run=run, reason=str(exc), **_report_fields(bus.report))
+                if not execution.replan or rounds_left <= 0:
+                    raise
+                rounds_left -= 1
+                live = await live_members(mesh, keys, mesh_config.lease_ms / 1000.0 + 0.5)
+                survivors = sorted((live & set(mission.fleet.ids)) | set(drones))
+                if len(survivors) == len(members) and set(survivors) == set(members):
+                    raise  # nobody left: a silence, not a loss; re-planning the same round would not help
+                members, run, reason = survivors, run + 1, str(exc)
+            finally:
+                planning.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await planning
         _planning_sample(mesh, keys, mission, drones, progress, writers, "waiting")
         for agent in agents:
             chosen = plans[agent.agent][agent.selected]
             selection = {
                 "mission": mission.mission.id,
-                "run": round_config.run,
+                "run": run,
+                "members": members,
                 "drone": agent.agent,
                 "plan_index": agent.selected,
                 "plan": plan_to_json(chosen),
@@ -162,32 +203,48 @@ async def run_agents(
             (agent_dir(out, agent.agent) / "selection.json").write_text(
                 json.dumps(selection, indent=2) + "\n", encoding="utf-8"
             )
-            mesh.put(
-                keys.plan(agent.agent),
-                pack(mission.mission.id, round_config.run, agent.iteration, agent.agent, selection),
-            )
+            mesh.put(keys.plan(agent.agent), pack(mission.mission.id, run, agent.iteration, agent.agent, selection))
             outcome.selections[agent.agent] = agent.selected
         outcome.report = report
-        log_all("done", run=round_config.run, **_report_fields(report))
+        log_all("done", run=run, **_report_fields(report))
         if fly and trips is not None:
             chosen = {a.agent: plans[a.agent][a.selected] for a in agents}
-            flights = await fly_hosted(mission, mesh, keys, round_config.run, chosen, trips, writers, out, time_factor)
+            flights = await fly_hosted(
+                mission, mesh, keys, run, chosen, trips, writers, out, time_factor, order=members
+            )
             outcome.flights = flights
             failed = [d for d, f in flights.items() if f.status != "landed"]
             if failed:
                 outcome.code = EXIT_FLIGHT_FAILED
                 outcome.message = "; ".join(f"drone {d}: {flights[d].error}" for d in failed)
     except RoundFailed as exc:
-        outcome = AgentOutcome(EXIT_ROUND_FAILED, str(exc), bus.report)
-        log_all("failed", run=round_config.run, reason=str(exc), **_report_fields(bus.report))
+        outcome = AgentOutcome(EXIT_ROUND_FAILED, str(exc), bus.report if bus else None)
     except asyncio.CancelledError:
-        log_all("failed", run=round_config.run, reason="terminated (SIGTERM or Ctrl-C)", **_report_fields(bus.report))
+        log_all("failed", run=run, reason="terminated (SIGTERM or Ctrl-C)")
         raise
     finally:
         outcome.clean_close = await mesh.close()
         for writer in writers.values():
             writer.close()
     return outcome
+
+
+async def live_members(mesh: Mesh, keys: KeySpace, settle_s: float) -> set[int]:
+    """The agents whose ``alive`` token is present once the lease of a lost one has surely run out."""
+    await asyncio.sleep(settle_s)
+    inbox = mesh.inbox()
+    mesh.watch_liveliness(keys.alive_all, inbox)
+    present: set[int] = set()
+    deadline = asyncio.get_running_loop().time() + 0.3
+    while (remaining := deadline - asyncio.get_running_loop().time()) > 0:
+        try:
+            key, value = await inbox.get(remaining)
+        except TimeoutError:
+            break
+        agent = last_id(key)
+        if agent is not None:
+            (present.add if value else present.discard)(agent)
+    return present
 
 
 async def _planning_telemetry(mesh, keys, mission, drones, progress, writers, hz: float) -> None:

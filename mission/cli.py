@@ -269,7 +269,14 @@ def _launch_options(args: argparse.Namespace, mission, out: Path, **overrides) -
         raise UsageError("--mode client needs --connect (a router's endpoint)")
     if args.agents_per_process < 1:
         raise UsageError("--agents-per-process must be at least 1")
+    from mission.launch import parse_injections
+
+    try:
+        inject = parse_injections(getattr(args, "inject", []) or [], mission.fleet.ids)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
     settings = dict(
+        inject=inject,
         mission_path=Path(args.mission),
         out=out,
         agents_per_process=args.agents_per_process,
@@ -406,7 +413,7 @@ def cmd_emulate(args: argparse.Namespace, console: Console) -> int:
 
     mission = load_mission(args.mission)
     try:
-        faults = parse_faults(args.drop_reply, args.silent, args.sag)
+        faults = parse_faults(args.drop_reply, args.silent, args.sag, args.silent_trip, args.drain)
         configs = emulator_configs(mission, _speed(args, mission), faults)
     except FaultSpecError as exc:
         raise UsageError(str(exc)) from None
@@ -573,6 +580,14 @@ def build_parser() -> argparse.ArgumentParser:
     launch.add_argument("--plan-only", action="store_true", help="stop after planning (do not fly)")
     launch.add_argument("--speed", type=float, default=1.0, help="time factor of an emulated fleet (1)")
     launch.add_argument("--beta", type=float, help="override epos.beta (1 = the greedy baseline)")
+    launch.add_argument(
+        "--inject",
+        action="append",
+        default=[],
+        metavar="FAULT",
+        help="kill-agent:K:planning|flying, freeze-agent:K:planning|flying, drone-silent:K:SECONDS, "
+        "battery-sag:K:FACTOR, lose-reply:K:N (repeatable)",
+    )
     launch.add_argument("--agents-per-process", type=int, default=1, metavar="M", help="drones per process (1)")
     launch.add_argument("--out", help="run folder (default runs/<mission>-launch)")
     _zenoh_flags(launch)
@@ -586,6 +601,10 @@ def build_parser() -> argparse.ArgumentParser:
     emulate.add_argument("--drop-reply", action="append", default=[], metavar="DRONE:N", help="never send reply N")
     emulate.add_argument("--silent", action="append", default=[], metavar="DRONE:S", help="stop answering after S s")
     emulate.add_argument("--sag", action="append", default=[], metavar="DRONE:S:P", help="battery drops P %% at S s")
+    emulate.add_argument(
+        "--silent-trip", action="append", default=[], metavar="DRONE:S", help="silent S virtual s into the trip"
+    )
+    emulate.add_argument("--drain", action="append", default=[], metavar="DRONE:F", help="battery drains F x faster")
     emulate.set_defaults(handler=cmd_emulate)
 
     report = sub.add_parser("report", help="regenerate a run folder's report/ from its records (no mesh, no drones)")

@@ -215,6 +215,10 @@ class ExecutionSpec(_Section):
     """Save the downward camera's frame at each cell (default: on real Tellos, off when emulated)."""
     wait_timeout_s: float = Field(default=3600.0, gt=0)
     """Longest wait (virtual seconds) for the drones ahead in the trip order."""
+    replan: bool = True
+    """When a member is lost mid-round, the survivors start a new round among themselves."""
+    max_rounds: int = Field(default=5, ge=0, le=100)
+    """Re-planning rounds at most (after the first)."""
 
 
 class Mission(_Section):

@@ -21,12 +21,23 @@ class FaultSpecError(ValueError):
     """A fault flag that does not parse; ``str()`` names it."""
 
 
-def parse_faults(drop: list[str], silent: list[str], sag: list[str]) -> dict[int, Faults]:
-    """``--drop-reply D:N``, ``--silent D:T`` (real s), ``--sag D:T:P`` (virtual s, percent) -> faults per drone."""
+def parse_faults(
+    drop: list[str], silent: list[str], sag: list[str], silent_trip: list[str] = (), drain: list[str] = ()
+) -> dict[int, Faults]:
+    """``--drop-reply D:N``, ``--silent D:T`` (real s), ``--sag D:T:P`` (virtual s, percent),
+    ``--silent-trip D:T`` (virtual s after takeoff), ``--drain D:F`` (drain factor) -> faults per drone."""
     drops: dict[int, set[int]] = {}
     silence: dict[int, float] = {}
     sags: dict[int, tuple[float, int]] = {}
+    trips: dict[int, float] = {}
+    drains: dict[int, float] = {}
     try:
+        for spec in silent_trip:
+            drone, at = spec.split(":")
+            trips[int(drone)] = float(at)
+        for spec in drain:
+            drone, factor = spec.split(":")
+            drains[int(drone)] = float(factor)
         for spec in drop:
             drone, index = spec.split(":")
             drops.setdefault(int(drone), set()).add(int(index))
@@ -38,7 +49,8 @@ def parse_faults(drop: list[str], silent: list[str], sag: list[str]) -> dict[int
             sags[int(drone)] = (float(at), int(percent))
     except ValueError:
         raise FaultSpecError(
-            "fault flags are --drop-reply DRONE:N, --silent DRONE:SECONDS, --sag DRONE:SECONDS:PERCENT"
+            "fault flags are --drop-reply DRONE:N, --silent DRONE:SECONDS, --sag DRONE:SECONDS:PERCENT, "
+            "--silent-trip DRONE:SECONDS, --drain DRONE:FACTOR"
         ) from None
     drones = set(drops) | set(silence) | set(sags)
     return {d: Faults(frozenset(drops.get(d, set())), silence.get(d), sags.get(d)) for d in drones}

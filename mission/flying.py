@@ -64,11 +64,15 @@ async def fly_hosted(
     writers: dict[int, RecordWriter],
     out: Path,
     time_factor: float = 1.0,
+    order: list[int] | None = None,
 ) -> dict[int, FlightResult]:
-    """Fly each hosted drone's selected plan in its turn; returns the flight results."""
+    """Fly each hosted drone's selected plan in its turn; returns the flight results.
+
+    ``order`` is the trip order: the members of the round that planned (default: the fleet).
+    """
     execution = mission.execution
     hosted = sorted(selections)
-    gate = TripGate(mission.fleet.ids, execution.max_airborne)
+    gate = TripGate(order or mission.fleet.ids, execution.max_airborne)
     feeder = asyncio.create_task(_feed_gate(trip_inbox, gate, keys, run))
     command_port, state_port, _ = mission.fleet.ports(hosted[0])
     capture = execution.capture_frames if execution.capture_frames is not None else mission.fleet.driver == "tello"

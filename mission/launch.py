@@ -16,6 +16,9 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import math
+import os
+import signal
 import sys
 import time
 from collections.abc import Callable
@@ -31,9 +34,10 @@ from agents.run import series
 from mission.accounting import account_energy
 from mission.config import Mission
 from mission.dashboard import Dashboard
+from mission.metrics import inefficiency
 from mission.opendata import write_open_data
 from mission.planning import PlanningResult, epos_params, write_run_folder
-from mission.records import agent_dir, read_plans_json, read_records
+from mission.records import RecordWriter, agent_dir, read_plans_json, read_records
 from transport.bridge import Mesh
 from transport.config import MeshConfig
 from transport.envelope import EnvelopeError, decode
@@ -41,6 +45,52 @@ from transport.keys import KeySpace
 from transport.membership import Membership
 
 LOOPBACK_ANY_PORT = "tcp/127.0.0.1:0"
+
+
+AGENT_FAULTS = {"kill-agent": signal.SIGKILL, "freeze-agent": signal.SIGSTOP}
+EMULATOR_FAULTS = {"drone-silent": "--silent-trip", "battery-sag": "--drain", "lose-reply": "--drop-reply"}
+
+
+@dataclass(frozen=True)
+class Injection:
+    """One ``--inject`` fault: ``kind:drone:arg`` (see ``parse_injections``)."""
+
+    kind: str
+    drone: int
+    arg: str
+
+
+def parse_injections(specs: list[str], fleet: list[int]) -> list[Injection]:
+    """``kill-agent:K:planning|flying``, ``freeze-agent:K:planning|flying``, ``drone-silent:K:SECONDS``,
+    ``battery-sag:K:FACTOR``, ``lose-reply:K:N`` -> injections; ``ValueError`` names a bad one."""
+    injections = []
+    for spec in specs:
+        parts = spec.split(":")
+        if len(parts) != 3 or parts[0] not in {**AGENT_FAULTS, **EMULATOR_FAULTS}:
+            raise ValueError(
+                f"--inject {spec!r}: expected kill-agent:K:planning|flying, freeze-agent:K:planning|flying, "
+                "drone-silent:K:SECONDS, battery-sag:K:FACTOR or lose-reply:K:N"
+            )
+        kind, drone, arg = parts
+        if not drone.isdigit() or int(drone) not in fleet:
+            raise ValueError(f"--inject {spec!r}: drone {drone} is not in the fleet")
+        if kind in AGENT_FAULTS and arg not in ("planning", "flying"):
+            raise ValueError(f"--inject {spec!r}: the phase must be planning or flying")
+        if kind not in AGENT_FAULTS:
+            try:
+                float(arg)
+            except ValueError:
+                raise ValueError(f"--inject {spec!r}: {arg!r} is not a number") from None
+        injections.append(Injection(kind, int(drone), arg))
+    return injections
+
+
+def emulator_flags(injections: list[Injection]) -> list[str]:
+    flags = []
+    for inj in injections:
+        if inj.kind in EMULATOR_FAULTS:
+            flags += [EMULATOR_FAULTS[inj.kind], f"{inj.drone}:{inj.arg}"]
+    return flags
 
 
 class LaunchFailed(RuntimeError):
@@ -68,6 +118,8 @@ class LaunchOptions:
     beta: float | None = None
     emulator_args: list[str] = field(default_factory=list)
     """Extra ``swarmsense emulate`` flags (fault injection in tests)."""
+    inject: list[Injection] = field(default_factory=list)
+    """Faults to inject (``--inject``): agent faults by the launcher, drone faults by the emulator."""
 
 
 @dataclass
@@ -130,7 +182,7 @@ async def start_emulator(mission_path: Path, options: LaunchOptions, logs: Path)
     """``swarmsense emulate`` for the fleet; returns once every emulated drone is bound."""
     command = [sys.executable, "-m", "mission.cli", "emulate", str(mission_path.resolve())]
     command += ["--speed", str(options.speed), "--log", str((options.out / "emulator.json").resolve())]
-    command += options.emulator_args
+    command += options.emulator_args + emulator_flags(options.inject)
     with (logs / "emulator.log").open("wb") as sink:
         proc = await asyncio.create_subprocess_exec(
             *command, stdin=asyncio.subprocess.DEVNULL, stdout=asyncio.subprocess.PIPE, stderr=sink
@@ -184,8 +236,12 @@ async def launch(
     finally:
         if emulator is not None:
             await _stop([emulator], grace_s=5.0)
-    processes, epos_seconds = result
-    failures = [(drones, proc.returncode, err) for drones, proc, err in processes if proc.returncode not in (0, 4)]
+    processes, epos_seconds, injected = result
+    failures = [
+        (drones, proc.returncode, err)
+        for drones, proc, err in processes
+        if proc.returncode not in (0, 4) and proc.pid not in injected
+    ]
     if failures:
         lines = [f"run {run} failed ({len(failures)} of {len(processes)} agent processes did not complete):"]
         for drones, code, err in failures:
@@ -205,8 +261,11 @@ async def _observe(mission, options, mesh, keys, run, groups, logs, flying, on_p
     mesh.watch_liveliness(keys.done_all(run), inbox)
     mesh.subscribe(keys.down(run, max(members)), inbox)
     mesh.subscribe(f"{keys.root}/drone/*/event", inbox)
-    if dashboard is not None:
+    agent_faults = [i for i in options.inject if i.kind in AGENT_FAULTS]
+    if dashboard is not None or agent_faults:
         mesh.subscribe(f"{keys.root}/drone/*/telemetry", inbox)
+    injected: set[int] = set()  # pids of the processes hit by an agent fault
+    injection_log = RecordWriter(logs / "injections.jsonl") if options.inject else None
     telemetry_suffix = "/telemetry"
     progress = Progress(endpoint=connect[0] if connect else "")
     done_prefix = keys.done_all(run)[:-1]
@@ -229,9 +288,11 @@ async def _observe(mission, options, mesh, keys, run, groups, logs, flying, on_p
     first_failure: float | None = None
     all_done_at: float | None = None
     try:
-        while any(p.returncode is None for _, p, _ in processes):
+        while any(p.returncode is None and p.pid not in injected for _, p, _ in processes):
             now = time.monotonic()
-            if first_failure is None and any(p.returncode not in (None, 0, 4) for _, p, _ in processes):
+            if first_failure is None and any(
+                p.returncode not in (None, 0, 4) and p.pid not in injected for _, p, _ in processes
+            ):
                 first_failure = now
             if (first_failure is not None and now - first_failure > options.grace_s) or now > deadline:
                 break
@@ -241,6 +302,8 @@ async def _observe(mission, options, mesh, keys, run, groups, logs, flying, on_p
                 continue
             if dashboard is not None and (isinstance(value, bool) or "/drone/" in key):
                 dashboard.feed(key, value)
+            if agent_faults and not isinstance(value, bool) and key.endswith(telemetry_suffix):
+                _inject(agent_faults, key, value, processes, injected, injection_log)
             if isinstance(value, bool):
                 if key.startswith(done_prefix):
                     done.update(key, value)
@@ -262,8 +325,32 @@ async def _observe(mission, options, mesh, keys, run, groups, logs, flying, on_p
                 on_progress(progress)
     finally:
         await _stop(proc for _, proc, _ in processes)
+        if injection_log is not None:
+            injection_log.close()
     epos_seconds = (all_done_at - alive.complete_at) if (all_done_at and alive.complete_at) else float("nan")
-    return processes, epos_seconds
+    return processes, epos_seconds, injected
+
+
+def _inject(agent_faults, key, value, processes, injected, log) -> None:
+    """Hit the process of drone K with its fault once K's telemetry shows the phase asked for."""
+    try:
+        envelope = decode(value)
+    except EnvelopeError:
+        return
+    state = envelope.body.get("state")
+    iteration = (envelope.body.get("epos") or {}).get("iteration", -1)
+    for fault in agent_faults:
+        if fault.drone != envelope.sender:
+            continue
+        under_way = (fault.arg == "planning" and state == "planning" and iteration >= 2) or (
+            fault.arg == "flying" and state in ("flying", "sensing")
+        )
+        proc = next((p for drones, p, _ in processes if fault.drone in drones), None)
+        if not under_way or proc is None or proc.pid in injected or proc.returncode is not None:
+            continue
+        os.kill(proc.pid, AGENT_FAULTS[fault.kind])
+        injected.add(proc.pid)
+        log.write("injected", fault=f"{fault.kind}:{fault.drone}:{fault.arg}", pid=proc.pid, state=state)
 
 
 async def _stop(processes, grace_s: float = 2.0) -> None:
@@ -291,13 +378,21 @@ def assemble(
     mission: Mission, options: LaunchOptions, epos_seconds: float, process_count: int, flying: bool = False
 ) -> dict[str, Any]:
     """Build the ``plan`` run folder from the agents' own records (plans, iterations, flights)."""
-    members = mission.fleet.ids
-    run = options.round.run
     params = epos_params(mission, options.beta)
     required = np.asarray(mission.requirements(), dtype=np.float64)
     agents_out = options.out / "agents"
+    records = {
+        m: read_records(agent_dir(agents_out, m) / "records.jsonl")
+        for m in mission.fleet.ids
+        if (agent_dir(agents_out, m) / "records.jsonl").is_file()
+    }
+    rounds = _rounds(records)
+    completed = [r for r in rounds if r["completed"]]
+    if not completed:
+        raise LaunchFailed("no EPOS round completed (see the agents' records)")
+    final = completed[-1]
+    run, members = final["run"], final["members"]
     plans = {m: read_plans_json(agent_dir(agents_out, m) / "plans.json") for m in members}
-    records = {m: read_records(agent_dir(agents_out, m) / "records.jsonl") for m in members}
     iterations = params.num_iterations
     selections = np.zeros((iterations, len(members)), dtype=np.int64)
     local = np.zeros((iterations, len(members)))
@@ -306,6 +401,8 @@ def assemble(
     for column, member in enumerate(members):
         seen = 0
         for rec in records[member]:
+            if rec["event"] == "planned":
+                seed = rec["seed"]
             if rec.get("run") != run:
                 continue
             if rec["event"] == "iteration":
@@ -315,12 +412,17 @@ def assemble(
                 if "global_response" in rec:
                     responses[t] = rec["global_response"]
                 seen += 1
-            elif rec["event"] == "planned":
-                seed = rec["seed"]
         if seen != iterations:
             raise LaunchFailed(f"agent {member} recorded {seen} of {iterations} iterations of run {run}")
     cost = make_global_cost(params.global_cost, required, params.scaling, params.java_compat)
     result_run = series(selections, local, responses, cost, params)
+    if math.isnan(epos_seconds):  # a re-planning round: the launcher timed round 1 only; take the agents' clocks
+        epos_seconds = max(
+            (r.get("epos_seconds") or 0.0)
+            for m in members
+            for r in records[m]
+            if r["event"] == "done" and r.get("run") == run
+        )
     result_run.seconds = epos_seconds
     result_run.messages = _process_total(records)
     result = PlanningResult(mission, seed, params, members, plans, result_run, required)
@@ -336,12 +438,36 @@ def assemble(
         "dropped": _process_drops(records),
     }
     document = write_run_folder(result, options.out, epos_extra={"mesh": mesh})
+    document["rounds"] = rounds
+    document["lost_agents"] = sorted(set(mission.fleet.ids) - set(members))
     if flying:
         add_flights(document, records, required)
         account_energy(document, mission)
+        document["final_inefficiency"] = inefficiency(np.asarray(document["sensed_s"]), required)
         write_open_data(options.out, records, run)
         (options.out / "results.json").write_text(json.dumps(document, indent=2) + "\n", encoding="utf-8")
     return document
+
+
+def _rounds(records: dict[int, list[dict[str, Any]]]) -> list[dict[str, Any]]:
+    """Every EPOS round the agents recorded: run, why it started, members, completed, final global cost."""
+    rounds: dict[int, dict[str, Any]] = {}
+    for recs in records.values():
+        for rec in recs:
+            run = rec.get("run")
+            if rec["event"] == "round" and run not in rounds:
+                rounds[run] = {"run": run, "reason": rec["reason"], "members": rec["members"], "completed": False,
+                               "global_cost": None}  # fmt: skip
+    for recs in records.values():
+        for rec in recs:
+            entry = rounds.get(rec.get("run"))
+            if entry is None:
+                continue
+            if rec["event"] == "done":
+                entry["completed"] = True
+            elif rec["event"] == "iteration" and "global_cost" in rec:
+                entry["global_cost"] = rec["global_cost"]
+    return [rounds[r] for r in sorted(rounds)]
 
 
 def add_flights(document: dict[str, Any], records: dict[int, list[dict[str, Any]]], required: np.ndarray) -> None:

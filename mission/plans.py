@@ -50,9 +50,16 @@ def make_plan(cells: list[int], mission: Mission, grid: Grid, power: PowerModel,
     return Plan(tuple(route), hover, length, travel_s, hover_s, power.energy_j(length, hover_s))
 
 
-def generate_plans(mission: Mission, agent_id: int, seed: int | None = None) -> list[Plan]:
-    """``plans.count`` plans of agent ``agent_id``; raises ``MissionError`` if the battery forbids it."""
+def generate_plans(
+    mission: Mission, agent_id: int, seed: int | None = None, hover_seconds: float | None = None
+) -> list[Plan]:
+    """``plans.count`` plans of agent ``agent_id``; raises ``MissionError`` if the battery forbids it.
+
+    ``hover_seconds`` overrides ``plans.hover_seconds`` (a re-planning round stretches it so that
+    fewer drones keep the swarm's sensing capacity).
+    """
     spec = mission.plans
+    hover = spec.hover_seconds if hover_seconds is None else hover_seconds
     grid = Grid.of(mission.map)
     power = power_model(mission.drone)
     requirements = mission.requirements()
@@ -75,7 +82,7 @@ def generate_plans(mission: Mission, agent_id: int, seed: int | None = None) -> 
             )
         k = int(rng.integers(spec.min_cells, high + 1))
         cells = sorted(int(c) for c in rng.choice(candidates, size=k, replace=False))
-        plan = make_plan(cells, mission, grid, power, spec.hover_seconds)
+        plan = make_plan(cells, mission, grid, power, hover)
         if plan.energy_j <= usable:
             plans.append(plan)
     return plans

@@ -89,6 +89,7 @@ def write_mission(
     max_airborne: int = 1,
     host_prefix: str = "127.0.0.",
     port_base: int | None = None,
+    replan: bool = False,
 ) -> Path:
     """A small mission (4 x 4 map, 8 plans per drone) with ``drones`` drones on loopback hosts."""
     entries = []
@@ -120,6 +121,7 @@ def write_mission(
 
         [execution]
         max_airborne = {max_airborne}
+        replan = {"true" if replan else "false"}
 
         [fleet]
         driver = "{driver}"

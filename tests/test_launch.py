@@ -61,7 +61,7 @@ def test_launch_with_one_process_per_drone_equals_plan(planned, tmp_path):
         assert selection["plan_index"] == document["drones"][drone - 1]["plan_index"]
         lines = (folder / "records.jsonl").read_text().splitlines()
         events = [e for e in (json.loads(line)["event"] for line in lines) if e != "telemetry"]
-        assert events[:3] == ["planned", "mesh-open", "joined"] and events[-1] == "done"
+        assert events[:4] == ["planned", "mesh-open", "round", "joined"] and events[-1] == "done"
         assert events.count("iteration") == 40
 
 
