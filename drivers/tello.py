@@ -355,6 +355,23 @@ class TelloDrone:
         height = self.latest().height_cm if self.latest() is not None else 100
         await self._motion("land", max(height, 20), 40.0)
 
+    async def query(self, command: str) -> str:
+        """A read command (``sdk?``, ``sn?``): the reply text."""
+        return await self._query(command, lambda reply: reply if reply and reply.lower() != "ok" else _bad(reply))
+
+    async def land_now(self) -> None:
+        """Land at once (land-all): ``stop`` and ``land`` go out directly, ahead of the worker, which is abandoned."""
+        self._abandon.set()
+        self.tello.send_command_without_return("stop")
+        self.tello.send_command_without_return("land")
+
+    async def wait_landed(self, timeout: float) -> None:
+        deadline = time.monotonic() + timeout
+        while (state := self.latest()) is None or state.height_cm > 0:
+            if time.monotonic() > deadline:
+                raise DroneUnresponsive(f"{self.name}: still not down after {timeout:g} s")
+            await asyncio.sleep(0.02)
+
     async def emergency(self) -> None:
         """Motors off at once: sent directly, ahead of anything queued in the worker (which is abandoned)."""
         self.tello.send_command_without_return("emergency")
@@ -371,6 +388,10 @@ class TelloDrone:
         self._worker.shutdown(wait=False, cancel_futures=True)
         self.link.listen(self.host, lambda state: None)
         tello_module.drones.pop(self.host, None)
+
+
+def _bad(reply: str) -> str:
+    raise ValueError(reply)
 
 
 def _png(frame: Any) -> bytes:

@@ -29,7 +29,7 @@ def account_energy(document: dict[str, Any], mission: Mission) -> None:
     calibrated_total = 0.0
     for drone in document["drones"]:
         if drone.get("flight") != "landed":
-            continue
+            continue  # a stopped or failed trip has no complete plan to compare with
         cells = drone["cells"]
         first_leg = grid.distance_m(base, cells[0]) / power.ground_speed_mps if cells else 0.0
         last_leg = grid.distance_m(cells[-1], base) / power.ground_speed_mps if cells else 0.0

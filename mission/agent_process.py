@@ -213,7 +213,7 @@ async def run_agents(
                 mission, mesh, keys, run, chosen, trips, writers, out, time_factor, order=members
             )
             outcome.flights = flights
-            failed = [d for d, f in flights.items() if f.status != "landed"]
+            failed = [d for d, f in flights.items() if f.status == "failed"]
             if failed:
                 outcome.code = EXIT_FLIGHT_FAILED
                 outcome.message = "; ".join(f"drone {d}: {flights[d].error}" for d in failed)

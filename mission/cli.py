@@ -492,6 +492,38 @@ def cmd_replay(args: argparse.Namespace, console: Console) -> int:
     _exit_now(0)
 
 
+def cmd_land_all(args: argparse.Namespace, console: Console) -> int:
+    from transport.bridge import Mesh
+    from transport.envelope import pack
+    from transport.keys import KeySpace
+
+    if args.emergency and not args.yes:
+        raise UsageError("--emergency cuts the motors of every drone (they fall): add --yes to confirm")
+    try:
+        keys = KeySpace(args.mission_id)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    if not args.connect:
+        args.connect = ["tcp/127.0.0.1:7447"]
+    body = {"command": "land-all", "emergency": bool(args.emergency)}
+
+    async def main() -> bool:
+        async with await Mesh.open(_mesh_config(args)) as mesh:
+            publisher = mesh.publisher(keys.control, express=True)
+            unmatched = await mesh.wait_matching([publisher], args.timeout)
+            publisher.put(pack(keys.mission, 0, 0, 0, body))
+            await asyncio.sleep(0.2)  # let the message leave before the session closes
+            return not unmatched
+
+    heard = asyncio.run(main())
+    what = "emergency (motors off)" if args.emergency else "land-all"
+    if not heard:
+        Console(stderr=True).print(f"swarmsense land-all: sent {what}, but no agent of {args.mission_id} was listening")
+        _exit_now(1)
+    console.print(f"sent {what} to mission {args.mission_id}")
+    _exit_now(0)
+
+
 def cmd_router(args: argparse.Namespace, console: Console) -> int:
     from transport.router import DEFAULT_LISTEN, serve
 
@@ -627,6 +659,14 @@ def build_parser() -> argparse.ArgumentParser:
     replay.add_argument("--wait", type=float, default=1.0, help="seconds to wait for watchers before starting (1)")
     _zenoh_flags(replay, default_mode="client")
     replay.set_defaults(handler=cmd_replay)
+
+    land = sub.add_parser("land-all", help="land every drone of a mission now (or cut the motors: --emergency)")
+    land.add_argument("mission_id", help="the mission's id")
+    land.add_argument("--emergency", action="store_true", help="cut the motors instead of landing (drones fall)")
+    land.add_argument("--yes", action="store_true", help="confirm --emergency")
+    land.add_argument("--timeout", type=float, default=3.0, help="seconds to wait for a listening agent (3)")
+    _zenoh_flags(land, default_mode="client")
+    land.set_defaults(handler=cmd_land_all)
 
     router = sub.add_parser("router", help="a Zenoh router for multi-machine deployments")
     _zenoh_flags(router, modes=False)

@@ -215,6 +215,10 @@ class ExecutionSpec(_Section):
     """Save the downward camera's frame at each cell (default: on real Tellos, off when emulated)."""
     wait_timeout_s: float = Field(default=3600.0, gt=0)
     """Longest wait (virtual seconds) for the drones ahead in the trip order."""
+    battery_reserve_percent: float = Field(default=15.0, ge=0, le=90)
+    """Battery failsafe: at or below this a drone flies home and lands; preflight wants plan + this."""
+    geofence_margin_cm: float = Field(default=30.0, ge=0)
+    """No move may end farther than this outside the map."""
     replan: bool = True
     """When a member is lost mid-round, the survivors start a new round among themselves."""
     max_rounds: int = Field(default=5, ge=0, le=100)

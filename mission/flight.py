@@ -80,6 +80,35 @@ def split_move(dx: float, dy: float) -> list[tuple[int, int]]:
     return parts
 
 
+class SafetyStop(DroneError):
+    """The flight was ended on purpose (land-all, battery reserve): not a drone failure."""
+
+
+@dataclass(frozen=True)
+class Geofence:
+    """The map's bounds plus a margin (cm, map frame): no move may end outside them."""
+
+    width_cm: float
+    height_cm: float
+    margin_cm: float
+
+    def check(self, x_cm: float, y_cm: float) -> None:
+        m = self.margin_cm
+        if not (-m <= x_cm <= self.width_cm + m and -m <= y_cm <= self.height_cm + m):
+            raise DroneError(
+                f"geofence: a move to ({x_cm:.0f}, {y_cm:.0f}) cm would leave the map "
+                f"({self.width_cm:g} x {self.height_cm:g} cm, margin {m:g} cm); not sent"
+            )
+
+
+class PreflightFailed(DroneError):
+    """A named preflight check failed (``check`` is its name)."""
+
+    def __init__(self, check: str, detail: str) -> None:
+        super().__init__(f"preflight {check}: {detail}")
+        self.check = check
+
+
 def map_summary(mission: Mission) -> dict[str, Any]:
     """The map's shape and requirements, in every telemetry sample (``watch`` needs nothing else)."""
     return {"rows": mission.map.rows, "cols": mission.map.cols, "required": mission.requirements()}
@@ -116,6 +145,14 @@ class Flight:
         self.energy_planned_j = 0.0
         self.battery_start: int | None = None
         self._started: float | None = None
+        execution = mission.execution
+        self.geofence = Geofence(mission.map.width_cm, mission.map.height_cm, execution.geofence_margin_cm)
+        self.reserve_percent = execution.battery_reserve_percent
+        self.stop_reason: str | None = None
+        """Set by ``land_now``: "land-all", "emergency" or "battery reserve"."""
+        self._landing: asyncio.Future | None = None
+        self.known_serials: dict[str, int] = {}
+        """Serial numbers seen in other drones' preflight events (serial -> drone)."""
 
     # ------------------------------------------------------------------ clock
     def mission_s(self) -> float:
@@ -149,20 +186,73 @@ class Flight:
     async def _go_to(self, cell: int, position: tuple[float, float]) -> tuple[float, float]:
         target = self.grid.centre_cm(cell)
         dx, dy = target[0] - position[0], target[1] - position[1]
+        x, y = position
         for step_x, step_y in split_move(dx, dy):
             forward, left = step_y, -step_x
             if max(abs(forward), abs(left)) <= MIN_GO_CM:
                 continue  # the same cell (or a rounding remainder): nothing a Tello can fly
+            self.geofence.check(x + step_x, y + step_y)
             await self.drone.move(forward, left, 0, self.speed_cm_s)
+            x, y = x + step_x, y + step_y
         distance_m = math.hypot(dx, dy) / 100.0
         self.energy_planned_j += self.power.maneuver_w * distance_m / self.power.ground_speed_mps
         self.cell = cell
         return target
 
+    async def preflight(self) -> dict[str, Any]:
+        """The checks before takeoff, each by name; raises ``PreflightFailed`` at the first that fails."""
+        state = self.drone.latest()
+        if state is None:
+            raise PreflightFailed("state", f"no state packet in the last {self.drone.stale_after_s:g} s")
+        sdk = await self.drone.query("sdk?")
+        if not sdk.isdigit() or int(sdk) < 30:
+            raise PreflightFailed("sdk", f"SDK {sdk!r}: 3.0 or later is needed (per-drone ports)")
+        serial = await self.drone.query("sn?")
+        if serial in self.known_serials and self.known_serials[serial] != self.drone_id:
+            raise PreflightFailed("serial", f"{serial} is also drone {self.known_serials[serial]}'s serial number")
+        capacity = self.mission.drone.battery_energy_j
+        available = state.battery / 100 * capacity
+        needed = self.plan.energy_j + self.reserve_percent / 100 * capacity
+        if available < needed:
+            raise PreflightFailed(
+                "battery",
+                f"{state.battery} % = {available:.0f} J < plan {self.plan.energy_j:.0f} J + reserve "
+                f"{self.reserve_percent:g} % ({needed:.0f} J)",
+            )
+        return {"sdk": sdk, "serial": serial, "battery": state.battery}
+
+    def land_now(self, reason: str, emergency: bool = False) -> None:
+        """Stop the trip at once (operator's land-all, or emergency); the flight coroutine ends it."""
+        self.stop_reason = "emergency" if emergency else reason
+        if self.state in ("flying", "sensing"):
+            command = self.drone.emergency() if emergency else self.drone.land_now()
+            self._landing = asyncio.ensure_future(command)
+
+    async def _hover(self, seconds: float) -> None:
+        """Hover in short pieces, checking the battery reserve between them."""
+        remaining = seconds
+        while remaining > 0:
+            piece = min(remaining, 2.0)
+            await self.drone.hover(piece)
+            remaining -= piece
+            self._check_reserve()
+
+    def _check_reserve(self) -> None:
+        if self.stop_reason is not None:
+            raise SafetyStop(self.stop_reason)
+        state = self.drone.latest()
+        if state is not None and state.battery <= self.reserve_percent:
+            raise SafetyStop("battery reserve")
+
     async def fly(self) -> FlightResult:
         """Fly the plan once. Never raises for drone trouble: a failure is in the result."""
         result = FlightResult(self.drone_id, "failed", battery_start=-1)
+        position = self.grid.centre_cm(self.mission.map.base_cell)
         try:
+            if self.stop_reason is not None:
+                raise SafetyStop(self.stop_reason)
+            checks = await self.preflight()
+            self._event("preflight", **checks)
             self.battery_start = await self.drone.battery()
             result.battery_start = self.battery_start
             self.state = "flying"
@@ -177,9 +267,9 @@ class Flight:
             elif descend <= -MIN_GO_CM:
                 await self.drone.up(-descend, VERTICAL_SPEED_CM_S)
             base = self.mission.map.base_cell
-            position = self.grid.centre_cm(base)
             hover = self.plan.hover
             for cell in self.plan.route:
+                self._check_reserve()
                 position = await self._go_to(cell, position)
                 arrive = self.mission_s()
                 if result.takeoff_to_first_cell_s is None:
@@ -188,7 +278,7 @@ class Flight:
                 self._event("cell-reached", cell=cell, battery=battery_in)
                 self.state = "sensing"
                 began = time.monotonic()
-                await self.drone.hover(float(hover[cell]))
+                await self._hover(float(hover[cell]))
                 sensed = (time.monotonic() - began) * self.time_factor
                 self.sensed[cell] = self.sensed.get(cell, 0.0) + sensed
                 self.energy_planned_j += self.power.hover_w * float(hover[cell])
@@ -214,16 +304,52 @@ class Flight:
             result.status = "landed"
             self.state = "landed"
             self._event("landed", battery=result.battery_end, energy_measured_j=result.energy_measured_j)
+        except SafetyStop as exc:
+            await self._stop(result, str(exc), position)
         except DroneError as exc:
-            result.error = str(exc)
-            result.time_s = self.mission_s()
-            self.state = "failed"
-            self._event("failure", reason=str(exc))
-            await self._safe_landing()
+            if self.stop_reason is not None:  # a land-all abandoned the command in flight
+                await self._stop(result, self.stop_reason, position)
+            else:
+                result.error = str(exc)
+                result.time_s = self.mission_s()
+                self.state = "failed"
+                kind = "preflight-failed" if isinstance(exc, PreflightFailed) else "failure"
+                fields = {"check": exc.check} if isinstance(exc, PreflightFailed) else {}
+                self._event(kind, reason=str(exc), **fields)
+                if kind == "preflight-failed":
+                    self._event("failure", reason=str(exc))
+                else:
+                    await self._safe_landing()
         finally:
             result.energy_planned_j = self.energy_planned_j
             result.lost_replies = list(getattr(self.drone, "lost_replies", []))
         return result
+
+    async def _stop(self, result: FlightResult, reason: str, position: tuple[float, float]) -> None:
+        """End the trip on purpose: at the battery reserve fly home first; on land-all land where it is."""
+        result.status = "stopped"
+        result.error = reason
+        if self._started is None:
+            self.state = "landed"
+            self._event("landed", reason=reason, battery=self.battery_start)
+            result.time_s = 0.0
+            return
+        try:
+            if reason == "battery reserve":
+                self._event("battery-reserve", battery=self.drone.latest() and self.drone.latest().battery)
+                await self._go_to(self.mission.map.base_cell, position)
+                await self.drone.land()
+            else:
+                await self.drone.wait_landed(5.0)
+        except DroneError as exc:
+            result.error = f"{reason}; then: {exc}"
+        result.time_s = self.mission_s()
+        battery = await self.drone.battery() if self.drone.latest() is not None else None
+        result.battery_end = battery
+        if battery is not None and result.battery_start >= 0:
+            result.energy_measured_j = (result.battery_start - battery) * self.mission.drone.battery_energy_j / 100
+        self.state = "landed"
+        self._event("landed", reason=reason, battery=battery)
 
     async def _safe_landing(self) -> None:
         """After a failure: ask for a landing once; a drone that does not answer lands by itself (15 s)."""
@@ -243,6 +369,7 @@ class TripGate:
         self.order = list(order)
         self.max_airborne = max_airborne
         self.finished: set[int] = set()
+        self.stopped = False
         self._changed = asyncio.Event()
 
     def finish(self, drone: int) -> None:
@@ -255,7 +382,12 @@ class TripGate:
         return self.order[: max(0, index - self.max_airborne + 1)]
 
     def may_start(self, drone: int) -> bool:
-        return all(d in self.finished for d in self.ahead(drone))
+        return self.stopped or all(d in self.finished for d in self.ahead(drone))
+
+    def stop(self) -> None:
+        """Everybody's turn now (land-all: the waiting flights end at once, without taking off)."""
+        self.stopped = True
+        self._changed.set()
 
     async def wait_turn(self, drone: int, timeout: float) -> None:
         loop = asyncio.get_running_loop()

@@ -29,14 +29,16 @@ FINISHING_EVENTS = {"landed", "failure"}
 
 
 def listen_for_trips(mesh: Mesh, keys: KeySpace) -> Inbox:
-    """Subscribe to every drone's events and to membership (before EPOS, so nothing is missed)."""
+    """Subscribe to every drone's events, the operator's ``control`` and membership (before EPOS)."""
     inbox = mesh.inbox()
     mesh.subscribe(f"{keys.root}/drone/*/event", inbox)
+    mesh.subscribe(keys.control, inbox)
     mesh.watch_liveliness(keys.alive_all, inbox)
     return inbox
 
 
-async def _feed_gate(inbox: Inbox, gate: TripGate, keys: KeySpace, run: int) -> None:
+async def _follow(inbox: Inbox, gate: TripGate, keys: KeySpace, run: int, flights: dict[int, Flight]) -> None:
+    """The mission as others see it: trip order, operator commands, other drones' serial numbers."""
     alive_prefix = keys.alive_all[:-1]
     while True:
         key, value = await inbox.get()
@@ -48,10 +50,24 @@ async def _feed_gate(inbox: Inbox, gate: TripGate, keys: KeySpace, run: int) -> 
             envelope = decode(value)
         except EnvelopeError:
             continue
-        if envelope.mission != keys.mission or envelope.run != run or envelope.sender != last_id(key.rsplit("/", 1)[0]):
+        if envelope.mission != keys.mission:
             continue
-        if envelope.body.get("kind") in FINISHING_EVENTS:
+        if key == keys.control:
+            command = envelope.body.get("command")
+            if command == "land-all":
+                emergency = bool(envelope.body.get("emergency", False))
+                for flight in flights.values():
+                    flight.land_now("land-all", emergency)
+                gate.stop()
+            continue
+        if envelope.run != run or envelope.sender != last_id(key.rsplit("/", 1)[0]):
+            continue
+        kind = envelope.body.get("kind")
+        if kind in FINISHING_EVENTS:
             gate.finish(envelope.sender)
+        elif kind == "preflight" and isinstance(envelope.body.get("serial"), str):
+            for flight in flights.values():
+                flight.known_serials.setdefault(envelope.body["serial"], envelope.sender)
 
 
 async def fly_hosted(
@@ -73,7 +89,8 @@ async def fly_hosted(
     execution = mission.execution
     hosted = sorted(selections)
     gate = TripGate(order or mission.fleet.ids, execution.max_airborne)
-    feeder = asyncio.create_task(_feed_gate(trip_inbox, gate, keys, run))
+    flights: dict[int, Flight] = {}
+    feeder = asyncio.create_task(_follow(trip_inbox, gate, keys, run, flights))
     command_port, state_port, _ = mission.fleet.ports(hosted[0])
     capture = execution.capture_frames if execution.capture_frames is not None else mission.fleet.driver == "tello"
     results: dict[int, FlightResult] = {}
@@ -93,7 +110,19 @@ async def fly_hosted(
         outcomes = await asyncio.gather(
             *(
                 _fly_one(
-                    mission, mesh, keys, run, d, drones[d], selections[d], gate, writers[d], out, time_factor, capture
+                    mission,
+                    mesh,
+                    keys,
+                    run,
+                    d,
+                    drones[d],
+                    selections[d],
+                    gate,
+                    writers[d],
+                    out,
+                    time_factor,
+                    capture,
+                    flights,
                 )
                 for d in hosted
             )
@@ -120,6 +149,7 @@ async def _fly_one(
     out: Path,
     time_factor: float,
     capture: bool,
+    flights: dict[int, Flight],
 ) -> FlightResult:
     frames = agent_dir(out, drone_id) / "frames"
 
@@ -134,6 +164,7 @@ async def _fly_one(
         return str(path.relative_to(agent_dir(out, drone_id)))
 
     flight = Flight(drone_id, drone, mission, plan, time_factor, publish_event, capture, save_frame)
+    flights[drone_id] = flight
     telemetry = asyncio.create_task(
         _telemetry(mesh, keys, run, drone_id, flight, writer, mission.execution.telemetry_hz)
     )
@@ -151,7 +182,7 @@ async def _fly_one(
             flight.state = "failed"
             publish_event("failure", {"time_s": 0.0, "reason": str(exc)})
             return FlightResult(drone_id, "failed", battery_start=-1, error=str(exc))
-        result = await flight.fly()
+        result = await flight.fly()  # a land-all before the turn came ends it before takeoff
     finally:
         await asyncio.sleep(0)  # one last telemetry sample shows the final state
         telemetry.cancel()

@@ -473,7 +473,8 @@ def _rounds(records: dict[int, list[dict[str, Any]]]) -> list[dict[str, Any]]:
 def add_flights(document: dict[str, Any], records: dict[int, list[dict[str, Any]]], required: np.ndarray) -> None:
     """Measured figures per drone from its ``flight`` record; sensed seconds per cell in total."""
     sensed = np.zeros(required.size)
-    failed = []
+    failed: list[int] = []
+    stopped: list[int] = []
     measured_total = 0.0
     for drone in document["drones"]:
         flight = next((r for r in reversed(records[drone["id"]]) if r["event"] == "flight"), None)
@@ -491,16 +492,20 @@ def add_flights(document: dict[str, Any], records: dict[int, list[dict[str, Any]
         drone["visits"] = flight["visits"]
         drone["lost_replies"] = flight["lost_replies"]
         drone["started_at"] = flight.get("started_at")
-        if flight["status"] != "landed":
+        if flight["status"] == "failed":
             drone["error"] = flight["error"]
             failed.append(drone["id"])
         else:
-            measured_total += flight["energy_measured_j"]
+            if flight["status"] == "stopped":
+                drone["error"] = flight["error"]  # why it was stopped: land-all, battery reserve
+                stopped.append(drone["id"])
+            measured_total += flight["energy_measured_j"] or 0.0
         for visit in flight["visits"]:
             sensed[visit["cell"]] += visit["sensed_s"]
     document["energy_measured_j"] = measured_total
     document["sensed_s"] = sensed.tolist()
     document["failed_drones"] = failed
+    document["stopped_drones"] = stopped
 
 
 def _done_records(records: dict[int, list[dict[str, Any]]]) -> dict[str, dict[str, Any]]:

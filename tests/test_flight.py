@@ -37,7 +37,7 @@ class Mission:
         self.telemetry: dict[int, list[tuple[float, dict]]] = {d: [] for d in range(1, drones + 1)}
         self.events: list[tuple[float, int, str, dict]] = []
 
-    async def run(self, timeout: float = 120.0) -> dict[int, tuple[int, str]]:
+    async def run(self, timeout: float = 120.0, on_event=None) -> dict[int, tuple[int, str]]:
         emulator = subprocess.Popen(
             [*CLI, "emulate", str(self.path), "--speed", SPEED, "--log", str(self.log), *self.emulator_flags],
             stdout=subprocess.PIPE,
@@ -68,6 +68,8 @@ class Mission:
                     self.telemetry[envelope.sender].append((time.monotonic(), envelope.body))
                 else:
                     self.events.append((time.monotonic(), envelope.sender, envelope.body["kind"], envelope.body))
+                    if on_event is not None:
+                        await on_event(self, endpoints)
             return {d: (p.returncode, p.stderr.read()) for d, p in agents.items()}
         finally:
             for proc in agents.values():

@@ -1,0 +1,101 @@
+"""Safety: geofence, preflight checks, the battery failsafe, and land-all across processes."""
+
+from __future__ import annotations
+
+import asyncio
+import subprocess
+import sys
+import time
+
+import pytest
+from meshkit import write_mission
+from test_flight import Mission
+
+from drivers.base import DroneError
+from drivers.emulator import EmulatedFleet, EmulatorConfig, Faults, PowerFigures
+from drivers.tello import TelloDrone, TelloLink
+from mission.config import load_mission
+from mission.energy import power_model
+from mission.flight import Flight, Geofence
+from mission.plans import generate_plans
+
+HOST = "127.0.79.1"
+
+
+def test_the_geofence_refuses_a_move_that_would_leave_the_map_plus_margin():
+    fence = Geofence(168, 118, 30)
+    fence.check(0, 0)
+    fence.check(-30, 148)
+    for x, y in ((-31, 0), (0, 149), (199, 10)):
+        with pytest.raises(DroneError, match="geofence"):
+            fence.check(x, y)
+
+
+async def _fly_one_drone(tmp_path, battery_start=100, faults: Faults | None = None, speed=50.0):
+    mission = load_mission(write_mission(tmp_path, drones=1, driver="emulator", host_prefix="127.0.79."))
+    power = power_model(mission.drone)
+    config = EmulatorConfig(
+        HOST, PowerFigures(power.hover_w, power.maneuver_w, mission.drone.battery_energy_j, 0.05),
+        battery_start=battery_start, time_factor=speed, faults=faults or Faults(),
+    )  # fmt: skip
+    events = []
+    async with EmulatedFleet([config]) as fleet:
+        link = TelloLink(0, 0, bind_host="127.0.0.1")
+        drone = TelloDrone("d1", HOST, link, time_factor=speed)
+        try:
+            await drone.connect()
+            plan = generate_plans(mission, 1)[0]
+            flight = Flight(1, drone, mission, plan, speed, lambda kind, fields: events.append((kind, fields)))
+            result = await flight.fly()
+        finally:
+            await drone.close()
+            link.close()
+        return result, events, fleet.drones[HOST], plan
+
+
+async def test_preflight_refuses_a_takeoff_without_battery_for_the_plan_and_its_reserve(tmp_path):
+    result, events, emulator, _ = await _fly_one_drone(tmp_path, battery_start=25)
+    assert result.status == "failed" and result.error.startswith("preflight battery: 25 %")
+    assert ("preflight-failed", events[0][1]) == events[0] and events[0][1]["check"] == "battery"
+    assert not emulator.executed("takeoff")
+
+
+async def test_preflight_passes_on_a_healthy_drone_and_reports_its_checks(tmp_path):
+    result, events, _, _ = await _fly_one_drone(tmp_path)
+    assert result.status == "landed"
+    checks = next(fields for kind, fields in events if kind == "preflight")
+    assert checks["sdk"] == "30" and checks["serial"] == "0TQZEMU000" and checks["battery"] == 100
+
+
+async def test_a_battery_draining_fast_makes_the_drone_fly_home_and_land_at_the_reserve(tmp_path):
+    result, events, emulator, plan = await _fly_one_drone(tmp_path, battery_start=60, faults=Faults(drain_factor=3.0))
+    assert result.status == "stopped" and result.error == "battery reserve"
+    assert [k for k, _ in events].count("battery-reserve") == 1 and events[-1][0] == "landed"
+    assert len(result.visits) < len(plan.route)  # it did not finish the plan
+    assert not emulator.flying and emulator.position_cm[:2] == pytest.approx([0, 0], abs=1)  # home, at the base
+    turned = next(fields for kind, fields in events if kind == "battery-reserve")
+    assert 12 <= turned["battery"] <= 15  # the reserve is 15 %: it turned home there...
+    assert 0 < result.battery_end < turned["battery"]  # ...and landed before the pack was empty
+
+
+async def test_land_all_brings_every_airborne_drone_down_within_1_s(tmp_path):
+    run = Mission(tmp_path, drones=3, max_airborne=3)
+    sent: list[float] = []
+
+    async def when_all_flying(mission: Mission, endpoints) -> None:
+        took_off = {d for _, d, kind, _ in mission.events if kind == "takeoff"}
+        if len(took_off) == 3 and not sent:
+            sent.append(time.monotonic())
+            await asyncio.create_subprocess_exec(
+                sys.executable, "-m", "mission.cli", "land-all", mission.mission.mission.id,
+                "--connect", endpoints[0], stdout=subprocess.DEVNULL,
+            )  # fmt: skip
+
+    ended = await run.run(on_event=when_all_flying)
+    assert sent, "the drones never were all in the air"
+    assert all(code == 0 for code, _ in ended.values()), ended
+    for drone in (1, 2, 3):
+        commands = run.emulator_log(drone)["commands"]
+        land = next(c for c in commands if c["command"] == "land")
+        assert land["real_s"] - sent[0] <= 1.0  # process start of land-all included
+        assert run.flight(drone)["status"] == "stopped" and run.flight(drone)["error"] == "land-all"
