@@ -129,12 +129,16 @@ class EmulatedTello(asyncio.DatagramProtocol):
 
     @property
     def silent(self) -> bool:
-        after = self.config.faults.silent_after_s
-        return (
+        faults = self.config.faults
+        after = faults.silent_after_s
+        if (
             after is not None
             and self.first_command_at is not None
             and time.monotonic() - self.first_command_at >= after
-        )
+        ):
+            return True
+        trip = faults.silent_after_takeoff_s
+        return trip is not None and self.takeoff_at_s is not None and self.virtual_s - self.takeoff_at_s >= trip
 
     def executed(self, prefix: str) -> list[LogEntry]:
         """Log entries of commands starting with ``prefix`` (each entry = one execution)."""

@@ -28,8 +28,8 @@ def account_energy(document: dict[str, Any], mission: Mission) -> None:
     quantum = mission.drone.battery_energy_j / 100.0
     calibrated_total = 0.0
     for drone in document["drones"]:
-        if drone.get("flight") != "landed":
-            continue  # a stopped or failed trip has no complete plan to compare with
+        if drone.get("flight") != "landed" or drone.get("trips", 1) != 1 or not drone.get("cells"):
+            continue  # a stopped, failed or re-planned trip has no single complete plan to compare with
         cells = drone["cells"]
         first_leg = grid.distance_m(base, cells[0]) / power.ground_speed_mps if cells else 0.0
         last_leg = grid.distance_m(cells[-1], base) / power.ground_speed_mps if cells else 0.0

@@ -32,8 +32,9 @@ from agents.run import build_hosted_agents
 from mission.config import Mission, MissionError
 from mission.flight import FlightResult, map_summary
 from mission.flying import fly_hosted, listen_for_trips
+from mission.monitor import MissionMonitor
 from mission.planning import epos_params
-from mission.plans import Plan, generate_plans
+from mission.plans import Plan, generate_plans, replan_plans
 from mission.records import RecordWriter, agent_dir, plan_to_json, write_plans_json
 from transport.bridge import Mesh, MeshError
 from transport.config import MeshConfig
@@ -52,7 +53,8 @@ class AgentOutcome:
     message: str = ""
     report: BusReport | None = None
     selections: dict[int, int] = field(default_factory=dict)
-    flights: dict[int, FlightResult] = field(default_factory=dict)
+    flights: dict[int, list[FlightResult]] = field(default_factory=dict)
+    """Every trip of each hosted drone, one per round it flew in."""
     clean_close: bool = True
 
 
@@ -138,11 +140,13 @@ async def run_agents(
     trips = listen_for_trips(mesh, keys) if fly else None
     execution = mission.execution
     run, reason, rounds_left = round_config.run, "initial", execution.max_rounds
+    monitor = MissionMonitor(keys, mission.fleet.ids, mission.map.cells)
+    follower = asyncio.create_task(monitor.follow(trips)) if trips is not None else None
+    battery_left: dict[int, int] = {}
+    target = required
     bus: MeshBus | None = None
     try:
-        while True:
-            # A round: the EPOS tree of ``members``. If a member is lost during it, the survivors
-            # start the next round (run + 1) among themselves, when the mission allows re-planning.
+        while True:  # a round: plan (EPOS among ``members``), then fly; re-plan while the mission allows
             this_round = replace(
                 round_config,
                 run=run,
@@ -152,20 +156,26 @@ async def run_agents(
             )
             progress.update(run=run, iteration=-1, members=members)
             progress.pop("global_cost", None)
-            log_all("round", run=run, members=members, reason=reason)
+            log_all("round", run=run, members=members, reason=reason, target=list(map(float, target)))
             if run != round_config.run:
-                # Fewer drones: each one hovers longer per cell, so the swarm keeps its sensing
-                # capacity (battery permitting); the plans are regenerated and recorded per round.
+                # Fewer drones: each hovers longer per cell so that the swarm keeps its sensing
+                # capacity; plans cover only the cells still to sense, within the battery left.
                 stretch = len(mission.fleet.ids) / len(members)
+                hover = mission.plans.hover_seconds * stretch
                 for d in drones:
-                    plans[d] = generate_plans(mission, d, seed + run, mission.plans.hover_seconds * stretch)
+                    if d in battery_left:
+                        usable = battery_left[d] / 100 * mission.drone.battery_energy_j
+                        usable -= execution.battery_reserve_percent / 100 * mission.drone.battery_energy_j
+                        plans[d] = replan_plans(mission, d, seed + run, hover, list(target), max(0.0, usable))
+                    else:
+                        plans[d] = generate_plans(mission, d, seed + run, hover)
                     write_plans_json(agent_dir(out, d) / "plans.json", plans[d])
                 hosted = {
                     d: (np.array([p.hover for p in plans[d]]), np.array([p.energy_j for p in plans[d]])) for d in drones
                 }
             for d in drones:
                 write_plans_json(agent_dir(out, d) / f"plans-run{run}.json", plans[d])
-            agents, cost = build_hosted_agents(members, hosted, params, required)
+            agents, cost = build_hosted_agents(members, hosted, params, np.asarray(target, dtype=np.float64))
             root = max(members)
             state["run"], state["root"], state["cost"] = run, root, cost
             bus = MeshBus(mesh, keys, agents, members, this_round, on_iteration=on_iteration, on_joined=on_joined)
@@ -174,59 +184,87 @@ async def run_agents(
             )
             try:
                 report = await bus.run()
-                break
             except RoundFailed as exc:
+                # A member was lost while planning: the survivors start the next round among themselves.
                 log_all("failed", run=run, reason=str(exc), **_report_fields(bus.report))
                 if not execution.replan or rounds_left <= 0:
                     raise
                 rounds_left -= 1
                 live = await live_members(mesh, keys, mesh_config.lease_ms / 1000.0 + 0.5)
                 survivors = sorted((live & set(mission.fleet.ids)) | set(drones))
-                if len(survivors) == len(members) and set(survivors) == set(members):
+                if set(survivors) == set(members):
                     raise  # nobody left: a silence, not a loss; re-planning the same round would not help
                 members, run, reason = survivors, run + 1, str(exc)
+                continue
             finally:
                 planning.cancel()
                 with contextlib.suppress(asyncio.CancelledError):
                     await planning
-        _planning_sample(mesh, keys, mission, drones, progress, writers, "waiting")
-        for agent in agents:
-            chosen = plans[agent.agent][agent.selected]
-            selection = {
-                "mission": mission.mission.id,
-                "run": run,
-                "members": members,
-                "drone": agent.agent,
-                "plan_index": agent.selected,
-                "plan": plan_to_json(chosen),
-            }
-            (agent_dir(out, agent.agent) / "selection.json").write_text(
-                json.dumps(selection, indent=2) + "\n", encoding="utf-8"
-            )
-            mesh.put(keys.plan(agent.agent), pack(mission.mission.id, run, agent.iteration, agent.agent, selection))
-            outcome.selections[agent.agent] = agent.selected
-        outcome.report = report
-        log_all("done", run=run, **_report_fields(report))
-        if fly and trips is not None:
+            _planning_sample(mesh, keys, mission, drones, progress, writers, "waiting")
+            _publish_selections(mission, mesh, keys, out, agents, plans, run, members, outcome)
+            outcome.report = report
+            log_all("done", run=run, **_report_fields(report))
+            if not fly or trips is None:
+                break
             chosen = {a.agent: plans[a.agent][a.selected] for a in agents}
             flights = await fly_hosted(
-                mission, mesh, keys, run, chosen, trips, writers, out, time_factor, order=members
+                mission, mesh, keys, run, chosen, trips, writers, out, time_factor, order=members, monitor=monitor
             )
-            outcome.flights = flights
-            failed = [d for d, f in flights.items() if f.status == "failed"]
-            if failed:
-                outcome.code = EXIT_FLIGHT_FAILED
-                outcome.message = "; ".join(f"drone {d}: {flights[d].error}" for d in failed)
+            for d, flight in flights.items():
+                outcome.flights.setdefault(d, []).append(flight)
+                end = flight.battery_end if flight.battery_end is not None else flight.battery_start
+                if end is not None and end >= 0:
+                    battery_left[d] = end
+            await monitor.wait_round_over(execution.wait_timeout_s / time_factor)
+            if monitor.land_all or monitor.trigger is None or not execution.replan or rounds_left <= 0:
+                break
+            # The swarm re-plans: a drone failed, landed at its reserve, an agent left, or the operator asked.
+            rounds_left -= 1
+            reason = monitor.trigger
+            live = await live_members(mesh, keys, mesh_config.lease_ms / 1000.0 + 0.5)
+            usable = sorted((live & set(mission.fleet.ids)) - monitor.failed)
+            target = monitor.remaining(monitor.requirements or mission.requirements())
+            log_all("replan", run=run, reason=reason, usable=usable, remaining_s=float(target.sum()))
+            if not usable or float(target.sum()) < 1e-6 or not set(drones) & set(usable):
+                break  # nothing left to sense, or none of this process's drones can help
+            drones = [d for d in drones if d in usable]
+            members, run = usable, run + 1
+        failed = [d for d, fs in outcome.flights.items() if any(f.status == "failed" for f in fs)]
+        if failed:
+            outcome.code = EXIT_FLIGHT_FAILED
+            outcome.message = "; ".join(
+                f"drone {d}: {next(f.error for f in outcome.flights[d] if f.status == 'failed')}" for d in failed
+            )
     except RoundFailed as exc:
         outcome = AgentOutcome(EXIT_ROUND_FAILED, str(exc), bus.report if bus else None)
     except asyncio.CancelledError:
         log_all("failed", run=run, reason="terminated (SIGTERM or Ctrl-C)")
         raise
     finally:
+        if follower is not None:
+            follower.cancel()
         outcome.clean_close = await mesh.close()
         for writer in writers.values():
             writer.close()
     return outcome
+
+
+def _publish_selections(mission, mesh, keys, out, agents, plans, run, members, outcome) -> None:
+    for agent in agents:
+        chosen = plans[agent.agent][agent.selected]
+        selection = {
+            "mission": mission.mission.id,
+            "run": run,
+            "members": members,
+            "drone": agent.agent,
+            "plan_index": agent.selected,
+            "plan": plan_to_json(chosen),
+        }
+        (agent_dir(out, agent.agent) / "selection.json").write_text(
+            json.dumps(selection, indent=2) + "\n", encoding="utf-8"
+        )
+        mesh.put(keys.plan(agent.agent), pack(mission.mission.id, run, agent.iteration, agent.agent, selection))
+        outcome.selections[agent.agent] = agent.selected
 
 
 async def live_members(mesh: Mesh, keys: KeySpace, settle_s: float) -> set[int]:

@@ -239,7 +239,8 @@ def cmd_agent(args: argparse.Namespace, console: Console) -> int:
             markup=False,
             highlight=False,
         )
-        for drone, flight in outcome.flights.items():
+        for drone, flights in outcome.flights.items():
+            flight = flights[-1]
             console.print(
                 f"drone {drone}: {flight.status}, {len(flight.visits)} cells, {flight.time_s:.1f} s, "
                 f"battery {flight.battery_start} -> {flight.battery_end} %",
@@ -325,8 +326,12 @@ def run_launch(mission, options, console: Console, title: str) -> tuple[int, dic
             announced.append(p.endpoint)
             console.print(
                 f"{title}: to follow it from another terminal: "
-                f"swarmsense watch {mission.mission.id} --connect {p.endpoint}"
+                f"swarmsense watch {mission.mission.id} --connect {p.endpoint}",
+                soft_wrap=True,
+                markup=False,
+                highlight=False,
             )
+            console.file.flush()
         progress.update(joined, completed=p.joined)
         progress.update(epos, completed=iterations if p.done == members else max(0, p.iteration + 1))
         progress.update(trips, completed=len(p.landed))
@@ -340,6 +345,9 @@ def run_launch(mission, options, console: Console, title: str) -> tuple[int, dic
     except (LaunchFailed, MeshError) as exc:
         Console(stderr=True).print(f"swarmsense launch: {exc}", markup=False, highlight=False, soft_wrap=True)
         return 3, None
+    except asyncio.CancelledError:
+        Console(stderr=True).print("swarmsense launch: terminated; the agents and the emulator were stopped")
+        return 143, None
     console.print(_summary_table(f"{title}: {members} agents over Zenoh", document))
     if flying:
         console.print(_flight_table(f"{title}: flights", document))
@@ -492,20 +500,18 @@ def cmd_replay(args: argparse.Namespace, console: Console) -> int:
     _exit_now(0)
 
 
-def cmd_land_all(args: argparse.Namespace, console: Console) -> int:
+def _send_control(args: argparse.Namespace, body: dict) -> bool:
+    """Publish one operator command on ``swarmsense/<mission>/control``; whether an agent listened."""
     from transport.bridge import Mesh
     from transport.envelope import pack
     from transport.keys import KeySpace
 
-    if args.emergency and not args.yes:
-        raise UsageError("--emergency cuts the motors of every drone (they fall): add --yes to confirm")
     try:
         keys = KeySpace(args.mission_id)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     if not args.connect:
         args.connect = ["tcp/127.0.0.1:7447"]
-    body = {"command": "land-all", "emergency": bool(args.emergency)}
 
     async def main() -> bool:
         async with await Mesh.open(_mesh_config(args)) as mesh:
@@ -515,13 +521,35 @@ def cmd_land_all(args: argparse.Namespace, console: Console) -> int:
             await asyncio.sleep(0.2)  # let the message leave before the session closes
             return not unmatched
 
-    heard = asyncio.run(main())
-    what = "emergency (motors off)" if args.emergency else "land-all"
+    return asyncio.run(main())
+
+
+def cmd_replan(args: argparse.Namespace, console: Console) -> int:
+    body: dict = {"command": "replan"}
+    if args.requirements:
+        try:
+            body["requirements"] = [float(v) for v in args.requirements.split(",")]
+        except ValueError:
+            raise UsageError("--requirements: comma-separated seconds per cell, e.g. 60,0,60,...") from None
+    _report_control(args, console, "replan", "a re-plan", _send_control(args, body))
+
+
+def _report_control(args: argparse.Namespace, console: Console, command: str, what: str, heard: bool) -> NoReturn:
     if not heard:
-        Console(stderr=True).print(f"swarmsense land-all: sent {what}, but no agent of {args.mission_id} was listening")
+        Console(stderr=True).print(
+            f"swarmsense {command}: sent {what}, but no agent of {args.mission_id} was listening"
+        )
         _exit_now(1)
     console.print(f"sent {what} to mission {args.mission_id}")
     _exit_now(0)
+
+
+def cmd_land_all(args: argparse.Namespace, console: Console) -> int:
+    if args.emergency and not args.yes:
+        raise UsageError("--emergency cuts the motors of every drone (they fall): add --yes to confirm")
+    heard = _send_control(args, {"command": "land-all", "emergency": bool(args.emergency)})
+    what = "emergency (motors off)" if args.emergency else "land-all"
+    _report_control(args, console, "land-all", what, heard)
 
 
 def cmd_router(args: argparse.Namespace, console: Console) -> int:
@@ -667,6 +695,13 @@ def build_parser() -> argparse.ArgumentParser:
     land.add_argument("--timeout", type=float, default=3.0, help="seconds to wait for a listening agent (3)")
     _zenoh_flags(land, default_mode="client")
     land.set_defaults(handler=cmd_land_all)
+
+    replan = sub.add_parser("replan", help="ask a running mission to re-plan (optionally with new requirements)")
+    replan.add_argument("mission_id", help="the mission's id")
+    replan.add_argument("--requirements", help="new seconds per cell, comma-separated (cell id = row * cols + col)")
+    replan.add_argument("--timeout", type=float, default=3.0, help="seconds to wait for a listening agent (3)")
+    _zenoh_flags(replan, default_mode="client")
+    replan.set_defaults(handler=cmd_replan)
 
     router = sub.add_parser("router", help="a Zenoh router for multi-machine deployments")
     _zenoh_flags(router, modes=False)

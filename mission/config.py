@@ -219,6 +219,8 @@ class ExecutionSpec(_Section):
     """Battery failsafe: at or below this a drone flies home and lands; preflight wants plan + this."""
     geofence_margin_cm: float = Field(default=30.0, ge=0)
     """No move may end farther than this outside the map."""
+    energy_drift_percent: float = Field(default=30.0, gt=0)
+    """Measured energy this much above the plan so far (and 1 % of the pack) asks the swarm to re-plan."""
     replan: bool = True
     """When a member is lost mid-round, the survivors start a new round among themselves."""
     max_rounds: int = Field(default=5, ge=0, le=100)

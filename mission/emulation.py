@@ -52,8 +52,11 @@ def parse_faults(
             "fault flags are --drop-reply DRONE:N, --silent DRONE:SECONDS, --sag DRONE:SECONDS:PERCENT, "
             "--silent-trip DRONE:SECONDS, --drain DRONE:FACTOR"
         ) from None
-    drones = set(drops) | set(silence) | set(sags)
-    return {d: Faults(frozenset(drops.get(d, set())), silence.get(d), sags.get(d)) for d in drones}
+    drones = set(drops) | set(silence) | set(sags) | set(trips) | set(drains)
+    return {
+        d: Faults(frozenset(drops.get(d, set())), silence.get(d), sags.get(d), trips.get(d), drains.get(d, 1.0))
+        for d in drones
+    }
 
 
 def emulator_configs(mission: Mission, speed: float, faults: dict[int, Faults] | None = None) -> list[EmulatorConfig]:

@@ -151,6 +151,7 @@ class Flight:
         self.stop_reason: str | None = None
         """Set by ``land_now``: "land-all", "emergency" or "battery reserve"."""
         self._landing: asyncio.Future | None = None
+        self._drift_reported = False
         self.known_serials: dict[str, int] = {}
         """Serial numbers seen in other drones' preflight events (serial -> drone)."""
 
@@ -237,6 +238,18 @@ class Flight:
             remaining -= piece
             self._check_reserve()
 
+    def _check_drift(self, battery: int) -> None:
+        """Once per trip: measured energy well above the plan so far is worth a re-plan (an event)."""
+        if self._drift_reported or self.battery_start is None or len(self.sensed) < 2:
+            return
+        capacity = self.mission.drone.battery_energy_j
+        measured = (self.battery_start - battery) * capacity / 100
+        # 3 % of the pack on top: the takeoff (not in the plan) and the 1 % steps of the reading.
+        allowed = self.energy_planned_j * (1 + self.mission.execution.energy_drift_percent / 100) + 3 * capacity / 100
+        if self.energy_planned_j > 0 and measured > allowed:
+            self._drift_reported = True
+            self._event("energy-drift", energy_measured_j=measured, energy_planned_j=self.energy_planned_j)
+
     def _check_reserve(self) -> None:
         if self.stop_reason is not None:
             raise SafetyStop(self.stop_reason)
@@ -288,6 +301,7 @@ class Flight:
                     if image is not None and self.save_frame is not None:
                         frame = self.save_frame(cell, image)
                 battery_out = await self.drone.battery()
+                self._check_drift(battery_out)
                 result.visits.append(Visit(cell, arrive, self.mission_s(), battery_in, battery_out, sensed, frame))
                 self._event("sensed", cell=cell, seconds=sensed, battery=battery_out, frame=frame)
                 self.state = "flying"

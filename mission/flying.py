@@ -19,11 +19,12 @@ from drivers.base import DroneError
 from drivers.tello import TelloDrone, TelloLink
 from mission.config import Mission
 from mission.flight import VERTICAL_SPEED_CM_S, Flight, FlightResult, TripGate
+from mission.monitor import MissionMonitor
 from mission.plans import Plan
 from mission.records import RecordWriter, agent_dir
 from transport.bridge import Inbox, Mesh
-from transport.envelope import EnvelopeError, decode, pack
-from transport.keys import KeySpace, last_id
+from transport.envelope import pack
+from transport.keys import KeySpace
 
 FINISHING_EVENTS = {"landed", "failure"}
 
@@ -37,39 +38,6 @@ def listen_for_trips(mesh: Mesh, keys: KeySpace) -> Inbox:
     return inbox
 
 
-async def _follow(inbox: Inbox, gate: TripGate, keys: KeySpace, run: int, flights: dict[int, Flight]) -> None:
-    """The mission as others see it: trip order, operator commands, other drones' serial numbers."""
-    alive_prefix = keys.alive_all[:-1]
-    while True:
-        key, value = await inbox.get()
-        if isinstance(value, bool):
-            if key.startswith(alive_prefix) and not value and (agent := last_id(key)) is not None:
-                gate.finish(agent)  # its agent left: nobody will fly it, do not wait for it
-            continue
-        try:
-            envelope = decode(value)
-        except EnvelopeError:
-            continue
-        if envelope.mission != keys.mission:
-            continue
-        if key == keys.control:
-            command = envelope.body.get("command")
-            if command == "land-all":
-                emergency = bool(envelope.body.get("emergency", False))
-                for flight in flights.values():
-                    flight.land_now("land-all", emergency)
-                gate.stop()
-            continue
-        if envelope.run != run or envelope.sender != last_id(key.rsplit("/", 1)[0]):
-            continue
-        kind = envelope.body.get("kind")
-        if kind in FINISHING_EVENTS:
-            gate.finish(envelope.sender)
-        elif kind == "preflight" and isinstance(envelope.body.get("serial"), str):
-            for flight in flights.values():
-                flight.known_serials.setdefault(envelope.body["serial"], envelope.sender)
-
-
 async def fly_hosted(
     mission: Mission,
     mesh: Mesh,
@@ -81,16 +49,22 @@ async def fly_hosted(
     out: Path,
     time_factor: float = 1.0,
     order: list[int] | None = None,
+    monitor: MissionMonitor | None = None,
 ) -> dict[int, FlightResult]:
     """Fly each hosted drone's selected plan in its turn; returns the flight results.
 
     ``order`` is the trip order: the members of the round that planned (default: the fleet).
+    ``monitor`` follows the mission (trip order, land-all, re-planning triggers); without one,
+    a monitor of this round alone is made from ``trip_inbox``.
     """
     execution = mission.execution
     hosted = sorted(selections)
-    gate = TripGate(order or mission.fleet.ids, execution.max_airborne)
-    flights: dict[int, Flight] = {}
-    feeder = asyncio.create_task(_follow(trip_inbox, gate, keys, run, flights))
+    feeder = None
+    if monitor is None:
+        monitor = MissionMonitor(keys, mission.fleet.ids, mission.map.cells)
+        feeder = asyncio.create_task(monitor.follow(trip_inbox))
+    gate = monitor.start_round(run, order or mission.fleet.ids, execution.max_airborne)
+    flights = monitor.flights
     command_port, state_port, _ = mission.fleet.ports(hosted[0])
     capture = execution.capture_frames if execution.capture_frames is not None else mission.fleet.driver == "tello"
     results: dict[int, FlightResult] = {}
@@ -123,13 +97,15 @@ async def fly_hosted(
                     time_factor,
                     capture,
                     flights,
+                    lambda: monitor.trigger is not None,
                 )
                 for d in hosted
             )
         )
         results = dict(zip(hosted, outcomes, strict=True))
     finally:
-        feeder.cancel()
+        if feeder is not None:
+            feeder.cancel()
         for drone in drones.values():
             await drone.close()
         link.close()
@@ -150,6 +126,7 @@ async def _fly_one(
     time_factor: float,
     capture: bool,
     flights: dict[int, Flight],
+    trigger=None,
 ) -> FlightResult:
     frames = agent_dir(out, drone_id) / "frames"
 
@@ -176,12 +153,22 @@ async def _fly_one(
             flight.state = "failed"
             publish_event("failure", {"time_s": 0.0, "reason": str(exc)})
             return FlightResult(drone_id, "failed", battery_start=-1, error=str(exc))
+        if not plan.route:  # the "stay" plan of a re-planning round: nothing for this drone to do
+            flight.state = "landed"
+            publish_event("skipped", {"time_s": 0.0, "reason": "its plan is to stay on the ground"})
+            return FlightResult(drone_id, "skipped", battery_start=await drone.battery(), error="stays")
         try:
             await gate.wait_turn(drone_id, mission.execution.wait_timeout_s / time_factor)
         except TimeoutError as exc:
             flight.state = "failed"
             publish_event("failure", {"time_s": 0.0, "reason": str(exc)})
             return FlightResult(drone_id, "failed", battery_start=-1, error=str(exc))
+        if trigger is not None and trigger() and flight.stop_reason is None:
+            # The swarm re-plans before this drone's turn came: it stays and plans again.
+            flight.state = "waiting"
+            battery = await drone.battery()
+            publish_event("skipped", {"time_s": 0.0, "reason": "re-planning", "battery": battery})
+            return FlightResult(drone_id, "skipped", battery_start=battery, battery_end=battery, error="re-planning")
         result = await flight.fly()  # a land-all before the turn came ends it before takeoff
     finally:
         await asyncio.sleep(0)  # one last telemetry sample shows the final state

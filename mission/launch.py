@@ -209,6 +209,10 @@ async def launch(
     Raises ``LaunchFailed`` if the round failed. Flight failures do not raise: the run
     folder is written with the failed drones marked, and ``document["failed_drones"]`` lists them.
     """
+    # SIGTERM ends the launch like Ctrl-C: the finally blocks stop the agents and the emulator.
+    task = asyncio.current_task()
+    if task is not None:
+        asyncio.get_running_loop().add_signal_handler(signal.SIGTERM, task.cancel)
     members = mission.fleet.ids
     groups = process_groups(members, options.agents_per_process)
     keys = KeySpace(mission.mission.id)
@@ -471,40 +475,51 @@ def _rounds(records: dict[int, list[dict[str, Any]]]) -> list[dict[str, Any]]:
 
 
 def add_flights(document: dict[str, Any], records: dict[int, list[dict[str, Any]]], required: np.ndarray) -> None:
-    """Measured figures per drone from its ``flight`` record; sensed seconds per cell in total."""
+    """Measured figures per drone from its ``flight`` records (one per round it flew in), and the
+    seconds sensed per cell from every drone's ``sensed`` events (a lost agent's included)."""
     sensed = np.zeros(required.size)
+    for drone in sorted(records):
+        for rec in records[drone]:
+            if rec["event"] == "flight-event" and rec.get("kind") == "sensed":
+                sensed[rec["cell"]] += rec["seconds"]
     failed: list[int] = []
     stopped: list[int] = []
     measured_total = 0.0
     for drone in document["drones"]:
-        flight = next((r for r in reversed(records[drone["id"]]) if r["event"] == "flight"), None)
-        if flight is None:
+        trips = [r for r in records.get(drone["id"], []) if r["event"] == "flight"]
+        flown = [t for t in trips if t["status"] != "skipped"]
+        if not trips:
             drone["flight"] = "missing"
             failed.append(drone["id"])
             continue
-        drone["flight"] = flight["status"]
-        drone["battery_start"] = flight["battery_start"]
-        drone["battery_end"] = flight["battery_end"]
-        drone["time_s"] = flight["time_s"]
-        drone["energy_measured_j"] = flight["energy_measured_j"]
-        drone["takeoff_to_first_cell_s"] = flight["takeoff_to_first_cell_s"]
-        drone["last_cell_to_landed_s"] = flight["last_cell_to_landed_s"]
-        drone["visits"] = flight["visits"]
-        drone["lost_replies"] = flight["lost_replies"]
-        drone["started_at"] = flight.get("started_at")
-        if flight["status"] == "failed":
-            drone["error"] = flight["error"]
+        last = flown[-1] if flown else trips[-1]
+        drone["flight"] = "failed" if any(t["status"] == "failed" for t in trips) else last["status"]
+        drone["trips"] = len(flown)
+        drone["battery_start"] = (flown[0] if flown else trips[0])["battery_start"]
+        drone["battery_end"] = last["battery_end"] if last.get("battery_end") is not None else last["battery_start"]
+        drone["time_s"] = sum(t["time_s"] for t in flown)
+        drone["energy_measured_j"] = sum(t["energy_measured_j"] or 0.0 for t in flown)
+        drone["takeoff_to_first_cell_s"] = flown[0]["takeoff_to_first_cell_s"] if flown else None
+        drone["last_cell_to_landed_s"] = last.get("last_cell_to_landed_s")
+        drone["visits"] = [v for t in flown for v in t["visits"]]
+        drone["lost_replies"] = [r for t in flown for r in t["lost_replies"]]
+        drone["started_at"] = flown[0].get("started_at") if flown else None
+        if drone["flight"] == "failed":
+            drone["error"] = next(t["error"] for t in trips if t["status"] == "failed")
             failed.append(drone["id"])
         else:
-            if flight["status"] == "stopped":
-                drone["error"] = flight["error"]  # why it was stopped: land-all, battery reserve
+            if drone["flight"] == "stopped":
+                drone["error"] = last["error"]  # why it was stopped: land-all, battery reserve
                 stopped.append(drone["id"])
-            measured_total += flight["energy_measured_j"] or 0.0
-        for visit in flight["visits"]:
-            sensed[visit["cell"]] += visit["sensed_s"]
+            measured_total += drone["energy_measured_j"]
     document["energy_measured_j"] = measured_total
     document["sensed_s"] = sensed.tolist()
-    document["failed_drones"] = failed
+    for drone_id in sorted(records):  # drones that failed in an earlier round and were re-planned around
+        if drone_id not in failed and any(
+            r["event"] == "flight" and r["status"] == "failed" for r in records[drone_id]
+        ):
+            failed.append(drone_id)
+    document["failed_drones"] = sorted(failed)
     document["stopped_drones"] = stopped
 
 

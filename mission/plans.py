@@ -50,37 +50,68 @@ def make_plan(cells: list[int], mission: Mission, grid: Grid, power: PowerModel,
     return Plan(tuple(route), hover, length, travel_s, hover_s, power.energy_j(length, hover_s))
 
 
+def stay_plan(cells: int) -> Plan:
+    """The re-planning option of not flying at all: no cell, no energy."""
+    return Plan((), np.zeros(cells), 0.0, 0.0, 0.0, 0.0)
+
+
+def replan_plans(
+    mission: Mission, agent_id: int, seed: int, hover_seconds: float, remaining: list[float], usable_j: float
+) -> list[Plan]:
+    """A re-planning round's plans: over the cells still to sense, within the battery left, plus "stay"."""
+    cells = len(remaining)
+    candidates = [c for c, need in enumerate(remaining) if need > 1e-9]
+    plans = [stay_plan(cells)]
+    if candidates and usable_j > 0:
+        plans += generate_plans(
+            mission, agent_id, seed, hover_seconds, candidates=candidates, usable_j=usable_j, strict=False
+        )
+    return plans
+
+
 def generate_plans(
-    mission: Mission, agent_id: int, seed: int | None = None, hover_seconds: float | None = None
+    mission: Mission,
+    agent_id: int,
+    seed: int | None = None,
+    hover_seconds: float | None = None,
+    candidates: list[int] | None = None,
+    usable_j: float | None = None,
+    strict: bool = True,
 ) -> list[Plan]:
     """``plans.count`` plans of agent ``agent_id``; raises ``MissionError`` if the battery forbids it.
 
     ``hover_seconds`` overrides ``plans.hover_seconds`` (a re-planning round stretches it so that
-    fewer drones keep the swarm's sensing capacity).
+    fewer drones keep the swarm's sensing capacity); ``candidates`` and ``usable_j`` restrict the
+    cells and the energy (the cells still to sense, the battery left). With ``strict=False``
+    fewer cells than ``plans.min_cells`` are allowed, and fewer plans if the battery allows few.
     """
     spec = mission.plans
     hover = spec.hover_seconds if hover_seconds is None else hover_seconds
     grid = Grid.of(mission.map)
     power = power_model(mission.drone)
-    requirements = mission.requirements()
-    candidates = [cell for cell, need in enumerate(requirements) if need > 0]
-    if spec.min_cells > len(candidates):
+    if candidates is None:
+        requirements = mission.requirements()
+        candidates = [cell for cell, need in enumerate(requirements) if need > 0]
+    if spec.min_cells > len(candidates) and strict:
         raise MissionError(
             f"plans.min_cells: {spec.min_cells} cells per plan, but only {len(candidates)} cells require sensing"
         )
     high = min(spec.max_cells, len(candidates))
+    low = min(spec.min_cells, high)
     rng = agent_rng(spec.seed if seed is None else seed, agent_id)
-    usable = mission.drone.usable_energy_j
+    usable = mission.drone.usable_energy_j if usable_j is None else usable_j
     plans: list[Plan] = []
     draws = 0
     while len(plans) < spec.count:
         draws += 1
         if draws > MAX_DRAWS_PER_PLAN * spec.count:
+            if not strict:
+                return plans
             raise MissionError(
                 f"drone.battery_mah: only {len(plans)} of {spec.count} plans of agent {agent_id} fit in "
                 f"{usable:.0f} J usable after {draws - 1} draws"
             )
-        k = int(rng.integers(spec.min_cells, high + 1))
+        k = int(rng.integers(low, high + 1))
         cells = sorted(int(c) for c in rng.choice(candidates, size=k, replace=False))
         plan = make_plan(cells, mission, grid, power, hover)
         if plan.energy_j <= usable:

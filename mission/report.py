@@ -167,12 +167,18 @@ def energy_figure(path: Path, document: dict[str, Any]) -> Path:
         x = np.arange(len(drones))
         width = 0.27
         ax.bar(x - width, [d["energy_planned_j"] for d in drones], width, label="planned", color="#9ecae1")
-        ax.bar(x, [d["energy_calibrated_j"] for d in drones], width, label="planned + calibration", color="#3182bd")
+        ax.bar(
+            x,
+            [d.get("energy_calibrated_j", d["energy_planned_j"]) for d in drones],
+            width,
+            label="planned + calibration",
+            color="#3182bd",
+        )
         ax.bar(
             x + width,
             [d["energy_measured_j"] for d in drones],
             width,
-            yerr=[d["measurement_quantum_j"] for d in drones],
+            yerr=[d.get("measurement_quantum_j", 0.0) for d in drones],
             capsize=3,
             label="measured (battery %, +-1 %)",
             color="#e6550d",

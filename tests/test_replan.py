@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -67,3 +68,102 @@ def test_an_agent_frozen_while_planning_is_detected_within_3_s_and_re_planned_ar
         if r["event"] == "failed" and "member 7" in r.get("reason", "")
     ]
     assert noticed and noticed[0] - frozen_at <= 3.0
+
+
+PAPER = EXAMPLES / "paper.toml"
+
+
+def _rounds_and_coverage(out: Path) -> dict:
+    document = json.loads((out / "results.json").read_text())
+    assert document["rounds"][0]["completed"] and len(document["rounds"]) == 2
+    assert document["rounds"][1]["completed"] and len(document["rounds"][1]["members"]) == 9
+    assert document["final_inefficiency"] <= 0.10
+    assert (out / "report" / "index.html").is_file() and (out / "data" / "visits.csv").is_file()
+    return document
+
+
+def _cells_sensed_by(out: Path, drone: int, run: int) -> set[int]:
+    records = read_records(out / "agents" / f"agent-{drone}" / "records.jsonl")
+    return {r["cell"] for r in records if r["event"] == "flight-event" and r["kind"] == "sensed" and r["run"] == run}
+
+
+def test_an_agent_killed_while_flying_has_its_unfinished_cells_taken_over(tmp_path):
+    out = tmp_path / "run"
+    done = _launch(PAPER, out, "kill-agent:1:flying")
+    assert done.returncode == 0, done.stderr[-2000:]
+    document = _rounds_and_coverage(out)
+    assert document["lost_agents"] == [1] and "agent 1 left the mesh" in document["rounds"][1]["reason"]
+    plan = json.loads((out / "agents" / "agent-1" / "plans-run1.json").read_text())
+    selected = next(
+        r
+        for r in read_records(out / "agents" / "agent-1" / "records.jsonl")
+        if r["event"] == "iteration" and r["t"] == 39
+    )["selected"]
+    unfinished = set(plan[selected]["route"]) - _cells_sensed_by(out, 1, 1)
+    assert unfinished, "the agent was killed after it had sensed everything"
+    taken_over = set().union(*(_cells_sensed_by(out, d, 2) for d in range(2, 11)))
+    assert unfinished <= taken_over
+
+
+def test_a_silent_drone_is_marked_failed_and_the_others_re_plan_its_cells(tmp_path):
+    out = tmp_path / "run"
+    done = _launch(PAPER, out, "drone-silent:2:40")
+    assert done.returncode == 4, done.stderr[-2000:]  # a drone failed, the mission still completed
+    document = _rounds_and_coverage(out)
+    assert document["failed_drones"] == [2] and "drone 2 failed" in document["rounds"][1]["reason"]
+    events = [r for r in read_records(out / "agents" / "agent-2" / "records.jsonl") if r["event"] == "flight-event"]
+    assert events[-1]["kind"] == "failure" and "no state" in events[-1]["reason"]
+
+
+def test_a_battery_sag_lands_the_drone_at_its_reserve_and_the_others_cover_the_rest(tmp_path):
+    out = tmp_path / "run"
+    done = _launch(PAPER, out, "battery-sag:3:4")
+    assert done.returncode == 0, done.stderr[-2000:]
+    document = _rounds_and_coverage(out)
+    # The fast drain shows as energy drift first, or as the reserve landing: either way drone 3 started it.
+    assert "drone 3" in document["rounds"][1]["reason"]
+    kinds = [
+        r["kind"] for r in read_records(out / "agents" / "agent-3" / "records.jsonl") if r["event"] == "flight-event"
+    ]
+    assert "battery-reserve" in kinds and kinds[-1] == "landed"
+
+
+def test_an_operator_replan_with_new_requirements_changes_where_the_drones_go(tmp_path):
+    out = tmp_path / "run"
+    launch = subprocess.Popen(
+        [sys.executable, "-m", "mission.cli", "launch", str(PAPER), "--speed", "50", "--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        endpoint = None
+        for _ in range(200):  # bounded: the launcher announces where to connect first
+            line = launch.stdout.readline()
+            if "--connect" in line:
+                endpoint = line.rsplit("--connect", 1)[1].split()[0]
+                break
+        assert endpoint, "the launcher did not print its endpoint"
+        records = out / "agents" / "agent-1" / "records.jsonl"
+        for _ in range(1200):  # until drone 1 landed (at most 60 s)
+            if records.is_file() and '"kind": "landed"' in records.read_text():
+                break
+            time.sleep(0.05)
+        new = [60, 60, 60, 60, 60, 0, 60, 60, 0, 0, 0, 0, 60, 60, 60, 60]  # cells 1-3 now, 8-11 no more
+        sent = subprocess.run(
+            [sys.executable, "-m", "mission.cli", "replan", "paper", "--connect", endpoint,
+             "--requirements", ",".join(map(str, new))],
+            capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+        assert sent.returncode == 0, sent.stderr
+        _, stderr = launch.communicate(timeout=240)
+    finally:
+        if launch.poll() is None:
+            launch.terminate()  # the launcher stops its agents and emulator on SIGTERM
+            try:
+                launch.wait(20)
+            except subprocess.TimeoutExpired:
+                launch.kill()
+    assert launch.returncode == 0, stderr[-2000:]
+    document = json.loads((out / "results.json").read_text())
+    assert [r["reason"] for r in document["rounds"]] == ["initial", "operator replan with new requirements"]
+    second = set().union(*(_cells_sensed_by(out, d, 2) for d in range(1, 11)))
+    assert second & {1, 2, 3} and not second & {8, 9, 10, 11}

@@ -1,0 +1,166 @@
+"""What one agent knows of the whole mission, from the mesh alone: who is in the air, who is
+done, what has been sensed, and whether the swarm has to re-plan.
+
+Every agent follows every drone's events, the operator's ``control`` and membership, so every
+agent reaches the same conclusions without a coordinator: the same triggers, the same failed
+drones, and (summed per drone in id order, each drone's events in publication order) the same
+sensed seconds per cell, bit for bit. That is what lets the survivors start the same next
+round with the same target.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from typing import Any
+
+import numpy as np
+
+from mission.flight import Flight, TripGate
+from transport.bridge import Inbox
+from transport.envelope import EnvelopeError, decode
+from transport.keys import KeySpace, last_id
+
+FINISHED = {"landed", "failure", "skipped"}
+
+
+class MissionMonitor:
+    def __init__(self, keys: KeySpace, fleet: list[int], cells: int) -> None:
+        self.keys = keys
+        self.fleet = list(fleet)
+        self.cells = cells
+        self.run = 0
+        self.members: list[int] = list(fleet)
+        self.finished: set[int] = set()
+        self.airborne: set[int] = set()
+        self.failed: set[int] = set()
+        """Drones that cannot fly again: failed, stopped at the battery reserve, or their agent left."""
+        self.sensed: dict[int, list[tuple[int, float]]] = {d: [] for d in fleet}
+        self.trigger: str | None = None
+        self.requirements: list[float] | None = None
+        self.land_all = False
+        self.gate = TripGate(self.members)
+        self.flights: dict[int, Flight] = {}
+        self._changed = asyncio.Event()
+
+    # ------------------------------------------------------------------ rounds
+    def start_round(self, run: int, members: list[int], max_airborne: int) -> TripGate:
+        self.run, self.members = run, list(members)
+        self.finished, self.trigger = set(), None
+        self.flights = {}
+        self.gate = TripGate(self.members, max_airborne)
+        return self.gate
+
+    def _finish(self, drone: int) -> None:
+        self.finished.add(drone)
+        self.airborne.discard(drone)
+        self.gate.finish(drone)
+        self._changed.set()
+
+    def _replan(self, reason: str) -> None:
+        if self.trigger is None and not self.land_all:
+            self.trigger = reason
+            self.gate.stop()  # the drones still waiting for their turn re-plan instead of flying
+        self._changed.set()
+
+    @property
+    def round_over(self) -> bool:
+        return not self.airborne and all(d in self.finished for d in self.members)
+
+    async def wait_round_over(self, timeout: float) -> bool:
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout
+        while not self.round_over:
+            remaining = deadline - loop.time()
+            if remaining <= 0:
+                return False
+            self._changed.clear()
+            try:
+                await asyncio.wait_for(self._changed.wait(), remaining)
+            except TimeoutError:
+                continue
+        return True
+
+    def sensed_total(self) -> np.ndarray:
+        """Seconds sensed per cell by every drone so far, summed in a fixed order (drone id, then events)."""
+        total = np.zeros(self.cells)
+        for drone in sorted(self.sensed):
+            per_drone = np.zeros(self.cells)
+            for cell, seconds in self.sensed[drone]:
+                per_drone[cell] += seconds
+            total = total + per_drone
+        return total
+
+    def remaining(self, required: list[float]) -> np.ndarray:
+        return np.maximum(0.0, np.asarray(required, dtype=np.float64) - self.sensed_total())
+
+    # ------------------------------------------------------------------ the mesh
+    async def follow(self, inbox: Inbox) -> None:
+        while True:
+            key, value = await inbox.get()
+            self.feed(key, value)
+
+    def feed(self, key: str, value: bytes | bool) -> None:
+        if isinstance(value, bool):
+            agent = last_id(key)
+            if agent is None or value or not key.startswith(self.keys.alive_all[:-1]) or agent not in self.fleet:
+                return
+            self.failed.add(agent)
+            was_done = agent in self.finished
+            self._finish(agent)  # nobody will fly it any more
+            if agent in self.members and not was_done:
+                self._replan(f"run {self.run}: agent {agent} left the mesh during the flights")
+            return
+        try:
+            envelope = decode(value)
+        except EnvelopeError:
+            return
+        if envelope.mission != self.keys.mission:
+            return
+        body = envelope.body
+        if key == self.keys.control:
+            self._control(body)
+            return
+        drone = last_id(key.rsplit("/", 1)[0])
+        if drone is None or envelope.sender != drone or drone not in self.fleet:
+            return
+        kind = body.get("kind")
+        if kind == "sensed":
+            cell, seconds = body.get("cell"), body.get("seconds")
+            if isinstance(cell, int) and 0 <= cell < self.cells and isinstance(seconds, (int, float)):
+                self.sensed[drone].append((cell, float(seconds)))
+            return
+        if kind == "preflight" and isinstance(body.get("serial"), str):
+            for flight in self.flights.values():
+                flight.known_serials.setdefault(body["serial"], drone)
+            return
+        if envelope.run != self.run:
+            return
+        if kind == "takeoff":
+            self.airborne.add(drone)
+        elif kind == "energy-drift":
+            self._replan(f"run {self.run}: drone {drone}'s measured energy drifted beyond the plan")
+        elif kind in FINISHED:
+            self._finish(drone)
+            if kind == "failure":
+                self.failed.add(drone)
+                self._replan(f"run {self.run}: drone {drone} failed: {body.get('reason', '')}")
+            elif kind == "landed" and body.get("reason") == "battery reserve":
+                self.failed.add(drone)
+                self._replan(f"run {self.run}: drone {drone} landed at its battery reserve")
+
+    def _control(self, body: dict[str, Any]) -> None:
+        command = body.get("command")
+        if command == "land-all":
+            self.land_all = True
+            for flight in self.flights.values():
+                flight.land_now("land-all", bool(body.get("emergency", False)))
+            self.gate.stop()
+            self._changed.set()
+        elif command == "replan":
+            requirements = body.get("requirements")
+            if isinstance(requirements, list) and len(requirements) == self.cells:
+                try:
+                    self.requirements = [max(0.0, float(r)) for r in requirements]
+                except (TypeError, ValueError):
+                    return
+            self._replan("operator replan" + (" with new requirements" if requirements else ""))
