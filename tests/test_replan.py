@@ -1,7 +1,8 @@
-"""Keep the mission going: an agent lost while the swarm plans is re-planned around.
+"""Keep the mission going: agents lost while planning or flying, failed drones, a battery at
+its reserve and an operator's new requirements are re-planned around, and the mission finishes.
 
-The paper's mission (10 drones, emulated, x50) with 300 EPOS iterations, so that planning
-lasts long enough to hit an agent in the middle of it with ``launch --inject``.
+The paper's mission (10 emulated drones, x100); for faults while planning with 300 EPOS
+iterations, so that planning lasts long enough to hit an agent in the middle of it.
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ from conftest import EXAMPLES
 
 from mission.records import read_records
 
+SPEED = "100"  # planning and failure detection run in real time; only the trips are accelerated
+
 
 @pytest.fixture
 def paper_300(tmp_path: Path) -> Path:
@@ -27,7 +30,7 @@ def paper_300(tmp_path: Path) -> Path:
 
 
 def _launch(mission: Path, out: Path, *inject: str) -> subprocess.CompletedProcess:
-    command = [sys.executable, "-m", "mission.cli", "launch", str(mission), "--speed", "50", "--out", str(out)]
+    command = [sys.executable, "-m", "mission.cli", "launch", str(mission), "--speed", SPEED, "--out", str(out)]
     for fault in inject:
         command += ["--inject", fault]
     return subprocess.run(command, capture_output=True, text=True, timeout=300)
@@ -131,6 +134,7 @@ def test_a_battery_sag_lands_the_drone_at_its_reserve_and_the_others_cover_the_r
 def test_an_operator_replan_with_new_requirements_changes_where_the_drones_go(tmp_path):
     out = tmp_path / "run"
     launch = subprocess.Popen(
+        # x50: the replan command (a new process) must arrive while most drones still wait for their turn.
         [sys.executable, "-m", "mission.cli", "launch", str(PAPER), "--speed", "50", "--out", str(out)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
