@@ -32,7 +32,7 @@ from agents.run import build_hosted_agents
 from mission.config import Mission, MissionError
 from mission.flight import FlightResult, map_summary
 from mission.flying import fly_hosted, listen_for_trips
-from mission.monitor import MissionMonitor
+from mission.monitor import GRACE_S, MissionMonitor
 from mission.planning import epos_params
 from mission.plans import Plan, generate_plans, replan_plans
 from mission.records import RecordWriter, agent_dir, plan_to_json, write_plans_json
@@ -229,6 +229,8 @@ async def run_agents(
                 break  # nothing left to sense, or none of this process's drones can help
             drones = [d for d in drones if d in usable]
             members, run = usable, run + 1
+        if fly:
+            await asyncio.sleep(GRACE_S)  # let this agent's last events arrive before its token goes
         failed = [d for d, fs in outcome.flights.items() if any(f.status == "failed" for f in fs)]
         if failed:
             outcome.code = EXIT_FLIGHT_FAILED

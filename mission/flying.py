@@ -146,40 +146,46 @@ async def _fly_one(
         _telemetry(mesh, keys, run, drone_id, flight, writer, mission.execution.telemetry_hz)
     )
     try:
-        try:
-            await drone.connect()
-            await drone.set_speed(VERTICAL_SPEED_CM_S)
-        except DroneError as exc:
-            flight.state = "failed"
-            publish_event("failure", {"time_s": 0.0, "reason": str(exc)})
-            return FlightResult(drone_id, "failed", battery_start=-1, error=str(exc))
-        if not plan.route:  # the "stay" plan of a re-planning round: nothing for this drone to do
-            flight.state = "landed"
-            publish_event("skipped", {"time_s": 0.0, "reason": "its plan is to stay on the ground"})
-            return FlightResult(drone_id, "skipped", battery_start=await drone.battery(), error="stays")
-        try:
-            await gate.wait_turn(drone_id, mission.execution.wait_timeout_s / time_factor)
-        except TimeoutError as exc:
-            flight.state = "failed"
-            publish_event("failure", {"time_s": 0.0, "reason": str(exc)})
-            return FlightResult(drone_id, "failed", battery_start=-1, error=str(exc))
-        if trigger is not None and trigger() and flight.stop_reason is None:
-            # The swarm re-plans before this drone's turn came: it stays and plans again.
-            flight.state = "waiting"
-            battery = await drone.battery()
-            publish_event("skipped", {"time_s": 0.0, "reason": "re-planning", "battery": battery})
-            return FlightResult(drone_id, "skipped", battery_start=battery, battery_end=battery, error="re-planning")
-        result = await flight.fly()  # a land-all before the turn came ends it before takeoff
+        result = await _trip(mission, drone_id, drone, plan, gate, flight, publish_event, time_factor, trigger)
     finally:
         await asyncio.sleep(0)  # one last telemetry sample shows the final state
         telemetry.cancel()
         with contextlib.suppress(asyncio.CancelledError):
             await telemetry
     _sample(mesh, keys, run, drone_id, flight, writer)
-    document = result.to_json()
+    document = result.to_json()  # every outcome is recorded: flown, skipped, failed before takeoff
     (agent_dir(out, drone_id) / "flight.json").write_text(json.dumps(document, indent=2) + "\n", encoding="utf-8")
     writer.write("flight", run=run, **document)
     return result
+
+
+async def _trip(mission, drone_id, drone, plan, gate, flight, publish_event, time_factor, trigger) -> FlightResult:
+    """Connect, wait for the turn (or stand down for a re-plan), and fly."""
+    try:
+        await drone.connect()
+        await drone.set_speed(VERTICAL_SPEED_CM_S)
+    except DroneError as exc:
+        flight.state = "failed"
+        publish_event("failure", {"time_s": 0.0, "reason": str(exc)})
+        return FlightResult(drone_id, "failed", battery_start=-1, error=str(exc))
+    if not plan.route:  # the "stay" plan of a re-planning round: nothing for this drone to do
+        flight.state = "landed"
+        battery = await drone.battery()
+        publish_event("skipped", {"time_s": 0.0, "reason": "its plan is to stay on the ground"})
+        return FlightResult(drone_id, "skipped", battery_start=battery, battery_end=battery, error="stays")
+    try:
+        await gate.wait_turn(drone_id, mission.execution.wait_timeout_s / time_factor)
+    except TimeoutError as exc:
+        flight.state = "failed"
+        publish_event("failure", {"time_s": 0.0, "reason": str(exc)})
+        return FlightResult(drone_id, "failed", battery_start=-1, error=str(exc))
+    if trigger is not None and trigger() and flight.stop_reason is None:
+        # The swarm re-plans before this drone's turn came: it stays and plans again.
+        flight.state = "waiting"
+        battery = await drone.battery()
+        publish_event("skipped", {"time_s": 0.0, "reason": "re-planning", "battery": battery})
+        return FlightResult(drone_id, "skipped", battery_start=battery, battery_end=battery, error="re-planning")
+    return await flight.fly()  # a land-all before the turn came ends it before takeoff
 
 
 def _sample(mesh: Mesh, keys: KeySpace, run: int, drone_id: int, flight: Flight, writer: RecordWriter) -> None:

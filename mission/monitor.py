@@ -21,6 +21,8 @@ from transport.envelope import EnvelopeError, decode
 from transport.keys import KeySpace, last_id
 
 FINISHED = {"landed", "failure", "skipped"}
+GRACE_S = 1.0
+"""How long a departed agent's last events get to arrive before it counts as lost mid-trip."""
 
 
 class MissionMonitor:
@@ -55,6 +57,13 @@ class MissionMonitor:
         self.airborne.discard(drone)
         self.gate.finish(drone)
         self._changed.set()
+
+    def _departed(self, agent: int, run: int) -> None:
+        if run != self.run or agent in self.finished:
+            return
+        self._finish(agent)  # nobody will fly it any more
+        if agent in self.members:
+            self._replan(f"run {self.run}: agent {agent} left the mesh during the flights")
 
     def _replan(self, reason: str) -> None:
         if self.trigger is None and not self.land_all:
@@ -104,11 +113,10 @@ class MissionMonitor:
             agent = last_id(key)
             if agent is None or value or not key.startswith(self.keys.alive_all[:-1]) or agent not in self.fleet:
                 return
-            self.failed.add(agent)
-            was_done = agent in self.finished
-            self._finish(agent)  # nobody will fly it any more
-            if agent in self.members and not was_done:
-                self._replan(f"run {self.run}: agent {agent} left the mesh during the flights")
+            self.failed.add(agent)  # gone: it will not fly again
+            # Its last events may still be on their way (data and declarations travel on different
+            # priorities): decide after a grace period whether it left unfinished.
+            asyncio.get_running_loop().call_later(GRACE_S, self._departed, agent, self.run)
             return
         try:
             envelope = decode(value)
