@@ -34,7 +34,7 @@ from mission.flight import FlightResult, map_summary
 from mission.flying import fly_hosted, listen_for_trips
 from mission.monitor import GRACE_S, MissionMonitor
 from mission.planning import epos_params
-from mission.plans import Plan, generate_plans, replan_plans
+from mission.plans import Plan, epos_inputs, generate_plans, replan_plans
 from mission.records import RecordWriter, agent_dir, plan_to_json, write_plans_json
 from transport.bridge import Mesh, MeshError
 from transport.config import MeshConfig
@@ -102,7 +102,7 @@ async def run_agents(
             plans=len(plans[drone]),
             members=members,
         )
-    hosted = {d: (np.array([p.hover for p in plans[d]]), np.array([p.energy_j for p in plans[d]])) for d in drones}
+    hosted = {d: epos_inputs(plans[d]) for d in drones}
     keys = KeySpace(mission.mission.id)
     state: dict[str, Any] = {}
     progress: dict[str, Any] = {"run": round_config.run, "iteration": -1, "iterations": params.num_iterations}
@@ -170,9 +170,7 @@ async def run_agents(
                     else:
                         plans[d] = generate_plans(mission, d, seed + run, hover)
                     write_plans_json(agent_dir(out, d) / "plans.json", plans[d])
-                hosted = {
-                    d: (np.array([p.hover for p in plans[d]]), np.array([p.energy_j for p in plans[d]])) for d in drones
-                }
+                hosted = {d: epos_inputs(plans[d]) for d in drones}
             for d in drones:
                 write_plans_json(agent_dir(out, d) / f"plans-run{run}.json", plans[d])
             agents, cost = build_hosted_agents(members, hosted, params, np.asarray(target, dtype=np.float64))

@@ -180,6 +180,14 @@ def cmd_demo(args: argparse.Namespace, console: Console) -> int:
     _exit_now(0)
 
 
+def _default_connect(args: argparse.Namespace) -> None:
+    """Operator commands without ``--connect`` reach a router on this machine (``swarmsense router``'s default)."""
+    from transport.router import LOCAL_ROUTER
+
+    if not args.connect:
+        args.connect = [LOCAL_ROUTER]
+
+
 def _mesh_config(args: argparse.Namespace, mode: str | None = None, admin: bool = False) -> MeshConfig:
     config_file = Path(args.config) if args.config else None
     if config_file is not None and not config_file.is_file():
@@ -463,8 +471,7 @@ def cmd_watch(args: argparse.Namespace, console: Console) -> int:
         KeySpace(args.mission_id)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
-    if not args.connect:
-        args.connect = ["tcp/127.0.0.1:7447"]  # a router on this machine (swarmsense router's default)
+    _default_connect(args)
     config = _mesh_config(args)
     if args.snapshot:
         console = Console(width=args.width, force_terminal=False, color_system=None)
@@ -487,8 +494,7 @@ def cmd_replay(args: argparse.Namespace, console: Console) -> int:
     except ReportError as exc:
         raise UsageError(str(exc)) from None
 
-    if not args.connect:
-        args.connect = ["tcp/127.0.0.1:7447"]
+    _default_connect(args)
 
     async def main() -> int:
         async with await Mesh.open(_mesh_config(args)) as mesh:
@@ -510,8 +516,7 @@ def _send_control(args: argparse.Namespace, body: dict) -> bool:
         keys = KeySpace(args.mission_id)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
-    if not args.connect:
-        args.connect = ["tcp/127.0.0.1:7447"]
+    _default_connect(args)
 
     async def main() -> bool:
         async with await Mesh.open(_mesh_config(args)) as mesh:

@@ -22,7 +22,7 @@ from agents.run import EposRun, run_epos
 from mission.config import Mission
 from mission.energy import power_model
 from mission.metrics import inefficiency, rss
-from mission.plans import Plan, generate_plans
+from mission.plans import Plan, epos_inputs, generate_plans
 
 
 @dataclass
@@ -65,9 +65,10 @@ def plan_mission(mission: Mission, beta: float | None = None, seed: int | None =
     plans = {m: generate_plans(mission, m, seed) for m in members}
     params = epos_params(mission, beta)
     required = np.asarray(mission.requirements(), dtype=np.float64)
+    inputs = [epos_inputs(plans[m]) for m in members]
     run = run_epos(
-        [np.array([p.hover for p in plans[m]]) for m in members],
-        [np.array([p.energy_j for p in plans[m]]) for m in members],
+        [hover for hover, _ in inputs],
+        [energy for _, energy in inputs],
         params,
         target=required,
         members=members,
@@ -127,7 +128,8 @@ def write_run_folder(result: PlanningResult, out: Path, epos_extra: dict[str, An
     plans_dir.mkdir(exist_ok=True)
     for index, member in enumerate(result.members):
         plans = result.plans[member]
-        write_plans(plans_dir / f"agent_{index}.plans", [p.energy_j for p in plans], np.array([p.hover for p in plans]))
+        hover, energy = epos_inputs(plans)
+        write_plans(plans_dir / f"agent_{index}.plans", energy.tolist(), hover)
     write_target(plans_dir / "requirements.target", result.required.tolist())
     p = result.params
     (out / "epos.properties").write_text(

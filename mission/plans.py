@@ -50,6 +50,11 @@ def make_plan(cells: list[int], mission: Mission, grid: Grid, power: PowerModel,
     return Plan(tuple(route), hover, length, travel_s, hover_s, power.energy_j(length, hover_s))
 
 
+def epos_inputs(plans: list[Plan]) -> tuple[np.ndarray, np.ndarray]:
+    """An agent's plans as EPOS takes them: the (M, D) hover seconds and each plan's energy (its score)."""
+    return np.array([p.hover for p in plans]), np.array([p.energy_j for p in plans])
+
+
 def stay_plan(cells: int) -> Plan:
     """The re-planning option of not flying at all: no cell, no energy."""
     return Plan((), np.zeros(cells), 0.0, 0.0, 0.0, 0.0)

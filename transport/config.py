@@ -9,7 +9,7 @@ noticed in about a second instead of Zenoh's default ten.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
@@ -46,15 +46,6 @@ class MeshConfig:
     admin_space: bool = False
     config_file: Path | None = None
     settings: dict[str, Any] = field(default_factory=dict)
-
-    def with_endpoints(
-        self, listen: tuple[str, ...] | None = None, connect: tuple[str, ...] | None = None
-    ) -> MeshConfig:
-        return replace(
-            self,
-            listen=self.listen if listen is None else tuple(listen),
-            connect=self.connect if connect is None else tuple(connect),
-        )
 
     def to_zenoh(self) -> zenoh.Config:
         if self.config_file is not None:

@@ -59,17 +59,7 @@ class Envelope(WireModel):
 
 
 def encode(envelope: Envelope) -> bytes:
-    return msgpack.packb(
-        {
-            "version": envelope.version,
-            "mission": envelope.mission,
-            "run": envelope.run,
-            "iteration": envelope.iteration,
-            "sender": envelope.sender,
-            "body": envelope.body,
-        },
-        use_bin_type=True,
-    )
+    return pack(envelope.mission, envelope.run, envelope.iteration, envelope.sender, envelope.body)
 
 
 def pack(mission: str, run: int, iteration: int, sender: int, body: dict[str, Any]) -> bytes:

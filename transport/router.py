@@ -17,6 +17,9 @@ from transport.config import MeshConfig
 DEFAULT_LISTEN = "tcp/[::]:7447"
 """zenohd's default endpoint, used when neither ``--listen`` nor a config file gives one."""
 
+LOCAL_ROUTER = "tcp/127.0.0.1:7447"
+"""Where the operator's commands (watch, replay, land-all, replan) connect when given no ``--connect``."""
+
 
 async def serve(
     config: MeshConfig, on_ready: Callable[[str, list[str]], None], stop: asyncio.Event | None = None
