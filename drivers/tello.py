@@ -41,6 +41,20 @@ ABORTED = "Aborting command"
 """Prefix of a reply that never came (the wording djitellopy uses for the same case)."""
 
 
+class _SdkTello(djitellopy.Tello):
+    """djitellopy's ``Tello`` without its destructor.
+
+    ``Tello.__del__`` deletes the host's entry in djitellopy's module-wide ``drones`` table
+    (and sends ``land`` if djitellopy thinks it flies) whenever the garbage collector gets to
+    it: after a later ``TelloDrone`` for the same host (the next round's) registered its own
+    entry, which then vanished mid-flight (seen in tests as a ``KeyError`` in a query).
+    ``TelloDrone.close`` does the clean-up instead, once, at the right time.
+    """
+
+    def __del__(self) -> None:
+        pass
+
+
 class TelloLink:
     """This process's UDP sockets for every Tello it drives; replies and state by drone IP."""
 
@@ -148,7 +162,7 @@ class TelloDrone:
         self.response_timeout = response_timeout
         self.stale_after_s = stale_after_s
         self.keepalive_s = keepalive_s
-        self.tello = djitellopy.Tello(host, retry_count=1)
+        self.tello = _SdkTello(host, retry_count=1)
         self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"tello-{name}")
         self._latest: DroneState | None = None
         self._subscribers: list[asyncio.Queue[DroneState]] = []

@@ -30,8 +30,9 @@ from agents.agent import EposAgent, IterationRecord
 from agents.mesh_bus import BusReport, MeshBus, RoundConfig, RoundFailed
 from agents.run import build_hosted_agents
 from mission.config import Mission, MissionError
-from mission.flight import FlightResult, map_summary
-from mission.flying import fly_hosted, listen_for_trips
+from mission.energy import power_model
+from mission.flight import Flight, FlightResult, map_summary
+from mission.flying import bring_home, fly_hosted, listen_for_trips
 from mission.monitor import GRACE_S, MissionMonitor
 from mission.planning import epos_params
 from mission.plans import Plan, epos_inputs, generate_plans, replan_plans
@@ -143,6 +144,9 @@ async def run_agents(
     monitor = MissionMonitor(keys, mission.fleet.ids, mission.map.cells)
     follower = asyncio.create_task(monitor.follow(trips)) if trips is not None else None
     battery_left: dict[int, int] = {}
+    held: dict[int, Flight] = {}
+    """Hosted drones hovering in the air between rounds; they continue with the next round's plans."""
+    planning_s = 0.0
     target = required
     bus: MeshBus | None = None
     try:
@@ -163,10 +167,16 @@ async def run_agents(
                 stretch = len(mission.fleet.ids) / len(members)
                 hover = mission.plans.hover_seconds * stretch
                 for d in drones:
-                    if d in battery_left:
-                        usable = battery_left[d] / 100 * mission.drone.battery_energy_j
-                        usable -= execution.battery_reserve_percent / 100 * mission.drone.battery_energy_j
-                        plans[d] = replan_plans(mission, d, seed + run, hover, list(target), max(0.0, usable))
+                    if d in held:
+                        # Hovering in the air: it plans from its cell, with the battery it has now,
+                        # less the hover while this round plans (as long as the last one, plus 1 s).
+                        now = held[d].drone.latest()
+                        battery_left[d] = now.battery if now is not None else battery_left[d]
+                        usable = _budget(mission, battery_left[d], (planning_s + 1.0) * time_factor)
+                        plans[d] = replan_plans(mission, d, seed + run, hover, list(target), usable, held[d].cell)
+                    elif d in battery_left:
+                        usable = _budget(mission, battery_left[d], 0.0)
+                        plans[d] = replan_plans(mission, d, seed + run, hover, list(target), usable)
                     else:
                         plans[d] = generate_plans(mission, d, seed + run, hover)
                     write_plans_json(agent_dir(out, d) / "plans.json", plans[d])
@@ -178,8 +188,9 @@ async def run_agents(
             state["run"], state["root"], state["cost"] = run, root, cost
             bus = MeshBus(mesh, keys, agents, members, this_round, on_iteration=on_iteration, on_joined=on_joined)
             planning = asyncio.create_task(
-                _planning_telemetry(mesh, keys, mission, drones, progress, writers, execution.telemetry_hz)
+                _planning_telemetry(mesh, keys, mission, drones, progress, writers, execution.telemetry_hz, held)
             )
+            planning_began = asyncio.get_running_loop().time()
             try:
                 report = await bus.run()
             except RoundFailed as exc:
@@ -195,10 +206,11 @@ async def run_agents(
                 members, run, reason = survivors, run + 1, str(exc)
                 continue
             finally:
+                planning_s = asyncio.get_running_loop().time() - planning_began
                 planning.cancel()
                 with contextlib.suppress(asyncio.CancelledError):
                     await planning
-            _planning_sample(mesh, keys, mission, drones, progress, writers, "waiting")
+            _planning_sample(mesh, keys, mission, drones, progress, writers, "waiting", held)
             _publish_selections(mission, mesh, keys, out, agents, plans, run, members, outcome)
             outcome.report = report
             log_all("done", run=run, **_report_fields(report))
@@ -206,7 +218,18 @@ async def run_agents(
                 break
             chosen = {a.agent: plans[a.agent][a.selected] for a in agents}
             flights = await fly_hosted(
-                mission, mesh, keys, run, chosen, trips, writers, out, time_factor, order=members, monitor=monitor
+                mission,
+                mesh,
+                keys,
+                run,
+                chosen,
+                trips,
+                writers,
+                out,
+                time_factor,
+                order=monitor.trip_order(members),
+                monitor=monitor,
+                held=held,
             )
             for d, flight in flights.items():
                 outcome.flights.setdefault(d, []).append(flight)
@@ -227,6 +250,7 @@ async def run_agents(
                 break  # nothing left to sense, or none of this process's drones can help
             drones = [d for d in drones if d in usable]
             members, run = usable, run + 1
+        await _bring_home(mission, mesh, keys, run, held, writers, out, time_factor, monitor, outcome)
         if fly:
             await asyncio.sleep(GRACE_S)  # let this agent's last events arrive before its token goes
         failed = [d for d, fs in outcome.flights.items() if any(f.status == "failed" for f in fs)]
@@ -236,9 +260,14 @@ async def run_agents(
                 f"drone {d}: {next(f.error for f in outcome.flights[d] if f.status == 'failed')}" for d in failed
             )
     except RoundFailed as exc:
-        outcome = AgentOutcome(EXIT_ROUND_FAILED, str(exc), bus.report if bus else None)
+        flown = outcome.flights
+        outcome = AgentOutcome(EXIT_ROUND_FAILED, str(exc), bus.report if bus else None, flights=flown)
+        await _bring_home(mission, mesh, keys, run, held, writers, out, time_factor, monitor, outcome)
     except asyncio.CancelledError:
         log_all("failed", run=run, reason="terminated (SIGTERM or Ctrl-C)")
+        for flight in held.values():
+            flight.land_now("terminated")  # a drone held in the air lands where it is
+        await _bring_home(mission, mesh, keys, run, held, writers, out, time_factor, monitor, outcome)
         raise
     finally:
         if follower is not None:
@@ -247,6 +276,21 @@ async def run_agents(
         for writer in writers.values():
             writer.close()
     return outcome
+
+
+def _budget(mission: Mission, battery_percent: int, hover_s: float) -> float:
+    """The energy a re-planned drone may spend: its battery above the reserve, less ``hover_s`` of hovering."""
+    capacity = mission.drone.battery_energy_j
+    usable = (battery_percent - mission.execution.battery_reserve_percent) / 100 * capacity
+    return max(0.0, usable - power_model(mission.drone).hover_w * hover_s)
+
+
+async def _bring_home(mission, mesh, keys, run, held, writers, out, time_factor, monitor, outcome) -> None:
+    """The drones still holding in the air when the mission ends for this process fly home and land."""
+    if held:
+        landed = await bring_home(mission, mesh, keys, run, held, writers, out, time_factor, monitor.flights)
+        for d, result in landed.items():
+            outcome.flights.setdefault(d, []).append(result)
 
 
 def _publish_selections(mission, mesh, keys, out, agents, plans, run, members, outcome) -> None:
@@ -285,16 +329,20 @@ async def live_members(mesh: Mesh, keys: KeySpace, settle_s: float) -> set[int]:
     return present
 
 
-async def _planning_telemetry(mesh, keys, mission, drones, progress, writers, hz: float) -> None:
-    """While EPOS runs: each hosted drone's telemetry says "planning" and how far the round is."""
+async def _planning_telemetry(mesh, keys, mission, drones, progress, writers, hz: float, held) -> None:
+    """While EPOS runs: each hosted drone's telemetry says "planning" and how far the round is
+    (a drone holding in the air: its flight's state, "holding", with the round's progress)."""
     while True:
-        _planning_sample(mesh, keys, mission, drones, progress, writers, "planning")
+        _planning_sample(mesh, keys, mission, drones, progress, writers, "planning", held)
         await asyncio.sleep(1.0 / hz)
 
 
-def _planning_sample(mesh, keys, mission, drones, progress, writers, state: str) -> None:
+def _planning_sample(mesh, keys, mission, drones, progress, writers, state: str, held) -> None:
     for drone in drones:
-        body = {"state": state, "epos": dict(progress), "map": map_summary(mission)}
+        if drone in held:
+            body = {**held[drone].snapshot(), "epos": dict(progress)}
+        else:
+            body = {"state": state, "epos": dict(progress), "map": map_summary(mission)}
         writers[drone].write("telemetry", run=progress["run"], drone=drone, **body)
         mesh.put(keys.telemetry(drone), pack(keys.mission, progress["run"], 0, drone, body))
 

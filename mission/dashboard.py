@@ -23,6 +23,7 @@ STATE_STYLE = {
     "waiting": "white",
     "flying": "bold yellow",
     "sensing": "bold green",
+    "holding": "bold magenta",
     "landed": "green",
     "failed": "bold red",
     "left": "red",

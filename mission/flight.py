@@ -6,6 +6,10 @@ lands. Everything it does is reported as it happens (``on_event``) and summarise
 ``FlightResult``; a drone that refuses or stops answering ends its flight as ``failed``,
 never as a hang.
 
+When the swarm re-plans, an airborne flight holds (``request_hold``): it stops at the next
+cell boundary and hovers there; ``resume`` then flies the next round's plan from that cell,
+without landing, and ``go_home`` ends it when no round follows. Each leg is a result of its own.
+
 Frames: the drone faces the map's +rows direction, so ``go x y z``'s forward axis x is the
 map's y (rows) and its left axis y is the map's -x (columns).
 """
@@ -24,7 +28,7 @@ from drivers.base import Drone, DroneError
 from mission.config import Mission
 from mission.energy import power_model
 from mission.grid import Grid
-from mission.plans import Plan
+from mission.plans import Plan, home_plan
 
 MAX_GO_CM = 500
 MIN_GO_CM = 20
@@ -152,6 +156,17 @@ class Flight:
         """Set by ``land_now``: "land-all", "emergency" or "battery reserve"."""
         self._landing: asyncio.Future | None = None
         self._drift_reported = False
+        self.position = self.grid.centre_cm(mission.map.base_cell)
+        """Where the drone is (cm, map frame): the base, or the cell of its last move."""
+        self._hold_requested = False
+        self._held_battery: int | None = None
+        self._holder: asyncio.Future | None = None
+        self._held = False
+        self._returning = False
+        self._hold_end: FlightResult | None = None
+        self._held_since: float | None = None
+        self.holding_j = 0.0
+        """Model energy of the hovering in place while the swarm re-planned (in no plan)."""
         self.known_serials: dict[str, int] = {}
         """Serial numbers seen in other drones' preflight events (serial -> drone)."""
 
@@ -225,18 +240,100 @@ class Flight:
     def land_now(self, reason: str, emergency: bool = False) -> None:
         """Stop the trip at once (operator's land-all, or emergency); the flight coroutine ends it."""
         self.stop_reason = "emergency" if emergency else reason
-        if self.state in ("flying", "sensing"):
+        if self.state in ("flying", "sensing", "holding"):
+            if not self._returning:
+                self._end_hold_now()
             command = self.drone.emergency() if emergency else self.drone.land_now()
             self._landing = asyncio.ensure_future(command)
+            # A held drone has no trip running: its agent ends the flight with ``go_home``, which
+            # sees ``stop_reason`` and only waits for the touchdown.
 
-    async def _hover(self, seconds: float) -> None:
-        """Hover in short pieces, checking the battery reserve between them."""
+    # ------------------------------------------------------------------ holding in the air
+    @property
+    def holding(self) -> bool:
+        """Held since its last leg and not yet resumed (it may have landed meanwhile: ``resume`` says so)."""
+        return self._held
+
+    def request_hold(self) -> None:
+        """The swarm re-plans: stop at the next cell boundary (or cut the hover short) and hover there.
+
+        Only an airborne drone holds; one still on the ground re-plans without taking off.
+        """
+        if self._started is not None and self.state in ("flying", "sensing", "holding"):
+            self._hold_requested = True
+
+    async def _hold_position(self) -> None:
+        """Hover in place, with keepalives, until the next plan (or ``go_home``) takes over.
+
+        The safety rules do not wait for the next plan: at the battery reserve the drone flies
+        home and lands; a drone that stops answering is a failure (landing attempted). Either
+        way the leg's result waits in ``_hold_end`` for ``resume``.
+        """
+        try:
+            while True:
+                await self.drone.hover(2.0)
+                state = self.drone.latest()
+                if state is not None and state.battery <= self.reserve_percent:
+                    break
+        except DroneError:
+            pass  # the leg below fails at once and says why
+        self._returning = True
+        self._account_hold()
+        self.plan = home_plan(self.mission, self.cell if self.cell is not None else self.mission.map.base_cell)
+        self._hold_end = await self._trip(takeoff=False)
+
+    def _end_hold_now(self) -> None:
+        if self._holder is not None:
+            self._holder.cancel()
+            self._holder = None
+
+    def _account_hold(self) -> None:
+        if self._held_since is not None:
+            self.holding_j += self.power.hover_w * (self.mission_s() - self._held_since)
+            self._held_since = None
+
+    async def resume(self, plan: Plan) -> FlightResult:
+        """Continue a held flight with a new plan, from where the drone hovers, without landing.
+
+        A plan without cells (the "fly home" plan) returns to the base and lands. If the drone
+        had to come down while it held (battery reserve, no answer), that leg is the result,
+        and its final event is published again for the round that asked.
+        """
+        if not self._held:
+            raise RuntimeError(f"drone {self.drone_id} is not holding in the air")
+        self._held = False
+        if self._returning and self._holder is not None:
+            await self._holder  # the failsafe is flying it home: let it finish
+        self._end_hold_now()
+        if self._hold_end is not None:
+            ended, self._hold_end, self._returning = self._hold_end, None, False
+            if ended.status == "failed":
+                self._event("failure", reason=ended.error or "failed while holding")
+            else:
+                self._event("landed", reason=ended.error, battery=ended.battery_end)
+            return ended
+        self._account_hold()
+        self.plan = plan
+        return await self._trip(takeoff=False)
+
+    async def go_home(self) -> FlightResult:
+        """A held flight that gets no new plan (the mission ended or re-planning failed): home and land."""
+        start = self.cell if self.cell is not None else self.mission.map.base_cell
+        return await self.resume(home_plan(self.mission, start))
+
+    # ------------------------------------------------------------------ the trip
+    async def _hover(self, seconds: float) -> float:
+        """Hover in short pieces, checking the battery reserve and a hold request between them.
+
+        Returns the (virtual) seconds hovered: less than asked if the swarm re-plans meanwhile.
+        """
         remaining = seconds
-        while remaining > 0:
+        while remaining > 0 and not self._hold_requested:
             piece = min(remaining, 2.0)
             await self.drone.hover(piece)
             remaining -= piece
             self._check_reserve()
+        return seconds - max(0.0, remaining)
 
     def _check_drift(self, battery: int) -> None:
         """Once per trip: measured energy well above the plan so far is worth a re-plan (an event)."""
@@ -245,7 +342,9 @@ class Flight:
         capacity = self.mission.drone.battery_energy_j
         measured = (self.battery_start - battery) * capacity / 100
         # 3 % of the pack on top: the takeoff (not in the plan) and the 1 % steps of the reading.
-        allowed = self.energy_planned_j * (1 + self.mission.execution.energy_drift_percent / 100) + 3 * capacity / 100
+        # Hovering in place while the swarm re-planned is in no plan, but expected: it counts as planned.
+        expected = self.energy_planned_j + self.holding_j
+        allowed = expected * (1 + self.mission.execution.energy_drift_percent / 100) + 3 * capacity / 100
         if self.energy_planned_j > 0 and measured > allowed:
             self._drift_reported = True
             self._event("energy-drift", energy_measured_j=measured, energy_planned_j=self.energy_planned_j)
@@ -258,43 +357,67 @@ class Flight:
             raise SafetyStop("battery reserve")
 
     async def fly(self) -> FlightResult:
-        """Fly the plan once. Never raises for drone trouble: a failure is in the result."""
+        """Fly the plan once. Never raises for drone trouble: a failure is in the result.
+
+        The result's status is "landed", "stopped" (land-all, battery reserve), "failed", or
+        "holding": the swarm re-plans and the drone hovers at its cell for ``resume``.
+        """
+        return await self._trip(takeoff=True)
+
+    async def _take_off(self, result: FlightResult) -> None:
+        checks = await self.preflight()
+        self._event("preflight", **checks)
+        self.battery_start = await self.drone.battery()
+        result.battery_start = self.battery_start
+        self.state = "flying"
+        self._started = time.monotonic()
+        result.started_at = time.time()
+        self._event("takeoff", battery=self.battery_start)
+        await self.drone.takeoff()
+        height = (await self.drone.next_state()).height_cm
+        descend = height - int(self.mission.map.sensing_height_cm)
+        if descend >= MIN_GO_CM:
+            await self.drone.down(descend, VERTICAL_SPEED_CM_S)
+        elif descend <= -MIN_GO_CM:
+            await self.drone.up(-descend, VERTICAL_SPEED_CM_S)
+
+    async def _trip(self, takeoff: bool) -> FlightResult:
         result = FlightResult(self.drone_id, "failed", battery_start=-1)
-        position = self.grid.centre_cm(self.mission.map.base_cell)
+        energy_before = self.energy_planned_j
+        leg_began = self.mission_s()
         try:
             if self.stop_reason is not None:
                 raise SafetyStop(self.stop_reason)
-            checks = await self.preflight()
-            self._event("preflight", **checks)
-            self.battery_start = await self.drone.battery()
-            result.battery_start = self.battery_start
-            self.state = "flying"
-            self._started = time.monotonic()
-            result.started_at = time.time()
-            self._event("takeoff", battery=self.battery_start)
-            await self.drone.takeoff()
-            height = (await self.drone.next_state()).height_cm
-            descend = height - int(self.mission.map.sensing_height_cm)
-            if descend >= MIN_GO_CM:
-                await self.drone.down(descend, VERTICAL_SPEED_CM_S)
-            elif descend <= -MIN_GO_CM:
-                await self.drone.up(-descend, VERTICAL_SPEED_CM_S)
-            base = self.mission.map.base_cell
+            if takeoff:
+                await self._take_off(result)
+            else:
+                # The battery at the hold: the hovering while the swarm re-planned belongs to this leg.
+                result.battery_start = (
+                    self._held_battery if self._held_battery is not None else await self.drone.battery()
+                )
+                result.started_at = time.time()
+                self.state = "flying"
+                now = self.drone.latest()
+                battery = now.battery if now is not None else None
+                self._event("continued", cell=self.cell, route=list(self.plan.route), battery=battery)
+                self._check_reserve()  # it may have reached the reserve while it held
             hover = self.plan.hover
             for cell in self.plan.route:
                 self._check_reserve()
-                position = await self._go_to(cell, position)
+                if self._hold_requested:
+                    break
+                self.position = await self._go_to(cell, self.position)
                 arrive = self.mission_s()
-                if result.takeoff_to_first_cell_s is None:
+                if result.takeoff_to_first_cell_s is None and takeoff:
                     result.takeoff_to_first_cell_s = arrive
                 battery_in = await self.drone.battery()
                 self._event("cell-reached", cell=cell, battery=battery_in)
                 self.state = "sensing"
                 began = time.monotonic()
-                await self._hover(float(hover[cell]))
+                hovered = await self._hover(float(hover[cell]))
                 sensed = (time.monotonic() - began) * self.time_factor
                 self.sensed[cell] = self.sensed.get(cell, 0.0) + sensed
-                self.energy_planned_j += self.power.hover_w * float(hover[cell])
+                self.energy_planned_j += self.power.hover_w * hovered
                 frame = None
                 if self.capture_frames:
                     image = await self.drone.capture_frame()
@@ -305,11 +428,15 @@ class Flight:
                 result.visits.append(Visit(cell, arrive, self.mission_s(), battery_in, battery_out, sensed, frame))
                 self._event("sensed", cell=cell, seconds=sensed, battery=battery_out, frame=frame)
                 self.state = "flying"
+            if self._hold_requested:
+                await self._hold(result, leg_began)
+                return result
             last_cell_at = self.mission_s()
-            await self._go_to(base, position)
+            await self._go_to(self.mission.map.base_cell, self.position)
+            self.position = self.grid.centre_cm(self.mission.map.base_cell)
             await self.drone.land()
-            result.time_s = self.mission_s()
-            result.last_cell_to_landed_s = result.time_s - last_cell_at
+            result.time_s = self.mission_s() - leg_began
+            result.last_cell_to_landed_s = self.mission_s() - last_cell_at
             await asyncio.sleep(0.3 / self.time_factor + 0.2)  # let the battery reading settle
             result.battery_end = await self.drone.battery()
             result.energy_measured_j = (
@@ -319,13 +446,13 @@ class Flight:
             self.state = "landed"
             self._event("landed", battery=result.battery_end, energy_measured_j=result.energy_measured_j)
         except SafetyStop as exc:
-            await self._stop(result, str(exc), position)
+            await self._stop(result, str(exc), leg_began)
         except DroneError as exc:
             if self.stop_reason is not None:  # a land-all abandoned the command in flight
-                await self._stop(result, self.stop_reason, position)
+                await self._stop(result, self.stop_reason, leg_began)
             else:
                 result.error = str(exc)
-                result.time_s = self.mission_s()
+                result.time_s = self.mission_s() - leg_began
                 self.state = "failed"
                 kind = "preflight-failed" if isinstance(exc, PreflightFailed) else "failure"
                 fields = {"check": exc.check} if isinstance(exc, PreflightFailed) else {}
@@ -335,11 +462,27 @@ class Flight:
                 else:
                     await self._safe_landing()
         finally:
-            result.energy_planned_j = self.energy_planned_j
+            result.energy_planned_j = self.energy_planned_j - energy_before
             result.lost_replies = list(getattr(self.drone, "lost_replies", []))
         return result
 
-    async def _stop(self, result: FlightResult, reason: str, position: tuple[float, float]) -> None:
+    async def _hold(self, result: FlightResult, leg_began: float) -> None:
+        """End this leg in the air: hover at the current cell until ``resume`` brings the next plan."""
+        self._hold_requested = False
+        battery = await self.drone.battery()
+        self._held_battery = battery
+        result.status = "holding"
+        result.battery_end = battery
+        result.time_s = self.mission_s() - leg_began
+        if result.battery_start >= 0:
+            result.energy_measured_j = (result.battery_start - battery) * self.mission.drone.battery_energy_j / 100
+        self.state = "holding"
+        self._held = True
+        self._held_since = self.mission_s()
+        self._event("holding", cell=self.cell, battery=battery)
+        self._holder = asyncio.ensure_future(self._hold_position())
+
+    async def _stop(self, result: FlightResult, reason: str, leg_began: float) -> None:
         """End the trip on purpose: at the battery reserve fly home first; on land-all land where it is."""
         result.status = "stopped"
         result.error = reason
@@ -351,13 +494,13 @@ class Flight:
         try:
             if reason == "battery reserve":
                 self._event("battery-reserve", battery=self.drone.latest() and self.drone.latest().battery)
-                await self._go_to(self.mission.map.base_cell, position)
+                await self._go_to(self.mission.map.base_cell, self.position)
                 await self.drone.land()
             else:
                 await self.drone.wait_landed(5.0)
         except DroneError as exc:
             result.error = f"{reason}; then: {exc}"
-        result.time_s = self.mission_s()
+        result.time_s = self.mission_s() - leg_began
         battery = await self.drone.battery() if self.drone.latest() is not None else None
         result.battery_end = battery
         if battery is not None and result.battery_start >= 0:

@@ -20,13 +20,11 @@ from drivers.tello import TelloDrone, TelloLink
 from mission.config import Mission
 from mission.flight import VERTICAL_SPEED_CM_S, Flight, FlightResult, TripGate
 from mission.monitor import MissionMonitor
-from mission.plans import Plan
+from mission.plans import Plan, home_plan
 from mission.records import RecordWriter, agent_dir
 from transport.bridge import Inbox, Mesh
 from transport.envelope import pack
 from transport.keys import KeySpace
-
-FINISHING_EVENTS = {"landed", "failure"}
 
 
 def listen_for_trips(mesh: Mesh, keys: KeySpace) -> Inbox:
@@ -50,13 +48,19 @@ async def fly_hosted(
     time_factor: float = 1.0,
     order: list[int] | None = None,
     monitor: MissionMonitor | None = None,
+    held: dict[int, Flight] | None = None,
 ) -> dict[int, FlightResult]:
     """Fly each hosted drone's selected plan in its turn; returns the flight results.
 
     ``order`` is the trip order: the members of the round that planned (default: the fleet).
     ``monitor`` follows the mission (trip order, land-all, re-planning triggers); without one,
     a monitor of this round alone is made from ``trip_inbox``.
+
+    ``held`` maps the hosted drones hovering in the air since the last round to their flights:
+    they continue with their new plans from there. A drone that ends this round holding is put
+    back in it (its connection stays open); the caller brings the ones left home at the end.
     """
+    held = {} if held is None else held
     execution = mission.execution
     hosted = sorted(selections)
     feeder = None
@@ -72,6 +76,9 @@ async def fly_hosted(
     drones: dict[int, TelloDrone] = {}
     try:
         for drone_id in hosted:
+            if drone_id in held:
+                drones[drone_id] = held[drone_id].drone  # type: ignore[assignment]
+                continue
             entry = mission.fleet.entry(drone_id)
             drones[drone_id] = TelloDrone(
                 f"drone {drone_id}",
@@ -98,17 +105,23 @@ async def fly_hosted(
                     capture,
                     flights,
                     lambda: monitor.trigger is not None,
+                    held.pop(d, None),
                 )
                 for d in hosted
             )
         )
         results = dict(zip(hosted, outcomes, strict=True))
+        for d in hosted:
+            if flights[d].holding:
+                held[d] = flights[d]
     finally:
         if feeder is not None:
             feeder.cancel()
-        for drone in drones.values():
-            await drone.close()
-        link.close()
+        for drone_id, drone in drones.items():
+            if drone_id not in held:
+                await drone.close()
+        if not held:
+            link.close()
     return results
 
 
@@ -127,6 +140,7 @@ async def _fly_one(
     capture: bool,
     flights: dict[int, Flight],
     trigger=None,
+    flight: Flight | None = None,
 ) -> FlightResult:
     frames = agent_dir(out, drone_id) / "frames"
 
@@ -140,7 +154,10 @@ async def _fly_one(
         path.write_bytes(image)
         return str(path.relative_to(agent_dir(out, drone_id)))
 
-    flight = Flight(drone_id, drone, mission, plan, time_factor, publish_event, capture, save_frame)
+    if flight is None:
+        flight = Flight(drone_id, drone, mission, plan, time_factor, publish_event, capture, save_frame)
+    else:
+        flight.on_event = publish_event  # a held flight continues: its events now belong to this round
     flights[drone_id] = flight
     telemetry = asyncio.create_task(
         _telemetry(mesh, keys, run, drone_id, flight, writer, mission.execution.telemetry_hz)
@@ -160,7 +177,13 @@ async def _fly_one(
 
 
 async def _trip(mission, drone_id, drone, plan, gate, flight, publish_event, time_factor, trigger) -> FlightResult:
-    """Connect, wait for the turn (or stand down for a re-plan), and fly."""
+    """Connect, wait for the turn (or stand down for a re-plan), and fly; a held drone continues."""
+    if flight.holding:
+        # Already in the air, first in the trip order: no turn to wait for. If the swarm re-plans
+        # again already, it holds again at once (the new plan's first cell is not reached).
+        if trigger is not None and trigger():
+            flight.request_hold()
+        return await flight.resume(plan)
     try:
         await drone.connect()
         await drone.set_speed(VERTICAL_SPEED_CM_S)
@@ -186,6 +209,38 @@ async def _trip(mission, drone_id, drone, plan, gate, flight, publish_event, tim
         publish_event("skipped", {"time_s": 0.0, "reason": "re-planning", "battery": battery})
         return FlightResult(drone_id, "skipped", battery_start=battery, battery_end=battery, error="re-planning")
     return await flight.fly()  # a land-all before the turn came ends it before takeoff
+
+
+async def bring_home(
+    mission: Mission,
+    mesh: Mesh,
+    keys: KeySpace,
+    run: int,
+    held: dict[int, Flight],
+    writers: dict[int, RecordWriter],
+    out: Path,
+    time_factor: float,
+    flights: dict[int, Flight],
+) -> dict[int, FlightResult]:
+    """Fly the drones still holding in the air home and land them (no next round will come).
+
+    A drone told to land (land-all, or the agent stopping) lands where it is. Each landing is a
+    trip of ``run`` in the records like any other; then the drones' connections close.
+    """
+    hosted = sorted(held)
+    gate = TripGate(hosted)
+    trips = []
+    for d in hosted:
+        flight = held[d]
+        home = home_plan(mission, flight.cell if flight.cell is not None else mission.map.base_cell)
+        args = (mission, mesh, keys, run, d, flight.drone, home, gate, writers[d], out, time_factor, False, flights)
+        trips.append(_fly_one(*args, None, flight))
+    outcomes = await asyncio.gather(*trips)
+    link = TelloLink.shared(*mission.fleet.ports(hosted[0])[:2])  # the one this process's drones use
+    for d in hosted:
+        await held.pop(d).drone.close()
+    link.close()
+    return dict(zip(hosted, outcomes, strict=True))
 
 
 def _sample(mesh: Mesh, keys: KeySpace, run: int, drone_id: int, flight: Flight, writer: RecordWriter) -> None:

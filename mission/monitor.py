@@ -20,7 +20,8 @@ from transport.bridge import Inbox
 from transport.envelope import EnvelopeError, decode
 from transport.keys import KeySpace, last_id
 
-FINISHED = {"landed", "failure", "skipped"}
+FINISHED = {"landed", "failure", "skipped", "holding"}
+"""Events that end a drone's part in a round ("holding": it hovers in the air for the next round's plan)."""
 GRACE_S = 1.0
 """How long a departed agent's last events get to arrive before it counts as lost mid-trip."""
 
@@ -36,6 +37,8 @@ class MissionMonitor:
         self.airborne: set[int] = set()
         self.failed: set[int] = set()
         """Drones that cannot fly again: failed, stopped at the battery reserve, or their agent left."""
+        self.holding: set[int] = set()
+        """Drones hovering in the air at the end of their round, waiting for the next round's plan."""
         self.sensed: dict[int, list[tuple[int, float]]] = {d: [] for d in fleet}
         self.trigger: str | None = None
         self.requirements: list[float] | None = None
@@ -45,6 +48,15 @@ class MissionMonitor:
         self._changed = asyncio.Event()
 
     # ------------------------------------------------------------------ rounds
+    def trip_order(self, members: list[int]) -> list[int]:
+        """The next round's take-off order: the drones already in the air first, then by id.
+
+        Every agent computes the same order: a round ends only when every member's finishing
+        event (``holding`` included) has arrived.
+        """
+        held = sorted(d for d in members if d in self.holding)
+        return held + sorted(d for d in members if d not in self.holding)
+
     def start_round(self, run: int, members: list[int], max_airborne: int) -> TripGate:
         self.run, self.members = run, list(members)
         self.finished, self.trigger = set(), None
@@ -69,6 +81,8 @@ class MissionMonitor:
         if self.trigger is None and not self.land_all:
             self.trigger = reason
             self.gate.stop()  # the drones still waiting for their turn re-plan instead of flying
+            for flight in self.flights.values():
+                flight.request_hold()  # the drones in the air hover where they are for their new plans
         self._changed.set()
 
     @property
@@ -143,12 +157,14 @@ class MissionMonitor:
             return
         if envelope.run != self.run:
             return
-        if kind == "takeoff":
+        if kind in ("takeoff", "continued"):
             self.airborne.add(drone)
+            self.holding.discard(drone)
         elif kind == "energy-drift":
             self._replan(f"run {self.run}: drone {drone}'s measured energy drifted beyond the plan")
         elif kind in FINISHED:
             self._finish(drone)
+            (self.holding.add if kind == "holding" else self.holding.discard)(drone)
             if kind == "failure":
                 self.failed.add(drone)
                 self._replan(f"run {self.run}: drone {drone} failed: {body.get('reason', '')}")

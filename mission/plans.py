@@ -4,6 +4,10 @@ Each plan draws k distinct sensing cells (k uniform in [min, max]) among the cel
 require sensing, orders them as the shortest closed tour from the base, hovers the
 configured seconds at each and costs ``E = P_f * L / v + P_h * t_hover``. A plan over the
 usable battery energy is redrawn. The draw is reproducible from (mission seed, agent id).
+
+A drone re-planned while it hovers in the air plans from where it is: open paths from its
+cell through the new cells to the base, and instead of "stay on the ground" its fallback is
+"fly home" (``home_plan``).
 """
 
 from __future__ import annotations
@@ -41,8 +45,10 @@ def agent_rng(seed: int, agent_id: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence([seed, agent_id, 0x5E45]))
 
 
-def make_plan(cells: list[int], mission: Mission, grid: Grid, power: PowerModel, hover_seconds: float) -> Plan:
-    route, length = shortest_tour(mission.map.base_cell, cells, grid.distance_m)
+def make_plan(
+    cells: list[int], mission: Mission, grid: Grid, power: PowerModel, hover_seconds: float, start: int | None = None
+) -> Plan:
+    route, length = shortest_tour(mission.map.base_cell, cells, grid.distance_m, start)
     hover = np.zeros(grid.cells)
     hover[list(route)] = hover_seconds
     hover_s = hover_seconds * len(route)
@@ -60,16 +66,28 @@ def stay_plan(cells: int) -> Plan:
     return Plan((), np.zeros(cells), 0.0, 0.0, 0.0, 0.0)
 
 
+def home_plan(mission: Mission, start: int) -> Plan:
+    """A drone in the air at ``start`` that senses nothing more: straight back to the base."""
+    return make_plan([], mission, Grid.of(mission.map), power_model(mission.drone), 0.0, start)
+
+
 def replan_plans(
-    mission: Mission, agent_id: int, seed: int, hover_seconds: float, remaining: list[float], usable_j: float
+    mission: Mission,
+    agent_id: int,
+    seed: int,
+    hover_seconds: float,
+    remaining: list[float],
+    usable_j: float,
+    start: int | None = None,
 ) -> list[Plan]:
-    """A re-planning round's plans: over the cells still to sense, within the battery left, plus "stay"."""
+    """A re-planning round's plans: over the cells still to sense, within the battery left, plus
+    "stay" (on the ground), or "fly home" for a drone hovering in the air at cell ``start``."""
     cells = len(remaining)
     candidates = [c for c, need in enumerate(remaining) if need > 1e-9]
-    plans = [stay_plan(cells)]
+    plans = [stay_plan(cells) if start is None else home_plan(mission, start)]
     if candidates and usable_j > 0:
         plans += generate_plans(
-            mission, agent_id, seed, hover_seconds, candidates=candidates, usable_j=usable_j, strict=False
+            mission, agent_id, seed, hover_seconds, candidates=candidates, usable_j=usable_j, strict=False, start=start
         )
     return plans
 
@@ -82,6 +100,7 @@ def generate_plans(
     candidates: list[int] | None = None,
     usable_j: float | None = None,
     strict: bool = True,
+    start: int | None = None,
 ) -> list[Plan]:
     """``plans.count`` plans of agent ``agent_id``; raises ``MissionError`` if the battery forbids it.
 
@@ -89,6 +108,7 @@ def generate_plans(
     fewer drones keep the swarm's sensing capacity); ``candidates`` and ``usable_j`` restrict the
     cells and the energy (the cells still to sense, the battery left). With ``strict=False``
     fewer cells than ``plans.min_cells`` are allowed, and fewer plans if the battery allows few.
+    ``start`` is the cell of a drone hovering in the air: its plans are paths from there to the base.
     """
     spec = mission.plans
     hover = spec.hover_seconds if hover_seconds is None else hover_seconds
@@ -118,7 +138,7 @@ def generate_plans(
             )
         k = int(rng.integers(low, high + 1))
         cells = sorted(int(c) for c in rng.choice(candidates, size=k, replace=False))
-        plan = make_plan(cells, mission, grid, power, hover)
+        plan = make_plan(cells, mission, grid, power, hover, start)
         if plan.energy_j <= usable:
             plans.append(plan)
     return plans

@@ -7,8 +7,9 @@ scouting off; peers find each other through the hub by gossip.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import textwrap
-from collections.abc import Sequence
+from collections.abc import AsyncIterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +17,10 @@ import numpy as np
 from agents.mesh_bus import BusReport, MeshBus, RoundConfig
 from agents.params import EposParams
 from agents.run import build_hosted_agents, collect
+from drivers.emulator import EmulatedFleet, EmulatedTello, EmulatorConfig, Faults, PowerFigures
+from drivers.tello import TelloDrone, TelloLink
+from mission.config import Mission
+from mission.energy import power_model
 from transport.bridge import Mesh
 from transport.config import MeshConfig
 
@@ -131,3 +136,25 @@ def write_mission(
     path = folder / "mission.toml"
     path.write_text(text + fleet + "\n]\n", encoding="utf-8")
     return path
+
+
+@contextlib.asynccontextmanager
+async def emulated_drone(
+    mission: Mission, host: str, speed: float, battery_start: int = 100, faults: Faults | None = None
+) -> AsyncIterator[tuple[TelloDrone, EmulatedTello]]:
+    """One emulated Tello at ``host`` with the mission's power figures (5 % deviation), and the
+    real driver connected to it over UDP: for tests that drive a ``Flight`` in-process."""
+    power = power_model(mission.drone)
+    config = EmulatorConfig(
+        host, PowerFigures(power.hover_w, power.maneuver_w, mission.drone.battery_energy_j, 0.05),
+        battery_start=battery_start, time_factor=speed, faults=faults or Faults(),
+    )  # fmt: skip
+    async with EmulatedFleet([config]) as fleet:
+        link = TelloLink(0, 0, bind_host="127.0.0.1")
+        drone = TelloDrone("d1", host, link, time_factor=speed)
+        try:
+            await drone.connect()
+            yield drone, fleet.drones[host]
+        finally:
+            await drone.close()
+            link.close()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import gc
 import socket
 import time
 
@@ -72,6 +73,19 @@ async def test_the_driver_flies_an_emulated_drone_and_the_battery_drains():
         assert commands.count("go 42 0 0 10") == 1 and commands.count("land") == 1
         assert await rig.drone.battery() < 100
         assert rig.emulator.energy_used_j > 0.9 * 32 * (3 + 1 + 4.2 + 20 + 4.2)
+
+
+async def test_a_closed_drone_collected_later_does_not_unregister_the_next_drone_on_its_host():
+    # Round 1's driver is closed, round 2 opens a new one for the same drone; when the garbage
+    # collector finally takes round 1's, round 2's must keep working (djitellopy's destructor
+    # would delete the host's entry from its module-wide table).
+    async with _Rig() as rig:
+        await rig.drone.connect()
+        await rig.drone.close()
+        rig.drone = TelloDrone("round 2", HOST, rig.link, time_factor=rig.config.time_factor)
+        gc.collect()
+        await rig.drone.connect()
+        assert await rig.drone.query("sdk?") == "30"
 
 
 async def test_a_lost_ok_never_makes_a_move_happen_twice():

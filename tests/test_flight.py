@@ -24,10 +24,17 @@ SPEED = "50"
 class Mission:
     """An emulator process, a hub in the test, agent processes; what the mesh carried, time-stamped."""
 
-    def __init__(self, tmp_path: Path, drones: int, max_airborne: int = 1, emulator_flags: tuple[str, ...] = ()):
+    def __init__(
+        self,
+        tmp_path: Path,
+        drones: int,
+        max_airborne: int = 1,
+        emulator_flags: tuple[str, ...] = (),
+        replan: bool = False,
+    ):
         self.path = write_mission(
             tmp_path, drones=drones, iterations=10, driver="emulator", max_airborne=max_airborne,
-            host_prefix="127.0.78.", port_base=23000 + 30 * max_airborne,
+            host_prefix="127.0.78.", port_base=23000 + 30 * max_airborne, replan=replan,
         )  # fmt: skip
         self.mission = load_mission(self.path)
         self.out = tmp_path / "agents"
@@ -45,6 +52,7 @@ class Mission:
             text=True,
         )
         hub, endpoints = await open_hub()
+        self.hub = hub  # an ``on_event`` hook may publish on it (an operator's command)
         keys = KeySpace(self.mission.mission.id)
         inbox = hub.inbox()
         hub.subscribe(f"{keys.root}/drone/*/telemetry", inbox)

@@ -8,14 +8,12 @@ import sys
 import time
 
 import pytest
-from meshkit import write_mission
+from meshkit import emulated_drone, write_mission
 from test_flight import Mission
 
 from drivers.base import DroneError
-from drivers.emulator import EmulatedFleet, EmulatorConfig, Faults, PowerFigures
-from drivers.tello import TelloDrone, TelloLink
+from drivers.emulator import Faults
 from mission.config import load_mission
-from mission.energy import power_model
 from mission.flight import Flight, Geofence
 from mission.plans import generate_plans
 
@@ -33,24 +31,12 @@ def test_the_geofence_refuses_a_move_that_would_leave_the_map_plus_margin():
 
 async def _fly_one_drone(tmp_path, battery_start=100, faults: Faults | None = None, speed=50.0):
     mission = load_mission(write_mission(tmp_path, drones=1, driver="emulator", host_prefix="127.0.79."))
-    power = power_model(mission.drone)
-    config = EmulatorConfig(
-        HOST, PowerFigures(power.hover_w, power.maneuver_w, mission.drone.battery_energy_j, 0.05),
-        battery_start=battery_start, time_factor=speed, faults=faults or Faults(),
-    )  # fmt: skip
     events = []
-    async with EmulatedFleet([config]) as fleet:
-        link = TelloLink(0, 0, bind_host="127.0.0.1")
-        drone = TelloDrone("d1", HOST, link, time_factor=speed)
-        try:
-            await drone.connect()
-            plan = generate_plans(mission, 1)[0]
-            flight = Flight(1, drone, mission, plan, speed, lambda kind, fields: events.append((kind, fields)))
-            result = await flight.fly()
-        finally:
-            await drone.close()
-            link.close()
-        return result, events, fleet.drones[HOST], plan
+    async with emulated_drone(mission, HOST, speed, battery_start, faults) as (drone, emulator):
+        plan = generate_plans(mission, 1)[0]
+        flight = Flight(1, drone, mission, plan, speed, lambda kind, fields: events.append((kind, fields)))
+        result = await flight.fly()
+        return result, events, emulator, plan
 
 
 async def test_preflight_refuses_a_takeoff_without_battery_for_the_plan_and_its_reserve(tmp_path):
