@@ -197,6 +197,17 @@ class TelloDrone:
             await asyncio.sleep(0.02)
         return state
 
+    def _until_stale(self, longest: float = 0.25) -> float:
+        """How long to wait before looking at the state again: until it would go stale, at most ``longest``.
+
+        Polling at a fixed period would notice a silent drone up to a period late; waking when
+        the last packet turns stale notices it at once.
+        """
+        state = self._latest
+        if state is None:
+            return longest
+        return max(0.005, min(longest, self.stale_after_s - state.age() + 0.005))
+
     def latest(self) -> DroneState | None:
         """The last state packet if it is fresh (younger than ``stale_after_s``), else None."""
         state = self._latest
@@ -246,7 +257,7 @@ class TelloDrone:
         future = asyncio.wrap_future(self._worker.submit(self._send, command, timeout))
         deadline = time.monotonic() + timeout + 2.0
         while True:
-            done, _ = await asyncio.wait({future}, timeout=0.25)
+            done, _ = await asyncio.wait({future}, timeout=self._until_stale())
             if done:
                 return future.result()
             if self._latest is not None and self.latest() is None:
@@ -333,7 +344,7 @@ class TelloDrone:
         end = time.monotonic() + seconds / self.time_factor
         next_keepalive = time.monotonic() + self.keepalive_s
         while (remaining := end - time.monotonic()) > 0:
-            await asyncio.sleep(min(remaining, 0.25))
+            await asyncio.sleep(min(remaining, self._until_stale()))
             if self.latest() is None:
                 raise DroneUnresponsive(f"{self.name}: no state for {self.stale_after_s:g} s while hovering")
             if time.monotonic() >= next_keepalive:

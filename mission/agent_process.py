@@ -147,6 +147,8 @@ async def run_agents(
     held: dict[int, Flight] = {}
     """Hosted drones hovering in the air between rounds; they continue with the next round's plans."""
     planning_s = 0.0
+    between: asyncio.Task | None = None
+    """Telemetry of the held drones between two rounds."""
     target = required
     bus: MeshBus | None = None
     try:
@@ -187,6 +189,7 @@ async def run_agents(
             root = max(members)
             state["run"], state["root"], state["cost"] = run, root, cost
             bus = MeshBus(mesh, keys, agents, members, this_round, on_iteration=on_iteration, on_joined=on_joined)
+            await _cancel(between)
             planning = asyncio.create_task(
                 _planning_telemetry(mesh, keys, mission, drones, progress, writers, execution.telemetry_hz, held)
             )
@@ -207,9 +210,7 @@ async def run_agents(
                 continue
             finally:
                 planning_s = asyncio.get_running_loop().time() - planning_began
-                planning.cancel()
-                with contextlib.suppress(asyncio.CancelledError):
-                    await planning
+                await _cancel(planning)
             _planning_sample(mesh, keys, mission, drones, progress, writers, "waiting", held)
             _publish_selections(mission, mesh, keys, out, agents, plans, run, members, outcome)
             outcome.report = report
@@ -231,6 +232,11 @@ async def run_agents(
                 monitor=monitor,
                 held=held,
             )
+            if held:  # telemetry of the drones hovering in the air goes on until the next round plans
+                hz = execution.telemetry_hz
+                between = asyncio.create_task(
+                    _planning_telemetry(mesh, keys, mission, sorted(held), progress, writers, hz, held)
+                )
             for d, flight in flights.items():
                 outcome.flights.setdefault(d, []).append(flight)
                 end = flight.battery_end if flight.battery_end is not None else flight.battery_start
@@ -250,6 +256,7 @@ async def run_agents(
                 break  # nothing left to sense, or none of this process's drones can help
             drones = [d for d in drones if d in usable]
             members, run = usable, run + 1
+        await _cancel(between)
         await _bring_home(mission, mesh, keys, run, held, writers, out, time_factor, monitor, outcome)
         if fly:
             await asyncio.sleep(GRACE_S)  # let this agent's last events arrive before its token goes
@@ -260,11 +267,13 @@ async def run_agents(
                 f"drone {d}: {next(f.error for f in outcome.flights[d] if f.status == 'failed')}" for d in failed
             )
     except RoundFailed as exc:
+        await _cancel(between)
         flown = outcome.flights
         outcome = AgentOutcome(EXIT_ROUND_FAILED, str(exc), bus.report if bus else None, flights=flown)
         await _bring_home(mission, mesh, keys, run, held, writers, out, time_factor, monitor, outcome)
     except asyncio.CancelledError:
         log_all("failed", run=run, reason="terminated (SIGTERM or Ctrl-C)")
+        await _cancel(between)
         for flight in held.values():
             flight.land_now("terminated")  # a drone held in the air lands where it is
         await _bring_home(mission, mesh, keys, run, held, writers, out, time_factor, monitor, outcome)
@@ -327,6 +336,13 @@ async def live_members(mesh: Mesh, keys: KeySpace, settle_s: float) -> set[int]:
         if agent is not None:
             (present.add if value else present.discard)(agent)
     return present
+
+
+async def _cancel(task: asyncio.Task | None) -> None:
+    if task is not None:
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
 
 
 async def _planning_telemetry(mesh, keys, mission, drones, progress, writers, hz: float, held) -> None:

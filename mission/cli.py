@@ -188,6 +188,22 @@ def _default_connect(args: argparse.Namespace) -> None:
         args.connect = [LOCAL_ROUTER]
 
 
+def _mode(args: argparse.Namespace) -> str:
+    """``--mode``, else the ``--config`` file's ``mode``, else the command's default."""
+    if getattr(args, "mode", None):
+        return args.mode
+    if args.config:
+        import zenoh
+
+        try:
+            mode = json.loads(zenoh.Config.from_file(args.config).get_json("mode"))
+        except Exception as exc:  # an unreadable or invalid file
+            raise UsageError(f"--config: {args.config}: {exc}") from None
+        if mode in ("peer", "client"):
+            return mode
+    return args.default_mode
+
+
 def _mesh_config(args: argparse.Namespace, mode: str | None = None, admin: bool = False) -> MeshConfig:
     config_file = Path(args.config) if args.config else None
     if config_file is not None and not config_file.is_file():
@@ -195,7 +211,7 @@ def _mesh_config(args: argparse.Namespace, mode: str | None = None, admin: bool 
     if args.lease < 100:
         raise UsageError("--lease must be at least 100 ms")
     return MeshConfig(
-        mode=mode or args.mode,
+        mode=mode or _mode(args),
         listen=tuple(args.listen),
         connect=tuple(args.connect),
         multicast_scouting=args.multicast,
@@ -274,7 +290,7 @@ def _speed(args: argparse.Namespace, mission) -> float:
 def _launch_options(args: argparse.Namespace, mission, out: Path, **overrides) -> LaunchOptions:
     from mission.launch import LaunchOptions
 
-    if args.mode == "client" and not args.connect:
+    if _mode(args) == "client" and not args.connect and not args.config:
         raise UsageError("--mode client needs --connect (a router's endpoint)")
     if args.agents_per_process < 1:
         raise UsageError("--agents-per-process must be at least 1")
@@ -289,7 +305,7 @@ def _launch_options(args: argparse.Namespace, mission, out: Path, **overrides) -
         mission_path=Path(args.mission),
         out=out,
         agents_per_process=args.agents_per_process,
-        mode=args.mode,
+        mode=_mode(args),
         connect=tuple(args.connect),
         listen=tuple(args.listen),
         round=_round_config(args),
@@ -430,7 +446,7 @@ def cmd_emulate(args: argparse.Namespace, console: Console) -> int:
     mission = load_mission(args.mission)
     try:
         faults = parse_faults(args.drop_reply, args.silent, args.sag, args.silent_trip, args.drain)
-        configs = emulator_configs(mission, _speed(args, mission), faults)
+        configs = emulator_configs(mission, _speed(args, mission), faults, args.drone or None)
     except FaultSpecError as exc:
         raise UsageError(str(exc)) from None
 
@@ -476,7 +492,10 @@ def cmd_watch(args: argparse.Namespace, console: Console) -> int:
     if args.snapshot:
         console = Console(width=args.width, force_terminal=False, color_system=None)
     try:
-        dashboard = asyncio.run(watch(args.mission_id, config, console, duration=args.duration, live=not args.snapshot))
+        record = Path(args.record) if args.record else None
+        dashboard = asyncio.run(
+            watch(args.mission_id, config, console, duration=args.duration, live=not args.snapshot, record=record)
+        )
     except KeyboardInterrupt:
         return 130
     if args.snapshot:
@@ -557,6 +576,40 @@ def cmd_land_all(args: argparse.Namespace, console: Console) -> int:
     _report_control(args, console, "land-all", what, heard)
 
 
+def cmd_deploy_secure(args: argparse.Namespace, console: Console) -> int:
+    from transport.keys import KeySpace
+    from transport.security import write_profile
+
+    mission = load_mission(args.mission)
+    for endpoint in [*args.connect, *args.listen]:
+        if not endpoint.startswith("tls/"):
+            raise UsageError(f"{endpoint}: the secured profile serves TLS only (tls/HOST:PORT)")
+    profile = write_profile(
+        Path(args.out),
+        KeySpace(mission.mission.id),
+        mission.fleet.ids,
+        args.router_host or ["127.0.0.1", "localhost"],
+        args.connect or ["tls/127.0.0.1:7447"],
+        args.listen or ["tls/[::]:7447"],
+        Path(args.install_dir) if args.install_dir else None,
+    )
+    table = Table(title=f"security profile of mission {mission.mission.id} in {profile.folder}")
+    table.add_column("file")
+    table.add_column("for")
+    table.add_row("ca.pem", "everyone: the CA that signed every certificate (its key is not kept)")
+    table.add_row("router.json5, router.pem, router-key.pem", "every router (site and cloud): mTLS, users, ACL")
+    table.add_row("users.txt", "the routers' user/password dictionary")
+    table.add_row("operator.json5, operator.pem, operator-key.pem", "watch, land-all, replan (the only control)")
+    for agent in mission.fleet.ids:
+        table.add_row(f"agent-{agent}.json5, agent-{agent}.pem, agent-{agent}-key.pem", f"agent {agent} only")
+    console.print(table)
+    console.print(
+        "Use: swarmsense router --config router.json5 [--connect tls/<cloud>:7447]; "
+        "swarmsense agent MISSION --drone K --config agent-K.json5; swarmsense watch ID --config operator.json5"
+    )
+    return 0
+
+
 def cmd_router(args: argparse.Namespace, console: Console) -> int:
     from transport.router import DEFAULT_LISTEN, serve
 
@@ -572,9 +625,12 @@ def cmd_router(args: argparse.Namespace, console: Console) -> int:
 
 
 def _zenoh_flags(parser: argparse.ArgumentParser, modes: bool = True, default_mode: str = "peer") -> None:
+    parser.set_defaults(default_mode=default_mode)
     if modes:
         parser.add_argument(
-            "--mode", choices=["peer", "client"], default=default_mode, help=f"Zenoh mode (default {default_mode})"
+            "--mode",
+            choices=["peer", "client"],
+            help=f"Zenoh mode (default: the --config file's, else {default_mode})",
         )
     parser.add_argument("--connect", action="append", default=[], metavar="EP", help="Zenoh endpoint to connect to")
     parser.add_argument("--listen", action="append", default=[], metavar="EP", help="Zenoh endpoint to listen on")
@@ -663,6 +719,9 @@ def build_parser() -> argparse.ArgumentParser:
     emulate.add_argument("mission", help="mission file (TOML)")
     emulate.add_argument("--speed", type=float, default=1.0, help="time factor: motions take 1/X of real time (1)")
     emulate.add_argument("--log", help="write every drone's command log (JSON) here on exit")
+    emulate.add_argument(
+        "--drone", type=int, action="append", default=[], metavar="K", help="emulate only drone K (repeatable)"
+    )
     emulate.add_argument("--drop-reply", action="append", default=[], metavar="DRONE:N", help="never send reply N")
     emulate.add_argument("--silent", action="append", default=[], metavar="DRONE:S", help="stop answering after S s")
     emulate.add_argument("--sag", action="append", default=[], metavar="DRONE:S:P", help="battery drops P %% at S s")
@@ -681,6 +740,9 @@ def build_parser() -> argparse.ArgumentParser:
     watch.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
     watch.add_argument("--snapshot", action="store_true", help="no live view: print the final frame as text")
     watch.add_argument("--width", type=int, default=120, help="width of the --snapshot frame (120)")
+    watch.add_argument(
+        "--record", metavar="FILE", help="append every sample, event and membership change received (JSON lines)"
+    )
     # A client: a read-only observer reaches everything through the router or peer it connects to
     # (a peer without listen endpoints would get nothing routed through a router).
     _zenoh_flags(watch, default_mode="client")
@@ -707,6 +769,29 @@ def build_parser() -> argparse.ArgumentParser:
     replan.add_argument("--timeout", type=float, default=3.0, help="seconds to wait for a listening agent (3)")
     _zenoh_flags(replan, default_mode="client")
     replan.set_defaults(handler=cmd_replan)
+
+    deploy = sub.add_parser("deploy", help="deployment across machines")
+    deploy_sub = deploy.add_subparsers(dest="deploy_command", required=True)
+    secure = deploy_sub.add_parser(
+        "secure", help="a CA, certificates, users and an access-control policy for a mission's fleet"
+    )
+    secure.add_argument("mission", help="mission file (TOML): its id and fleet")
+    secure.add_argument("--out", required=True, help="folder to write the profile into")
+    secure.add_argument(
+        "--router-host", action="append", default=[], metavar="HOST",
+        help="a name or IP address the routers are reached at (repeatable; default 127.0.0.1, localhost)",
+    )  # fmt: skip
+    secure.add_argument(
+        "--connect", action="append", default=[], metavar="EP",
+        help="the router endpoint agents and the operator connect to (default tls/127.0.0.1:7447)",
+    )  # fmt: skip
+    secure.add_argument(
+        "--listen", action="append", default=[], metavar="EP", help="where routers listen (default tls/[::]:7447)"
+    )
+    secure.add_argument(
+        "--install-dir", metavar="DIR", help="where the files will be installed (paths in the configs; default --out)"
+    )
+    secure.set_defaults(handler=cmd_deploy_secure)
 
     router = sub.add_parser("router", help="a Zenoh router for multi-machine deployments")
     _zenoh_flags(router, modes=False)

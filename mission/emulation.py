@@ -59,7 +59,10 @@ def parse_faults(
     }
 
 
-def emulator_configs(mission: Mission, speed: float, faults: dict[int, Faults] | None = None) -> list[EmulatorConfig]:
+def emulator_configs(
+    mission: Mission, speed: float, faults: dict[int, Faults] | None = None, drones: list[int] | None = None
+) -> list[EmulatorConfig]:
+    """The emulators of the fleet, or of ``drones`` only (the drones of one site of a deployment)."""
     power = power_model(mission.drone)
     spec = mission.fleet.emulator
     figures = PowerFigures(power.hover_w, power.maneuver_w, mission.drone.battery_energy_j, spec.power_deviation)
@@ -67,6 +70,9 @@ def emulator_configs(mission: Mission, speed: float, faults: dict[int, Faults] |
     unknown = sorted(set(faults) - set(mission.fleet.ids))
     if unknown:
         raise FaultSpecError(f"fault for drone {unknown[0]}, which is not in the fleet")
+    strangers = sorted(set(drones or []) - set(mission.fleet.ids))
+    if strangers:
+        raise FaultSpecError(f"--drone {strangers[0]}: not in the mission's fleet {mission.fleet.ids}")
     return [
         EmulatorConfig(
             host=entry.host,
@@ -78,6 +84,7 @@ def emulator_configs(mission: Mission, speed: float, faults: dict[int, Faults] |
             faults=faults.get(entry.id, Faults()),
         )
         for entry in sorted(mission.fleet.drones, key=lambda e: e.id)
+        if drones is None or entry.id in drones
     ]
 
 

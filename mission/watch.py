@@ -15,10 +15,10 @@ from rich.console import Console
 from rich.live import Live
 
 from mission.dashboard import Dashboard
-from mission.records import read_records
+from mission.records import RecordWriter, read_records
 from transport.bridge import Inbox, Mesh
 from transport.config import MeshConfig
-from transport.envelope import pack
+from transport.envelope import EnvelopeError, decode, pack
 from transport.keys import KeySpace
 
 
@@ -36,9 +36,21 @@ async def watch(
     duration: float | None = None,
     refresh_hz: float = 4.0,
     live: bool = True,
+    record: Path | None = None,
 ) -> Dashboard:
-    """Follow the mission until ``duration`` seconds passed (or forever); returns the final state."""
+    """Follow the mission until ``duration`` seconds passed (or forever); returns the final state.
+
+    ``record``: every message received is appended to this JSON-lines file as it arrives (a
+    cloud-side recording of a deployment: ``recording`` records, see ``Recorder``).
+    """
     dashboard = Dashboard(mission_id)
+    recorder = Recorder(record) if record is not None else None
+
+    def take(key: str, value: bytes | bool) -> None:
+        dashboard.feed(key, value)
+        if recorder is not None:
+            recorder.add(key, value)
+
     loop = asyncio.get_running_loop()
     end = None if duration is None else loop.time() + duration
     async with await Mesh.open(config) as mesh:
@@ -53,13 +65,44 @@ async def watch(
                 timeout = 0.05 if end is None else max(0.0, min(0.05, end - loop.time()))
                 with contextlib.suppress(TimeoutError):
                     key, value = await inbox.get(timeout)
-                    dashboard.feed(key, value)
+                    take(key, value)
                     while (item := inbox.get_nowait()) is not None:
-                        dashboard.feed(*item)
+                        take(*item)
                 if view is not None and loop.time() >= next_draw:
                     view.update(dashboard.render())
                     next_draw = loop.time() + 1.0 / refresh_hz
+    if recorder is not None:
+        recorder.close()
     return dashboard
+
+
+class Recorder:
+    """Appends what ``watch`` receives to a JSON-lines file, one flushed line per message.
+
+    A line is ``{"event": "recording", "time", "monotonic", "key", "sender", "run", "body"}``
+    (``alive`` instead of the envelope fields for a membership change); a message that does
+    not decode is recorded with its ``error`` only (never lost silently, never a crash).
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.writer = RecordWriter(path)
+
+    def add(self, key: str, value: bytes | bool) -> None:
+        if isinstance(value, bool):
+            self.writer.write("recording", key=key, alive=value)
+            return
+        try:
+            envelope = decode(value)
+        except EnvelopeError as exc:
+            self.writer.write("recording", key=key, error=str(exc))
+            return
+        try:
+            self.writer.write("recording", key=key, sender=envelope.sender, run=envelope.run, body=envelope.body)
+        except TypeError as exc:  # a body with raw bytes (not JSON): keep that it came, and from whom
+            self.writer.write("recording", key=key, sender=envelope.sender, run=envelope.run, error=str(exc))
+
+    def close(self) -> None:
+        self.writer.close()
 
 
 def recorded_samples(run_dir: Path) -> list[tuple[float, str, int, int, dict[str, Any]]]:

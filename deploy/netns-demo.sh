@@ -1,0 +1,156 @@
+#!/usr/bin/env bash
+# The edge-to-cloud deployment on one Linux machine: three "hosts" as network namespaces.
+#
+#   cloud  (10.201.1.1, 10.201.2.1): the cloud router, and the operator recording telemetry
+#   site-a (10.201.1.2): its router (connected to the cloud), drones 1-3 (emulated) and agents 1-3
+#   site-b (10.201.2.2): its router (connected to the cloud), drones 4-5 (emulated) and agents 4-5
+#
+# Everything runs with the security profile of `swarmsense deploy secure` (mTLS, users and
+# passwords, access control; no plain TCP). The mission (deploy/netns-mission.toml) is planned
+# with EPOS across the three hosts and flown; while all five drones are in the air the link
+# between site A and the cloud is cut, then restored. The script then checks the run
+# (deploy/netns_check.py) and tears everything down. Exit 0 when every check passes.
+#
+# Usage (as root): deploy/netns-demo.sh [WORKDIR]     environment: PYTHON, SPEED (x10), CUT_S (4)
+set -euo pipefail
+
+HERE="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
+ROOT="$(dirname "$HERE")"
+PYTHON="${PYTHON:-python3}"
+SPEED="${SPEED:-10}"
+CUT_S="${CUT_S:-4}"
+WORK="${1:-$(mktemp -d /tmp/swarmsense-netns.XXXXXX)}"
+MISSION="$HERE/netns-mission.toml"
+TAG="ss$(( $$ % 100000 ))"
+CLOUD="${TAG}cloud"; SITE_A="${TAG}a"; SITE_B="${TAG}b"
+PIDS=()
+
+say() { printf '[netns-demo %s] %s\n' "$(date +%T)" "$*"; }
+ss() { PYTHONPATH="$ROOT${PYTHONPATH:+:$PYTHONPATH}" "$PYTHON" -m mission.cli "$@"; }
+in_ns() { local ns="$1"; shift; ip netns exec "$ns" env PYTHONPATH="$ROOT${PYTHONPATH:+:$PYTHONPATH}" "$@"; }
+
+cleanup() {
+  local code=$?
+  for pid in "${PIDS[@]}"; do kill -TERM "$pid" 2>/dev/null || true; done
+  for _ in $(seq 50); do
+    local alive=0
+    for pid in "${PIDS[@]}"; do kill -0 "$pid" 2>/dev/null && alive=1; done
+    [ "$alive" = 0 ] && break
+    sleep 0.1
+  done
+  for pid in "${PIDS[@]}"; do kill -KILL "$pid" 2>/dev/null || true; done
+  for ns in "$CLOUD" "$SITE_A" "$SITE_B"; do ip netns del "$ns" 2>/dev/null || true; done
+  say "torn down (work folder: $WORK)"
+  exit "$code"
+}
+trap cleanup EXIT INT TERM
+
+# Waits (bounded) until FILE contains TEXT.
+wait_for() {
+  local file="$1" text="$2" seconds="$3"
+  for _ in $(seq $(( seconds * 10 ))); do
+    grep -q -- "$text" "$file" 2>/dev/null && return 0
+    sleep 0.1
+  done
+  say "timed out after ${seconds} s waiting for '$text' in $file"
+  return 1
+}
+
+[ "$(id -u)" = 0 ] || { echo "netns-demo: needs root (ip netns)" >&2; exit 2; }
+mkdir -p "$WORK/logs"
+LOGS="$WORK/logs"
+
+say "hosts: $CLOUD, $SITE_A, $SITE_B"
+for ns in "$CLOUD" "$SITE_A" "$SITE_B"; do
+  ip netns add "$ns"
+  ip -n "$ns" link set lo up
+done
+ip link add "${TAG}ca" netns "$CLOUD" type veth peer name "${TAG}ac" netns "$SITE_A"
+ip link add "${TAG}cb" netns "$CLOUD" type veth peer name "${TAG}bc" netns "$SITE_B"
+ip -n "$CLOUD" addr add 10.201.1.1/24 dev "${TAG}ca"
+ip -n "$SITE_A" addr add 10.201.1.2/24 dev "${TAG}ac"
+ip -n "$CLOUD" addr add 10.201.2.1/24 dev "${TAG}cb"
+ip -n "$SITE_B" addr add 10.201.2.2/24 dev "${TAG}bc"
+for pair in "$CLOUD ${TAG}ca" "$SITE_A ${TAG}ac" "$CLOUD ${TAG}cb" "$SITE_B ${TAG}bc"; do
+  set -- $pair
+  ip -n "$1" link set "$2" up
+done
+
+say "security profile"
+ss deploy secure "$MISSION" --out "$WORK/secure" --router-host 10.201.1.1 --router-host 10.201.2.1 \
+  --router-host 127.0.0.1 --connect tls/127.0.0.1:7447 > "$LOGS/deploy-secure.log"
+SECURE="$WORK/secure"
+
+say "cloud: router and operator recording"
+in_ns "$CLOUD" "$PYTHON" -m mission.cli router --config "$SECURE/router.json5" \
+  --listen tls/10.201.1.1:7447 --listen tls/10.201.2.1:7447 > "$LOGS/router-cloud.log" 2>&1 &
+PIDS+=($!)
+wait_for "$LOGS/router-cloud.log" "listening on" 30
+in_ns "$CLOUD" "$PYTHON" -m mission.cli watch netns --config "$SECURE/operator.json5" \
+  --connect tls/10.201.1.1:7447 --snapshot --record "$WORK/cloud-recording.jsonl" > "$LOGS/watch.log" 2>&1 &
+WATCH=$!
+PIDS+=($WATCH)
+
+AGENTS=()
+start_site() {
+  local ns="$1" cloud="$2"; shift 2
+  in_ns "$ns" "$PYTHON" -m mission.cli router --config "$SECURE/router.json5" \
+    --listen tls/127.0.0.1:7447 --connect "tls/$cloud:7447" > "$LOGS/router-$ns.log" 2>&1 &
+  PIDS+=($!)
+  wait_for "$LOGS/router-$ns.log" "listening on" 30
+  local drones=()
+  for k in "$@"; do drones+=(--drone "$k"); done
+  in_ns "$ns" "$PYTHON" -m mission.cli emulate "$MISSION" "${drones[@]}" --speed "$SPEED" \
+    > "$LOGS/emulator-$ns.log" 2>&1 &
+  PIDS+=($!)
+  wait_for "$LOGS/emulator-$ns.log" "emulating" 30
+  for k in "$@"; do
+    in_ns "$ns" "$PYTHON" -m mission.cli agent "$MISSION" --drone "$k" --config "$SECURE/agent-$k.json5" \
+      --speed "$SPEED" --out "$WORK/agents" > "$LOGS/agent-$k.log" 2>&1 &
+    PIDS+=($!)
+    AGENTS+=("$k:$!")
+  done
+}
+say "site A: router, drones 1-3, agents 1-3"
+start_site "$SITE_A" 10.201.1.1 1 2 3
+say "site B: router, drones 4-5, agents 4-5"
+start_site "$SITE_B" 10.201.2.1 4 5
+
+say "planning across the three hosts, then flying"
+for k in 1 2 3 4 5; do
+  wait_for "$WORK/agents/agent-$k/records.jsonl" '"kind": "takeoff"' 120
+done
+sleep 1
+CUT_AT=$(date +%s.%N)
+say "cutting the link site A <-> cloud for ${CUT_S} s"
+ip -n "$CLOUD" link set "${TAG}ca" down
+sleep "$CUT_S"
+RESTORED_AT=$(date +%s.%N)
+ip -n "$CLOUD" link set "${TAG}ca" up
+say "link restored"
+
+FAILED=0
+: > "$WORK/exit-codes.txt"
+for entry in "${AGENTS[@]}"; do
+  k="${entry%%:*}"; pid="${entry##*:}"
+  code=0
+  for _ in $(seq 1800); do kill -0 "$pid" 2>/dev/null || break; sleep 0.1; done  # at most 180 s
+  if kill -0 "$pid" 2>/dev/null; then
+    say "agent $k still running after 180 s"; code=124
+  else
+    wait "$pid" || code=$?
+  fi
+  echo "$k $code" >> "$WORK/exit-codes.txt"
+  [ "$code" = 0 ] || FAILED=1
+done
+sleep 1  # the last telemetry reaches the cloud recording
+kill -TERM "$WATCH" 2>/dev/null || true
+
+say "one host for comparison: the same EPOS phase with every agent on loopback"
+ss launch "$MISSION" --plan-only --out "$WORK/one-host" > "$LOGS/one-host.log" 2>&1 || FAILED=1
+
+say "checking"
+"$PYTHON" "$HERE/netns_check.py" "$WORK" --cut "$CUT_AT" --restore "$RESTORED_AT" --site-a 1,2,3 --site-b 4,5 \
+  || FAILED=1
+[ "$FAILED" = 0 ] && say "PASS" || say "FAIL (logs in $LOGS)"
+exit "$FAILED"

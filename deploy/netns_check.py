@@ -1,0 +1,123 @@
+"""Checks a run of ``deploy/netns-demo.sh``; prints what it measured; exit 0 when all pass.
+
+Standalone (JSON only), so that it reads the run folder wherever it was written:
+
+* every agent exited 0, every line of its records parses, and each drone's last trip landed;
+* every EPOS round an agent completed has its trip in the records;
+* both sites kept flying while site A was cut off from the cloud (flight events of each site
+  between the cut and the restore);
+* the cloud's recording got site B's telemetry during the cut and none of site A's, and site
+  A's telemetry again after the restore;
+* the first round chose the plans the same mission chooses with every agent on one host, and
+  the EPOS phase across the three hosts against one host; how soon site A was heard again.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+DETECTION_S = 2.0
+"""After the cut, the cloud may still get what was already in flight; by then it must stop (lease 1 s)."""
+
+
+def records(path: Path) -> list[dict]:
+    lines = path.read_text(encoding="utf-8").splitlines()
+    return [json.loads(line) for line in lines if line.strip()]
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
+    parser.add_argument("work", type=Path)
+    parser.add_argument("--cut", type=float, required=True)
+    parser.add_argument("--restore", type=float, required=True)
+    parser.add_argument("--site-a", required=True)
+    parser.add_argument("--site-b", required=True)
+    args = parser.parse_args()
+    site_a = [int(k) for k in args.site_a.split(",")]
+    site_b = [int(k) for k in args.site_b.split(",")]
+    failures: list[str] = []
+
+    def check(ok: bool, what: str) -> None:
+        print(("ok    " if ok else "FAIL  ") + what)
+        if not ok:
+            failures.append(what)
+
+    codes = dict(line.split() for line in (args.work / "exit-codes.txt").read_text().splitlines())
+    check(all(code == "0" for code in codes.values()), f"every agent exited 0 ({codes})")
+    by_agent: dict[int, list[dict]] = {}
+    for k in site_a + site_b:
+        try:
+            by_agent[k] = records(args.work / "agents" / f"agent-{k}" / "records.jsonl")
+        except (OSError, ValueError) as exc:
+            check(False, f"agent {k}'s records parse ({exc})")
+            continue
+        recs = by_agent[k]
+        flights = [r for r in recs if r["event"] == "flight"]
+        check(bool(flights) and flights[-1]["status"] == "landed", f"drone {k}'s last trip landed")
+        done_runs = {r["run"] for r in recs if r["event"] == "done"}
+        flown_runs = {r["run"] for r in flights}
+        check(done_runs <= flown_runs, f"agent {k}: a trip for every completed round {sorted(done_runs)}")
+        rounds = [(r["run"], r["members"], r["reason"][:60]) for r in recs if r["event"] == "round"]
+        print(f"      agent {k} rounds: {rounds}")
+
+    def flying_between(agents: list[int], start: float, end: float) -> int:
+        return sum(
+            1 for k in agents for r in by_agent.get(k, []) if r["event"] == "flight-event" and start < r["time"] < end
+        )
+
+    for name, agents in (("A", site_a), ("B", site_b)):
+        count = flying_between(agents, args.cut, args.restore)
+        check(count > 0, f"site {name} kept flying during the cut ({count} flight events)")
+
+    recording = records(args.work / "cloud-recording.jsonl")
+    telemetry = [r for r in recording if r["key"].endswith("/telemetry") and "sender" in r]
+
+    def samples(agents: list[int], start: float, end: float) -> int:
+        return sum(1 for r in telemetry if r["sender"] in agents and start < r["time"] < end)
+
+    during_a = samples(site_a, args.cut + DETECTION_S, args.restore)
+    during_b = samples(site_b, args.cut + DETECTION_S, args.restore)
+    after_a = samples(site_a, args.restore, float("inf"))
+    check(during_b > 0, f"the cloud got site B's telemetry during the cut ({during_b} samples)")
+    check(during_a == 0, f"the cloud got none of site A's telemetry during the cut ({during_a} samples)")
+    check(after_a > 0, f"site A's telemetry reached the cloud again after the restore ({after_a} samples)")
+
+    # Site A's telemetry back at the cloud: how long after the restore the first sample came.
+    back = min((r["time"] for r in telemetry if r["sender"] in site_a and r["time"] > args.restore), default=None)
+    reconnect_s = None if back is None else back - args.restore
+
+    one_host_run = json.loads((args.work / "one-host" / "results.json").read_text())
+    expected = {d["id"]: d["plan_index"] for d in one_host_run["drones"]}
+    chosen = {}
+    for k in site_a + site_b:
+        last = [r for r in by_agent.get(k, []) if r["event"] == "iteration" and r["run"] == 1]
+        chosen[k] = last[-1]["selected"] if last else None
+    check(chosen == expected, f"the first round chose what one host chooses ({chosen})")
+
+    three = [
+        next((r["epos_seconds"] for r in by_agent.get(k, []) if r["event"] == "done" and r["run"] == 1), None)
+        for k in site_a + site_b
+    ]
+    one_host = one_host_run["epos"]["seconds"]
+    three_hosts = max((s for s in three if s is not None), default=None)
+    check(three_hosts is not None, "the first EPOS round completed across the three hosts")
+    figures = {
+        "epos_seconds_three_hosts": three_hosts,
+        "epos_seconds_one_host": one_host,
+        "cloud_samples_site_a_after_restore": after_a,
+        "cloud_samples_site_b_during_cut": during_b,
+        "site_a_telemetry_back_after_restore_s": reconnect_s,
+        "cut_at": args.cut,
+        "restored_at": args.restore,
+    }
+    (args.work / "netns-results.json").write_text(json.dumps(figures, indent=2) + "\n", encoding="utf-8")
+    print(f"      EPOS phase: {three_hosts} s across 3 hosts (secured, via 3 routers), {one_host:.3f} s on one host")
+    print(f"      site A's telemetry back at the cloud {reconnect_s} s after the restore")
+    return 1 if failures else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

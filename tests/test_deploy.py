@@ -1,0 +1,36 @@
+"""The edge-to-cloud deployment across three hosts (network namespaces), secured: the shipped
+``deploy/netns-demo.sh`` end to end, with the link between one site and the cloud cut and
+restored mid-mission. Its own checks (``deploy/netns_check.py``) decide; here we also read
+what it measured."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+
+import pytest
+from conftest import ROOT
+
+pytestmark = pytest.mark.skipif(
+    os.geteuid() != 0 or shutil.which("ip") is None, reason="network namespaces need root and iproute2"
+)
+
+
+def test_the_netns_demo_flies_across_three_secured_hosts_through_a_cut_and_a_restore(tmp_path):
+    work = tmp_path / "netns"
+    done = subprocess.run(
+        ["bash", str(ROOT / "deploy" / "netns-demo.sh"), str(work)],
+        capture_output=True, text=True, timeout=420, env={**os.environ, "PYTHON": sys.executable},
+    )  # fmt: skip
+    assert done.returncode == 0, done.stdout[-4000:] + done.stderr[-2000:]
+    assert "PASS" in done.stdout and "FAIL" not in done.stdout
+    figures = json.loads((work / "netns-results.json").read_text())
+    assert figures["epos_seconds_three_hosts"] > 0 and figures["epos_seconds_one_host"] > 0
+    assert figures["cloud_samples_site_a_after_restore"] > 0 and figures["cloud_samples_site_b_during_cut"] > 0
+    assert 0 < figures["site_a_telemetry_back_after_restore_s"] < 30
+    # Torn down: no namespace of the run is left.
+    assert not [ns for ns in subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout.split()
+                if ns.startswith("ss") and ns.endswith(("cloud", "a", "b"))]  # fmt: skip
