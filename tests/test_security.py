@@ -83,6 +83,27 @@ async def test_a_client_without_a_certificate_cannot_connect(secured):
         )  # fmt: skip
 
 
+async def test_a_peer_without_a_certificate_gets_no_link_while_one_with_its_certificate_does(secured):
+    profile, endpoint = secured
+    tls_only = {"transport/link/protocols": ["tls"], "transport/link/tls/root_ca_certificate": str(profile.ca)}
+    try:
+        stranger = await Mesh.open(MeshConfig(mode="peer", connect=(endpoint,), settings=tls_only), timeout=10.0)
+    except MeshError:
+        stranger = None  # refused outright: as good
+    agent = await Mesh.open(
+        MeshConfig(mode="peer", connect=(endpoint,), config_file=profile.config("agent-1")), timeout=10.0
+    )
+    try:
+        await asyncio.sleep(1.0)
+        assert len(list(agent.session.info.routers_zid())) == 1  # the same router takes a certified peer
+        if stranger is not None:
+            assert list(stranger.session.info.routers_zid()) == [] and list(stranger.session.info.peers_zid()) == []
+    finally:
+        await agent.close()
+        if stranger is not None:
+            await stranger.close()
+
+
 async def test_a_wrong_password_is_refused(secured):
     profile, endpoint = secured
     with pytest.raises(MeshError):
