@@ -144,7 +144,8 @@ class Flight:
         self.power = power_model(mission.drone)
         self.speed_cm_s = max(10, min(100, round(mission.drone.ground_speed_mps * 100)))
         self.state = "waiting"
-        self.cell: int | None = mission.map.base_cell
+        self.cell: int = mission.map.base_cell
+        """Where the drone is: the base, or the cell its last complete move reached."""
         self.sensed: dict[int, float] = {}
         self.energy_planned_j = 0.0
         self.battery_start: int | None = None
@@ -156,8 +157,6 @@ class Flight:
         """Set by ``land_now``: "land-all", "emergency" or "battery reserve"."""
         self._landing: asyncio.Future | None = None
         self._drift_reported = False
-        self.position = self.grid.centre_cm(mission.map.base_cell)
-        """Where the drone is (cm, map frame): the base, or the cell of its last move."""
         self._hold_requested = False
         self._held_battery: int | None = None
         self._holder: asyncio.Future | None = None
@@ -180,7 +179,7 @@ class Flight:
         battery = state.battery if state is not None else None
         measured = None
         if battery is not None and self.battery_start is not None:
-            measured = (self.battery_start - battery) * self.mission.drone.battery_energy_j / 100.0
+            measured = self._measured_j(self.battery_start, battery)
         return {
             "state": self.state,
             "battery": battery,
@@ -195,11 +194,17 @@ class Flight:
             "map": map_summary(self.mission),
         }
 
+    def _measured_j(self, battery_start: int, battery_end: int) -> float:
+        """Measured energy: the battery's drop in whole percent x the pack's energy."""
+        return (battery_start - battery_end) * self.mission.drone.battery_energy_j / 100.0
+
     def _event(self, kind: str, **fields: Any) -> None:
         self.on_event(kind, {"time_s": self.mission_s(), **fields})
 
     # ------------------------------------------------------------------ flying
-    async def _go_to(self, cell: int, position: tuple[float, float]) -> tuple[float, float]:
+    async def _go_to(self, cell: int) -> None:
+        """Fly from the current cell's centre to ``cell``'s (``self.cell`` changes once it is there)."""
+        position = self.grid.centre_cm(self.cell)
         target = self.grid.centre_cm(cell)
         dx, dy = target[0] - position[0], target[1] - position[1]
         x, y = position
@@ -213,7 +218,6 @@ class Flight:
         distance_m = math.hypot(dx, dy) / 100.0
         self.energy_planned_j += self.power.maneuver_w * distance_m / self.power.ground_speed_mps
         self.cell = cell
-        return target
 
     async def preflight(self) -> dict[str, Any]:
         """The checks before takeoff, each by name; raises ``PreflightFailed`` at the first that fails."""
@@ -279,7 +283,7 @@ class Flight:
             pass  # the leg below fails at once and says why
         self._returning = True
         self._account_hold()
-        self.plan = home_plan(self.mission, self.cell if self.cell is not None else self.mission.map.base_cell)
+        self.plan = home_plan(self.mission, self.cell)
         self._hold_end = await self._trip(takeoff=False)
 
     def _end_hold_now(self) -> None:
@@ -318,8 +322,7 @@ class Flight:
 
     async def go_home(self) -> FlightResult:
         """A held flight that gets no new plan (the mission ended or re-planning failed): home and land."""
-        start = self.cell if self.cell is not None else self.mission.map.base_cell
-        return await self.resume(home_plan(self.mission, start))
+        return await self.resume(home_plan(self.mission, self.cell))
 
     # ------------------------------------------------------------------ the trip
     async def _hover(self, seconds: float) -> float:
@@ -340,7 +343,7 @@ class Flight:
         if self._drift_reported or self.battery_start is None or len(self.sensed) < 2:
             return
         capacity = self.mission.drone.battery_energy_j
-        measured = (self.battery_start - battery) * capacity / 100
+        measured = self._measured_j(self.battery_start, battery)
         # 3 % of the pack on top: the takeoff (not in the plan) and the 1 % steps of the reading.
         # Hovering in place while the swarm re-planned is in no plan, but expected: it counts as planned.
         expected = self.energy_planned_j + self.holding_j
@@ -406,7 +409,7 @@ class Flight:
                 self._check_reserve()
                 if self._hold_requested:
                     break
-                self.position = await self._go_to(cell, self.position)
+                await self._go_to(cell)
                 arrive = self.mission_s()
                 if result.takeoff_to_first_cell_s is None and takeoff:
                     result.takeoff_to_first_cell_s = arrive
@@ -432,16 +435,13 @@ class Flight:
                 await self._hold(result, leg_began)
                 return result
             last_cell_at = self.mission_s()
-            await self._go_to(self.mission.map.base_cell, self.position)
-            self.position = self.grid.centre_cm(self.mission.map.base_cell)
+            await self._go_to(self.mission.map.base_cell)
             await self.drone.land()
             result.time_s = self.mission_s() - leg_began
             result.last_cell_to_landed_s = self.mission_s() - last_cell_at
             await asyncio.sleep(0.3 / self.time_factor + 0.2)  # let the battery reading settle
             result.battery_end = await self.drone.battery()
-            result.energy_measured_j = (
-                (result.battery_start - result.battery_end) * self.mission.drone.battery_energy_j / 100.0
-            )
+            result.energy_measured_j = self._measured_j(result.battery_start, result.battery_end)
             result.status = "landed"
             self.state = "landed"
             self._event("landed", battery=result.battery_end, energy_measured_j=result.energy_measured_j)
@@ -475,7 +475,7 @@ class Flight:
         result.battery_end = battery
         result.time_s = self.mission_s() - leg_began
         if result.battery_start >= 0:
-            result.energy_measured_j = (result.battery_start - battery) * self.mission.drone.battery_energy_j / 100
+            result.energy_measured_j = self._measured_j(result.battery_start, battery)
         self.state = "holding"
         self._held = True
         self._held_since = self.mission_s()
@@ -494,7 +494,7 @@ class Flight:
         try:
             if reason == "battery reserve":
                 self._event("battery-reserve", battery=self.drone.latest() and self.drone.latest().battery)
-                await self._go_to(self.mission.map.base_cell, self.position)
+                await self._go_to(self.mission.map.base_cell)
                 await self.drone.land()
             else:
                 await self.drone.wait_landed(5.0)
@@ -504,7 +504,7 @@ class Flight:
         battery = await self.drone.battery() if self.drone.latest() is not None else None
         result.battery_end = battery
         if battery is not None and result.battery_start >= 0:
-            result.energy_measured_j = (result.battery_start - battery) * self.mission.drone.battery_energy_j / 100
+            result.energy_measured_j = self._measured_j(result.battery_start, battery)
         self.state = "landed"
         self._event("landed", reason=reason, battery=battery)
 

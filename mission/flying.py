@@ -232,7 +232,7 @@ async def bring_home(
     trips = []
     for d in hosted:
         flight = held[d]
-        home = home_plan(mission, flight.cell if flight.cell is not None else mission.map.base_cell)
+        home = home_plan(mission, flight.cell)
         args = (mission, mesh, keys, run, d, flight.drone, home, gate, writers[d], out, time_factor, False, flights)
         trips.append(_fly_one(*args, None, flight))
     outcomes = await asyncio.gather(*trips)
