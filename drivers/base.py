@@ -12,6 +12,21 @@ from typing import Protocol
 
 from drivers.state import DroneState
 
+AUTOLAND_S = 15.0
+"""A Tello lands by itself after this many seconds without a command (SDK 2.0/3.0 guides).
+
+The guides do not say whether the 15 s count from a command's arrival or from its end (see
+``tello-fidelity.md``); everything below is safe under both readings."""
+
+SILENCE_MARGIN_S = 5.0
+"""How far below ``AUTOLAND_S`` the longest silence towards a flying drone must stay: room for a
+lost reply's timeout, the pause between commands and a host that is busy for a moment."""
+
+LONGEST_SILENCE_S = AUTOLAND_S - SILENCE_MARGIN_S
+"""No keepalive interval and no single motion may be longer (drone seconds): with a keepalive
+due during a motion sent right after it, two commands are never more than this (plus one
+command's round trip) apart, even if the 15 s count from a command's arrival."""
+
 
 class DroneError(RuntimeError):
     """The drone refused a command (``error ...``, ``out of range``) or it could not be sent."""
@@ -26,6 +41,7 @@ class Drone(Protocol):
 
     async def connect(self) -> None: ...
     async def takeoff(self) -> None: ...
+    async def height_cm(self) -> int: ...
     async def move(self, x_cm: int, y_cm: int, z_cm: int, speed_cm_s: int) -> None: ...
     async def up(self, cm: int) -> None: ...
     async def down(self, cm: int) -> None: ...

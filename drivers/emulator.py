@@ -1,15 +1,25 @@
 """A Tello SDK emulator: each emulated drone is a UDP endpoint ``<host>:8889`` that speaks the
 SDK 2.0/3.0 text protocol as a Tello EDU does, so the real djitellopy can fly it.
 
-It keeps a virtual clock that runs ``time_factor`` times faster than real time: motions take
-distance/speed virtual seconds and the battery drains with the hover and manoeuvre powers
-given (the emulator does not know the mission's power model, it is told the figures), times
-``1 + deviation`` so that measured and planned energy differ as on real drones. State packets
-go out at 10 Hz (real time) to the client's state port (8890 or the one set by ``port``). A
-drone left without a command for 15 s (real time) lands by itself, as a Tello does.
+**One clock for the drone.** Everything the drone does runs on its virtual clock, which runs
+``time_factor`` times faster than real time: motions take distance/speed virtual seconds, the
+battery drains with the hover and manoeuvre powers given (the emulator does not know the
+mission's power model, it is told the figures) times ``1 + deviation``, motor time counts,
+the faults fire at virtual times, and a drone left without a command for 15 virtual seconds
+lands by itself, as a Tello does after 15 s. At x50 that is 0.3 s of real time: the
+accelerated world is exactly as strict as the real one, never fifty times more forgiving.
+Only the link keeps real time: state packets go out at 10 Hz of real time at any speed (to the
+client's state port, 8890 or the one set by ``port``), because that is what a client's
+freshness checks are measured against.
+
+Auto-land: the SDK guides say "15 s without a command" but not whether they count from a
+command's arrival or from its end (a motion's ``ok``). ``autoland_from="finished"`` (default)
+counts from the later of the last command's arrival and the last motion's end, never during a
+motion; ``"received"`` counts from the arrival alone and lands even during a long motion, the
+strictest reading, for tests that the driver is safe under both.
 
 Faults for tests: drop the n-th reply (the command still executes), stop answering at a given
-time (no replies, no state), and a battery sag at a given virtual time.
+virtual time (no replies, no state), and a battery sag at a given virtual time.
 """
 
 from __future__ import annotations
@@ -19,7 +29,9 @@ import contextlib
 import math
 import time
 from dataclasses import dataclass, field
+from typing import Literal
 
+from drivers.base import AUTOLAND_S
 from drivers.state import format_state
 
 SDK_PORT = 8889
@@ -42,7 +54,7 @@ class Faults:
     drop_replies: frozenset[int] = frozenset()
     """1-based indices of replies that are never sent (the command itself still executes)."""
     silent_after_s: float | None = None
-    """Real seconds after the first command from which the drone answers nothing (no state either)."""
+    """Virtual seconds after the first command from which the drone answers nothing (no state either)."""
     battery_sag: tuple[float, int] | None = None
     """(virtual second, percent): the battery drops by that much at that time."""
     silent_after_takeoff_s: float | None = None
@@ -62,7 +74,10 @@ class EmulatorConfig:
     takeoff_s: float = 3.0
     vertical_speed_cm_s: float = 40.0
     state_hz: float = 10.0
-    autoland_s: float = 15.0
+    autoland_s: float = AUTOLAND_S
+    """Virtual seconds without a command after which a flying drone lands by itself."""
+    autoland_from: Literal["finished", "received"] = "finished"
+    """Whether the auto-land count starts when a motion ends or already when its command arrived."""
     serial: str = "0TQZEMU000"
     faults: Faults = field(default_factory=Faults)
 
@@ -97,10 +112,12 @@ class EmulatedTello(asyncio.DatagramProtocol):
         self.energy_left_j = config.power.battery_j * config.battery_start / 100.0
         self.energy_used_j = 0.0
         self.motor_time_s = 0.0
-        self.virtual_s = 0.0
+        self._epoch = time.monotonic()
         self.replies_sent = 0
-        self.first_command_at: float | None = None
-        self.last_command_at = time.monotonic()
+        self.first_command_s: float | None = None
+        """Virtual time of the first datagram (the ``silent_after_s`` fault counts from it)."""
+        self.quiet_since_s = 0.0
+        """Virtual time from which the auto-land count runs (see ``autoland_from``)."""
         self.log: list[LogEntry] = []
         self.motion: asyncio.Task | None = None
         self._tasks: list[asyncio.Task] = []
@@ -123,6 +140,11 @@ class EmulatedTello(asyncio.DatagramProtocol):
             self.transport.close()
 
     @property
+    def virtual_s(self) -> float:
+        """The drone's clock: virtual seconds since it was made."""
+        return (time.monotonic() - self._epoch) * self.config.time_factor
+
+    @property
     def battery(self) -> int:
         """Whole percent, rounded to the nearest (a real pack's reading is as coarse: 1 % ~ 150 J)."""
         return max(0, min(100, round(self.energy_left_j / self.config.power.battery_j * 100)))
@@ -131,11 +153,7 @@ class EmulatedTello(asyncio.DatagramProtocol):
     def silent(self) -> bool:
         faults = self.config.faults
         after = faults.silent_after_s
-        if (
-            after is not None
-            and self.first_command_at is not None
-            and time.monotonic() - self.first_command_at >= after
-        ):
+        if after is not None and self.first_command_s is not None and self.virtual_s - self.first_command_s >= after:
             return True
         trip = faults.silent_after_takeoff_s
         return trip is not None and self.takeoff_at_s is not None and self.virtual_s - self.takeoff_at_s >= trip
@@ -147,18 +165,19 @@ class EmulatedTello(asyncio.DatagramProtocol):
     # ------------------------------------------------------------------ UDP
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
         now = time.monotonic()
-        if self.first_command_at is None:
-            self.first_command_at = now
+        virtual = self.virtual_s
+        if self.first_command_s is None:
+            self.first_command_s = virtual
         if self.silent:
             return
         self.client = addr
-        self.last_command_at = now
+        self.quiet_since_s = virtual
         try:
             command = data.decode("ascii").strip()
         except UnicodeDecodeError:
-            self._reply(addr, "error", LogEntry(now, self.virtual_s, repr(data[:20]), None))
+            self._reply(addr, "error", LogEntry(now, virtual, repr(data[:20]), None))
             return
-        entry = LogEntry(now, self.virtual_s, command, None)
+        entry = LogEntry(now, virtual, command, None)
         self.log.append(entry)
         reply = self._handle(command, addr, entry)
         if reply is not None:
@@ -273,32 +292,33 @@ class EmulatedTello(asyncio.DatagramProtocol):
             return "error"
         return self._run(entry, addr, step / self.speed_cm_s, delta=delta)
 
-    def _run(self, entry: LogEntry, addr, virtual_s: float, delta=(0, 0, 0), takeoff=False, land=False) -> None:
-        """Carry out a motion over ``virtual_s`` virtual seconds, then reply ``ok``."""
+    def _run(self, entry: LogEntry, addr, duration_s: float, delta=(0, 0, 0), takeoff=False, land=False) -> None:
+        """Carry out a motion over ``duration_s`` virtual seconds, then reply ``ok``."""
 
         async def motion() -> None:
-            # Timed on the real clock (virtual duration / time factor), not in physics ticks,
-            # so that a time-accelerated motion does not last a tick longer than it should.
+            # On the drone's clock: the motion ends exactly ``duration_s`` after it began, and the
+            # sleeps are as long in real time as the virtual time left (no tick longer than that).
             self.moving = True
             if takeoff:
                 self.flying = True
             start = list(self.position_cm)
             start_h = self.height_cm
             target_h = self.config.takeoff_height_cm if takeoff else (0.0 if land else start_h + delta[2])
-            real_s = virtual_s / self.config.time_factor
-            began = time.monotonic()
+            began = self.virtual_s
             try:
-                while (elapsed := time.monotonic() - began) < real_s:
-                    share = elapsed / real_s
+                while (elapsed := self.virtual_s - began) < duration_s:
+                    share = elapsed / duration_s
                     self.position_cm = [s + d * share for s, d in zip(start, delta, strict=True)]
                     self.height_cm = start_h + (target_h - start_h) * share
-                    await asyncio.sleep(min(self.TICK_S, real_s - elapsed))
+                    await asyncio.sleep(min(self.TICK_S, (duration_s - elapsed) / self.config.time_factor))
                 self.position_cm = [s + d for s, d in zip(start, delta, strict=True)]
                 self.height_cm = target_h
                 if land:
                     self.flying = False
             finally:
                 self.moving = False
+            if self.config.autoland_from == "finished":
+                self.quiet_since_s = max(self.quiet_since_s, self.virtual_s)
             self._reply(addr, "ok", entry)
 
         self.motion = asyncio.create_task(motion())
@@ -306,15 +326,13 @@ class EmulatedTello(asyncio.DatagramProtocol):
 
     # ------------------------------------------------------------------ clocks
     async def _physics(self) -> None:
-        """Advance the virtual clock, drain the battery, land on silence."""
-        last = time.monotonic()
+        """Drain the battery, count motor time, fire the battery sag, land on silence: on the drone's clock."""
+        last = self.virtual_s
         power = self.config.power
         while True:
             await asyncio.sleep(self.TICK_S)
-            now = time.monotonic()
-            dt = (now - last) * self.config.time_factor
-            last = now
-            self.virtual_s += dt
+            now = self.virtual_s
+            dt, last = now - last, now
             if self.flying:
                 watts = power.maneuver_w if self.moving else power.hover_w
                 used = watts * (1 + power.deviation) * self.config.faults.drain_factor * dt
@@ -322,25 +340,34 @@ class EmulatedTello(asyncio.DatagramProtocol):
                 self.energy_left_j = max(0.0, self.energy_left_j - used)
                 self.motor_time_s += dt
             sag = self.config.faults.battery_sag
-            if sag is not None and not self._sagged and self.virtual_s >= sag[0]:
+            if sag is not None and not self._sagged and now >= sag[0]:
                 self._sagged = True
                 self.energy_left_j = max(0.0, self.energy_left_j - power.battery_j * sag[1] / 100.0)
-            idle = now - self.last_command_at
-            landing = self.motion is not None and not self.motion.done()
-            if self.flying and not landing and idle > self.config.autoland_s:
-                self.log.append(LogEntry(now, self.virtual_s, "(auto-land: no command for 15 s)", None))
-                self.flying, self.height_cm = False, 0.0
+            if self.flying and self._autoland_due(now):
+                self._fall_quiet(f"(auto-land: no command for {self.config.autoland_s:g} s)")
             if self.flying and self.energy_left_j <= 0:
-                self.log.append(LogEntry(now, self.virtual_s, "(battery empty: landing)", None))
-                self.flying, self.height_cm = False, 0.0
+                self._fall_quiet("(battery empty: landing)")
+
+    def _autoland_due(self, now: float) -> bool:
+        if now - self.quiet_since_s <= self.config.autoland_s:
+            return False
+        moving = self.motion is not None and not self.motion.done()
+        return self.config.autoland_from == "received" or not moving
+
+    def _fall_quiet(self, why: str) -> None:
+        """It lands by itself (a Tello descends slowly; this one at once); a motion in progress ends unanswered."""
+        if self.motion is not None and not self.motion.done():
+            self.motion.cancel()
+        self.log.append(LogEntry(time.monotonic(), self.virtual_s, why, None))
+        self.flying, self.moving, self.height_cm = False, False, 0.0
 
     async def _send_state(self) -> None:
-        # Faster when time runs faster (up to 5x): a 100 ms gap between packets is 5 virtual
-        # seconds at a time factor of 50, which a client waiting for fresh state would hover away.
-        period = 1.0 / (self.config.state_hz * max(1.0, min(self.config.time_factor, 5.0)))
+        # Real time, at any speed: state is the link's, and a client's freshness checks are on its
+        # real clock. Only after ``command``, as a Tello does.
+        period = 1.0 / self.config.state_hz
         while True:
             await asyncio.sleep(period)
-            if self.client is None or self.silent or self.transport is None:
+            if self.client is None or not self.sdk_mode or self.silent or self.transport is None:
                 continue
             packet = format_state(int(self.height_cm), self.battery, int(self.motor_time_s), self.yaw)
             self.transport.sendto(packet.encode("ascii"), (self.client[0], self.state_port))

@@ -11,8 +11,17 @@ Rules from ``docs/platform-notes.md``: every command goes through one single-wor
 per drone (djitellopy's reply list is unlocked); motions are sent **once** with a timeout of
 distance/speed x 1.5 + a margin, and stale replies are drained before each command; a lost
 ``ok`` is never answered by resending the move; state is stamped on arrival and its age
-checked; ``keepalive`` while hovering; ``emergency`` bypasses the queue; arguments are cast to
-``int`` and range-checked before anything is sent.
+checked; ``emergency`` bypasses the queue; arguments are cast to ``int`` and range-checked
+before anything is sent.
+
+Keeping the drone alive: from takeoff until it is told to land, a keeper task sends
+``keepalive`` whenever ``keepalive_s`` of *drone* time (real seconds x the time factor) have
+passed since the last command was sent, whatever the flight is doing meanwhile (hovering at a
+cell, holding while the swarm re-plans, waiting for its turn or for a reply, flying home). Its
+wake-up is scheduled for that moment; a keepalive that falls due during a motion goes out right
+after the motion's reply (one worker: never during a motion). No motion may last longer than
+``LONGEST_SILENCE_S``, so the drone hears a command at least every ~10 s under either reading of
+the Tello's 15 s auto-land rule.
 """
 
 from __future__ import annotations
@@ -31,7 +40,7 @@ from typing import Any
 import djitellopy
 import djitellopy.tello as tello_module
 
-from drivers.base import DroneError, DroneUnresponsive
+from drivers.base import AUTOLAND_S, LONGEST_SILENCE_S, DroneError, DroneUnresponsive
 from drivers.state import DroneState, StateError, parse_state
 
 log = logging.getLogger(__name__)
@@ -39,6 +48,11 @@ djitellopy.Tello.LOGGER.setLevel(logging.WARNING)
 
 ABORTED = "Aborting command"
 """Prefix of a reply that never came (the wording djitellopy uses for the same case)."""
+
+REPLY_BUDGET_S = AUTOLAND_S - 1.5
+"""Drone seconds from sending a command to giving up on its reply, at most, while airborne: no
+command can go out during the wait (one worker), so the wait itself must end early enough for
+the next one (the ``battery?`` that checks a lost reply, a keepalive) to arrive within 15 s."""
 
 
 class _SdkTello(djitellopy.Tello):
@@ -152,7 +166,7 @@ class TelloDrone:
         time_factor: float = 1.0,
         response_timeout: float = 3.0,
         stale_after_s: float = 1.5,
-        keepalive_s: float = 5.0,
+        keepalive_s: float | None = 5.0,
     ) -> None:
         self.name = name
         self.host = host
@@ -172,6 +186,16 @@ class TelloDrone:
         self._last_reply_at = 0.0
         self._abandon = threading.Event()
         """Set by ``emergency`` and ``close``: a command still waiting for its reply gives up."""
+        self._sent_at: float | None = None
+        """Real (monotonic) time the last command went out."""
+        self._keeper: asyncio.Task | None = None
+        self._pending = 0
+        """Commands handed to the worker and not yet answered (counted on the event loop)."""
+        self._idle: asyncio.Event | None = None
+        self.keepalives = 0
+        """``keepalive``s sent (by the keeper, while airborne)."""
+        self.longest_silence_s = 0.0
+        """The longest gap, in drone seconds, between two commands sent while the keeper ran."""
         link.listen(host, self._on_state)
 
     # ------------------------------------------------------------------ state
@@ -240,7 +264,7 @@ class TelloDrone:
             time.sleep(wait)
         responses = self.tello.get_own_udp_object()["responses"]
         responses.clear()
-        self.tello.send_command_without_return(command)
+        self._sent(command)
         deadline = time.monotonic() + timeout
         while not responses:
             if time.monotonic() > deadline:
@@ -251,33 +275,106 @@ class TelloDrone:
         self._last_reply_at = time.monotonic()
         return responses.pop(0).decode("utf-8", errors="replace").strip()
 
+    def _sent(self, command: str) -> None:
+        """Send without waiting (any thread), and note when: the keeper counts from here."""
+        now = time.monotonic()
+        if self._keeper is not None and self._sent_at is not None:
+            self.longest_silence_s = max(self.longest_silence_s, (now - self._sent_at) * self.time_factor)
+        self._sent_at = now
+        self.tello.send_command_without_return(command)
+
+    # ------------------------------------------------------------------ keeping it alive
+    def _start_keeper(self) -> None:
+        if self.keepalive_s is not None and self._keeper is None:
+            self._keeper = asyncio.get_running_loop().create_task(self._keep_alive(self.keepalive_s / self.time_factor))
+
+    def _stop_keeper(self) -> None:
+        if self._keeper is not None:
+            self._keeper.cancel()
+            self._keeper = None
+
+    async def _keep_alive(self, interval: float) -> None:
+        """Sleep until ``interval`` (real s) after the last command sent; then queue a ``keepalive``.
+
+        The worker sends it only if still due when its turn comes (a command may have gone out
+        meanwhile). A lost reply is not an error here: a drone that is gone is noticed by its
+        state going stale, by whatever the flight does next.
+        """
+        while True:
+            sent = self._sent_at if self._sent_at is not None else time.monotonic()
+            delay = sent + interval - time.monotonic()
+            if delay > 0:
+                await asyncio.sleep(delay)
+                continue
+            if self._pending:
+                # A command is on its way (a motion, most often): it goes out, or its answer comes,
+                # before a keepalive could. Once it is done, the flight's next command (queued in
+                # the same turn of the loop, if there is one) makes a keepalive needless.
+                await self._idle_event().wait()
+                await asyncio.sleep(0)
+                continue
+            try:
+                queued = self._worker.submit(self._keepalive_if_due, interval)
+            except RuntimeError:
+                return  # the worker was shut down: the drone is closed
+            with contextlib.suppress(Exception):
+                await asyncio.wrap_future(queued)
+
+    def _keepalive_if_due(self, interval: float) -> None:
+        """In the worker: a ``keepalive`` if nothing was sent for ``interval`` (a little early is fine)."""
+        if self._sent_at is not None and time.monotonic() - self._sent_at < interval * 0.98:
+            return
+        self.keepalives += 1
+        self._send("keepalive", self._reply_timeout())
+
+    def _idle_event(self) -> asyncio.Event:
+        if self._idle is None:
+            self._idle = asyncio.Event()
+            self._idle.set()
+        return self._idle
+
     async def _command(self, command: str, timeout: float) -> str:
         """Send ``command`` through the worker; raise ``DroneUnresponsive`` if the state goes stale meanwhile."""
         self._loop = asyncio.get_running_loop()
+        idle = self._idle_event()
         future = asyncio.wrap_future(self._worker.submit(self._send, command, timeout))
-        deadline = time.monotonic() + timeout + 2.0
-        while True:
-            done, _ = await asyncio.wait({future}, timeout=self._until_stale())
-            if done:
-                return future.result()
-            if self._latest is not None and self.latest() is None:
-                raise DroneUnresponsive(f"{self.name}: no state for {self.stale_after_s:g} s during {command!r}")
-            if time.monotonic() > deadline:
-                raise DroneUnresponsive(f"{self.name}: {command!r} did not return within {timeout + 2:g} s")
+        self._pending += 1
+        idle.clear()
+        try:
+            deadline = time.monotonic() + timeout + 2.0
+            while True:
+                done, _ = await asyncio.wait({future}, timeout=self._until_stale())
+                if done:
+                    return future.result()
+                if self._latest is not None and self.latest() is None:
+                    raise DroneUnresponsive(f"{self.name}: no state for {self.stale_after_s:g} s during {command!r}")
+                if time.monotonic() > deadline:
+                    raise DroneUnresponsive(f"{self.name}: {command!r} did not return within {timeout + 2:g} s")
+        finally:
+            self._pending -= 1
+            if not self._pending:
+                idle.set()
+
+    def _reply_timeout(self) -> float:
+        """Real seconds to wait for a query's or a setting's reply: ``response_timeout``, but in the
+        air no longer than the reply budget in drone time (at x50, 0.27 s: the link answers in ms)."""
+        if self._keeper is None:
+            return self.response_timeout
+        return min(self.response_timeout, REPLY_BUDGET_S / self.time_factor)
 
     async def _control(self, command: str, timeout: float | None = None) -> None:
-        reply = await self._command(command, timeout or self.response_timeout)
+        timeout = timeout or self._reply_timeout()
+        reply = await self._command(command, timeout)
         if reply.startswith(ABORTED):
-            raise DroneUnresponsive(
-                f"{self.name}: no reply to {command!r} within {timeout or self.response_timeout:g} s"
-            )
+            raise DroneUnresponsive(f"{self.name}: no reply to {command!r} within {timeout:g} s")
         if reply.strip().lower() != "ok":
             raise DroneError(f"{self.name}: {command!r} refused: {reply!r}")
 
     async def _query(self, command: str, parse: Callable[[str], Any]) -> Any:
         """A read command; a reply that does not parse (a late ``ok`` of an earlier motion) is skipped."""
-        deadline = time.monotonic() + self.response_timeout
-        reply = await self._command(command, self.response_timeout)
+        timeout = self._reply_timeout()
+        deadline = time.monotonic() + timeout
+        reply = await self._command(command, timeout)
         while True:
             if reply.startswith(ABORTED):
                 raise DroneUnresponsive(f"{self.name}: no reply to {command!r}")
@@ -293,9 +390,22 @@ class TelloDrone:
             reply = responses.pop(0).decode("utf-8", errors="replace").strip()
 
     async def _motion(self, command: str, distance_cm: float, speed_cm_s: float) -> None:
-        """Send a motion once. If its reply is lost but the drone still answers, it is not resent."""
-        duration = distance_cm / max(speed_cm_s, 1.0) / self.time_factor
-        timeout = duration * 1.5 + max(1.0, 5.0 / self.time_factor)
+        """Send a motion once. If its reply is lost but the drone still answers, it is not resent.
+
+        A motion longer than ``LONGEST_SILENCE_S`` (drone seconds) is refused before it is sent:
+        the drone would hear nothing for that long (the caller splits it into shorter ones).
+        """
+        drone_s = distance_cm / max(speed_cm_s, 1.0)
+        if drone_s > LONGEST_SILENCE_S:
+            raise DroneError(
+                f"{self.name}: {command!r} would take {drone_s:.1f} s, longer than {LONGEST_SILENCE_S:g} s "
+                "without a command (a Tello auto-lands after 15 s); split it; not sent"
+            )
+        # Half the motion again + 5 s for a slow drone, within the reply budget (drone seconds); and
+        # 0.1 s of real time past the motion's end for a busy host (binding only when accelerated).
+        drone_timeout = max(drone_s + 1.0, min(drone_s * 1.5 + 5.0, REPLY_BUDGET_S))
+        timeout = max(drone_timeout, drone_s) / self.time_factor
+        timeout = max(timeout, drone_s / self.time_factor + 0.1)
         reply = await self._command(command, timeout)
         if self._abandon.is_set():
             raise DroneError(f"{self.name}: {command!r} abandoned (emergency or close)")
@@ -324,7 +434,16 @@ class TelloDrone:
         await self._control(f"speed {_in_range('speed', speed_cm_s, 10, 100)}")
 
     async def takeoff(self) -> None:
+        self._start_keeper()  # from the takeoff command on, the drone must hear from us
         await self._motion("takeoff", 100.0, 40.0)
+
+    async def height_cm(self) -> int:
+        """Height above the floor from the time-of-flight sensor (``tof?``, e.g. ``801mm``), asked now.
+
+        A query, not the next state packet: state comes at 10 Hz of real time, which at a time
+        factor of 50 is up to 5 s of drone time to wait (hovering).
+        """
+        return await self._query("tof?", lambda reply: round(int(reply.removesuffix("mm")) / 10))
 
     async def move(self, x_cm: int, y_cm: int, z_cm: int, speed_cm_s: int) -> None:
         x, y, z = (_in_range(axis, v, -500, 500) for axis, v in (("x", x_cm), ("y", y_cm), ("z", z_cm)))
@@ -340,16 +459,12 @@ class TelloDrone:
         await self._motion(f"down {_in_range('down', cm, 20, 500)}", cm, speed_cm_s)
 
     async def hover(self, seconds: float) -> None:
-        """Hover for ``seconds`` (virtual: divided by the time factor), sending ``keepalive``s."""
+        """Hover for ``seconds`` of drone time (divided by the time factor); the keeper keeps it alive."""
         end = time.monotonic() + seconds / self.time_factor
-        next_keepalive = time.monotonic() + self.keepalive_s
         while (remaining := end - time.monotonic()) > 0:
             await asyncio.sleep(min(remaining, self._until_stale()))
             if self.latest() is None:
                 raise DroneUnresponsive(f"{self.name}: no state for {self.stale_after_s:g} s while hovering")
-            if time.monotonic() >= next_keepalive:
-                await self._control("keepalive")
-                next_keepalive = time.monotonic() + self.keepalive_s
 
     async def capture_frame(self, timeout: float = 6.0) -> bytes | None:
         """A PNG of the downward camera, or None if no frame arrives within ``timeout``.
@@ -377,8 +492,13 @@ class TelloDrone:
         return await asyncio.get_running_loop().run_in_executor(None, _png, frame)
 
     async def land(self) -> None:
+        """Land. Once asked to, the drone is not kept alive any more, whether the ``ok`` comes or not:
+        a drone that does not answer lands by itself 15 s later rather than hover on our keepalives."""
         height = self.latest().height_cm if self.latest() is not None else 100
-        await self._motion("land", max(height, 20), 40.0)
+        try:
+            await self._motion("land", max(height, 20), 40.0)
+        finally:
+            self._stop_keeper()
 
     async def query(self, command: str) -> str:
         """A read command (``sdk?``, ``sn?``): the reply text."""
@@ -387,8 +507,9 @@ class TelloDrone:
     async def land_now(self) -> None:
         """Land at once (land-all): ``stop`` and ``land`` go out directly, ahead of the worker, which is abandoned."""
         self._abandon.set()
-        self.tello.send_command_without_return("stop")
-        self.tello.send_command_without_return("land")
+        self._stop_keeper()
+        self._sent("stop")
+        self._sent("land")
 
     async def wait_landed(self, timeout: float) -> None:
         deadline = time.monotonic() + timeout
@@ -399,7 +520,8 @@ class TelloDrone:
 
     async def emergency(self) -> None:
         """Motors off at once: sent directly, ahead of anything queued in the worker (which is abandoned)."""
-        self.tello.send_command_without_return("emergency")
+        self._stop_keeper()
+        self._sent("emergency")
         self._abandon.set()
 
     async def battery(self) -> int:
@@ -409,6 +531,7 @@ class TelloDrone:
         return await self._query("battery?", int)
 
     async def close(self) -> None:
+        self._stop_keeper()
         self._abandon.set()
         self._worker.shutdown(wait=False, cancel_futures=True)
         self.link.listen(self.host, lambda state: None)

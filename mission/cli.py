@@ -723,7 +723,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--drone", type=int, action="append", default=[], metavar="K", help="emulate only drone K (repeatable)"
     )
     emulate.add_argument("--drop-reply", action="append", default=[], metavar="DRONE:N", help="never send reply N")
-    emulate.add_argument("--silent", action="append", default=[], metavar="DRONE:S", help="stop answering after S s")
+    emulate.add_argument(
+        "--silent",
+        action="append",
+        default=[],
+        metavar="DRONE:S",
+        help="stop answering S virtual s after the first command",
+    )
     emulate.add_argument("--sag", action="append", default=[], metavar="DRONE:S:P", help="battery drops P %% at S s")
     emulate.add_argument(
         "--silent-trip", action="append", default=[], metavar="DRONE:S", help="silent S virtual s into the trip"

@@ -16,6 +16,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from agents.costs import GLOBAL_COSTS, LOCAL_COSTS, SCALINGS
 from agents.params import MAX_CHILDREN
+from drivers.base import AUTOLAND_S, LONGEST_SILENCE_S, SILENCE_MARGIN_S
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -209,8 +210,9 @@ class ExecutionSpec(_Section):
     max_airborne: int = Field(default=1, ge=1)
     """Drones in the air at once: 1 = one trip at a time in agent order (the paper's small map)."""
     telemetry_hz: float = Field(default=4.0, ge=1.0, le=20.0)
-    keepalive_s: float = Field(default=5.0, gt=0, le=10.0)
-    """Seconds between ``keepalive``s while hovering (a Tello lands after 15 s without a command)."""
+    keepalive_s: float = Field(default=5.0, gt=0)
+    """Drone seconds without a command after which the driver sends ``keepalive`` while airborne
+    (a Tello lands after 15 s without one); at most ``LONGEST_SILENCE_S`` (10 s)."""
     capture_frames: bool | None = None
     """Save the downward camera's frame at each cell (default: on real Tellos, off when emulated)."""
     wait_timeout_s: float = Field(default=3600.0, gt=0)
@@ -225,6 +227,16 @@ class ExecutionSpec(_Section):
     """When a member is lost mid-round, the survivors start a new round among themselves."""
     max_rounds: int = Field(default=5, ge=0, le=100)
     """Re-planning rounds at most (after the first)."""
+
+    @field_validator("keepalive_s")
+    @classmethod
+    def _below_autoland(cls, value: float) -> float:
+        if value > LONGEST_SILENCE_S:
+            raise ValueError(
+                f"{value:g} s leaves {AUTOLAND_S - value:g} s below the Tello's {AUTOLAND_S:g} s auto-land; at most "
+                f"{LONGEST_SILENCE_S:g} s (a {SILENCE_MARGIN_S:g} s margin for a lost reply and a busy host)"
+            )
+        return value
 
 
 class Mission(_Section):

@@ -24,7 +24,7 @@ class FaultSpecError(ValueError):
 def parse_faults(
     drop: list[str], silent: list[str], sag: list[str], silent_trip: list[str] = (), drain: list[str] = ()
 ) -> dict[int, Faults]:
-    """``--drop-reply D:N``, ``--silent D:T`` (real s), ``--sag D:T:P`` (virtual s, percent),
+    """``--drop-reply D:N``, ``--silent D:T`` (virtual s after the first command), ``--sag D:T:P`` (virtual s, percent),
     ``--silent-trip D:T`` (virtual s after takeoff), ``--drain D:F`` (drain factor) -> faults per drone."""
     drops: dict[int, set[int]] = {}
     silence: dict[int, float] = {}

@@ -24,7 +24,7 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from drivers.base import Drone, DroneError
+from drivers.base import LONGEST_SILENCE_S, Drone, DroneError
 from mission.config import Mission
 from mission.energy import power_model
 from mission.grid import Grid
@@ -72,9 +72,16 @@ class FlightResult:
         return asdict(self)
 
 
-def split_move(dx: float, dy: float) -> list[tuple[int, int]]:
-    """A map displacement (cm) as ``go`` steps of at most 500 cm per axis, in whole cm."""
+def split_move(dx: float, dy: float, speed_cm_s: float | None = None) -> list[tuple[int, int]]:
+    """A map displacement (cm) as ``go`` steps of at most 500 cm per axis, in whole cm.
+
+    With ``speed_cm_s``, also steps of at most ``LONGEST_SILENCE_S`` each (a Tello that hears no
+    command for 15 s lands, and whether a motion's own time counts is not documented): at the
+    paper's 10 cm/s, at most 1 m per ``go``. The route, its length and its energy stay the same.
+    """
     steps = max(1, math.ceil(max(abs(dx), abs(dy)) / MAX_GO_CM))
+    if speed_cm_s is not None:
+        steps = max(steps, math.ceil(math.hypot(dx, dy) / (speed_cm_s * LONGEST_SILENCE_S)))
     parts = []
     done_x = done_y = 0
     for k in range(1, steps + 1):
@@ -208,7 +215,7 @@ class Flight:
         target = self.grid.centre_cm(cell)
         dx, dy = target[0] - position[0], target[1] - position[1]
         x, y = position
-        for step_x, step_y in split_move(dx, dy):
+        for step_x, step_y in split_move(dx, dy, self.speed_cm_s):
             forward, left = step_y, -step_x
             if max(abs(forward), abs(left)) <= MIN_GO_CM:
                 continue  # the same cell (or a rounding remainder): nothing a Tello can fly
@@ -330,11 +337,10 @@ class Flight:
 
         Returns the (virtual) seconds hovered: less than asked if the swarm re-plans meanwhile.
         """
-        remaining = seconds
-        while remaining > 0 and not self._hold_requested:
-            piece = min(remaining, 2.0)
-            await self.drone.hover(piece)
-            remaining -= piece
+        # The pieces count down to one end time, so the wake-ups' lateness does not add up.
+        end = time.monotonic() + seconds / self.time_factor
+        while (remaining := (end - time.monotonic()) * self.time_factor) > 0 and not self._hold_requested:
+            await self.drone.hover(min(remaining, 2.0))
             self._check_reserve()
         return seconds - max(0.0, remaining)
 
@@ -377,7 +383,7 @@ class Flight:
         result.started_at = time.time()
         self._event("takeoff", battery=self.battery_start)
         await self.drone.takeoff()
-        height = (await self.drone.next_state()).height_cm
+        height = await self.drone.height_cm()
         descend = height - int(self.mission.map.sensing_height_cm)
         if descend >= MIN_GO_CM:
             await self.drone.down(descend, VERTICAL_SPEED_CM_S)

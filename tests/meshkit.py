@@ -140,14 +140,19 @@ def write_mission(
 
 @contextlib.asynccontextmanager
 async def emulated_drone(
-    mission: Mission, host: str, speed: float, battery_start: int = 100, faults: Faults | None = None
+    mission: Mission,
+    host: str,
+    speed: float,
+    battery_start: int = 100,
+    faults: Faults | None = None,
+    autoland_from: str = "finished",
 ) -> AsyncIterator[tuple[TelloDrone, EmulatedTello]]:
     """One emulated Tello at ``host`` with the mission's power figures (5 % deviation), and the
     real driver connected to it over UDP: for tests that drive a ``Flight`` in-process."""
     power = power_model(mission.drone)
     config = EmulatorConfig(
         host, PowerFigures(power.hover_w, power.maneuver_w, mission.drone.battery_energy_j, 0.05),
-        battery_start=battery_start, time_factor=speed, faults=faults or Faults(),
+        battery_start=battery_start, time_factor=speed, faults=faults or Faults(), autoland_from=autoland_from,
     )  # fmt: skip
     async with EmulatedFleet([config]) as fleet:
         link = TelloLink(0, 0, bind_host="127.0.0.1")

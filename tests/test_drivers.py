@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import gc
+import itertools
 import socket
 import time
 
@@ -109,7 +110,8 @@ async def test_a_drone_that_stops_answering_is_reported_within_seconds():
         started = time.monotonic()
         with pytest.raises(DroneUnresponsive, match="no state"):
             await rig.drone.hover(60)
-        silent_for = time.monotonic() - (rig.emulator.first_command_at + 2.0)
+        silent_since = rig.emulator._epoch + rig.emulator.first_command_s + 2.0  # x1: virtual = real seconds
+        silent_for = time.monotonic() - silent_since
         assert silent_for < 2.5 and time.monotonic() - started < 5.0
 
 
@@ -139,7 +141,7 @@ async def test_emergency_goes_out_while_a_long_move_occupies_the_worker():
     async with _Rig(time_factor=1.0, takeoff_s=0.5) as rig:
         await rig.drone.connect()
         await rig.drone.takeoff()
-        move = asyncio.create_task(rig.drone.move(400, 0, 0, 10))  # 40 s
+        move = asyncio.create_task(rig.drone.move(100, 0, 0, 10))  # 10 s, the longest motion allowed
         await asyncio.sleep(0.3)
         await rig.drone.emergency()
         await asyncio.sleep(0.2)
@@ -165,7 +167,7 @@ def _udp(sock: socket.socket, text: str) -> str:
 
 
 async def test_the_emulator_speaks_the_sdk_and_lands_by_itself_without_commands():
-    async with EmulatedFleet([_config(autoland_s=0.5, time_factor=50.0)]) as fleet:
+    async with EmulatedFleet([_config(time_factor=50.0)]) as fleet:  # 15 virtual s = 0.3 real s
         emulator = fleet.drones[HOST]
         loop = asyncio.get_running_loop()
         with (
@@ -192,6 +194,102 @@ async def test_the_emulator_speaks_the_sdk_and_lands_by_itself_without_commands(
             assert await loop.run_in_executor(None, ask, "takeoff") == "ok"
             assert await loop.run_in_executor(None, ask, "go 10 10 10 50") == "out of range"
             assert await loop.run_in_executor(None, ask, "speed 200") == "out of range"
-            await asyncio.sleep(1.0)  # no command for longer than autoland_s
+            await asyncio.sleep(1.0)  # 50 virtual seconds without a command
             assert not emulator.flying
-            assert any("auto-land" in e.command for e in emulator.log)
+            landed = next(e for e in emulator.log if "auto-land" in e.command)
+            speed = next(e for e in emulator.log if e.command == "speed 200")
+            assert 15.0 <= landed.virtual_s - speed.virtual_s <= 16.5  # on the drone's clock: 0.3 s real
+
+
+# ---------------------------------------------------------------------- the 15 s auto-land, on drone time
+
+
+@pytest.mark.parametrize("reading", ["finished", "received"])
+async def test_the_auto_land_counts_drone_seconds_from_the_end_or_the_arrival_of_a_motion(reading):
+    # A 10 s ``forward 100`` (at 10 cm/s), then silence: under "finished" the drone lands 15 s
+    # after the motion ended, under "received" 15 s after the command arrived (5 s after the end).
+    async with _Rig(time_factor=50.0, autoland_from=reading) as rig:
+        rig.drone.keepalive_s = None  # nothing keeps it up: the rule alone decides
+        await rig.drone.connect()
+        await rig.drone.set_speed(10)
+        await rig.drone.takeoff()
+        await rig.drone._motion("forward 100", 100, 10)
+        start = rig.emulator.quiet_since_s  # where the emulator's count starts
+        sent = next(e for e in rig.emulator.log if e.command == "forward 100").virtual_s
+        if reading == "finished":
+            assert start >= sent + 10.0  # the motion's end
+        else:
+            assert start == sent
+        for _ in range(100):  # bounded: 15 virtual seconds are 0.3 s here
+            if not rig.emulator.flying:
+                break
+            await asyncio.sleep(0.02)
+        landed = next(e for e in rig.emulator.log if "auto-land" in e.command).virtual_s
+        assert 15.0 <= landed - start <= 16.5
+
+
+@pytest.mark.parametrize("reading", ["finished", "received"])
+async def test_the_keeper_holds_an_accelerated_drone_up_through_a_minute_of_hovering(reading):
+    async with _Rig(time_factor=50.0, autoland_from=reading) as rig:
+        await rig.drone.connect()
+        await rig.drone.takeoff()
+        await rig.drone.move(100, 0, 0, 10)  # 10 s: a keepalive falls due during it
+        await rig.drone.hover(60.0)  # 1.2 s real, 4 auto-land periods
+        assert rig.emulator.flying
+        await rig.drone.land()
+        assert not any("auto-land" in e.command for e in rig.emulator.log)
+        sent = [e for e in rig.emulator.log if e.command == "keepalive"]
+        assert 10 <= len(sent) == rig.drone.keepalives <= 16  # every 5 drone seconds of the 70
+        # Two commands never further apart than the longest motion (+ a round trip), in drone time.
+        arrivals = [e.virtual_s for e in rig.emulator.log if not e.command.startswith("(")]
+        assert max(b - a for a, b in itertools.pairwise(arrivals)) < 11.0
+        assert rig.drone.longest_silence_s < 11.0
+
+
+async def test_without_keepalives_a_hovering_drone_lands_by_itself():
+    async with _Rig(time_factor=50.0) as rig:
+        rig.drone.keepalive_s = None
+        await rig.drone.connect()
+        await rig.drone.takeoff()
+        await rig.drone.hover(30.0)
+        assert not rig.emulator.flying and any("auto-land" in e.command for e in rig.emulator.log)
+
+
+async def test_a_motion_longer_than_ten_drone_seconds_is_refused_before_it_is_sent():
+    async with _Rig() as rig:
+        await rig.drone.connect()
+        await rig.drone.takeoff()
+        sent = len(rig.emulator.log)
+        with pytest.raises(DroneError, match="split it"):
+            await rig.drone.move(150, 0, 0, 10)  # 15 s at 10 cm/s
+        assert len(rig.emulator.log) == sent
+        await rig.drone.land()
+
+
+async def test_the_height_after_takeoff_comes_from_a_query_not_from_the_next_state_packet():
+    async with _Rig(time_factor=50.0) as rig:
+        await rig.drone.connect()
+        await rig.drone.takeoff()
+        assert await rig.drone.height_cm() == 80
+        await rig.drone.land()
+
+
+@pytest.mark.parametrize("speed", [1.0, 50.0])
+async def test_state_packets_come_at_10_hz_of_real_time_at_any_speed_and_only_after_command(speed):
+    async with _Rig(time_factor=speed) as rig:
+        received: list[float] = []
+
+        def count(state, driver=rig.drone._on_state):
+            received.append(state.received)
+            driver(state)
+
+        rig.link.listen(HOST, count)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            sock.bind(("127.0.0.1", 0))
+            sock.sendto(f"port {rig.link.state_port} 11111".encode(), (HOST, 8889))  # not in SDK mode
+            await asyncio.sleep(0.5)
+            assert not received
+        await rig.drone.connect()
+        received.clear()
+        await asyncio.sleep(2.0)
+        assert 17 <= len(received) <= 22, (speed, len(received))

@@ -14,6 +14,8 @@ import pytest
 from meshkit import LOOPBACK, open_hub, write_mission
 
 from mission.config import load_mission
+from mission.flight import split_move
+from mission.grid import Grid
 from transport.envelope import decode
 from transport.keys import KeySpace
 
@@ -122,12 +124,17 @@ async def test_two_agent_processes_fly_their_own_drones_one_trip_at_a_time_with_
         assert len(samples) >= 2 * (end - start)
         assert {"flying", "sensing"} <= {b["state"] for b in samples}
         assert samples[-1]["energy_planned_j"] > 0 and samples[-1]["battery"] < 100
-        # Each move was sent once: one `go` per leg of the route (none for a leg that stays put).
+        # Each move was sent once: one `go` per piece of each leg (none for a leg that stays put;
+        # legs of more than 10 s of flight in pieces of at most 10 s, so the drone hears from us).
         commands = [c["command"] for c in run.emulator_log(drone)["commands"]]
         assert commands.count("takeoff") == 1 and commands.count("land") == 1
         stops = [0, *plan["route"], 0]
-        legs = sum(1 for a, b in itertools.pairwise(stops) if a != b)
-        assert sum(c.startswith("go ") for c in commands) == legs
+        grid = Grid.of(run.mission.map)
+        pieces = 0
+        for a, b in itertools.pairwise(stops):
+            (ax, ay), (bx, by) = grid.centre_cm(a), grid.centre_cm(b)
+            pieces += len(split_move(bx - ax, by - ay, 10)) if a != b else 0
+        assert sum(c.startswith("go ") for c in commands) == pieces
         records = [json.loads(line) for line in (run.out / f"agent-{drone}" / "records.jsonl").read_text().splitlines()]
         assert sum(r["event"] == "telemetry" for r in records) >= 2 * (end - start)
 
@@ -140,8 +147,9 @@ async def test_with_max_airborne_two_the_trips_overlap(tmp_path):
 
 
 async def test_a_lost_reply_and_a_silent_drone_are_handled_without_a_hang(tmp_path):
-    # Drone 1 loses the reply to its first `go`; drone 2 stops answering 1.5 s into the mission.
-    run = Mission(tmp_path, drones=2, max_airborne=2, emulator_flags=("--drop-reply", "1:6", "--silent", "2:1.5"))
+    # Drone 1 loses the reply to its first `go`; drone 2 stops answering 1.5 s into the mission
+    # (75 s of its own time at x50).
+    run = Mission(tmp_path, drones=2, max_airborne=2, emulator_flags=("--drop-reply", "1:6", "--silent", "2:75"))
     started = time.monotonic()
     ended = await run.run()
     assert ended[1][0] == 0, ended[1]
@@ -154,5 +162,6 @@ async def test_a_lost_reply_and_a_silent_drone_are_handled_without_a_hang(tmp_pa
     assert [c["command"] for c in log].count(lost) == 1  # sent once, even though its `ok` never came
     assert next(c for c in log if c["command"] == lost)["reply"] == "(dropped)"
     two = run.flight(2)
-    assert two["status"] == "failed" and "no state" in two["error"]
+    # Noticed by its state going stale, or (sooner when accelerated) by a reply that did not come in drone time.
+    assert two["status"] == "failed" and ("no state" in two["error"] or "no reply" in two["error"]), two["error"]
     assert run.event_time(2, "failure") - run.event_time(2, "takeoff") < 10

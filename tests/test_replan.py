@@ -115,7 +115,9 @@ def test_a_silent_drone_is_marked_failed_and_the_others_re_plan_its_cells(tmp_pa
     document = _rounds_and_coverage(out)
     assert document["failed_drones"] == [2] and "drone 2 failed" in document["rounds"][1]["reason"]
     events = [r for r in read_records(out / "agents" / "agent-2" / "records.jsonl") if r["event"] == "flight-event"]
-    assert events[-1]["kind"] == "failure" and "no state" in events[-1]["reason"]
+    # Noticed by its state going stale, or (sooner, at x100) by a reply that did not come in drone time.
+    reason = events[-1]["reason"]
+    assert events[-1]["kind"] == "failure" and ("no state" in reason or "no reply" in reason), reason
 
 
 def test_a_battery_sag_lands_the_drone_at_its_reserve_and_the_others_cover_the_rest(tmp_path):
