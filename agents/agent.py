@@ -15,11 +15,11 @@ from enum import Enum
 
 import numpy as np
 
-from agents.costs import GlobalCost, unfairness
-from agents.javarandom import JavaRandom
-from agents.messages import Down, Send, Up
-from agents.params import MAX_CHILDREN, EposParams
-from agents.tree import TreeNode
+from swarmsense.agents.costs import GlobalCost, unfairness
+from swarmsense.agents.javarandom import JavaRandom
+from swarmsense.agents.messages import Down, Send, Up
+from swarmsense.agents.params import MAX_CHILDREN, EposParams
+from swarmsense.agents.tree import TreeNode
 
 
 class ProtocolError(ValueError):

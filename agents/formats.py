@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.javafmt import java_double
+from swarmsense.agents.javafmt import java_double
 
 
 class DatasetError(ValueError):

@@ -10,8 +10,8 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Callable, Iterable
 
-from agents.agent import EposAgent
-from agents.messages import Send
+from swarmsense.agents.agent import EposAgent
+from swarmsense.agents.messages import Send
 
 
 class MemoryBus:

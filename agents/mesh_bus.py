@@ -28,13 +28,13 @@ from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
-from agents.agent import EposAgent, IterationRecord, Phase, ProtocolError
-from agents.messages import Down, Send, Up
-from agents.wire import WireError, down_body, parse_down, parse_up, up_body
-from transport.bridge import Inbox, Mesh
-from transport.envelope import EnvelopeError, decode, pack
-from transport.keys import KeySpace, last_id
-from transport.membership import Membership
+from swarmsense.agents.agent import EposAgent, IterationRecord, Phase, ProtocolError
+from swarmsense.agents.messages import Down, Send, Up
+from swarmsense.agents.wire import WireError, down_body, parse_down, parse_up, up_body
+from swarmsense.transport.bridge import Inbox, Mesh
+from swarmsense.transport.envelope import EnvelopeError, decode, pack
+from swarmsense.transport.keys import KeySpace, last_id
+from swarmsense.transport.membership import Membership
 
 IterationHook = Callable[[EposAgent, IterationRecord], None]
 

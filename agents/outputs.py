@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.javafmt import java_double
-from agents.run import EposRun
+from swarmsense.agents.javafmt import java_double
+from swarmsense.agents.run import EposRun
 
 OUTPUT_FILES = (
     "global-cost.csv",

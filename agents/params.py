@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from agents.costs import GLOBAL_COSTS, LOCAL_COSTS, SCALINGS, CostConfigError
+from swarmsense.agents.costs import GLOBAL_COSTS, LOCAL_COSTS, SCALINGS, CostConfigError
 
 MAX_CHILDREN = 16
 

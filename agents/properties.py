@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.costs import TARGETLESS, CostConfigError
-from agents.formats import DatasetError, agent_plan_files, read_plans, read_target, target_files
-from agents.params import EposParams
+from swarmsense.agents.costs import TARGETLESS, CostConfigError
+from swarmsense.agents.formats import DatasetError, agent_plan_files, read_plans, read_target, target_files
+from swarmsense.agents.params import EposParams
 
 
 class PropertiesError(ValueError):

@@ -13,12 +13,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agents.agent import EposAgent
-from agents.costs import GlobalCost, local_costs, lsum, make_global_cost, unfairness
-from agents.javarandom import agent_generators
-from agents.memory_bus import MemoryBus
-from agents.params import EposParams
-from agents.tree import build_tree
+from swarmsense.agents.agent import EposAgent
+from swarmsense.agents.costs import GlobalCost, local_costs, lsum, make_global_cost, unfairness
+from swarmsense.agents.javarandom import agent_generators
+from swarmsense.agents.memory_bus import MemoryBus
+from swarmsense.agents.params import EposParams
+from swarmsense.agents.tree import build_tree
 
 
 @dataclass

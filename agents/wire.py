@@ -13,8 +13,8 @@ import math
 import numpy as np
 from pydantic import Field
 
-from agents.messages import Down, Up
-from transport.envelope import MAX_ID, Envelope, Rejected, WireModel, validate
+from swarmsense.agents.messages import Down, Up
+from swarmsense.transport.envelope import MAX_ID, Envelope, Rejected, WireModel, validate
 
 _F8 = np.dtype("<f8")
 

@@ -20,9 +20,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from agents.memory_bus import MemoryBus
-from agents.params import EposParams
-from agents.run import build_agents, collect
+from swarmsense.agents.memory_bus import MemoryBus
+from swarmsense.agents.params import EposParams
+from swarmsense.agents.run import build_agents, collect
 
 
 def main() -> None:

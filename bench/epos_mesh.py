@@ -34,15 +34,15 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from agents.mesh_bus import MeshBus, RoundConfig  # noqa: E402
-from agents.params import EposParams  # noqa: E402
-from agents.run import build_hosted_agents, run_epos  # noqa: E402
-from transport.bridge import Mesh  # noqa: E402
-from transport.config import MeshConfig  # noqa: E402
-from transport.keys import KeySpace  # noqa: E402
+from swarmsense.agents.mesh_bus import MeshBus, RoundConfig  # noqa: E402
+from swarmsense.agents.params import EposParams  # noqa: E402
+from swarmsense.agents.run import build_hosted_agents, run_epos  # noqa: E402
+from swarmsense.transport.bridge import Mesh  # noqa: E402
+from swarmsense.transport.config import MeshConfig  # noqa: E402
+from swarmsense.transport.keys import KeySpace  # noqa: E402
 
 LOOPBACK = "tcp/127.0.0.1:0"
-LAUNCH = [sys.executable, "-m", "mission.cli", "launch", str(ROOT / "examples" / "paper.toml"), "--plan-only"]
+LAUNCH = [sys.executable, "-m", "swarmsense", "launch", str(ROOT / "examples" / "paper.toml"), "--plan-only"]
 
 
 # ---------------------------------------------------------------------------------------- (a)
@@ -101,7 +101,7 @@ async def _detect_once(write_mission, sig: signal.Signals, victim: int) -> float
             mission = write_mission(Path(tmp), drones=6, iterations=100_000)
             out = Path(tmp) / "agents"
             for drone in range(1, 7):
-                command = [sys.executable, "-m", "mission.cli", "agent", str(mission), "--drone", str(drone)]
+                command = [sys.executable, "-m", "swarmsense", "agent", str(mission), "--drone", str(drone)]
                 command += ["--out", str(out), "--listen", LOOPBACK, "--connect", endpoints[0]]
                 procs[drone] = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
             records = out / f"agent-{victim}" / "records.jsonl"
@@ -248,7 +248,7 @@ def main() -> None:
         part_a(args.repeat, [])
         if args.router:
             router = subprocess.Popen(
-                [sys.executable, "-m", "mission.cli", "router", "--listen", "tcp/127.0.0.1:0"],
+                [sys.executable, "-m", "swarmsense", "router", "--listen", "tcp/127.0.0.1:0"],
                 stdout=subprocess.PIPE,
                 text=True,
                 cwd=ROOT,

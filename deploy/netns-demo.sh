@@ -11,11 +11,11 @@
 # between site A and the cloud is cut, then restored. The script then checks the run
 # (deploy/netns_check.py) and tears everything down. Exit 0 when every check passes.
 #
-# Usage (as root): deploy/netns-demo.sh [WORKDIR]     environment: PYTHON, SPEED (x10), CUT_S (4)
+# Usage (as root): deploy/netns-demo.sh [WORKDIR]     environment: PYTHON (a Python with swarmsense
+# installed; default python3), SPEED (x10), CUT_S (4)
 set -euo pipefail
 
 HERE="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
-ROOT="$(dirname "$HERE")"
 PYTHON="${PYTHON:-python3}"
 SPEED="${SPEED:-10}"
 CUT_S="${CUT_S:-4}"
@@ -26,8 +26,8 @@ CLOUD="${TAG}cloud"; SITE_A="${TAG}a"; SITE_B="${TAG}b"
 PIDS=()
 
 say() { printf '[netns-demo %s] %s\n' "$(date +%T)" "$*"; }
-ss() { PYTHONPATH="$ROOT${PYTHONPATH:+:$PYTHONPATH}" "$PYTHON" -m mission.cli "$@"; }
-in_ns() { local ns="$1"; shift; ip netns exec "$ns" env PYTHONPATH="$ROOT${PYTHONPATH:+:$PYTHONPATH}" "$@"; }
+ss() { "$PYTHON" -m swarmsense "$@"; }
+in_ns() { local ns="$1"; shift; ip netns exec "$ns" "$@"; }
 
 cleanup() {
   local code=$?
@@ -82,11 +82,11 @@ ss deploy secure "$MISSION" --out "$WORK/secure" --router-host 10.201.1.1 --rout
 SECURE="$WORK/secure"
 
 say "cloud: router and operator recording"
-in_ns "$CLOUD" "$PYTHON" -m mission.cli router --config "$SECURE/router.json5" \
+in_ns "$CLOUD" "$PYTHON" -m swarmsense router --config "$SECURE/router.json5" \
   --listen tls/10.201.1.1:7447 --listen tls/10.201.2.1:7447 > "$LOGS/router-cloud.log" 2>&1 &
 PIDS+=($!)
 wait_for "$LOGS/router-cloud.log" "listening on" 30
-in_ns "$CLOUD" "$PYTHON" -m mission.cli watch netns --config "$SECURE/operator.json5" \
+in_ns "$CLOUD" "$PYTHON" -m swarmsense watch netns --config "$SECURE/operator.json5" \
   --connect tls/10.201.1.1:7447 --snapshot --record "$WORK/cloud-recording.jsonl" > "$LOGS/watch.log" 2>&1 &
 WATCH=$!
 PIDS+=($WATCH)
@@ -94,18 +94,18 @@ PIDS+=($WATCH)
 AGENTS=()
 start_site() {
   local ns="$1" cloud="$2"; shift 2
-  in_ns "$ns" "$PYTHON" -m mission.cli router --config "$SECURE/router.json5" \
+  in_ns "$ns" "$PYTHON" -m swarmsense router --config "$SECURE/router.json5" \
     --listen tls/127.0.0.1:7447 --connect "tls/$cloud:7447" > "$LOGS/router-$ns.log" 2>&1 &
   PIDS+=($!)
   wait_for "$LOGS/router-$ns.log" "listening on" 30
   local drones=()
   for k in "$@"; do drones+=(--drone "$k"); done
-  in_ns "$ns" "$PYTHON" -m mission.cli emulate "$MISSION" "${drones[@]}" --speed "$SPEED" \
+  in_ns "$ns" "$PYTHON" -m swarmsense emulate "$MISSION" "${drones[@]}" --speed "$SPEED" \
     > "$LOGS/emulator-$ns.log" 2>&1 &
   PIDS+=($!)
   wait_for "$LOGS/emulator-$ns.log" "emulating" 30
   for k in "$@"; do
-    in_ns "$ns" "$PYTHON" -m mission.cli agent "$MISSION" --drone "$k" --config "$SECURE/agent-$k.json5" \
+    in_ns "$ns" "$PYTHON" -m swarmsense agent "$MISSION" --drone "$k" --config "$SECURE/agent-$k.json5" \
       --speed "$SPEED" --out "$WORK/agents" > "$LOGS/agent-$k.log" 2>&1 &
     PIDS+=($!)
     AGENTS+=("$k:$!")

@@ -10,7 +10,7 @@ from __future__ import annotations
 from collections.abc import AsyncIterator
 from typing import Protocol
 
-from drivers.state import DroneState
+from swarmsense.drivers.state import DroneState
 
 AUTOLAND_S = 15.0
 """A Tello lands by itself after this many seconds without a command (SDK 2.0/3.0 guides).

@@ -31,8 +31,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Literal
 
-from drivers.base import AUTOLAND_S
-from drivers.state import format_state
+from swarmsense.drivers.base import AUTOLAND_S
+from swarmsense.drivers.state import format_state
 
 SDK_PORT = 8889
 DEFAULT_STATE_PORT = 8890

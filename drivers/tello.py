@@ -40,8 +40,8 @@ from typing import Any
 import djitellopy
 import djitellopy.tello as tello_module
 
-from drivers.base import AUTOLAND_S, LONGEST_SILENCE_S, DroneError, DroneUnresponsive
-from drivers.state import DroneState, StateError, parse_state
+from swarmsense.drivers.base import AUTOLAND_S, LONGEST_SILENCE_S, DroneError, DroneUnresponsive
+from swarmsense.drivers.state import DroneState, StateError, parse_state
 
 log = logging.getLogger(__name__)
 djitellopy.Tello.LOGGER.setLevel(logging.WARNING)
@@ -83,6 +83,7 @@ class TelloLink:
         self.command_port = self.command_socket.getsockname()[1]
         self.state_port = self.state_socket.getsockname()[1]
         self._listeners: dict[str, Callable[[DroneState], None]] = {}
+        self._reply_events: dict[str, threading.Event] = {}
         self.bad_datagrams = 0
         self._closed = False
         tello_module.client_socket = self.command_socket
@@ -113,11 +114,16 @@ class TelloLink:
                 return
             yield address[0], data
 
+    def replies_for(self, host: str) -> threading.Event:
+        """Set whenever a reply from ``host`` arrives: a waiting command wakes at once, not on a poll."""
+        return self._reply_events.setdefault(host, threading.Event())
+
     def _receive_replies(self) -> None:
         for host, data in self._datagrams(self.command_socket):
             drone = tello_module.drones.get(host)
             if drone is not None:
                 drone["responses"].append(data)
+                self.replies_for(host).set()
 
     def _receive_state(self) -> None:
         for host, data in self._datagrams(self.state_socket):
@@ -255,23 +261,29 @@ class TelloDrone:
         Sent with djitellopy's ``send_command_without_return``; the reply is awaited here
         rather than in ``send_command_with_return``, which polls every 100 ms. At a time
         factor of 50 those 100 ms are 5 virtual seconds of hovering per command, which made
-        emulated trips 30 % longer (and costlier) than the plan said. The pause between
-        commands the Tello needs (djitellopy's 0.1 s) is kept, scaled like every other time.
+        emulated trips 30 % longer (and costlier) than the plan said. The wait wakes when the
+        link's receiver signals a reply (a 2 ms poll was still 0.1 s of drone time per command
+        at x50). The pause between commands the Tello needs (djitellopy's 0.1 s) is kept, on
+        drone time like every other time.
         """
         gap = self.tello.TIME_BTW_COMMANDS / self.time_factor
         wait = self._last_reply_at + gap - time.monotonic()
         if wait > 0:
             time.sleep(wait)
         responses = self.tello.get_own_udp_object()["responses"]
+        arrived = self.link.replies_for(self.host)
+        arrived.clear()
         responses.clear()
         self._sent(command)
         deadline = time.monotonic() + timeout
         while not responses:
-            if time.monotonic() > deadline:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
                 return f"{ABORTED} {command!r}: no reply within {timeout:.1f} s"
             if self._abandon.is_set():
                 return f"{ABORTED} {command!r}: abandoned (emergency or close)"
-            time.sleep(0.002)
+            arrived.wait(min(remaining, 0.05))  # wakes on a reply; looks at the abandon flag every 50 ms
+            arrived.clear()
         self._last_reply_at = time.monotonic()
         return responses.pop(0).decode("utf-8", errors="replace").strip()
 

@@ -1,1 +1,3 @@
-"""The application: mission file, sensing map, energy model, plan generation, CLI."""
+"""The application, in floors whose imports point down: ``model`` (what a mission is; pure),
+``flight`` (one drone's trips), ``results`` (what a run leaves behind), ``swarm`` (the
+processes), ``live`` (views), ``cli`` (the commands). See ``ARCHITECTURE.md``."""

@@ -14,15 +14,15 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.mesh_bus import BusReport, MeshBus, RoundConfig
-from agents.params import EposParams
-from agents.run import build_hosted_agents, collect
-from drivers.emulator import EmulatedFleet, EmulatedTello, EmulatorConfig, Faults, PowerFigures
-from drivers.tello import TelloDrone, TelloLink
-from mission.config import Mission
-from mission.energy import power_model
-from transport.bridge import Mesh
-from transport.config import MeshConfig
+from swarmsense.agents.mesh_bus import BusReport, MeshBus, RoundConfig
+from swarmsense.agents.params import EposParams
+from swarmsense.agents.run import build_hosted_agents, collect
+from swarmsense.drivers.emulator import EmulatedFleet, EmulatedTello, EmulatorConfig, Faults, PowerFigures
+from swarmsense.drivers.tello import TelloDrone, TelloLink
+from swarmsense.mission.model.mission_file import Mission
+from swarmsense.mission.model.power import power_model
+from swarmsense.transport.bridge import Mesh
+from swarmsense.transport.config import MeshConfig
 
 LOOPBACK = "tcp/127.0.0.1:0"
 

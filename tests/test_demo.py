@@ -15,18 +15,18 @@ import pytest
 from meshkit import open_hub
 from PIL import Image
 
-from mission.cli import main
-from mission.dashboard import Dashboard
-from mission.opendata import VISIT_COLUMNS
-from mission.watch import replay
-from transport.envelope import pack
+from swarmsense.mission.cli import main
+from swarmsense.mission.live.dashboard import Dashboard
+from swarmsense.mission.live.watch import replay
+from swarmsense.mission.results.opendata import VISIT_COLUMNS
+from swarmsense.transport.envelope import pack
 
 
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo")
     done = subprocess.run(
-        [sys.executable, "-m", "mission.cli", "demo", "--out", str(out)], capture_output=True, text=True, timeout=600
+        [sys.executable, "-m", "swarmsense", "demo", "--out", str(out)], capture_output=True, text=True, timeout=600
     )
     assert done.returncode == 0, done.stderr[-2000:]
     return out, done.stdout
@@ -36,6 +36,7 @@ def _results(out, case: str) -> dict:
     return json.loads((out / case / "results.json").read_text())
 
 
+@pytest.mark.slow
 def test_coordinated_meets_the_requirements_and_greedy_saves_energy_but_misses_them(demo):
     out, stdout = demo
     coordinated, greedy = _results(out, "coordinated"), _results(out, "greedy")
@@ -45,6 +46,7 @@ def test_coordinated_meets_the_requirements_and_greedy_saves_energy_but_misses_t
     assert "coordinated vs greedy" in stdout and "battery %" in stdout
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", ["coordinated", "greedy"])
 def test_every_drone_flew_its_plan_and_measured_energy_is_within_20_percent(demo, case):
     out, _ = demo
@@ -73,6 +75,7 @@ def _figures(folder: Path) -> list[Path]:
     return sorted(folder.glob("*.png"))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("where", ["coordinated/report", "greedy/report", "report"])
 def test_every_report_has_its_figures_non_empty_and_readable(demo, where):
     out, _ = demo
@@ -90,6 +93,7 @@ def test_every_report_has_its_figures_non_empty_and_readable(demo, where):
     assert (folder / "report.md").read_text().count("![") == len(figures)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium (apt-get install chromium; .ci/run does)")
 @pytest.mark.parametrize("where", ["report", "coordinated/report"])
 def test_the_report_page_opens_offline_in_headless_chromium_and_shows_every_figure(demo, where, tmp_path):
@@ -112,6 +116,7 @@ def test_the_report_page_opens_offline_in_headless_chromium_and_shows_every_figu
         assert np.asarray(image.convert("L"), dtype=float).std() > 10
 
 
+@pytest.mark.slow
 def test_results_carry_the_energy_accounting(demo):
     out, _ = demo
     document = _results(out, "coordinated")
@@ -128,6 +133,7 @@ def test_results_carry_the_energy_accounting(demo):
     assert "battery %" in document["energy_note"]
 
 
+@pytest.mark.slow
 def test_open_data_is_in_every_flown_run_folder(demo):
     out, _ = demo
     document = _results(out, "greedy")
@@ -141,6 +147,7 @@ def test_open_data_is_in_every_flown_run_folder(demo):
     assert {int(r["drone"]) for r in telemetry} == set(range(1, 11))
 
 
+@pytest.mark.slow
 def test_swarmsense_report_regenerates_everything_from_the_records_alone(demo, tmp_path):
     out, _ = demo
     run = tmp_path / "run"
@@ -168,12 +175,13 @@ def test_report_of_a_folder_that_is_not_a_run_says_so(tmp_path, capsys):
 # ---------------------------------------------------------------------------------------- watch
 
 
+@pytest.mark.slow
 async def test_watch_renders_a_frame_of_the_recorded_mission_replayed_on_a_loopback_mesh(demo):
     out, _ = demo
     hub, endpoints = await open_hub()
     try:
         watcher = subprocess.Popen(
-            [sys.executable, "-m", "mission.cli", "watch", "paper", "--connect", endpoints[0], "--duration", "6",
+            [sys.executable, "-m", "swarmsense", "watch", "paper", "--connect", endpoints[0], "--duration", "6",
              "--snapshot", "--width", "140"],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip

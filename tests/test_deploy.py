@@ -14,9 +14,12 @@ import sys
 import pytest
 from conftest import ROOT
 
-pytestmark = pytest.mark.skipif(
-    os.geteuid() != 0 or shutil.which("ip") is None, reason="network namespaces need root and iproute2"
-)
+pytestmark = [
+    pytest.mark.slow,  # network namespaces and processes
+    pytest.mark.skipif(
+        os.geteuid() != 0 or shutil.which("ip") is None, reason="network namespaces need root and iproute2"
+    ),
+]
 
 
 def test_the_netns_demo_flies_across_three_secured_hosts_through_a_cut_and_a_restore(tmp_path):

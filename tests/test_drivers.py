@@ -11,10 +11,10 @@ import time
 import numpy as np
 import pytest
 
-from drivers.base import DroneError, DroneUnresponsive
-from drivers.emulator import EmulatedFleet, EmulatorConfig, Faults, PowerFigures
-from drivers.state import StateError, format_state, parse_state
-from drivers.tello import TelloDrone, TelloLink
+from swarmsense.drivers.base import DroneError, DroneUnresponsive
+from swarmsense.drivers.emulator import EmulatedFleet, EmulatorConfig, Faults, PowerFigures
+from swarmsense.drivers.state import StateError, format_state, parse_state
+from swarmsense.drivers.tello import TelloDrone, TelloLink
 
 POWER = PowerFigures(hover_w=31.8, maneuver_w=31.92, battery_j=15048.0, deviation=0.05)
 HOST = "127.0.77.1"
@@ -55,6 +55,7 @@ def test_a_state_packet_parses_and_garbage_is_refused():
             parse_state(bad)
 
 
+@pytest.mark.slow
 async def test_the_driver_flies_an_emulated_drone_and_the_battery_drains():
     async with _Rig() as rig:
         await rig.drone.connect()
@@ -76,6 +77,7 @@ async def test_the_driver_flies_an_emulated_drone_and_the_battery_drains():
         assert rig.emulator.energy_used_j > 0.9 * 32 * (3 + 1 + 4.2 + 20 + 4.2)
 
 
+@pytest.mark.slow
 async def test_a_closed_drone_collected_later_does_not_unregister_the_next_drone_on_its_host():
     # Round 1's driver is closed, round 2 opens a new one for the same drone; when the garbage
     # collector finally takes round 1's, round 2's must keep working (djitellopy's destructor
@@ -89,6 +91,7 @@ async def test_a_closed_drone_collected_later_does_not_unregister_the_next_drone
         assert await rig.drone.query("sdk?") == "30"
 
 
+@pytest.mark.slow
 async def test_a_lost_ok_never_makes_a_move_happen_twice():
     # Replies: 1 command, 2 port, 3 takeoff, 4 go (dropped), ...
     async with _Rig(faults=Faults(drop_replies=frozenset({4}))) as rig:
@@ -103,6 +106,7 @@ async def test_a_lost_ok_never_makes_a_move_happen_twice():
         assert rig.emulator.position_cm[:2] == pytest.approx([50, 50])
 
 
+@pytest.mark.slow
 async def test_a_drone_that_stops_answering_is_reported_within_seconds():
     async with _Rig(time_factor=1.0, takeoff_s=1.0, faults=Faults(silent_after_s=2.0)) as rig:
         await rig.drone.connect()
@@ -115,6 +119,7 @@ async def test_a_drone_that_stops_answering_is_reported_within_seconds():
         assert silent_for < 2.5 and time.monotonic() - started < 5.0
 
 
+@pytest.mark.slow
 async def test_the_takeoff_of_a_silent_drone_fails_instead_of_hanging():
     async with _Rig(time_factor=1.0, faults=Faults(silent_after_s=0.5)) as rig:
         await rig.drone.connect()
@@ -125,6 +130,7 @@ async def test_the_takeoff_of_a_silent_drone_fails_instead_of_hanging():
         assert time.monotonic() - started < 3.0
 
 
+@pytest.mark.slow
 async def test_arguments_are_range_checked_before_anything_is_sent():
     async with _Rig() as rig:
         await rig.drone.connect()
@@ -137,6 +143,7 @@ async def test_arguments_are_range_checked_before_anything_is_sent():
         assert len(rig.emulator.log) == sent
 
 
+@pytest.mark.slow
 async def test_emergency_goes_out_while_a_long_move_occupies_the_worker():
     async with _Rig(time_factor=1.0, takeoff_s=0.5) as rig:
         await rig.drone.connect()
@@ -150,6 +157,7 @@ async def test_emergency_goes_out_while_a_long_move_occupies_the_worker():
             await asyncio.wait_for(move, 2.0)
 
 
+@pytest.mark.slow
 async def test_a_malformed_state_datagram_does_not_end_the_state_stream():
     async with _Rig() as rig:
         await rig.drone.connect()
@@ -166,6 +174,7 @@ def _udp(sock: socket.socket, text: str) -> str:
     return sock.recv(1024).decode()
 
 
+@pytest.mark.slow
 async def test_the_emulator_speaks_the_sdk_and_lands_by_itself_without_commands():
     async with EmulatedFleet([_config(time_factor=50.0)]) as fleet:  # 15 virtual s = 0.3 real s
         emulator = fleet.drones[HOST]
@@ -204,6 +213,7 @@ async def test_the_emulator_speaks_the_sdk_and_lands_by_itself_without_commands(
 # ---------------------------------------------------------------------- the 15 s auto-land, on drone time
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("reading", ["finished", "received"])
 async def test_the_auto_land_counts_drone_seconds_from_the_end_or_the_arrival_of_a_motion(reading):
     # A 10 s ``forward 100`` (at 10 cm/s), then silence: under "finished" the drone lands 15 s
@@ -228,6 +238,7 @@ async def test_the_auto_land_counts_drone_seconds_from_the_end_or_the_arrival_of
         assert 15.0 <= landed - start <= 16.5
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("reading", ["finished", "received"])
 async def test_the_keeper_holds_an_accelerated_drone_up_through_a_minute_of_hovering(reading):
     async with _Rig(time_factor=50.0, autoland_from=reading) as rig:
@@ -246,6 +257,7 @@ async def test_the_keeper_holds_an_accelerated_drone_up_through_a_minute_of_hove
         assert rig.drone.longest_silence_s < 11.0
 
 
+@pytest.mark.slow
 async def test_without_keepalives_a_hovering_drone_lands_by_itself():
     async with _Rig(time_factor=50.0) as rig:
         rig.drone.keepalive_s = None
@@ -255,6 +267,7 @@ async def test_without_keepalives_a_hovering_drone_lands_by_itself():
         assert not rig.emulator.flying and any("auto-land" in e.command for e in rig.emulator.log)
 
 
+@pytest.mark.slow
 async def test_a_motion_longer_than_ten_drone_seconds_is_refused_before_it_is_sent():
     async with _Rig() as rig:
         await rig.drone.connect()
@@ -266,6 +279,7 @@ async def test_a_motion_longer_than_ten_drone_seconds_is_refused_before_it_is_se
         await rig.drone.land()
 
 
+@pytest.mark.slow
 async def test_the_height_after_takeoff_comes_from_a_query_not_from_the_next_state_packet():
     async with _Rig(time_factor=50.0) as rig:
         await rig.drone.connect()
@@ -274,6 +288,7 @@ async def test_the_height_after_takeoff_comes_from_a_query_not_from_the_next_sta
         await rig.drone.land()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("speed", [1.0, 50.0])
 async def test_state_packets_come_at_10_hz_of_real_time_at_any_speed_and_only_after_command(speed):
     async with _Rig(time_factor=speed) as rig:

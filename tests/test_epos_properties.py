@@ -6,12 +6,13 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from agents.costs import lsum, make_global_cost
-from agents.javarandom import JavaRandom, agent_generators
-from agents.memory_bus import MemoryBus
-from agents.params import EposParams
-from agents.run import build_agents, collect, run_epos
-from agents.tree import build_tree
+from swarmsense.agents.agent import NoPlanSelectable
+from swarmsense.agents.costs import lsum, make_global_cost
+from swarmsense.agents.javarandom import JavaRandom, agent_generators
+from swarmsense.agents.memory_bus import MemoryBus
+from swarmsense.agents.params import EposParams
+from swarmsense.agents.run import build_agents, collect, run_epos
+from swarmsense.agents.tree import build_tree
 
 FAST = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
@@ -44,7 +45,10 @@ def problems(draw: st.DrawFn) -> tuple[list[np.ndarray], list[np.ndarray], np.nd
 def test_global_cost_never_increases_with_alpha_and_beta_zero(problem, cost: str, scaling: str) -> None:
     plans, scores, target, children = problem
     params = EposParams(num_iterations=12, num_children=children, global_cost=cost, scaling=scaling)
-    run = run_epos(plans, scores, params, target)
+    try:
+        run = run_epos(plans, scores, params, target)
+    except NoPlanSelectable:
+        return  # every candidate's cost is NaN (e.g. MIN-MAX of a constant response): no run to check
     finite = run.global_cost[np.isfinite(run.global_cost)]
     if len(finite) == len(run.global_cost):
         assert np.all(np.diff(run.global_cost) <= 0), run.global_cost
@@ -88,7 +92,7 @@ def test_rejected_child_reverts_its_whole_subtree(problem, alpha: float, beta: f
 def test_rejections_happen_on_the_reference_data_and_revert_whole_subtrees() -> None:
     from conftest import DATA
 
-    from agents.formats import agent_plan_files, read_plans
+    from swarmsense.agents.formats import agent_plan_files, read_plans
 
     data = [read_plans(f, 16, 100) for f in agent_plan_files(DATA / "datasets" / "gaussian", 10)]
     params = EposParams(num_iterations=40)

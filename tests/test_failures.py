@@ -19,7 +19,9 @@ from pathlib import Path
 import pytest
 from meshkit import open_hub, write_mission
 
-CLI = [sys.executable, "-m", "mission.cli"]
+pytestmark = pytest.mark.slow  # agent processes and namespaces
+
+CLI = [sys.executable, "-m", "swarmsense"]
 DRONES = 6  # tree: 6 -> (5, 4); 5 -> (3, 2); 4 -> (1)
 DETECTION_BOUND_S = 5.0
 CUT_BOUND_S = 10.0  # "within a few seconds": the step timeout (5 s) plus a bounded session close (2 s)

@@ -13,13 +13,15 @@ from pathlib import Path
 import pytest
 from meshkit import LOOPBACK, open_hub, write_mission
 
-from mission.config import load_mission
-from mission.flight import split_move
-from mission.grid import Grid
-from transport.envelope import decode
-from transport.keys import KeySpace
+from swarmsense.mission.flight.executor import split_move
+from swarmsense.mission.model.grid import Grid
+from swarmsense.mission.model.mission_file import load_mission
+from swarmsense.transport.envelope import decode
+from swarmsense.transport.keys import KeySpace
 
-CLI = [sys.executable, "-m", "mission.cli"]
+pytestmark = pytest.mark.slow  # agent and emulator processes
+
+CLI = [sys.executable, "-m", "swarmsense"]
 SPEED = "50"
 
 

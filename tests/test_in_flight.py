@@ -12,15 +12,15 @@ import pytest
 from meshkit import emulated_drone, write_mission
 from test_flight import Mission
 
-from mission.config import load_mission
-from mission.energy import power_model
-from mission.flight import Flight
-from mission.grid import Grid
-from mission.plans import generate_plans, home_plan, make_plan, replan_plans
-from mission.records import read_records
-from mission.tour import shortest_tour
-from transport.envelope import pack
-from transport.keys import KeySpace
+from swarmsense.mission.flight.executor import Flight
+from swarmsense.mission.model.grid import Grid
+from swarmsense.mission.model.mission_file import load_mission
+from swarmsense.mission.model.plans import generate_plans, home_plan, make_plan, replan_plans
+from swarmsense.mission.model.power import power_model
+from swarmsense.mission.model.tour import shortest_tour
+from swarmsense.mission.results.records import read_records
+from swarmsense.transport.envelope import pack
+from swarmsense.transport.keys import KeySpace
 
 HOST = "127.0.80.1"
 
@@ -82,6 +82,7 @@ async def _held_flight(tmp_path, then):
         return held, second, events, emulator, plan, airborne_while_held
 
 
+@pytest.mark.slow
 async def test_a_held_flight_hovers_in_place_then_flies_its_new_plan_without_landing(tmp_path):
     async def resume(flight, mission, plan, emulator):
         grid, power = Grid.of(mission.map), power_model(mission.drone)
@@ -103,6 +104,7 @@ async def test_a_held_flight_hovers_in_place_then_flies_its_new_plan_without_lan
     assert not emulator.flying and emulator.position_cm[:2] == pytest.approx([0, 0], abs=1)
 
 
+@pytest.mark.slow
 async def test_a_land_all_while_holding_lands_the_drone_where_it_hovers(tmp_path):
     async def land_all(flight, mission, plan, emulator):
         flight.land_now("land-all")
@@ -115,6 +117,7 @@ async def test_a_land_all_while_holding_lands_the_drone_where_it_hovers(tmp_path
     assert emulator.position_cm[:2] != pytest.approx([0, 0], abs=1)  # where it hovered, not at the base
 
 
+@pytest.mark.slow
 async def test_a_battery_at_the_reserve_while_holding_flies_home_without_waiting_for_a_plan(tmp_path):
     async def sag_then_resume(flight, mission, plan, emulator):
         emulator.energy_left_j = emulator.config.power.battery_j * 0.14  # the pack sags to 14 %
@@ -137,6 +140,7 @@ async def test_a_battery_at_the_reserve_while_holding_flies_home_without_waiting
     assert len(emulator.executed("takeoff")) == 1
 
 
+@pytest.mark.slow
 async def test_every_drone_in_the_air_switches_to_its_new_plan_without_landing(tmp_path):
     run = Mission(tmp_path, drones=3, max_airborne=3, replan=True)
     keys = KeySpace(run.mission.mission.id)

@@ -12,10 +12,10 @@ import pytest
 from conftest import EXAMPLES, ROOT
 from meshkit import write_mission
 
-from mission.cli import main
+from swarmsense.mission.cli import main
 
 PAPER = EXAMPLES / "paper.toml"
-CLI = [sys.executable, "-m", "mission.cli"]
+CLI = [sys.executable, "-m", "swarmsense"]
 
 
 @pytest.fixture(scope="module")
@@ -47,6 +47,7 @@ def _assert_same_run(planned: Path, launched: Path) -> dict:
     return b
 
 
+@pytest.mark.slow
 def test_launch_with_one_process_per_drone_equals_plan(planned, tmp_path):
     done = _launch(tmp_path / "run")
     assert done.returncode == 0, done.stderr
@@ -65,6 +66,7 @@ def test_launch_with_one_process_per_drone_equals_plan(planned, tmp_path):
         assert events.count("iteration") == 40
 
 
+@pytest.mark.slow
 def test_launch_with_several_agents_per_process_equals_plan(planned, tmp_path):
     done = _launch(tmp_path / "run", "--agents-per-process", "4")
     assert done.returncode == 0, done.stderr
@@ -84,6 +86,7 @@ def _start_router(*extra: str) -> tuple[subprocess.Popen, str]:
     return router, line[0].split("listening on", 1)[1].split()[0]
 
 
+@pytest.mark.slow
 def test_launch_with_agents_as_clients_of_a_router_equals_plan(planned, tmp_path):
     # The site router's deployment file, with its endpoint overridden to an ephemeral loopback port.
     router, endpoint = _start_router("--config", str(ROOT / "deploy" / "router-site.json5"))
@@ -114,6 +117,7 @@ def test_a_bad_timeout_is_a_usage_error(tmp_path, capsys):
     assert "--step-timeout must be positive" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_a_lone_agent_reports_the_members_that_never_joined(tmp_path):
     mission = write_mission(tmp_path, drones=3)
     done = subprocess.run(

@@ -13,12 +13,12 @@ from hypothesis import strategies as st
 from meshkit import close_all, make_buses, mesh_result, open_hub, open_peer, random_problem, total_drops
 from test_transport import msgpack_values
 
-from agents.mesh_bus import MeshBus, RoundConfig, RoundFailed
-from agents.params import EposParams
-from agents.run import build_hosted_agents, run_epos
-from agents.tree import build_tree
-from transport.envelope import pack
-from transport.keys import KeySpace
+from swarmsense.agents.mesh_bus import MeshBus, RoundConfig, RoundFailed
+from swarmsense.agents.params import EposParams
+from swarmsense.agents.run import build_hosted_agents, run_epos
+from swarmsense.agents.tree import build_tree
+from swarmsense.transport.envelope import pack
+from swarmsense.transport.keys import KeySpace
 
 PARAMS = EposParams(num_iterations=12, global_cost="RSS", scaling="UNIT-LENGTH", local_cost="DISC")
 

@@ -14,13 +14,13 @@ from conftest import EXAMPLES, ROOT
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agents.javafmt import java_double
-from mission.cli import main
-from mission.config import MissionError, load_mission, parse_mission
-from mission.energy import induced_velocity, power_model
-from mission.grid import Grid
-from mission.plans import generate_plans
-from mission.tour import shortest_tour
+from swarmsense.agents.javafmt import java_double
+from swarmsense.mission.cli import main
+from swarmsense.mission.model.grid import Grid
+from swarmsense.mission.model.mission_file import MissionError, load_mission, parse_mission
+from swarmsense.mission.model.plans import generate_plans
+from swarmsense.mission.model.power import induced_velocity, power_model
+from swarmsense.mission.model.tour import shortest_tour
 
 PAPER = EXAMPLES / "paper.toml"
 
@@ -164,11 +164,12 @@ def test_bad_mission_file_gets_one_line_naming_field_and_problem(tmp_path: Path,
     assert not (tmp_path / "run").exists()
 
 
+@pytest.mark.slow
 def test_bad_mission_file_exits_2_without_traceback_as_a_process(tmp_path: Path) -> None:
     path = tmp_path / "bad.toml"
     path.write_text(paper_text().replace("base_cell = 0", "base_cell = -1"))
     done = subprocess.run(
-        [sys.executable, "-m", "mission.cli", "plan", str(path)], capture_output=True, text=True, cwd=ROOT, timeout=60
+        [sys.executable, "-m", "swarmsense", "plan", str(path)], capture_output=True, text=True, cwd=ROOT, timeout=60
     )
     assert done.returncode == 2
     assert "map.base_cell: -1 is outside" in done.stderr and "Traceback" not in done.stderr

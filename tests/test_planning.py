@@ -8,9 +8,10 @@ from pathlib import Path
 
 from conftest import EXAMPLES
 
-from mission.cli import main
-from mission.config import load_mission
-from mission.planning import plan_mission, results_document
+from swarmsense.mission.cli import main
+from swarmsense.mission.model.collective_plan import plan_mission
+from swarmsense.mission.model.mission_file import load_mission
+from swarmsense.mission.results.run_folder import results_document
 
 PAPER = EXAMPLES / "paper.toml"
 

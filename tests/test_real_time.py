@@ -10,12 +10,12 @@ import asyncio
 import pytest
 from meshkit import emulated_drone, write_mission
 
-from drivers.base import AUTOLAND_S
-from mission.config import MissionError, load_mission, parse_mission
-from mission.energy import power_model
-from mission.flight import Flight, split_move
-from mission.grid import Grid
-from mission.plans import make_plan
+from swarmsense.drivers.base import AUTOLAND_S
+from swarmsense.mission.flight.executor import Flight, split_move
+from swarmsense.mission.model.grid import Grid
+from swarmsense.mission.model.mission_file import MissionError, load_mission, parse_mission
+from swarmsense.mission.model.plans import make_plan
+from swarmsense.mission.model.power import power_model
 
 HOST = "127.0.81.1"
 
@@ -69,9 +69,8 @@ async def _fly(
         return results, events, emulator_drone, drone, plan
 
 
-@pytest.mark.parametrize(
-    "speed, reading", [(50.0, "finished"), (50.0, "received"), pytest.param(1.0, "finished", marks=pytest.mark.slow)]
-)
+@pytest.mark.slow
+@pytest.mark.parametrize("speed, reading", [(50.0, "finished"), (50.0, "received"), (1.0, "finished")])
 async def test_a_drone_holding_far_past_15_drone_seconds_is_kept_up_by_its_keepalives(tmp_path, speed, reading):
     results, _, emulator, drone, _ = await _fly(tmp_path, speed, [15, 12], hold_s=40.0, autoland_from=reading)
     held, resumed = results
@@ -82,6 +81,7 @@ async def test_a_drone_holding_far_past_15_drone_seconds_is_kept_up_by_its_keepa
     assert drone.keepalives >= 40 / 5 - 1 and drone.longest_silence_s < 11.0
 
 
+@pytest.mark.slow
 async def test_the_same_hold_without_keepalives_ends_in_an_auto_land(tmp_path):
     results, _, emulator, _, _ = await _fly(tmp_path, 50.0, [15, 12], hold_s=40.0, keepalive=False)
     held, resumed = results

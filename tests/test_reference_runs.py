@@ -7,7 +7,7 @@ from pathlib import Path
 
 from conftest import make_r4_dataset, write_conf
 
-from mission.cli import main
+from swarmsense.mission.cli import main
 
 
 def read_csv(path: Path) -> list[dict[str, str]]:

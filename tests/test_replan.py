@@ -16,7 +16,9 @@ from pathlib import Path
 import pytest
 from conftest import EXAMPLES
 
-from mission.records import read_records
+from swarmsense.mission.results.records import read_records
+
+pytestmark = pytest.mark.slow  # whole launches
 
 SPEED = "100"  # planning and failure detection run in real time; only the trips are accelerated
 
@@ -30,7 +32,7 @@ def paper_300(tmp_path: Path) -> Path:
 
 
 def _launch(mission: Path, out: Path, *inject: str) -> subprocess.CompletedProcess:
-    command = [sys.executable, "-m", "mission.cli", "launch", str(mission), "--speed", SPEED, "--out", str(out)]
+    command = [sys.executable, "-m", "swarmsense", "launch", str(mission), "--speed", SPEED, "--out", str(out)]
     for fault in inject:
         command += ["--inject", fault]
     return subprocess.run(command, capture_output=True, text=True, timeout=300)
@@ -137,7 +139,7 @@ def test_an_operator_replan_with_new_requirements_changes_where_the_drones_go(tm
     out = tmp_path / "run"
     launch = subprocess.Popen(
         # x50: the replan command (a new process) must arrive while most drones still wait for their turn.
-        [sys.executable, "-m", "mission.cli", "launch", str(PAPER), "--speed", "50", "--out", str(out)],
+        [sys.executable, "-m", "swarmsense", "launch", str(PAPER), "--speed", "50", "--out", str(out)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     try:
@@ -155,7 +157,7 @@ def test_an_operator_replan_with_new_requirements_changes_where_the_drones_go(tm
             time.sleep(0.05)
         new = [60, 60, 60, 60, 60, 0, 60, 60, 0, 0, 0, 0, 60, 60, 60, 60]  # cells 1-3 now, 8-11 no more
         sent = subprocess.run(
-            [sys.executable, "-m", "mission.cli", "replan", "paper", "--connect", endpoint,
+            [sys.executable, "-m", "swarmsense", "replan", "paper", "--connect", endpoint,
              "--requirements", ",".join(map(str, new))],
             capture_output=True, text=True, timeout=60,
         )  # fmt: skip

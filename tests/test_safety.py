@@ -11,11 +11,12 @@ import pytest
 from meshkit import emulated_drone, write_mission
 from test_flight import Mission
 
-from drivers.base import DroneError
-from drivers.emulator import Faults
-from mission.config import load_mission
-from mission.flight import Flight, Geofence
-from mission.plans import generate_plans
+from swarmsense.drivers.base import DroneError
+from swarmsense.drivers.emulator import Faults
+from swarmsense.mission.flight.executor import Flight
+from swarmsense.mission.flight.safety import Geofence
+from swarmsense.mission.model.mission_file import load_mission
+from swarmsense.mission.model.plans import generate_plans
 
 HOST = "127.0.79.1"
 
@@ -39,6 +40,7 @@ async def _fly_one_drone(tmp_path, battery_start=100, faults: Faults | None = No
         return result, events, emulator, plan
 
 
+@pytest.mark.slow
 async def test_preflight_refuses_a_takeoff_without_battery_for_the_plan_and_its_reserve(tmp_path):
     result, events, emulator, _ = await _fly_one_drone(tmp_path, battery_start=25)
     assert result.status == "failed" and result.error.startswith("preflight battery: 25 %")
@@ -46,6 +48,7 @@ async def test_preflight_refuses_a_takeoff_without_battery_for_the_plan_and_its_
     assert not emulator.executed("takeoff")
 
 
+@pytest.mark.slow
 async def test_preflight_passes_on_a_healthy_drone_and_reports_its_checks(tmp_path):
     result, events, _, _ = await _fly_one_drone(tmp_path)
     assert result.status == "landed"
@@ -53,6 +56,7 @@ async def test_preflight_passes_on_a_healthy_drone_and_reports_its_checks(tmp_pa
     assert checks["sdk"] == "30" and checks["serial"] == "0TQZEMU000" and checks["battery"] == 100
 
 
+@pytest.mark.slow
 async def test_a_battery_draining_fast_makes_the_drone_fly_home_and_land_at_the_reserve(tmp_path):
     result, events, emulator, plan = await _fly_one_drone(tmp_path, battery_start=60, faults=Faults(drain_factor=3.0))
     assert result.status == "stopped" and result.error == "battery reserve"
@@ -64,6 +68,7 @@ async def test_a_battery_draining_fast_makes_the_drone_fly_home_and_land_at_the_
     assert 0 < result.battery_end < turned["battery"]  # ...and landed before the pack was empty
 
 
+@pytest.mark.slow
 async def test_land_all_brings_every_airborne_drone_down_within_1_s(tmp_path):
     run = Mission(tmp_path, drones=3, max_airborne=3)
     sent: list[float] = []
@@ -73,7 +78,7 @@ async def test_land_all_brings_every_airborne_drone_down_within_1_s(tmp_path):
         if len(took_off) == 3 and not sent:
             sent.append(time.monotonic())
             await asyncio.create_subprocess_exec(
-                sys.executable, "-m", "mission.cli", "land-all", mission.mission.mission.id,
+                sys.executable, "-m", "swarmsense", "land-all", mission.mission.mission.id,
                 "--connect", endpoints[0], stdout=subprocess.DEVNULL,
             )  # fmt: skip
 

@@ -16,11 +16,11 @@ from pathlib import Path
 import pytest
 from meshkit import write_mission
 
-from transport.bridge import Mesh, MeshError
-from transport.config import MeshConfig
-from transport.envelope import decode, pack
-from transport.keys import KeySpace
-from transport.security import write_profile
+from swarmsense.transport.bridge import Mesh, MeshError
+from swarmsense.transport.config import MeshConfig
+from swarmsense.transport.envelope import decode, pack
+from swarmsense.transport.keys import KeySpace
+from swarmsense.transport.security import write_profile
 
 KEYS = KeySpace("secure")
 
@@ -155,11 +155,12 @@ async def test_an_agent_publishes_only_its_own_keys_and_only_the_operator_contro
         await asyncio.gather(one.close(), two.close(), operator.close())
 
 
+@pytest.mark.slow
 def test_deploy_secure_writes_a_profile_for_the_mission_fleet(tmp_path):
     mission = write_mission(tmp_path, drones=3, mission_id="labsite")
     out = tmp_path / "secure"
     done = subprocess.run(
-        [sys.executable, "-m", "mission.cli", "deploy", "secure", str(mission), "--out", str(out),
+        [sys.executable, "-m", "swarmsense", "deploy", "secure", str(mission), "--out", str(out),
          "--router-host", "10.0.0.1", "--connect", "tls/10.0.0.1:7447"],
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip
@@ -171,18 +172,19 @@ def test_deploy_secure_writes_a_profile_for_the_mission_fleet(tmp_path):
     policy = _json5(out / "router.json5")["access_control"]
     assert {s["id"] for s in policy["subjects"]} == {"router", "operator", "agent-1", "agent-2", "agent-3"}
     refused = subprocess.run(
-        [sys.executable, "-m", "mission.cli", "deploy", "secure", str(tmp_path / "missing.toml"), "--out", str(out)],
+        [sys.executable, "-m", "swarmsense", "deploy", "secure", str(tmp_path / "missing.toml"), "--out", str(out)],
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert refused.returncode == 2 and "missing.toml" in refused.stderr
 
 
 def test_a_config_file_s_mode_holds_unless_mode_is_given(tmp_path):
-    from mission.cli import _mesh_config, build_parser
+    from swarmsense.mission.cli import build_parser
+    from swarmsense.mission.cli.common import mesh_config_from
 
     profile = write_profile(tmp_path / "p", KEYS, [1], ["127.0.0.1"], ["tls/127.0.0.1:7447"], [])
     parser = build_parser()
     agent = ["agent", "m.toml", "--drone", "1", "--config", str(profile.config("agent-1"))]
-    assert _mesh_config(parser.parse_args(agent)).mode == "client"  # the file says client
-    assert _mesh_config(parser.parse_args([*agent, "--mode", "peer"])).mode == "peer"  # the flag wins
-    assert _mesh_config(parser.parse_args(["agent", "m.toml", "--drone", "1"])).mode == "peer"  # no file
+    assert mesh_config_from(parser.parse_args(agent)).mode == "client"  # the file says client
+    assert mesh_config_from(parser.parse_args([*agent, "--mode", "peer"])).mode == "peer"  # the flag wins
+    assert mesh_config_from(parser.parse_args(["agent", "m.toml", "--drone", "1"])).mode == "peer"  # no file

@@ -10,11 +10,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from meshkit import LOOPBACK, open_hub, open_peer
 
-from transport.bridge import Mesh
-from transport.config import MeshConfig, MeshConfigError
-from transport.envelope import MAX_PAYLOAD, Envelope, EnvelopeError, decode, encode, pack
-from transport.keys import KeySpace, last_id
-from transport.membership import Membership
+from swarmsense.transport.bridge import Mesh
+from swarmsense.transport.config import MeshConfig, MeshConfigError
+from swarmsense.transport.envelope import MAX_PAYLOAD, Envelope, EnvelopeError, decode, encode, pack
+from swarmsense.transport.keys import KeySpace, last_id
+from swarmsense.transport.membership import Membership
 
 msgpack_values = st.recursive(
     st.none()
@@ -138,7 +138,7 @@ async def test_liveliness_reports_tokens_present_before_and_gone_after():
 
 
 async def test_opening_a_session_on_a_bad_endpoint_fails_clearly():
-    from transport.bridge import MeshError
+    from swarmsense.transport.bridge import MeshError
 
     with pytest.raises((MeshError, MeshConfigError)):
         await Mesh.open(MeshConfig(listen=("tcp/not-an-address:x",)))

@@ -23,7 +23,7 @@ from typing import Any, TypeVar
 
 import zenoh
 
-from transport.config import MeshConfig, MeshConfigError
+from swarmsense.transport.config import MeshConfig, MeshConfigError
 
 T = TypeVar("T")
 

@@ -11,7 +11,7 @@ import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
-from transport.keys import last_id
+from swarmsense.transport.keys import last_id
 
 
 @dataclass

@@ -11,8 +11,8 @@ import asyncio
 import signal
 from collections.abc import Callable
 
-from transport.bridge import Mesh
-from transport.config import MeshConfig
+from swarmsense.transport.bridge import Mesh
+from swarmsense.transport.config import MeshConfig
 
 DEFAULT_LISTEN = "tcp/[::]:7447"
 """zenohd's default endpoint, used when neither ``--listen`` nor a config file gives one."""

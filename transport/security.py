@@ -37,7 +37,7 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-from transport.keys import KeySpace
+from swarmsense.transport.keys import KeySpace
 
 ROUTER = "router"
 OPERATOR = "operator"

@@ -24,11 +24,12 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from drivers.base import LONGEST_SILENCE_S, Drone, DroneError
-from mission.config import Mission
-from mission.energy import power_model
-from mission.grid import Grid
-from mission.plans import Plan, home_plan
+from swarmsense.drivers.base import LONGEST_SILENCE_S, Drone, DroneError
+from swarmsense.mission.flight.safety import Geofence, PreflightFailed, SafetyStop
+from swarmsense.mission.model.grid import Grid
+from swarmsense.mission.model.mission_file import Mission
+from swarmsense.mission.model.plans import Plan, home_plan
+from swarmsense.mission.model.power import power_model
 
 MAX_GO_CM = 500
 MIN_GO_CM = 20
@@ -89,35 +90,6 @@ def split_move(dx: float, dy: float, speed_cm_s: float | None = None) -> list[tu
         parts.append((x - done_x, y - done_y))
         done_x, done_y = x, y
     return parts
-
-
-class SafetyStop(DroneError):
-    """The flight was ended on purpose (land-all, battery reserve): not a drone failure."""
-
-
-@dataclass(frozen=True)
-class Geofence:
-    """The map's bounds plus a margin (cm, map frame): no move may end outside them."""
-
-    width_cm: float
-    height_cm: float
-    margin_cm: float
-
-    def check(self, x_cm: float, y_cm: float) -> None:
-        m = self.margin_cm
-        if not (-m <= x_cm <= self.width_cm + m and -m <= y_cm <= self.height_cm + m):
-            raise DroneError(
-                f"geofence: a move to ({x_cm:.0f}, {y_cm:.0f}) cm would leave the map "
-                f"({self.width_cm:g} x {self.height_cm:g} cm, margin {m:g} cm); not sent"
-            )
-
-
-class PreflightFailed(DroneError):
-    """A named preflight check failed (``check`` is its name)."""
-
-    def __init__(self, check: str, detail: str) -> None:
-        super().__init__(f"preflight {check}: {detail}")
-        self.check = check
 
 
 def map_summary(mission: Mission) -> dict[str, Any]:
@@ -518,50 +490,3 @@ class Flight:
         """After a failure: ask for a landing once; a drone that does not answer lands by itself (15 s)."""
         with contextlib.suppress(DroneError, TimeoutError):
             await asyncio.wait_for(self.drone.land(), 10.0)
-
-
-class TripGate:
-    """Take-off order: the fleet's sorted ids, at most ``max_airborne`` trips at once.
-
-    Drone ``i`` may take off once every drone at least ``max_airborne`` places ahead of it
-    has finished (landed or failed, or its agent left the mesh). With 1, trips run one at a
-    time, as in the paper.
-    """
-
-    def __init__(self, order: list[int], max_airborne: int = 1) -> None:
-        self.order = list(order)
-        self.max_airborne = max_airborne
-        self.finished: set[int] = set()
-        self.stopped = False
-        self._changed = asyncio.Event()
-
-    def finish(self, drone: int) -> None:
-        if drone in self.order and drone not in self.finished:
-            self.finished.add(drone)
-            self._changed.set()
-
-    def ahead(self, drone: int) -> list[int]:
-        index = self.order.index(drone)
-        return self.order[: max(0, index - self.max_airborne + 1)]
-
-    def may_start(self, drone: int) -> bool:
-        return self.stopped or all(d in self.finished for d in self.ahead(drone))
-
-    def stop(self) -> None:
-        """Everybody's turn now (land-all: the waiting flights end at once, without taking off)."""
-        self.stopped = True
-        self._changed.set()
-
-    async def wait_turn(self, drone: int, timeout: float) -> None:
-        loop = asyncio.get_running_loop()
-        deadline = loop.time() + timeout
-        while not self.may_start(drone):
-            remaining = deadline - loop.time()
-            if remaining <= 0:
-                waiting = [d for d in self.ahead(drone) if d not in self.finished]
-                raise TimeoutError(f"drone {drone} waited {timeout:g} s for drones {waiting} to land")
-            self._changed.clear()
-            try:
-                await asyncio.wait_for(self._changed.wait(), remaining)
-            except TimeoutError:
-                continue

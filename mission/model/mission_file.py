@@ -14,9 +14,10 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from agents.costs import GLOBAL_COSTS, LOCAL_COSTS, SCALINGS
-from agents.params import MAX_CHILDREN
-from drivers.base import AUTOLAND_S, LONGEST_SILENCE_S, SILENCE_MARGIN_S
+from swarmsense.agents.costs import GLOBAL_COSTS, LOCAL_COSTS, SCALINGS
+from swarmsense.agents.params import MAX_CHILDREN
+from swarmsense.drivers.base import AUTOLAND_S, LONGEST_SILENCE_S, SILENCE_MARGIN_S
+from swarmsense.mission.model.power import power_model
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -265,8 +266,6 @@ class Mission(_Section):
                     "move more than 20 cm along some axis, so each cell side must exceed 20 cm "
                     '(or set fleet.driver = "none")'
                 )
-        from mission.energy import power_model  # local: energy imports this module's types
-
         power = power_model(self.drone)
         smallest = power.hover_w * self.plans.hover_seconds * self.plans.min_cells
         if smallest > self.drone.usable_energy_j:

@@ -12,9 +12,9 @@ import signal
 from collections.abc import Callable
 from pathlib import Path
 
-from drivers.emulator import EmulatedFleet, EmulatorConfig, Faults, PowerFigures
-from mission.config import Mission
-from mission.energy import power_model
+from swarmsense.drivers.emulator import EmulatedFleet, EmulatorConfig, Faults, PowerFigures
+from swarmsense.mission.model.mission_file import Mission
+from swarmsense.mission.model.power import power_model
 
 
 class FaultSpecError(ValueError):

@@ -15,9 +15,9 @@ from __future__ import annotations
 
 from typing import Any
 
-from mission.config import Mission
-from mission.energy import power_model
-from mission.grid import Grid
+from swarmsense.mission.model.grid import Grid
+from swarmsense.mission.model.mission_file import Mission
+from swarmsense.mission.model.power import power_model
 
 
 def account_energy(document: dict[str, Any], mission: Mission) -> None:

@@ -15,16 +15,17 @@ import json
 from pathlib import Path
 from typing import Any
 
-from drivers.base import DroneError
-from drivers.tello import TelloDrone, TelloLink
-from mission.config import Mission
-from mission.flight import VERTICAL_SPEED_CM_S, Flight, FlightResult, TripGate
-from mission.monitor import MissionMonitor
-from mission.plans import Plan, home_plan
-from mission.records import RecordWriter, agent_dir
-from transport.bridge import Inbox, Mesh
-from transport.envelope import pack
-from transport.keys import KeySpace
+from swarmsense.drivers.base import DroneError
+from swarmsense.drivers.tello import TelloDrone, TelloLink
+from swarmsense.mission.flight.executor import VERTICAL_SPEED_CM_S, Flight, FlightResult
+from swarmsense.mission.flight.turns import TripGate
+from swarmsense.mission.model.mission_file import Mission
+from swarmsense.mission.model.plans import Plan, home_plan
+from swarmsense.mission.results.records import RecordWriter, agent_dir
+from swarmsense.mission.swarm.monitor import MissionMonitor
+from swarmsense.transport.bridge import Inbox, Mesh
+from swarmsense.transport.envelope import pack
+from swarmsense.transport.keys import KeySpace
 
 
 def listen_for_trips(mesh: Mesh, keys: KeySpace) -> Inbox:

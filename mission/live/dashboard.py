@@ -15,8 +15,8 @@ from rich.console import Group
 from rich.table import Table
 from rich.text import Text
 
-from transport.envelope import EnvelopeError, decode
-from transport.keys import KeySpace, last_id
+from swarmsense.transport.envelope import EnvelopeError, decode
+from swarmsense.transport.keys import KeySpace, last_id
 
 STATE_STYLE = {
     "planning": "cyan",

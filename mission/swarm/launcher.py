@@ -1,10 +1,10 @@
 """``swarmsense launch``: the whole mission on one machine, one agent process per drone.
 
-The launcher starts the agent processes (``swarmsense agent``), joins the mesh itself as an
-observer (membership, the root's feedback for progress, the ``done`` tokens for the end of
-the round), and when every process has exited assembles the run folder of
-``swarmsense plan`` from what the agents wrote: the same ``plans/``, ``epos/`` and
-``results.json``, plus how the mesh did.
+The launcher starts the agent processes (``swarmsense agent``) and the emulated fleet, joins the
+mesh itself as an observer (membership, the root's feedback for progress, the ``done`` tokens
+for the end of the round), and when every process has exited has the run folder of
+``swarmsense plan`` assembled from what the agents wrote (``results.assemble``): the same
+``plans/``, ``epos/`` and ``results.json``, plus how the mesh did.
 
 Nothing waits unboundedly: when one process fails, the others get ``grace_s`` to notice and
 exit by themselves (they do, within the lease or a step timeout) before the rest are
@@ -15,8 +15,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import json
-import math
 import os
 import signal
 import sys
@@ -26,23 +24,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from agents.costs import make_global_cost
-from agents.mesh_bus import RoundConfig
-from agents.run import series
-from mission.accounting import account_energy
-from mission.config import Mission
-from mission.dashboard import Dashboard
-from mission.metrics import inefficiency
-from mission.opendata import write_open_data
-from mission.planning import PlanningResult, epos_params, write_run_folder
-from mission.records import RecordWriter, agent_dir, read_plans_json, read_records
-from transport.bridge import Mesh
-from transport.config import MeshConfig
-from transport.envelope import EnvelopeError, decode
-from transport.keys import KeySpace
-from transport.membership import Membership
+from swarmsense.agents.mesh_bus import RoundConfig
+from swarmsense.mission.model.mission_file import Mission
+from swarmsense.mission.results.assemble import IncompleteRun, assemble
+from swarmsense.mission.results.records import RecordWriter
+from swarmsense.transport.bridge import Mesh
+from swarmsense.transport.config import MeshConfig
+from swarmsense.transport.envelope import EnvelopeError, decode
+from swarmsense.transport.keys import KeySpace
+from swarmsense.transport.membership import Membership
 
 LOOPBACK_ANY_PORT = "tcp/127.0.0.1:0"
 
@@ -143,7 +133,7 @@ def process_groups(members: list[int], per_process: int) -> list[list[int]]:
 
 
 def agent_command(options: LaunchOptions, drones: list[int], connect: tuple[str, ...]) -> list[str]:
-    command = [sys.executable, "-m", "mission.cli", "agent", str(options.mission_path.resolve())]
+    command = [sys.executable, "-m", "swarmsense", "agent", str(options.mission_path.resolve())]
     for drone in drones:
         command += ["--drone", str(drone)]
     command += ["--mode", options.mode, "--out", str((options.out / "agents").resolve())]
@@ -180,7 +170,7 @@ def agent_command(options: LaunchOptions, drones: list[int], connect: tuple[str,
 
 async def start_emulator(mission_path: Path, options: LaunchOptions, logs: Path) -> asyncio.subprocess.Process:
     """``swarmsense emulate`` for the fleet; returns once every emulated drone is bound."""
-    command = [sys.executable, "-m", "mission.cli", "emulate", str(mission_path.resolve())]
+    command = [sys.executable, "-m", "swarmsense", "emulate", str(mission_path.resolve())]
     command += ["--speed", str(options.speed), "--log", str((options.out / "emulator.json").resolve())]
     command += options.emulator_args + emulator_flags(options.inject)
     with (logs / "emulator.log").open("wb") as sink:
@@ -202,12 +192,13 @@ async def launch(
     mission: Mission,
     options: LaunchOptions,
     on_progress: Callable[[Progress], None] | None = None,
-    dashboard: Dashboard | None = None,
+    on_sample: Callable[[str, object], None] | None = None,
 ) -> dict[str, Any]:
     """Run the mission with local agent processes; returns the ``results.json`` document.
 
     Raises ``LaunchFailed`` if the round failed. Flight failures do not raise: the run
     folder is written with the failed drones marked, and ``document["failed_drones"]`` lists them.
+    ``on_sample(key, value)`` sees every telemetry and event sample and membership change (a live view).
     """
     # SIGTERM ends the launch like Ctrl-C: the finally blocks stop the agents and the emulator.
     task = asyncio.current_task()
@@ -236,7 +227,7 @@ async def launch(
         emulator = await start_emulator(options.mission_path, options, logs)
     try:
         async with await Mesh.open(observer_config) as mesh:
-            result = await _observe(mission, options, mesh, keys, run, groups, logs, flying, on_progress, dashboard)
+            result = await _observe(mission, options, mesh, keys, run, groups, logs, flying, on_progress, on_sample)
     finally:
         if emulator is not None:
             await _stop([emulator], grace_s=5.0)
@@ -251,10 +242,14 @@ async def launch(
         for drones, code, err in failures:
             lines.append(f"  drones {drones}: exit {code}: {_last_line(err)}")
         raise LaunchFailed("\n".join(lines))
-    return assemble(mission, options, epos_seconds, len(processes), flying)
+    layout = {"processes": len(processes), "agents_per_process": options.agents_per_process, "mode": options.mode}
+    try:
+        return assemble(mission, options.out, epos_seconds, layout, options.beta, options.seed, flying)
+    except IncompleteRun as exc:
+        raise LaunchFailed(str(exc)) from None
 
 
-async def _observe(mission, options, mesh, keys, run, groups, logs, flying, on_progress, dashboard=None):
+async def _observe(mission, options, mesh, keys, run, groups, logs, flying, on_progress, on_sample=None):
     """Start the agents, follow the round (and the flights) on the mesh, stop them on failure."""
     members = mission.fleet.ids
     connect = options.connect or tuple(await mesh.locators())
@@ -266,7 +261,7 @@ async def _observe(mission, options, mesh, keys, run, groups, logs, flying, on_p
     mesh.subscribe(keys.down(run, max(members)), inbox)
     mesh.subscribe(f"{keys.root}/drone/*/event", inbox)
     agent_faults = [i for i in options.inject if i.kind in AGENT_FAULTS]
-    if dashboard is not None or agent_faults:
+    if on_sample is not None or agent_faults:
         mesh.subscribe(f"{keys.root}/drone/*/telemetry", inbox)
     injected: set[int] = set()  # pids of the processes hit by an agent fault
     injection_log = RecordWriter(logs / "injections.jsonl") if options.inject else None
@@ -304,8 +299,8 @@ async def _observe(mission, options, mesh, keys, run, groups, logs, flying, on_p
                 key, value = await inbox.get(0.1)
             except TimeoutError:
                 continue
-            if dashboard is not None and (isinstance(value, bool) or "/drone/" in key):
-                dashboard.feed(key, value)
+            if on_sample is not None and (isinstance(value, bool) or "/drone/" in key):
+                on_sample(key, value)
             if agent_faults and not isinstance(value, bool) and key.endswith(telemetry_suffix):
                 _inject(agent_faults, key, value, processes, injected, injection_log)
             if isinstance(value, bool):
@@ -376,171 +371,3 @@ async def _stop(processes, grace_s: float = 2.0) -> None:
 def _last_line(path: Path) -> str:
     text = path.read_text(encoding="utf-8", errors="replace").strip().splitlines()
     return text[-1] if text else "(no output; killed)"
-
-
-def assemble(
-    mission: Mission, options: LaunchOptions, epos_seconds: float, process_count: int, flying: bool = False
-) -> dict[str, Any]:
-    """Build the ``plan`` run folder from the agents' own records (plans, iterations, flights)."""
-    params = epos_params(mission, options.beta)
-    required = np.asarray(mission.requirements(), dtype=np.float64)
-    agents_out = options.out / "agents"
-    records = {
-        m: read_records(agent_dir(agents_out, m) / "records.jsonl")
-        for m in mission.fleet.ids
-        if (agent_dir(agents_out, m) / "records.jsonl").is_file()
-    }
-    rounds = _rounds(records)
-    completed = [r for r in rounds if r["completed"]]
-    if not completed:
-        raise LaunchFailed("no EPOS round completed (see the agents' records)")
-    final = completed[-1]
-    run, members = final["run"], final["members"]
-    plans = {m: read_plans_json(agent_dir(agents_out, m) / "plans.json") for m in members}
-    iterations = params.num_iterations
-    selections = np.zeros((iterations, len(members)), dtype=np.int64)
-    local = np.zeros((iterations, len(members)))
-    responses = np.zeros((iterations, required.size))
-    seed = mission.plans.seed if options.seed is None else options.seed
-    for column, member in enumerate(members):
-        seen = 0
-        for rec in records[member]:
-            if rec["event"] == "planned":
-                seed = rec["seed"]
-            if rec.get("run") != run:
-                continue
-            if rec["event"] == "iteration":
-                t = rec["t"]
-                selections[t, column] = rec["selected"]
-                local[t, column] = rec["local_cost"]
-                if "global_response" in rec:
-                    responses[t] = rec["global_response"]
-                seen += 1
-        if seen != iterations:
-            raise LaunchFailed(f"agent {member} recorded {seen} of {iterations} iterations of run {run}")
-    cost = make_global_cost(params.global_cost, required, params.scaling, params.java_compat)
-    result_run = series(selections, local, responses, cost, params)
-    if math.isnan(epos_seconds):  # a re-planning round: the launcher timed round 1 only; take the agents' clocks
-        epos_seconds = max(
-            (r.get("epos_seconds") or 0.0)
-            for m in members
-            for r in records[m]
-            if r["event"] == "done" and r.get("run") == run
-        )
-    result_run.seconds = epos_seconds
-    result_run.messages = _process_total(records)
-    result = PlanningResult(mission, seed, params, members, plans, result_run, required)
-    mesh = {
-        "run": run,
-        "processes": process_count,
-        "agents_per_process": options.agents_per_process,
-        "mode": options.mode,
-        "messages": result_run.messages,
-        "bytes": _process_total(records, "sent_bytes"),
-        "messages_per_iteration": result_run.messages / iterations,
-        "bytes_per_iteration": _process_total(records, "sent_bytes") / iterations,
-        "dropped": _process_drops(records),
-    }
-    document = write_run_folder(result, options.out, epos_extra={"mesh": mesh})
-    document["rounds"] = rounds
-    document["lost_agents"] = sorted(set(mission.fleet.ids) - set(members))
-    if flying:
-        add_flights(document, records, required)
-        account_energy(document, mission)
-        document["final_inefficiency"] = inefficiency(np.asarray(document["sensed_s"]), required)
-        write_open_data(options.out, records, run)
-        (options.out / "results.json").write_text(json.dumps(document, indent=2) + "\n", encoding="utf-8")
-    return document
-
-
-def _rounds(records: dict[int, list[dict[str, Any]]]) -> list[dict[str, Any]]:
-    """Every EPOS round the agents recorded: run, why it started, members, completed, final global cost."""
-    rounds: dict[int, dict[str, Any]] = {}
-    for recs in records.values():
-        for rec in recs:
-            run = rec.get("run")
-            if rec["event"] == "round" and run not in rounds:
-                rounds[run] = {"run": run, "reason": rec["reason"], "members": rec["members"], "completed": False,
-                               "global_cost": None}  # fmt: skip
-    for recs in records.values():
-        for rec in recs:
-            entry = rounds.get(rec.get("run"))
-            if entry is None:
-                continue
-            if rec["event"] == "done":
-                entry["completed"] = True
-            elif rec["event"] == "iteration" and "global_cost" in rec:
-                entry["global_cost"] = rec["global_cost"]
-    return [rounds[r] for r in sorted(rounds)]
-
-
-def add_flights(document: dict[str, Any], records: dict[int, list[dict[str, Any]]], required: np.ndarray) -> None:
-    """Measured figures per drone from its ``flight`` records (one per round it flew in), and the
-    seconds sensed per cell from every drone's ``sensed`` events (a lost agent's included)."""
-    sensed = np.zeros(required.size)
-    for drone in sorted(records):
-        for rec in records[drone]:
-            if rec["event"] == "flight-event" and rec.get("kind") == "sensed":
-                sensed[rec["cell"]] += rec["seconds"]
-    failed: list[int] = []
-    stopped: list[int] = []
-    measured_total = 0.0
-    for drone in document["drones"]:
-        trips = [r for r in records.get(drone["id"], []) if r["event"] == "flight"]
-        flown = [t for t in trips if t["status"] != "skipped"]
-        if not trips:
-            drone["flight"] = "missing"
-            failed.append(drone["id"])
-            continue
-        last = flown[-1] if flown else trips[-1]
-        drone["flight"] = "failed" if any(t["status"] == "failed" for t in trips) else last["status"]
-        drone["trips"] = len(flown)
-        drone["battery_start"] = (flown[0] if flown else trips[0])["battery_start"]
-        drone["battery_end"] = last["battery_end"] if last.get("battery_end") is not None else last["battery_start"]
-        drone["time_s"] = sum(t["time_s"] for t in flown)
-        drone["energy_measured_j"] = sum(t["energy_measured_j"] or 0.0 for t in flown)
-        drone["takeoff_to_first_cell_s"] = flown[0]["takeoff_to_first_cell_s"] if flown else None
-        drone["last_cell_to_landed_s"] = last.get("last_cell_to_landed_s")
-        drone["visits"] = [v for t in flown for v in t["visits"]]
-        drone["lost_replies"] = [r for t in flown for r in t["lost_replies"]]
-        drone["started_at"] = flown[0].get("started_at") if flown else None
-        if drone["flight"] == "failed":
-            drone["error"] = next(t["error"] for t in trips if t["status"] == "failed")
-            failed.append(drone["id"])
-        else:
-            if drone["flight"] == "stopped":
-                drone["error"] = last["error"]  # why it was stopped: land-all, battery reserve
-                stopped.append(drone["id"])
-            measured_total += drone["energy_measured_j"]
-    document["energy_measured_j"] = measured_total
-    document["sensed_s"] = sensed.tolist()
-    for drone_id in sorted(records):  # drones that failed in an earlier round and were re-planned around
-        if drone_id not in failed and any(
-            r["event"] == "flight" and r["status"] == "failed" for r in records[drone_id]
-        ):
-            failed.append(drone_id)
-    document["failed_drones"] = sorted(failed)
-    document["stopped_drones"] = stopped
-
-
-def _done_records(records: dict[int, list[dict[str, Any]]]) -> dict[str, dict[str, Any]]:
-    """One ``done`` record per process (agents of one process log the same bus report)."""
-    by_process: dict[str, dict[str, Any]] = {}
-    for recs in records.values():
-        zid = next((r["zid"] for r in recs if r["event"] == "mesh-open"), None)
-        done = next((r for r in reversed(recs) if r["event"] == "done"), None)
-        if zid is not None and done is not None:
-            by_process[zid] = done
-    return by_process
-
-
-def _process_total(records: dict[int, list[dict[str, Any]]], name: str = "sent") -> int:
-    return sum(int(d[name]) for d in _done_records(records).values())
-
-
-def _process_drops(records: dict[int, list[dict[str, Any]]]) -> dict[str, int]:
-    drops: dict[str, int] = {}
-    for done in _done_records(records).values():
-        for reason, count in done["dropped"].items():
-            drops[reason] = drops.get(reason, 0) + int(count)
-    return drops

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from mission.config import MapSpec
+from swarmsense.mission.model.mission_file import MapSpec
 
 
 @dataclass(frozen=True)

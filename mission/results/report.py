@@ -23,11 +23,9 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.colors import LinearSegmentedColormap
 
-from mission.accounting import account_energy
-from mission.config import Mission, load_mission
-from mission.grid import Grid
-from mission.opendata import write_open_data
-from mission.records import agent_dir, read_records
+from swarmsense.mission.model.grid import Grid
+from swarmsense.mission.model.mission_file import Mission, load_mission
+from swarmsense.mission.results.assemble import refresh_from_records
 
 DPI = 110
 COVERAGE = LinearSegmentedColormap.from_list("coverage", ["#f7fbff", "#6baed6", "#08519c"])
@@ -42,28 +40,6 @@ def load_run(run_dir: Path) -> tuple[Mission, dict[str, Any]]:
         if not (run_dir / name).is_file():
             raise ReportError(f"{run_dir}: no {name} (not a run folder of plan, launch or demo)")
     return load_mission(run_dir / "mission.toml"), json.loads((run_dir / "results.json").read_text(encoding="utf-8"))
-
-
-def refresh_from_records(run_dir: Path, mission: Mission, document: dict[str, Any]) -> dict[str, Any]:
-    """Re-derive the flight figures of ``results.json`` from ``agents/*/records.jsonl`` (if flown)."""
-    from mission.launch import add_flights  # local: launch imports this module
-
-    agents = run_dir / "agents"
-    records = {}
-    for drone in mission.fleet.ids:
-        path = agent_dir(agents, drone) / "records.jsonl"
-        if path.is_file():
-            records[drone] = read_records(path)
-    if not records or not any(r["event"] == "flight" for recs in records.values() for r in recs):
-        return document
-    run = document.get("epos", {}).get("mesh", {}).get("run", 1)
-    for drone in mission.fleet.ids:
-        records.setdefault(drone, [])
-    add_flights(document, records, np.asarray(document["required_s"]))
-    account_energy(document, mission)
-    write_open_data(run_dir, records, run)
-    (run_dir / "results.json").write_text(json.dumps(document, indent=2) + "\n", encoding="utf-8")
-    return document
 
 
 # ---------------------------------------------------------------------------------------- figures

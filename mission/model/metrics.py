@@ -6,7 +6,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from agents.costs import make_global_cost
+from swarmsense.agents.costs import make_global_cost
 
 
 def rss(sensed: Sequence[float], required: Sequence[float]) -> float:

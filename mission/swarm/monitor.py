@@ -15,10 +15,11 @@ from typing import Any
 
 import numpy as np
 
-from mission.flight import Flight, TripGate
-from transport.bridge import Inbox
-from transport.envelope import EnvelopeError, decode
-from transport.keys import KeySpace, last_id
+from swarmsense.mission.flight.executor import Flight
+from swarmsense.mission.flight.turns import TripGate
+from swarmsense.transport.bridge import Inbox
+from swarmsense.transport.envelope import EnvelopeError, decode
+from swarmsense.transport.keys import KeySpace, last_id
 
 FINISHED = {"landed", "failure", "skipped", "holding"}
 """Events that end a drone's part in a round ("holding": it hovers in the air for the next round's plan)."""

@@ -15,10 +15,31 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
-from mission.config import DroneSpec
+
+class DroneFigures(Protocol):
+    """The drone's numbers the model needs (the mission file's ``[drone]`` table has them).
+
+    A protocol, not the mission file's class: the power model depends on numbers, and the
+    mission file, which checks plans against it, depends on the power model.
+    """
+
+    mass_kg: float
+    propeller_diameter_cm: float
+    rotors: int
+    ground_speed_mps: float
+    air_speed_mps: float
+    efficiency: float
+    body_area_m2: float
+    drag_coefficient: float
+    battery_area_m2: float
+    air_density: float
+    gravity: float
+    hover_power_w: float | None
+    maneuver_power_w: float | None
 
 
 @dataclass(frozen=True)
@@ -42,7 +63,7 @@ def induced_velocity(thrust: float, speed: float, pitch: float, c: float) -> flo
     return float(max(positive))
 
 
-def power_model(drone: DroneSpec) -> PowerModel:
+def power_model(drone: DroneFigures) -> PowerModel:
     """Hover and manoeuvring power of ``drone`` (fixed values in the mission take precedence)."""
     d = drone.propeller_diameter_cm / 100.0
     rho = drone.air_density

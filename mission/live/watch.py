@@ -14,12 +14,12 @@ from typing import Any
 from rich.console import Console
 from rich.live import Live
 
-from mission.dashboard import Dashboard
-from mission.records import RecordWriter, read_records
-from transport.bridge import Inbox, Mesh
-from transport.config import MeshConfig
-from transport.envelope import EnvelopeError, decode, pack
-from transport.keys import KeySpace
+from swarmsense.mission.live.dashboard import Dashboard
+from swarmsense.mission.results.records import RecordWriter, read_records
+from swarmsense.transport.bridge import Inbox, Mesh
+from swarmsense.transport.config import MeshConfig
+from swarmsense.transport.envelope import EnvelopeError, decode, pack
+from swarmsense.transport.keys import KeySpace
 
 
 def subscribe_swarm(mesh: Mesh, keys: KeySpace, inbox: Inbox) -> None:

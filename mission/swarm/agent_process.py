@@ -5,7 +5,7 @@ scale tests. Its plans never leave it: only EPOS aggregates go on the mesh. Ever
 does is appended to ``agent-<id>/records.jsonl`` as it happens; the chosen plan goes to
 ``agent-<id>/selection.json`` and is published on ``drone/<id>/plan``.
 
-Then, unless planning only, it flies the plan on its own drone in its turn (``mission.flying``)
+Then, unless planning only, it flies the plan on its own drone in its turn (``swarm.flying_phase``)
 and publishes telemetry and events.
 
 Exit codes: 0 the round completed on every member (and every hosted drone landed); 3 the
@@ -26,21 +26,20 @@ from typing import Any
 
 import numpy as np
 
-from agents.agent import EposAgent, IterationRecord
-from agents.mesh_bus import BusReport, MeshBus, RoundConfig, RoundFailed
-from agents.run import build_hosted_agents
-from mission.config import Mission, MissionError
-from mission.energy import power_model
-from mission.flight import Flight, FlightResult, map_summary
-from mission.flying import bring_home, fly_hosted, listen_for_trips
-from mission.monitor import GRACE_S, MissionMonitor
-from mission.planning import epos_params
-from mission.plans import Plan, epos_inputs, generate_plans, replan_plans
-from mission.records import RecordWriter, agent_dir, plan_to_json, write_plans_json
-from transport.bridge import Mesh, MeshError
-from transport.config import MeshConfig
-from transport.envelope import pack
-from transport.keys import KeySpace, last_id
+from swarmsense.agents.agent import EposAgent, IterationRecord
+from swarmsense.agents.mesh_bus import BusReport, MeshBus, RoundConfig, RoundFailed
+from swarmsense.agents.run import build_hosted_agents
+from swarmsense.mission.flight.executor import Flight, FlightResult, map_summary
+from swarmsense.mission.model.mission_file import Mission, MissionError
+from swarmsense.mission.model.plans import Plan, epos_inputs, epos_params, generate_plans, replan_plans
+from swarmsense.mission.model.power import power_model
+from swarmsense.mission.results.records import RecordWriter, agent_dir, plan_to_json, write_plans_json
+from swarmsense.mission.swarm.flying_phase import bring_home, fly_hosted, listen_for_trips
+from swarmsense.mission.swarm.monitor import GRACE_S, MissionMonitor
+from swarmsense.transport.bridge import Mesh, MeshError
+from swarmsense.transport.config import MeshConfig
+from swarmsense.transport.envelope import pack
+from swarmsense.transport.keys import KeySpace, last_id
 
 EXIT_ROUND_FAILED = 3
 EXIT_FLIGHT_FAILED = 4

@@ -1,6 +1,4 @@
-"""``swarmsense plan``: every agent generates its plans, EPOS runs in-process, results are written.
-
-The run folder is the unit of record: ``mission.toml`` (effective config), ``plans/`` (an
+"""The run folder, the unit of record: ``mission.toml`` (effective config), ``plans/`` (an
 EPOS dataset: ``agent_<k>.plans`` and the requirements as ``.target``), ``epos/`` (the Java
 output CSVs), ``epos.properties`` (to re-run the same dataset with ``swarmsense epos``) and
 ``results.json``.
@@ -9,71 +7,15 @@ output CSVs), ``epos.properties`` (to re-run the same dataset with ``swarmsense 
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from agents.formats import write_plans, write_target
-from agents.outputs import write_outputs
-from agents.params import EposParams
-from agents.run import EposRun, run_epos
-from mission.config import Mission
-from mission.energy import power_model
-from mission.metrics import inefficiency, rss
-from mission.plans import Plan, epos_inputs, generate_plans
-
-
-@dataclass
-class PlanningResult:
-    mission: Mission
-    seed: int
-    params: EposParams
-    members: list[int]
-    plans: dict[int, list[Plan]]
-    run: EposRun
-    required: np.ndarray
-
-    @property
-    def selection(self) -> dict[int, Plan]:
-        return {m: self.plans[m][k] for m, k in zip(self.members, self.run.final_selection, strict=True)}
-
-    @property
-    def planned(self) -> np.ndarray:
-        return self.run.global_response[-1]
-
-
-def epos_params(mission: Mission, beta: float | None = None) -> EposParams:
-    spec = mission.epos
-    return EposParams(
-        num_iterations=spec.iterations,
-        num_children=spec.children,
-        global_cost=spec.global_cost,
-        scaling=spec.scaling,
-        local_cost=spec.local_cost,
-        alpha=spec.alpha,
-        beta=spec.beta if beta is None else beta,
-        java_compat=spec.java_compat,
-    )
-
-
-def plan_mission(mission: Mission, beta: float | None = None, seed: int | None = None) -> PlanningResult:
-    """Generate every drone's plans (each from its own seed) and run EPOS over them in-process."""
-    seed = mission.plans.seed if seed is None else seed
-    members = mission.fleet.ids
-    plans = {m: generate_plans(mission, m, seed) for m in members}
-    params = epos_params(mission, beta)
-    required = np.asarray(mission.requirements(), dtype=np.float64)
-    inputs = [epos_inputs(plans[m]) for m in members]
-    run = run_epos(
-        [hover for hover, _ in inputs],
-        [energy for _, energy in inputs],
-        params,
-        target=required,
-        members=members,
-    )
-    return PlanningResult(mission, seed, params, members, plans, run, required)
+from swarmsense.agents.formats import write_plans, write_target
+from swarmsense.agents.outputs import write_outputs
+from swarmsense.mission.model.collective_plan import PlanningResult
+from swarmsense.mission.model.metrics import inefficiency, rss
+from swarmsense.mission.model.plans import epos_inputs
+from swarmsense.mission.model.power import power_model
 
 
 def results_document(result: PlanningResult) -> dict[str, Any]:

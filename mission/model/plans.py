@@ -16,10 +16,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mission.config import Mission, MissionError
-from mission.energy import PowerModel, power_model
-from mission.grid import Grid
-from mission.tour import shortest_tour
+from swarmsense.agents.params import EposParams
+from swarmsense.mission.model.grid import Grid
+from swarmsense.mission.model.mission_file import Mission, MissionError
+from swarmsense.mission.model.power import PowerModel, power_model
+from swarmsense.mission.model.tour import shortest_tour
 
 MAX_DRAWS_PER_PLAN = 200
 
@@ -142,3 +143,17 @@ def generate_plans(
         if plan.energy_j <= usable:
             plans.append(plan)
     return plans
+
+
+def epos_params(mission: Mission, beta: float | None = None) -> EposParams:
+    spec = mission.epos
+    return EposParams(
+        num_iterations=spec.iterations,
+        num_children=spec.children,
+        global_cost=spec.global_cost,
+        scaling=spec.scaling,
+        local_cost=spec.local_cost,
+        alpha=spec.alpha,
+        beta=spec.beta if beta is None else beta,
+        java_compat=spec.java_compat,
+    )

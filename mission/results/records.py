@@ -16,7 +16,7 @@ from typing import IO, Any
 
 import numpy as np
 
-from mission.plans import Plan
+from swarmsense.mission.model.plans import Plan
 
 
 def agent_dir(out: Path, agent: int) -> Path:

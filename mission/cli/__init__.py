@@ -1,0 +1,45 @@
+"""The ``swarmsense`` command line, one module per command group (``planning``, ``swarm``,
+``operator``) on ``common``. Every user mistake (a bad mission file, an unsupported
+``epos.properties`` value) ends as one line on stderr and exit code 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Sequence
+
+from rich.console import Console
+
+from swarmsense.agents.agent import NoPlanSelectable
+from swarmsense.agents.properties import PropertiesError
+from swarmsense.mission.cli import operator, planning, swarm
+from swarmsense.mission.cli.common import UsageError
+from swarmsense.mission.model.mission_file import MissionError
+from swarmsense.transport.config import MeshConfigError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="swarmsense", description="UAV swarm intelligence for distributed sensing.")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    for group in (planning, swarm, operator):
+        group.register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    console = Console()
+    errors = Console(stderr=True)
+    try:
+        return int(args.handler(args, console))
+    except (MissionError, PropertiesError, UsageError, MeshConfigError) as exc:
+        errors.print(f"swarmsense {args.command}: {exc}", markup=False, highlight=False, soft_wrap=True)
+        return 2
+    except NoPlanSelectable as exc:
+        errors.print(f"swarmsense {args.command}: {exc}", markup=False, highlight=False, soft_wrap=True)
+        return 1
+    except KeyboardInterrupt:
+        errors.print("interrupted")
+        return 130

@@ -1,0 +1,155 @@
+"""Commands on files, with no mesh and no drones: ``epos`` (Java-EPOS-compatible runs), ``plan``
+(the swarm's choice in one process), ``init`` (a mission file to start from) and ``report``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from rich.console import Console
+from rich.table import Table
+
+from swarmsense.agents.outputs import write_outputs
+from swarmsense.agents.properties import load_experiment
+from swarmsense.agents.run import run_epos
+from swarmsense.mission.cli.common import UsageError, example_mission, progress_bars
+from swarmsense.mission.model.mission_file import load_mission
+
+
+def cmd_epos(args: argparse.Namespace, console: Console) -> int:
+    conf = Path(args.conf)
+    workdir = Path(args.datasets).resolve() if args.datasets else (conf.parent if args.relative else Path.cwd())
+    experiment = load_experiment(conf, workdir, java_compat=args.java_compat)
+    p = experiment.params
+    with progress_bars(console) as progress:
+        task = progress.add_task("EPOS", total=p.num_iterations)
+        run = run_epos(
+            experiment.plans,
+            experiment.scores,
+            p,
+            experiment.target,
+            on_iteration=lambda t: progress.update(task, completed=t + 1),
+        )
+    out = Path(args.out) if args.out else Path("output") / experiment.dataset.name
+    write_outputs(out, [run])
+    console.print(
+        f"{len(experiment.plans)} agents x {experiment.plans[0].shape[0]} plans x {experiment.plans[0].shape[1]} dims, "
+        f"{p.num_iterations} iterations, {p.global_cost}"
+        + (f" ({p.scaling}{', java-compat' if p.java_compat else ''})" if p.global_cost == "RSS" else "")
+        + f": global cost {run.global_cost[0]:.6g} -> {run.global_cost[-1]:.6g} in {run.seconds:.2f} s"
+    )
+    console.print(f"wrote {out}/")
+    return 0
+
+
+def summary_table(title: str, document: dict) -> Table:
+    table = Table(title=title)
+    for column in ("drone", "plan", "visited cells", "distance (m)", "flight (s)", "planned energy (J)"):
+        table.add_column(column, justify="right")
+    for drone in document["drones"]:
+        table.add_row(
+            str(drone["id"]),
+            str(drone["plan_index"]),
+            " ".join(map(str, drone["cells"])),
+            f"{drone['distance_m']:.2f}",
+            f"{drone['flight_s']:.1f}",
+            f"{drone['energy_planned_j']:.0f}",
+        )
+    return table
+
+
+def totals_line(document: dict) -> str:
+    return (
+        f"RSS {document['rss']:.4f}, inefficiency {document['inefficiency'] * 100:.2f} %, "
+        f"planned energy {document['energy_planned_j'] / 1000:.2f} kJ "
+        f"(hover {document['power']['hover_w']:.2f} W, manoeuvre {document['power']['maneuver_w']:.2f} W)"
+    )
+
+
+def cmd_plan(args: argparse.Namespace, console: Console) -> int:
+    from swarmsense.mission.model.collective_plan import plan_mission
+    from swarmsense.mission.results.run_folder import write_run_folder
+
+    mission = load_mission(args.mission)
+    result = plan_mission(mission, beta=args.beta, seed=args.seed)
+    out = Path(args.out) if args.out else Path("runs") / f"{mission.mission.id}-plan-seed{result.seed}"
+    document = write_run_folder(result, out)
+    if args.json:
+        console.print_json(json.dumps({k: document[k] for k in ("rss", "inefficiency", "energy_planned_j")}))
+    else:
+        console.print(summary_table(f"{mission.mission.id}: beta {result.params.beta:g}, seed {result.seed}", document))
+        console.print(totals_line(document))
+    console.print(f"wrote {out}/")
+    return 0
+
+
+def cmd_init(args: argparse.Namespace, console: Console) -> int:
+    """Write the annotated paper mission to start from; an existing file is kept unless ``--force``."""
+    target = Path(args.file)
+    if target.exists() and not args.force:
+        raise UsageError(f"{target} exists; give --force to overwrite it")
+    if target.suffix != ".toml":
+        raise UsageError(f"{target}: a mission file ends in .toml")
+    text = example_mission("paper.toml").read_text(encoding="utf-8")
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_text(text, encoding="utf-8")
+    except OSError as exc:
+        raise UsageError(f"{target}: cannot write it ({exc.strerror})") from None
+    console.print(
+        f"wrote {target}: the paper's mission, every table explained. Next: swarmsense plan {target} "
+        f"(EPOS in one process), or swarmsense launch {target} --speed 50 (10 emulated drones)",
+        highlight=False,
+    )
+    return 0
+
+
+def cmd_report(args: argparse.Namespace, console: Console) -> int:
+    from swarmsense.mission.results.report import ReportError, write_comparison, write_report
+
+    run_dir = Path(args.run_dir)
+    cases = [c for c in ("coordinated", "greedy") if (run_dir / c / "results.json").is_file()]
+    try:
+        if not (run_dir / "results.json").is_file() and cases:
+            for case in cases:
+                console.print(f"wrote {write_report(run_dir / case)}")
+            index = write_comparison(run_dir, cases)
+        else:
+            index = write_report(run_dir)
+    except (ReportError, KeyError) as exc:
+        raise UsageError(str(exc)) from None
+    console.print(f"wrote {index}")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add this group's commands to the ``swarmsense`` parser."""
+    epos = sub.add_parser("epos", help="run a Java EPOS epos.properties on an EPOS dataset")
+    epos.add_argument("conf", help="epos.properties")
+    epos.add_argument("--out", help="output folder (default output/<dataset>)")
+    epos.add_argument("--datasets", help="folder holding datasets/<dataset> (default: the working directory)")
+    epos.add_argument(
+        "--relative", action="store_true", help="resolve datasets/ next to CONF instead of the working directory"
+    )
+    epos.add_argument(
+        "--java-compat", action="store_true", help="reproduce the Java RSS defect (target always z-scored)"
+    )
+    epos.set_defaults(handler=cmd_epos)
+
+    plan = sub.add_parser("plan", help="generate every drone's plans and choose among them with EPOS, in-process")
+    plan.add_argument("mission", help="mission file (TOML)")
+    plan.add_argument("--out", help="run folder (default runs/<mission>-plan-seed<seed>)")
+    plan.add_argument("--beta", type=float, help="override epos.beta (1 = the paper's greedy baseline)")
+    plan.add_argument("--seed", type=int, help="override plans.seed")
+    plan.add_argument("--json", action="store_true", help="print the headline figures as JSON")
+    plan.set_defaults(handler=cmd_plan)
+
+    init = sub.add_parser("init", help="write an annotated mission file to start from (the paper's setup)")
+    init.add_argument("file", help="the mission file to write (FILE.toml)")
+    init.add_argument("--force", action="store_true", help="overwrite an existing file")
+    init.set_defaults(handler=cmd_init)
+
+    report = sub.add_parser("report", help="regenerate a run folder's report/ from its records (no mesh, no drones)")
+    report.add_argument("run_dir", help="a run folder of plan, launch or demo (a demo folder: both cases)")
+    report.set_defaults(handler=cmd_report)

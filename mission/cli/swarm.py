@@ -1,0 +1,378 @@
+"""Commands that run (part of) a swarm: ``agent`` (one device's process), ``launch`` (a whole
+mission on this machine), ``demo``, ``emulate`` (emulated Tellos) and ``router`` (a Zenoh router)."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import time
+from pathlib import Path
+
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from swarmsense.mission.cli.common import (
+    UsageError,
+    example_mission,
+    exit_now,
+    mesh_config_from,
+    round_config,
+    round_flags,
+    time_factor,
+    zenoh_flags,
+    zenoh_mode,
+)
+from swarmsense.mission.cli.planning import summary_table, totals_line
+from swarmsense.mission.model.mission_file import load_mission
+from swarmsense.mission.swarm.launcher import LaunchOptions
+
+
+def cmd_demo(args: argparse.Namespace, console: Console) -> int:
+    from swarmsense.mission.swarm.launcher import LaunchOptions
+
+    path = example_mission("paper.toml")
+    mission = load_mission(path)
+    out = Path(args.out)
+    speed = time_factor(args, mission)
+    console.print(
+        f"[bold]The paper's mission[/bold] ({path.name}): 10 agent processes plan over Zenoh, then fly "
+        f"10 emulated Tello EDUs one trip at a time, time x{speed:g}; coordinated (beta 0), then greedy (beta 1)"
+    )
+    documents = {}
+    for name, beta in (("coordinated", 0.0), ("greedy", 1.0)):
+        options = LaunchOptions(mission_path=path, out=out / name, plan_only=args.plan_only, speed=speed, beta=beta)
+        code, document = run_launch(mission, options, console, name)
+        if document is None:
+            return code
+        documents[name] = document
+    coordinated, greedy = documents["coordinated"], documents["greedy"]
+    table = Table(title="coordinated vs greedy (the paper's single run in brackets)")
+    for column in ("", "RSS", "inefficiency", "planned energy (kJ)", "measured energy (kJ)"):
+        table.add_column(column, justify="right")
+    paper = {"coordinated": ("0.0057", "2.22 %", "35.53"), "greedy": ("0.265", "26.11 %", "27.61")}
+    for name, document in documents.items():
+        measured = document.get("energy_measured_j")
+        table.add_row(
+            name,
+            f"{document['rss']:.4f} ({paper[name][0]})",
+            f"{document['inefficiency'] * 100:.2f} % ({paper[name][1]})",
+            f"{document['energy_planned_j'] / 1000:.2f} ({paper[name][2]})",
+            "-" if measured is None else f"{measured / 1000:.2f}",
+        )
+    console.print(table)
+    if "energy_measured_j" in coordinated:
+        console.print(
+            "measured energy = battery % drop x capacity x nominal voltage (1 % = "
+            f"{mission.drone.battery_energy_j / 100:.0f} J); it includes takeoff and landing, which the plans do not"
+        )
+    saving = 1 - greedy["energy_planned_j"] / coordinated["energy_planned_j"]
+    ratio = greedy["rss"] / max(coordinated["rss"], 1e-12)
+    console.print(f"greedy plans {saving * 100:.1f} % less energy and misses the requirements {ratio:.0f}x more (RSS)")
+    from swarmsense.mission.results.report import write_comparison, write_report
+
+    for name in documents:
+        write_report(out / name)
+    index = write_comparison(out, list(documents))
+    console.print(f"wrote {out}/coordinated and {out}/greedy; the report: {index}")
+    exit_now(0)
+
+
+def cmd_agent(args: argparse.Namespace, console: Console) -> int:
+    from swarmsense.mission.swarm.agent_process import run_agents_blocking
+
+    mission = load_mission(args.mission)
+    mesh_config = mesh_config_from(args)
+    out = Path(args.out) if args.out else Path("runs") / f"{mission.mission.id}-agents"
+    speed = time_factor(args, mission)
+    outcome = run_agents_blocking(
+        mission,
+        args.drone,
+        mesh_config,
+        out,
+        round_config(args),
+        args.seed,
+        fly=not args.plan_only,
+        time_factor=speed,
+        beta=args.beta,
+    )
+    errors = Console(stderr=True)
+    if outcome.report is not None and outcome.code in (0, 4):
+        report = outcome.report
+        chosen = ", ".join(f"drone {d}: plan {k}" for d, k in outcome.selections.items())
+        dropped = sum(report.dropped.values())
+        console.print(
+            f"run {report.run}: {chosen}; EPOS {report.epos_seconds:.3f} s, {report.sent} messages sent, "
+            f"{dropped} dropped; wrote {out}/",
+            markup=False,
+            highlight=False,
+        )
+        for drone, flights in outcome.flights.items():
+            flight = flights[-1]
+            console.print(
+                f"drone {drone}: {flight.status}, {len(flight.visits)} cells, {flight.time_s:.1f} s, "
+                f"battery {flight.battery_start} -> {flight.battery_end} %",
+                markup=False,
+                highlight=False,
+            )
+    if outcome.code != 0:
+        errors.print(f"swarmsense agent {args.drone}: {outcome.message}", markup=False, highlight=False, soft_wrap=True)
+    if not outcome.clean_close:
+        errors.print("swarmsense agent: the Zenoh session did not close in time; exiting hard", markup=False)
+    exit_now(outcome.code if outcome.clean_close else (outcome.code or 1))
+
+
+def _launch_options(args: argparse.Namespace, mission, out: Path, **overrides) -> LaunchOptions:
+    from swarmsense.mission.swarm.launcher import LaunchOptions
+
+    if zenoh_mode(args) == "client" and not args.connect and not args.config:
+        raise UsageError("--mode client needs --connect (a router's endpoint)")
+    if args.agents_per_process < 1:
+        raise UsageError("--agents-per-process must be at least 1")
+    from swarmsense.mission.swarm.launcher import parse_injections
+
+    try:
+        inject = parse_injections(getattr(args, "inject", []) or [], mission.fleet.ids)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    settings = dict(
+        inject=inject,
+        mission_path=Path(args.mission),
+        out=out,
+        agents_per_process=args.agents_per_process,
+        mode=zenoh_mode(args),
+        connect=tuple(args.connect),
+        listen=tuple(args.listen),
+        round=round_config(args),
+        seed=args.seed,
+        config_file=Path(args.config) if args.config else None,
+        mesh=mesh_config_from(args),
+        plan_only=args.plan_only,
+        speed=time_factor(args, mission),
+        beta=args.beta,
+    )
+    settings.update(overrides)
+    return LaunchOptions(**settings)
+
+
+def run_launch(mission, options, console: Console, title: str) -> tuple[int, dict | None]:
+    """Launch with progress bars and print the tables; (exit code, results document)."""
+    from swarmsense.mission.swarm.launcher import LaunchFailed, launch
+    from swarmsense.transport.bridge import MeshError
+
+    iterations = mission.epos.iterations
+    members = len(mission.fleet.ids)
+    flying = not options.plan_only and mission.fleet.driver != "none"
+    from rich.console import Group
+    from rich.live import Live
+
+    from swarmsense.mission.live.dashboard import Dashboard
+
+    progress = Progress(
+        TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), console=console
+    )
+    joined = progress.add_task(f"{title}: agents joined", total=members)
+    epos = progress.add_task(f"{title}: EPOS iterations", total=iterations)
+    trips = progress.add_task(f"{title}: trips done", total=members, visible=flying)
+    # On a terminal, the same live view as `swarmsense watch`, under the progress bars.
+    dashboard = Dashboard(mission.mission.id) if console.is_terminal else None
+    live = Live(console=console, refresh_per_second=4, transient=True) if console.is_terminal else None
+    last_draw = [0.0]
+    announced: list[str] = []
+
+    def update(p) -> None:
+        if p.endpoint and not announced:
+            announced.append(p.endpoint)
+            console.print(
+                f"{title}: to follow it from another terminal: "
+                f"swarmsense watch {mission.mission.id} --connect {p.endpoint}",
+                soft_wrap=True,
+                markup=False,
+                highlight=False,
+            )
+            console.file.flush()
+        progress.update(joined, completed=p.joined)
+        progress.update(epos, completed=iterations if p.done == members else max(0, p.iteration + 1))
+        progress.update(trips, completed=len(p.landed))
+        if live is not None and dashboard is not None and time.monotonic() - last_draw[0] > 0.25:
+            live.update(Group(progress, dashboard.render()))
+            last_draw[0] = time.monotonic()
+
+    try:
+        with live if live is not None else contextlib.nullcontext():
+            document = asyncio.run(launch(mission, options, update, dashboard.feed if dashboard is not None else None))
+    except (LaunchFailed, MeshError) as exc:
+        Console(stderr=True).print(f"swarmsense launch: {exc}", markup=False, highlight=False, soft_wrap=True)
+        return 3, None
+    except asyncio.CancelledError:
+        Console(stderr=True).print("swarmsense launch: terminated; the agents and the emulator were stopped")
+        return 143, None
+    console.print(summary_table(f"{title}: {members} agents over Zenoh", document))
+    if flying:
+        console.print(_flight_table(f"{title}: flights", document))
+    console.print(f"{title}: {totals_line(document)}")
+    mesh = document["epos"]["mesh"]
+    console.print(
+        f"{title}: EPOS phase {document['epos']['seconds']:.3f} s "
+        f"({document['epos']['seconds'] / iterations * 1000:.2f} ms per iteration) in {mesh['processes']} processes; "
+        f"{mesh['messages_per_iteration']:.0f} messages and {mesh['bytes_per_iteration'] / 1000:.1f} kB per iteration; "
+        f"dropped {sum(mesh['dropped'].values())}"
+    )
+    if flying:
+        console.print(
+            f"{title}: measured energy {document['energy_measured_j'] / 1000:.2f} kJ "
+            "(battery % x capacity x nominal voltage: 1 % = "
+            f"{mission.drone.battery_energy_j / 100:.0f} J per drone)"
+        )
+        failed = document.get("failed_drones", [])
+        if failed:
+            errors = Console(stderr=True)
+            for drone in document["drones"]:
+                if drone["id"] in failed:
+                    errors.print(
+                        f"drone {drone['id']}: flight {drone.get('flight')}: {drone.get('error')}", markup=False
+                    )
+            return 4, document
+    return 0, document
+
+
+def _flight_table(title: str, document: dict) -> Table:
+    """The paper's Table 2: battery, visited cells, time, measured and planned power per drone."""
+    table = Table(title=title)
+    columns = ("drone", "battery %", "cells", "time s", "measured W", "hover W", "manoeuvre W", "")
+    for column in columns:
+        table.add_column(column, justify="right")
+    power = document["power"]
+    for drone in document["drones"]:
+        if drone.get("battery_end") is None:
+            table.add_row(str(drone["id"]), *["-"] * 6, str(drone.get("flight")))
+            continue
+        measured = drone["energy_measured_j"] / drone["time_s"] if drone["time_s"] else 0.0
+        start, end = drone["battery_start"], drone["battery_end"]
+        table.add_row(
+            str(drone["id"]),
+            f"{start}->{end} ({start - end})",
+            ",".join(str(v["cell"]) for v in drone["visits"]),
+            f"{drone['time_s']:.1f}",
+            f"{measured:.2f}",
+            f"{power['hover_w']:.2f}",
+            f"{power['maneuver_w']:.2f}",
+            str(drone["flight"]),
+        )
+    return table
+
+
+def cmd_launch(args: argparse.Namespace, console: Console) -> int:
+    mission = load_mission(args.mission)
+    out = Path(args.out) if args.out else Path("runs") / f"{mission.mission.id}-launch"
+    options = _launch_options(args, mission, out)
+    code, _ = run_launch(mission, options, console, mission.mission.id)
+    if code in (0, 4):
+        from swarmsense.mission.results.report import write_report
+
+        index = write_report(out)
+        console.print(f"wrote {out}/ (report: {index})")
+    exit_now(code)
+
+
+def cmd_emulate(args: argparse.Namespace, console: Console) -> int:
+    from swarmsense.mission.swarm.emulated_fleet import FaultSpecError, emulator_configs, parse_faults, serve
+
+    mission = load_mission(args.mission)
+    try:
+        faults = parse_faults(args.drop_reply, args.silent, args.sag, args.silent_trip, args.drain)
+        configs = emulator_configs(mission, time_factor(args, mission), faults, args.drone or None)
+    except FaultSpecError as exc:
+        raise UsageError(str(exc)) from None
+
+    def ready(fleet) -> None:
+        hosts = " ".join(c.host for c in configs)
+        print(f"emulating {len(configs)} Tello drones at speed {configs[0].time_factor:g}: {hosts}", flush=True)
+
+    try:
+        asyncio.run(serve(configs, ready, Path(args.log) if args.log else None))
+    except OSError as exc:
+        raise UsageError(f"cannot bind an emulated drone: {exc}") from None
+    return 0
+
+
+def cmd_router(args: argparse.Namespace, console: Console) -> int:
+    from swarmsense.transport.router import DEFAULT_LISTEN, serve
+
+    if not args.listen and not args.config:
+        args.listen = [DEFAULT_LISTEN]
+    config = mesh_config_from(args, mode="router", admin=True)
+
+    def ready(zid: str, locators: list[str]) -> None:
+        print(f"router {zid} listening on {' '.join(locators)}", flush=True)
+
+    asyncio.run(serve(config, ready))
+    exit_now(0)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add this group's commands to the ``swarmsense`` parser."""
+    demo = sub.add_parser("demo", help="the paper's mission end to end on 10 emulated drones, coordinated and greedy")
+    demo.add_argument("--out", default="runs/demo", help="output folder (default runs/demo)")
+    demo.add_argument("--speed", type=float, default=50.0, help="time factor of the emulated flights (50)")
+    demo.add_argument("--plan-only", action="store_true", help="plan over the mesh but do not fly")
+    demo.set_defaults(handler=cmd_demo)
+
+    agent = sub.add_parser("agent", help="the per-device agent process: plan, coordinate over Zenoh, record")
+    agent.add_argument("mission", help="mission file (TOML)")
+    agent.add_argument(
+        "--drone", type=int, action="append", required=True, metavar="K", help="drone id (repeat to host several)"
+    )
+    agent.add_argument("--out", help="run folder for agent-<K>/ (default runs/<mission>-agents)")
+    agent.add_argument("--plan-only", action="store_true", help="stop after planning (do not fly)")
+    agent.add_argument("--speed", type=float, default=1.0, help="time factor of an emulated fleet (1)")
+    agent.add_argument("--beta", type=float, help="override epos.beta (1 = the greedy baseline)")
+    zenoh_flags(agent)
+    round_flags(agent)
+    agent.set_defaults(handler=cmd_agent)
+
+    launch = sub.add_parser("launch", help="start every agent process on this machine and collect the run")
+    launch.add_argument("mission", help="mission file (TOML)")
+    launch.add_argument("--plan-only", action="store_true", help="stop after planning (do not fly)")
+    launch.add_argument("--speed", type=float, default=1.0, help="time factor of an emulated fleet (1)")
+    launch.add_argument("--beta", type=float, help="override epos.beta (1 = the greedy baseline)")
+    launch.add_argument(
+        "--inject",
+        action="append",
+        default=[],
+        metavar="FAULT",
+        help="kill-agent:K:planning|flying, freeze-agent:K:planning|flying, drone-silent:K:SECONDS, "
+        "battery-sag:K:FACTOR, lose-reply:K:N (repeatable)",
+    )
+    launch.add_argument("--agents-per-process", type=int, default=1, metavar="M", help="drones per process (1)")
+    launch.add_argument("--out", help="run folder (default runs/<mission>-launch)")
+    zenoh_flags(launch)
+    round_flags(launch)
+    launch.set_defaults(handler=cmd_launch)
+
+    emulate = sub.add_parser("emulate", help="Tello SDK emulators for the mission's fleet (UDP, 127.0.0.x:8889)")
+    emulate.add_argument("mission", help="mission file (TOML)")
+    emulate.add_argument("--speed", type=float, default=1.0, help="time factor: motions take 1/X of real time (1)")
+    emulate.add_argument("--log", help="write every drone's command log (JSON) here on exit")
+    emulate.add_argument(
+        "--drone", type=int, action="append", default=[], metavar="K", help="emulate only drone K (repeatable)"
+    )
+    emulate.add_argument("--drop-reply", action="append", default=[], metavar="DRONE:N", help="never send reply N")
+    emulate.add_argument(
+        "--silent",
+        action="append",
+        default=[],
+        metavar="DRONE:S",
+        help="stop answering S virtual s after the first command",
+    )
+    emulate.add_argument("--sag", action="append", default=[], metavar="DRONE:S:P", help="battery drops P %% at S s")
+    emulate.add_argument(
+        "--silent-trip", action="append", default=[], metavar="DRONE:S", help="silent S virtual s into the trip"
+    )
+    emulate.add_argument("--drain", action="append", default=[], metavar="DRONE:F", help="battery drains F x faster")
+    emulate.set_defaults(handler=cmd_emulate)
+
+    router = sub.add_parser("router", help="a Zenoh router for multi-machine deployments")
+    zenoh_flags(router, modes=False)
+    router.set_defaults(handler=cmd_router)

@@ -1,0 +1,227 @@
+"""``results.json`` of a flown or distributed run, assembled from what the agents recorded.
+
+The agents' ``records.jsonl`` are the source of truth (written line by line as things
+happen): the EPOS iterations of every round, each trip's outcome, every sensed second. The
+launcher calls ``assemble`` when its processes have exited; ``swarmsense report`` calls
+``refresh_from_records`` to re-derive the flight figures from a run folder alone.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from swarmsense.agents.costs import make_global_cost
+from swarmsense.agents.run import series
+from swarmsense.mission.model.collective_plan import PlanningResult
+from swarmsense.mission.model.metrics import inefficiency
+from swarmsense.mission.model.mission_file import Mission
+from swarmsense.mission.model.plans import epos_params
+from swarmsense.mission.results.accounting import account_energy
+from swarmsense.mission.results.opendata import write_open_data
+from swarmsense.mission.results.records import agent_dir, read_plans_json, read_records
+from swarmsense.mission.results.run_folder import write_run_folder
+
+
+class IncompleteRun(RuntimeError):
+    """The records do not hold a complete EPOS round; ``str()`` says what is missing."""
+
+
+def read_agent_records(agents_out: Path, drones: list[int]) -> dict[int, list[dict[str, Any]]]:
+    """Every drone's agent records that exist under ``agents_out`` (``agent-<id>/records.jsonl``)."""
+    return {
+        m: read_records(agent_dir(agents_out, m) / "records.jsonl")
+        for m in drones
+        if (agent_dir(agents_out, m) / "records.jsonl").is_file()
+    }
+
+
+def assemble(
+    mission: Mission,
+    out: Path,
+    epos_seconds: float,
+    mesh: dict[str, Any],
+    beta: float | None = None,
+    seed: int | None = None,
+    flying: bool = False,
+) -> dict[str, Any]:
+    """Build the ``plan`` run folder in ``out`` from the agents' own records (plans, iterations, flights).
+
+    ``mesh`` describes how the processes were laid out (``processes``, ``agents_per_process``,
+    ``mode``); it goes into ``results.json: epos.mesh`` with the traffic the agents counted.
+    """
+    params = epos_params(mission, beta)
+    required = np.asarray(mission.requirements(), dtype=np.float64)
+    agents_out = out / "agents"
+    records = read_agent_records(agents_out, mission.fleet.ids)
+    rounds = _rounds(records)
+    completed = [r for r in rounds if r["completed"]]
+    if not completed:
+        raise IncompleteRun("no EPOS round completed (see the agents' records)")
+    final = completed[-1]
+    run, members = final["run"], final["members"]
+    plans = {m: read_plans_json(agent_dir(agents_out, m) / "plans.json") for m in members}
+    iterations = params.num_iterations
+    selections = np.zeros((iterations, len(members)), dtype=np.int64)
+    local = np.zeros((iterations, len(members)))
+    responses = np.zeros((iterations, required.size))
+    seed = mission.plans.seed if seed is None else seed
+    for column, member in enumerate(members):
+        seen = 0
+        for rec in records[member]:
+            if rec["event"] == "planned":
+                seed = rec["seed"]
+            if rec.get("run") != run:
+                continue
+            if rec["event"] == "iteration":
+                t = rec["t"]
+                selections[t, column] = rec["selected"]
+                local[t, column] = rec["local_cost"]
+                if "global_response" in rec:
+                    responses[t] = rec["global_response"]
+                seen += 1
+        if seen != iterations:
+            raise IncompleteRun(f"agent {member} recorded {seen} of {iterations} iterations of run {run}")
+    cost = make_global_cost(params.global_cost, required, params.scaling, params.java_compat)
+    result_run = series(selections, local, responses, cost, params)
+    if math.isnan(epos_seconds):  # a re-planning round: the launcher timed round 1 only; take the agents' clocks
+        epos_seconds = max(
+            (r.get("epos_seconds") or 0.0)
+            for m in members
+            for r in records[m]
+            if r["event"] == "done" and r.get("run") == run
+        )
+    result_run.seconds = epos_seconds
+    result_run.messages = _process_total(records)
+    result = PlanningResult(mission, seed, params, members, plans, result_run, required)
+    mesh = {
+        "run": run,
+        **mesh,
+        "messages": result_run.messages,
+        "bytes": _process_total(records, "sent_bytes"),
+        "messages_per_iteration": result_run.messages / iterations,
+        "bytes_per_iteration": _process_total(records, "sent_bytes") / iterations,
+        "dropped": _process_drops(records),
+    }
+    document = write_run_folder(result, out, epos_extra={"mesh": mesh})
+    document["rounds"] = rounds
+    document["lost_agents"] = sorted(set(mission.fleet.ids) - set(members))
+    if flying:
+        add_flights(document, records, required)
+        account_energy(document, mission)
+        document["final_inefficiency"] = inefficiency(np.asarray(document["sensed_s"]), required)
+        write_open_data(out, records, run)
+        (out / "results.json").write_text(json.dumps(document, indent=2) + "\n", encoding="utf-8")
+    return document
+
+
+def _rounds(records: dict[int, list[dict[str, Any]]]) -> list[dict[str, Any]]:
+    """Every EPOS round the agents recorded: run, why it started, members, completed, final global cost."""
+    rounds: dict[int, dict[str, Any]] = {}
+    for recs in records.values():
+        for rec in recs:
+            run = rec.get("run")
+            if rec["event"] == "round" and run not in rounds:
+                rounds[run] = {"run": run, "reason": rec["reason"], "members": rec["members"], "completed": False,
+                               "global_cost": None}  # fmt: skip
+    for recs in records.values():
+        for rec in recs:
+            entry = rounds.get(rec.get("run"))
+            if entry is None:
+                continue
+            if rec["event"] == "done":
+                entry["completed"] = True
+            elif rec["event"] == "iteration" and "global_cost" in rec:
+                entry["global_cost"] = rec["global_cost"]
+    return [rounds[r] for r in sorted(rounds)]
+
+
+def add_flights(document: dict[str, Any], records: dict[int, list[dict[str, Any]]], required: np.ndarray) -> None:
+    """Measured figures per drone from its ``flight`` records (one per round it flew in), and the
+    seconds sensed per cell from every drone's ``sensed`` events (a lost agent's included)."""
+    sensed = np.zeros(required.size)
+    for drone in sorted(records):
+        for rec in records[drone]:
+            if rec["event"] == "flight-event" and rec.get("kind") == "sensed":
+                sensed[rec["cell"]] += rec["seconds"]
+    failed: list[int] = []
+    stopped: list[int] = []
+    measured_total = 0.0
+    for drone in document["drones"]:
+        trips = [r for r in records.get(drone["id"], []) if r["event"] == "flight"]
+        flown = [t for t in trips if t["status"] != "skipped"]
+        if not trips:
+            drone["flight"] = "missing"
+            failed.append(drone["id"])
+            continue
+        last = flown[-1] if flown else trips[-1]
+        drone["flight"] = "failed" if any(t["status"] == "failed" for t in trips) else last["status"]
+        drone["trips"] = len(flown)
+        drone["battery_start"] = (flown[0] if flown else trips[0])["battery_start"]
+        drone["battery_end"] = last["battery_end"] if last.get("battery_end") is not None else last["battery_start"]
+        drone["time_s"] = sum(t["time_s"] for t in flown)
+        drone["energy_measured_j"] = sum(t["energy_measured_j"] or 0.0 for t in flown)
+        drone["takeoff_to_first_cell_s"] = flown[0]["takeoff_to_first_cell_s"] if flown else None
+        drone["last_cell_to_landed_s"] = last.get("last_cell_to_landed_s")
+        drone["visits"] = [v for t in flown for v in t["visits"]]
+        drone["lost_replies"] = [r for t in flown for r in t["lost_replies"]]
+        drone["started_at"] = flown[0].get("started_at") if flown else None
+        if drone["flight"] == "failed":
+            drone["error"] = next(t["error"] for t in trips if t["status"] == "failed")
+            failed.append(drone["id"])
+        else:
+            if drone["flight"] == "stopped":
+                drone["error"] = last["error"]  # why it was stopped: land-all, battery reserve
+                stopped.append(drone["id"])
+            measured_total += drone["energy_measured_j"]
+    document["energy_measured_j"] = measured_total
+    document["sensed_s"] = sensed.tolist()
+    for drone_id in sorted(records):  # drones that failed in an earlier round and were re-planned around
+        if drone_id not in failed and any(
+            r["event"] == "flight" and r["status"] == "failed" for r in records[drone_id]
+        ):
+            failed.append(drone_id)
+    document["failed_drones"] = sorted(failed)
+    document["stopped_drones"] = stopped
+
+
+def _done_records(records: dict[int, list[dict[str, Any]]]) -> dict[str, dict[str, Any]]:
+    """One ``done`` record per process (agents of one process log the same bus report)."""
+    by_process: dict[str, dict[str, Any]] = {}
+    for recs in records.values():
+        zid = next((r["zid"] for r in recs if r["event"] == "mesh-open"), None)
+        done = next((r for r in reversed(recs) if r["event"] == "done"), None)
+        if zid is not None and done is not None:
+            by_process[zid] = done
+    return by_process
+
+
+def _process_total(records: dict[int, list[dict[str, Any]]], name: str = "sent") -> int:
+    return sum(int(d[name]) for d in _done_records(records).values())
+
+
+def _process_drops(records: dict[int, list[dict[str, Any]]]) -> dict[str, int]:
+    drops: dict[str, int] = {}
+    for done in _done_records(records).values():
+        for reason, count in done["dropped"].items():
+            drops[reason] = drops.get(reason, 0) + int(count)
+    return drops
+
+
+def refresh_from_records(run_dir: Path, mission: Mission, document: dict[str, Any]) -> dict[str, Any]:
+    """Re-derive the flight figures of ``results.json`` from ``agents/*/records.jsonl`` (if flown)."""
+    records = read_agent_records(run_dir / "agents", mission.fleet.ids)
+    if not records or not any(r["event"] == "flight" for recs in records.values() for r in recs):
+        return document
+    run = document.get("epos", {}).get("mesh", {}).get("run", 1)
+    for drone in mission.fleet.ids:
+        records.setdefault(drone, [])
+    add_flights(document, records, np.asarray(document["required_s"]))
+    account_energy(document, mission)
+    write_open_data(run_dir, records, run)
+    (run_dir / "results.json").write_text(json.dumps(document, indent=2) + "\n", encoding="utf-8")
+    return document

@@ -1,0 +1,131 @@
+"""The house: imports point down the layers of ARCHITECTURE.md, no module is part of an import
+circle (function-level imports included), and no folder holds more than 30 % of the source."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+from conftest import ROOT
+
+PACKAGES = {
+    "swarmsense": "swarmsense",
+    "agents": "swarmsense.agents",
+    "transport": "swarmsense.transport",
+    "drivers": "swarmsense.drivers",
+    "mission": "swarmsense.mission",
+    "examples": "swarmsense.examples",
+}
+
+# What each part must not import (ARCHITECTURE.md's codemap), as module-name prefixes.
+FORBIDDEN = {
+    "swarmsense.agents": ["swarmsense.mission", "swarmsense.drivers"],
+    "swarmsense.transport": ["swarmsense.agents", "swarmsense.mission", "swarmsense.drivers"],
+    "swarmsense.drivers": ["swarmsense.agents", "swarmsense.mission", "swarmsense.transport"],
+    "swarmsense.mission.model": ["swarmsense.mission.flight", "swarmsense.mission.results", "swarmsense.mission.swarm",
+                                 "swarmsense.mission.live", "swarmsense.mission.cli", "swarmsense.transport",
+                                 "swarmsense.drivers.tello", "swarmsense.drivers.emulator"],
+    "swarmsense.mission.flight": ["swarmsense.mission.results", "swarmsense.mission.swarm", "swarmsense.mission.live",
+                                  "swarmsense.mission.cli", "swarmsense.transport"],
+    "swarmsense.mission.results": ["swarmsense.mission.swarm", "swarmsense.mission.live", "swarmsense.mission.cli",
+                                   "swarmsense.transport", "swarmsense.drivers"],
+    "swarmsense.mission.swarm": ["swarmsense.mission.live", "swarmsense.mission.cli"],
+    "swarmsense.mission.live": ["swarmsense.mission.swarm", "swarmsense.mission.cli"],
+}  # fmt: skip
+
+
+def _modules() -> dict[str, Path]:
+    """Every project module by its installed name (``agents/agent.py`` -> ``swarmsense.agents.agent``)."""
+    found = {}
+    for folder, package in PACKAGES.items():
+        for path in sorted((ROOT / folder).rglob("*.py")):
+            parts = list(path.relative_to(ROOT / folder).with_suffix("").parts)
+            if parts[-1] == "__init__":
+                parts = parts[:-1]
+            found[".".join([package, *parts])] = path
+    return found
+
+
+def _imports(path: Path, name: str, modules: dict[str, Path]) -> set[str]:
+    """The project modules ``path`` imports anywhere in it (top level or inside functions)."""
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    package = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
+    targets: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            targets.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                base = ".".join(
+                    package.split(".")[: len(package.split(".")) - node.level + 1] + ([base] if base else [])
+                )
+            targets.add(base)
+            targets.update(f"{base}.{alias.name}" for alias in node.names)  # a submodule imported by name
+    return {t for t in targets if t in modules and t != name}
+
+
+def _graph() -> dict[str, set[str]]:
+    modules = _modules()
+    return {name: _imports(path, name, modules) for name, path in modules.items()}
+
+
+def test_nothing_outside_swarmsense_is_imported_by_its_old_top_level_name():
+    for name, path in _modules().items():
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and node.module and not node.level:
+                assert node.module.split(".")[0] not in ("agents", "transport", "drivers", "mission"), (
+                    name,
+                    node.module,
+                )
+
+
+def test_no_module_is_part_of_an_import_circle():
+    graph = _graph()
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    circles: list[list[str]] = []
+
+    def visit(node: str) -> None:  # Tarjan's strongly connected components
+        index[node] = low[node] = len(index)
+        stack.append(node)
+        for target in graph[node]:
+            if target not in index:
+                visit(target)
+                low[node] = min(low[node], low[target])
+            elif target in stack:
+                low[node] = min(low[node], index[target])
+        if low[node] == index[node]:
+            component = []
+            while True:
+                member = stack.pop()
+                component.append(member)
+                if member == node:
+                    break
+            if len(component) > 1:
+                circles.append(sorted(component))
+
+    for node in sorted(graph):
+        if node not in index:
+            visit(node)
+    assert not circles, circles
+
+
+def test_every_layer_imports_only_the_layers_below_it():
+    broken = []
+    for name, targets in _graph().items():
+        for part, forbidden in FORBIDDEN.items():
+            if name == part or name.startswith(part + "."):
+                broken += [(name, t) for t in targets for f in forbidden if t == f or t.startswith(f + ".")]
+    assert not broken, broken
+
+
+def test_no_source_folder_holds_more_than_30_percent_of_the_source_lines():
+    lines: dict[Path, int] = {}
+    for path in _modules().values():
+        lines[path.parent] = lines.get(path.parent, 0) + len(path.read_text(encoding="utf-8").splitlines())
+    total = sum(lines.values())
+    shares = {str(folder.relative_to(ROOT)): count / total for folder, count in lines.items()}
+    assert max(shares.values()) <= 0.30, shares
