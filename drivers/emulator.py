@@ -1,25 +1,37 @@
 """A Tello SDK emulator: each emulated drone is a UDP endpoint ``<host>:8889`` that speaks the
-SDK 2.0/3.0 text protocol as a Tello EDU does, so the real djitellopy can fly it.
+SDK 2.0/3.0 text protocol as a Tello EDU does, so the real djitellopy (ours, or a stock program)
+can fly it. ``tello-fidelity.md`` lists what a Tello does; where the guides are silent, the
+choice made here is written next to the code (look for "Chosen:").
 
 **One clock for the drone.** Everything the drone does runs on its virtual clock, which runs
 ``time_factor`` times faster than real time: motions take distance/speed virtual seconds, the
 battery drains with the hover and manoeuvre powers given (the emulator does not know the
-mission's power model, it is told the figures) times ``1 + deviation``, motor time counts,
-the faults fire at virtual times, and a drone left without a command for 15 virtual seconds
-lands by itself, as a Tello does after 15 s. At x50 that is 0.3 s of real time: the
-accelerated world is exactly as strict as the real one, never fifty times more forgiving.
-Only the link keeps real time: state packets go out at 10 Hz of real time at any speed (to the
-client's state port, 8890 or the one set by ``port``), because that is what a client's
-freshness checks are measured against.
+mission's power model, it is told the figures) times ``1 + deviation``, motor time and the
+temperatures follow it, the faults fire at virtual times, and a drone left without a command
+for 15 virtual seconds lands by itself, as a Tello does after 15 s. At x50 that is 0.3 s of
+real time: the accelerated world is exactly as strict as the real one. Only the link keeps real
+time: state packets at 10 Hz of real time at any speed, only after ``command`` (to the client's
+state port, 8890 or the one set by ``port``), and the video stream.
 
 Auto-land: the SDK guides say "15 s without a command" but not whether they count from a
-command's arrival or from its end (a motion's ``ok``). ``autoland_from="finished"`` (default)
-counts from the later of the last command's arrival and the last motion's end, never during a
-motion; ``"received"`` counts from the arrival alone and lands even during a long motion, the
-strictest reading, for tests that the driver is safe under both.
+command's arrival or from its end (a motion's ``ok``). ``autoland_from="finished"`` (default,
+the reading of ``tello-fidelity.md``) counts from the later of the last command's arrival and
+the last motion's end, never during a motion; ``"received"`` counts from the arrival alone and
+lands even during a long motion, the strictest reading, for tests that the driver is safe
+under both.
+
+Where it is: each drone knows its pose in the map frame (x along the map's columns, y along
+its rows, from the outer corner of cell 0; height above the floor; yaw in degrees, clockwise,
+0 = facing +y, as every drone stands on its pad before takeoff). Every motion (``go``, the six
+moves, ``rc``, ``curve``, ``cw``/``ccw``, ``flip``, takeoff, landing, ``emergency``) moves it
+in the body frame (x forward, y left, z up) turned by its yaw. The fleet (``EmulatedFleet``)
+shares one airspace and checks every pair of airborne drones for conflicts
+(``drivers/airspace.py``). State packets keep the real format: a Tello reports ``x y z`` only
+over mission pads, so positions appear only in the log.
 
 Faults for tests: drop the n-th reply (the command still executes), stop answering at a given
-virtual time (no replies, no state), and a battery sag at a given virtual time.
+virtual time (no replies, no state), a battery sag at a given virtual time, a pack that drains
+faster, and a video stream that stops some virtual seconds into the flight.
 """
 
 from __future__ import annotations
@@ -28,14 +40,39 @@ import asyncio
 import contextlib
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Literal
 
+from swarmsense.drivers.airspace import Airspace, AirspaceLimits
 from swarmsense.drivers.base import AUTOLAND_S
+from swarmsense.drivers.camera import CameraScene, StreamSource, VideoStream
 from swarmsense.drivers.state import format_state
 
 SDK_PORT = 8889
 DEFAULT_STATE_PORT = 8890
+DEFAULT_VIDEO_PORT = 11111
+MIN_TAKEOFF_BATTERY = 10
+"""Chosen: takeoff is refused (``error``) below 10 %. The Tello user manual has the aircraft refuse to
+take off at a critically low battery without a figure; a Tello at 5 % answered ``error`` to
+``takeoff`` (DJITelloPy issue #60); 10 % is the level of the Tello app's critical warning."""
+# Chosen: `error Not joystick`, `error No valid imu` and `error Run timeout` are never produced; the
+# guides name them without saying when a Tello gives them.
+MIN_FLIP_BATTERY = 50
+"""A flip needs the battery above 50 % (SDK guides: "flip" fails below)."""
+FPS = {"high": 30.0, "middle": 15.0, "low": 5.0}
+MOTIONS = {"takeoff", "land", "up", "down", "left", "right", "forward", "back", "go", "cw", "ccw", "flip", "curve"}
+BODY_MOVES = {
+    "up": (0, 0, 1),
+    "down": (0, 0, -1),
+    "forward": (1, 0, 0),
+    "back": (-1, 0, 0),
+    "left": (0, 1, 0),
+    "right": (0, -1, 0),
+}
+RC_CM_S_PER_UNIT = 1.0
+"""Chosen: a stick value of 100 is 100 cm/s (1 m/s) along its axis; yaw 100 is 100 deg/s. The
+guides give the range (-100..100), not the speeds."""
 
 
 @dataclass(frozen=True)
@@ -61,6 +98,8 @@ class Faults:
     """Virtual seconds into the trip (from the takeoff command) after which the drone answers nothing."""
     drain_factor: float = 1.0
     """The battery drains this many times faster than the power figures say (a worn pack)."""
+    video_loss_after_s: float | None = None
+    """Virtual seconds of flight (from the first takeoff) after which the video stream sends nothing."""
 
 
 @dataclass(frozen=True)
@@ -80,6 +119,12 @@ class EmulatorConfig:
     """Whether the auto-land count starts when a motion ends or already when its command arrived."""
     serial: str = "0TQZEMU000"
     faults: Faults = field(default_factory=Faults)
+    drone_id: int | None = None
+    """The mission's id of this drone (names it in the airspace log); None: its host."""
+    pad_cm: tuple[float, float] = (0.0, 0.0)
+    """Where it stands before takeoff, in the map frame (cm)."""
+    scene: CameraScene | None = None
+    """The sensing map the downward camera sees (None: a plain grey floor)."""
 
 
 @dataclass
@@ -88,7 +133,32 @@ class LogEntry:
     virtual_s: float
     command: str
     reply: str | None
-    """None while a motion runs; the reply text once sent (or ``"(dropped)"``)."""
+    """None while a motion runs or for a command a Tello does not answer; the reply text once
+    sent (or ``"(dropped)"``)."""
+
+
+@dataclass
+class Pose:
+    """Where the drone is: map frame (cm), height above the floor (cm), heading (deg, clockwise from +y)."""
+
+    x: float
+    y: float
+    z: float = 0.0
+    yaw: float = 0.0
+
+    def body_to_map(self, forward: float, left: float) -> tuple[float, float]:
+        yaw = math.radians(self.yaw)
+        return (forward * math.sin(yaw) - left * math.cos(yaw), forward * math.cos(yaw) + left * math.sin(yaw))
+
+
+def _signed(degrees: float) -> float:
+    """An angle in (-180, 180], as a Tello reports ``yaw``."""
+    wrapped = math.fmod(degrees, 360.0)
+    if wrapped > 180:
+        wrapped -= 360
+    elif wrapped <= -180:
+        wrapped += 360
+    return wrapped
 
 
 class EmulatedTello(asyncio.DatagramProtocol):
@@ -96,23 +166,30 @@ class EmulatedTello(asyncio.DatagramProtocol):
 
     TICK_S = 0.02
 
-    def __init__(self, config: EmulatorConfig) -> None:
+    def __init__(self, config: EmulatorConfig, epoch: float | None = None) -> None:
         self.config = config
         self.transport: asyncio.DatagramTransport | None = None
         self.client: tuple[str, int] | None = None
         self.state_port = DEFAULT_STATE_PORT
-        self.video_port = 11111
+        self.video_port = DEFAULT_VIDEO_PORT
         self.sdk_mode = False
         self.flying = False
-        self.height_cm = 0.0
-        self.position_cm = [0.0, 0.0, 0.0]
-        self.yaw = 0
-        self.speed_cm_s = 10.0
+        self.pose = Pose(*config.pad_cm)
+        self.velocity = (0.0, 0.0, 0.0)
+        """Map-frame velocity (cm/s of drone time) of the motion in progress."""
+        self.rc = (0, 0, 0, 0)
+        self.speed_cm_s = 100.0  # what real drones report for `speed?` before any `speed x`
         self.moving = False
+        self.pads = False
+        self.downvision = False
+        self.fps = FPS["high"]
+        self.station: tuple[str, str] | None = None
         self.energy_left_j = config.power.battery_j * config.battery_start / 100.0
         self.energy_used_j = 0.0
         self.motor_time_s = 0.0
-        self._epoch = time.monotonic()
+        self.flight_s = 0.0
+        """Virtual seconds in the air since the first takeoff (the video-loss fault counts them)."""
+        self._epoch = time.monotonic() if epoch is None else epoch
         self.replies_sent = 0
         self.first_command_s: float | None = None
         """Virtual time of the first datagram (the ``silent_after_s`` fault counts from it)."""
@@ -120,9 +197,15 @@ class EmulatedTello(asyncio.DatagramProtocol):
         """Virtual time from which the auto-land count runs (see ``autoland_from``)."""
         self.log: list[LogEntry] = []
         self.motion: asyncio.Task | None = None
+        self.stream: VideoStream | None = None
+        self.streams_started = 0
+        self.bad_datagrams = 0
         self._tasks: list[asyncio.Task] = []
         self._sagged = False
         self.takeoff_at_s: float | None = None
+        self.baro_base_m = 100.0 + (hash(config.serial) % 1000) / 100.0
+        """Chosen: an absolute barometric altitude of 100-110 m above sea level at the floor."""
+        self.on_event: Callable[[str, str], None] = lambda kind, text: None
 
     # ------------------------------------------------------------------ lifecycle
     async def start(self) -> None:
@@ -133,6 +216,7 @@ class EmulatedTello(asyncio.DatagramProtocol):
         self._tasks = [asyncio.create_task(self._physics()), asyncio.create_task(self._send_state())]
 
     def close(self) -> None:
+        self._stop_stream()
         for task in [*self._tasks, self.motion]:
             if task is not None:
                 task.cancel()
@@ -140,9 +224,22 @@ class EmulatedTello(asyncio.DatagramProtocol):
             self.transport.close()
 
     @property
+    def name(self) -> str:
+        return str(self.config.drone_id) if self.config.drone_id is not None else self.config.host
+
+    @property
     def virtual_s(self) -> float:
-        """The drone's clock: virtual seconds since it was made."""
+        """The drone's clock: virtual seconds since its fleet's epoch."""
         return (time.monotonic() - self._epoch) * self.config.time_factor
+
+    @property
+    def height_cm(self) -> float:
+        return self.pose.z
+
+    @property
+    def position_cm(self) -> list[float]:
+        """Where it is relative to its pad in the frame it stood in before takeoff: [forward, left, up]."""
+        return [self.pose.y - self.config.pad_cm[1], -(self.pose.x - self.config.pad_cm[0]), self.pose.z]
 
     @property
     def battery(self) -> int:
@@ -158,6 +255,12 @@ class EmulatedTello(asyncio.DatagramProtocol):
         trip = faults.silent_after_takeoff_s
         return trip is not None and self.takeoff_at_s is not None and self.virtual_s - self.takeoff_at_s >= trip
 
+    @property
+    def temperatures(self) -> tuple[int, int]:
+        """Chosen: 55/58 C cold, rising towards 85/88 C with motor time (time constant 4 min)."""
+        low = 55 + 30 * (1 - math.exp(-self.motor_time_s / 240.0))
+        return int(low), int(low) + 3
+
     def executed(self, prefix: str) -> list[LogEntry]:
         """Log entries of commands starting with ``prefix`` (each entry = one execution)."""
         return [e for e in self.log if e.command.split(" ", 1)[0] == prefix]
@@ -170,18 +273,23 @@ class EmulatedTello(asyncio.DatagramProtocol):
             self.first_command_s = virtual
         if self.silent:
             return
-        self.client = addr
-        self.quiet_since_s = virtual
         try:
             command = data.decode("ascii").strip()
         except UnicodeDecodeError:
+            # Chosen: a datagram that is not ASCII text is no command; a Tello answers `error`.
+            self.bad_datagrams += 1
             self._reply(addr, "error", LogEntry(now, virtual, repr(data[:20]), None))
             return
+        self.client = addr  # replies and state go to whoever spoke last, as on a Tello
+        self.quiet_since_s = virtual
         entry = LogEntry(now, virtual, command, None)
         self.log.append(entry)
         reply = self._handle(command, addr, entry)
         if reply is not None:
             self._reply(addr, reply, entry)
+
+    def error_received(self, exc: Exception) -> None:
+        """A client that vanished (ICMP port unreachable): nothing to do, the others are served."""
 
     def _reply(self, addr: tuple[str, int], text: str, entry: LogEntry) -> None:
         self.replies_sent += 1
@@ -202,12 +310,24 @@ class EmulatedTello(asyncio.DatagramProtocol):
             self.sdk_mode = True
             return "ok"
         if not self.sdk_mode:
-            return "error"
+            return "error"  # Chosen: before `command` a Tello is not in SDK mode; everything is refused
         if verb == "emergency":
-            if self.motion is not None:
-                self.motion.cancel()
-            self.flying, self.moving, self.height_cm = False, False, 0.0
-            return "ok"
+            self._emergency()
+            return None  # a Tello usually does not answer `emergency`
+        if verb == "rc":
+            self._rc(args)
+            return None  # `rc` is never answered
+        reply = self._query(verb)
+        if reply is not None:
+            return reply
+        reply = self._setting(verb, args)
+        if reply is not None:
+            return reply
+        return self._motion(verb, args, addr, entry)
+
+    def _query(self, verb: str) -> str | None:
+        pitch, roll = self._tilt()
+        templ, temph = self.temperatures
         queries = {
             "battery?": lambda: str(self.battery),
             "sdk?": lambda: "30",
@@ -216,15 +336,34 @@ class EmulatedTello(asyncio.DatagramProtocol):
             "height?": lambda: f"{int(self.height_cm // 10)}dm",
             "tof?": lambda: f"{max(100, int(self.height_cm * 10))}mm",
             "speed?": lambda: f"{self.speed_cm_s:.1f}",
+            "wifi?": lambda: "90",  # Chosen: a strong signal (SNR 90), as a drone a few metres away
+            "temp?": lambda: f"{templ}~{temph}C",
+            "attitude?": lambda: f"pitch:{pitch};roll:{roll};yaw:{round(_signed(self.pose.yaw))};",
+            "baro?": lambda: f"{self.baro_base_m + self.height_cm / 100:.6f}",
+            "acceleration?": lambda: "agx:0.00;agy:0.00;agz:-1000.00;",
+            # SDK 3.0 reads. Chosen: the answers of a Tello EDU with the EDU Wi-Fi module.
+            "hardware?": lambda: "TELLO",
+            "wifiversion?": lambda: "1.0.0.0",
+            "ap?": lambda: " ".join(self.station) if self.station else "error",
+            "ssid?": lambda: f"TELLO-{self.config.serial[-6:]}",
+            "active?": lambda: "ok",
         }
-        if verb in queries:
-            return queries[verb]()
+        return queries[verb]() if verb in queries else None
+
+    def _setting(self, verb: str, args: list[str]) -> str | None:
         if verb == "keepalive":
             return "ok"
-        if verb in ("streamon", "streamoff"):
+        if verb == "streamon":
+            self._start_stream()
+            return "ok"
+        if verb == "streamoff":
+            self._stop_stream()
             return "ok"
         if verb == "downvision":
-            return "ok" if args in (["0"], ["1"]) else "error"
+            if args not in (["0"], ["1"]):
+                return "error"
+            self.downvision = args == ["1"]
+            return "ok"
         if verb == "port":
             ports = _ints(args, 2)
             if ports is None or not all(1025 <= p <= 65535 for p in ports):
@@ -241,31 +380,102 @@ class EmulatedTello(asyncio.DatagramProtocol):
             if self.motion is not None:
                 self.motion.cancel()
                 self.motion = None
-            self.moving = False
+            self.moving, self.rc, self.velocity = False, (0, 0, 0, 0), (0.0, 0.0, 0.0)
             return "ok"
-        return self._motion(verb, args, addr, entry)
+        if verb == "setfps":
+            if args not in (["high"], ["middle"], ["low"]):
+                return "error"
+            self.fps = FPS[args[0]]
+            return "ok"
+        if verb == "setbitrate":
+            value = _ints(args, 1)
+            return "ok" if value is not None and 0 <= value[0] <= 5 else "error"  # accepted; x264 keeps its rate
+        if verb == "setresolution":
+            return "ok" if args in (["high"], ["low"]) else "error"  # accepted; the picture keeps its size
+        if verb in ("mon", "moff"):
+            self.pads = verb == "mon"
+            return "ok"
+        if verb == "mdirection":
+            return "ok" if args in (["0"], ["1"], ["2"]) else "error"
+        if verb == "jump":
+            return "error"  # needs two mission pads in sight; the emulated floor has none
+        if verb in ("wifi", "ap"):
+            if len(args) != 2:
+                return "error"
+            if verb == "ap":
+                self.station = (args[0], args[1])  # Chosen: remembered; the emulated drone stays where it is
+            return "ok"
+        if verb in ("motoron", "motoroff", "throwfly"):
+            return "error" if self.flying else "ok"  # ground-only commands; accepted, no motion emulated
+        if verb == "reboot":
+            self._stop_stream()
+            self.sdk_mode, self.client = False, None
+            return "ok"
+        if verb == "EXT":
+            return "ok"  # the RoboMaster TT expansion board's commands: accepted, ignored
+        return None
+
+    def _tilt(self) -> tuple[int, int]:
+        """Chosen: pitch and roll lean 1 degree per 10 cm/s into the motion (0 while hovering)."""
+        yaw = math.radians(self.pose.yaw)
+        vx, vy, _ = self.velocity
+        forward = vx * math.sin(yaw) + vy * math.cos(yaw)
+        right = vx * math.cos(yaw) - vy * math.sin(yaw)
+        return round(-forward / 10), round(right / 10)
+
+    def _emergency(self) -> None:
+        """Motors off at once: the drone drops to the floor where it is."""
+        if self.motion is not None:
+            self.motion.cancel()
+            self.motion = None
+        self.flying, self.moving = False, False
+        self.rc, self.velocity = (0, 0, 0, 0), (0.0, 0.0, 0.0)
+        self.pose.z = 0.0
+
+    def _rc(self, args: list[str]) -> None:
+        values = _ints(args, 4)
+        if values is None or not all(-100 <= v <= 100 for v in values):
+            return  # Chosen: a malformed or out-of-range `rc` is ignored (a Tello answers nothing either way)
+        if self.flying and (self.motion is None or self.motion.done()):
+            self.rc = (values[0], values[1], values[2], values[3])
 
     def _motion(self, verb: str, args: list[str], addr: tuple[str, int], entry: LogEntry) -> str | None:
-        if verb not in {"takeoff", "land", "up", "down", "left", "right", "forward", "back", "go", "cw", "ccw"}:
+        if verb not in MOTIONS:
             return f"unknown command: {verb}"
         if self.motion is not None and not self.motion.done():
-            return "error busy"
+            return "error busy"  # Chosen: one motion at a time (a Tello's own wording is not documented)
         if verb == "takeoff":
             if self.flying:
                 return "error"
+            if self.battery < MIN_TAKEOFF_BATTERY:
+                return "error"
             self.takeoff_at_s = self.virtual_s
-            return self._run(entry, addr, self.config.takeoff_s, takeoff=True)
+            rise = self.config.takeoff_height_cm - self.pose.z
+            return self._run(entry, addr, self.config.takeoff_s, (0.0, 0.0, rise), takeoff=True)
         if not self.flying:
             return "error Motor stop"
+        self.rc = (0, 0, 0, 0)  # a command takes the sticks over
         if verb == "land":
-            return self._run(entry, addr, self.height_cm / self.config.vertical_speed_cm_s, land=True)
+            return self._run(
+                entry, addr, self.pose.z / self.config.vertical_speed_cm_s, (0.0, 0.0, -self.pose.z), land=True
+            )
         if verb in ("cw", "ccw"):
             value = _ints(args, 1)
             if value is None or not 1 <= value[0] <= 360:
                 return "out of range"
-            self.yaw = (self.yaw + (value[0] if verb == "cw" else -value[0])) % 360
-            return self._run(entry, addr, value[0] / 90.0)
+            turn = value[0] if verb == "cw" else -value[0]
+            return self._run(entry, addr, value[0] / 90.0, (0.0, 0.0, 0.0), turn=turn)
+        if verb == "flip":
+            if args not in (["l"], ["r"], ["f"], ["b"]):
+                return "error"
+            if self.battery <= MIN_FLIP_BATTERY:
+                return "error"
+            return self._run(entry, addr, 1.5, (0.0, 0.0, 0.0))  # Chosen: 1.5 s, back where it started
+        if verb == "curve":
+            return self._curve(args, addr, entry)
         if verb == "go":
+            if len(args) == 5:
+                return "error"  # `go x y z speed mid`: no mission pad in sight
             values = _ints(args, 4)
             if values is None:
                 return "error"
@@ -274,26 +484,69 @@ class EmulatedTello(asyncio.DatagramProtocol):
                 return "out of range"
             if all(abs(v) <= 20 for v in (x, y, z)):
                 return "out of range"
-            distance = math.sqrt(x * x + y * y + z * z)
-            return self._run(entry, addr, distance / speed, delta=(x, y, z))
+            if self.pose.z + z < 10:
+                return "error"
+            dx, dy = self.pose.body_to_map(x, y)
+            return self._run(entry, addr, math.sqrt(x * x + y * y + z * z) / speed, (dx, dy, float(z)))
         value = _ints(args, 1)
         if value is None or not 20 <= value[0] <= 500:
             return "out of range"
-        step = value[0]
-        delta = {
-            "up": (0, 0, step),
-            "down": (0, 0, -step),
-            "forward": (step, 0, 0),
-            "back": (-step, 0, 0),
-            "left": (0, step, 0),
-            "right": (0, -step, 0),
-        }[verb]
-        if self.height_cm + delta[2] < 10:
+        forward, left, up = (value[0] * axis for axis in BODY_MOVES[verb])
+        if self.pose.z + up < 10:
             return "error"
-        return self._run(entry, addr, step / self.speed_cm_s, delta=delta)
+        dx, dy = self.pose.body_to_map(forward, left)
+        return self._run(entry, addr, value[0] / self.speed_cm_s, (dx, dy, float(up)))
 
-    def _run(self, entry: LogEntry, addr, duration_s: float, delta=(0, 0, 0), takeoff=False, land=False) -> None:
-        """Carry out a motion over ``duration_s`` virtual seconds, then reply ``ok``."""
+    def _curve(self, args: list[str], addr: tuple[str, int], entry: LogEntry) -> str | None:
+        """``curve x1 y1 z1 x2 y2 z2 speed``: an arc from here through point 1 to point 2 (body frame)."""
+        if len(args) == 8:
+            return "error"  # the mission-pad form: no pad in sight
+        values = _ints(args, 7)
+        if values is None:
+            return "error"
+        *coordinates, speed = values
+        p1, p2 = coordinates[:3], coordinates[3:]
+        if not (all(-500 <= v <= 500 for v in coordinates) and 10 <= speed <= 60):
+            return "out of range"
+        if all(abs(v) <= 20 for v in p1) or all(abs(v) <= 20 for v in p2):
+            return "out of range"
+        arc = _arc(p1, p2)
+        if arc is None:
+            return "error"  # the three points make no circle
+        radius, angle, point_at = arc
+        if not 50 <= radius <= 1000:
+            return "error"  # the SDK's radius range: 0.5 m to 10 m
+        start = Pose(self.pose.x, self.pose.y, self.pose.z, self.pose.yaw)
+
+        def where(share: float) -> tuple[float, float, float]:
+            forward, left, up = point_at(share)
+            dx, dy = start.body_to_map(forward, left)
+            return start.x + dx, start.y + dy, start.z + up
+
+        end = where(1.0)
+        if end[2] < 10:
+            return "error"
+        return self._run(entry, addr, radius * angle / speed, path=where)
+
+    def _run(
+        self,
+        entry: LogEntry,
+        addr: tuple[str, int],
+        duration_s: float,
+        delta: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        takeoff: bool = False,
+        land: bool = False,
+        turn: float = 0.0,
+        path: Callable[[float], tuple[float, float, float]] | None = None,
+    ) -> None:
+        """Carry out a motion over ``duration_s`` virtual seconds (map-frame ``delta``, or along
+        ``path``), then reply ``ok``."""
+        start = Pose(self.pose.x, self.pose.y, self.pose.z, self.pose.yaw)
+
+        def at(share: float) -> tuple[float, float, float]:
+            if path is not None:
+                return path(share)
+            return start.x + delta[0] * share, start.y + delta[1] * share, start.z + delta[2] * share
 
         async def motion() -> None:
             # On the drone's clock: the motion ends exactly ``duration_s`` after it began, and the
@@ -301,22 +554,25 @@ class EmulatedTello(asyncio.DatagramProtocol):
             self.moving = True
             if takeoff:
                 self.flying = True
-            start = list(self.position_cm)
-            start_h = self.height_cm
-            target_h = self.config.takeoff_height_cm if takeoff else (0.0 if land else start_h + delta[2])
             began = self.virtual_s
+            last, last_t = at(0.0), began
             try:
                 while (elapsed := self.virtual_s - began) < duration_s:
                     share = elapsed / duration_s
-                    self.position_cm = [s + d * share for s, d in zip(start, delta, strict=True)]
-                    self.height_cm = start_h + (target_h - start_h) * share
+                    self.pose.x, self.pose.y, self.pose.z = here = at(share)
+                    self.pose.yaw = start.yaw + turn * share
+                    dt = max(1e-6, self.virtual_s - last_t)
+                    self.velocity = tuple((b - a) / dt for a, b in zip(last, here, strict=True))
+                    last, last_t = here, self.virtual_s
                     await asyncio.sleep(min(self.TICK_S, (duration_s - elapsed) / self.config.time_factor))
-                self.position_cm = [s + d for s, d in zip(start, delta, strict=True)]
-                self.height_cm = target_h
+                self.pose.x, self.pose.y, self.pose.z = at(1.0)
+                self.pose.yaw = _signed(start.yaw + turn)
                 if land:
                     self.flying = False
+                    self.pose.z = 0.0
             finally:
                 self.moving = False
+                self.velocity = (0.0, 0.0, 0.0)
             if self.config.autoland_from == "finished":
                 self.quiet_since_s = max(self.quiet_since_s, self.virtual_s)
             self._reply(addr, "ok", entry)
@@ -324,9 +580,34 @@ class EmulatedTello(asyncio.DatagramProtocol):
         self.motion = asyncio.create_task(motion())
         return None
 
+    # ------------------------------------------------------------------ the camera
+    def _start_stream(self) -> None:
+        if self.stream is not None and self.stream.running:
+            return
+        source = StreamSource(
+            destination=lambda: None if self.client is None or self.silent else (self.client[0], self.video_port),
+            fps=lambda: self.fps,
+            downward=lambda: self.downvision,
+            pose=lambda: (self.pose.x, self.pose.y, self.pose.z, self.pose.yaw),
+            sending=self._video_alive,
+        )
+        self.stream = VideoStream(self.config.host, source, self.config.scene)
+        self.stream.start()
+        self.streams_started += 1
+
+    def _video_alive(self) -> bool:
+        after = self.config.faults.video_loss_after_s
+        return after is None or self.flight_s < after
+
+    def _stop_stream(self) -> None:
+        if self.stream is not None:
+            self.stream.stop()
+            self.stream = None
+
     # ------------------------------------------------------------------ clocks
     async def _physics(self) -> None:
-        """Drain the battery, count motor time, fire the battery sag, land on silence: on the drone's clock."""
+        """Drain the battery, count motor time, follow the sticks, fire the battery sag, land on
+        silence: on the drone's clock."""
         last = self.virtual_s
         power = self.config.power
         while True:
@@ -334,11 +615,14 @@ class EmulatedTello(asyncio.DatagramProtocol):
             now = self.virtual_s
             dt, last = now - last, now
             if self.flying:
-                watts = power.maneuver_w if self.moving else power.hover_w
+                self._follow_sticks(dt)
+                moving = self.moving or any(self.rc)
+                watts = power.maneuver_w if moving else power.hover_w
                 used = watts * (1 + power.deviation) * self.config.faults.drain_factor * dt
                 self.energy_used_j += used
                 self.energy_left_j = max(0.0, self.energy_left_j - used)
                 self.motor_time_s += dt
+                self.flight_s += dt
             sag = self.config.faults.battery_sag
             if sag is not None and not self._sagged and now >= sag[0]:
                 self._sagged = True
@@ -347,6 +631,22 @@ class EmulatedTello(asyncio.DatagramProtocol):
                 self._fall_quiet(f"(auto-land: no command for {self.config.autoland_s:g} s)")
             if self.flying and self.energy_left_j <= 0:
                 self._fall_quiet("(battery empty: landing)")
+
+    def _follow_sticks(self, dt: float) -> None:
+        """``rc``: velocity in the body frame (a = right, b = forward, c = up, d = yaw rate) until the next ``rc``.
+
+        Chosen: no decay to a hover after a while (the guides document none); the 15 s auto-land
+        still applies, and a motion command, ``stop`` or ``land`` takes the sticks over.
+        """
+        if not any(self.rc) or (self.motion is not None and not self.motion.done()):
+            return
+        right, forward, up, yaw_rate = (v * RC_CM_S_PER_UNIT for v in self.rc)
+        dx, dy = self.pose.body_to_map(forward, -right)
+        self.velocity = (dx, dy, up)
+        self.pose.x += dx * dt
+        self.pose.y += dy * dt
+        self.pose.z = max(10.0, self.pose.z + up * dt)
+        self.pose.yaw = _signed(self.pose.yaw + yaw_rate * dt)
 
     def _autoland_due(self, now: float) -> bool:
         if now - self.quiet_since_s <= self.config.autoland_s:
@@ -359,7 +659,28 @@ class EmulatedTello(asyncio.DatagramProtocol):
         if self.motion is not None and not self.motion.done():
             self.motion.cancel()
         self.log.append(LogEntry(time.monotonic(), self.virtual_s, why, None))
-        self.flying, self.moving, self.height_cm = False, False, 0.0
+        self.flying, self.moving, self.rc, self.velocity = False, False, (0, 0, 0, 0), (0.0, 0.0, 0.0)
+        self.pose.z = 0.0
+        self.on_event("auto-land", f"drone {self.name}: {why.strip('()')}")
+
+    def state_packet(self) -> str:
+        pitch, roll = self._tilt()
+        yaw = math.radians(self.pose.yaw)
+        vx, vy, vz = self.velocity
+        forward = vx * math.sin(yaw) + vy * math.cos(yaw)
+        right = vx * math.cos(yaw) - vy * math.sin(yaw)
+        return format_state(
+            int(self.height_cm),
+            self.battery,
+            int(self.motor_time_s),
+            round(_signed(self.pose.yaw)),
+            pads=self.pads,
+            pitch=pitch,
+            roll=roll,
+            velocity_dm_s=(round(forward / 10), round(right / 10), round(-vz / 10)),
+            temperature_c=self.temperatures,
+            baro_m=self.baro_base_m + self.height_cm / 100,
+        )
 
     async def _send_state(self) -> None:
         # Real time, at any speed: state is the link's, and a client's freshness checks are on its
@@ -369,8 +690,49 @@ class EmulatedTello(asyncio.DatagramProtocol):
             await asyncio.sleep(period)
             if self.client is None or not self.sdk_mode or self.silent or self.transport is None:
                 continue
-            packet = format_state(int(self.height_cm), self.battery, int(self.motor_time_s), self.yaw)
-            self.transport.sendto(packet.encode("ascii"), (self.client[0], self.state_port))
+            self.transport.sendto(self.state_packet().encode("ascii"), (self.client[0], self.state_port))
+
+
+def _arc(p1: list[int], p2: list[int]):
+    """The circle from the origin through ``p1`` to ``p2``: (radius, swept angle, point at a share of the way).
+
+    None when the three points are on one line (no circle).
+    """
+    a = [float(v) for v in p1]
+    b = [float(v) for v in p2]
+    axb = _cross(a, b)
+    norm2 = _dot(axb, axb)
+    if norm2 < 1e-9:
+        return None
+    aa, bb = _dot(a, a), _dot(b, b)
+    w = [aa * bv - bb * av for av, bv in zip(a, b, strict=True)]
+    centre = [v / (2 * norm2) for v in _cross(w, axb)]
+    radius = math.sqrt(_dot(centre, centre))
+    u = [-c / radius for c in centre]  # from the centre to the start (the origin)
+    n = [v / math.sqrt(norm2) for v in axb]
+    v = _cross(n, u)
+
+    def angle(p: list[float]) -> float:
+        rel = [pv - cv for pv, cv in zip(p, centre, strict=True)]
+        return math.atan2(_dot(rel, v), _dot(rel, u)) % (2 * math.pi)
+
+    swept = angle(b)
+
+    def point_at(share: float) -> tuple[float, float, float]:
+        theta = swept * share
+        return tuple(
+            c + radius * (math.cos(theta) * uu + math.sin(theta) * vv) for c, uu, vv in zip(centre, u, v, strict=True)
+        )
+
+    return radius, swept, point_at
+
+
+def _dot(a, b) -> float:
+    return sum(x * y for x, y in zip(a, b, strict=True))
+
+
+def _cross(a, b) -> list[float]:
+    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 
 
 def _ints(args: list[str], count: int) -> list[int] | None:
@@ -383,17 +745,36 @@ def _ints(args: list[str], count: int) -> list[int] | None:
 
 
 class EmulatedFleet:
-    """Several emulated drones in one event loop (``swarmsense emulate``, tests)."""
+    """Several emulated drones in one event loop and one airspace (``swarmsense emulate``, tests).
 
-    def __init__(self, configs: list[EmulatorConfig]) -> None:
-        self.drones = {c.host: EmulatedTello(c) for c in configs}
+    The drones share the fleet's clock (one epoch), so that the airspace log and every drone's
+    command log speak of the same virtual seconds.
+    """
+
+    def __init__(
+        self,
+        configs: list[EmulatorConfig],
+        limits: AirspaceLimits | None = None,
+        on_event: Callable[[str, str], None] | None = None,
+    ) -> None:
+        self.epoch = time.monotonic()
+        self.drones = {c.host: EmulatedTello(c, self.epoch) for c in configs}
+        self.on_event = on_event or (lambda kind, text: None)
+        for drone in self.drones.values():
+            drone.on_event = self.on_event
+        factor = configs[0].time_factor if configs else 1.0
+        self.airspace = Airspace(list(self.drones.values()), limits or AirspaceLimits(), factor, self.on_event)
+        self._watch: asyncio.Task | None = None
 
     async def __aenter__(self) -> EmulatedFleet:
         for drone in self.drones.values():
             await drone.start()
+        self._watch = asyncio.create_task(self.airspace.watch())
         return self
 
     async def __aexit__(self, *exc: object) -> None:
+        if self._watch is not None:
+            self._watch.cancel()
         for drone in self.drones.values():
             with contextlib.suppress(Exception):
                 drone.close()

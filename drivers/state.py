@@ -68,11 +68,34 @@ def parse_state(datagram: bytes | str, received: float | None = None) -> DroneSt
     )
 
 
-def format_state(height_cm: int, battery: int, motor_time_s: int, yaw: int = 0, tof_cm: int | None = None) -> str:
-    """A state packet in the Tello SDK's format (what the emulator sends)."""
+def format_state(
+    height_cm: int,
+    battery: int,
+    motor_time_s: int,
+    yaw: int = 0,
+    tof_cm: int | None = None,
+    *,
+    pads: bool = False,
+    pitch: int = 0,
+    roll: int = 0,
+    velocity_dm_s: tuple[int, int, int] = (0, 0, 0),
+    temperature_c: tuple[int, int] = (60, 62),
+    baro_m: float | None = None,
+    acceleration_mg: tuple[float, float, float] = (0.0, 0.0, -1000.0),
+) -> str:
+    """A state packet in the Tello SDK's format (what the emulator sends).
+
+    Without mission pads (``mon``) a Tello reports ``mid:-2`` and ``x/y/z -200``; with pads on
+    and none in sight, ``mid:-1`` and ``-100``. ``baro`` is absolute (metres above sea level).
+    """
     tof = tof_cm if tof_cm is not None else max(10, height_cm)
+    mid, pad = (-1, -100) if pads else (-2, -200)
+    vgx, vgy, vgz = velocity_dm_s
+    agx, agy, agz = acceleration_mg
+    baro = baro_m if baro_m is not None else height_cm / 100
     return (
-        f"mid:-1;x:0;y:0;z:0;mpry:0,0,0;pitch:0;roll:0;yaw:{yaw};vgx:0;vgy:0;vgz:0;templ:60;temph:62;"
-        f"tof:{tof};h:{height_cm};bat:{battery};baro:{height_cm / 100:.2f};time:{motor_time_s};"
-        f"agx:0.00;agy:0.00;agz:-1000.00;\r\n"
+        f"mid:{mid};x:{pad};y:{pad};z:{pad};mpry:0,0,0;pitch:{pitch};roll:{roll};yaw:{yaw};"
+        f"vgx:{vgx};vgy:{vgy};vgz:{vgz};templ:{temperature_c[0]};temph:{temperature_c[1]};"
+        f"tof:{tof};h:{height_cm};bat:{battery};baro:{baro:.2f};time:{motor_time_s};"
+        f"agx:{agx:.2f};agy:{agy:.2f};agz:{agz:.2f};\r\n"
     )

@@ -134,6 +134,17 @@ def test_results_carry_the_energy_accounting(demo):
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("case", ["coordinated", "greedy"])
+def test_the_papers_mission_one_drone_at_a_time_logs_no_airspace_conflict(demo, case):
+    out, _ = demo
+    log = json.loads((out / case / "emulator.json").read_text())
+    airspace = log["airspace"]
+    assert airspace["conflicts"] == [] and airspace["checks"] > 1000
+    assert airspace["min_separation_cm"] is None  # never two drones in the air at once
+    assert not any("auto-land" in c["command"] for host, d in log.items() if host != "airspace" for c in d["commands"])
+
+
+@pytest.mark.slow
 def test_open_data_is_in_every_flown_run_folder(demo):
     out, _ = demo
     document = _results(out, "greedy")

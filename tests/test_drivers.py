@@ -195,7 +195,8 @@ async def test_the_emulator_speaks_the_sdk_and_lands_by_itself_without_commands(
             assert await loop.run_in_executor(None, ask, "command") == "ok"
             assert await loop.run_in_executor(None, ask, "sdk?") == "30"
             assert await loop.run_in_executor(None, ask, "battery?") == "100"
-            assert await loop.run_in_executor(None, ask, "flip x") == "unknown command: flip"
+            assert await loop.run_in_executor(None, ask, "flip f") == "error Motor stop"  # on the ground
+            assert await loop.run_in_executor(None, ask, "dance") == "unknown command: dance"
             assert await loop.run_in_executor(None, ask, "forward 30") == "error Motor stop"
             assert await loop.run_in_executor(None, ask, f"port {state.getsockname()[1]} 11112") == "ok"
             packet = await loop.run_in_executor(None, state.recv, 1024)

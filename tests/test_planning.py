@@ -7,6 +7,7 @@ import statistics
 from pathlib import Path
 
 from conftest import EXAMPLES
+from PIL import Image
 
 from swarmsense.mission.cli import main
 from swarmsense.mission.model.collective_plan import plan_mission
@@ -50,6 +51,8 @@ def test_plan_writes_a_complete_run_folder_that_epos_reproduces(tmp_path: Path) 
         [f"agent_{k}.plans" for k in range(10)] + ["requirements.target"]
     )
     assert load_mission(out / "mission.toml").requirements() == load_mission(PAPER).requirements()
+    with Image.open(out / "map.png") as picture:  # the sensing map seen from above: 168 x 118 cm at 5 px/cm
+        assert picture.size == (840, 590) and picture.mode == "L"
     # The plans folder is an EPOS dataset: the Java-compatible command selects exactly the same.
     again = tmp_path / "again"
     (tmp_path / "datasets").mkdir()

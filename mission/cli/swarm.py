@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import sys
 import time
 from pathlib import Path
 
@@ -277,21 +278,34 @@ def cmd_launch(args: argparse.Namespace, console: Console) -> int:
 
 
 def cmd_emulate(args: argparse.Namespace, console: Console) -> int:
-    from swarmsense.mission.swarm.emulated_fleet import FaultSpecError, emulator_configs, parse_faults, serve
+    from swarmsense.mission.swarm.emulated_fleet import (
+        FaultSpecError,
+        airspace_limits,
+        emulator_configs,
+        parse_faults,
+        serve,
+    )
 
     mission = load_mission(args.mission)
     try:
-        faults = parse_faults(args.drop_reply, args.silent, args.sag, args.silent_trip, args.drain)
+        faults = parse_faults(args.drop_reply, args.silent, args.sag, args.silent_trip, args.drain, args.video_loss)
         configs = emulator_configs(mission, time_factor(args, mission), faults, args.drone or None)
     except FaultSpecError as exc:
         raise UsageError(str(exc)) from None
+    if args.netns:
+        from swarmsense.mission.swarm.netns import NetnsError, emulate_in_namespace
+
+        try:
+            return emulate_in_namespace(args.netns, [c.host for c in configs], sys.argv[1:])
+        except NetnsError as exc:
+            raise UsageError(f"--netns: {exc}") from None
 
     def ready(fleet) -> None:
         hosts = " ".join(c.host for c in configs)
         print(f"emulating {len(configs)} Tello drones at speed {configs[0].time_factor:g}: {hosts}", flush=True)
 
     try:
-        asyncio.run(serve(configs, ready, Path(args.log) if args.log else None))
+        asyncio.run(serve(configs, ready, Path(args.log) if args.log else None, airspace_limits(mission)))
     except OSError as exc:
         raise UsageError(f"cannot bind an emulated drone: {exc}") from None
     return 0
@@ -343,7 +357,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=[],
         metavar="FAULT",
         help="kill-agent:K:planning|flying, freeze-agent:K:planning|flying, drone-silent:K:SECONDS, "
-        "battery-sag:K:FACTOR, lose-reply:K:N (repeatable)",
+        "battery-sag:K:FACTOR, lose-reply:K:N, video-loss:K:SECONDS (repeatable)",
     )
     launch.add_argument("--agents-per-process", type=int, default=1, metavar="M", help="drones per process (1)")
     launch.add_argument("--out", help="run folder (default runs/<mission>-launch)")
@@ -371,6 +385,15 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--silent-trip", action="append", default=[], metavar="DRONE:S", help="silent S virtual s into the trip"
     )
     emulate.add_argument("--drain", action="append", default=[], metavar="DRONE:F", help="battery drains F x faster")
+    emulate.add_argument(
+        "--video-loss", action="append", default=[], metavar="DRONE:S", help="video stops S virtual s into the flight"
+    )
+    emulate.add_argument(
+        "--netns",
+        metavar="NAME",
+        help="(root) run the drones in network namespace NAME joined to this host by a veth pair, the fleet's "
+        "hosts as its addresses: any Tello program (stock djitellopy binds 0.0.0.0:8889) can fly them",
+    )
     emulate.set_defaults(handler=cmd_emulate)
 
     router = sub.add_parser("router", help="a Zenoh router for multi-machine deployments")

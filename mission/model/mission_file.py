@@ -48,6 +48,9 @@ class MapSpec(_Section):
     requirements: list[float] | None = None
     density_file: str | None = None
     total_seconds: float | None = Field(default=None, gt=0)
+    image: str | None = None
+    """A picture of the map (PNG, JPEG; any size, stretched over it), relative to the mission file;
+    default: a generated city map. Its bottom-left corner is cell 0's outer corner."""
 
     @field_validator("requirements")
     @classmethod
@@ -161,6 +164,10 @@ class EposSpec(_Section):
 class DroneEntry(_Section):
     id: int = Field(ge=0, le=65535)
     host: str = "127.0.0.1"
+    pad_cm: tuple[float, float] | None = None
+    """Where the drone takes off and lands, in the map frame (x along the columns, y along the rows,
+    from cell 0's outer corner); default: the base cell's centre. May lie outside the map, inside
+    the geofence."""
     command_port: int | None = Field(default=None, ge=1025, le=65535)
     """Local UDP port the agent sends commands from (default 9000 + 3 x the drone's rank in the fleet)."""
     state_port: int | None = Field(default=None, ge=1025, le=65535)
@@ -228,6 +235,10 @@ class ExecutionSpec(_Section):
     """When a member is lost mid-round, the survivors start a new round among themselves."""
     max_rounds: int = Field(default=5, ge=0, le=100)
     """Re-planning rounds at most (after the first)."""
+    separation_cm: float = Field(default=25.0, gt=0)
+    """Two airborne drones closer than this horizontally (and ``separation_vertical_cm`` vertically) conflict."""
+    separation_vertical_cm: float = Field(default=60.0, gt=0)
+    """The downwash: a drone this far below another one is still in its way."""
 
     @field_validator("keepalive_s")
     @classmethod
@@ -266,6 +277,15 @@ class Mission(_Section):
                     "move more than 20 cm along some axis, so each cell side must exceed 20 cm "
                     '(or set fleet.driver = "none")'
                 )
+        margin = self.execution.geofence_margin_cm
+        for entry in self.fleet.drones:
+            if entry.pad_cm is not None:
+                x, y = entry.pad_cm
+                if not (-margin <= x <= self.map.width_cm + margin and -margin <= y <= self.map.height_cm + margin):
+                    raise ValueError(
+                        f"fleet.drones: drone {entry.id}'s pad ({x:g}, {y:g}) cm is outside the geofence "
+                        f"(the map {self.map.width_cm:g} x {self.map.height_cm:g} cm plus {margin:g} cm)"
+                    )
         power = power_model(self.drone)
         smallest = power.hover_w * self.plans.hover_seconds * self.plans.min_cells
         if smallest > self.drone.usable_energy_j:
@@ -274,6 +294,14 @@ class Mission(_Section):
                 f"({self.plans.min_cells} cells x {self.plans.hover_seconds:g} s hovering = {smallest:.0f} J)"
             )
         return self
+
+    def pad(self, drone: int) -> tuple[float, float]:
+        """Drone ``drone``'s pad in the map frame: its ``pad_cm``, or the base cell's centre."""
+        entry = self.fleet.entry(drone)
+        if entry.pad_cm is not None:
+            return entry.pad_cm
+        row, col = divmod(self.map.base_cell, self.map.cols)
+        return ((col + 0.5) * self.map.width_cm / self.map.cols, (row + 0.5) * self.map.height_cm / self.map.rows)
 
     def requirements(self) -> list[float]:
         """Hover seconds required per cell: the list, or equation (1) over the density grid."""

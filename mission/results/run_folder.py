@@ -1,4 +1,5 @@
-"""The run folder, the unit of record: ``mission.toml`` (effective config), ``plans/`` (an
+"""The run folder, the unit of record: ``mission.toml`` (effective config), ``map.png`` (the
+sensing map seen from above, cell 0's corner at its bottom-left), ``plans/`` (an
 EPOS dataset: ``agent_<k>.plans`` and the requirements as ``.target``), ``epos/`` (the Java
 output CSVs), ``epos.properties`` (to re-run the same dataset with ``swarmsense epos``) and
 ``results.json``.
@@ -16,6 +17,7 @@ from swarmsense.mission.model.collective_plan import PlanningResult
 from swarmsense.mission.model.metrics import inefficiency, rss
 from swarmsense.mission.model.plans import epos_inputs
 from swarmsense.mission.model.power import power_model
+from swarmsense.mission.model.sensing_image import write_map_png
 
 
 def results_document(result: PlanningResult) -> dict[str, Any]:
@@ -66,6 +68,7 @@ def write_run_folder(result: PlanningResult, out: Path, epos_extra: dict[str, An
     """
     out.mkdir(parents=True, exist_ok=True)
     (out / "mission.toml").write_text(result.mission.effective_toml(), encoding="utf-8")
+    write_map_png(result.mission, out / "map.png")  # the map seen from above; cell 0 at the bottom-left
     plans_dir = out / "plans"
     plans_dir.mkdir(exist_ok=True)
     for index, member in enumerate(result.members):

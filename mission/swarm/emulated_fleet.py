@@ -1,7 +1,8 @@
 """``swarmsense emulate``: the mission's fleet as Tello SDK emulators on their hosts (127.0.0.x).
 
-This is the glue that gives the emulator the mission's power figures (the emulator itself
-does not know the mission or its power model) and parses the fault-injection flags.
+This is the glue that gives the emulator what it must not compute itself (it knows no mission):
+the power figures of the mission's model, each drone's pad and id, the sensing-map picture its
+downward camera sees, the airspace's separations, and the fault-injection flags.
 """
 
 from __future__ import annotations
@@ -9,12 +10,15 @@ from __future__ import annotations
 import asyncio
 import json
 import signal
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from swarmsense.drivers.airspace import AirspaceLimits
+from swarmsense.drivers.camera import CameraScene
 from swarmsense.drivers.emulator import EmulatedFleet, EmulatorConfig, Faults, PowerFigures
 from swarmsense.mission.model.mission_file import Mission
 from swarmsense.mission.model.power import power_model
+from swarmsense.mission.model.sensing_image import sensing_image
 
 
 class FaultSpecError(ValueError):
@@ -22,15 +26,22 @@ class FaultSpecError(ValueError):
 
 
 def parse_faults(
-    drop: list[str], silent: list[str], sag: list[str], silent_trip: list[str] = (), drain: list[str] = ()
+    drop: Sequence[str],
+    silent: Sequence[str],
+    sag: Sequence[str],
+    silent_trip: Sequence[str] = (),
+    drain: Sequence[str] = (),
+    video_loss: Sequence[str] = (),
 ) -> dict[int, Faults]:
-    """``--drop-reply D:N``, ``--silent D:T`` (virtual s after the first command), ``--sag D:T:P`` (virtual s, percent),
-    ``--silent-trip D:T`` (virtual s after takeoff), ``--drain D:F`` (drain factor) -> faults per drone."""
+    """``--drop-reply D:N``, ``--silent D:T`` (virtual s after the first command), ``--sag D:T:P``
+    (virtual s, percent), ``--silent-trip D:T`` (virtual s after takeoff), ``--drain D:F`` (drain
+    factor), ``--video-loss D:T`` (virtual s of flight) -> faults per drone."""
     drops: dict[int, set[int]] = {}
     silence: dict[int, float] = {}
     sags: dict[int, tuple[float, int]] = {}
     trips: dict[int, float] = {}
     drains: dict[int, float] = {}
+    losses: dict[int, float] = {}
     try:
         for spec in silent_trip:
             drone, at = spec.split(":")
@@ -47,16 +58,42 @@ def parse_faults(
         for spec in sag:
             drone, at, percent = spec.split(":")
             sags[int(drone)] = (float(at), int(percent))
+        for spec in video_loss:
+            drone, at = spec.split(":")
+            losses[int(drone)] = float(at)
     except ValueError:
         raise FaultSpecError(
             "fault flags are --drop-reply DRONE:N, --silent DRONE:SECONDS, --sag DRONE:SECONDS:PERCENT, "
-            "--silent-trip DRONE:SECONDS, --drain DRONE:FACTOR"
+            "--silent-trip DRONE:SECONDS, --drain DRONE:FACTOR, --video-loss DRONE:SECONDS"
         ) from None
-    drones = set(drops) | set(silence) | set(sags) | set(trips) | set(drains)
+    drones = set(drops) | set(silence) | set(sags) | set(trips) | set(drains) | set(losses)
     return {
-        d: Faults(frozenset(drops.get(d, set())), silence.get(d), sags.get(d), trips.get(d), drains.get(d, 1.0))
+        d: Faults(
+            frozenset(drops.get(d, set())),
+            silence.get(d),
+            sags.get(d),
+            trips.get(d),
+            drains.get(d, 1.0),
+            losses.get(d),
+        )
         for d in drones
     }
+
+
+def camera_scene(mission: Mission) -> CameraScene:
+    """The sensing map as the downward cameras see it: at the sensing height, exactly one cell."""
+    spec = mission.map
+    return CameraScene(
+        sensing_image(mission),
+        spec.width_cm,
+        spec.height_cm,
+        (spec.width_cm / spec.cols, spec.height_cm / spec.rows),
+        spec.sensing_height_cm,
+    )
+
+
+def airspace_limits(mission: Mission) -> AirspaceLimits:
+    return AirspaceLimits(mission.execution.separation_cm, mission.execution.separation_vertical_cm)
 
 
 def emulator_configs(
@@ -73,6 +110,7 @@ def emulator_configs(
     strangers = sorted(set(drones or []) - set(mission.fleet.ids))
     if strangers:
         raise FaultSpecError(f"--drone {strangers[0]}: not in the mission's fleet {mission.fleet.ids}")
+    scene = camera_scene(mission)
     return [
         EmulatorConfig(
             host=entry.host,
@@ -82,19 +120,32 @@ def emulator_configs(
             takeoff_height_cm=spec.takeoff_height_cm,
             serial=f"0TQZEMU{entry.id:05d}",
             faults=faults.get(entry.id, Faults()),
+            drone_id=entry.id,
+            pad_cm=mission.pad(entry.id),
+            scene=scene,
         )
         for entry in sorted(mission.fleet.drones, key=lambda e: e.id)
         if drones is None or entry.id in drones
     ]
 
 
-async def serve(configs: list[EmulatorConfig], ready: Callable[[EmulatedFleet], None], log: Path | None) -> None:
-    """Run the emulators until SIGINT/SIGTERM; then write every drone's command log to ``log``."""
+async def serve(
+    configs: list[EmulatorConfig],
+    ready: Callable[[EmulatedFleet], None],
+    log: Path | None,
+    limits: AirspaceLimits | None = None,
+) -> None:
+    """Run the emulators until SIGINT/SIGTERM; then write every drone's command log and the
+    airspace's to ``log``. Conflicts and auto-landings are printed as they happen."""
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
-    async with EmulatedFleet(configs) as fleet:
+
+    def said(kind: str, text: str) -> None:
+        print(text, flush=True)
+
+    async with EmulatedFleet(configs, limits, said) as fleet:
         ready(fleet)
         await stop.wait()
         if log is not None:
@@ -102,12 +153,17 @@ async def serve(configs: list[EmulatorConfig], ready: Callable[[EmulatedFleet], 
             log.write_text(json.dumps(fleet_log(fleet), indent=1) + "\n", encoding="utf-8")
 
 
-def fleet_log(fleet: EmulatedFleet) -> dict[str, dict]:
-    return {
+def fleet_log(fleet: EmulatedFleet) -> dict:
+    """Every drone's commands and energy by host, and the shared airspace (``"airspace"``)."""
+    document: dict = {
         host: {
+            "drone": drone.config.drone_id,
             "energy_used_j": drone.energy_used_j,
             "battery": drone.battery,
             "virtual_s": drone.virtual_s,
+            "video": None
+            if drone.streams_started == 0
+            else {"streams": drone.streams_started, "bad_datagrams": drone.bad_datagrams},
             "commands": [
                 {"real_s": e.real_s, "virtual_s": e.virtual_s, "command": e.command, "reply": e.reply}
                 for e in drone.log
@@ -115,3 +171,5 @@ def fleet_log(fleet: EmulatedFleet) -> dict[str, dict]:
         }
         for host, drone in fleet.drones.items()
     }
+    document["airspace"] = fleet.airspace.to_json()
+    return document

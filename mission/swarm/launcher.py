@@ -38,7 +38,12 @@ LOOPBACK_ANY_PORT = "tcp/127.0.0.1:0"
 
 
 AGENT_FAULTS = {"kill-agent": signal.SIGKILL, "freeze-agent": signal.SIGSTOP}
-EMULATOR_FAULTS = {"drone-silent": "--silent-trip", "battery-sag": "--drain", "lose-reply": "--drop-reply"}
+EMULATOR_FAULTS = {
+    "drone-silent": "--silent-trip",
+    "battery-sag": "--drain",
+    "lose-reply": "--drop-reply",
+    "video-loss": "--video-loss",
+}
 
 
 @dataclass(frozen=True)
@@ -52,14 +57,15 @@ class Injection:
 
 def parse_injections(specs: list[str], fleet: list[int]) -> list[Injection]:
     """``kill-agent:K:planning|flying``, ``freeze-agent:K:planning|flying``, ``drone-silent:K:SECONDS``,
-    ``battery-sag:K:FACTOR``, ``lose-reply:K:N`` -> injections; ``ValueError`` names a bad one."""
+    ``battery-sag:K:FACTOR``, ``lose-reply:K:N``, ``video-loss:K:SECONDS`` -> injections; ``ValueError``
+    names a bad one."""
     injections = []
     for spec in specs:
         parts = spec.split(":")
         if len(parts) != 3 or parts[0] not in {**AGENT_FAULTS, **EMULATOR_FAULTS}:
             raise ValueError(
                 f"--inject {spec!r}: expected kill-agent:K:planning|flying, freeze-agent:K:planning|flying, "
-                "drone-silent:K:SECONDS, battery-sag:K:FACTOR or lose-reply:K:N"
+                "drone-silent:K:SECONDS, battery-sag:K:FACTOR, lose-reply:K:N or video-loss:K:SECONDS"
             )
         kind, drone, arg = parts
         if not drone.isdigit() or int(drone) not in fleet:

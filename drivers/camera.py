@@ -1,0 +1,247 @@
+"""The emulated Tello's cameras: what they see, and the H.264 stream a Tello sends.
+
+What a Tello sends after ``streamon`` (``tello-fidelity.md``, section 2): raw H.264 Annex-B to
+the client's video port, cut into 1460-byte datagrams (a shorter one ends a frame; a frame that
+is an exact multiple of 1460 bytes gets a trailing zero byte so that the rule holds), 30 fps
+(or the ``setfps`` rate), SPS/PPS repeated with every keyframe (one every 30 frames) so that a
+receiver that joins late decodes from the next one, and an access unit delimiter after each
+frame so that a parser emits it at once.
+
+The forward camera (default) is 960x720; the downward one (``downvision 1``) is grey 320x240 and
+shows the part of the sensing-map image under the drone: its footprint is centred on the drone,
+turns with its heading and grows with its height; at the reference height (the mission's
+sensing height) it is exactly one cell.
+
+A stream runs in its own thread, in real time (it is the link's), off the event loop. It reads
+the drone's pose as the emulator updates it; it never writes to the drone.
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from fractions import Fraction
+
+import av
+import numpy as np
+from PIL import Image
+
+DATAGRAM = 1460
+AUD = b"\x00\x00\x00\x01\x09\xf0"
+"""Access unit delimiter: appended after each frame so that a receiver's parser emits it at once."""
+FORWARD_SIZE = (960, 720)
+DOWNWARD_SIZE = (320, 240)
+GOP = 30
+X264_OPTIONS = {
+    "preset": "ultrafast",
+    "tune": "zerolatency",
+    "crf": "28",
+    "x264-params": f"keyint={GOP}:min-keyint={GOP}:scenecut=0:repeat-headers=1:bframes=0",
+}
+
+
+@dataclass(frozen=True)
+class CameraScene:
+    """The sensing map as the downward camera sees it.
+
+    ``image`` is grey (uint8, rows x columns) seen from above and covers exactly
+    ``width_cm`` x ``height_cm``: its top-left pixel is the map's corner at (0, ``height_cm``),
+    so cell 0's outer corner (0, 0) is its **bottom-left** corner (x to the right, y up).
+    ``footprint_cm`` is what the downward camera sees from ``reference_height_cm``.
+    """
+
+    image: np.ndarray
+    width_cm: float
+    height_cm: float
+    footprint_cm: tuple[float, float]
+    reference_height_cm: float
+
+
+@dataclass
+class StreamStats:
+    frames: int = 0
+    keyframes: int = 0
+    datagrams: int = 0
+    bytes: int = 0
+    busy_s: float = 0.0
+    """Seconds spent rendering, encoding and sending (the stream's CPU, roughly)."""
+    send_errors: int = 0
+
+    @property
+    def ms_per_frame(self) -> float:
+        return 1000 * self.busy_s / self.frames if self.frames else 0.0
+
+
+def render_downward(scene: CameraScene, x_cm: float, y_cm: float, height_cm: float, yaw_deg: float) -> np.ndarray:
+    """The 320x240 grey picture under a drone at (x, y) and ``height_cm``, heading ``yaw_deg``.
+
+    The top of the picture is the drone's forward direction. Beyond the map the floor is mid-grey.
+    """
+    width, height = DOWNWARD_SIZE
+    scale = max(height_cm, 1.0) / scene.reference_height_cm
+    span_x = scene.footprint_cm[0] * scale / width  # cm per output pixel, across
+    span_y = scene.footprint_cm[1] * scale / height  # and along
+    rows, cols = scene.image.shape
+    px_per_cm_x, px_per_cm_y = cols / scene.width_cm, rows / scene.height_cm
+    yaw = math.radians(yaw_deg)
+    forward = (math.sin(yaw), math.cos(yaw))
+    right = (math.cos(yaw), -math.sin(yaw))
+    # Output pixel (u, v) -> map point -> image pixel, as PIL's affine map (input = A (u, v) + c).
+    du_x, du_y = right[0] * span_x, right[1] * span_x  # map cm per +u
+    dv_x, dv_y = -forward[0] * span_y, -forward[1] * span_y  # map cm per +v (v grows downwards)
+    origin_x = x_cm - du_x * width / 2 - dv_x * height / 2
+    origin_y = y_cm - du_y * width / 2 - dv_y * height / 2
+    a, b, c = du_x * px_per_cm_x, dv_x * px_per_cm_x, origin_x * px_per_cm_x
+    d, e, f = -du_y * px_per_cm_y, -dv_y * px_per_cm_y, (scene.height_cm - origin_y) * px_per_cm_y
+    picture = _image(scene).transform(
+        (width, height), Image.Transform.AFFINE, (a, b, c, d, e, f), resample=Image.Resampling.BILINEAR, fillcolor=128
+    )
+    return np.asarray(picture, dtype=np.uint8)
+
+
+_IMAGES: dict[int, Image.Image] = {}
+
+
+def _image(scene: CameraScene) -> Image.Image:
+    key = id(scene.image)
+    if key not in _IMAGES:
+        _IMAGES[key] = Image.fromarray(scene.image, mode="L")
+    return _IMAGES[key]
+
+
+def render_forward(yaw_deg: float, height_cm: float) -> np.ndarray:
+    """The forward camera: a plain grey room whose horizon moves with height and heading (960x720)."""
+    width, height = FORWARD_SIZE
+    horizon = int(height * (0.5 + min(height_cm, 300) / 1200))
+    shift = int(yaw_deg * 4) % width
+    picture = np.full((height, width), 96, dtype=np.uint8)
+    picture[:horizon] = 170
+    stripes = (np.arange(width) + shift) % 240 < 8
+    picture[horizon:, stripes] = 60
+    return picture
+
+
+def _yuv420(grey: np.ndarray) -> av.VideoFrame:
+    rows, cols = grey.shape
+    chroma = np.full((rows // 2, cols), 128, dtype=np.uint8)  # U and V planes, each (rows/2, cols/2), stacked
+    return av.VideoFrame.from_ndarray(np.concatenate([grey, chroma]), format="yuv420p")
+
+
+def datagrams(payload: bytes) -> list[bytes]:
+    """One frame's Annex-B bytes as a Tello sends them: 1460-byte datagrams, the last one shorter."""
+    if len(payload) % DATAGRAM == 0:
+        payload += b"\x00"  # a trailing zero is legal in Annex-B and keeps "a short datagram ends a frame"
+    return [payload[i : i + DATAGRAM] for i in range(0, len(payload), DATAGRAM)]
+
+
+@dataclass
+class StreamSource:
+    """What a stream needs from its drone, as callables (the emulator's state, read live)."""
+
+    destination: Callable[[], tuple[str, int] | None]
+    fps: Callable[[], float]
+    downward: Callable[[], bool]
+    pose: Callable[[], tuple[float, float, float, float]]
+    """(x_cm, y_cm, height_cm, yaw_deg) in the map frame."""
+    sending: Callable[[], bool] = field(default=lambda: True)
+    """False while the stream is lost (the ``video-loss`` fault): frames are made but not sent."""
+
+
+class VideoStream:
+    """One drone's camera stream: a thread that renders, encodes and sends until ``stop()``."""
+
+    def __init__(self, source_host: str, source: StreamSource, scene: CameraScene | None) -> None:
+        self.source = source
+        self.scene = scene
+        self.stats = StreamStats()
+        self._stop = threading.Event()
+        self._socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._socket.bind((source_host, 0))  # from the drone's address, as a Tello's stream comes
+        self._thread = threading.Thread(target=self._run, name=f"video-{source_host}", daemon=True)
+        self._last_key: tuple | None = None
+        self._last_frame: av.VideoFrame | None = None
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self, timeout: float = 2.0) -> None:
+        self._stop.set()
+        if self._thread.is_alive() and threading.current_thread() is not self._thread:
+            self._thread.join(timeout)
+        self._socket.close()
+
+    @property
+    def running(self) -> bool:
+        return self._thread.is_alive() and not self._stop.is_set()
+
+    def _encoder(self, size: tuple[int, int], fps: float) -> av.CodecContext:
+        codec = av.CodecContext.create("libx264", "w")
+        codec.width, codec.height = size
+        codec.pix_fmt = "yuv420p"
+        codec.time_base = Fraction(1, max(1, round(fps)))
+        codec.framerate = max(1, round(fps))
+        codec.gop_size = GOP
+        codec.max_b_frames = 0
+        codec.thread_count = 1
+        codec.options = dict(X264_OPTIONS)
+        return codec
+
+    def _frame(self, downward: bool) -> av.VideoFrame:
+        """This instant's picture as a frame; the last one again if the drone has not moved (cheap)."""
+        x, y, height, yaw = self.source.pose()
+        key = (downward, round(x, 1), round(y, 1), round(height, 1), round(yaw, 1))
+        if key != self._last_key:
+            if downward and self.scene is not None:
+                picture = render_downward(self.scene, x, y, height, yaw)
+            elif downward:
+                picture = np.full(DOWNWARD_SIZE[::-1], 128, dtype=np.uint8)
+            else:
+                picture = render_forward(yaw, height)
+            self._last_frame, self._last_key = _yuv420(picture), key
+        return self._last_frame
+
+    def _run(self) -> None:
+        codec: av.CodecContext | None = None
+        shape: tuple[bool, int] | None = None
+        index = 0
+        next_at = time.monotonic()
+        while not self._stop.is_set():
+            fps = max(1.0, self.source.fps())
+            downward = self.source.downward()
+            if shape != (downward, round(fps)):  # a new camera or rate: a new stream (SPS, PPS, IDR)
+                codec = self._encoder(DOWNWARD_SIZE if downward else FORWARD_SIZE, fps)
+                shape, index = (downward, round(fps)), 0
+            began = time.monotonic()
+            frame = self._frame(downward)
+            frame.pts = index
+            payload = b"".join(bytes(packet) for packet in codec.encode(frame))
+            if payload:
+                if index % GOP == 0:
+                    self.stats.keyframes += 1
+                self._send(payload + AUD)
+            self.stats.frames += 1
+            self.stats.busy_s += time.monotonic() - began
+            index += 1
+            next_at += 1.0 / fps
+            delay = next_at - time.monotonic()
+            if delay < -1.0:  # far behind (a stall): start afresh rather than burst
+                next_at = time.monotonic()
+            elif delay > 0:
+                self._stop.wait(delay)
+
+    def _send(self, payload: bytes) -> None:
+        destination = self.source.destination()
+        if destination is None or not self.source.sending():
+            return
+        for chunk in datagrams(payload):
+            try:
+                self._socket.sendto(chunk, destination)
+            except OSError:  # a client that vanished (port unreachable), a full buffer: the next frame tries again
+                self.stats.send_errors += 1
+                return
+            self.stats.datagrams += 1
+            self.stats.bytes += len(chunk)
