@@ -29,16 +29,20 @@ say() { printf '[netns-demo %s] %s\n' "$(date +%T)" "$*"; }
 ss() { "$PYTHON" -m swarmsense "$@"; }
 in_ns() { local ns="$1"; shift; ip netns exec "$ns" "$@"; }
 
+# Every process inside the run's namespaces. The PIDs recorded below are those of the backgrounded
+# `ip netns exec` wrappers' shells; a wrapper's death does not end the Python process under it.
+ns_pids() { for ns in "$CLOUD" "$SITE_A" "$SITE_B"; do ip netns pids "$ns" 2>/dev/null || true; done; }
+
 cleanup() {
   local code=$?
-  for pid in "${PIDS[@]}"; do kill -TERM "$pid" 2>/dev/null || true; done
+  for pid in "${PIDS[@]}" $(ns_pids); do kill -TERM "$pid" 2>/dev/null || true; done
   for _ in $(seq 50); do
     local alive=0
-    for pid in "${PIDS[@]}"; do kill -0 "$pid" 2>/dev/null && alive=1; done
+    for pid in "${PIDS[@]}" $(ns_pids); do kill -0 "$pid" 2>/dev/null && alive=1; done
     [ "$alive" = 0 ] && break
     sleep 0.1
   done
-  for pid in "${PIDS[@]}"; do kill -KILL "$pid" 2>/dev/null || true; done
+  for pid in "${PIDS[@]}" $(ns_pids); do kill -KILL "$pid" 2>/dev/null || true; done
   for ns in "$CLOUD" "$SITE_A" "$SITE_B"; do ip netns del "$ns" 2>/dev/null || true; done
   say "torn down (work folder: $WORK)"
   exit "$code"

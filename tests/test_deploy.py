@@ -10,6 +10,7 @@ import os
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 from conftest import ROOT
@@ -22,8 +23,23 @@ pytestmark = [
 ]
 
 
+def _demo_processes(work) -> set[int]:
+    """PIDs of processes that belong to a netns demo (its mission file or its work folder in their command)."""
+    found = set()
+    for proc in Path("/proc").iterdir():
+        if proc.name.isdigit():
+            try:
+                command = (proc / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            except OSError:
+                continue
+            if "netns-mission.toml" in command or str(work) in command:
+                found.add(int(proc.name))
+    return found
+
+
 def test_the_netns_demo_flies_across_three_secured_hosts_through_a_cut_and_a_restore(tmp_path):
     work = tmp_path / "netns"
+    before = _demo_processes(work)
     done = subprocess.run(
         ["bash", str(ROOT / "deploy" / "netns-demo.sh"), str(work)],
         capture_output=True, text=True, timeout=420, env={**os.environ, "PYTHON": sys.executable},
@@ -37,3 +53,5 @@ def test_the_netns_demo_flies_across_three_secured_hosts_through_a_cut_and_a_res
     # Torn down: no namespace of the run is left.
     assert not [ns for ns in subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout.split()
                 if ns.startswith("ss") and ns.endswith(("cloud", "a", "b"))]  # fmt: skip
+    # And nothing it started is left running, in any namespace.
+    assert not _demo_processes(work) - before
