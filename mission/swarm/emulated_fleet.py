@@ -161,9 +161,10 @@ def fleet_log(fleet: EmulatedFleet) -> dict:
             "energy_used_j": drone.energy_used_j,
             "battery": drone.battery,
             "virtual_s": drone.virtual_s,
+            "bad_datagrams": drone.bad_datagrams,
             "video": None
-            if drone.streams_started == 0
-            else {"streams": drone.streams_started, "bad_datagrams": drone.bad_datagrams},
+            if drone.stream is None and drone.streams_started == 0
+            else {"streams": drone.streams_started, **_stream_figures(drone)},
             "commands": [
                 {"real_s": e.real_s, "virtual_s": e.virtual_s, "command": e.command, "reply": e.reply}
                 for e in drone.log
@@ -173,3 +174,11 @@ def fleet_log(fleet: EmulatedFleet) -> dict:
     }
     document["airspace"] = fleet.airspace.to_json()
     return document
+
+
+def _stream_figures(drone) -> dict:
+    """The running stream's counters (frames, bytes, ms per frame); empty once it stopped."""
+    if drone.stream is None:
+        return {}
+    stats = drone.stream.stats
+    return {"frames": stats.frames, "bytes": stats.bytes, "ms_per_frame": round(stats.ms_per_frame, 3)}
