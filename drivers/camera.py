@@ -59,6 +59,11 @@ class CameraScene:
     height_cm: float
     footprint_cm: tuple[float, float]
     reference_height_cm: float
+    picture: Image.Image = field(init=False, repr=False, compare=False)
+    """``image`` as a PIL image, made once: every frame is an affine crop of it."""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "picture", Image.fromarray(self.image, mode="L"))
 
 
 @dataclass
@@ -97,20 +102,10 @@ def render_downward(scene: CameraScene, x_cm: float, y_cm: float, height_cm: flo
     origin_y = y_cm - du_y * width / 2 - dv_y * height / 2
     a, b, c = du_x * px_per_cm_x, dv_x * px_per_cm_x, origin_x * px_per_cm_x
     d, e, f = -du_y * px_per_cm_y, -dv_y * px_per_cm_y, (scene.height_cm - origin_y) * px_per_cm_y
-    picture = _image(scene).transform(
+    picture = scene.picture.transform(
         (width, height), Image.Transform.AFFINE, (a, b, c, d, e, f), resample=Image.Resampling.BILINEAR, fillcolor=128
     )
     return np.asarray(picture, dtype=np.uint8)
-
-
-_IMAGES: dict[int, Image.Image] = {}
-
-
-def _image(scene: CameraScene) -> Image.Image:
-    key = id(scene.image)
-    if key not in _IMAGES:
-        _IMAGES[key] = Image.fromarray(scene.image, mode="L")
-    return _IMAGES[key]
 
 
 def render_forward(yaw_deg: float, height_cm: float) -> np.ndarray:

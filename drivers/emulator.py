@@ -40,6 +40,7 @@ import asyncio
 import contextlib
 import math
 import time
+import zlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Literal
@@ -150,6 +151,11 @@ class Pose:
         yaw = math.radians(self.yaw)
         return (forward * math.sin(yaw) - left * math.cos(yaw), forward * math.cos(yaw) + left * math.sin(yaw))
 
+    def map_to_body(self, dx: float, dy: float) -> tuple[float, float]:
+        """A map-frame vector as (forward, right) in the drone's frame."""
+        yaw = math.radians(self.yaw)
+        return (dx * math.sin(yaw) + dy * math.cos(yaw), dx * math.cos(yaw) - dy * math.sin(yaw))
+
 
 def _signed(degrees: float) -> float:
     """An angle in (-180, 180], as a Tello reports ``yaw``."""
@@ -203,7 +209,7 @@ class EmulatedTello(asyncio.DatagramProtocol):
         self._tasks: list[asyncio.Task] = []
         self._sagged = False
         self.takeoff_at_s: float | None = None
-        self.baro_base_m = 100.0 + (hash(config.serial) % 1000) / 100.0
+        self.baro_base_m = 100.0 + zlib.crc32(config.serial.encode()) % 1000 / 100.0
         """Chosen: an absolute barometric altitude of 100-110 m above sea level at the floor."""
         self.on_event: Callable[[str, str], None] = lambda kind, text: None
 
@@ -326,9 +332,15 @@ class EmulatedTello(asyncio.DatagramProtocol):
         return self._motion(verb, args, addr, entry)
 
     def _query(self, verb: str) -> str | None:
+        reply = self._queries().get(verb)
+        return None if reply is None else reply()
+
+    def _attitude(self) -> str:
         pitch, roll = self._tilt()
-        templ, temph = self.temperatures
-        queries = {
+        return f"pitch:{pitch};roll:{roll};yaw:{round(_signed(self.pose.yaw))};"
+
+    def _queries(self) -> dict[str, Callable[[], str]]:
+        return {
             "battery?": lambda: str(self.battery),
             "sdk?": lambda: "30",
             "sn?": lambda: self.config.serial,
@@ -337,8 +349,8 @@ class EmulatedTello(asyncio.DatagramProtocol):
             "tof?": lambda: f"{max(100, int(self.height_cm * 10))}mm",
             "speed?": lambda: f"{self.speed_cm_s:.1f}",
             "wifi?": lambda: "90",  # Chosen: a strong signal (SNR 90), as a drone a few metres away
-            "temp?": lambda: f"{templ}~{temph}C",
-            "attitude?": lambda: f"pitch:{pitch};roll:{roll};yaw:{round(_signed(self.pose.yaw))};",
+            "temp?": lambda: "{}~{}C".format(*self.temperatures),
+            "attitude?": self._attitude,
             "baro?": lambda: f"{self.baro_base_m + self.height_cm / 100:.6f}",
             "acceleration?": lambda: "agx:0.00;agy:0.00;agz:-1000.00;",
             # SDK 3.0 reads. Chosen: the answers of a Tello EDU with the EDU Wi-Fi module.
@@ -348,7 +360,6 @@ class EmulatedTello(asyncio.DatagramProtocol):
             "ssid?": lambda: f"TELLO-{self.config.serial[-6:]}",
             "active?": lambda: "ok",
         }
-        return queries[verb]() if verb in queries else None
 
     def _setting(self, verb: str, args: list[str]) -> str | None:
         if verb == "keepalive":
@@ -417,10 +428,7 @@ class EmulatedTello(asyncio.DatagramProtocol):
 
     def _tilt(self) -> tuple[int, int]:
         """Chosen: pitch and roll lean 1 degree per 10 cm/s into the motion (0 while hovering)."""
-        yaw = math.radians(self.pose.yaw)
-        vx, vy, _ = self.velocity
-        forward = vx * math.sin(yaw) + vy * math.cos(yaw)
-        right = vx * math.cos(yaw) - vy * math.sin(yaw)
+        forward, right = self.pose.map_to_body(*self.velocity[:2])
         return round(-forward / 10), round(right / 10)
 
     def _emergency(self) -> None:
@@ -665,10 +673,8 @@ class EmulatedTello(asyncio.DatagramProtocol):
 
     def state_packet(self) -> str:
         pitch, roll = self._tilt()
-        yaw = math.radians(self.pose.yaw)
-        vx, vy, vz = self.velocity
-        forward = vx * math.sin(yaw) + vy * math.cos(yaw)
-        right = vx * math.cos(yaw) - vy * math.sin(yaw)
+        forward, right = self.pose.map_to_body(*self.velocity[:2])
+        vz = self.velocity[2]
         return format_state(
             int(self.height_cm),
             self.battery,

@@ -88,6 +88,18 @@ def _drain(sock: socket.socket) -> None:
             sock.recv(2048)
 
 
+@contextlib.asynccontextmanager
+async def _one_drone(config: EmulatorConfig):
+    """One emulated drone and a bare client of it in SDK mode: yields (drone, client)."""
+    async with EmulatedFleet([config]) as fleet:
+        client = Client(config.host)
+        try:
+            await client.start()
+            yield fleet.drones[config.host], client
+        finally:
+            client.close()
+
+
 def _config(host: str, **overrides) -> EmulatorConfig:
     settings = {"host": host, "power": POWER, "time_factor": 10.0}
     settings.update(overrides)
@@ -156,66 +168,56 @@ def _ncc(a: np.ndarray, b: np.ndarray) -> float:
 
 @pytest.mark.slow
 async def test_rc_and_emergency_are_not_answered_and_leave_no_stale_reply():
-    async with EmulatedFleet([_config("127.0.91.1")]) as fleet:
-        drone, client = fleet.drones["127.0.91.1"], Client("127.0.91.1")
-        try:
-            await client.start()
-            assert await client.ask("takeoff") == "ok"
-            assert await client.ask("rc 0 50 0 0", timeout=0.3) is None  # never answered
-            before = drone.pose.y
-            await asyncio.sleep(0.2)  # 2 virtual seconds at 50 cm/s forward (+y)
-            assert drone.pose.y - before == pytest.approx(100, abs=25)
-            state = await client.latest_state()
-            assert state["vgx"] != 0  # live velocity in the state
-            assert await client.ask("rc 0 0 0 0", timeout=0.3) is None
-            assert await client.ask("forward 30") == "ok"  # its own reply, not a stale one
-            assert await client.ask("emergency", timeout=0.5) is None
-            assert not drone.flying and drone.height_cm == 0
-            began = time.monotonic()
-            assert await client.ask("takeoff") == "ok"
-            assert time.monotonic() - began >= 0.25  # 3 virtual seconds of takeoff, not a stale `ok`
-        finally:
-            client.close()
+    async with _one_drone(_config("127.0.91.1")) as (drone, client):
+        assert await client.ask("takeoff") == "ok"
+        assert await client.ask("rc 0 50 0 0", timeout=0.3) is None  # never answered
+        before = drone.pose.y
+        await asyncio.sleep(0.2)  # 2 virtual seconds at 50 cm/s forward (+y)
+        assert drone.pose.y - before == pytest.approx(100, abs=25)
+        state = await client.latest_state()
+        assert state["vgx"] != 0  # live velocity in the state
+        assert await client.ask("rc 0 0 0 0", timeout=0.3) is None
+        assert await client.ask("forward 30") == "ok"  # its own reply, not a stale one
+        assert await client.ask("emergency", timeout=0.5) is None
+        assert not drone.flying and drone.height_cm == 0
+        began = time.monotonic()
+        assert await client.ask("takeoff") == "ok"
+        assert time.monotonic() - began >= 0.25  # 3 virtual seconds of takeoff, not a stale `ok`
 
 
 @pytest.mark.slow
 async def test_flip_curve_and_the_read_and_set_commands_answer_as_the_guides_say():
-    async with EmulatedFleet([_config("127.0.91.2")]) as fleet:
-        drone, client = fleet.drones["127.0.91.2"], Client("127.0.91.2")
-        try:
-            await client.start()
-            assert await client.ask("flip f") == "error Motor stop"  # on the ground
-            assert await client.ask("takeoff") == "ok"
-            assert await client.ask("flip f") == "ok" and await client.ask("flip x") == "error"
-            assert await client.ask("curve 50 50 0 100 0 0 30") == "ok"  # a half circle of radius 50
-            assert drone.position_cm[:2] == pytest.approx([100, 0], abs=1)
-            assert await client.ask("curve 50 50 0 100 0 0 70") == "out of range"  # speed 10-60
-            assert await client.ask("curve 30 0 0 60 0 0 30") == "error"  # no circle
-            assert await client.ask("curve 500 1 0 -500 0 0 30") == "error"  # radius above 10 m
-            assert await client.ask("cw 270") == "ok"
-            assert (await client.latest_state())["yaw"] == -90  # signed
-            assert re.fullmatch(r"\d+~\d+C", await client.ask("temp?"))
-            assert await client.ask("wifi?") == "90"
-            assert re.fullmatch(r"pitch:-?\d+;roll:-?\d+;yaw:-90;", await client.ask("attitude?"))
-            assert float(await client.ask("baro?")) > 50  # absolute, metres above sea level
-            assert (await client.ask("acceleration?")).startswith("agx:")
-            for query, pattern in (("hardware?", "TELLO"), ("ssid?", r"TELLO-\w{6}"), ("active?", "ok")):
-                assert re.fullmatch(pattern, await client.ask(query))
-            assert await client.ask("speed?") == "100.0"
-            for good in ("setfps middle", "setbitrate 3", "setresolution low", "mon", "mdirection 2", "moff"):
-                assert await client.ask(good) == "ok", good
-            assert await client.ask("setfps fast") == "error" and await client.ask("setbitrate 9") == "error"
-            assert await client.ask("go 50 0 0 50 m1") == "error"  # no mission pad in sight
-            state = await client.latest_state()
-            assert (state["mid"], state["x"]) == (-2, -200)  # pads off
-            assert await client.ask("mon") == "ok"
-            await asyncio.sleep(0.25)
-            state = await client.latest_state()
-            assert (state["mid"], state["x"]) == (-1, -100)  # pads on, none in sight
-            assert await client.ask("land") == "ok"
-            assert drone.temperatures[0] > 55  # warmer after a flight
-        finally:
-            client.close()
+    async with _one_drone(_config("127.0.91.2")) as (drone, client):
+        assert await client.ask("flip f") == "error Motor stop"  # on the ground
+        assert await client.ask("takeoff") == "ok"
+        assert await client.ask("flip f") == "ok" and await client.ask("flip x") == "error"
+        assert await client.ask("curve 50 50 0 100 0 0 30") == "ok"  # a half circle of radius 50
+        assert drone.position_cm[:2] == pytest.approx([100, 0], abs=1)
+        assert await client.ask("curve 50 50 0 100 0 0 70") == "out of range"  # speed 10-60
+        assert await client.ask("curve 30 0 0 60 0 0 30") == "error"  # no circle
+        assert await client.ask("curve 500 1 0 -500 0 0 30") == "error"  # radius above 10 m
+        assert await client.ask("cw 270") == "ok"
+        assert (await client.latest_state())["yaw"] == -90  # signed
+        assert re.fullmatch(r"\d+~\d+C", await client.ask("temp?"))
+        assert await client.ask("wifi?") == "90"
+        assert re.fullmatch(r"pitch:-?\d+;roll:-?\d+;yaw:-90;", await client.ask("attitude?"))
+        assert float(await client.ask("baro?")) > 50  # absolute, metres above sea level
+        assert (await client.ask("acceleration?")).startswith("agx:")
+        for query, pattern in (("hardware?", "TELLO"), ("ssid?", r"TELLO-\w{6}"), ("active?", "ok")):
+            assert re.fullmatch(pattern, await client.ask(query))
+        assert await client.ask("speed?") == "100.0"
+        for good in ("setfps middle", "setbitrate 3", "setresolution low", "mon", "mdirection 2", "moff"):
+            assert await client.ask(good) == "ok", good
+        assert await client.ask("setfps fast") == "error" and await client.ask("setbitrate 9") == "error"
+        assert await client.ask("go 50 0 0 50 m1") == "error"  # no mission pad in sight
+        state = await client.latest_state()
+        assert (state["mid"], state["x"]) == (-2, -200)  # pads off
+        assert await client.ask("mon") == "ok"
+        await asyncio.sleep(0.25)
+        state = await client.latest_state()
+        assert (state["mid"], state["x"]) == (-1, -100)  # pads on, none in sight
+        assert await client.ask("land") == "ok"
+        assert drone.temperatures[0] > 55  # warmer after a flight
 
 
 @pytest.mark.slow
@@ -245,27 +247,22 @@ async def test_takeoff_is_refused_on_a_battery_too_low_to_fly_and_bad_input_gets
 
 @pytest.mark.slow
 async def test_the_stream_is_h264_in_1460_byte_datagrams_that_a_late_receiver_decodes_at_the_set_rate():
-    async with EmulatedFleet([_config("127.0.92.1")]) as fleet:
-        client = Client("127.0.92.1")
-        try:
-            await client.start()
-            assert await client.ask("streamon") == "ok"
-            await asyncio.sleep(0.7)  # joins late: decodes from the next keyframe (SPS/PPS repeated)
-            frames = await _frames(client, 1.5)
-            assert len(frames) >= 20 and frames[-1].shape == (720, 960)  # the forward camera
-            assert await client.ask("downvision 1") == "ok" and await client.ask("setfps low") == "ok"
-            await asyncio.sleep(0.3)
-            frames = await _frames(client, 2.2)
-            assert frames and frames[-1].shape == (240, 320)
-            assert 7 <= len(frames) <= 14  # 5 fps
-            stats = fleet.drones["127.0.92.1"].stream.stats
-            assert stats.keyframes >= 2 and stats.ms_per_frame < 20
-            client.video.close()  # the client vanishes mid-stream: the drone streams on and keeps answering
-            await asyncio.sleep(0.5)
-            assert fleet.drones["127.0.92.1"].stream.running and await client.ask("battery?") == "100"
-            assert await client.ask("streamoff") == "ok" and fleet.drones["127.0.92.1"].stream is None
-        finally:
-            client.close()
+    async with _one_drone(_config("127.0.92.1")) as (drone, client):
+        assert await client.ask("streamon") == "ok"
+        await asyncio.sleep(0.7)  # joins late: decodes from the next keyframe (SPS/PPS repeated)
+        frames = await _frames(client, 1.5)
+        assert len(frames) >= 20 and frames[-1].shape == (720, 960)  # the forward camera
+        assert await client.ask("downvision 1") == "ok" and await client.ask("setfps low") == "ok"
+        await asyncio.sleep(0.3)
+        frames = await _frames(client, 2.2)
+        assert frames and frames[-1].shape == (240, 320)
+        assert 7 <= len(frames) <= 14  # 5 fps
+        stats = drone.stream.stats
+        assert stats.keyframes >= 2 and stats.ms_per_frame < 20
+        client.video.close()  # the client vanishes mid-stream: the drone streams on and keeps answering
+        await asyncio.sleep(0.5)
+        assert drone.stream.running and await client.ask("battery?") == "100"
+        assert await client.ask("streamoff") == "ok" and drone.stream is None
 
 
 @pytest.mark.slow
@@ -274,41 +271,31 @@ async def test_the_downward_camera_at_the_sensing_height_shows_the_drones_cell_o
     (config,) = emulator_configs(mission, 10.0)
     picture = sensing_image(mission)
     crops = [np.asarray(Image.fromarray(cell_crop(picture, mission, c)).resize((320, 240)), float) for c in range(16)]
-    async with EmulatedFleet([config]):
-        client = Client(config.host)
-        try:
-            await client.start()
-            assert await client.ask("takeoff") == "ok" and await client.ask("down 40") == "ok"  # 80 -> 40 cm
-            assert await client.ask("streamon") == "ok" and await client.ask("downvision 1") == "ok"
-            # From the base cell's centre (21, 14.75) to the centres of cells 6 and 9, one at a time.
-            for cell, go in ((0, None), (6, "go 30 -84 0 50"), (9, "go 30 42 0 50")):
-                if go is not None:
-                    assert await client.ask(go) == "ok"
-                await asyncio.sleep(0.3)
-                frame = (await _frames(client, 0.6))[-1].astype(float)
-                scores = [_ncc(frame, crop) for crop in crops]
-                assert int(np.argmax(scores)) == cell, (cell, np.round(scores, 2))
-                runner_up = max(score for c, score in enumerate(scores) if c != cell)
-                assert scores[cell] > 0.5 and scores[cell] - runner_up > 0.2, np.round(scores, 2)
-        finally:
-            client.close()
+    async with _one_drone(config) as (_, client):
+        assert await client.ask("takeoff") == "ok" and await client.ask("down 40") == "ok"  # 80 -> 40 cm
+        assert await client.ask("streamon") == "ok" and await client.ask("downvision 1") == "ok"
+        # From the base cell's centre (21, 14.75) to the centres of cells 6 and 9, one at a time.
+        for cell, go in ((0, None), (6, "go 30 -84 0 50"), (9, "go 30 42 0 50")):
+            if go is not None:
+                assert await client.ask(go) == "ok"
+            await asyncio.sleep(0.3)
+            frame = (await _frames(client, 0.6))[-1].astype(float)
+            scores = [_ncc(frame, crop) for crop in crops]
+            assert int(np.argmax(scores)) == cell, (cell, np.round(scores, 2))
+            runner_up = max(score for c, score in enumerate(scores) if c != cell)
+            assert scores[cell] > 0.5 and scores[cell] - runner_up > 0.2, np.round(scores, 2)
 
 
 @pytest.mark.slow
 async def test_a_lost_video_stream_sends_nothing_after_its_seconds_of_flight():
     config = _config("127.0.92.2", faults=Faults(video_loss_after_s=5.0))
-    async with EmulatedFleet([config]):
-        client = Client("127.0.92.2")
-        try:
-            await client.start()
-            assert await client.ask("streamon") == "ok"
-            assert await _frames(client, 0.6)  # on the ground: streaming
-            assert await client.ask("takeoff") == "ok"
-            await asyncio.sleep(0.6)  # 6 virtual seconds into the flight
-            client.drain_video()  # what was sent before the loss
-            assert not await _frames(client, 0.8)
-        finally:
-            client.close()
+    async with _one_drone(config) as (_, client):
+        assert await client.ask("streamon") == "ok"
+        assert await _frames(client, 0.6)  # on the ground: streaming
+        assert await client.ask("takeoff") == "ok"
+        await asyncio.sleep(0.6)  # 6 virtual seconds into the flight
+        client.drain_video()  # what was sent before the loss
+        assert not await _frames(client, 0.8)
 
 
 # ---------------------------------------------------------------------------------------- the airspace

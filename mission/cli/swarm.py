@@ -6,7 +6,6 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
-import sys
 import time
 from pathlib import Path
 
@@ -296,7 +295,7 @@ def cmd_emulate(args: argparse.Namespace, console: Console) -> int:
         from swarmsense.mission.swarm.netns import NetnsError, emulate_in_namespace
 
         try:
-            return emulate_in_namespace(args.netns, [c.host for c in configs], sys.argv[1:])
+            return emulate_in_namespace(args.netns, [c.host for c in configs], args.argv)
         except NetnsError as exc:
             raise UsageError(f"--netns: {exc}") from None
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from swarmsense.mission.model.mission_file import MapSpec
+from swarmsense.mission.model.mission_file import MapSpec, Mission
 
 
 @dataclass(frozen=True)
@@ -38,3 +38,11 @@ class Grid:
     def distance_m(self, a: int, b: int) -> float:
         (xa, ya), (xb, yb) = self.centre_cm(a), self.centre_cm(b)
         return math.hypot(xa - xb, ya - yb) / 100.0
+
+
+def pad_cm(mission: Mission, drone: int) -> tuple[float, float]:
+    """Drone ``drone``'s pad in the map frame: its ``pad_cm``, or the base cell's centre."""
+    entry = mission.fleet.entry(drone)
+    if entry.pad_cm is not None:
+        return entry.pad_cm
+    return Grid.of(mission.map).centre_cm(mission.map.base_cell)

@@ -295,14 +295,6 @@ class Mission(_Section):
             )
         return self
 
-    def pad(self, drone: int) -> tuple[float, float]:
-        """Drone ``drone``'s pad in the map frame: its ``pad_cm``, or the base cell's centre."""
-        entry = self.fleet.entry(drone)
-        if entry.pad_cm is not None:
-            return entry.pad_cm
-        row, col = divmod(self.map.base_cell, self.map.cols)
-        return ((col + 0.5) * self.map.width_cm / self.map.cols, (row + 0.5) * self.map.height_cm / self.map.rows)
-
     def requirements(self) -> list[float]:
         """Hover seconds required per cell: the list, or equation (1) over the density grid."""
         if self.map.requirements is not None:

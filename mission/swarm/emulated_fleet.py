@@ -16,6 +16,7 @@ from pathlib import Path
 from swarmsense.drivers.airspace import AirspaceLimits
 from swarmsense.drivers.camera import CameraScene
 from swarmsense.drivers.emulator import EmulatedFleet, EmulatorConfig, Faults, PowerFigures
+from swarmsense.mission.model.grid import pad_cm
 from swarmsense.mission.model.mission_file import Mission
 from swarmsense.mission.model.power import power_model
 from swarmsense.mission.model.sensing_image import sensing_image
@@ -121,7 +122,7 @@ def emulator_configs(
             serial=f"0TQZEMU{entry.id:05d}",
             faults=faults.get(entry.id, Faults()),
             drone_id=entry.id,
-            pad_cm=mission.pad(entry.id),
+            pad_cm=pad_cm(mission, entry.id),
             scene=scene,
         )
         for entry in sorted(mission.fleet.drones, key=lambda e: e.id)
