@@ -7,7 +7,7 @@ Standalone (JSON only), so that it reads the run folder wherever it was written:
 * both sites kept flying while site A was cut off from the cloud (flight events of each site
   between the cut and the restore);
 * the cloud's recording got site B's telemetry during the cut and none of site A's, and site
-  A's telemetry again after the restore;
+  A's telemetry again after the restore; and cell pictures (JPEG) from both sites;
 * the first round chose the plans the same mission chooses with every agent on one host, and
   the EPOS phase across the three hosts against one host; how soon site A was heard again.
 """
@@ -15,6 +15,7 @@ Standalone (JSON only), so that it reads the run folder wherever it was written:
 from __future__ import annotations
 
 import argparse
+import base64
 import json
 import sys
 from pathlib import Path
@@ -85,6 +86,15 @@ def main() -> int:
     check(during_a == 0, f"the cloud got none of site A's telemetry during the cut ({during_a} samples)")
     check(after_a > 0, f"site A's telemetry reached the cloud again after the restore ({after_a} samples)")
 
+    # The sensor data: each site's cell pictures (JPEG) in the cloud's recording, readable.
+    frames = [r for r in recording if r["key"].endswith("/frame") and "sender" in r]
+    readable = [r for r in frames if base64.b64decode(r["body"].get("jpeg_base64", ""))[:2] == b"\xff\xd8"]
+    frames_a = sum(r["sender"] in site_a for r in readable)
+    frames_b = sum(r["sender"] in site_b for r in readable)
+    check(frames_a > 0 and frames_b > 0, f"the cloud recorded pictures from both sites (A {frames_a}, B {frames_b})")
+    check(len(readable) == len(frames), f"every recorded picture is a JPEG ({len(readable)} of {len(frames)})")
+    frame_bytes = [len(base64.b64decode(r["body"]["jpeg_base64"])) for r in readable]
+
     # Site A's telemetry back at the cloud: how long after the restore the first sample came.
     back = min((r["time"] for r in telemetry if r["sender"] in site_a and r["time"] > args.restore), default=None)
     reconnect_s = None if back is None else back - args.restore
@@ -110,6 +120,9 @@ def main() -> int:
         "cloud_samples_site_a_after_restore": after_a,
         "cloud_samples_site_b_during_cut": during_b,
         "site_a_telemetry_back_after_restore_s": reconnect_s,
+        "cloud_frames_site_a": frames_a,
+        "cloud_frames_site_b": frames_b,
+        "cloud_frame_bytes_mean": sum(frame_bytes) / len(frame_bytes) if frame_bytes else None,
         "cut_at": args.cut,
         "restored_at": args.restore,
     }

@@ -41,6 +41,7 @@ import djitellopy
 import djitellopy.tello as tello_module
 
 from swarmsense.drivers.base import AUTOLAND_S, LONGEST_SILENCE_S, DroneError, DroneUnresponsive
+from swarmsense.drivers.frames import Frame, FrameGrabber
 from swarmsense.drivers.state import DroneState, StateError, parse_state
 
 log = logging.getLogger(__name__)
@@ -188,7 +189,7 @@ class TelloDrone:
         self._subscribers: list[asyncio.Queue[DroneState]] = []
         self._loop: asyncio.AbstractEventLoop | None = None
         self.lost_replies: list[str] = []
-        self._frames: asyncio.Future | None = None
+        self._grabber: FrameGrabber | None = None
         self._last_reply_at = 0.0
         self._abandon = threading.Event()
         """Set by ``emergency`` and ``close``: a command still waiting for its reply gives up."""
@@ -478,30 +479,49 @@ class TelloDrone:
             if self.latest() is None:
                 raise DroneUnresponsive(f"{self.name}: no state for {self.stale_after_s:g} s while hovering")
 
-    async def capture_frame(self, timeout: float = 6.0) -> bytes | None:
-        """A PNG of the downward camera, or None if no frame arrives within ``timeout``.
+    # ------------------------------------------------------------------ the camera
+    async def start_video(self, downward: bool = True) -> FrameGrabber:
+        """Switch to the downward camera (or the forward one) and start the stream into a grabber.
 
-        The first call switches to the downward camera and starts the H.264 stream to this
-        drone's video port, decoded by djitellopy's PyAV reader in its own thread (opening the
-        stream blocks for up to 5 s, so not in the command worker). The emulator sends no video.
+        The grabber binds this drone's video port first, so that no datagram of the stream is
+        sent to a closed port. Starting it again only switches the camera.
         """
-        if self._frames is None:
-            await self._control("downvision 1")
-            await self._control("streamon")
-            self.tello.vs_udp_port = self.video_port
-            self._frames = asyncio.get_running_loop().run_in_executor(
-                None, lambda: self.tello.get_frame_read(with_queue=True)
-            )
-        try:
-            reader = await asyncio.wait_for(asyncio.shield(self._frames), timeout)
-        except Exception:  # TelloException (no stream), TimeoutError
+        if self._grabber is None:
+            try:
+                self._grabber = FrameGrabber(self.video_port, name=self.name).start()
+            except OSError as exc:
+                raise DroneError(f"{self.name}: cannot bind the video port {self.video_port}: {exc}") from None
+        await self._control(f"downvision {1 if downward else 0}")
+        await self._control("streamon")
+        return self._grabber
+
+    async def frame_after(self, since: float, timeout: float) -> Frame | None:
+        """The first frame that arrived after ``since`` (``time.monotonic()``), within ``timeout`` real s.
+
+        None without video or if none comes in time; a frame that arrived at ``since`` or earlier is
+        never the answer.
+        """
+        grabber = self._grabber
+        if grabber is None:
             return None
-        deadline = time.monotonic() + timeout
-        while (frame := reader.frame) is None:
-            if time.monotonic() > deadline:
-                return None
-            await asyncio.sleep(0.05)
-        return await asyncio.get_running_loop().run_in_executor(None, _png, frame)
+        return await grabber.next_after(since, timeout)
+
+    def video(self) -> dict[str, Any] | None:
+        """The grabber's counters and the age (real s) of its newest frame; None without video."""
+        grabber = self._grabber
+        if grabber is None:
+            return None
+        latest = grabber.latest()
+        return {**grabber.stats.to_json(), "age_s": None if latest is None else time.monotonic() - latest.arrived}
+
+    async def stop_video(self) -> None:
+        """``streamoff`` (a lost reply is no error: the stream is ours to ignore) and close the grabber."""
+        grabber, self._grabber = self._grabber, None
+        if grabber is None:
+            return
+        with contextlib.suppress(DroneError):
+            await self._control("streamoff")
+        await asyncio.to_thread(grabber.stop)
 
     async def land(self) -> None:
         """Land. Once asked to, the drone is not kept alive any more, whether the ``ok`` comes or not:
@@ -545,6 +565,11 @@ class TelloDrone:
     async def close(self) -> None:
         self._stop_keeper()
         self._abandon.set()
+        grabber, self._grabber = self._grabber, None
+        if grabber is not None:
+            with contextlib.suppress(Exception):  # no reply awaited: closing must not wait on the drone
+                self._sent("streamoff")
+            await asyncio.to_thread(grabber.stop)
         self._worker.shutdown(wait=False, cancel_futures=True)
         self.link.listen(self.host, lambda state: None)
         tello_module.drones.pop(self.host, None)
@@ -552,16 +577,6 @@ class TelloDrone:
 
 def _bad(reply: str) -> str:
     raise ValueError(reply)
-
-
-def _png(frame: Any) -> bytes:
-    import io
-
-    from PIL import Image
-
-    buffer = io.BytesIO()
-    Image.fromarray(frame).save(buffer, format="PNG")
-    return buffer.getvalue()
 
 
 def _in_range(name: str, value: Any, low: int, high: int) -> int:

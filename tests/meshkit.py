@@ -8,19 +8,24 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import socket
 import textwrap
 from collections.abc import AsyncIterator, Sequence
 from pathlib import Path
 
 import numpy as np
+from PIL import Image
 
 from swarmsense.agents.mesh_bus import BusReport, MeshBus, RoundConfig
 from swarmsense.agents.params import EposParams
 from swarmsense.agents.run import build_hosted_agents, collect
 from swarmsense.drivers.emulator import EmulatedFleet, EmulatedTello, EmulatorConfig, Faults, PowerFigures
 from swarmsense.drivers.tello import TelloDrone, TelloLink
+from swarmsense.mission.model.grid import pad_cm
 from swarmsense.mission.model.mission_file import Mission
 from swarmsense.mission.model.power import power_model
+from swarmsense.mission.model.sensing_image import cell_crop
+from swarmsense.mission.swarm.emulated_fleet import camera_scene
 from swarmsense.transport.bridge import Mesh
 from swarmsense.transport.config import MeshConfig
 
@@ -147,19 +152,44 @@ async def emulated_drone(
     faults: Faults | None = None,
     autoland_from: str = "finished",
 ) -> AsyncIterator[tuple[TelloDrone, EmulatedTello]]:
-    """One emulated Tello at ``host`` with the mission's power figures (5 % deviation), and the
-    real driver connected to it over UDP: for tests that drive a ``Flight`` in-process."""
+    """One emulated Tello at ``host`` on the first drone's pad, with the mission's power figures (5 %
+    deviation) and its camera over the mission's map, and the real driver connected to it over UDP (its video on a
+    free loopback port): for tests that drive a ``Flight`` in-process."""
     power = power_model(mission.drone)
     config = EmulatorConfig(
         host, PowerFigures(power.hover_w, power.maneuver_w, mission.drone.battery_energy_j, 0.05),
         battery_start=battery_start, time_factor=speed, faults=faults or Faults(), autoland_from=autoland_from,
+        scene=camera_scene(mission), pad_cm=pad_cm(mission, mission.fleet.ids[0]),
     )  # fmt: skip
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        video_port = probe.getsockname()[1]
     async with EmulatedFleet([config]) as fleet:
         link = TelloLink(0, 0, bind_host="127.0.0.1")
-        drone = TelloDrone("d1", host, link, time_factor=speed)
+        drone = TelloDrone("d1", host, link, video_port=video_port, time_factor=speed)
         try:
             await drone.connect()
             yield drone, fleet.drones[host]
         finally:
             await drone.close()
             link.close()
+
+
+def best_cells(run_dir, mission, visits) -> list[tuple[int, int, float]]:
+    """(cell, the cell its frame matches best, the margin over the runner-up) for each visit with a frame."""
+    with Image.open(run_dir / "map.png") as picture:
+        truth = np.asarray(picture.convert("L"))
+    crops = [
+        np.asarray(Image.fromarray(cell_crop(truth, mission, c)).resize((320, 240)), float).ravel()
+        for c in range(mission.map.cells)
+    ]
+    out = []
+    for visit in visits:
+        with Image.open(run_dir / visit["frame"]) as frame:
+            image = np.asarray(frame.convert("L"), float)
+        assert image.shape == (240, 320) and image.std() > 10, visit["frame"]  # decodes, not blank
+        scores = [float(np.corrcoef(image.ravel(), crop)[0, 1]) for crop in crops]
+        best = int(np.argmax(scores))
+        runner_up = max(s for c, s in enumerate(scores) if c != visit["cell"])
+        out.append((visit["cell"], best, scores[visit["cell"]] - runner_up))
+    return out

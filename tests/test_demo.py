@@ -12,12 +12,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from meshkit import open_hub
+from meshkit import best_cells, open_hub
 from PIL import Image
 
 from swarmsense.mission.cli import main
 from swarmsense.mission.live.dashboard import Dashboard
 from swarmsense.mission.live.watch import replay
+from swarmsense.mission.model.mission_file import load_mission
 from swarmsense.mission.results.opendata import VISIT_COLUMNS
 from swarmsense.transport.envelope import pack
 
@@ -145,6 +146,24 @@ def test_the_papers_mission_one_drone_at_a_time_logs_no_airspace_conflict(demo, 
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("case", ["coordinated", "greedy"])
+def test_every_sensed_visit_has_a_picture_that_shows_its_own_cell_best(demo, case):
+    out, _ = demo
+    run = out / case
+    mission = load_mission(run / "mission.toml")
+    with (run / "data" / "visits.csv").open() as handle:
+        visits = [{**r, "cell": int(r["cell"])} for r in csv.DictReader(handle) if float(r["sensed_s"]) > 0]
+    assert visits and all(v["frame"] for v in visits)
+    assert all((run / v["frame"]).is_file() for v in visits)
+    matches = best_cells(run, mission, visits)  # each decodes, is not blank, and is compared with every crop
+    assert [best for _, best, _ in matches] == [v["cell"] for v in visits]
+    assert min(margin for _, _, margin in matches) > 0.1
+    document = _results(out, case)
+    assert document["frames"]["saved"] == len(visits) and document["frames"]["without_picture"] == []
+    assert (run / "report" / "mosaic.png").is_file() and (out / "report" / f"mosaic_{case}.png").is_file()
+
+
+@pytest.mark.slow
 def test_open_data_is_in_every_flown_run_folder(demo):
     out, _ = demo
     document = _results(out, "greedy")
@@ -172,7 +191,8 @@ def test_swarmsense_report_regenerates_everything_from_the_records_alone(demo, t
             del drone[key]
     (run / "results.json").write_text(json.dumps(document))
     assert main(["report", str(run)]) == 0
-    assert len(_figures(run / "report")) == 3 and (run / "report" / "index.html").is_file()
+    assert len(_figures(run / "report")) == 4 and (run / "report" / "index.html").is_file()
+    assert (run / "report" / "mosaic.png").read_bytes() == (out / "coordinated" / "report" / "mosaic.png").read_bytes()
     rebuilt = json.loads((run / "results.json").read_text())
     assert rebuilt["drones"] == _results(out, "coordinated")["drones"]
     assert (run / "data" / "visits.csv").read_text() == (out / "coordinated" / "data" / "visits.csv").read_text()

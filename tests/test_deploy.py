@@ -50,6 +50,8 @@ def test_the_netns_demo_flies_across_three_secured_hosts_through_a_cut_and_a_res
     assert figures["epos_seconds_three_hosts"] > 0 and figures["epos_seconds_one_host"] > 0
     assert figures["cloud_samples_site_a_after_restore"] > 0 and figures["cloud_samples_site_b_during_cut"] > 0
     assert 0 < figures["site_a_telemetry_back_after_restore_s"] < 30
+    assert figures["cloud_frames_site_a"] > 0 and figures["cloud_frames_site_b"] > 0  # pictures from both sites
+    assert 1_000 < figures["cloud_frame_bytes_mean"] < 20_000
     # Torn down: no namespace of the run is left.
     assert not [ns for ns in subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout.split()
                 if ns.startswith("ss") and ns.endswith(("cloud", "a", "b"))]  # fmt: skip

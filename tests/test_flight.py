@@ -149,9 +149,9 @@ async def test_with_max_airborne_two_the_trips_overlap(tmp_path):
 
 
 async def test_a_lost_reply_and_a_silent_drone_are_handled_without_a_hang(tmp_path):
-    # Drone 1 loses the reply to its first `go`; drone 2 stops answering 1.5 s into the mission
-    # (75 s of its own time at x50).
-    run = Mission(tmp_path, drones=2, max_airborne=2, emulator_flags=("--drop-reply", "1:6", "--silent", "2:75"))
+    # Drone 1 loses the reply to one of its first motions (reply 8, counting the camera's `downvision`
+    # and `streamon`); drone 2 stops answering 1.5 s into the mission (75 s of its own time at x50).
+    run = Mission(tmp_path, drones=2, max_airborne=2, emulator_flags=("--drop-reply", "1:8", "--silent", "2:75"))
     started = time.monotonic()
     ended = await run.run()
     assert ended[1][0] == 0, ended[1]

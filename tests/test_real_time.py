@@ -7,8 +7,10 @@ from __future__ import annotations
 
 import asyncio
 
+import numpy as np
 import pytest
 from meshkit import emulated_drone, write_mission
+from PIL import Image
 
 from swarmsense.drivers.base import AUTOLAND_S
 from swarmsense.mission.flight.executor import Flight, split_move
@@ -16,6 +18,7 @@ from swarmsense.mission.model.grid import Grid
 from swarmsense.mission.model.mission_file import MissionError, load_mission, parse_mission
 from swarmsense.mission.model.plans import make_plan
 from swarmsense.mission.model.power import power_model
+from swarmsense.mission.model.sensing_image import cell_crop, sensing_image
 
 HOST = "127.0.81.1"
 
@@ -44,9 +47,17 @@ def test_legs_longer_than_ten_drone_seconds_are_split_without_changing_the_route
 
 
 async def _fly(
-    tmp_path, speed: float, cells: list[int], hold_s: float = 0.0, keepalive: bool = True, host: str = HOST, **emulator
+    tmp_path,
+    speed: float,
+    cells: list[int],
+    hold_s: float = 0.0,
+    keepalive: bool = True,
+    host: str = HOST,
+    capture: bool = False,
+    **emulator,
 ):
-    """Fly ``cells`` (13 s each) on one emulated drone; with ``hold_s``, hold that long (drone s) at the first cell."""
+    """Fly ``cells`` (13 s each) on one emulated drone; with ``hold_s``, hold that long (drone s) at the
+    first cell; with ``capture``, the downward camera's frame of each cell goes to ``tmp_path``."""
     prefix = host.rsplit(".", 1)[0] + "."
     mission = load_mission(write_mission(tmp_path, drones=1, driver="emulator", host_prefix=prefix))
     grid, power = Grid.of(mission.map), power_model(mission.drone)
@@ -61,7 +72,7 @@ async def _fly(
     async with emulated_drone(mission, host, speed, **emulator) as (drone, emulator_drone):
         if not keepalive:
             drone.keepalive_s = None
-        flight = Flight(1, drone, mission, plan, speed, on_event)
+        flight = Flight(1, drone, mission, plan, speed, on_event, capture, save_frame_in(tmp_path))
         results = [await flight.fly()]
         if hold_s:
             await asyncio.sleep(hold_s / speed)  # the swarm "re-plans" for that long
@@ -92,9 +103,36 @@ async def test_the_same_hold_without_keepalives_ends_in_an_auto_land(tmp_path):
     assert resumed.status == "failed" and "Motor stop" in (resumed.error or "")
 
 
+def save_frame_in(folder):
+    """A flight's frame sink: the cell's PNG in ``folder`` (the path returned is absolute here)."""
+
+    def save(cell: int, frame):
+        path = folder / f"cell{cell}.png"
+
+        async def write() -> None:
+            await asyncio.to_thread(path.write_bytes, frame.png())
+
+        return str(path), write()
+
+    return save
+
+
+def assert_frames_show_their_cells(trip, mission) -> None:
+    """Every visit has a picture that arrived after the drone settled and shows that cell best."""
+    picture = sensing_image(mission)
+    crops = [np.asarray(Image.fromarray(cell_crop(picture, mission, c)).resize((320, 240)), float) for c in range(16)]
+    for visit in trip.visits:
+        assert visit.frame is not None and visit.frame_missing is None, visit
+        assert visit.frame_delay_s > 0
+        frame = np.asarray(Image.open(visit.frame), dtype=float)
+        assert frame.std() > 10  # not blank
+        scores = [float(np.corrcoef(frame.ravel(), crop.ravel())[0, 1]) for crop in crops]
+        assert int(np.argmax(scores)) == visit.cell, (visit.cell, np.round(scores, 2))
+
+
 async def _trip(tmp_path, speed: float):
     host = "127.0.82.1" if speed == 1.0 else "127.0.83.1"  # two drones: a socket is not free at once after close
-    results, _, emulator, drone, plan = await _fly(tmp_path / f"x{speed:g}", speed, [15, 12], host=host)
+    results, _, emulator, drone, plan = await _fly(tmp_path / f"x{speed:g}", speed, [15, 12], host=host, capture=True)
     (trip,) = results
     return trip, emulator, drone, plan
 
@@ -113,15 +151,22 @@ async def test_a_trip_flown_at_x1_and_at_x50_is_the_same_trip(tmp_path):
         assert b.sensed_s == pytest.approx(a.sensed_s, rel=0.05)
     quantum = 15048.0 / 100  # one percent of the pack: the battery reading's step
     assert abs(fast.energy_measured_j - slow.energy_measured_j) <= quantum + 0.02 * slow.energy_measured_j
-    # The emulator's own (unquantised) energy: the same within 2 %.
-    assert fast_emulator.energy_used_j == pytest.approx(slow_emulator.energy_used_j, rel=0.02)
-    assert fast.time_s == pytest.approx(slow.time_s, rel=0.02)
+    # The emulator's own (unquantised) energy and the trip's time: the same within 3 %. (At x50 one
+    # real millisecond is 0.05 drone seconds, and here the camera's encoder and the grabber share
+    # this process with the driver: measured +0.7-1.8 % of trip time at x50 with capture on, +0.7 % off.)
+    assert fast_emulator.energy_used_j == pytest.approx(slow_emulator.energy_used_j, rel=0.03)
+    assert fast.time_s == pytest.approx(slow.time_s, rel=0.03)
     assert not _autolands(slow_emulator) and not _autolands(fast_emulator)
     gos = [e.command for e in slow_emulator.executed("go")]
     # 0 -> 12 is one go; 12 -> 15 (126 cm) and 15 -> 0 (154 cm) are more than 10 s each: two apiece.
     assert gos == [e.command for e in fast_emulator.executed("go")] and len(gos) == 5
     for drone in (slow_drone, fast_drone):
         assert drone.longest_silence_s < 11.0
+    # The pictures: each cell's, at either speed (the camera and its stream run in real time).
+    mission = load_mission(tmp_path / "x1" / "mission.toml")
+    assert_frames_show_their_cells(slow, mission)
+    assert_frames_show_their_cells(fast, mission)
+    assert [e.command for e in slow_emulator.log if e.command.startswith("stream")] == ["streamon", "streamoff"]
     print(
         f"x1: {slow.time_s:.1f} s, {slow_emulator.energy_used_j:.0f} J, {slow_drone.keepalives} keepalives, "
         f"longest silence {slow_drone.longest_silence_s:.2f} s; x50: {fast.time_s:.1f} s, "

@@ -124,6 +124,8 @@ async def test_an_agent_publishes_only_its_own_keys_and_only_the_operator_contro
     operator = await _client(profile, endpoint, "operator")
     try:
         inbox = two.inbox()
+        frames = two.inbox()  # an agent has no use for the others' pictures: not served to it
+        two.subscribe(f"{KEYS.root}/drone/*/frame", frames)
         for key in (f"{KEYS.root}/drone/*/telemetry", f"{KEYS.root}/drone/*/event", f"{KEYS.root}/epos/**"):
             two.subscribe(key, inbox)
         two.subscribe(KEYS.control, inbox)
@@ -139,6 +141,8 @@ async def test_an_agent_publishes_only_its_own_keys_and_only_the_operator_contro
             (KEYS.up(1, 2), {"spoofed": "up"}),
             (KEYS.down(1, 2), {"spoofed": "down"}),
             (KEYS.event(2), {"spoofed": "event"}),
+            (KEYS.frame(1), {"own": "frame", "jpeg": b"\xff\xd8"}),
+            (KEYS.frame(2), {"spoofed": "frame", "jpeg": b"\xff\xd8"}),
             (KEYS.control, {"command": "land-all", "from": "agent 1"}),
         ):
             one.put(key, pack(KEYS.mission, 1, 0, 1, body))
@@ -149,7 +153,8 @@ async def test_an_agent_publishes_only_its_own_keys_and_only_the_operator_contro
         assert not [body for _, body in got + seen if isinstance(body, dict) and "spoofed" in body]
         assert [body for key, body in got if key == KEYS.control] == [{"command": "replan", "from": "operator"}]
         assert (KEYS.alive(1), True) in got and (KEYS.alive(2), True) not in got  # nor a token of another
-        assert {key for key, _ in seen} >= {KEYS.telemetry(1), KEYS.up(1, 1)}  # the operator sees everything allowed
+        assert {key for key, _ in seen} >= {KEYS.telemetry(1), KEYS.up(1, 1), KEYS.frame(1)}  # all that is allowed
+        assert await _received(frames, 0.1) == []
         del tokens
     finally:
         await asyncio.gather(one.close(), two.close(), operator.close())

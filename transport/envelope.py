@@ -13,8 +13,11 @@ import msgpack
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 VERSION = 1
-MAX_PAYLOAD = 4 * 1024 * 1024
-"""Largest accepted message (a 1,000-dimension response is 8 kB; this leaves ample room)."""
+MAX_BINARY = 64 * 1024
+"""Largest binary field: a frame's JPEG (``drivers/frames.py: MAX_FRAME_BYTES``; 5-10 kB in practice)
+and a response of the largest map (64 x 64 cells x 8 bytes = 32 kB) fit; nothing bigger does."""
+MAX_PAYLOAD = 4 * MAX_BINARY
+"""Largest accepted message: a body with a couple of the largest binary fields and its envelope."""
 
 MAX_ID = 2**31 - 1
 
@@ -80,7 +83,7 @@ def decode(payload: bytes) -> Envelope:
             raw=False,
             strict_map_key=False,
             max_str_len=1024,
-            max_bin_len=MAX_PAYLOAD,
+            max_bin_len=MAX_BINARY,
             max_array_len=65536,
             max_map_len=65536,
         )

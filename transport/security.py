@@ -7,8 +7,8 @@ network (``swarmsense deploy secure``):
   TLS; plain TCP is disabled (``transport/link/protocols = ["tls"]``);
 * a user and a random password per identity, and the routers' dictionary file;
 * an access-control policy, enforced by the routers, derived from the key-space: agent k may
-  publish only the keys that end with its own id (its EPOS messages, plan, telemetry, events
-  and liveliness tokens) and subscribe to what EPOS, the trip order and re-planning need; only
+  publish only the keys that end with its own id (its EPOS messages, plan, telemetry, events,
+  frames and liveliness tokens) and subscribe to what EPOS, the trip order and re-planning need; only
   the operator may publish ``control``; anything else is denied.
 
 Agents and the operator are clients of a router, so every message crosses a router that
@@ -165,7 +165,8 @@ def access_policy(keys: KeySpace, agents: list[int]) -> dict[str, Any]:
         _rule("operator-subscribe", SUBSCRIBING, "ingress", [f"{root}/**"]),
         _rule("operator-receive", RECEIVING, "egress", [f"{root}/**"]),
         # What every agent receives and subscribes to: EPOS, every drone's events, plans and
-        # telemetry, membership, and the operator's control.
+        # telemetry, membership, and the operator's control. Not the frames: the operator and the
+        # recorder (the operator's identity) watch those; an agent has no use for them.
         _rule(
             "agent-subscribe", SUBSCRIBING, "ingress",
             [f"{root}/epos/**", f"{root}/drone/*/event", f"{root}/drone/*/telemetry", f"{root}/drone/*/plan",
@@ -173,7 +174,8 @@ def access_policy(keys: KeySpace, agents: list[int]) -> dict[str, Any]:
         ),
         _rule(
             "agent-receive", RECEIVING, "egress",
-            [f"{root}/epos/**", f"{root}/drone/**", f"{root}/alive/**", keys.control],
+            [f"{root}/epos/**", f"{root}/drone/*/event", f"{root}/drone/*/telemetry", f"{root}/drone/*/plan",
+             f"{root}/alive/**", keys.control],
         ),
     ]  # fmt: skip
     subjects: list[dict[str, Any]] = [
@@ -195,6 +197,7 @@ def access_policy(keys: KeySpace, agents: list[int]) -> dict[str, Any]:
             keys.plan(agent),
             keys.telemetry(agent),
             keys.event(agent),
+            keys.frame(agent),
         ]
         rules.append(_rule(f"{name}-publish", ["put"], "ingress", own))
         tokens = [keys.alive(agent), f"{root}/epos/*/done/{agent}"]

@@ -337,7 +337,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     agent.add_argument(
         "--drone", type=int, action="append", required=True, metavar="K", help="drone id (repeat to host several)"
     )
-    agent.add_argument("--out", help="run folder for agent-<K>/ (default runs/<mission>-agents)")
+    agent.add_argument(
+        "--out",
+        help="folder for agent-<K>/ and frames/ (default runs/<mission>-agents; for a folder named agents/, "
+        "its parent gets frames/)",
+    )
     agent.add_argument("--plan-only", action="store_true", help="stop after planning (do not fly)")
     agent.add_argument("--speed", type=float, default=1.0, help="time factor of an emulated fleet (1)")
     agent.add_argument("--beta", type=float, help="override epos.beta (1 = the greedy baseline)")

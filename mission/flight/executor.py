@@ -20,11 +20,12 @@ import asyncio
 import contextlib
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from swarmsense.drivers.base import LONGEST_SILENCE_S, Drone, DroneError
+from swarmsense.drivers.frames import Frame
 from swarmsense.mission.flight.safety import Geofence, PreflightFailed, SafetyStop
 from swarmsense.mission.model.grid import Grid
 from swarmsense.mission.model.mission_file import Mission
@@ -37,6 +38,12 @@ VERTICAL_SPEED_CM_S = 40
 """Speed of the climb or descent to the sensing height (the ``speed`` setting; ``go`` moves carry their own)."""
 
 EventSink = Callable[[str, dict[str, Any]], None]
+FrameSink = Callable[[int, Frame], tuple[str, Awaitable[None]]]
+"""Keeps a cell's frame: returns its path relative to the run folder at once, and the work that
+writes it (and publishes it), which the flight runs meanwhile: the drone does not wait for it."""
+MIN_FRAME_WAIT_S = 0.05
+"""Real seconds a missing frame is waited for at least (1.5 frame intervals at 30 fps), past the
+hover: a hover cut short by a re-plan still gives the camera a frame's time."""
 
 
 @dataclass
@@ -48,6 +55,13 @@ class Visit:
     battery_at_leave: int
     sensed_s: float
     frame: str | None = None
+    """The cell's picture, relative to the run folder (``frames/drone-<id>/run<r>-cell<c>.png``)."""
+    frame_missing: str | None = None
+    """Why there is no picture ("no frame", "no video: ..."); None with a picture or without capture."""
+    frame_delay_s: float | None = None
+    """Drone seconds from the moment the drone settled at the cell to the frame's arrival (> 0)."""
+    frame_time: float | None = None
+    """Wall-clock time (epoch s) the frame arrived: orders the pictures of different drones."""
 
 
 @dataclass
@@ -109,7 +123,7 @@ class Flight:
         time_factor: float = 1.0,
         on_event: EventSink | None = None,
         capture_frames: bool = False,
-        save_frame: Callable[[int, bytes], str] | None = None,
+        save_frame: FrameSink | None = None,
     ) -> None:
         self.drone_id = drone_id
         self.drone = drone
@@ -119,6 +133,10 @@ class Flight:
         self.on_event = on_event or (lambda kind, fields: None)
         self.capture_frames = capture_frames
         self.save_frame = save_frame
+        self.video_error: str | None = None
+        """Why the camera could not be started (then every cell's picture is missing, and says so)."""
+        self.frames_saved = 0
+        self._saving: set[asyncio.Future] = set()
         self.grid = Grid.of(mission.map)
         self.power = power_model(mission.drone)
         self.speed_cm_s = max(10, min(100, round(mission.drone.ground_speed_mps * 100)))
@@ -169,9 +187,17 @@ class Flight:
             "energy_measured_j": measured,
             "time_s": self.mission_s(),
             "state_age_s": None if state is None else round(state.age(), 3),
+            "frame_age_s": self._frame_age(),
+            "frames": self.frames_saved,
             "plan_s": self.plan.hover_s,
             "map": map_summary(self.mission),
         }
+
+    def _frame_age(self) -> float | None:
+        """Real seconds since the newest video frame arrived (None without video): the link's health."""
+        video = self.drone.video() if self.capture_frames else None
+        age = None if video is None else video.get("age_s")
+        return None if age is None else round(age, 3)
 
     def _measured_j(self, battery_start: int, battery_end: int) -> float:
         """Measured energy: the battery's drop in whole percent x the pack's energy."""
@@ -303,6 +329,73 @@ class Flight:
         """A held flight that gets no new plan (the mission ended or re-planning failed): home and land."""
         return await self.resume(home_plan(self.mission, self.cell))
 
+    # ------------------------------------------------------------------ the camera
+    async def _start_camera(self) -> None:
+        """Before takeoff: the downward camera and its stream. A failure costs the pictures, not the trip."""
+        if not self.capture_frames:
+            return
+        try:
+            await self.drone.start_video(downward=True)
+        except DroneError as exc:
+            self.video_error = str(exc)
+            self._event("video-failed", reason=str(exc))
+
+    async def _stop_camera(self) -> None:
+        if self.capture_frames:
+            with contextlib.suppress(DroneError):
+                await self.drone.stop_video()
+
+    def _grab(self, settled: float, hover_s: float) -> asyncio.Future[Frame | None] | None:
+        """Start waiting for the cell's frame: the first to arrive after ``settled``, during the hover."""
+        if self.video_error is not None:
+            return None
+        wait = hover_s / self.time_factor + self._frame_wait()
+        return asyncio.ensure_future(self.drone.frame_after(settled, wait))
+
+    def _frame_wait(self) -> float:
+        return max(self.mission.execution.frame_wait_s / self.time_factor, MIN_FRAME_WAIT_S)
+
+    async def _keep_frame(self, visit: Visit, grab: asyncio.Future[Frame | None] | None, settled: float) -> None:
+        """Take the grabbed frame (waiting at most ``frame_wait_s`` past the hover) into the visit.
+
+        A wait past the hover is hovering in no plan: it counts as expected energy, like a hold.
+        """
+        if grab is None:
+            visit.frame_missing = f"no video: {self.video_error}"
+            return
+        waited_from = self.mission_s()
+        try:  # the wait past the hover is this bound, also after a hover cut short by a re-plan
+            frame = await asyncio.wait_for(grab, self._frame_wait())
+        except (TimeoutError, DroneError):
+            frame = None
+        self.holding_j += self.power.hover_w * max(0.0, self.mission_s() - waited_from)
+        if frame is None or frame.arrived <= settled:  # the second test is the rule itself, kept twice
+            video = self.drone.video()
+            never = video is not None and video.get("frames") == 0
+            # A Tello EDU in station mode sends no video at all (DJI's FAQ): say so rather than "lost".
+            visit.frame_missing = "no frame (no video has arrived since streamon)" if never else "no frame"
+            return
+        visit.frame_delay_s = (frame.arrived - settled) * self.time_factor
+        visit.frame_time = time.time() - (time.monotonic() - frame.arrived)
+        if self.save_frame is not None:
+            visit.frame, work = self.save_frame(visit.cell, frame)
+            saving = asyncio.ensure_future(self._save(visit, work))
+            self._saving.add(saving)
+            saving.add_done_callback(self._saving.discard)
+            self.frames_saved += 1
+
+    @staticmethod
+    async def _save(visit: Visit, work: Awaitable[None]) -> None:
+        try:
+            await work
+        except Exception as exc:  # a full disk costs the picture, never the flight
+            visit.frame, visit.frame_missing = None, f"not saved: {exc}"
+
+    async def _saved(self) -> None:
+        """Wait for the pictures still being written (the trip's record must name only files that exist)."""
+        if self._saving:
+            await asyncio.gather(*self._saving)
+
     # ------------------------------------------------------------------ the trip
     async def _hover(self, seconds: float) -> float:
         """Hover in short pieces, checking the battery reserve and a hold request between them.
@@ -350,6 +443,7 @@ class Flight:
         self._event("preflight", **checks)
         self.battery_start = await self.drone.battery()
         result.battery_start = self.battery_start
+        await self._start_camera()
         self.state = "flying"
         self._started = time.monotonic()
         result.started_at = time.time()
@@ -395,19 +489,30 @@ class Flight:
                 self._event("cell-reached", cell=cell, battery=battery_in)
                 self.state = "sensing"
                 began = time.monotonic()
-                hovered = await self._hover(float(hover[cell]))
+                # Settled once the move's reply is in and the settle time passed: the cell's frame is
+                # the first one to arrive after that, grabbed while the drone hovers (not after it).
+                settled = began + self.mission.execution.frame_settle_s / self.time_factor
+                grab = self._grab(settled, float(hover[cell])) if self.capture_frames else None
+                try:
+                    hovered = await self._hover(float(hover[cell]))
+                except BaseException:
+                    if grab is not None:
+                        grab.cancel()
+                    raise
                 sensed = (time.monotonic() - began) * self.time_factor
                 self.sensed[cell] = self.sensed.get(cell, 0.0) + sensed
                 self.energy_planned_j += self.power.hover_w * hovered
-                frame = None
-                if self.capture_frames:
-                    image = await self.drone.capture_frame()
-                    if image is not None and self.save_frame is not None:
-                        frame = self.save_frame(cell, image)
+                visit = Visit(cell, arrive, 0.0, battery_in, 0, sensed)
+                if grab is not None:
+                    await self._keep_frame(visit, grab, settled)
                 battery_out = await self.drone.battery()
                 self._check_drift(battery_out)
-                result.visits.append(Visit(cell, arrive, self.mission_s(), battery_in, battery_out, sensed, frame))
-                self._event("sensed", cell=cell, seconds=sensed, battery=battery_out, frame=frame)
+                visit.leave_s, visit.battery_at_leave = self.mission_s(), battery_out
+                result.visits.append(visit)
+                self._event(
+                    "sensed", cell=cell, seconds=sensed, battery=battery_out, frame=visit.frame,
+                    frame_missing=visit.frame_missing,
+                )  # fmt: skip
                 self.state = "flying"
             if self._hold_requested:
                 await self._hold(result, leg_began)
@@ -417,6 +522,7 @@ class Flight:
             await self.drone.land()
             result.time_s = self.mission_s() - leg_began
             result.last_cell_to_landed_s = self.mission_s() - last_cell_at
+            await self._stop_camera()
             await asyncio.sleep(0.3 / self.time_factor + 0.2)  # let the battery reading settle
             result.battery_end = await self.drone.battery()
             result.energy_measured_j = self._measured_j(result.battery_start, result.battery_end)
@@ -442,6 +548,9 @@ class Flight:
         finally:
             result.energy_planned_j = self.energy_planned_j - energy_before
             result.lost_replies = list(getattr(self.drone, "lost_replies", []))
+            if result.status != "holding":
+                await self._stop_camera()  # landed, stopped or failed: the stream is of no more use
+            await self._saved()
         return result
 
     async def _hold(self, result: FlightResult, leg_began: float) -> None:

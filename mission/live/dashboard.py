@@ -1,8 +1,9 @@
 """The live swarm view (``swarmsense watch`` and ``launch``): state fed by mesh samples, drawn with rich.
 
 It needs nothing but what the agents publish: each drone's telemetry carries the map's shape
-and requirements, its plan's totals and, while planning, the EPOS round and iteration (the
-root adds the global cost). Malformed or foreign samples are counted and ignored.
+and requirements, its plan's totals, the age of its newest video frame and, while planning,
+the EPOS round and iteration (the root adds the global cost); each sensed cell's picture comes
+on ``drone/<id>/frame``. Malformed or foreign samples are counted and ignored.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from rich.console import Group
 from rich.table import Table
 from rich.text import Text
 
+from swarmsense.drivers.frames import MAX_FRAME_BYTES
 from swarmsense.transport.envelope import EnvelopeError, decode
 from swarmsense.transport.keys import KeySpace, last_id
 
@@ -43,6 +45,13 @@ class DroneView:
     energy_measured_j: float | None = None
     last_seen: float = 0.0
     last_event: str = ""
+    frame_age_s: float | None = None
+    """Age of the newest video frame the drone's agent has (its telemetry says it), at ``frame_at``."""
+    frame_at: float = 0.0
+    frames: int = 0
+    """Cell pictures received on the mesh."""
+    last_frame: dict[str, Any] | None = None
+    """The latest picture: ``cell``, ``jpeg`` (bytes), ``time_s``."""
 
 
 class Dashboard:
@@ -84,9 +93,19 @@ class Dashboard:
             if key.endswith("/event"):
                 view.last_event = str(body.get("kind", ""))
                 return
+            if key.endswith("/frame"):
+                self._frame(view, body)
+                return
             self._telemetry(view, body)
         except (TypeError, ValueError, KeyError, AttributeError):
             self.ignored += 1
+
+    def _frame(self, view: DroneView, body: dict[str, Any]) -> None:
+        jpeg = body["jpeg"]
+        if not isinstance(jpeg, bytes) or not jpeg.startswith(b"\xff\xd8") or len(jpeg) > MAX_FRAME_BYTES:
+            raise ValueError("not a JPEG frame")
+        view.frames += 1
+        view.last_frame = {"cell": int(body["cell"]), "jpeg": jpeg, "time_s": _float(body.get("time_s"))}
 
     def _telemetry(self, view: DroneView, body: dict[str, Any]) -> None:
         view.state = str(body.get("state", view.state))
@@ -97,6 +116,8 @@ class Dashboard:
         view.plan_s = _float(body.get("plan_s"))
         view.energy_planned_j = _float(body.get("energy_planned_j"))
         view.energy_measured_j = _float(body.get("energy_measured_j"))
+        view.frame_age_s = _float(body.get("frame_age_s"))
+        view.frame_at = view.last_seen
         grid = body.get("map")
         if isinstance(grid, dict):
             self.rows, self.cols = int(grid["rows"]), int(grid["cols"])
@@ -128,7 +149,7 @@ class Dashboard:
                 style="cyan",
             )
         table = Table(expand=False)
-        for column in ("drone", "state", "battery", "cell", "progress", "planned J", "measured J", "age"):
+        for column in ("drone", "state", "battery", "cell", "progress", "planned J", "measured J", "frame", "age"):
             table.add_column(column, justify="right" if column not in ("state", "battery") else "left")
         for drone in sorted(self.drones):
             view = self.drones[drone]
@@ -143,6 +164,7 @@ class Dashboard:
                 progress,
                 "-" if view.energy_planned_j is None else f"{view.energy_planned_j:.0f}",
                 "-" if view.energy_measured_j is None else f"{view.energy_measured_j:.0f}",
+                _frame_cell(view, now),
                 "-" if age is None else f"{age:.1f} s",
             )
         parts: list[Any] = [header, table]
@@ -170,6 +192,15 @@ class Dashboard:
                     cells.append(Text(f"{got:.0f}/{need:.0f}", style=style))
             grid.add_row(*cells)
         return grid
+
+
+def _frame_cell(view: DroneView, now: float) -> Text:
+    """The age of the drone's newest video frame (as of now) and the cell pictures seen, e.g. ``0.0 s (4)``."""
+    if view.frame_age_s is None:
+        return Text("-" if not view.frames else f"- ({view.frames})")
+    age = view.frame_age_s + max(0.0, now - view.frame_at)
+    style = "green" if age < 1.0 else ("yellow" if age < 5.0 else "red")
+    return Text(f"{age:.1f} s ({view.frames})", style=style)
 
 
 def _battery_bar(battery: int | None, width: int = 10) -> Text:

@@ -6,6 +6,7 @@ to test the dashboard without drones).
 from __future__ import annotations
 
 import asyncio
+import base64
 import contextlib
 import time
 from pathlib import Path
@@ -23,9 +24,10 @@ from swarmsense.transport.keys import KeySpace
 
 
 def subscribe_swarm(mesh: Mesh, keys: KeySpace, inbox: Inbox) -> None:
-    """What the dashboard reads: every drone's telemetry and events, and membership."""
+    """What the dashboard reads: every drone's telemetry, events and cell pictures, and membership."""
     mesh.subscribe(f"{keys.root}/drone/*/telemetry", inbox)
     mesh.subscribe(f"{keys.root}/drone/*/event", inbox)
+    mesh.subscribe(f"{keys.root}/drone/*/frame", inbox)
     mesh.watch_liveliness(keys.alive_all, inbox)
 
 
@@ -81,7 +83,8 @@ class Recorder:
 
     A line is ``{"event": "recording", "time", "monotonic", "key", "sender", "run", "body"}``
     (``alive`` instead of the envelope fields for a membership change); a message that does
-    not decode is recorded with its ``error`` only (never lost silently, never a crash).
+    not decode is recorded with its ``error`` only (never lost silently, never a crash). Binary
+    fields (a frame's ``jpeg``) are kept as base64 text under the field's name + ``_base64``.
     """
 
     def __init__(self, path: Path) -> None:
@@ -96,9 +99,15 @@ class Recorder:
         except EnvelopeError as exc:
             self.writer.write("recording", key=key, error=str(exc))
             return
+        body = {
+            (f"{name}_base64" if isinstance(value, bytes) else name): (
+                base64.b64encode(value).decode("ascii") if isinstance(value, bytes) else value
+            )
+            for name, value in envelope.body.items()
+        }
         try:
-            self.writer.write("recording", key=key, sender=envelope.sender, run=envelope.run, body=envelope.body)
-        except TypeError as exc:  # a body with raw bytes (not JSON): keep that it came, and from whom
+            self.writer.write("recording", key=key, sender=envelope.sender, run=envelope.run, body=body)
+        except TypeError as exc:  # bytes deeper in the body (not JSON): keep that it came, and from whom
             self.writer.write("recording", key=key, sender=envelope.sender, run=envelope.run, error=str(exc))
 
     def close(self) -> None:

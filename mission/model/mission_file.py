@@ -222,7 +222,13 @@ class ExecutionSpec(_Section):
     """Drone seconds without a command after which the driver sends ``keepalive`` while airborne
     (a Tello lands after 15 s without one); at most ``LONGEST_SILENCE_S`` (10 s)."""
     capture_frames: bool | None = None
-    """Save the downward camera's frame at each cell (default: on real Tellos, off when emulated)."""
+    """Save the downward camera's frame of each sensed cell (default: on for real and emulated Tellos)."""
+    frame_settle_s: float = Field(default=0.5, ge=0, le=5)
+    """Drone seconds after a move's reply before the drone counts as settled: only a frame that
+    arrived later is the cell's (a real Tello's video lags its motion by ~0.1-0.3 s)."""
+    frame_wait_s: float = Field(default=1.0, gt=0, le=10)
+    """Drone seconds (and at least 0.05 real s) to wait after a cell's hover for a frame that has not
+    come yet; then the cell's picture is missing ("no frame") and the flight goes on."""
     wait_timeout_s: float = Field(default=3600.0, gt=0)
     """Longest wait (virtual seconds) for the drones ahead in the trip order."""
     battery_reserve_percent: float = Field(default=15.0, ge=0, le=90)

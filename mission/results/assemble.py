@@ -167,7 +167,7 @@ def add_flights(document: dict[str, Any], records: dict[int, list[dict[str, Any]
         drone["energy_measured_j"] = sum(t["energy_measured_j"] or 0.0 for t in flown)
         drone["takeoff_to_first_cell_s"] = flown[0]["takeoff_to_first_cell_s"] if flown else None
         drone["last_cell_to_landed_s"] = last.get("last_cell_to_landed_s")
-        drone["visits"] = [v for t in flown for v in t["visits"]]
+        drone["visits"] = [{**v, "run": t.get("run")} for t in flown for v in t["visits"]]
         drone["lost_replies"] = [r for t in flown for r in t["lost_replies"]]
         drone["started_at"] = flown[0].get("started_at") if flown else None
         if drone["flight"] == "failed":
@@ -187,6 +187,22 @@ def add_flights(document: dict[str, Any], records: dict[int, list[dict[str, Any]
             failed.append(drone_id)
     document["failed_drones"] = sorted(failed)
     document["stopped_drones"] = stopped
+    document["frames"] = frame_summary(document)
+
+
+def frame_summary(document: dict[str, Any]) -> dict[str, Any]:
+    """How many sensed visits have a picture, and which do not (drone, run, cell, why)."""
+    saved = missing = 0
+    gaps = []
+    for drone in document["drones"]:
+        for visit in drone.get("visits") or []:
+            if visit.get("frame"):
+                saved += 1
+            elif visit.get("frame_missing"):
+                missing += 1
+                gaps.append({"drone": drone["id"], "run": visit.get("run"), "cell": visit["cell"],
+                             "reason": visit["frame_missing"]})  # fmt: skip
+    return {"saved": saved, "missing": missing, "without_picture": gaps}
 
 
 def _done_records(records: dict[int, list[dict[str, Any]]]) -> dict[str, dict[str, Any]]:

@@ -10,15 +10,22 @@ import csv
 from pathlib import Path
 from typing import Any
 
-VISIT_COLUMNS = ("drone", "run", "cell", "arrive_s", "leave_s", "battery_at_arrival", "battery_at_leave", "sensed_s")
+VISIT_COLUMNS = (
+    "drone", "run", "cell", "arrive_s", "leave_s", "battery_at_arrival", "battery_at_leave", "sensed_s", "frame",
+)  # fmt: skip
+"""``frame``: the cell's picture, relative to the run folder (empty where it is missing)."""
 TELEMETRY_COLUMNS = (
     "drone", "run", "time", "mission_s", "state", "battery", "height_cm", "cell",
-    "energy_planned_j", "energy_measured_j",
+    "energy_planned_j", "energy_measured_j", "frame_age_s",
 )  # fmt: skip
 
 
 def write_open_data(out: Path, records: dict[int, list[dict[str, Any]]], run: int) -> tuple[Path, Path]:
-    """Write both CSVs from the agents' records; returns their paths."""
+    """Write both CSVs from the agents' records; returns their paths.
+
+    Visits are every trip's, of every round (a re-planned mission's first legs included);
+    telemetry is round ``run``'s.
+    """
     folder = out / "data"
     folder.mkdir(parents=True, exist_ok=True)
     visits_path, telemetry_path = folder / "visits.csv", folder / "telemetry.csv"
@@ -26,9 +33,10 @@ def write_open_data(out: Path, records: dict[int, list[dict[str, Any]]], run: in
         writer = csv.writer(handle)
         writer.writerow(VISIT_COLUMNS)
         for drone in sorted(records):
-            flight = next((r for r in reversed(records[drone]) if r["event"] == "flight" and r.get("run") == run), None)
-            for visit in flight["visits"] if flight else []:
-                writer.writerow([drone, run, *(visit[c] for c in VISIT_COLUMNS[2:])])
+            for flight in (r for r in records[drone] if r["event"] == "flight"):
+                for visit in flight["visits"]:
+                    row = [visit.get(c) for c in VISIT_COLUMNS[2:]]
+                    writer.writerow([drone, flight.get("run", run), *("" if v is None else v for v in row)])
     with telemetry_path.open("w", newline="", encoding="utf-8") as handle:
         writer = csv.writer(handle)
         writer.writerow(TELEMETRY_COLUMNS)
@@ -38,6 +46,7 @@ def write_open_data(out: Path, records: dict[int, list[dict[str, Any]]], run: in
                     continue
                 writer.writerow(
                     [drone, run, rec["time"], rec.get("time_s"), rec.get("state"), rec.get("battery"),
-                     rec.get("height_cm"), rec.get("cell"), rec.get("energy_planned_j"), rec.get("energy_measured_j")]
+                     rec.get("height_cm"), rec.get("cell"), rec.get("energy_planned_j"), rec.get("energy_measured_j"),
+                     rec.get("frame_age_s")]
                 )  # fmt: skip
     return visits_path, telemetry_path

@@ -23,6 +23,13 @@ def agent_dir(out: Path, agent: int) -> Path:
     return out / f"agent-{agent}"
 
 
+def run_folder_of(out: Path) -> Path:
+    """The run folder of agents writing into ``out``: its parent when ``out`` is a run folder's
+    ``agents/`` (``launch``, the deployment demo), else ``out`` itself (a standalone ``agent``)."""
+    out = out.resolve()
+    return out.parent if out.name == "agents" else out
+
+
 class RecordWriter:
     """An append-only JSONL log; every line carries the wall and monotonic time of the event."""
 

@@ -26,6 +26,7 @@ from matplotlib.colors import LinearSegmentedColormap
 from swarmsense.mission.model.grid import Grid
 from swarmsense.mission.model.mission_file import Mission, load_mission
 from swarmsense.mission.results.assemble import refresh_from_records
+from swarmsense.mission.results.mosaic import has_frames, mosaic_figure
 
 DPI = 110
 COVERAGE = LinearSegmentedColormap.from_list("coverage", ["#f7fbff", "#6baed6", "#08519c"])
@@ -263,6 +264,9 @@ def write_report(run_dir: Path) -> Path:
         "global cost per EPOS iteration": global_cost_figure(folder / "global_cost.png", {"run": document}),
         "energy per drone": energy_figure(folder / "energy.png", document),
     }
+    if has_frames(document):
+        mosaic = mosaic_figure(folder / "mosaic.png", run_dir, mission, document)
+        figures["the sensing map from the swarm's frames"] = mosaic.path
     header, rows = drone_rows(document)
     summary = totals(document)
     title = f"{document['mission']}: beta {document['beta']:g}, seed {document['seed']}"
@@ -275,6 +279,10 @@ def write_report(run_dir: Path) -> Path:
         f"<h2>{html.escape(name)}</h2><img src='{path.name}' alt='{html.escape(name)}'>"
         for name, path in figures.items()
     ]
+    gaps = picture_gaps(document)
+    if gaps:
+        items = "".join(f"<li>{html.escape(g)}</li>" for g in gaps)
+        sections.append(f"<h2>cells without a picture</h2><ul>{items}</ul>")
     data = [p for p in ("data/visits.csv", "data/telemetry.csv") if (run_dir / p).is_file()]
     if data:
         sections.append(
@@ -285,8 +293,17 @@ def write_report(run_dir: Path) -> Path:
     markdown = [f"# {title}", "", "## totals", "", _md_table(["", ""], [list(t) for t in summary]), "",
                 "## per drone (the paper's Table 2)", "", _md_table(header, rows), "", note, ""]  # fmt: skip
     markdown += [f"## {name}\n\n![{name}]({path.name})\n" for name, path in figures.items()]
+    if gaps:
+        markdown += ["## cells without a picture", "", *(f"* {g}" for g in gaps), ""]
     (folder / "report.md").write_text("\n".join(markdown), encoding="utf-8")
     return index
+
+
+def picture_gaps(document: dict[str, Any]) -> list[str]:
+    """One line per sensed visit without its picture: which drone, round and cell, and why."""
+    frames = document.get("frames") or {}
+    gaps = frames.get("without_picture", [])
+    return [f"drone {g['drone']}, run {g['run']}, cell {g['cell']}: {g['reason']}" for g in gaps]
 
 
 def write_comparison(demo_dir: Path, cases: list[str]) -> Path:
@@ -300,6 +317,11 @@ def write_comparison(demo_dir: Path, cases: list[str]) -> Path:
     cost = global_cost_figure(folder / "global_cost.png", {c: d for c, (_, d) in runs.items()})
     energy = _comparison_energy(folder / "energy.png", {c: d for c, (_, d) in runs.items()})
     final = _final_maps(folder / "final_maps.png", runs)
+    mosaics = {
+        case: mosaic_figure(folder / f"mosaic_{case}.png", demo_dir / case, mission, document, title=case).path
+        for case, (mission, document) in runs.items()
+        if has_frames(document)
+    }
     side = "".join(
         f"<h3>{html.escape(c)}</h3><img src='{p.name}' alt='sensing map, {html.escape(c)}'>"
         f"<p><a href='../{c}/report/index.html'>the {html.escape(c)} report</a></p>"
@@ -312,6 +334,14 @@ def write_comparison(demo_dir: Path, cases: list[str]) -> Path:
         "<h2>totals</h2>" + _html_table(header, rows),
         f"<h2>the sensing map at the end, side by side</h2><img src='{final.name}' alt='final sensing maps'>",
         f"<h2>the sensing map after each trip</h2>{side}",
+    ]
+    if mosaics:
+        pictures = "".join(
+            f"<div><h3>{html.escape(c)}</h3><img src='{p.name}' alt='mosaic, {html.escape(c)}'></div>"
+            for c, p in mosaics.items()
+        )
+        sections.append(f"<h2>the sensing map from the swarm's frames</h2><div class='side'>{pictures}</div>")
+    sections += [
         f"<h2>energy</h2><img src='{energy.name}' alt='energy'>",
         f"<h2>global cost per EPOS iteration</h2><img src='{cost.name}' alt='global cost'>",
     ]
@@ -320,6 +350,7 @@ def write_comparison(demo_dir: Path, cases: list[str]) -> Path:
     markdown = ["# the paper's mission: " + " vs ".join(cases), "", _md_table(header, rows), ""]
     markdown += [f"![final sensing maps]({final.name})", ""]
     markdown += [f"![{c}]({p.name})" for c, p in maps.items()]
+    markdown += [f"![mosaic, {c}]({p.name})" for c, p in mosaics.items()]
     markdown += ["", f"![energy]({energy.name})", "", f"![global cost]({cost.name})", ""]
     (folder / "report.md").write_text("\n".join(markdown), encoding="utf-8")
     return index

@@ -12,16 +12,18 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+from collections.abc import Awaitable
 from pathlib import Path
 from typing import Any
 
 from swarmsense.drivers.base import DroneError
+from swarmsense.drivers.frames import Frame
 from swarmsense.drivers.tello import TelloDrone, TelloLink
 from swarmsense.mission.flight.executor import VERTICAL_SPEED_CM_S, Flight, FlightResult
 from swarmsense.mission.flight.turns import TripGate
 from swarmsense.mission.model.mission_file import Mission
 from swarmsense.mission.model.plans import Plan, home_plan
-from swarmsense.mission.results.records import RecordWriter, agent_dir
+from swarmsense.mission.results.records import RecordWriter, agent_dir, run_folder_of
 from swarmsense.mission.swarm.monitor import MissionMonitor
 from swarmsense.transport.bridge import Inbox, Mesh
 from swarmsense.transport.envelope import pack
@@ -71,7 +73,7 @@ async def fly_hosted(
     gate = monitor.start_round(run, order or mission.fleet.ids, execution.max_airborne)
     flights = monitor.flights
     command_port, state_port, _ = mission.fleet.ports(hosted[0])
-    capture = execution.capture_frames if execution.capture_frames is not None else mission.fleet.driver == "tello"
+    capture = execution.capture_frames if execution.capture_frames is not None else mission.fleet.driver != "none"
     results: dict[int, FlightResult] = {}
     link = TelloLink.shared(command_port, state_port)
     drones: dict[int, TelloDrone] = {}
@@ -143,22 +145,31 @@ async def _fly_one(
     trigger=None,
     flight: Flight | None = None,
 ) -> FlightResult:
-    frames = agent_dir(out, drone_id) / "frames"
+    run_folder = run_folder_of(out)
+    frames = run_folder / "frames" / f"drone-{drone_id}"
 
     def publish_event(kind: str, fields: dict[str, Any]) -> None:
         writer.write("flight-event", run=run, drone=drone_id, kind=kind, **fields)
         mesh.put(keys.event(drone_id), pack(keys.mission, run, 0, drone_id, {"kind": kind, **fields}))
 
-    def save_frame(cell: int, image: bytes) -> str:
-        frames.mkdir(parents=True, exist_ok=True)
-        path = frames / f"cell-{cell}.png"
-        path.write_bytes(image)
-        return str(path.relative_to(agent_dir(out, drone_id)))
+    def save_frame(cell: int, frame: Frame) -> tuple[str, Awaitable[None]]:
+        """The frame as PNG in the run folder and as JPEG on the mesh, encoded off the event loop."""
+        path = frames / f"run{run}-cell{cell}.png"
+        time_s = flight.mission_s()
+
+        async def keep() -> None:
+            png, jpeg = await asyncio.to_thread(_encode, frame, path)
+            body = {"cell": cell, "jpeg": jpeg, "width": frame.image.shape[1], "height": frame.image.shape[0],
+                    "time_s": time_s, "png_bytes": png}  # fmt: skip
+            mesh.put(keys.frame(drone_id), pack(keys.mission, run, 0, drone_id, body))
+
+        return path.relative_to(run_folder).as_posix(), keep()
 
     if flight is None:
         flight = Flight(drone_id, drone, mission, plan, time_factor, publish_event, capture, save_frame)
     else:
-        flight.on_event = publish_event  # a held flight continues: its events now belong to this round
+        flight.on_event = publish_event  # a held flight continues: its events and frames now belong to this round
+        flight.save_frame = save_frame
     flights[drone_id] = flight
     telemetry = asyncio.create_task(
         _telemetry(mesh, keys, run, drone_id, flight, writer, mission.execution.telemetry_hz)
@@ -242,6 +253,14 @@ async def bring_home(
         await held.pop(d).drone.close()
     link.close()
     return dict(zip(hosted, outcomes, strict=True))
+
+
+def _encode(frame: Frame, path: Path) -> tuple[int, bytes]:
+    """Write the PNG (full quality, for the record) and make the JPEG (small, for the mesh)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    png = frame.png()
+    path.write_bytes(png)
+    return len(png), frame.jpeg()
 
 
 def _sample(mesh: Mesh, keys: KeySpace, run: int, drone_id: int, flight: Flight, writer: RecordWriter) -> None:

@@ -1,0 +1,95 @@
+"""Sensor data end to end on emulated drones: each sensed cell's picture, taken while the drone
+hovers there, never one from before it settled; a lost stream costs the later pictures (named
+and reasoned in the records and the report), never the trip."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+
+import pytest
+from meshkit import best_cells, emulated_drone, write_mission
+
+from swarmsense.drivers.emulator import Faults
+from swarmsense.mission.flight.executor import Flight
+from swarmsense.mission.model.grid import Grid
+from swarmsense.mission.model.mission_file import load_mission
+from swarmsense.mission.model.plans import make_plan
+from swarmsense.mission.model.power import power_model
+from swarmsense.mission.model.sensing_image import write_map_png
+
+pytestmark = pytest.mark.slow  # flights
+
+
+async def test_a_lost_stream_leaves_the_later_cells_without_a_picture_and_the_trip_goes_on(tmp_path):
+    mission = load_mission(write_mission(tmp_path, drones=1, driver="emulator", host_prefix="127.0.87."))
+    grid, power = Grid.of(mission.map), power_model(mission.drone)
+    plan = make_plan([4, 8, 12], mission, grid, power, 13.0)  # the first column, 3 s apart: 0 -> 12 -> 8 -> 4
+    saved: list[int] = []
+
+    def save(cell: int, frame):
+        saved.append(frame.index)
+        path = tmp_path / f"cell{cell}.png"
+
+        async def write() -> None:
+            path.write_bytes(frame.png())
+
+        return str(path), write()
+
+    # The stream dies 18 s into the flight: after cell 12's picture (~14 s), before cell 8 (~29 s).
+    async with emulated_drone(mission, "127.0.87.1", 50.0, faults=Faults(video_loss_after_s=18.0)) as (drone, _):
+        flight = Flight(1, drone, mission, plan, 50.0, None, True, save)
+        trip = await flight.fly()
+    assert trip.status == "landed", trip.error
+    first, second, third = trip.visits
+    assert first.frame is not None and first.frame_delay_s > 0
+    write_map_png(mission, tmp_path / "map.png")
+    assert [best for _, best, _ in best_cells(tmp_path, mission, [{"cell": first.cell, "frame": first.frame}])] == [
+        first.cell
+    ]
+    assert [v.cell for v in trip.visits] == [12, 8, 4]
+    # The last frame before the loss (over cell 12, or on the way) is never taken for cells 8 and 4.
+    assert second.frame is None and third.frame is None
+    assert second.frame_missing == third.frame_missing == "no frame"
+    assert len(saved) == 1
+    # The wait for a missing picture is bounded: 1 drone second past the 13 s hover, at least 0.05
+    # real s (2.5 drone s at x50); the sensing itself is what was planned.
+    for visit in (second, third):
+        assert visit.sensed_s == pytest.approx(13.0, abs=0.5)
+        assert visit.leave_s - visit.arrive_s < 13.0 + 2.5 + 1.5
+
+
+def test_launch_with_video_loss_says_which_cells_lack_a_picture(tmp_path):
+    mission_path = write_mission(tmp_path, drones=3, driver="emulator", host_prefix="127.0.88.", mission_id="pics")
+    out = tmp_path / "run"
+    done = subprocess.run(
+        [sys.executable, "-m", "swarmsense", "launch", str(mission_path), "--speed", "50", "--out", str(out),
+         "--inject", "video-loss:2:15"],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr[-3000:]
+    mission = load_mission(out / "mission.toml")
+    document = json.loads((out / "results.json").read_text())
+    assert all(d["flight"] == "landed" for d in document["drones"])  # every trip completed
+    by_drone = {d["id"]: d["visits"] for d in document["drones"]}
+    lost = [v for v in by_drone[2] if v["frame"] is None]
+    assert lost and all(v["frame_missing"] == "no frame" for v in lost)
+    assert by_drone[2][0]["frame"] is not None  # its first cell came before the loss
+    for drone in (1, 3):
+        assert all(v["frame"] for v in by_drone[drone])
+    pictured = [v for visits in by_drone.values() for v in visits if v["frame"]]
+    assert all(best == cell for cell, best, _ in best_cells(out, mission, pictured))
+    gaps = document["frames"]["without_picture"]
+    assert document["frames"]["saved"] == len(pictured) and len(gaps) == len(lost)
+    assert {(g["drone"], g["cell"], g["reason"]) for g in gaps} == {(2, v["cell"], "no frame") for v in lost}
+    # The open data and the report say it too.
+    with (out / "data" / "visits.csv").open() as handle:
+        rows = [r for r in csv.DictReader(handle) if r["drone"] == "2"]
+    assert sorted(int(r["cell"]) for r in rows if not r["frame"]) == sorted(v["cell"] for v in lost)
+    page = (out / "report" / "index.html").read_text()
+    assert "cells without a picture" in page and f"drone 2, run 1, cell {lost[0]['cell']}: no frame" in page
+    assert "mosaic.png" in page and (out / "report" / "mosaic.png").is_file()
+    for visit in pictured:
+        assert (out / visit["frame"]).is_file() and visit["frame"].startswith("frames/drone-")
