@@ -59,6 +59,9 @@ def test_every_drone_flew_its_plan_and_measured_energy_is_within_20_percent(demo
         assert abs(drone["energy_measured_j"] / drone["energy_planned_j"] - 1) <= 0.20, drone["id"]
         assert [v["cell"] for v in drone["visits"]] == drone["cells"]
     assert document["energy_measured_j"] == pytest.approx(sum(d["energy_measured_j"] for d in document["drones"]))
+    # One trip at a time: the mission lasts at least the trips together, on the drones' clock.
+    assert document["mission_s"] >= sum(d["time_s"] for d in document["drones"])
+    assert sorted(document["timeline"]["drones"], key=int) == [str(d["id"]) for d in document["drones"]]
     # The seconds sensed per cell, summed over the drones' records, are what the plans said.
     assert np.allclose(document["sensed_s"], document["planned_s"], rtol=0.05, atol=0.5)
 
@@ -191,7 +194,7 @@ def test_swarmsense_report_regenerates_everything_from_the_records_alone(demo, t
             del drone[key]
     (run / "results.json").write_text(json.dumps(document))
     assert main(["report", str(run)]) == 0
-    assert len(_figures(run / "report")) == 4 and (run / "report" / "index.html").is_file()
+    assert len(_figures(run / "report")) == 5 and (run / "report" / "index.html").is_file()
     assert (run / "report" / "mosaic.png").read_bytes() == (out / "coordinated" / "report" / "mosaic.png").read_bytes()
     rebuilt = json.loads((run / "results.json").read_text())
     assert rebuilt["drones"] == _results(out, "coordinated")["drones"]

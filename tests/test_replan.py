@@ -108,6 +108,13 @@ def test_an_agent_killed_while_flying_has_its_unfinished_cells_taken_over(tmp_pa
     assert unfinished, "the agent was killed after it had sensed everything"
     taken_over = set().union(*(_cells_sensed_by(out, d, 2) for d in range(2, 11)))
     assert unfinished <= taken_over
+    # A member left: every survivor let its token's lease run out before reading the membership.
+    assert {r["settle_s"] for r in _replan_records(out, range(2, 11))} == {1.5}
+
+
+def _replan_records(out: Path, drones) -> list[dict]:
+    paths = [out / "agents" / f"agent-{d}" / "records.jsonl" for d in drones]
+    return [r for path in paths for r in read_records(path) if r["event"] == "replan"]
 
 
 def test_a_silent_drone_is_marked_failed_and_the_others_re_plan_its_cells(tmp_path):
@@ -126,9 +133,15 @@ def test_a_battery_sag_lands_the_drone_at_its_reserve_and_the_others_cover_the_r
     out = tmp_path / "run"
     done = _launch(PAPER, out, "battery-sag:3:4")
     assert done.returncode == 0, done.stderr[-2000:]
-    document = _rounds_and_coverage(out)
-    # The fast drain shows as energy drift first, or as the reserve landing: either way drone 3 started it.
-    assert "drone 3" in document["rounds"][1]["reason"]
+    document = json.loads((out / "results.json").read_text())
+    # The fast drain shows as energy drift first (a round that may still count drone 3: a drift
+    # re-plan does not wait for any lease), then as the reserve landing: drone 3 started it, and
+    # the last round covers the rest without it.
+    rounds = document["rounds"]
+    assert all(r["completed"] for r in rounds) and 2 <= len(rounds) <= 3
+    assert all("drone 3" in r["reason"] for r in rounds[1:])
+    assert 3 not in rounds[-1]["members"] and len(rounds[-1]["members"]) == 9
+    assert document["final_inefficiency"] <= 0.10
     kinds = [
         r["kind"] for r in read_records(out / "agents" / "agent-3" / "records.jsonl") if r["event"] == "flight-event"
     ]
@@ -175,3 +188,5 @@ def test_an_operator_replan_with_new_requirements_changes_where_the_drones_go(tm
     assert [r["reason"] for r in document["rounds"]] == ["initial", "operator replan with new requirements"]
     second = set().union(*(_cells_sensed_by(out, d, 2) for d in range(1, 11)))
     assert second & {1, 2, 3} and not second & {8, 9, 10, 11}
+    # Nobody left: no lease to wait for, the held drones hover for the EPOS round alone.
+    assert {r["settle_s"] for r in _replan_records(out, range(1, 11))} == {0.0}

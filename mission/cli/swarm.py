@@ -164,6 +164,15 @@ def run_launch(mission, options, console: Console, title: str) -> tuple[int, dic
     iterations = mission.epos.iterations
     members = len(mission.fleet.ids)
     flying = not options.plan_only and mission.fleet.driver != "none"
+    if mission.pads_laid_out:
+        pads = ", ".join(
+            f"{d}: ({x:g}, {y:g})" for d, (x, y) in ((d, mission.fleet.entry(d).pad_cm) for d in mission.pads_laid_out)
+        )
+        console.print(
+            f"{title}: {mission.execution.max_airborne} drones may fly at once, so each takes off from a pad of its "
+            f"own, laid out around the map (cm, map frame): {pads}",
+            soft_wrap=True, markup=False, highlight=False,
+        )  # fmt: skip
     from rich.console import Group
     from rich.live import Live
 

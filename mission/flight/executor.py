@@ -1,10 +1,10 @@
 """The flight executor: a selected plan -> a route of ``go`` moves -> hover per cell -> land.
 
-The drone takes off at the base cell, descends to the sensing height, visits the plan's
-cells in its (shortest-tour) order, hovers each cell's seconds, returns to the base and
-lands. Everything it does is reported as it happens (``on_event``) and summarised in a
-``FlightResult``; a drone that refuses or stops answering ends its flight as ``failed``,
-never as a hang.
+The drone takes off at its pad (the base cell's centre unless it has a pad of its own),
+descends to the sensing height, visits the plan's cells in its (shortest-tour) order, hovers
+each cell's seconds, returns to the pad and lands. Everything it does is reported as it
+happens (``on_event``) and summarised in a ``FlightResult``; a drone that refuses or stops
+answering ends its flight as ``failed``, never as a hang.
 
 When the swarm re-plans, an airborne flight holds (``request_hold``): it stops at the next
 cell boundary and hovers there; ``resume`` then flies the next round's plan from that cell,
@@ -27,7 +27,7 @@ from typing import Any
 from swarmsense.drivers.base import LONGEST_SILENCE_S, Drone, DroneError
 from swarmsense.drivers.frames import Frame
 from swarmsense.mission.flight.safety import Geofence, PreflightFailed, SafetyStop
-from swarmsense.mission.model.grid import Grid
+from swarmsense.mission.model.grid import Grid, own_pad, pad_cm
 from swarmsense.mission.model.mission_file import Mission
 from swarmsense.mission.model.plans import Plan, home_plan
 from swarmsense.mission.model.power import power_model
@@ -143,6 +143,10 @@ class Flight:
         self.state = "waiting"
         self.cell: int = mission.map.base_cell
         """Where the drone is: the base, or the cell its last complete move reached."""
+        self.pad = pad_cm(mission, drone_id) if drone_id in mission.fleet.ids else self.grid.centre_cm(self.cell)
+        """Where it takes off and lands: its own pad, or the base cell's centre (the paper's one pad)."""
+        self.position: tuple[float, float] = self.pad
+        """Where the drone is (map frame, cm): the pad, or the centre its last complete move reached."""
         self.sensed: dict[int, float] = {}
         self.energy_planned_j = 0.0
         self.battery_start: int | None = None
@@ -208,21 +212,43 @@ class Flight:
 
     # ------------------------------------------------------------------ flying
     async def _go_to(self, cell: int) -> None:
-        """Fly from the current cell's centre to ``cell``'s (``self.cell`` changes once it is there)."""
-        position = self.grid.centre_cm(self.cell)
-        target = self.grid.centre_cm(cell)
-        dx, dy = target[0] - position[0], target[1] - position[1]
-        x, y = position
+        """Fly to ``cell``'s centre (``self.cell`` changes once it is there)."""
+        await self._fly_to(self.grid.centre_cm(cell))
+        self.cell = cell
+
+    async def _go_home(self) -> None:
+        """Fly back to the drone's pad (the base cell's centre unless it has a pad of its own).
+
+        No battery-reserve check on the way: going home is what the reserve asks for.
+        """
+        await self._fly_to(self.pad, check_reserve=False)
+
+    async def _fly_to(self, target: tuple[float, float], check_reserve: bool = True) -> None:
+        """A straight line from where the drone is to ``target`` (map frame, cm), in ``go`` steps.
+
+        The battery reserve (and a land-all) is checked before every step, not only at cells: a
+        leg split into several ``go``s lasts up to ~30 s, long enough for a draining battery to
+        pass from above the reserve to empty. Position and planned energy follow each step, so a
+        stop mid-leg flies home from where the drone really is.
+        """
+        x, y = self.position
+        dx, dy = target[0] - x, target[1] - y
+        leg_j = self.power.maneuver_w * math.hypot(dx, dy) / 100.0 / self.power.ground_speed_mps
+        counted = self.energy_planned_j + leg_j  # the leg's exact planned energy, once it is flown
         for step_x, step_y in split_move(dx, dy, self.speed_cm_s):
             forward, left = step_y, -step_x
             if max(abs(forward), abs(left)) <= MIN_GO_CM:
                 continue  # the same cell (or a rounding remainder): nothing a Tello can fly
+            if check_reserve:
+                self._check_reserve()
             self.geofence.check(x + step_x, y + step_y)
             await self.drone.move(forward, left, 0, self.speed_cm_s)
             x, y = x + step_x, y + step_y
-        distance_m = math.hypot(dx, dy) / 100.0
-        self.energy_planned_j += self.power.maneuver_w * distance_m / self.power.ground_speed_mps
-        self.cell = cell
+            self.position = (x, y)
+            metres = math.hypot(step_x, step_y) / 100.0
+            self.energy_planned_j += self.power.maneuver_w * metres / self.power.ground_speed_mps
+        self.position = target
+        self.energy_planned_j = counted
 
     async def preflight(self) -> dict[str, Any]:
         """The checks before takeoff, each by name; raises ``PreflightFailed`` at the first that fails."""
@@ -288,7 +314,7 @@ class Flight:
             pass  # the leg below fails at once and says why
         self._returning = True
         self._account_hold()
-        self.plan = home_plan(self.mission, self.cell)
+        self.plan = home_plan(self.mission, self.cell, own_pad(self.mission, self.drone_id))
         self._hold_end = await self._trip(takeoff=False)
 
     def _end_hold_now(self) -> None:
@@ -327,7 +353,7 @@ class Flight:
 
     async def go_home(self) -> FlightResult:
         """A held flight that gets no new plan (the mission ended or re-planning failed): home and land."""
-        return await self.resume(home_plan(self.mission, self.cell))
+        return await self.resume(home_plan(self.mission, self.cell, own_pad(self.mission, self.drone_id)))
 
     # ------------------------------------------------------------------ the camera
     async def _start_camera(self) -> None:
@@ -423,6 +449,19 @@ class Flight:
             self._drift_reported = True
             self._event("energy-drift", energy_measured_j=measured, energy_planned_j=self.energy_planned_j)
 
+    def _check_affordable(self, battery: int | None) -> None:
+        """In the air, before a new plan: the battery now must cover it and the reserve, as at preflight.
+
+        The plan was drawn from the battery when the round began; a drone draining faster than
+        the model (the reason it re-planned, often) may have spent that margin while it held.
+        Then it flies home instead of starting cells it cannot finish.
+        """
+        if battery is None or not self.plan.route:
+            return
+        capacity = self.mission.drone.battery_energy_j
+        if battery / 100 * capacity < self.plan.energy_j + self.reserve_percent / 100 * capacity:
+            raise SafetyStop("battery reserve")
+
     def _check_reserve(self) -> None:
         if self.stop_reason is not None:
             raise SafetyStop(self.stop_reason)
@@ -476,6 +515,7 @@ class Flight:
                 battery = now.battery if now is not None else None
                 self._event("continued", cell=self.cell, route=list(self.plan.route), battery=battery)
                 self._check_reserve()  # it may have reached the reserve while it held
+                self._check_affordable(battery)
             hover = self.plan.hover
             for cell in self.plan.route:
                 self._check_reserve()
@@ -518,7 +558,7 @@ class Flight:
                 await self._hold(result, leg_began)
                 return result
             last_cell_at = self.mission_s()
-            await self._go_to(self.mission.map.base_cell)
+            await self._go_home()
             await self.drone.land()
             result.time_s = self.mission_s() - leg_began
             result.last_cell_to_landed_s = self.mission_s() - last_cell_at
@@ -581,7 +621,7 @@ class Flight:
         try:
             if reason == "battery reserve":
                 self._event("battery-reserve", battery=self.drone.latest() and self.drone.latest().battery)
-                await self._go_to(self.mission.map.base_cell)
+                await self._go_home()
                 await self.drone.land()
             else:
                 await self.drone.wait_landed(5.0)

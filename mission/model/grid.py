@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from swarmsense.mission.model.mission_file import MapSpec, Mission
@@ -38,6 +39,31 @@ class Grid:
     def distance_m(self, a: int, b: int) -> float:
         (xa, ya), (xb, yb) = self.centre_cm(a), self.centre_cm(b)
         return math.hypot(xa - xb, ya - yb) / 100.0
+
+    def distances_with(self, pad: tuple[float, float] | None) -> Callable[[int, int], float]:
+        """``distance_m`` where the index ``PAD`` is the point ``pad`` (cm); without one, ``distance_m``."""
+        if pad is None:
+            return self.distance_m
+
+        def distance(a: int, b: int) -> float:
+            (xa, ya) = pad if a == PAD else self.centre_cm(a)
+            (xb, yb) = pad if b == PAD else self.centre_cm(b)
+            return math.hypot(xa - xb, ya - yb) / 100.0
+
+        return distance
+
+
+PAD = -1
+"""The index that stands for a drone's own pad in a tour (not a cell)."""
+
+
+def own_pad(mission: Mission, drone: int) -> tuple[float, float] | None:
+    """Drone ``drone``'s pad if it has one of its own (given, or laid out for parallel trips); None
+    when it starts from the base cell's centre like the paper's drones (the tours are then the
+    paper's, bit for bit)."""
+    if drone not in mission.fleet.ids:
+        return None
+    return mission.fleet.entry(drone).pad_cm
 
 
 def pad_cm(mission: Mission, drone: int) -> tuple[float, float]:

@@ -7,6 +7,7 @@ line that names the field and the problem (``MissionError``), never a traceback.
 from __future__ import annotations
 
 import csv
+import itertools
 import math
 import sys
 from pathlib import Path
@@ -257,6 +258,27 @@ class ExecutionSpec(_Section):
         return value
 
 
+PAD_SPACING = 1.2
+"""Default pads are this many separations apart: room for a real Tello's drift at takeoff."""
+
+
+def _ring(width: float, height: float, offset: float, spacing: float) -> list[tuple[float, float]]:
+    """Points every ``spacing`` cm on the rectangle ``offset`` cm outside the map, from cell 0's
+    corner along the base edge (y = -offset), up the far side, back along the top, down the near side."""
+    low_x, low_y, high_x, high_y = -offset, -offset, width + offset, height + offset
+    corners = [(low_x, low_y), (high_x, low_y), (high_x, high_y), (low_x, high_y)]
+    points: list[tuple[float, float]] = []
+    carry = 0.0
+    for (x0, y0), (x1, y1) in zip(corners, corners[1:] + corners[:1], strict=True):
+        length = math.dist((x0, y0), (x1, y1))
+        at = carry
+        while at < length - 1e-9:
+            points.append((round(x0 + (x1 - x0) * at / length, 1), round(y0 + (y1 - y0) * at / length, 1)))
+            at += spacing
+        carry = at - length
+    return points
+
+
 class Mission(_Section):
     mission: MissionInfo
     map: MapSpec
@@ -266,6 +288,8 @@ class Mission(_Section):
     fleet: FleetSpec
     execution: ExecutionSpec = ExecutionSpec()
     source_dir: str = Field(default=".", exclude=True)
+    pads_laid_out: list[int] = Field(default_factory=list, exclude=True)
+    """The drones whose pads were laid out by default (say so to the user)."""
 
     @model_validator(mode="after")
     def _feasible(self) -> Mission:
@@ -284,6 +308,7 @@ class Mission(_Section):
                     '(or set fleet.driver = "none")'
                 )
         margin = self.execution.geofence_margin_cm
+        self._lay_out_pads()
         for entry in self.fleet.drones:
             if entry.pad_cm is not None:
                 x, y = entry.pad_cm
@@ -310,6 +335,45 @@ class Mission(_Section):
         total = sum(density)
         assert self.map.total_seconds is not None
         return [f / total * self.map.total_seconds for f in density]
+
+    def _lay_out_pads(self) -> None:
+        """Pads apart by the separation; with several drones in the air, one per drone by default.
+
+        Where ``max_airborne > 1`` and a drone has no ``pad_cm``, its pad is laid out on a ring
+        just outside the map (half the geofence margin out, inside the fence), starting at cell
+        0's corner and going along the base edge, spaced by ``PAD_SPACING`` x the separation, in
+        drone id order; explicit pads are kept and the layout keeps clear of them. With one
+        drone in the air at a time the pads stay at the base cell (the paper's single pad).
+        """
+        separation = self.execution.separation_cm
+        given = [(e.id, e.pad_cm) for e in self.fleet.drones if e.pad_cm is not None]
+        for (a, pa), (b, pb) in itertools.combinations(given, 2):
+            if math.dist(pa, pb) < separation:
+                raise ValueError(
+                    f"fleet.drones: the pads of drones {a} and {b} are {math.dist(pa, pb):.1f} cm apart, closer "
+                    f"than execution.separation_cm ({separation:g} cm)"
+                )
+        missing = sorted(e.id for e in self.fleet.drones if e.pad_cm is None)
+        if self.execution.max_airborne <= 1 or not missing:
+            return
+        spacing = PAD_SPACING * separation
+        taken = [p for _, p in given]
+        laid: dict[int, tuple[float, float]] = {}
+        for point in _ring(self.map.width_cm, self.map.height_cm, self.execution.geofence_margin_cm / 2, spacing):
+            if len(laid) == len(missing):
+                break
+            if all(math.dist(point, other) >= spacing for other in taken):
+                laid[missing[len(laid)]] = point
+                taken.append(point)
+        if len(laid) < len(missing):
+            raise ValueError(
+                f"fleet.drones: no room for {len(missing)} default pads {spacing:g} cm apart around the map; "
+                "give each drone its pad_cm"
+            )
+        for entry in self.fleet.drones:
+            if entry.id in laid:
+                entry.pad_cm = laid[entry.id]
+        self.pads_laid_out = sorted(laid)
 
     def effective_toml(self) -> str:
         """The mission as used (defaults filled in, density resolved), for the run folder."""

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from swarmsense.agents.params import EposParams
-from swarmsense.mission.model.grid import Grid
+from swarmsense.mission.model.grid import PAD, Grid, own_pad
 from swarmsense.mission.model.mission_file import Mission, MissionError
 from swarmsense.mission.model.power import PowerModel, power_model
 from swarmsense.mission.model.tour import shortest_tour
@@ -47,9 +47,18 @@ def agent_rng(seed: int, agent_id: int) -> np.random.Generator:
 
 
 def make_plan(
-    cells: list[int], mission: Mission, grid: Grid, power: PowerModel, hover_seconds: float, start: int | None = None
+    cells: list[int],
+    mission: Mission,
+    grid: Grid,
+    power: PowerModel,
+    hover_seconds: float,
+    start: int | None = None,
+    pad: tuple[float, float] | None = None,
 ) -> Plan:
-    route, length = shortest_tour(mission.map.base_cell, cells, grid.distance_m, start)
+    """The shortest tour over ``cells`` from the base cell (or from ``pad``, a drone's own pad, when
+    it has one: the legs to and from the pad count) and back; from ``start`` when in the air."""
+    base = mission.map.base_cell if pad is None else PAD
+    route, length = shortest_tour(base, cells, grid.distances_with(pad), start)
     hover = np.zeros(grid.cells)
     hover[list(route)] = hover_seconds
     hover_s = hover_seconds * len(route)
@@ -67,9 +76,9 @@ def stay_plan(cells: int) -> Plan:
     return Plan((), np.zeros(cells), 0.0, 0.0, 0.0, 0.0)
 
 
-def home_plan(mission: Mission, start: int) -> Plan:
-    """A drone in the air at ``start`` that senses nothing more: straight back to the base."""
-    return make_plan([], mission, Grid.of(mission.map), power_model(mission.drone), 0.0, start)
+def home_plan(mission: Mission, start: int, pad: tuple[float, float] | None = None) -> Plan:
+    """A drone in the air at ``start`` that senses nothing more: straight back to its pad (or the base)."""
+    return make_plan([], mission, Grid.of(mission.map), power_model(mission.drone), 0.0, start, pad)
 
 
 def replan_plans(
@@ -85,7 +94,7 @@ def replan_plans(
     "stay" (on the ground), or "fly home" for a drone hovering in the air at cell ``start``."""
     cells = len(remaining)
     candidates = [c for c, need in enumerate(remaining) if need > 1e-9]
-    plans = [stay_plan(cells) if start is None else home_plan(mission, start)]
+    plans = [stay_plan(cells) if start is None else home_plan(mission, start, own_pad(mission, agent_id))]
     if candidates and usable_j > 0:
         plans += generate_plans(
             mission, agent_id, seed, hover_seconds, candidates=candidates, usable_j=usable_j, strict=False, start=start
@@ -115,6 +124,7 @@ def generate_plans(
     hover = spec.hover_seconds if hover_seconds is None else hover_seconds
     grid = Grid.of(mission.map)
     power = power_model(mission.drone)
+    pad = own_pad(mission, agent_id)
     if candidates is None:
         requirements = mission.requirements()
         candidates = [cell for cell, need in enumerate(requirements) if need > 0]
@@ -139,7 +149,7 @@ def generate_plans(
             )
         k = int(rng.integers(low, high + 1))
         cells = sorted(int(c) for c in rng.choice(candidates, size=k, replace=False))
-        plan = make_plan(cells, mission, grid, power, hover, start)
+        plan = make_plan(cells, mission, grid, power, hover, start, pad)
         if plan.energy_j <= usable:
             plans.append(plan)
     return plans

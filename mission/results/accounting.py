@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from swarmsense.mission.model.grid import Grid
+from swarmsense.mission.model.grid import PAD, Grid, own_pad
 from swarmsense.mission.model.mission_file import Mission
 from swarmsense.mission.model.power import power_model
 
@@ -24,15 +24,16 @@ def account_energy(document: dict[str, Any], mission: Mission) -> None:
     """Add the calibration and error fields to a flown run's ``results.json`` document, in place."""
     power = power_model(mission.drone)
     grid = Grid.of(mission.map)
-    base = mission.map.base_cell
     quantum = mission.drone.battery_energy_j / 100.0
     calibrated_total = 0.0
     for drone in document["drones"]:
         if drone.get("flight") != "landed" or drone.get("trips", 1) != 1 or not drone.get("cells"):
             continue  # a stopped, failed or re-planned trip has no single complete plan to compare with
         cells = drone["cells"]
-        first_leg = grid.distance_m(base, cells[0]) / power.ground_speed_mps if cells else 0.0
-        last_leg = grid.distance_m(cells[-1], base) / power.ground_speed_mps if cells else 0.0
+        pad = own_pad(mission, drone["id"])  # the legs from and to the pad (or the base cell)
+        base, distance = (mission.map.base_cell, grid.distance_m) if pad is None else (PAD, grid.distances_with(pad))
+        first_leg = distance(base, cells[0]) / power.ground_speed_mps if cells else 0.0
+        last_leg = distance(cells[-1], base) / power.ground_speed_mps if cells else 0.0
         calibration_s = max(0.0, drone["takeoff_to_first_cell_s"] - first_leg) + max(
             0.0, drone["last_cell_to_landed_s"] - last_leg
         )

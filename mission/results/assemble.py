@@ -25,6 +25,7 @@ from swarmsense.mission.results.accounting import account_energy
 from swarmsense.mission.results.opendata import write_open_data
 from swarmsense.mission.results.records import agent_dir, read_plans_json, read_records
 from swarmsense.mission.results.run_folder import write_run_folder
+from swarmsense.mission.results.timeline import timeline
 
 
 class IncompleteRun(RuntimeError):
@@ -188,6 +189,9 @@ def add_flights(document: dict[str, Any], records: dict[int, list[dict[str, Any]
     document["failed_drones"] = sorted(failed)
     document["stopped_drones"] = stopped
     document["frames"] = frame_summary(document)
+    when = timeline(records)
+    document["mission_s"] = when["mission_s"]
+    document["timeline"] = when
 
 
 def frame_summary(document: dict[str, Any]) -> dict[str, Any]:

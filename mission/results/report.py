@@ -23,10 +23,11 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.colors import LinearSegmentedColormap
 
-from swarmsense.mission.model.grid import Grid
+from swarmsense.mission.model.grid import Grid, pad_cm
 from swarmsense.mission.model.mission_file import Mission, load_mission
 from swarmsense.mission.results.assemble import refresh_from_records
 from swarmsense.mission.results.mosaic import has_frames, mosaic_figure
+from swarmsense.mission.results.timeline import timeline_figure
 
 DPI = 110
 COVERAGE = LinearSegmentedColormap.from_list("coverage", ["#f7fbff", "#6baed6", "#08519c"])
@@ -57,7 +58,10 @@ def _trip_order(document: dict[str, Any]) -> list[dict[str, Any]]:
     return sorted(flown, key=lambda d: (d.get("started_at") or math.inf, d["id"]))
 
 
-def _draw_map(ax, grid: Grid, required: np.ndarray, sensed: np.ndarray, route: list[int] | None, base: int) -> None:
+def _draw_map(
+    ax, grid: Grid, required: np.ndarray, sensed: np.ndarray, route: list[int] | None, base: tuple[float, float]
+) -> None:
+    """The map's coverage; with ``route``, the trip from ``base`` (its pad, cm) through the cells and back."""
     ratio = np.where(required > 0, sensed / np.where(required > 0, required, 1), np.nan)
     image = np.full((grid.rows, grid.cols), np.nan)
     for cell in range(grid.cells):
@@ -80,7 +84,7 @@ def _draw_map(ax, grid: Grid, required: np.ndarray, sensed: np.ndarray, route: l
     for k in range(grid.rows + 1):
         ax.axhline(k * grid.height_cm / grid.rows, color="#999", lw=0.5)
     if route:
-        points = [grid.centre_cm(c) for c in [base, *route, base]]
+        points = [base, *(grid.centre_cm(c) for c in route), base]
         xs, ys = zip(*points, strict=True)
         ax.plot(xs, ys, color="#e6550d", lw=1.5, marker="o", ms=3)
         for (x0, y0), (x1, y1) in itertools.pairwise(points):
@@ -102,7 +106,7 @@ def sensing_map_figure(path: Path, mission: Mission, document: dict[str, Any]) -
     for k, ax in enumerate(axes.flat):
         if k >= len(trips):
             if k == 0:
-                _draw_map(ax, grid, required, np.asarray(document["planned_s"]), None, mission.map.base_cell)
+                _draw_map(ax, grid, required, np.asarray(document["planned_s"]), None, (0.0, 0.0))
                 ax.set_title("planned (not flown)", fontsize=9)
             else:
                 ax.axis("off")
@@ -110,7 +114,8 @@ def sensing_map_figure(path: Path, mission: Mission, document: dict[str, Any]) -
         drone = trips[k]
         for visit in drone["visits"]:
             sensed[visit["cell"]] += visit["sensed_s"]
-        _draw_map(ax, grid, required, sensed, [v["cell"] for v in drone["visits"]], mission.map.base_cell)
+        pad = pad_cm(mission, drone["id"]) if drone["id"] in mission.fleet.ids else grid.centre_cm(0)
+        _draw_map(ax, grid, required, sensed, [v["cell"] for v in drone["visits"]], pad)
         ax.set_title(f"after drone {drone['id']} (trip {k + 1})", fontsize=9)
     fig.suptitle("sensed / required seconds per cell after each trip (route in orange)", fontsize=11)
     return _save(fig, path)
@@ -213,6 +218,8 @@ def totals(document: dict[str, Any]) -> list[tuple[str, str]]:
             ("measured energy", f"{document['energy_measured_j'] / 1000:.2f} kJ"),
             ("failed drones", ", ".join(map(str, document.get("failed_drones", []))) or "none"),
         ]
+    if document.get("mission_s"):
+        items += [("mission time", f"{document['mission_s']:.0f} s (first takeoff to last landing, drone clock)")]
     items += [("EPOS", f"{document['epos']['iterations']} iterations, {document['epos']['seconds']:.3f} s")]
     return items
 
@@ -264,6 +271,8 @@ def write_report(run_dir: Path) -> Path:
         "global cost per EPOS iteration": global_cost_figure(folder / "global_cost.png", {"run": document}),
         "energy per drone": energy_figure(folder / "energy.png", document),
     }
+    if document.get("timeline", {}).get("drones"):
+        figures["who was in the air when"] = timeline_figure(folder / "timeline.png", document)
     if has_frames(document):
         mosaic = mosaic_figure(folder / "mosaic.png", run_dir, mission, document)
         figures["the sensing map from the swarm's frames"] = mosaic.path
@@ -361,7 +370,7 @@ def _final_maps(path: Path, runs: dict[str, tuple[Mission, dict[str, Any]]]) -> 
     for ax, (case, (mission, document)) in zip(axes.flat, runs.items(), strict=True):
         grid = Grid.of(mission.map)
         sensed = document.get("sensed_s") or document["planned_s"]
-        _draw_map(ax, grid, np.asarray(document["required_s"], float), np.asarray(sensed, float), None, 0)
+        _draw_map(ax, grid, np.asarray(document["required_s"], float), np.asarray(sensed, float), None, (0.0, 0.0))
         ax.set_title(f"{case}: RSS {document['rss']:.4f}, {document['energy_planned_j'] / 1000:.1f} kJ planned")
     fig.suptitle("sensed / required seconds per cell at the end of the mission")
     return _save(fig, path)

@@ -136,7 +136,7 @@ async def run_agents(
         for writer in writers.values():
             writer.close()
         return AgentOutcome(EXIT_ROUND_FAILED, str(exc))
-    log_all("mesh-open", zid=mesh.zid, mode=mesh_config.mode)
+    log_all("mesh-open", zid=mesh.zid, mode=mesh_config.mode, time_factor=time_factor)
     trips = listen_for_trips(mesh, keys) if fly else None
     execution = mission.execution
     run, reason, rounds_left = round_config.run, "initial", execution.max_rounds
@@ -174,12 +174,19 @@ async def run_agents(
                         now = held[d].drone.latest()
                         battery_left[d] = now.battery if now is not None else battery_left[d]
                         usable = _budget(mission, battery_left[d], (planning_s + 1.0) * time_factor)
-                        plans[d] = replan_plans(mission, d, seed + run, hover, list(target), usable, held[d].cell)
+                        start = held[d].cell
+                        # Off the event loop: drawing plans for a nearly spent battery takes ~0.4 s
+                        # (most draws rejected), and the keeper must keep this drone in the air.
+                        plans[d] = await asyncio.to_thread(
+                            replan_plans, mission, d, seed + run, hover, list(target), usable, start
+                        )
                     elif d in battery_left:
                         usable = _budget(mission, battery_left[d], 0.0)
-                        plans[d] = replan_plans(mission, d, seed + run, hover, list(target), usable)
+                        plans[d] = await asyncio.to_thread(
+                            replan_plans, mission, d, seed + run, hover, list(target), usable
+                        )
                     else:
-                        plans[d] = generate_plans(mission, d, seed + run, hover)
+                        plans[d] = await asyncio.to_thread(generate_plans, mission, d, seed + run, hover)
                     write_plans_json(agent_dir(out, d) / "plans.json", plans[d])
                 hosted = {d: epos_inputs(plans[d]) for d in drones}
             for d in drones:
@@ -247,10 +254,11 @@ async def run_agents(
             # The swarm re-plans: a drone failed, landed at its reserve, an agent left, or the operator asked.
             rounds_left -= 1
             reason = monitor.trigger
-            live = await live_members(mesh, keys, mesh_config.lease_ms / 1000.0 + 0.5)
+            settle_s = monitor.settle_s(mesh_config.lease_ms / 1000.0)
+            live = await live_members(mesh, keys, settle_s)
             usable = sorted((live & set(mission.fleet.ids)) - monitor.failed)
             target = monitor.remaining(monitor.requirements or mission.requirements())
-            log_all("replan", run=run, reason=reason, usable=usable, remaining_s=float(target.sum()))
+            log_all("replan", run=run, reason=reason, usable=usable, remaining_s=float(target.sum()), settle_s=settle_s)
             if not usable or float(target.sum()) < 1e-6 or not set(drones) & set(usable):
                 break  # nothing left to sense, or none of this process's drones can help
             drones = [d for d in drones if d in usable]

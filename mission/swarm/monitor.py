@@ -42,6 +42,8 @@ class MissionMonitor:
         """Drones hovering in the air at the end of their round, waiting for the next round's plan."""
         self.sensed: dict[int, list[tuple[int, float]]] = {d: [] for d in fleet}
         self.trigger: str | None = None
+        self.departed: set[int] = set()
+        """Agents whose ``alive`` token vanished during this round (reset with every round)."""
         self.requirements: list[float] | None = None
         self.land_all = False
         self.gate = TripGate(self.members)
@@ -60,7 +62,7 @@ class MissionMonitor:
 
     def start_round(self, run: int, members: list[int], max_airborne: int) -> TripGate:
         self.run, self.members = run, list(members)
-        self.finished, self.trigger = set(), None
+        self.finished, self.trigger, self.departed = set(), None, set()
         self.flights = {}
         self.gate = TripGate(self.members, max_airborne)
         return self.gate
@@ -85,6 +87,16 @@ class MissionMonitor:
             for flight in self.flights.values():
                 flight.request_hold()  # the drones in the air hover where they are for their new plans
         self._changed.set()
+
+    def settle_s(self, lease_s: float) -> float:
+        """How long to let tokens settle before reading the membership for the next round.
+
+        After a departure, the lease plus a margin, so that every agent sees the lost member's
+        token gone and computes the same members. Without one (an operator ``replan``, energy
+        drift, a failed or reserve-landed drone whose agent is still there), nothing is to
+        vanish: no wait, and the drones in the air hold for the EPOS round alone.
+        """
+        return lease_s + 0.5 if self.departed else 0.0
 
     @property
     def round_over(self) -> bool:
@@ -129,6 +141,7 @@ class MissionMonitor:
             if agent is None or value or not key.startswith(self.keys.alive_all[:-1]) or agent not in self.fleet:
                 return
             self.failed.add(agent)  # gone: it will not fly again
+            self.departed.add(agent)
             # Its last events may still be on their way (data and declarations travel on different
             # priorities): decide after a grace period whether it left unfinished.
             asyncio.get_running_loop().call_later(GRACE_S, self._departed, agent, self.run)
