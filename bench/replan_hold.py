@@ -8,6 +8,7 @@ Usage: .venv/bin/python bench/replan_hold.py [--runs N]
 from __future__ import annotations
 
 import argparse
+import socket
 import statistics
 import subprocess
 import sys
@@ -22,17 +23,14 @@ CLI = [sys.executable, "-m", "swarmsense"]
 
 
 def one_run(out: Path) -> list[float]:
+    with socket.socket() as probe:  # a free loopback port for the launcher's observer to listen on
+        probe.bind(("127.0.0.1", 0))
+        endpoint = f"tcp/127.0.0.1:{probe.getsockname()[1]}"
     launch = subprocess.Popen(
-        [*CLI, "launch", str(PAPER), "--speed", "50", "--out", str(out)],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        [*CLI, "launch", str(PAPER), "--speed", "50", "--out", str(out), "--listen", endpoint],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )  # fmt: skip
     try:
-        endpoint = None
-        for _ in range(200):  # bounded: the launcher announces where to connect first
-            line = launch.stdout.readline()
-            if "--connect" in line:
-                endpoint = line.rsplit("--connect", 1)[1].split()[0]
-                break
         records = out / "agents" / "agent-1" / "records.jsonl"
         for _ in range(1200):
             if records.is_file() and '"kind": "landed"' in records.read_text():
@@ -40,7 +38,7 @@ def one_run(out: Path) -> list[float]:
             time.sleep(0.05)
         time.sleep(0.3)  # drone 2 takes off and flies to its first cell
         subprocess.run([*CLI, "replan", "paper", "--connect", endpoint], capture_output=True, timeout=60, check=True)
-        launch.communicate(timeout=240)
+        launch.wait(timeout=240)
     finally:
         if launch.poll() is None:
             launch.kill()

@@ -25,6 +25,7 @@ from swarmsense.mission.cli.common import (
     zenoh_mode,
 )
 from swarmsense.mission.cli.planning import summary_table, totals_line
+from swarmsense.mission.model.grid import pad_cm
 from swarmsense.mission.model.mission_file import load_mission
 from swarmsense.mission.swarm.launcher import LaunchOptions
 
@@ -165,9 +166,8 @@ def run_launch(mission, options, console: Console, title: str) -> tuple[int, dic
     members = len(mission.fleet.ids)
     flying = not options.plan_only and mission.fleet.driver != "none"
     if mission.pads_laid_out:
-        pads = ", ".join(
-            f"{d}: ({x:g}, {y:g})" for d, (x, y) in ((d, mission.fleet.entry(d).pad_cm) for d in mission.pads_laid_out)
-        )
+        where = {d: pad_cm(mission, d) for d in mission.pads_laid_out}
+        pads = ", ".join(f"{d}: ({x:g}, {y:g})" for d, (x, y) in where.items())
         console.print(
             f"{title}: {mission.execution.max_airborne} drones may fly at once, so each takes off from a pad of its "
             f"own, laid out around the map (cm, map frame): {pads}",

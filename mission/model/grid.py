@@ -52,6 +52,11 @@ class Grid:
 
         return distance
 
+    def tour_ends(self, base_cell: int, pad: tuple[float, float] | None) -> tuple[int, Callable[[int, int], float]]:
+        """Where a trip's tour starts and ends (the index ``PAD`` for a drone's own pad, else the base
+        cell) and the distances it is measured with: the one rule for plans and for the accounting."""
+        return (base_cell, self.distance_m) if pad is None else (PAD, self.distances_with(pad))
+
 
 PAD = -1
 """The index that stands for a drone's own pad in a tour (not a cell)."""
@@ -67,8 +72,6 @@ def own_pad(mission: Mission, drone: int) -> tuple[float, float] | None:
 
 
 def pad_cm(mission: Mission, drone: int) -> tuple[float, float]:
-    """Drone ``drone``'s pad in the map frame: its ``pad_cm``, or the base cell's centre."""
-    entry = mission.fleet.entry(drone)
-    if entry.pad_cm is not None:
-        return entry.pad_cm
-    return Grid.of(mission.map).centre_cm(mission.map.base_cell)
+    """Where drone ``drone`` takes off and lands (map frame): its own pad, or the base cell's centre."""
+    pad = own_pad(mission, drone)
+    return pad if pad is not None else Grid.of(mission.map).centre_cm(mission.map.base_cell)

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from swarmsense.agents.params import EposParams
-from swarmsense.mission.model.grid import PAD, Grid, own_pad
+from swarmsense.mission.model.grid import Grid, own_pad
 from swarmsense.mission.model.mission_file import Mission, MissionError
 from swarmsense.mission.model.power import PowerModel, power_model
 from swarmsense.mission.model.tour import shortest_tour
@@ -57,8 +57,8 @@ def make_plan(
 ) -> Plan:
     """The shortest tour over ``cells`` from the base cell (or from ``pad``, a drone's own pad, when
     it has one: the legs to and from the pad count) and back; from ``start`` when in the air."""
-    base = mission.map.base_cell if pad is None else PAD
-    route, length = shortest_tour(base, cells, grid.distances_with(pad), start)
+    base, distance = grid.tour_ends(mission.map.base_cell, pad)
+    route, length = shortest_tour(base, cells, distance, start)
     hover = np.zeros(grid.cells)
     hover[list(route)] = hover_seconds
     hover_s = hover_seconds * len(route)
@@ -76,8 +76,9 @@ def stay_plan(cells: int) -> Plan:
     return Plan((), np.zeros(cells), 0.0, 0.0, 0.0, 0.0)
 
 
-def home_plan(mission: Mission, start: int, pad: tuple[float, float] | None = None) -> Plan:
-    """A drone in the air at ``start`` that senses nothing more: straight back to its pad (or the base)."""
+def home_plan(mission: Mission, start: int, drone: int | None = None) -> Plan:
+    """Drone ``drone`` in the air at ``start``, sensing nothing more: straight back to its pad (or the base)."""
+    pad = None if drone is None else own_pad(mission, drone)
     return make_plan([], mission, Grid.of(mission.map), power_model(mission.drone), 0.0, start, pad)
 
 
@@ -94,7 +95,7 @@ def replan_plans(
     "stay" (on the ground), or "fly home" for a drone hovering in the air at cell ``start``."""
     cells = len(remaining)
     candidates = [c for c, need in enumerate(remaining) if need > 1e-9]
-    plans = [stay_plan(cells) if start is None else home_plan(mission, start, own_pad(mission, agent_id))]
+    plans = [stay_plan(cells) if start is None else home_plan(mission, start, agent_id)]
     if candidates and usable_j > 0:
         plans += generate_plans(
             mission, agent_id, seed, hover_seconds, candidates=candidates, usable_j=usable_j, strict=False, start=start

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from swarmsense.mission.model.grid import PAD, Grid, own_pad
+from swarmsense.mission.model.grid import Grid, own_pad
 from swarmsense.mission.model.mission_file import Mission
 from swarmsense.mission.model.power import power_model
 
@@ -30,8 +30,8 @@ def account_energy(document: dict[str, Any], mission: Mission) -> None:
         if drone.get("flight") != "landed" or drone.get("trips", 1) != 1 or not drone.get("cells"):
             continue  # a stopped, failed or re-planned trip has no single complete plan to compare with
         cells = drone["cells"]
-        pad = own_pad(mission, drone["id"])  # the legs from and to the pad (or the base cell)
-        base, distance = (mission.map.base_cell, grid.distance_m) if pad is None else (PAD, grid.distances_with(pad))
+        # The legs from and to the drone's pad (or the base cell), as its plans measured them.
+        base, distance = grid.tour_ends(mission.map.base_cell, own_pad(mission, drone["id"]))
         first_leg = distance(base, cells[0]) / power.ground_speed_mps if cells else 0.0
         last_leg = distance(cells[-1], base) / power.ground_speed_mps if cells else 0.0
         calibration_s = max(0.0, drone["takeoff_to_first_cell_s"] - first_leg) + max(

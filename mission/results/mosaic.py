@@ -60,32 +60,31 @@ def frame_visits(document: dict[str, Any]) -> list[dict[str, Any]]:
 def build_mosaic(run_dir: Path, mission: Mission, document: dict[str, Any]) -> Mosaic:
     size = image_size(mission)
     canvas = Image.new("L", size, 128)
-    mosaic = Mosaic(np.zeros(0, dtype=np.uint8))
     visits = frame_visits(document)
-    visited = {v["cell"] for v in visits}
     latest: dict[int, dict[str, Any]] = {}
     for visit in visits:
         if visit.get("frame"):
             best = latest.get(visit["cell"])
             if best is None or (visit.get("frame_time") or 0.0) >= (best.get("frame_time") or 0.0):
                 latest[visit["cell"]] = visit
+    shown: dict[int, str] = {}
+    missing: dict[int, str] = {}
     for cell in range(mission.map.cells):
         visit = latest.get(cell)
         if visit is None:
-            reasons = {v.get("frame_missing") for v in visits if v["cell"] == cell} - {None}
-            mosaic.missing[cell] = ("no frame" if reasons else "not visited") if cell in visited else "not visited"
+            sensed_without = any(v.get("frame_missing") for v in visits if v["cell"] == cell)
+            missing[cell] = "no frame" if sensed_without else "not visited"
             continue
         left, top, right, bottom = cell_box(mission, size, cell)
         try:
             with Image.open(run_dir / visit["frame"]) as picture:
                 tile = picture.convert("L").resize((right - left, bottom - top), Image.Resampling.BILINEAR)
         except OSError:
-            mosaic.missing[cell] = "unreadable frame"
+            missing[cell] = "unreadable frame"
             continue
         canvas.paste(tile, (left, top))
-        mosaic.frames[cell] = visit["frame"]
-    mosaic.image = np.asarray(canvas, dtype=np.uint8)
-    return mosaic
+        shown[cell] = visit["frame"]
+    return Mosaic(np.asarray(canvas, dtype=np.uint8), shown, missing)
 
 
 def has_frames(document: dict[str, Any]) -> bool:

@@ -114,8 +114,7 @@ def sensing_map_figure(path: Path, mission: Mission, document: dict[str, Any]) -
         drone = trips[k]
         for visit in drone["visits"]:
             sensed[visit["cell"]] += visit["sensed_s"]
-        pad = pad_cm(mission, drone["id"]) if drone["id"] in mission.fleet.ids else grid.centre_cm(0)
-        _draw_map(ax, grid, required, sensed, [v["cell"] for v in drone["visits"]], pad)
+        _draw_map(ax, grid, required, sensed, [v["cell"] for v in drone["visits"]], pad_cm(mission, drone["id"]))
         ax.set_title(f"after drone {drone['id']} (trip {k + 1})", fontsize=9)
     fig.suptitle("sensed / required seconds per cell after each trip (route in orange)", fontsize=11)
     return _save(fig, path)

@@ -21,7 +21,6 @@ from swarmsense.drivers.frames import Frame
 from swarmsense.drivers.tello import TelloDrone, TelloLink
 from swarmsense.mission.flight.executor import VERTICAL_SPEED_CM_S, Flight, FlightResult
 from swarmsense.mission.flight.turns import TripGate
-from swarmsense.mission.model.grid import own_pad
 from swarmsense.mission.model.mission_file import Mission
 from swarmsense.mission.model.plans import Plan, home_plan
 from swarmsense.mission.results.records import RecordWriter, agent_dir, run_folder_of
@@ -245,7 +244,7 @@ async def bring_home(
     trips = []
     for d in hosted:
         flight = held[d]
-        home = home_plan(mission, flight.cell, own_pad(mission, d))
+        home = home_plan(mission, flight.cell, d)
         args = (mission, mesh, keys, run, d, flight.drone, home, gate, writers[d], out, time_factor, False, flights)
         trips.append(_fly_one(*args, None, flight))
     outcomes = await asyncio.gather(*trips)
