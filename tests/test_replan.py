@@ -130,22 +130,34 @@ def test_a_silent_drone_is_marked_failed_and_the_others_re_plan_its_cells(tmp_pa
 
 
 def test_a_battery_sag_lands_the_drone_at_its_reserve_and_the_others_cover_the_rest(tmp_path):
+    # Drift re-planning off: the fast drain has to be caught by the reserve alone.
+    mission = tmp_path / "paper.toml"
+    mission.write_text(PAPER.read_text() + "\n[execution]\nenergy_drift_percent = 1000.0\n")
     out = tmp_path / "run"
-    done = _launch(PAPER, out, "battery-sag:3:4")
+    done = _launch(mission, out, "battery-sag:3:4")
     assert done.returncode == 0, done.stderr[-2000:]
-    document = json.loads((out / "results.json").read_text())
-    # The fast drain shows as energy drift first (a round that may still count drone 3: a drift
-    # re-plan does not wait for any lease), then as the reserve landing: drone 3 started it, and
-    # the last round covers the rest without it.
-    rounds = document["rounds"]
-    assert all(r["completed"] for r in rounds) and 2 <= len(rounds) <= 3
-    assert all("drone 3" in r["reason"] for r in rounds[1:])
-    assert 3 not in rounds[-1]["members"] and len(rounds[-1]["members"]) == 9
-    assert document["final_inefficiency"] <= 0.10
+    document = _rounds_and_coverage(out)
+    assert "drone 3" in document["rounds"][1]["reason"] and 3 not in document["rounds"][1]["members"]
     kinds = [
         r["kind"] for r in read_records(out / "agents" / "agent-3" / "records.jsonl") if r["event"] == "flight-event"
     ]
     assert "battery-reserve" in kinds and kinds[-1] == "landed"
+    assert "energy-drift" not in kinds
+
+
+def test_a_battery_draining_fast_is_noticed_as_energy_drift_and_the_drone_still_lands(tmp_path):
+    out = tmp_path / "run"
+    done = _launch(PAPER, out, "battery-sag:3:4")
+    assert done.returncode == 0, done.stderr[-2000:]
+    document = json.loads((out / "results.json").read_text())
+    rounds = document["rounds"]
+    assert all(r["completed"] for r in rounds) and "drone 3's measured energy drifted" in rounds[1]["reason"]
+    assert document["failed_drones"] == []  # drone 3 lands: home with a short plan, or at its (drain-aware) reserve
+    assert document["final_inefficiency"] <= 0.10
+    kinds = [
+        r["kind"] for r in read_records(out / "agents" / "agent-3" / "records.jsonl") if r["event"] == "flight-event"
+    ]
+    assert "energy-drift" in kinds and kinds[-1] == "landed"
 
 
 def test_an_operator_replan_with_new_requirements_changes_where_the_drones_go(tmp_path):

@@ -64,7 +64,10 @@ async def test_a_battery_draining_fast_makes_the_drone_fly_home_and_land_at_the_
     assert len(result.visits) < len(plan.route)  # it did not finish the plan
     assert not emulator.flying and emulator.position_cm[:2] == pytest.approx([0, 0], abs=1)  # home, at the base
     turned = next(fields for kind, fields in events if kind == "battery-reserve")
-    assert 5 <= turned["battery"] <= 15  # the reserve is 15 %: it turned home there (checked between steps)...
+    # The reserve is 15 %, raised for a 3x drain by 2 x the model's flight home from where it is: at
+    # most 2 x the map's diagonal (2.05 m at 10 cm/s, 31.92 W: 4.3 % of the pack each). It turned
+    # home there (checked between steps)...
+    assert 5 <= turned["battery"] <= 15 + 2 * 4.4
     assert 0 < result.battery_end < turned["battery"]  # ...and landed before the pack was empty
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import json
+import socket
 import subprocess
 import sys
 
@@ -93,3 +94,21 @@ def test_launch_with_video_loss_says_which_cells_lack_a_picture(tmp_path):
     assert "mosaic.png" in page and (out / "report" / "mosaic.png").is_file()
     for visit in pictured:
         assert (out / visit["frame"]).is_file() and visit["frame"].startswith("frames/drone-")
+
+
+async def test_a_camera_that_cannot_start_costs_the_pictures_not_the_trip(tmp_path):
+    mission = load_mission(write_mission(tmp_path, drones=1, driver="emulator", host_prefix="127.0.90."))
+    grid, power = Grid.of(mission.map), power_model(mission.drone)
+    plan = make_plan([4, 8], mission, grid, power, 13.0)
+    events: list[tuple[str, dict]] = []
+    async with emulated_drone(mission, "127.0.90.1", 50.0) as (drone, _):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
+            taken.bind(("", drone.video_port))  # another program holds the video port
+            flight = Flight(1, drone, mission, plan, 50.0, lambda kind, fields: events.append((kind, fields)), True)
+            trip = await flight.fly()
+    assert trip.status == "landed", trip.error
+    assert [kind for kind, _ in events].count("video-failed") == 1
+    assert [v.cell for v in trip.visits] == list(plan.route)
+    for visit in trip.visits:
+        assert visit.frame is None and visit.frame_missing.startswith("no video: ")
+        assert f"video port {drone.video_port}" in visit.frame_missing

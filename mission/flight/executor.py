@@ -27,7 +27,7 @@ from typing import Any
 from swarmsense.drivers.base import LONGEST_SILENCE_S, Drone, DroneError
 from swarmsense.drivers.frames import Frame
 from swarmsense.mission.flight.safety import Geofence, PreflightFailed, SafetyStop
-from swarmsense.mission.model.grid import Grid, own_pad, pad_cm
+from swarmsense.mission.model.grid import Grid, pad_cm
 from swarmsense.mission.model.mission_file import Mission
 from swarmsense.mission.model.plans import Plan, home_plan
 from swarmsense.mission.model.power import power_model
@@ -41,6 +41,9 @@ EventSink = Callable[[str, dict[str, Any]], None]
 FrameSink = Callable[[int, Frame], tuple[str, Awaitable[None]]]
 """Keeps a cell's frame: returns its path relative to the run folder at once, and the work that
 writes it (and publishes it), which the flight runs meanwhile: the drone does not wait for it."""
+UNPLANNED_PERCENT = 3.0
+"""Percent of the pack a trip uses that no plan holds: the takeoff and climb, and the 1 % steps of
+the battery reading. Measured energy beyond the plan by less than this is not drift."""
 MIN_FRAME_WAIT_S = 0.05
 """Real seconds a missing frame is waited for at least (1.5 frame intervals at 30 fps), past the
 hover: a hover cut short by a re-plan still gives the camera a frame's time."""
@@ -143,7 +146,7 @@ class Flight:
         self.state = "waiting"
         self.cell: int = mission.map.base_cell
         """Where the drone is: the base, or the cell its last complete move reached."""
-        self.pad = pad_cm(mission, drone_id) if drone_id in mission.fleet.ids else self.grid.centre_cm(self.cell)
+        self.pad = pad_cm(mission, drone_id)
         """Where it takes off and lands: its own pad, or the base cell's centre (the paper's one pad)."""
         self.position: tuple[float, float] = self.pad
         """Where the drone is (map frame, cm): the pad, or the centre its last complete move reached."""
@@ -308,13 +311,13 @@ class Flight:
             while True:
                 await self.drone.hover(2.0)
                 state = self.drone.latest()
-                if state is not None and state.battery <= self.reserve_percent:
+                if state is not None and self._below_reserve(state.battery):
                     break
         except DroneError:
             pass  # the leg below fails at once and says why
         self._returning = True
         self._account_hold()
-        self.plan = home_plan(self.mission, self.cell, own_pad(self.mission, self.drone_id))
+        self.plan = home_plan(self.mission, self.cell, self.drone_id)
         self._hold_end = await self._trip(takeoff=False)
 
     def _end_hold_now(self) -> None:
@@ -353,7 +356,7 @@ class Flight:
 
     async def go_home(self) -> FlightResult:
         """A held flight that gets no new plan (the mission ended or re-planning failed): home and land."""
-        return await self.resume(home_plan(self.mission, self.cell, own_pad(self.mission, self.drone_id)))
+        return await self.resume(home_plan(self.mission, self.cell, self.drone_id))
 
     # ------------------------------------------------------------------ the camera
     async def _start_camera(self) -> None:
@@ -395,7 +398,7 @@ class Flight:
         except (TimeoutError, DroneError):
             frame = None
         self.holding_j += self.power.hover_w * max(0.0, self.mission_s() - waited_from)
-        if frame is None or frame.arrived <= settled:  # the second test is the rule itself, kept twice
+        if frame is None:  # (the driver never returns a frame that arrived before the drone settled)
             video = self.drone.video()
             never = video is not None and video.get("frames") == 0
             # A Tello EDU in station mode sends no video at all (DJI's FAQ): say so rather than "lost".
@@ -441,10 +444,10 @@ class Flight:
             return
         capacity = self.mission.drone.battery_energy_j
         measured = self._measured_j(self.battery_start, battery)
-        # 3 % of the pack on top: the takeoff (not in the plan) and the 1 % steps of the reading.
         # Hovering in place while the swarm re-planned is in no plan, but expected: it counts as planned.
         expected = self.energy_planned_j + self.holding_j
-        allowed = expected * (1 + self.mission.execution.energy_drift_percent / 100) + 3 * capacity / 100
+        allowance = UNPLANNED_PERCENT * capacity / 100
+        allowed = expected * (1 + self.mission.execution.energy_drift_percent / 100) + allowance
         if self.energy_planned_j > 0 and measured > allowed:
             self._drift_reported = True
             self._event("energy-drift", energy_measured_j=measured, energy_planned_j=self.energy_planned_j)
@@ -459,14 +462,40 @@ class Flight:
         if battery is None or not self.plan.route:
             return
         capacity = self.mission.drone.battery_energy_j
-        if battery / 100 * capacity < self.plan.energy_j + self.reserve_percent / 100 * capacity:
+        needed = self.plan.energy_j * self._drain_factor(battery) + self.reserve_percent / 100 * capacity
+        if battery / 100 * capacity < needed:
             raise SafetyStop("battery reserve")
+
+    def _drain_factor(self, battery: int) -> float:
+        """How many times faster than the model the battery has drained on this flight (at least 1).
+
+        Measured energy less the allowance for what no plan holds (takeoff, the 1 % steps of the
+        reading), over the energy expected so far; 1 until the drone has used more than that.
+        """
+        expected = self.energy_planned_j + self.holding_j
+        if self.battery_start is None or expected <= 0:
+            return 1.0
+        allowance = UNPLANNED_PERCENT * self.mission.drone.battery_energy_j / 100
+        return max(1.0, (self._measured_j(self.battery_start, battery) - allowance) / expected)
+
+    def _below_reserve(self, battery: int) -> bool:
+        """At or below the reserve, raised by the extra a home flight from here costs at the measured drain.
+
+        The reserve is sized for flying home as the model says; a battery draining k times faster
+        also needs (k - 1) x the model's home leg on top, or it empties on the way (seen at 4x).
+        With the model holding (k = 1) this is the plain reserve.
+        """
+        capacity = self.mission.drone.battery_energy_j
+        home_m = math.dist(self.position, self.pad) / 100.0
+        home_j = self.power.maneuver_w * home_m / self.power.ground_speed_mps
+        extra = (self._drain_factor(battery) - 1.0) * home_j
+        return battery <= self.reserve_percent + 100 * extra / capacity
 
     def _check_reserve(self) -> None:
         if self.stop_reason is not None:
             raise SafetyStop(self.stop_reason)
         state = self.drone.latest()
-        if state is not None and state.battery <= self.reserve_percent:
+        if state is not None and self._below_reserve(state.battery):
             raise SafetyStop("battery reserve")
 
     async def fly(self) -> FlightResult:
@@ -543,7 +572,7 @@ class Flight:
                 self.sensed[cell] = self.sensed.get(cell, 0.0) + sensed
                 self.energy_planned_j += self.power.hover_w * hovered
                 visit = Visit(cell, arrive, 0.0, battery_in, 0, sensed)
-                if grab is not None:
+                if self.capture_frames:
                     await self._keep_frame(visit, grab, settled)
                 battery_out = await self.drone.battery()
                 self._check_drift(battery_out)
