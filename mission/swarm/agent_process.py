@@ -177,16 +177,15 @@ async def run_agents(
                         start = held[d].cell
                         # Off the event loop: drawing plans for a nearly spent battery takes ~0.4 s
                         # (most draws rejected), and the keeper must keep this drone in the air.
+                        # (Drones on the ground plan on the loop, as before: nothing to keep up.)
                         plans[d] = await asyncio.to_thread(
                             replan_plans, mission, d, seed + run, hover, list(target), usable, start
                         )
                     elif d in battery_left:
                         usable = _budget(mission, battery_left[d], 0.0)
-                        plans[d] = await asyncio.to_thread(
-                            replan_plans, mission, d, seed + run, hover, list(target), usable
-                        )
+                        plans[d] = replan_plans(mission, d, seed + run, hover, list(target), usable)
                     else:
-                        plans[d] = await asyncio.to_thread(generate_plans, mission, d, seed + run, hover)
+                        plans[d] = generate_plans(mission, d, seed + run, hover)
                     write_plans_json(agent_dir(out, d) / "plans.json", plans[d])
                 hosted = {d: epos_inputs(plans[d]) for d in drones}
             for d in drones:
