@@ -83,6 +83,9 @@ class Airspace:
     def _positions(self) -> dict[str, tuple[float, float, float] | None]:
         return {d.name: (d.pose.x, d.pose.y, d.pose.z) if d.flying else None for d in self.drones}
 
+    def _changed_at(self) -> dict[str, float | None]:
+        return {d.name: getattr(d, "flight_changed_s", None) for d in self.drones}
+
     async def watch(self, tick_s: float = 0.02) -> None:
         while True:
             self.look()
@@ -94,6 +97,7 @@ class Airspace:
             return
         now = self.drones[0].virtual_s if now_s is None else now_s
         current = self._positions()
+        changed = self._changed_at()
         if self._last is None:
             self._last = (now, current)
             return
@@ -107,10 +111,15 @@ class Airspace:
             at = {}
             for name, end in current.items():
                 start = before.get(name)
-                if end is None:
+                moment = changed.get(name)
+                if end is None and start is None:
                     at[name] = None
+                elif end is None:
+                    # Touched down since the last look: in the air (where it was) until the touchdown.
+                    at[name] = start if moment is None or t <= moment else None
                 elif start is None:
-                    at[name] = end  # just took off: it rose from its pad, which is where it is now
+                    # Took off since the last look: it rose from its pad (where it is now) from then on.
+                    at[name] = end if moment is None or t >= moment else None
                 else:
                     at[name] = tuple(a + (b - a) * share for a, b in zip(start, end, strict=True))
             self._check(t, at)

@@ -179,7 +179,10 @@ class EmulatedTello(asyncio.DatagramProtocol):
         self.state_port = DEFAULT_STATE_PORT
         self.video_port = DEFAULT_VIDEO_PORT
         self.sdk_mode = False
-        self.flying = False
+        self._flying = False
+        self.flight_changed_s: float | None = None
+        """Virtual time of the last takeoff or touchdown: the airspace counts a drone in the air
+        from that moment, not from its previous look (at x50 a look is a virtual second apart)."""
         self.pose = Pose(*config.pad_cm)
         self.velocity = (0.0, 0.0, 0.0)
         """Map-frame velocity (cm/s of drone time) of the motion in progress."""
@@ -246,6 +249,16 @@ class EmulatedTello(asyncio.DatagramProtocol):
     def position_cm(self) -> list[float]:
         """Where it is relative to its pad in the frame it stood in before takeoff: [forward, left, up]."""
         return [self.pose.y - self.config.pad_cm[1], -(self.pose.x - self.config.pad_cm[0]), self.pose.z]
+
+    @property
+    def flying(self) -> bool:
+        return self._flying
+
+    @flying.setter
+    def flying(self, value: bool) -> None:
+        if value != self._flying:
+            self.flight_changed_s = self.virtual_s
+        self._flying = value
 
     @property
     def battery(self) -> int:

@@ -47,6 +47,7 @@ class Mission:
         self.emulator_flags = emulator_flags
         self.telemetry: dict[int, list[tuple[float, dict]]] = {d: [] for d in range(1, drones + 1)}
         self.events: list[tuple[float, int, str, dict]] = []
+        self.controls: list[tuple[float, dict]] = []  # operator commands as the hub heard them
 
     async def run(self, timeout: float = 120.0, on_event=None) -> dict[int, tuple[int, str]]:
         emulator = subprocess.Popen(
@@ -61,6 +62,7 @@ class Mission:
         inbox = hub.inbox()
         hub.subscribe(f"{keys.root}/drone/*/telemetry", inbox)
         hub.subscribe(f"{keys.root}/drone/*/event", inbox)
+        hub.subscribe(keys.control, inbox)
         agents = {}
         try:
             assert emulator.stdout.readline().startswith("emulating"), emulator.stderr.read()
@@ -76,7 +78,9 @@ class Mission:
                 except TimeoutError:
                     continue
                 envelope = decode(payload)
-                if key.endswith("/telemetry"):
+                if key == keys.control:
+                    self.controls.append((time.monotonic(), envelope.body))
+                elif key.endswith("/telemetry"):
                     self.telemetry[envelope.sender].append((time.monotonic(), envelope.body))
                 else:
                     self.events.append((time.monotonic(), envelope.sender, envelope.body["kind"], envelope.body))

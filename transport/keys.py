@@ -60,6 +60,10 @@ class KeySpace:
     def event(self, drone: int) -> str:
         return f"{self.root}/drone/{drone}/event"
 
+    def airspace(self, drone: int) -> str:
+        """The drone's claims on the shared airspace: its spans for the round and its progress."""
+        return f"{self.root}/drone/{drone}/airspace"
+
     def frame(self, drone: int) -> str:
         """The downward camera's picture of each sensed cell (a JPEG of a few kB)."""
         return f"{self.root}/drone/{drone}/frame"

@@ -22,7 +22,7 @@ import math
 import time
 from collections.abc import Awaitable, Callable
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 from swarmsense.drivers.base import LONGEST_SILENCE_S, Drone, DroneError
 from swarmsense.drivers.frames import Frame
@@ -47,6 +47,24 @@ the battery reading. Measured energy beyond the plan by less than this is not dr
 MIN_FRAME_WAIT_S = 0.05
 """Real seconds a missing frame is waited for at least (1.5 frame intervals at 30 fps), past the
 hover: a hover cut short by a re-plan still gives the camera a frame's time."""
+
+
+AIRSPACE_POLL_S = 0.2
+"""Real seconds between two looks at the battery (and a frozen drone's end) while waiting for airspace."""
+
+
+class AirspaceClaim(Protocol):
+    """The flight's side of the shared airspace (``swarm.claims.DroneClaim``): may it start span k?"""
+
+    version: int
+
+    def may_start(self, span: int) -> tuple[bool, str]: ...
+    def begin(self, span: int) -> None: ...
+    def arrived(self, span: int) -> None: ...
+    def landed(self) -> None: ...
+    def overdue(self) -> bool: ...
+    def lands_in_place(self) -> bool: ...
+    async def changed(self, since: int, timeout: float) -> None: ...
 
 
 @dataclass
@@ -85,6 +103,10 @@ class FlightResult:
     error: str | None = None
     started_at: float | None = None
     """Wall-clock time (epoch s) of the takeoff command: orders the trips of different drones."""
+    waiting_airspace_s: float = 0.0
+    """Drone seconds this leg hovered waiting for the airspace (other drones' spans) to clear."""
+    takeoff_wait_s: float = 0.0
+    """Drone seconds it waited on the ground for the airspace before taking off (no battery cost)."""
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -172,6 +194,13 @@ class Flight:
         """Model energy of the hovering in place while the swarm re-planned (in no plan)."""
         self.known_serials: dict[str, int] = {}
         """Serial numbers seen in other drones' preflight events (serial -> drone)."""
+        self.airspace: AirspaceClaim | None = None
+        """This leg's claim on the shared airspace (None: the drone has the air to itself)."""
+        self.waiting_airspace_s = 0.0
+        """Drone seconds hovered waiting for the airspace, over the whole flight."""
+        self._leg_waiting_s = 0.0
+        self.takeoff_wait_s = 0.0
+        """Drone seconds it waited on the ground for its takeoff (the schedule's delay, or later)."""
 
     # ------------------------------------------------------------------ clock
     def mission_s(self) -> float:
@@ -253,6 +282,50 @@ class Flight:
         self.position = target
         self.energy_planned_j = counted
 
+    async def _clear(self, span: int) -> bool:
+        """Hover until the shared airspace lets this drone start span ``span`` (at once without one).
+
+        Returns False if the swarm asked for a hold meanwhile (the drone holds where it is). The
+        wait hovers in no plan: its seconds count in ``waiting_airspace_s`` and its energy as
+        expected (like a hold), so that energy drift does not fire on it; the battery reserve
+        and a land-all still end it. A round whose members' spans never all came ends it too:
+        ``SafetyStop`` (the drone lands where it is).
+        """
+        claim = self.airspace
+        if claim is None:
+            return True
+        began: float | None = None
+        try:
+            while True:
+                version = claim.version
+                allowed, waiting_for = claim.may_start(span)
+                if allowed:
+                    return True
+                if claim.overdue():
+                    raise SafetyStop(f"airspace: no word from {waiting_for}")
+                if self._hold_requested:
+                    return False
+                self._check_reserve()
+                if began is None:
+                    began = self.mission_s()
+                    self.state = "waiting-airspace"
+                    self._event("waiting-airspace", span=span, waiting_for=waiting_for)
+                await claim.changed(version, AIRSPACE_POLL_S)
+        finally:
+            if began is not None:
+                waited = self.mission_s() - began
+                self.waiting_airspace_s += waited
+                self._leg_waiting_s += waited
+                self.holding_j += self.power.hover_w * waited
+                self.state = "flying"
+                self._event("airspace-clear", span=span, waited_s=waited)
+
+    async def _land_here(self) -> None:
+        """Land where the drone is: in a shared airspace the way home is another drone's, not this one's."""
+        await self.drone.land()
+        if self.airspace is not None:
+            self.airspace.landed()
+
     async def preflight(self) -> dict[str, Any]:
         """The checks before takeoff, each by name; raises ``PreflightFailed`` at the first that fails."""
         state = self.drone.latest()
@@ -307,18 +380,41 @@ class Flight:
         home and lands; a drone that stops answering is a failure (landing attempted). Either
         way the leg's result waits in ``_hold_end`` for ``resume``.
         """
+        trouble = "battery reserve"
         try:
             while True:
                 await self.drone.hover(2.0)
                 state = self.drone.latest()
                 if state is not None and self._below_reserve(state.battery):
                     break
-        except DroneError:
-            pass  # the leg below fails at once and says why
+        except DroneError as exc:
+            trouble = str(exc)  # the leg below fails at once and says why
         self._returning = True
         self._account_hold()
         self.plan = home_plan(self.mission, self.cell, self.drone_id)
-        self._hold_end = await self._trip(takeoff=False)
+        if self.airspace is not None:
+            self._hold_end = await self._come_down_here(trouble)
+        else:
+            self._hold_end = await self._trip(takeoff=False)
+
+    async def _come_down_here(self, trouble: str) -> FlightResult:
+        """The held drone's failsafe in a shared airspace: land where it hovers (no flight home).
+
+        The way home is in nobody's schedule: other drones may be on it. At the battery reserve
+        this is a stop; a drone that stopped answering is a failure (a landing is asked once).
+        """
+        held = self._held_battery if self._held_battery is not None else -1
+        result = FlightResult(self.drone_id, "failed", battery_start=held, started_at=time.time())
+        began = self.mission_s()
+        if trouble == "battery reserve":
+            await self._stop(result, trouble, began)
+        else:
+            result.error, self.state = trouble, "failed"
+            self._event("failure", reason=trouble)
+            await self._safe_landing()
+            result.time_s = self.mission_s() - began
+        await self._stop_camera()
+        return result
 
     def _end_hold_now(self) -> None:
         if self._holder is not None:
@@ -516,6 +612,8 @@ class Flight:
         self._started = time.monotonic()
         result.started_at = time.time()
         self._event("takeoff", battery=self.battery_start)
+        if self.airspace is not None:
+            self.airspace.begin(0)
         await self.drone.takeoff()
         height = await self.drone.height_cm()
         descend = height - int(self.mission.map.sensing_height_cm)
@@ -523,6 +621,8 @@ class Flight:
             await self.drone.down(descend, VERTICAL_SPEED_CM_S)
         elif descend <= -MIN_GO_CM:
             await self.drone.up(-descend, VERTICAL_SPEED_CM_S)
+        if self.airspace is not None:
+            self.airspace.arrived(0)
 
     async def _trip(self, takeoff: bool) -> FlightResult:
         result = FlightResult(self.drone_id, "failed", battery_start=-1)
@@ -543,14 +643,23 @@ class Flight:
                 now = self.drone.latest()
                 battery = now.battery if now is not None else None
                 self._event("continued", cell=self.cell, route=list(self.plan.route), battery=battery)
+                if self.airspace is not None:  # its first span is where it hovers
+                    self.airspace.begin(0)
+                    self.airspace.arrived(0)
+                    if self.airspace.lands_in_place():
+                        raise SafetyStop("airspace: no way through for its route")
                 self._check_reserve()  # it may have reached the reserve while it held
                 self._check_affordable(battery)
             hover = self.plan.hover
-            for cell in self.plan.route:
+            for span, cell in enumerate(self.plan.route, start=1):
                 self._check_reserve()
-                if self._hold_requested:
+                if self._hold_requested or not await self._clear(span):
                     break
+                if self.airspace is not None:
+                    self.airspace.begin(span)
                 await self._go_to(cell)
+                if self.airspace is not None:
+                    self.airspace.arrived(span)
                 arrive = self.mission_s()
                 if result.takeoff_to_first_cell_s is None and takeoff:
                     result.takeoff_to_first_cell_s = arrive
@@ -587,8 +696,18 @@ class Flight:
                 await self._hold(result, leg_began)
                 return result
             last_cell_at = self.mission_s()
+            home = len(self.plan.route) + 1
+            if not await self._clear(home):
+                await self._hold(result, leg_began)
+                return result
+            if self.airspace is not None:
+                self.airspace.begin(home)
             await self._go_home()
+            if self.airspace is not None:
+                self.airspace.arrived(home)
             await self.drone.land()
+            if self.airspace is not None:
+                self.airspace.landed()
             result.time_s = self.mission_s() - leg_began
             result.last_cell_to_landed_s = self.mission_s() - last_cell_at
             await self._stop_camera()
@@ -615,6 +734,9 @@ class Flight:
                 else:
                     await self._safe_landing()
         finally:
+            result.waiting_airspace_s, self._leg_waiting_s = self._leg_waiting_s, 0.0
+            if takeoff:
+                result.takeoff_wait_s = self.takeoff_wait_s
             result.energy_planned_j = self.energy_planned_j - energy_before
             result.lost_replies = list(getattr(self.drone, "lost_replies", []))
             if result.status != "holding":
@@ -648,7 +770,13 @@ class Flight:
             result.time_s = 0.0
             return
         try:
-            if reason == "battery reserve":
+            if self.stop_reason is None and self.drone.latest() is not None and self.airspace is not None:
+                # Battery reserve, or an airspace that cannot be flown: another drone may be on the
+                # way home, or waiting for this one's space; a vertical landing stays in its own.
+                self._event("battery-reserve" if reason == "battery reserve" else "airspace-landing",
+                            battery=self.drone.latest().battery, where="in place")  # fmt: skip
+                await self._land_here()
+            elif reason == "battery reserve":
                 self._event("battery-reserve", battery=self.drone.latest() and self.drone.latest().battery)
                 await self._go_home()
                 await self.drone.land()

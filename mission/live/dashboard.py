@@ -26,6 +26,7 @@ STATE_STYLE = {
     "flying": "bold yellow",
     "sensing": "bold green",
     "holding": "bold magenta",
+    "waiting-airspace": "bold red on yellow",
     "landed": "green",
     "failed": "bold red",
     "left": "red",

@@ -246,6 +246,17 @@ class ExecutionSpec(_Section):
     """Two airborne drones closer than this horizontally (and ``separation_vertical_cm`` vertically) conflict."""
     separation_vertical_cm: float = Field(default=60.0, gt=0)
     """The downwash: a drone this far below another one is still in its way."""
+    deconflict: bool = True
+    """With several drones in the air, the agents keep them apart (``flight.deconflict``): each
+    leg waits until the space it needs is clear. Off only to show what happens without it."""
+    clearance_margin_cm: float = Field(default=3.0, ge=0)
+    """Deconfliction keeps drones ``separation_cm`` + this apart: room for rounding and a late
+    position. A real Tello drifts more: raise ``separation_cm`` for real flights. (On the paper's
+    map, cells are 29.5 cm apart in rows: a clearance above that keeps neighbouring cells apart.)"""
+
+    @property
+    def clearance_cm(self) -> float:
+        return self.separation_cm + self.clearance_margin_cm
 
     @field_validator("keepalive_s")
     @classmethod

@@ -171,6 +171,8 @@ def add_flights(document: dict[str, Any], records: dict[int, list[dict[str, Any]
         drone["visits"] = [{**v, "run": t.get("run")} for t in flown for v in t["visits"]]
         drone["lost_replies"] = [r for t in flown for r in t["lost_replies"]]
         drone["started_at"] = flown[0].get("started_at") if flown else None
+        drone["waiting_airspace_s"] = sum(t.get("waiting_airspace_s", 0.0) for t in flown)
+        drone["takeoff_wait_s"] = sum(t.get("takeoff_wait_s", 0.0) for t in flown)
         if drone["flight"] == "failed":
             drone["error"] = next(t["error"] for t in trips if t["status"] == "failed")
             failed.append(drone["id"])
@@ -191,6 +193,7 @@ def add_flights(document: dict[str, Any], records: dict[int, list[dict[str, Any]
     document["frames"] = frame_summary(document)
     when = timeline(records)
     document["mission_s"] = when["mission_s"]
+    document["waiting_airspace_s"] = sum(d.get("waiting_airspace_s", 0.0) for d in document["drones"])
     document["timeline"] = when
 
 

@@ -18,9 +18,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 from matplotlib.patches import Patch
 
-STATE_COLOURS = {"flying": "#f2b134", "sensing": "#3a9c4a", "holding": "#b23aa8"}
+STATE_COLOURS = {"flying": "#f2b134", "sensing": "#3a9c4a", "holding": "#b23aa8", "waiting-airspace": "#d9534f"}
 _NEXT_STATE = {"takeoff": "flying", "cell-reached": "sensing", "sensed": "flying", "holding": "holding",
-               "continued": "flying"}  # fmt: skip
+               "continued": "flying", "waiting-airspace": "waiting-airspace", "airspace-clear": "flying"}  # fmt: skip
 _ENDS = {"landed", "failure"}
 
 

@@ -34,6 +34,7 @@ from swarmsense.mission.model.mission_file import Mission, MissionError
 from swarmsense.mission.model.plans import Plan, epos_inputs, epos_params, generate_plans, replan_plans
 from swarmsense.mission.model.power import power_model
 from swarmsense.mission.results.records import RecordWriter, agent_dir, plan_to_json, write_plans_json
+from swarmsense.mission.swarm.airspace_board import AirspaceBoard
 from swarmsense.mission.swarm.flying_phase import bring_home, fly_hosted, listen_for_trips
 from swarmsense.mission.swarm.monitor import GRACE_S, MissionMonitor
 from swarmsense.transport.bridge import Mesh, MeshError
@@ -140,7 +141,10 @@ async def run_agents(
     trips = listen_for_trips(mesh, keys) if fly else None
     execution = mission.execution
     run, reason, rounds_left = round_config.run, "initial", execution.max_rounds
-    monitor = MissionMonitor(keys, mission.fleet.ids, mission.map.cells)
+    board = None
+    if execution.max_airborne > 1 and execution.deconflict:
+        board = AirspaceBoard(execution.clearance_cm, execution.max_airborne, time_factor)
+    monitor = MissionMonitor(keys, mission.fleet.ids, mission.map.cells, board)
     follower = asyncio.create_task(monitor.follow(trips)) if trips is not None else None
     battery_left: dict[int, int] = {}
     held: dict[int, Flight] = {}
@@ -303,7 +307,7 @@ def _budget(mission: Mission, battery_percent: int, hover_s: float) -> float:
 async def _bring_home(mission, mesh, keys, run, held, writers, out, time_factor, monitor, outcome) -> None:
     """The drones still holding in the air when the mission ends for this process fly home and land."""
     if held:
-        landed = await bring_home(mission, mesh, keys, run, held, writers, out, time_factor, monitor.flights)
+        landed = await bring_home(mission, mesh, keys, run, held, writers, out, time_factor, monitor)
         for d, result in landed.items():
             outcome.flights.setdefault(d, []).append(result)
 

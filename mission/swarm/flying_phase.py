@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import time
 from collections.abc import Awaitable
 from pathlib import Path
 from typing import Any
@@ -19,11 +20,14 @@ from typing import Any
 from swarmsense.drivers.base import DroneError
 from swarmsense.drivers.frames import Frame
 from swarmsense.drivers.tello import TelloDrone, TelloLink
-from swarmsense.mission.flight.executor import VERTICAL_SPEED_CM_S, Flight, FlightResult
+from swarmsense.mission.flight.deconflict import trip_spans
+from swarmsense.mission.flight.executor import AIRSPACE_POLL_S, VERTICAL_SPEED_CM_S, Flight, FlightResult
 from swarmsense.mission.flight.turns import TripGate
 from swarmsense.mission.model.mission_file import Mission
 from swarmsense.mission.model.plans import Plan, home_plan
 from swarmsense.mission.results.records import RecordWriter, agent_dir, run_folder_of
+from swarmsense.mission.swarm.airspace_board import AirspaceBoard
+from swarmsense.mission.swarm.claims import DroneClaim
 from swarmsense.mission.swarm.monitor import MissionMonitor
 from swarmsense.transport.bridge import Inbox, Mesh
 from swarmsense.transport.envelope import pack
@@ -34,6 +38,7 @@ def listen_for_trips(mesh: Mesh, keys: KeySpace) -> Inbox:
     """Subscribe to every drone's events, the operator's ``control`` and membership (before EPOS)."""
     inbox = mesh.inbox()
     mesh.subscribe(f"{keys.root}/drone/*/event", inbox)
+    mesh.subscribe(f"{keys.root}/drone/*/airspace", inbox)
     mesh.subscribe(keys.control, inbox)
     mesh.watch_liveliness(keys.alive_all, inbox)
     return inbox
@@ -109,6 +114,7 @@ async def fly_hosted(
                     flights,
                     lambda: monitor.trigger is not None,
                     held.pop(d, None),
+                    monitor.airspace,
                 )
                 for d in hosted
             )
@@ -144,6 +150,7 @@ async def _fly_one(
     flights: dict[int, Flight],
     trigger=None,
     flight: Flight | None = None,
+    board: AirspaceBoard | None = None,
 ) -> FlightResult:
     run_folder = run_folder_of(out)
     frames = run_folder / "frames" / f"drone-{drone_id}"
@@ -171,6 +178,16 @@ async def _fly_one(
         flight.on_event = publish_event  # a held flight continues: its events and frames now belong to this round
         flight.save_frame = save_frame
     flights[drone_id] = flight
+    flight.airspace = None
+    if board is not None:
+        # The claim goes out before anything else (connecting may fail): every member's spans,
+        # even an empty trip's, are what the others' schedules wait for.
+        airborne = flight.holding
+        points = [flight.grid.centre_cm(c) for c in plan.route]
+        hovers = [float(plan.hover[c]) for c in plan.route]
+        spans = trip_spans(flight.position, points, hovers, flight.pad, flight.speed_cm_s, airborne)
+        flight.airspace = DroneClaim(board, mesh, keys, run, drone_id, spans, airborne)
+        flight.airspace.publish()
     telemetry = asyncio.create_task(
         _telemetry(mesh, keys, run, drone_id, flight, writer, mission.execution.telemetry_hz)
     )
@@ -182,6 +199,8 @@ async def _fly_one(
         with contextlib.suppress(asyncio.CancelledError):
             await telemetry
     _sample(mesh, keys, run, drone_id, flight, writer)
+    if isinstance(flight.airspace, DroneClaim):
+        writer.write("airspace", run=run, drone=drone_id, **flight.airspace.summary())
     document = result.to_json()  # every outcome is recorded: flown, skipped, failed before takeoff
     (agent_dir(out, drone_id) / "flight.json").write_text(json.dumps(document, indent=2) + "\n", encoding="utf-8")
     writer.write("flight", run=run, **document)
@@ -214,6 +233,12 @@ async def _trip(mission, drone_id, drone, plan, gate, flight, publish_event, tim
         flight.state = "failed"
         publish_event("failure", {"time_s": 0.0, "reason": str(exc)})
         return FlightResult(drone_id, "failed", battery_start=-1, error=str(exc))
+    stand_down = await _wait_for_takeoff_airspace(flight, trigger)
+    if stand_down is not None:
+        flight.state = "landed"
+        battery = await drone.battery()
+        publish_event("skipped", {"time_s": 0.0, "reason": stand_down, "battery": battery})
+        return FlightResult(drone_id, "skipped", battery_start=battery, battery_end=battery, error=stand_down)
     if trigger is not None and trigger() and flight.stop_reason is None:
         # The swarm re-plans before this drone's turn came: it stays and plans again.
         flight.state = "waiting"
@@ -221,6 +246,34 @@ async def _trip(mission, drone_id, drone, plan, gate, flight, publish_event, tim
         publish_event("skipped", {"time_s": 0.0, "reason": "re-planning", "battery": battery})
         return FlightResult(drone_id, "skipped", battery_start=battery, battery_end=battery, error="re-planning")
     return await flight.fly()  # a land-all before the turn came ends it before takeoff
+
+
+async def _wait_for_takeoff_airspace(flight: Flight, trigger) -> str | None:
+    """On the ground, wait until the takeoff span is clear; a reason to stand down instead, or None.
+
+    A re-plan or a land-all meanwhile ends the wait (the caller handles those as before); so
+    does a round whose members' spans never all came (the drone stays on the ground).
+    """
+    claim = flight.airspace
+    began: float | None = None
+    try:
+        while claim is not None:
+            version = claim.version
+            allowed, waiting_for = claim.may_take_off()
+            if allowed or flight.stop_reason is not None or (trigger is not None and trigger()):
+                return None
+            if claim.overdue():
+                return f"airspace: no word from {waiting_for}"
+            if began is None:
+                began = time.monotonic()
+                flight.on_event("takeoff-waiting", {"time_s": 0.0, "waiting_for": waiting_for})
+            await claim.changed(version, AIRSPACE_POLL_S)
+        return None
+    finally:
+        if began is not None:
+            waited = (time.monotonic() - began) * flight.time_factor
+            flight.takeoff_wait_s += waited
+            flight.on_event("takeoff-clear", {"time_s": 0.0, "waited_s": waited})
 
 
 async def bring_home(
@@ -232,21 +285,26 @@ async def bring_home(
     writers: dict[int, RecordWriter],
     out: Path,
     time_factor: float,
-    flights: dict[int, Flight],
+    monitor: MissionMonitor,
 ) -> dict[int, FlightResult]:
     """Fly the drones still holding in the air home and land them (no next round will come).
 
     A drone told to land (land-all, or the agent stopping) lands where it is. Each landing is a
-    trip of ``run`` in the records like any other; then the drones' connections close.
+    trip of ``run`` in the records like any other; then the drones' connections close. In a
+    shared airspace the flights home are a round of their own: every drone holding anywhere in
+    the swarm is a member, and the same schedule keeps them apart.
     """
     hosted = sorted(held)
     gate = TripGate(hosted)
+    board = monitor.airspace
+    if board is not None:
+        board.start_round(f"{run}-home", sorted(monitor.holding | set(hosted)))
     trips = []
     for d in hosted:
         flight = held[d]
         home = home_plan(mission, flight.cell, d)
-        args = (mission, mesh, keys, run, d, flight.drone, home, gate, writers[d], out, time_factor, False, flights)
-        trips.append(_fly_one(*args, None, flight))
+        args = (mission, mesh, keys, run, d, flight.drone, home, gate, writers[d], out, time_factor, False)
+        trips.append(_fly_one(*args, monitor.flights, None, flight, board))
     outcomes = await asyncio.gather(*trips)
     link = TelloLink.shared(*mission.fleet.ports(hosted[0])[:2])  # the one this process's drones use
     for d in hosted:
@@ -274,4 +332,6 @@ async def _telemetry(
 ) -> None:
     while True:
         _sample(mesh, keys, run, drone_id, flight, writer)
+        if flight.airspace is not None:
+            flight.airspace.publish()  # again: a lost claim message is replaced within a sample
         await asyncio.sleep(1.0 / hz)

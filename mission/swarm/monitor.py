@@ -17,6 +17,7 @@ import numpy as np
 
 from swarmsense.mission.flight.executor import Flight
 from swarmsense.mission.flight.turns import TripGate
+from swarmsense.mission.swarm.airspace_board import AirspaceBoard
 from swarmsense.transport.bridge import Inbox
 from swarmsense.transport.envelope import EnvelopeError, decode
 from swarmsense.transport.keys import KeySpace, last_id
@@ -28,8 +29,10 @@ GRACE_S = 1.0
 
 
 class MissionMonitor:
-    def __init__(self, keys: KeySpace, fleet: list[int], cells: int) -> None:
+    def __init__(self, keys: KeySpace, fleet: list[int], cells: int, airspace: AirspaceBoard | None = None) -> None:
         self.keys = keys
+        self.airspace = airspace
+        """The shared airspace's board when several drones fly at once (None: one at a time)."""
         self.fleet = list(fleet)
         self.cells = cells
         self.run = 0
@@ -65,6 +68,8 @@ class MissionMonitor:
         self.finished, self.trigger, self.departed = set(), None, set()
         self.flights = {}
         self.gate = TripGate(self.members, max_airborne)
+        if self.airspace is not None:
+            self.airspace.start_round(str(run), self.members)
         return self.gate
 
     def _finish(self, drone: int) -> None:
@@ -142,6 +147,8 @@ class MissionMonitor:
                 return
             self.failed.add(agent)  # gone: it will not fly again
             self.departed.add(agent)
+            if self.airspace is not None:
+                self.airspace.freeze(agent)  # its drone may hover where it was until it lands by itself
             # Its last events may still be on their way (data and declarations travel on different
             # priorities): decide after a grace period whether it left unfinished.
             asyncio.get_running_loop().call_later(GRACE_S, self._departed, agent, self.run)
@@ -159,7 +166,16 @@ class MissionMonitor:
         drone = last_id(key.rsplit("/", 1)[0])
         if drone is None or envelope.sender != drone or drone not in self.fleet:
             return
+        if key.endswith("/airspace"):
+            if self.airspace is not None:
+                self.airspace.feed(drone, body)
+            return
         kind = body.get("kind")
+        if self.airspace is not None and kind in ("failure", "landed", "skipped"):
+            if kind == "failure":
+                self.airspace.freeze(drone)
+            else:
+                self.airspace.landed(drone)
         if kind == "sensed":
             cell, seconds = body.get("cell"), body.get("seconds")
             if isinstance(cell, int) and 0 <= cell < self.cells and isinstance(seconds, (int, float)):

@@ -1,0 +1,367 @@
+"""Parallel trips that never meet: one schedule every agent computes alike, and the waits it implies.
+
+The rule, in full (the same in every agent, no coordinator):
+
+1. A trip is a list of **spans**. A span is the straight segment a drone flies *and the point it
+   then stays at*, from the moment it leaves the segment's start until it leaves the segment's
+   end: the takeoff span is the pad itself; each cell's span is the leg to the cell plus its
+   hover; the last span is the leg home plus the landing. While a span lasts, the drone is
+   somewhere on its segment, so two drones whose current spans are farther apart than the
+   clearance (the separation plus a margin) cannot conflict.
+2. Every member publishes its spans at the start of a round. From all of them, every agent
+   computes the same **nominal schedule** (``schedule``): in the trip order, each trip gets the
+   earliest start (a takeoff delay, or a wait where a held drone hovers) at which none of its
+   spans overlaps in time (with ``gap_s`` to spare) a span of an earlier trip that comes within
+   the clearance. Nothing here waits in mid-air between two cells in the plan; that only happens
+   when the real flight runs late or early.
+3. The schedule orders every pair of spans that come within the clearance. In flight a drone
+   starts a span only once every span ordered before it has **ended** (``Schedule.after``), as
+   the other drones' published progress says. Progress only grows, so a lost or late message
+   only makes a drone wait longer, never go too soon; the order comes from a schedule in which
+   each such pair is apart in time, so the waits form no cycle (no deadlock), however late
+   anybody runs.
+
+A drone that may still hover where nobody knows (a failure, a vanished agent) keeps its current
+and next spans until it is known down (``FROZEN_S``); that is the board's part, not this module's.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from dataclasses import dataclass, field
+
+from swarmsense.drivers.base import AUTOLAND_S, LONGEST_SILENCE_S
+
+Point = tuple[float, float]
+
+TAKEOFF_S = 6.0
+"""Nominal drone seconds from the takeoff command to leaving the pad: takeoff, descent, checks."""
+CELL_OVERHEAD_S = 1.5
+"""Nominal drone seconds a cell costs beyond its leg and hover: the battery readings, the frame."""
+LAND_S = 5.0
+"""Nominal drone seconds from reaching the pad to landed (the ``land`` and its reading)."""
+FROZEN_S = AUTOLAND_S + LONGEST_SILENCE_S + 5.0
+"""Drone seconds after a drone's failure (or its agent's departure) until it is known down: a
+Tello lands by itself 15 s after the last command it heard, counted from the end of a motion of
+at most ``LONGEST_SILENCE_S``; 5 s more for the landing itself."""
+
+
+@dataclass(frozen=True)
+class Span:
+    """A leg from ``a`` to ``b`` in a straight line (map frame, cm), ``travel_s``, then ``hover_s`` at ``b``.
+
+    It has two **parts** that other drones must keep clear of: the leg (the segment, while it is
+    flown) and the stay (the point ``b``, from the leg's start until the drone leaves ``b``: the
+    drone cannot stop short of ``b`` once the leg began, so ``b`` is held from then on).
+    """
+
+    a: Point
+    b: Point
+    travel_s: float
+    hover_s: float
+
+    @property
+    def duration_s(self) -> float:
+        return self.travel_s + self.hover_s
+
+    def to_wire(self) -> list[float]:
+        return [self.a[0], self.a[1], self.b[0], self.b[1], self.travel_s, self.hover_s]
+
+    @classmethod
+    def from_wire(cls, values: list[float]) -> Span:
+        ax, ay, bx, by, travel, hover = (float(v) for v in values)
+        if not all(math.isfinite(v) for v in (ax, ay, bx, by, travel, hover)) or travel < 0 or hover < 0:
+            raise ValueError("a span needs six finite numbers, its times >= 0")
+        return cls((ax, ay), (bx, by), travel, hover)
+
+
+def _point_segment(p: Point, a: Point, b: Point) -> float:
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    length2 = dx * dx + dy * dy
+    t = 0.0 if length2 == 0 else max(0.0, min(1.0, ((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / length2))
+    return math.hypot(p[0] - a[0] - t * dx, p[1] - a[1] - t * dy)
+
+
+def _cross(p: Point, q: Point, r: Point) -> float:
+    return (q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0])
+
+
+def segment_distance(a: Point, b: Point, c: Point, d: Point) -> float:
+    """The least distance between segment ab and segment cd (0 where they cross)."""
+    if _cross(a, b, c) * _cross(a, b, d) < 0 and _cross(c, d, a) * _cross(c, d, b) < 0:
+        return 0.0
+    return min(_point_segment(a, c, d), _point_segment(b, c, d), _point_segment(c, a, b), _point_segment(d, a, b))
+
+
+@dataclass(frozen=True)
+class Part:
+    """What a drone holds while a span lasts: its leg (a segment) or its stay (a point), with when."""
+
+    drone: int
+    index: int
+    """``2k`` the leg of span ``k``, ``2k + 1`` its stay: the part has ended once the drone's progress exceeds it."""
+    a: Point
+    b: Point
+    start_s: float
+    end_s: float
+
+
+def near(a: Point, b: Point, c: Point, d: Point, clearance_cm: float) -> bool:
+    return segment_distance(a, b, c, d) < clearance_cm
+
+
+class _Near:
+    """``near`` remembered: a schedule asks about the same pairs of parts at every delay and order."""
+
+    def __init__(self, clearance_cm: float) -> None:
+        self.clearance_cm = clearance_cm
+        self._known: dict[tuple[Point, Point, Point, Point], bool] = {}
+
+    def __call__(self, a: Point, b: Point, c: Point, d: Point) -> bool:
+        key = (a, b, c, d)
+        found = self._known.get(key)
+        if found is None:
+            found = self._known[key] = near(a, b, c, d, self.clearance_cm)
+        return found
+
+
+def trip_spans(
+    start: Point,
+    points: list[Point],
+    hovers: list[float],
+    pad: Point,
+    speed_cm_s: float,
+    airborne: bool,
+) -> list[Span]:
+    """The spans of a trip from ``start`` through ``points`` (hovering ``hovers``) to ``pad``.
+
+    A drone on the ground starts with the takeoff span at its pad (no leg, the takeoff as its
+    travel); one in the air (held for a new plan) with a span of no length where it hovers. The
+    last span is the leg home, the landing its stay. A trip without points (a plan to stay on
+    the ground) has no spans; a held drone with none flies home.
+    """
+    if not points and not airborne:
+        return []
+    spans = [Span(pad, pad, TAKEOFF_S, 0.0)] if not airborne else [Span(start, start, 0.0, 0.0)]
+    here = pad if not airborne else start
+    for point, hover in zip(points, hovers, strict=True):
+        spans.append(Span(here, point, math.dist(here, point) / speed_cm_s, hover + CELL_OVERHEAD_S))
+        here = point
+    spans.append(Span(here, pad, math.dist(here, pad) / speed_cm_s, LAND_S))
+    return spans
+
+
+@dataclass
+class Trip:
+    """One member's part of the round: its spans, and whether it starts in the air (held)."""
+
+    spans: list[Span]
+    airborne: bool = False
+
+
+@dataclass
+class Schedule:
+    """The nominal schedule of a round and the waits it implies.
+
+    ``starts[d][k]`` is when drone ``d`` nominally starts span ``k`` (drone seconds from the
+    round's start); ``after[d][k]`` lists the parts ``(other, j)`` that must have ended (the
+    other's progress > j) before ``d`` starts span ``k``. ``landed_in_place`` names held drones
+    for which no schedule could be found (each one's route passes where another one hovers):
+    their trip became a landing where they are.
+    """
+
+    starts: dict[int, list[float]] = field(default_factory=dict)
+    ends: dict[int, list[float]] = field(default_factory=dict)
+    """``ends[d][j]``: when part ``j`` of drone ``d`` nominally ends."""
+    after: dict[int, list[list[tuple[int, int]]]] = field(default_factory=dict)
+    trips: dict[int, Trip] = field(default_factory=dict)
+    landed_in_place: list[int] = field(default_factory=list)
+
+    @property
+    def end_s(self) -> float:
+        return max(
+            (starts[-1] + self.trips[d].spans[-1].duration_s for d, starts in self.starts.items() if starts),
+            default=0.0,
+        )
+
+    def before_takeoff(self, drone: int, ended) -> list[int]:
+        """The drones whose parts near ``drone``'s trip should have ended by its nominal takeoff and have not.
+
+        ``drone`` takes off only once they have: then the waits its flight will meet are only for
+        parts that nominally end while it flies, and it does not take off early to hover in the
+        way. The rule keeps the waits free of cycles: whatever nominally ends before ``drone``'s
+        takeoff cannot depend on ``drone``, whose every part starts later. (Holding a takeoff back
+        for parts expected to end late *during* its flight could deadlock: those may wait for it.)
+        ``ended(other, part)`` says what has ended.
+        """
+        takeoff = self.starts[drone][0]
+        late = {
+            other
+            for waits in self.after.get(drone, [])
+            for other, part in waits
+            if self.ends[other][part] <= takeoff and not ended(other, part)
+        }
+        return sorted(late)
+
+    def waits(self) -> int:
+        """How many (part, span) orderings the flights enforce."""
+        return sum(len(w) for per_drone in self.after.values() for w in per_drone)
+
+
+def parts(drone: int, trip: Trip, delay: float) -> list[Part]:
+    """Every part of ``trip`` started with ``delay`` (a held trip's first stay stretches by it)."""
+    out, t = [], delay
+    for k, span in enumerate(trip.spans):
+        if trip.airborne and k == 0:
+            out.append(Part(drone, 0, span.a, span.b, 0.0, 0.0))
+            out.append(Part(drone, 1, span.b, span.b, 0.0, delay + span.duration_s))
+        else:
+            out.append(Part(drone, 2 * k, span.a, span.b, t, t + span.travel_s))
+            out.append(Part(drone, 2 * k + 1, span.b, span.b, t, t + span.duration_s))
+        t += span.duration_s
+    return out
+
+
+def _earliest(
+    drone: int,
+    trip: Trip,
+    placed: list[Part],
+    blocked: list[Point],
+    close: _Near,
+    gap_s: float,
+    not_before: float,
+) -> float | None:
+    """The least delay >= ``not_before`` at which ``trip`` keeps clear of every placed part (or None).
+
+    A ground trip is shifted whole; a held trip's first stay (where it hovers) starts at 0 and
+    stretches by the delay, so a placed part near it bounds the delay from above. ``blocked``
+    are points held for good (where held drones not placed yet hover).
+    """
+    mine = parts(drone, trip, 0.0)
+    forbidden: list[tuple[float, float]] = []  # open intervals of delays
+    upper = math.inf
+    for part in mine:
+        if any(close(part.a, part.b, p, p) for p in blocked):
+            return None
+        stretched = trip.airborne and part.index == 1
+        for other in placed:
+            if not close(part.a, part.b, other.a, other.b):
+                continue
+            if stretched:  # held from 0 to (its end + delay): it must have left before the other comes
+                upper = min(upper, other.start_s - gap_s - part.end_s)
+            elif part.end_s > part.start_s or other.end_s > other.start_s:
+                forbidden.append((other.start_s - gap_s - part.end_s, other.end_s + gap_s - part.start_s))
+    delay = not_before
+    moved = True
+    while moved:  # step past every forbidden interval ``delay`` falls in, until it falls in none
+        moved = False
+        for low, high in forbidden:
+            if low < delay < high:
+                delay, moved = high, True
+    return delay if delay <= upper else None
+
+
+def schedule(
+    order: list[int],
+    trips: dict[int, Trip],
+    clearance_cm: float,
+    gap_s: float = 1.0,
+    max_airborne: int | None = None,
+    close: _Near | None = None,
+) -> Schedule:
+    """The nominal schedule of the members ``order`` (the trip order: held drones first, then by id).
+
+    Held drones are placed first, in order, each as soon as its route keeps clear of the drones
+    placed so far and of where the others still hover; if none can be placed, the first of them
+    lands where it is instead. Then the ground trips, in order; with ``max_airborne``, a ground
+    trip also waits for every trip at least ``max_airborne`` places ahead of it to land, exactly as
+    ``TripGate`` lets it take off (a schedule that disagreed with the gate could deadlock).
+    """
+    close = _Near(clearance_cm) if close is None else close
+    result = Schedule()
+    placed: list[Part] = []
+    delays: dict[int, float] = {}
+    trips = dict(trips)
+    waiting = [d for d in order if d in trips and trips[d].airborne and trips[d].spans]
+    while waiting:
+        for drone in waiting:
+            blocked = [trips[o].spans[0].a for o in waiting if o != drone]
+            delay = _earliest(drone, trips[drone], placed, blocked, close, gap_s, 0.0)
+            if delay is not None:
+                break
+        else:
+            drone = waiting[0]
+            here = trips[drone].spans[0].a
+            trips[drone] = Trip([Span(here, here, 0.0, 0.0), Span(here, here, 0.0, LAND_S)], airborne=True)
+            result.landed_in_place.append(drone)
+            delay = 0.0
+        waiting.remove(drone)
+        delays[drone] = delay
+        placed.extend(parts(drone, trips[drone], delay))
+    ends = {d: parts(d, trips[d], delays[d])[-1].end_s for d in delays}
+    for drone in [d for d in order if d in trips and not trips[d].airborne and trips[d].spans]:
+        index = order.index(drone)
+        ahead = order[: max(0, index - max_airborne + 1)] if max_airborne is not None else []
+        not_before = max((ends.get(d, 0.0) + gap_s for d in ahead), default=0.0)
+        delay = _earliest(drone, trips[drone], placed, [], close, gap_s, not_before)
+        assert delay is not None  # a ground trip can always wait for the others to land
+        delays[drone] = delay
+        mine = parts(drone, trips[drone], delay)
+        placed.extend(mine)
+        ends[drone] = mine[-1].end_s
+    for drone, delay in delays.items():
+        result.trips[drone] = trips[drone]
+        result.ends[drone] = [p.end_s for p in parts(drone, trips[drone], delay)]
+        result.starts[drone] = [p.start_s for p in parts(drone, trips[drone], delay)[::2]]
+        if trips[drone].airborne:
+            result.starts[drone][0] = 0.0
+    for drone, delay in delays.items():
+        mine = parts(drone, trips[drone], delay)
+        result.after[drone] = [
+            sorted(
+                {
+                    (other.drone, other.index)
+                    for other in placed
+                    if other.drone != drone
+                    and other.start_s < mine[2 * k].start_s
+                    and any(close(p.a, p.b, other.a, other.b) for p in mine[2 * k : 2 * k + 2])
+                }
+            )
+            for k in range(len(trips[drone].spans))
+        ]
+    return result
+
+
+ORDERS_TRIED = 24
+"""Trip orders ``best_schedule`` tries (the given one and seeded shuffles of the ground trips)."""
+
+
+def best_schedule(
+    order: list[int],
+    trips: dict[int, Trip],
+    clearance_cm: float,
+    gap_s: float = 1.0,
+    max_airborne: int | None = None,
+    tries: int = ORDERS_TRIED,
+) -> Schedule:
+    """The shortest of the schedules of a few trip orders; every agent tries the same ones.
+
+    Only when ``max_airborne`` does not bind (the gate then imposes no take-off order): the held
+    drones stay first, the ground trips are shuffled with a fixed seed. With a binding
+    ``max_airborne`` the order is the gate's and is not changed. Ties keep the earlier order.
+    """
+    close = _Near(clearance_cm)
+    best = schedule(order, trips, clearance_cm, gap_s, max_airborne, close)
+    flying = [d for d in order if d in trips and trips[d].spans]
+    if max_airborne is not None and max_airborne < len(flying):
+        return best
+    held = [d for d in order if d in trips and trips[d].airborne]
+    ground = [d for d in order if d not in held]
+    rng = random.Random(len(order))
+    for _ in range(tries - 1):
+        rng.shuffle(ground)
+        candidate = schedule(held + ground, trips, clearance_cm, gap_s, max_airborne, close)
+        if candidate.end_s < best.end_s:
+            best = candidate
+    return best

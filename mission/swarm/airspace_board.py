@@ -1,0 +1,238 @@
+"""What an agent knows of the shared airspace: every member's spans and progress, and the schedule.
+
+Each agent keeps one board, fed from ``drone/<id>/airspace`` (every drone's spans for the round
+and how far it has got, republished with its telemetry, so a lost message is replaced within a
+quarter second) and from the mission's events (a failure or a departed agent freezes that
+drone's airspace until it is known down). Once the spans of every member of the round are in,
+the board computes the round's schedule (``deconflict.schedule``); every agent computes the same
+one from the same messages. A drone may start span ``k`` when ``may_start`` says so.
+
+The board is sans-IO: it is fed, it answers, and it sets an event when something changed.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+from swarmsense.mission.flight.deconflict import (
+    FROZEN_S,
+    ORDERS_TRIED,
+    Point,
+    Schedule,
+    Span,
+    Trip,
+    best_schedule,
+    near,
+    parts,
+)
+
+SPANS_WAIT_S = 10.0
+"""Real seconds a drone waits for the spans of every member of its round; then it stands down (on
+the ground) or lands where it is (in the air), rather than fly without knowing the others' plans."""
+
+
+@dataclass
+class _Claim:
+    trip: Trip
+    progress: int
+
+
+@dataclass
+class _Frozen:
+    """A drone that may still hover in the space it held: its current and next span, until ``until``."""
+
+    segments: list[tuple[Point, Point]]
+    until: float  # time.monotonic()
+
+
+class AirspaceBoard:
+    def __init__(self, clearance_cm: float, max_airborne: int, time_factor: float, gap_s: float = 1.0) -> None:
+        self.clearance_cm = clearance_cm
+        self.max_airborne = max_airborne
+        self.time_factor = time_factor
+        self.gap_s = gap_s
+        self.round: str | None = None
+        self.order: list[int] = []
+        self.claims: dict[int, _Claim] = {}
+        self.down: set[int] = set()
+        """Members of this round known on the ground for good (landed, stayed, failed before takeoff)."""
+        self.frozen: dict[int, _Frozen] = {}
+        self.schedule: Schedule | None = None
+        self.dropped = 0
+        """Airspace messages dropped as malformed (a bad span, a progress out of range)."""
+        self.stale = 0
+        """Messages of another round, or older than what the board has (reordered): ignored."""
+        self._early: dict[int, dict[str, Any]] = {}
+        """The newest message of each drone for a round this agent has not begun yet (it may be
+        a moment behind the others): replayed when that round begins."""
+        self.round_began: float | None = None
+        self.version = 0
+        """Counts the changes: a waiter that read it before looking misses none (``changed``)."""
+        self._waiters: set[asyncio.Future[None]] = set()
+
+    # ------------------------------------------------------------------ rounds
+    def start_round(self, round_id: str, order: list[int]) -> None:
+        """A new round (or the flight home at the end): its members in trip order, no spans yet."""
+        self.round, self.order = round_id, list(order)
+        self.claims, self.down, self.schedule = {}, set(), None
+        self.round_began = time.monotonic()
+        early, self._early = self._early, {}
+        for drone, body in early.items():
+            if body.get("round") == round_id:
+                self.feed(drone, body)
+        self._bump()
+
+    def feed(self, drone: int, body: dict[str, Any]) -> None:
+        """One ``drone/<id>/airspace`` message (already checked to be from ``drone``)."""
+        if body.get("round") != self.round:
+            self.stale += 1  # another round's: late (harmless), or early (kept for when it begins)
+            if isinstance(body.get("round"), str):
+                self._early[drone] = body
+            return
+        if drone not in self.order:
+            self.dropped += 1
+            return
+        try:
+            spans = [Span.from_wire(v) for v in body["spans"]]
+            airborne = bool(body["airborne"])
+            progress = int(body["progress"])
+        except (KeyError, TypeError, ValueError):
+            self.dropped += 1
+            return
+        if not -1 <= progress <= 2 * len(spans):
+            self.dropped += 1
+            return
+        claim = self.claims.get(drone)
+        if claim is None:
+            self.claims[drone] = _Claim(Trip(spans, airborne), progress)
+            self._try_schedule()
+        elif progress > claim.progress:
+            claim.progress = progress
+        elif progress < claim.progress:
+            self.stale += 1  # reordered: an older message; progress only grows
+            return
+        else:
+            return
+        if progress == 2 * len(spans):
+            self.down.add(drone)
+        self._bump()
+
+    def _try_schedule(self) -> None:
+        if self.schedule is None and all(d in self.claims for d in self.order):
+            trips = {d: self.claims[d].trip for d in self.order}
+            # Trying orders costs ~15 ms each on the event loop: only while nobody is in the air
+            # (a held drone's keeper must not wait for it). Every agent decides this alike.
+            tries = 1 if any(t.airborne for t in trips.values()) else ORDERS_TRIED
+            self.schedule = best_schedule(self.order, trips, self.clearance_cm, self.gap_s, self.max_airborne, tries)
+            for drone in self.schedule.landed_in_place:
+                self.claims[drone].trip = self.schedule.trips[drone]
+
+    def landed(self, drone: int) -> None:
+        """``drone`` is on the ground for good (its ``landed``/``skipped`` event, or a failure on the ground)."""
+        self.down.add(drone)
+        self.frozen.pop(drone, None)
+        self._bump()
+
+    def freeze(self, drone: int) -> None:
+        """``drone`` failed, or its agent left: it may still hover in its current or next span.
+
+        It keeps them (across rounds) until a Tello that hears nothing has surely landed. One
+        that never took off is simply down.
+        """
+        claim = self.claims.get(drone)
+        if claim is None or claim.progress < 0:
+            if claim is not None:
+                self.landed(drone)
+            return
+        span = max(0, claim.progress // 2)
+        segments = [(s.a, s.b) for s in claim.trip.spans[span : span + 2]]
+        self.frozen[drone] = _Frozen(segments, time.monotonic() + FROZEN_S / self.time_factor)
+        self._bump()
+
+    # ------------------------------------------------------------------ answers
+    def ended(self, drone: int, part: int) -> bool:
+        if drone in self.down:
+            return True
+        frozen = self.frozen.get(drone)
+        if frozen is not None and time.monotonic() >= frozen.until:
+            return True  # it landed by itself by now
+        claim = self.claims.get(drone)
+        return claim is not None and claim.progress > part
+
+    def _frozen_near(self, drone: int, span: int) -> list[int]:
+        """The frozen drones whose space span ``span`` of ``drone`` would come near."""
+        now = time.monotonic()
+        assert self.schedule is not None
+        mine = parts(drone, self.schedule.trips[drone], 0.0)[2 * span : 2 * span + 2]
+        return [
+            other
+            for other, frozen in self.frozen.items()
+            if other != drone
+            and now < frozen.until
+            and any(near(p.a, p.b, a, b, self.clearance_cm) for p in mine for a, b in frozen.segments)
+        ]
+
+    def may_start(self, drone: int, span: int) -> tuple[bool, str]:
+        """Whether ``drone`` may start span ``span`` now, and if not, whom it waits for."""
+        if self.schedule is None:
+            missing = [d for d in self.order if d not in self.claims]
+            return False, f"spans of drones {missing}"
+        if drone not in self.schedule.after or span >= len(self.schedule.after[drone]):
+            return True, ""
+        waiting = sorted({o for o, part in self.schedule.after[drone][span] if not self.ended(o, part)})
+        frozen = self._frozen_near(drone, span)
+        if waiting or frozen:
+            who = ", ".join(str(d) for d in sorted(set(waiting) | set(frozen)))
+            return False, f"drones {who}"
+        return True, ""
+
+    def may_take_off(self, drone: int) -> tuple[bool, str]:
+        """Whether ``drone`` may take off now: its takeoff span is clear, and what the schedule put
+        before its takeoff near its trip has ended (``Schedule.before_takeoff``)."""
+        allowed, waiting_for = self.may_start(drone, 0)
+        if not allowed or self.schedule is None or drone not in self.schedule.after:
+            return allowed, waiting_for
+        late = self.schedule.before_takeoff(drone, self.ended)
+        if late:
+            return False, f"drones {', '.join(map(str, late))} (ahead of it on its way)"
+        return True, ""
+
+    def spans_overdue(self) -> bool:
+        return (
+            self.schedule is None
+            and self.round_began is not None
+            and time.monotonic() - self.round_began > SPANS_WAIT_S
+        )
+
+    def landed_in_place(self, drone: int) -> bool:
+        return self.schedule is not None and drone in self.schedule.landed_in_place
+
+    def _bump(self) -> None:
+        self.version += 1
+        for waiter in self._waiters:
+            if not waiter.done():
+                waiter.set_result(None)
+        self._waiters.clear()
+
+    async def changed(self, since: int, timeout: float) -> None:
+        """Wait until something changed after ``version`` was ``since`` (or ``timeout`` real seconds passed)."""
+        if self.version != since:
+            return
+        waiter: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+        self._waiters.add(waiter)
+        try:
+            await asyncio.wait_for(waiter, max(0.0, timeout))
+        except TimeoutError:
+            pass
+        finally:
+            self._waiters.discard(waiter)
+
+    def next_frozen_end(self) -> float:
+        """Real seconds until the next frozen drone counts as down (inf without one)."""
+        now = time.monotonic()
+        ahead = [f.until - now for f in self.frozen.values() if f.until > now]
+        return min(ahead, default=math.inf)

@@ -1,0 +1,113 @@
+"""One drone's claims on the shared airspace: its spans for the round, its progress, on the mesh.
+
+The flight reports each span it starts and each arrival (``begin``, ``arrived``, ``landed``);
+every report is put on ``drone/<id>/airspace`` at once and fed to the agent's own board, and
+the whole state is put again with every telemetry sample, so a lost message is replaced and a
+late one (older progress) is ignored by the others' boards.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from swarmsense.mission.flight.deconflict import Span
+from swarmsense.mission.swarm.airspace_board import AirspaceBoard
+from swarmsense.transport.bridge import Mesh
+from swarmsense.transport.envelope import pack
+from swarmsense.transport.keys import KeySpace
+
+
+class DroneClaim:
+    def __init__(
+        self, board: AirspaceBoard, mesh: Mesh, keys: KeySpace, run: int, drone: int, spans: list[Span], airborne: bool
+    ) -> None:
+        self.board = board
+        self.mesh = mesh
+        self.keys = keys
+        self.run = run
+        self.drone = drone
+        self.round = board.round
+        self.spans = spans
+        self.airborne = airborne
+        self.progress = -1
+        self.messages = 0
+        """Airspace messages this drone put on the mesh (republications included)."""
+        self.changes = 0
+        """Of them, the ones that said something new (a span begun, an arrival, a landing)."""
+
+    def body(self) -> dict[str, Any]:
+        return {
+            "round": self.round,
+            "spans": [s.to_wire() for s in self.spans],
+            "airborne": self.airborne,
+            "progress": self.progress,
+        }
+
+    def publish(self) -> None:
+        """Put the whole state (again); the board of this agent hears it at once."""
+        if self.board.round != self.round:
+            return  # a later round began: this claim is over
+        body = self.body()
+        self.board.feed(self.drone, body)
+        self.mesh.put(self.keys.airspace(self.drone), pack(self.keys.mission, self.run, 0, self.drone, body))
+        self.messages += 1
+
+    def _advance(self, progress: int) -> None:
+        if progress > self.progress:
+            self.progress = progress
+            self.changes += 1
+            self.publish()
+
+    # ------------------------------------------------------------------ what the flight reports
+    def may_start(self, span: int) -> tuple[bool, str]:
+        if self.board.round != self.round:
+            return False, "a new round"
+        return self.board.may_start(self.drone, span)
+
+    def summary(self) -> dict[str, Any]:
+        """For the records: this drone's part of the schedule and what it cost on the mesh."""
+        schedule = self.board.schedule if self.board.round == self.round else None
+        mine = None if schedule is None else schedule.starts.get(self.drone)
+        return {
+            "round": self.round,
+            "order": self.board.order,
+            "spans": len(self.spans),
+            "nominal_starts_s": None if mine is None else [round(t, 2) for t in mine],
+            "nominal_end_s": None if schedule is None else round(schedule.end_s, 2),
+            "waits": None
+            if schedule is None or self.drone not in schedule.after
+            else sum(len(w) for w in schedule.after[self.drone]),
+            "landed_in_place": self.lands_in_place(),
+            "messages": self.messages,
+            "changes": self.changes,
+            "dropped": self.board.dropped,
+            "stale": self.board.stale,
+        }
+
+    def may_take_off(self) -> tuple[bool, str]:
+        if self.board.round != self.round:
+            return False, "a new round"
+        return self.board.may_take_off(self.drone)
+
+    def begin(self, span: int) -> None:
+        self._advance(2 * span)
+
+    def arrived(self, span: int) -> None:
+        self._advance(2 * span + 1)
+
+    def landed(self) -> None:
+        self._advance(2 * len(self.spans))
+
+    def overdue(self) -> bool:
+        return self.board.spans_overdue()
+
+    def lands_in_place(self) -> bool:
+        """The schedule found no way for this held drone's route: it lands where it hovers instead."""
+        return self.board.landed_in_place(self.drone)
+
+    @property
+    def version(self) -> int:
+        return self.board.version
+
+    async def changed(self, since: int, timeout: float) -> None:
+        await self.board.changed(since, timeout)

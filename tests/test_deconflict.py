@@ -1,0 +1,229 @@
+"""The deconfliction rule on its own (sans-IO): spans, the nominal schedule, and the board's waits.
+
+The flights are simulated here in drone time with durations that differ from the nominal ones
+(each span 0.5x to 2x, drawn at random), the way real flights run late or early: whatever
+happens, no two drones come closer than the separation and every trip ends (no deadlock).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import random
+
+import pytest
+
+from swarmsense.mission.flight.deconflict import (
+    LAND_S,
+    TAKEOFF_S,
+    Span,
+    Trip,
+    best_schedule,
+    parts,
+    schedule,
+    segment_distance,
+    trip_spans,
+)
+from swarmsense.mission.swarm.airspace_board import AirspaceBoard
+
+SEPARATION = 25.0
+CLEARANCE = 28.0
+SPEED = 10.0
+
+
+def _body(trip: Trip, progress: int, round_id: str = "1") -> dict:
+    return {"round": round_id, "spans": [s.to_wire() for s in trip.spans], "airborne": trip.airborne,
+            "progress": progress}  # fmt: skip
+
+
+def _random_trips(rng: random.Random, drones: int) -> dict[int, Trip]:
+    pads = [(-15.0 + 30.0 * i, -15.0) for i in range(drones)]
+    trips = {}
+    for d in range(1, drones + 1):
+        cells = [(rng.uniform(10, 160), rng.uniform(10, 110)) for _ in range(rng.randint(2, 5))]
+        pad = pads[d - 1]
+        trips[d] = Trip(trip_spans(pad, cells, [13.0] * len(cells), pad, SPEED, airborne=False))
+    return trips
+
+
+def _fly(board: AirspaceBoard, trips: dict[int, Trip], rng: random.Random, limit_s: float = 20000.0):
+    """Fly every trip under the board's rule, in 0.1 s steps; (closest approach, end time)."""
+    order = list(trips)
+    n = {d: len(trips[d].spans) for d in order}
+    progress = {d: (1 if trips[d].airborne else -1) for d in order}
+    moving: dict[int, tuple[float, float, float]] = {}  # drone -> (began, arrive, leave)
+    pace = {(d, k): rng.uniform(0.5, 2.0) for d in order for k in range(n[d])}
+    for d in order:
+        board.feed(d, _body(trips[d], progress[d]))
+    closest, t = math.inf, 0.0
+    while any(progress[d] < 2 * n[d] for d in order):
+        assert t < limit_s, f"deadlock: progress {progress}"
+        for d in order:
+            if progress[d] >= 2 * n[d]:
+                continue
+            if d in moving:
+                began, arrive, leave = moving[d]
+                k = progress[d] // 2
+                if progress[d] % 2 == 0 and t >= arrive:
+                    progress[d] += 1
+                    board.feed(d, _body(trips[d], progress[d]))
+                if progress[d] % 2 == 1 and t >= leave:
+                    del moving[d]
+                    if k == n[d] - 1:
+                        progress[d] = 2 * n[d]  # landed
+                        board.feed(d, _body(trips[d], progress[d]))
+                continue
+            k = (progress[d] + 1) // 2  # the next span to start
+            allowed = board.may_take_off(d)[0] if k == 0 and not trips[d].airborne else board.may_start(d, k)[0]
+            if allowed:
+                span, f = trips[d].spans[k], pace[(d, k)]
+                progress[d] = 2 * k
+                board.feed(d, _body(trips[d], progress[d]))
+                moving[d] = (t, t + span.travel_s * f, t + span.duration_s * f)
+        at = {}
+        for d in order:
+            if progress[d] < 0 or progress[d] >= 2 * n[d]:
+                continue  # on the ground
+            k = progress[d] // 2
+            span = trips[d].spans[k]
+            if progress[d] % 2 == 0 and d in moving:
+                began, arrive, _ = moving[d]
+                share = 1.0 if arrive <= began else min(1.0, (t - began) / (arrive - began))
+                at[d] = (span.a[0] + (span.b[0] - span.a[0]) * share, span.a[1] + (span.b[1] - span.a[1]) * share)
+            else:
+                at[d] = span.b
+        for a, b in itertools.combinations(sorted(at), 2):
+            closest = min(closest, math.dist(at[a], at[b]))
+        t += 0.1
+    return closest, t
+
+
+def test_segment_distance_is_zero_where_legs_cross_and_the_gap_where_they_run_side_by_side():
+    assert segment_distance((0, 0), (10, 10), (0, 10), (10, 0)) == 0.0
+    assert segment_distance((0, 0), (10, 0), (0, 5), (10, 5)) == pytest.approx(5.0)
+    assert segment_distance((0, 0), (10, 0), (13, 4), (13, 4)) == pytest.approx(5.0)  # a point past the end
+
+
+def test_a_ground_trip_starts_with_its_takeoff_and_ends_with_the_leg_home_and_the_landing():
+    spans = trip_spans((0, -20), [(10, 10), (40, 10)], [13.0, 5.0], (0, -20), SPEED, airborne=False)
+    assert spans[0] == Span((0, -20), (0, -20), TAKEOFF_S, 0.0)
+    assert spans[1].a == (0, -20) and spans[1].b == (10, 10) and spans[1].travel_s == pytest.approx(math.dist((0, -20), (10, 10)) / SPEED)
+    assert spans[-1].b == (0, -20) and spans[-1].hover_s == LAND_S
+    held = trip_spans((40, 10), [], [], (0, -20), SPEED, airborne=True)
+    assert held[0].travel_s == 0 and held[0].a == held[0].b == (40, 10) and held[-1].b == (0, -20)  # home
+    assert trip_spans((0, -20), [], [], (0, -20), SPEED, airborne=False) == []  # stays on the ground
+
+
+def test_two_trips_that_cross_are_apart_in_time_in_the_schedule_and_the_later_one_waits():
+    # Head-on on one line: drone 1 from the left to the right end and back, drone 2 the other way.
+    left, right = (-20.0, 20.0), (140.0, 20.0)
+    one = Trip(trip_spans(left, [(30, 20), (90, 20)], [13, 13], left, SPEED, False))
+    two = Trip(trip_spans(right, [(90, 20), (30, 20)], [13, 13], right, SPEED, False))
+    plan = schedule([1, 2], {1: one, 2: two}, CLEARANCE)
+    assert plan.starts[1][0] == 0 and plan.starts[2][0] > 0  # id order: drone 2 is the one that waits
+    assert plan.after[1] == [[] for _ in one.spans]  # drone 1 waits for nobody
+    assert any(plan.after[2])
+    for mine in parts(2, two, plan.starts[2][0]):
+        for theirs in parts(1, one, 0.0):
+            if segment_distance(mine.a, mine.b, theirs.a, theirs.b) < CLEARANCE:
+                assert mine.end_s <= theirs.start_s - 1.0 or theirs.end_s <= mine.start_s - 1.0
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_near_parts_of_a_schedule_never_overlap_in_time(seed):
+    trips = _random_trips(random.Random(seed), 6)
+    plan = best_schedule(list(trips), trips, CLEARANCE, tries=4)
+    placed = [p for d in trips for p in parts(d, plan.trips[d], plan.starts[d][0])]
+    for a, b in itertools.combinations(placed, 2):
+        if a.drone != b.drone and segment_distance(a.a, a.b, b.a, b.b) < CLEARANCE:
+            assert a.end_s <= b.start_s - 1.0 + 1e-9 or b.end_s <= a.start_s - 1.0 + 1e-9, (a, b)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_flights_running_late_or_early_keep_apart_and_all_finish(seed):
+    rng = random.Random(100 + seed)
+    trips = _random_trips(rng, 6)
+    board = AirspaceBoard(CLEARANCE, max_airborne=6, time_factor=1.0)
+    board.start_round("1", list(trips))
+    closest, _ = _fly(board, trips, rng)
+    assert closest >= SEPARATION
+
+
+def test_without_the_rule_the_same_flights_come_closer_than_the_separation():
+    """The simulation above can fail: every drone flies at once, and they meet."""
+    rng = random.Random(100)
+    trips = _random_trips(rng, 6)
+    board = AirspaceBoard(CLEARANCE, max_airborne=6, time_factor=1.0)
+    board.start_round("1", list(trips))
+    board.may_start = lambda drone, span: (True, "")  # type: ignore[method-assign]
+    board.may_take_off = lambda drone: (True, "")  # type: ignore[method-assign]
+    closest, _ = _fly(board, trips, rng)
+    assert closest < SEPARATION
+
+
+def test_held_drones_in_each_others_way_both_ways_land_one_where_it_hovers():
+    # Each held drone's way home passes over where the other hovers: no order lets both go.
+    one = Trip(trip_spans((30, 20), [], [], (90, 20), SPEED, airborne=True), airborne=True)
+    two = Trip(trip_spans((90, 20), [], [], (30, 20), SPEED, airborne=True), airborne=True)
+    plan = schedule([1, 2], {1: one, 2: two}, CLEARANCE)
+    assert plan.landed_in_place == [1]
+    assert all(s.a == s.b == (30, 20) for s in plan.trips[1].spans)  # it comes down where it is
+    closest, _ = _fly_board_of(plan.trips)
+    assert closest >= SEPARATION
+
+
+def _fly_board_of(trips: dict[int, Trip]):
+    board = AirspaceBoard(CLEARANCE, max_airborne=len(trips), time_factor=1.0)
+    board.start_round("1", list(trips))
+    return _fly(board, trips, random.Random(0))
+
+
+def test_a_held_drone_whose_route_crosses_another_ones_spot_goes_after_it_has_left():
+    # Drone 2 hovers on drone 1's way; drone 2's own way is clear: drone 2 goes first, then drone 1.
+    one = Trip(trip_spans((10, 20), [(150, 20)], [5.0], (10, -20), SPEED, airborne=True), airborne=True)
+    two = Trip(trip_spans((80, 20), [(80, 100)], [5.0], (80, 140), SPEED, airborne=True), airborne=True)
+    plan = schedule([1, 2], {1: one, 2: two}, CLEARANCE)
+    assert plan.landed_in_place == []
+    assert plan.starts[1][1] > plan.starts[2][1]  # drone 1 leaves its spot after drone 2 left its own
+    closest, _ = _fly_board_of({1: one, 2: two})
+    assert closest >= SEPARATION
+
+
+def test_max_airborne_in_the_schedule_is_the_trip_gates_rule():
+    far = [Trip(trip_spans((x, -15.0), [(x, 60.0)], [13.0], (x, -15.0), SPEED, False)) for x in (0.0, 200.0, 400.0)]
+    plan = schedule([1, 2, 3], dict(zip((1, 2, 3), far, strict=True)), CLEARANCE, max_airborne=2)
+    landed_1 = plan.starts[1][-1] + far[0].spans[-1].duration_s
+    assert plan.starts[2][0] == 0 and plan.starts[3][0] >= landed_1  # 3 takes off once 1 has landed
+
+
+def test_the_board_drops_and_counts_malformed_claims_and_ignores_older_progress():
+    trips = _random_trips(random.Random(3), 2)
+    board = AirspaceBoard(CLEARANCE, max_airborne=2, time_factor=1.0)
+    board.start_round("1", [1, 2])
+    for bad in ({"round": "1"}, {"round": "1", "spans": [[1, 2, 3]], "airborne": False, "progress": 0},
+                {"round": "1", "spans": [[0, 0, 0, 0, -1, 0]], "airborne": False, "progress": 0},
+                {"round": "1", "spans": [], "airborne": False, "progress": 7}):  # fmt: skip
+        board.feed(1, bad)
+    assert board.dropped == 4 and board.schedule is None
+    board.feed(1, _body(trips[1], 2))
+    board.feed(1, _body(trips[1], 0))  # late: an older message
+    assert board.stale == 1 and board.claims[1].progress == 2
+    board.feed(2, _body(trips[2], -1, round_id="2"))  # a round this board has not begun: kept
+    assert board.schedule is None
+    board.start_round("2", [1, 2])
+    assert 2 in board.claims and board.schedule is None  # replayed; drone 1's claim for round 2 still to come
+
+
+def test_a_frozen_drone_keeps_its_space_until_it_has_surely_landed_by_itself():
+    # Drone 1 failed while flying its first leg; drone 2's first leg crosses it.
+    one = Trip(trip_spans((-20.0, 20.0), [(140.0, 20.0)], [13.0], (-20.0, 20.0), SPEED, False))
+    two = Trip(trip_spans((60.0, -20.0), [(60.0, 100.0)], [13.0], (60.0, -20.0), SPEED, False))
+    board = AirspaceBoard(CLEARANCE, max_airborne=2, time_factor=1e6)  # FROZEN_S passes in ~30 us
+    board.start_round("1", [1, 2])
+    board.feed(1, _body(one, 2))
+    board.feed(2, _body(two, -1))
+    board.time_factor = 1e-3  # ... or in ~8 hours: frozen for the whole test
+    board.freeze(1)
+    assert board.may_start(2, 1) == (False, "drones 1")
+    board.frozen[1].until = 0.0  # the Tello's auto-land has surely brought it down
+    assert board.may_start(2, 1)[0]
