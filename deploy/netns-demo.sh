@@ -104,8 +104,9 @@ start_site() {
   wait_for "$LOGS/router-$ns.log" "listening on" 30
   local drones=()
   for k in "$@"; do drones+=(--drone "$k"); done
+  # Each site's drones fly in a room of their own: one emulator, one airspace, its own log.
   in_ns "$ns" "$PYTHON" -m swarmsense emulate "$MISSION" "${drones[@]}" --speed "$SPEED" \
-    > "$LOGS/emulator-$ns.log" 2>&1 &
+    --log "$WORK/airspace-$ns.json" > "$LOGS/emulator-$ns.log" 2>&1 &
   PIDS+=($!)
   wait_for "$LOGS/emulator-$ns.log" "emulating" 30
   for k in "$@"; do
@@ -149,12 +150,22 @@ for entry in "${AGENTS[@]}"; do
 done
 sleep 1  # the last telemetry reaches the cloud recording
 kill -TERM "$WATCH" 2>/dev/null || true
+# Each site's emulator writes its command and airspace log as it stops (TERM to the Python
+# process itself: the recorded PIDs are the wrappers').
+for ns in "$SITE_A" "$SITE_B"; do
+  for pid in $(ip netns pids "$ns" 2>/dev/null); do
+    if tr '\0' ' ' < "/proc/$pid/cmdline" 2>/dev/null | grep -q "swarmsense emulate"; then
+      kill -TERM "$pid" 2>/dev/null || true
+      for _ in $(seq 100); do kill -0 "$pid" 2>/dev/null || break; sleep 0.1; done  # at most 10 s
+    fi
+  done
+done
 
 say "one host for comparison: the same EPOS phase with every agent on loopback"
 ss launch "$MISSION" --plan-only --out "$WORK/one-host" > "$LOGS/one-host.log" 2>&1 || FAILED=1
 
 say "checking"
 "$PYTHON" "$HERE/netns_check.py" "$WORK" --cut "$CUT_AT" --restore "$RESTORED_AT" --site-a 1,2,3 --site-b 4,5 \
-  || FAILED=1
+  --airspaces "$SITE_A,$SITE_B" || FAILED=1
 [ "$FAILED" = 0 ] && say "PASS" || say "FAIL (logs in $LOGS)"
 exit "$FAILED"

@@ -36,6 +36,7 @@ def main() -> int:
     parser.add_argument("--restore", type=float, required=True)
     parser.add_argument("--site-a", required=True)
     parser.add_argument("--site-b", required=True)
+    parser.add_argument("--airspaces", default="", help="the sites' namespaces: airspace-<ns>.json in WORK")
     args = parser.parse_args()
     site_a = [int(k) for k in args.site_a.split(",")]
     site_b = [int(k) for k in args.site_b.split(",")]
@@ -95,6 +96,19 @@ def main() -> int:
     check(len(readable) == len(frames), f"every recorded picture is a JPEG ({len(readable)} of {len(frames)})")
     frame_bytes = [len(base64.b64decode(r["body"]["jpeg_base64"])) for r in readable]
 
+    # The air: each site's drones flew at once in their room, and never came too close.
+    airspaces = {}
+    for ns in filter(None, args.airspaces.split(",")):
+        try:
+            airspaces[ns] = json.loads((args.work / f"airspace-{ns}.json").read_text())["airspace"]
+        except (OSError, ValueError, KeyError) as exc:
+            check(False, f"site {ns}'s airspace log reads ({exc})")
+            continue
+        conflicts = airspaces[ns]["conflicts"]
+        check(conflicts == [], f"no airspace conflict at site {ns} ({len(conflicts)} conflicts)")
+        together = airspaces[ns]["min_separation_cm"]
+        check(together is not None, f"site {ns}'s drones were in the air together (closest {together} cm)")
+
     # Site A's telemetry back at the cloud: how long after the restore the first sample came.
     back = min((r["time"] for r in telemetry if r["sender"] in site_a and r["time"] > args.restore), default=None)
     reconnect_s = None if back is None else back - args.restore
@@ -123,6 +137,8 @@ def main() -> int:
         "cloud_frames_site_a": frames_a,
         "cloud_frames_site_b": frames_b,
         "cloud_frame_bytes_mean": sum(frame_bytes) / len(frame_bytes) if frame_bytes else None,
+        "airspace_conflicts": {ns: len(a["conflicts"]) for ns, a in airspaces.items()},
+        "airspace_min_separation_cm": {ns: a["min_separation_cm"] for ns, a in airspaces.items()},
         "cut_at": args.cut,
         "restored_at": args.restore,
     }

@@ -107,7 +107,8 @@ def test_segment_distance_is_zero_where_legs_cross_and_the_gap_where_they_run_si
 def test_a_ground_trip_starts_with_its_takeoff_and_ends_with_the_leg_home_and_the_landing():
     spans = trip_spans((0, -20), [(10, 10), (40, 10)], [13.0, 5.0], (0, -20), SPEED, airborne=False)
     assert spans[0] == Span((0, -20), (0, -20), TAKEOFF_S, 0.0)
-    assert spans[1].a == (0, -20) and spans[1].b == (10, 10) and spans[1].travel_s == pytest.approx(math.dist((0, -20), (10, 10)) / SPEED)
+    assert spans[1].a == (0, -20) and spans[1].b == (10, 10)
+    assert spans[1].travel_s == pytest.approx(math.dist((0, -20), (10, 10)) / SPEED)
     assert spans[-1].b == (0, -20) and spans[-1].hover_s == LAND_S
     held = trip_spans((40, 10), [], [], (0, -20), SPEED, airborne=True)
     assert held[0].travel_s == 0 and held[0].a == held[0].b == (40, 10) and held[-1].b == (0, -20)  # home
@@ -169,6 +170,16 @@ def test_held_drones_in_each_others_way_both_ways_land_one_where_it_hovers():
     assert plan.landed_in_place == [1]
     assert all(s.a == s.b == (30, 20) for s in plan.trips[1].spans)  # it comes down where it is
     closest, _ = _fly_board_of(plan.trips)
+    assert closest >= SEPARATION
+
+
+def test_held_drones_whose_routes_pass_each_others_spots_only_after_they_left_both_fly_on():
+    # Drone 1 passes drone 2's spot ~7 s after leaving; drone 2 reaches drone 1's only ~30 s later.
+    one = Trip(trip_spans((10, 20), [(150, 20)], [3.0], (150, -20), SPEED, airborne=True), airborne=True)
+    two = Trip(trip_spans((80, 20), [(80, 100), (10, 100), (10, 20)], [3.0] * 3, (10, -20), SPEED, True), True)
+    plan = schedule([1, 2], {1: one, 2: two}, CLEARANCE)
+    assert plan.landed_in_place == []
+    closest, _ = _fly_board_of({1: one, 2: two})
     assert closest >= SEPARATION
 
 

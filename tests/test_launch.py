@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import socket
 import subprocess
 import sys
 import threading
@@ -110,6 +111,15 @@ def test_an_agent_for_a_drone_outside_the_fleet_is_a_usage_error(tmp_path, capsy
 def test_launch_as_client_without_a_router_endpoint_is_a_usage_error(tmp_path, capsys):
     assert main(["launch", str(PAPER), "--mode", "client", "--out", str(tmp_path / "o")]) == 2
     assert "--mode client needs --connect" in capsys.readouterr().err
+
+
+def test_an_operator_command_to_an_endpoint_nobody_listens_on_is_one_line_not_a_traceback(capsys):
+    with socket.socket() as probe:  # a loopback port that was free a moment ago: nothing listens there
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    assert main(["land-all", "paper", "--connect", f"tcp/127.0.0.1:{port}"]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("swarmsense land-all: could not open a Zenoh session") and "Traceback" not in err
 
 
 def test_a_bad_timeout_is_a_usage_error(tmp_path, capsys):

@@ -80,7 +80,8 @@ PAPER = EXAMPLES / "paper.toml"
 
 def _rounds_and_coverage(out: Path) -> dict:
     document = json.loads((out / "results.json").read_text())
-    assert document["rounds"][0]["completed"] and len(document["rounds"]) == 2
+    rounds = [(r["run"], r["members"], r.get("reason"), r["completed"]) for r in document["rounds"]]
+    assert document["rounds"][0]["completed"] and len(document["rounds"]) == 2, rounds
     assert document["rounds"][1]["completed"] and len(document["rounds"][1]["members"]) == 9
     assert document["final_inefficiency"] <= 0.10
     assert (out / "report" / "index.html").is_file() and (out / "data" / "visits.csv").is_file()
@@ -136,12 +137,11 @@ def test_a_battery_sag_lands_the_drone_at_its_reserve_and_the_others_cover_the_r
     out = tmp_path / "run"
     done = _launch(mission, out, "battery-sag:3:4")
     assert done.returncode == 0, done.stderr[-2000:]
+    events = [r for r in read_records(out / "agents" / "agent-3" / "records.jsonl") if r["event"] == "flight-event"]
+    kinds = [r["kind"] for r in events]
+    assert "battery-reserve" in kinds and kinds[-1] == "landed", [(r["kind"], r.get("battery")) for r in events]
     document = _rounds_and_coverage(out)
     assert "drone 3" in document["rounds"][1]["reason"] and 3 not in document["rounds"][1]["members"]
-    kinds = [
-        r["kind"] for r in read_records(out / "agents" / "agent-3" / "records.jsonl") if r["event"] == "flight-event"
-    ]
-    assert "battery-reserve" in kinds and kinds[-1] == "landed"
     assert "energy-drift" not in kinds
 
 

@@ -88,11 +88,12 @@ async def test_land_all_brings_every_airborne_drone_down_within_1_s(tmp_path):
     ended = await run.run(on_event=when_all_flying)
     assert sent, "the drones never were all in the air"
     assert all(code == 0 for code, _ in ended.values()), ended
-    # Timed from the command on the mesh: the land-all process's own start (0.8-1.2 s of imports
-    # here, more on a loaded machine) is the operator's wait, not the swarm's reaction.
+    # Timed from the command on the mesh (as the test's hub heard it, a millisecond or so after
+    # it was put: an agent may even land first): the land-all process's own start (0.8-1.2 s of
+    # imports here, more on a loaded machine) is the operator's wait, not the swarm's reaction.
     heard = next(t for t, body in run.controls if body.get("command") == "land-all")
     for drone in (1, 2, 3):
         commands = run.emulator_log(drone)["commands"]
         land = next(c for c in commands if c["command"] == "land")
-        assert 0 < land["real_s"] - heard <= 1.0
+        assert land["real_s"] - heard <= 1.0
         assert run.flight(drone)["status"] == "stopped" and run.flight(drone)["error"] == "land-all"

@@ -126,8 +126,9 @@ async def test_an_agent_publishes_only_its_own_keys_and_only_the_operator_contro
         inbox = two.inbox()
         frames = two.inbox()  # an agent has no use for the others' pictures: not served to it
         two.subscribe(f"{KEYS.root}/drone/*/frame", frames)
-        for key in (f"{KEYS.root}/drone/*/telemetry", f"{KEYS.root}/drone/*/event", f"{KEYS.root}/epos/**"):
-            two.subscribe(key, inbox)
+        for key in ("telemetry", "event", "airspace"):
+            two.subscribe(f"{KEYS.root}/drone/*/{key}", inbox)
+        two.subscribe(f"{KEYS.root}/epos/**", inbox)
         two.subscribe(KEYS.control, inbox)
         two.watch_liveliness(KEYS.alive_all, inbox)
         watched = operator.inbox()
@@ -141,6 +142,8 @@ async def test_an_agent_publishes_only_its_own_keys_and_only_the_operator_contro
             (KEYS.up(1, 2), {"spoofed": "up"}),
             (KEYS.down(1, 2), {"spoofed": "down"}),
             (KEYS.event(2), {"spoofed": "event"}),
+            (KEYS.airspace(1), {"own": "airspace"}),
+            (KEYS.airspace(2), {"spoofed": "airspace"}),  # a forged claim could hold every drone up
             (KEYS.frame(1), {"own": "frame", "jpeg": b"\xff\xd8"}),
             (KEYS.frame(2), {"spoofed": "frame", "jpeg": b"\xff\xd8"}),
             (KEYS.control, {"command": "land-all", "from": "agent 1"}),
@@ -150,6 +153,7 @@ async def test_an_agent_publishes_only_its_own_keys_and_only_the_operator_contro
         got = await _received(inbox)
         seen = await _received(watched, 0.1)
         assert (KEYS.telemetry(1), {"own": "telemetry"}) in got and (KEYS.up(1, 1), {"own": "up"}) in got
+        assert (KEYS.airspace(1), {"own": "airspace"}) in got
         assert not [body for _, body in got + seen if isinstance(body, dict) and "spoofed" in body]
         assert [body for key, body in got if key == KEYS.control] == [{"command": "replan", "from": "operator"}]
         assert (KEYS.alive(1), True) in got and (KEYS.alive(2), True) not in got  # nor a token of another

@@ -164,18 +164,18 @@ def access_policy(keys: KeySpace, agents: list[int]) -> dict[str, Any]:
         _rule("operator-control", ["put"], "ingress", [keys.control]),
         _rule("operator-subscribe", SUBSCRIBING, "ingress", [f"{root}/**"]),
         _rule("operator-receive", RECEIVING, "egress", [f"{root}/**"]),
-        # What every agent receives and subscribes to: EPOS, every drone's events, plans and
-        # telemetry, membership, and the operator's control. Not the frames: the operator and the
+        # What every agent receives and subscribes to: EPOS, every drone's events, plans,
+        # telemetry and airspace claims, membership, and the operator's control. Not the frames: the operator and the
         # recorder (the operator's identity) watch those; an agent has no use for them.
         _rule(
             "agent-subscribe", SUBSCRIBING, "ingress",
             [f"{root}/epos/**", f"{root}/drone/*/event", f"{root}/drone/*/telemetry", f"{root}/drone/*/plan",
-             keys.alive_all, keys.control],
+             f"{root}/drone/*/airspace", keys.alive_all, keys.control],
         ),
         _rule(
             "agent-receive", RECEIVING, "egress",
             [f"{root}/epos/**", f"{root}/drone/*/event", f"{root}/drone/*/telemetry", f"{root}/drone/*/plan",
-             f"{root}/alive/**", keys.control],
+             f"{root}/drone/*/airspace", f"{root}/alive/**", keys.control],
         ),
     ]  # fmt: skip
     subjects: list[dict[str, Any]] = [
@@ -197,6 +197,7 @@ def access_policy(keys: KeySpace, agents: list[int]) -> dict[str, Any]:
             keys.plan(agent),
             keys.telemetry(agent),
             keys.event(agent),
+            keys.airspace(agent),
             keys.frame(agent),
         ]
         rules.append(_rule(f"{name}-publish", ["put"], "ingress", own))

@@ -16,6 +16,7 @@ from swarmsense.agents.properties import PropertiesError
 from swarmsense.mission.cli import operator, planning, swarm
 from swarmsense.mission.cli.common import UsageError
 from swarmsense.mission.model.mission_file import MissionError
+from swarmsense.transport.bridge import MeshError
 from swarmsense.transport.config import MeshConfigError
 
 
@@ -39,6 +40,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (MissionError, PropertiesError, UsageError, MeshConfigError) as exc:
         errors.print(f"swarmsense {args.command}: {exc}", markup=False, highlight=False, soft_wrap=True)
         return 2
+    except MeshError as exc:  # e.g. `land-all --connect` to an endpoint nobody listens on
+        errors.print(f"swarmsense {args.command}: {exc}", markup=False, highlight=False, soft_wrap=True)
+        return 1
     except NoPlanSelectable as exc:
         errors.print(f"swarmsense {args.command}: {exc}", markup=False, highlight=False, soft_wrap=True)
         return 1

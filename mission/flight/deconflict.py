@@ -27,6 +27,7 @@ and next spans until it is known down (``FROZEN_S``); that is the board's part, 
 
 from __future__ import annotations
 
+import itertools
 import math
 import random
 from dataclasses import dataclass, field
@@ -262,6 +263,32 @@ def _earliest(
     return delay if delay <= upper else None
 
 
+def _held_together(held: list[int], trips: dict[int, Trip], close: _Near, gap_s: float) -> dict[int, float] | None:
+    """Delays for the held drones that let them all leave without one landing, or None.
+
+    Each is placed, in order, against the ones placed and the others' trips as if they left at
+    once; the result counts only if it holds up once every delay is known (a delay stretches a
+    stay that the earlier ones were placed against). The common case: their routes pass where
+    another one hovers only after it has left. Where it fails, ``schedule`` keeps the unplaced
+    ones' spots blocked for good, as the safe fallback.
+    """
+    delays: dict[int, float] = {}
+    placed: list[Part] = []
+    for drone in held:
+        others = [p for o in held if o != drone and o not in delays for p in parts(o, trips[o], 0.0)]
+        delay = _earliest(drone, trips[drone], placed + others, [], close, gap_s, 0.0)
+        if delay is None:
+            return None
+        delays[drone] = delay
+        placed.extend(parts(drone, trips[drone], delay))
+    for a, b in itertools.combinations(placed, 2):
+        if a.drone == b.drone or not close(a.a, a.b, b.a, b.b):
+            continue
+        if (a.end_s > a.start_s or b.end_s > b.start_s) and b.start_s - gap_s < a.end_s and a.start_s < b.end_s + gap_s:
+            return None
+    return delays
+
+
 def schedule(
     order: list[int],
     trips: dict[int, Trip],
@@ -284,6 +311,12 @@ def schedule(
     delays: dict[int, float] = {}
     trips = dict(trips)
     waiting = [d for d in order if d in trips and trips[d].airborne and trips[d].spans]
+    hopeful = _held_together(waiting, trips, close, gap_s)
+    if hopeful is not None:
+        for drone in waiting:
+            delays[drone] = hopeful[drone]
+            placed.extend(parts(drone, trips[drone], hopeful[drone]))
+        waiting = []
     while waiting:
         for drone in waiting:
             blocked = [trips[o].spans[0].a for o in waiting if o != drone]

@@ -299,6 +299,8 @@ class Flight:
             while True:
                 version = claim.version
                 allowed, waiting_for = claim.may_start(span)
+                if claim.lands_in_place():  # known once the schedule is made: its route has no way through
+                    raise SafetyStop("airspace: no way through for its route")
                 if allowed:
                     return True
                 if claim.overdue():
@@ -646,8 +648,6 @@ class Flight:
                 if self.airspace is not None:  # its first span is where it hovers
                     self.airspace.begin(0)
                     self.airspace.arrived(0)
-                    if self.airspace.lands_in_place():
-                        raise SafetyStop("airspace: no way through for its route")
                 self._check_reserve()  # it may have reached the reserve while it held
                 self._check_affordable(battery)
             hover = self.plan.hover

@@ -169,6 +169,10 @@ class DroneEntry(_Section):
     """Where the drone takes off and lands, in the map frame (x along the columns, y along the rows,
     from cell 0's outer corner); default: the base cell's centre. May lie outside the map, inside
     the geofence."""
+    airspace: str = Field(default="shared", min_length=1, max_length=64)
+    """The room the drone flies in: deconfliction keeps apart the drones of one airspace only
+    (the sites of an edge deployment fly in different rooms; a cut between them then does not
+    leave a drone waiting for word from a room it cannot meet)."""
     command_port: int | None = Field(default=None, ge=1025, le=65535)
     """Local UDP port the agent sends commands from (default 9000 + 3 x the drone's rank in the fleet)."""
     state_port: int | None = Field(default=None, ge=1025, le=65535)
@@ -358,8 +362,9 @@ class Mission(_Section):
         """
         separation = self.execution.separation_cm
         given = [(e.id, e.pad_cm) for e in self.fleet.drones if e.pad_cm is not None]
+        room = {e.id: e.airspace for e in self.fleet.drones}
         for (a, pa), (b, pb) in itertools.combinations(given, 2):
-            if math.dist(pa, pb) < separation:
+            if room[a] == room[b] and math.dist(pa, pb) < separation:
                 raise ValueError(
                     f"fleet.drones: the pads of drones {a} and {b} are {math.dist(pa, pb):.1f} cm apart, closer "
                     f"than execution.separation_cm ({separation:g} cm)"

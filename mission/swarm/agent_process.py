@@ -143,7 +143,8 @@ async def run_agents(
     run, reason, rounds_left = round_config.run, "initial", execution.max_rounds
     board = None
     if execution.max_airborne > 1 and execution.deconflict:
-        board = AirspaceBoard(execution.clearance_cm, execution.max_airborne, time_factor)
+        rooms = {e.id: e.airspace for e in mission.fleet.drones}
+        board = AirspaceBoard(execution.clearance_cm, execution.max_airborne, time_factor, rooms=rooms)
     monitor = MissionMonitor(keys, mission.fleet.ids, mission.map.cells, board)
     follower = asyncio.create_task(monitor.follow(trips)) if trips is not None else None
     battery_left: dict[int, int] = {}

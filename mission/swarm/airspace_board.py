@@ -50,7 +50,16 @@ class _Frozen:
 
 
 class AirspaceBoard:
-    def __init__(self, clearance_cm: float, max_airborne: int, time_factor: float, gap_s: float = 1.0) -> None:
+    def __init__(
+        self,
+        clearance_cm: float,
+        max_airborne: int,
+        time_factor: float,
+        gap_s: float = 1.0,
+        rooms: dict[int, str] | None = None,
+    ) -> None:
+        self.rooms = dict(rooms or {})
+        """Each drone's airspace (``fleet.drones[].airspace``): a schedule per room, no waits across."""
         self.clearance_cm = clearance_cm
         self.max_airborne = max_airborne
         self.time_factor = time_factor
@@ -61,11 +70,13 @@ class AirspaceBoard:
         self.down: set[int] = set()
         """Members of this round known on the ground for good (landed, stayed, failed before takeoff)."""
         self.frozen: dict[int, _Frozen] = {}
-        self.schedule: Schedule | None = None
+        self.schedules: dict[str, Schedule] = {}
+        """This round's schedule of each room, once the spans of all its members are in."""
         self.dropped = 0
         """Airspace messages dropped as malformed (a bad span, a progress out of range)."""
         self.stale = 0
-        """Messages of another round, or older than what the board has (reordered): ignored."""
+        """Messages of another round, of a drone not in this one, or older than what the board has
+        (reordered): ignored."""
         self._early: dict[int, dict[str, Any]] = {}
         """The newest message of each drone for a round this agent has not begun yet (it may be
         a moment behind the others): replayed when that round begins."""
@@ -78,7 +89,7 @@ class AirspaceBoard:
     def start_round(self, round_id: str, order: list[int]) -> None:
         """A new round (or the flight home at the end): its members in trip order, no spans yet."""
         self.round, self.order = round_id, list(order)
-        self.claims, self.down, self.schedule = {}, set(), None
+        self.claims, self.down, self.schedules = {}, set(), {}
         self.round_began = time.monotonic()
         early, self._early = self._early, {}
         for drone, body in early.items():
@@ -94,7 +105,7 @@ class AirspaceBoard:
                 self._early[drone] = body
             return
         if drone not in self.order:
-            self.dropped += 1
+            self.stale += 1  # not a member of this round (another partition's, or another room's round)
             return
         try:
             spans = [Span.from_wire(v) for v in body["spans"]]
@@ -121,15 +132,33 @@ class AirspaceBoard:
             self.down.add(drone)
         self._bump()
 
+    def room(self, drone: int) -> str:
+        return self.rooms.get(drone, "shared")
+
+    def members_of(self, room: str) -> list[int]:
+        return [d for d in self.order if self.room(d) == room]
+
+    def schedule_of(self, drone: int) -> Schedule | None:
+        return self.schedules.get(self.room(drone))
+
+    @property
+    def schedule(self) -> Schedule | None:
+        """The schedule of the only room (tests and one-room missions); None until it is made."""
+        return next(iter(self.schedules.values())) if len(self.schedules) == 1 else None
+
     def _try_schedule(self) -> None:
-        if self.schedule is None and all(d in self.claims for d in self.order):
-            trips = {d: self.claims[d].trip for d in self.order}
+        for room in sorted({self.room(d) for d in self.order}):
+            members = self.members_of(room)
+            if room in self.schedules or not all(d in self.claims for d in members):
+                continue
+            trips = {d: self.claims[d].trip for d in members}
             # Trying orders costs ~15 ms each on the event loop: only while nobody is in the air
             # (a held drone's keeper must not wait for it). Every agent decides this alike.
             tries = 1 if any(t.airborne for t in trips.values()) else ORDERS_TRIED
-            self.schedule = best_schedule(self.order, trips, self.clearance_cm, self.gap_s, self.max_airborne, tries)
-            for drone in self.schedule.landed_in_place:
-                self.claims[drone].trip = self.schedule.trips[drone]
+            made = best_schedule(members, trips, self.clearance_cm, self.gap_s, self.max_airborne, tries)
+            self.schedules[room] = made
+            for drone in made.landed_in_place:
+                self.claims[drone].trip = made.trips[drone]
 
     def landed(self, drone: int) -> None:
         """``drone`` is on the ground for good (its ``landed``/``skipped`` event, or a failure on the ground)."""
@@ -163,28 +192,31 @@ class AirspaceBoard:
         claim = self.claims.get(drone)
         return claim is not None and claim.progress > part
 
-    def _frozen_near(self, drone: int, span: int) -> list[int]:
-        """The frozen drones whose space span ``span`` of ``drone`` would come near."""
+    def _frozen_near(self, drone: int, span: int, made: Schedule) -> list[int]:
+        """The frozen drones (of its room) whose space span ``span`` of ``drone`` would come near."""
         now = time.monotonic()
-        assert self.schedule is not None
-        mine = parts(drone, self.schedule.trips[drone], 0.0)[2 * span : 2 * span + 2]
+        mine = parts(drone, made.trips[drone], 0.0)[2 * span : 2 * span + 2]
         return [
             other
             for other, frozen in self.frozen.items()
             if other != drone
+            and self.room(other) == self.room(drone)
             and now < frozen.until
             and any(near(p.a, p.b, a, b, self.clearance_cm) for p in mine for a, b in frozen.segments)
         ]
 
     def may_start(self, drone: int, span: int) -> tuple[bool, str]:
         """Whether ``drone`` may start span ``span`` now, and if not, whom it waits for."""
-        if self.schedule is None:
-            missing = [d for d in self.order if d not in self.claims]
+        made = self.schedule_of(drone)
+        if made is None:
+            missing = [d for d in self.members_of(self.room(drone)) if d not in self.claims]
             return False, f"spans of drones {missing}"
-        if drone not in self.schedule.after or span >= len(self.schedule.after[drone]):
-            return True, ""
-        waiting = sorted({o for o, part in self.schedule.after[drone][span] if not self.ended(o, part)})
-        frozen = self._frozen_near(drone, span)
+        if drone not in made.after:
+            return True, ""  # a member without spans: it does not fly this round
+        if span >= len(made.after[drone]):
+            return False, f"its span {span} is not in the schedule"  # a bug, never a free pass
+        waiting = sorted({o for o, part in made.after[drone][span] if not self.ended(o, part)})
+        frozen = self._frozen_near(drone, span, made)
         if waiting or frozen:
             who = ", ".join(str(d) for d in sorted(set(waiting) | set(frozen)))
             return False, f"drones {who}"
@@ -194,22 +226,24 @@ class AirspaceBoard:
         """Whether ``drone`` may take off now: its takeoff span is clear, and what the schedule put
         before its takeoff near its trip has ended (``Schedule.before_takeoff``)."""
         allowed, waiting_for = self.may_start(drone, 0)
-        if not allowed or self.schedule is None or drone not in self.schedule.after:
+        made = self.schedule_of(drone)
+        if not allowed or made is None or drone not in made.after:
             return allowed, waiting_for
-        late = self.schedule.before_takeoff(drone, self.ended)
+        late = made.before_takeoff(drone, self.ended)
         if late:
             return False, f"drones {', '.join(map(str, late))} (ahead of it on its way)"
         return True, ""
 
-    def spans_overdue(self) -> bool:
+    def spans_overdue(self, drone: int) -> bool:
         return (
-            self.schedule is None
+            self.schedule_of(drone) is None
             and self.round_began is not None
             and time.monotonic() - self.round_began > SPANS_WAIT_S
         )
 
     def landed_in_place(self, drone: int) -> bool:
-        return self.schedule is not None and drone in self.schedule.landed_in_place
+        made = self.schedule_of(drone)
+        return made is not None and drone in made.landed_in_place
 
     def _bump(self) -> None:
         self.version += 1

@@ -66,11 +66,12 @@ class DroneClaim:
 
     def summary(self) -> dict[str, Any]:
         """For the records: this drone's part of the schedule and what it cost on the mesh."""
-        schedule = self.board.schedule if self.board.round == self.round else None
+        schedule = self.board.schedule_of(self.drone) if self.board.round == self.round else None
         mine = None if schedule is None else schedule.starts.get(self.drone)
         return {
             "round": self.round,
-            "order": self.board.order,
+            "airspace": self.board.room(self.drone),
+            "order": self.board.members_of(self.board.room(self.drone)),
             "spans": len(self.spans),
             "nominal_starts_s": None if mine is None else [round(t, 2) for t in mine],
             "nominal_end_s": None if schedule is None else round(schedule.end_s, 2),
@@ -99,7 +100,7 @@ class DroneClaim:
         self._advance(2 * len(self.spans))
 
     def overdue(self) -> bool:
-        return self.board.spans_overdue()
+        return self.board.spans_overdue(self.drone)
 
     def lands_in_place(self) -> bool:
         """The schedule found no way for this held drone's route: it lands where it hovers instead."""
