@@ -31,8 +31,8 @@ CLEARANCE = 28.0
 SPEED = 10.0
 
 
-def _body(trip: Trip, progress: int, round_id: str = "1") -> dict:
-    return {"round": round_id, "spans": [s.to_wire() for s in trip.spans], "airborne": trip.airborne,
+def _body(trip: Trip, progress: int, round_id: str | None = None) -> dict:
+    return {"round": round_id or "1", "spans": [s.to_wire() for s in trip.spans], "airborne": trip.airborne,
             "progress": progress}  # fmt: skip
 
 
@@ -49,12 +49,13 @@ def _random_trips(rng: random.Random, drones: int) -> dict[int, Trip]:
 def _fly(board: AirspaceBoard, trips: dict[int, Trip], rng: random.Random, limit_s: float = 20000.0):
     """Fly every trip under the board's rule, in 0.1 s steps; (closest approach, end time)."""
     order = list(trips)
-    n = {d: len(trips[d].spans) for d in order}
     progress = {d: (1 if trips[d].airborne else -1) for d in order}
+    for d in order:
+        board.feed(d, _body(trips[d], progress[d], board.round))
+    trips = {d: board.claims[d].trip for d in order}  # as scheduled: a parked drone climbs first
+    n = {d: len(trips[d].spans) for d in order}
     moving: dict[int, tuple[float, float, float]] = {}  # drone -> (began, arrive, leave)
     pace = {(d, k): rng.uniform(0.5, 2.0) for d in order for k in range(n[d])}
-    for d in order:
-        board.feed(d, _body(trips[d], progress[d]))
     closest, t = math.inf, 0.0
     while any(progress[d] < 2 * n[d] for d in order):
         assert t < limit_s, f"deadlock: progress {progress}"
@@ -66,19 +67,19 @@ def _fly(board: AirspaceBoard, trips: dict[int, Trip], rng: random.Random, limit
                 k = progress[d] // 2
                 if progress[d] % 2 == 0 and t >= arrive:
                     progress[d] += 1
-                    board.feed(d, _body(trips[d], progress[d]))
+                    board.feed(d, _body(trips[d], progress[d], board.round))
                 if progress[d] % 2 == 1 and t >= leave:
                     del moving[d]
                     if k == n[d] - 1:
                         progress[d] = 2 * n[d]  # landed
-                        board.feed(d, _body(trips[d], progress[d]))
+                        board.feed(d, _body(trips[d], progress[d], board.round))
                 continue
             k = (progress[d] + 1) // 2  # the next span to start
             allowed = board.may_take_off(d)[0] if k == 0 and not trips[d].airborne else board.may_start(d, k)[0]
             if allowed:
                 span, f = trips[d].spans[k], pace[(d, k)]
                 progress[d] = 2 * k
-                board.feed(d, _body(trips[d], progress[d]))
+                board.feed(d, _body(trips[d], progress[d], board.round))
                 moving[d] = (t, t + span.travel_s * f, t + span.duration_s * f)
         at = {}
         for d in order:
@@ -90,8 +91,8 @@ def _fly(board: AirspaceBoard, trips: dict[int, Trip], rng: random.Random, limit
                 began, arrive, _ = moving[d]
                 share = 1.0 if arrive <= began else min(1.0, (t - began) / (arrive - began))
                 at[d] = (span.a[0] + (span.b[0] - span.a[0]) * share, span.a[1] + (span.b[1] - span.a[1]) * share)
-            else:
-                at[d] = span.b
+            elif not span.up:
+                at[d] = span.b  # (up in the parking layer it is clear of everybody)
         for a, b in itertools.combinations(sorted(at), 2):
             closest = min(closest, math.dist(at[a], at[b]))
         t += 0.1
@@ -150,6 +151,26 @@ def test_flights_running_late_or_early_keep_apart_and_all_finish(seed):
     assert closest >= SEPARATION
 
 
+@pytest.mark.parametrize("seed", range(6))
+def test_held_drones_and_ground_trips_of_a_replanning_round_keep_apart_and_all_finish(seed):
+    rng = random.Random(200 + seed)
+    trips = _random_trips(rng, 3)
+    spots: list[tuple[float, float]] = []
+    while len(spots) < 4:  # where four held drones hover, apart as a schedule leaves them
+        spot = (rng.uniform(10, 160), rng.uniform(10, 110))
+        if all(math.dist(spot, other) >= CLEARANCE for other in spots):
+            spots.append(spot)
+    for d, spot in enumerate(spots, start=4):
+        cells = [(rng.uniform(10, 160), rng.uniform(10, 110)) for _ in range(rng.randint(1, 3))]
+        pad = (-15.0 + 30.0 * d, -15.0)
+        trips[d] = Trip(trip_spans(spot, cells, [13.0] * len(cells), pad, SPEED, airborne=True), airborne=True)
+    order = [4, 5, 6, 7, 1, 2, 3]  # the trip order: the held drones first
+    board = AirspaceBoard(CLEARANCE, max_airborne=7, time_factor=1.0)
+    board.start_round("2", order)
+    closest, _ = _fly(board, {d: trips[d] for d in order}, rng)
+    assert closest >= SEPARATION
+
+
 def test_without_the_rule_the_same_flights_come_closer_than_the_separation():
     """The simulation above can fail: every drone flies at once, and they meet."""
     rng = random.Random(100)
@@ -162,14 +183,17 @@ def test_without_the_rule_the_same_flights_come_closer_than_the_separation():
     assert closest < SEPARATION
 
 
-def test_held_drones_in_each_others_way_both_ways_land_one_where_it_hovers():
-    # Each held drone's way home passes over where the other hovers: no order lets both go.
+def test_held_drones_in_each_others_way_both_ways_park_one_above_the_other_ones_way():
+    # Each held drone's way home passes over where the other hovers at once: no order lets both go.
     one = Trip(trip_spans((30, 20), [], [], (90, 20), SPEED, airborne=True), airborne=True)
     two = Trip(trip_spans((90, 20), [], [], (30, 20), SPEED, airborne=True), airborne=True)
     plan = schedule([1, 2], {1: one, 2: two}, CLEARANCE)
-    assert plan.landed_in_place == [1]
-    assert all(s.a == s.b == (30, 20) for s in plan.trips[1].spans)  # it comes down where it is
-    closest, _ = _fly_board_of(plan.trips)
+    assert plan.parked == [1] and plan.landed_in_place == []
+    climb, descend = plan.trips[1].spans[1:3]
+    assert climb.a == climb.b == descend.a == descend.b == (30, 20) and climb.up and not descend.up
+    assert plan.trips[1].spans[3:] == one.spans[1:]  # then its own way home, after drone 2 passed
+    assert plan.starts[1][2] > plan.starts[2][1]  # it comes down once drone 2 has gone by
+    closest, _ = _fly_board_of({1: one, 2: two})
     assert closest >= SEPARATION
 
 

@@ -42,6 +42,11 @@ CELL_OVERHEAD_S = 1.5
 """Nominal drone seconds a cell costs beyond its leg and hover: the battery readings, the frame."""
 LAND_S = 5.0
 """Nominal drone seconds from reaching the pad to landed (the ``land`` and its reading)."""
+PARK_CLIMB_CM = 70
+"""How far a held drone climbs out of the others' way: above ``separation_vertical_cm`` (60) of
+the drones at the sensing height, with 10 cm to spare."""
+PARK_CLIMB_S = PARK_CLIMB_CM / 40.0 + 1.0
+"""Nominal drone seconds of that climb (or the descent): at 40 cm/s, and the reply."""
 FROZEN_S = AUTOLAND_S + LONGEST_SILENCE_S + 5.0
 """Drone seconds after a drone's failure (or its agent's departure) until it is known down: a
 Tello lands by itself 15 s after the last command it heard, counted from the end of a motion of
@@ -61,6 +66,10 @@ class Span:
     b: Point
     travel_s: float
     hover_s: float
+    up: bool = False
+    """The stay is up in the parking layer (a held drone climbed out of the others' way); the
+    leg, a climb or a descent at one point, passes through the sensing height. Only made by
+    ``schedule``, never sent."""
 
     @property
     def duration_s(self) -> float:
@@ -106,6 +115,8 @@ class Part:
     b: Point
     start_s: float
     end_s: float
+    up: bool = False
+    """In the parking layer: clear of every part at the sensing height."""
 
 
 def near(a: Point, b: Point, c: Point, d: Point, clearance_cm: float) -> bool:
@@ -118,6 +129,9 @@ class _Near:
     def __init__(self, clearance_cm: float) -> None:
         self.clearance_cm = clearance_cm
         self._known: dict[tuple[Point, Point, Point, Point], bool] = {}
+
+    def parts(self, p: Part, q: Part) -> bool:
+        return p.up == q.up and self(p.a, p.b, q.a, q.b)
 
     def __call__(self, a: Point, b: Point, c: Point, d: Point) -> bool:
         key = (a, b, c, d)
@@ -160,6 +174,14 @@ class Trip:
     spans: list[Span]
     airborne: bool = False
 
+    @property
+    def stretch(self) -> int | None:
+        """The span whose stay stretches by the trip's delay: a held trip waits where it hovers
+        (span 0), a parked one up in the parking layer (span 1); a ground trip is shifted whole."""
+        if not self.airborne:
+            return None
+        return 1 if len(self.spans) > 1 and self.spans[1].up else 0
+
 
 @dataclass
 class Schedule:
@@ -178,6 +200,10 @@ class Schedule:
     after: dict[int, list[list[tuple[int, int]]]] = field(default_factory=dict)
     trips: dict[int, Trip] = field(default_factory=dict)
     landed_in_place: list[int] = field(default_factory=list)
+    parked: list[int] = field(default_factory=list)
+    """Held drones in each other's way (each one's route passes where another hovers): the first
+    climbs ``PARK_CLIMB_CM`` into the parking layer at once, waits there, and comes down to fly
+    its route when the schedule says (its trip gains a climb span and a descent span after the first)."""
 
     @property
     def end_s(self) -> float:
@@ -211,17 +237,20 @@ class Schedule:
 
 
 def parts(drone: int, trip: Trip, delay: float) -> list[Part]:
-    """Every part of ``trip`` started with ``delay`` (a held trip's first stay stretches by it)."""
-    out, t = [], delay
+    """Every part of ``trip`` started with ``delay`` (the stay of ``trip.stretch`` stretches by it)."""
+    stretch = trip.stretch
+    out, t = [], 0.0 if stretch is not None else delay
     for k, span in enumerate(trip.spans):
-        if trip.airborne and k == 0:
-            out.append(Part(drone, 0, span.a, span.b, 0.0, 0.0))
-            out.append(Part(drone, 1, span.b, span.b, 0.0, delay + span.duration_s))
-        else:
-            out.append(Part(drone, 2 * k, span.a, span.b, t, t + span.travel_s))
-            out.append(Part(drone, 2 * k + 1, span.b, span.b, t, t + span.duration_s))
-        t += span.duration_s
+        out.append(Part(drone, 2 * k, span.a, span.b, t, t + span.travel_s))
+        end = t + span.duration_s + (delay if k == stretch else 0.0)
+        out.append(Part(drone, 2 * k + 1, span.b, span.b, t, end, span.up))
+        t = end
     return out
+
+
+def _overlap(p: Part, q: Part, gap_s: float) -> bool:
+    """Whether two parts are less than ``gap_s`` apart in time (two instants at once do not count)."""
+    return (p.end_s > p.start_s or q.end_s > q.start_s) and q.start_s - gap_s < p.end_s and p.start_s < q.end_s + gap_s
 
 
 def _earliest(
@@ -235,22 +264,29 @@ def _earliest(
 ) -> float | None:
     """The least delay >= ``not_before`` at which ``trip`` keeps clear of every placed part (or None).
 
-    A ground trip is shifted whole; a held trip's first stay (where it hovers) starts at 0 and
-    stretches by the delay, so a placed part near it bounds the delay from above. ``blocked``
-    are points held for good (where held drones not placed yet hover).
+    A ground trip is shifted whole. An airborne one's parts up to its stretching stay are fixed
+    in time (they must be clear as they are), the stay stretches by the delay (a placed part near
+    it bounds the delay from above: it must have left before the other comes), and the rest is
+    shifted. ``blocked`` are points held for good (where held drones not placed yet hover).
     """
     mine = parts(drone, trip, 0.0)
+    stretch = trip.stretch
     forbidden: list[tuple[float, float]] = []  # open intervals of delays
     upper = math.inf
     for part in mine:
-        if any(close(part.a, part.b, p, p) for p in blocked):
+        if not part.up and any(close(part.a, part.b, p, p) for p in blocked):
             return None
-        stretched = trip.airborne and part.index == 1
+        fixed = stretch is not None and part.index < 2 * stretch + 1
+        stretched = stretch is not None and part.index == 2 * stretch + 1
         for other in placed:
-            if not close(part.a, part.b, other.a, other.b):
+            if other.drone == drone or not close.parts(part, other):
                 continue
-            if stretched:  # held from 0 to (its end + delay): it must have left before the other comes
-                upper = min(upper, other.start_s - gap_s - part.end_s)
+            if fixed:
+                if _overlap(part, other, gap_s):
+                    return None
+            elif stretched:
+                if part.start_s < other.end_s + gap_s:
+                    upper = min(upper, other.start_s - gap_s - part.end_s)
             elif part.end_s > part.start_s or other.end_s > other.start_s:
                 forbidden.append((other.start_s - gap_s - part.end_s, other.end_s + gap_s - part.start_s))
     delay = not_before
@@ -282,9 +318,7 @@ def _held_together(held: list[int], trips: dict[int, Trip], close: _Near, gap_s:
         delays[drone] = delay
         placed.extend(parts(drone, trips[drone], delay))
     for a, b in itertools.combinations(placed, 2):
-        if a.drone == b.drone or not close(a.a, a.b, b.a, b.b):
-            continue
-        if (a.end_s > a.start_s or b.end_s > b.start_s) and b.start_s - gap_s < a.end_s and a.start_s < b.end_s + gap_s:
+        if a.drone != b.drone and close.parts(a, b) and _overlap(a, b, gap_s):
             return None
     return delays
 
@@ -324,12 +358,28 @@ def schedule(
             if delay is not None:
                 break
         else:
+            # Each one's way passes where another one hovers: the first climbs out of the way, into
+            # the parking layer, and comes down to fly its route once the others are clear of it.
             drone = waiting[0]
+            here = trips[drone].spans[0].a
+            climb = Span(here, here, PARK_CLIMB_S, 0.0, up=True)
+            descend = Span(here, here, PARK_CLIMB_S, 0.0)
+            trips[drone] = Trip([trips[drone].spans[0], climb, descend, *trips[drone].spans[1:]], airborne=True)
+            result.parked.append(drone)
+            waiting.remove(drone)
+            placed.extend(parts(drone, trips[drone], 0.0)[:3])  # its spot, left by the climb at once
+            continue
+        waiting.remove(drone)
+        delays[drone] = delay
+        placed.extend(parts(drone, trips[drone], delay))
+    for drone in result.parked:  # up there, out of everybody's way: down once its spot and route are clear
+        placed = [p for p in placed if p.drone != drone]
+        delay = _earliest(drone, trips[drone], placed, [], close, gap_s, 0.0)
+        if delay is None:  # (cannot happen: nothing placed comes near the parking layer) land instead
             here = trips[drone].spans[0].a
             trips[drone] = Trip([Span(here, here, 0.0, 0.0), Span(here, here, 0.0, LAND_S)], airborne=True)
             result.landed_in_place.append(drone)
             delay = 0.0
-        waiting.remove(drone)
         delays[drone] = delay
         placed.extend(parts(drone, trips[drone], delay))
     ends = {d: parts(d, trips[d], delays[d])[-1].end_s for d in delays}
@@ -358,7 +408,7 @@ def schedule(
                     for other in placed
                     if other.drone != drone
                     and other.start_s < mine[2 * k].start_s
-                    and any(close(p.a, p.b, other.a, other.b) for p in mine[2 * k : 2 * k + 2])
+                    and any(close.parts(p, other) for p in mine[2 * k : 2 * k + 2])
                 }
             )
             for k in range(len(trips[drone].spans))

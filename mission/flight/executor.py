@@ -26,6 +26,7 @@ from typing import Any, Protocol
 
 from swarmsense.drivers.base import LONGEST_SILENCE_S, Drone, DroneError
 from swarmsense.drivers.frames import Frame
+from swarmsense.mission.flight.deconflict import PARK_CLIMB_CM
 from swarmsense.mission.flight.safety import Geofence, PreflightFailed, SafetyStop
 from swarmsense.mission.model.grid import Grid, pad_cm
 from swarmsense.mission.model.mission_file import Mission
@@ -59,6 +60,8 @@ class AirspaceClaim(Protocol):
     version: int
 
     def may_start(self, span: int) -> tuple[bool, str]: ...
+    def scheduled(self) -> bool: ...
+    def parked(self) -> bool: ...
     def begin(self, span: int) -> None: ...
     def arrived(self, span: int) -> None: ...
     def landed(self) -> None: ...
@@ -199,6 +202,8 @@ class Flight:
         self.waiting_airspace_s = 0.0
         """Drone seconds hovered waiting for the airspace, over the whole flight."""
         self._leg_waiting_s = 0.0
+        self._parked_up = False
+        """Up in the parking layer (a hold came while it waited there): it comes down first on resuming."""
         self.takeoff_wait_s = 0.0
         """Drone seconds it waited on the ground for its takeoff (the schedule's delay, or later)."""
 
@@ -321,6 +326,45 @@ class Flight:
                 self.holding_j += self.power.hover_w * waited
                 self.state = "flying"
                 self._event("airspace-clear", span=span, waited_s=waited)
+
+    async def _park_if_told(self) -> int | None:
+        """A held drone's start in a shared airspace: its first route span, after any parking.
+
+        It waits (hovering where it is, its own spot) for the round's schedule. If the schedule
+        parks it (each held drone's way passed where another hovered), it climbs out of the way
+        at once, waits up there, and comes down when the others are clear: its route then starts
+        at span 3. None: the swarm asked for a hold before it came down (it holds up there, and
+        comes down first when it resumes). A drone still up from such a hold comes down here
+        first: its spot is its own from the round's start.
+        """
+        claim = self.airspace
+        assert claim is not None
+        if self._parked_up:
+            await self.drone.down(PARK_CLIMB_CM, VERTICAL_SPEED_CM_S)
+            self._parked_up = False
+        while not claim.scheduled():
+            version = claim.version
+            if claim.overdue():
+                raise SafetyStop("airspace: no schedule (the spans of the round did not all come)")
+            self._check_reserve()
+            await claim.changed(version, AIRSPACE_POLL_S)
+        if claim.lands_in_place():
+            raise SafetyStop("airspace: no way through for its route")
+        if not claim.parked():
+            return 1
+        await self._clear(1)  # at once: nobody comes near its spot while it climbs
+        claim.begin(1)
+        self._event("parking", cell=self.cell, climb_cm=PARK_CLIMB_CM)
+        await self.drone.up(PARK_CLIMB_CM, VERTICAL_SPEED_CM_S)
+        self._parked_up = True
+        claim.arrived(1)
+        if not await self._clear(2):
+            return None
+        claim.begin(2)
+        await self.drone.down(PARK_CLIMB_CM, VERTICAL_SPEED_CM_S)
+        self._parked_up = False
+        claim.arrived(2)
+        return 3
 
     async def _land_here(self) -> None:
         """Land where the drone is: in a shared airspace the way home is another drone's, not this one's."""
@@ -651,7 +695,13 @@ class Flight:
                 self._check_reserve()  # it may have reached the reserve while it held
                 self._check_affordable(battery)
             hover = self.plan.hover
-            for span, cell in enumerate(self.plan.route, start=1):
+            first = 1
+            if self.airspace is not None and not takeoff:
+                first = await self._park_if_told()
+                if first is None:
+                    await self._hold(result, leg_began)
+                    return result
+            for span, cell in enumerate(self.plan.route, start=first):
                 self._check_reserve()
                 if self._hold_requested or not await self._clear(span):
                     break
@@ -696,7 +746,7 @@ class Flight:
                 await self._hold(result, leg_began)
                 return result
             last_cell_at = self.mission_s()
-            home = len(self.plan.route) + 1
+            home = len(self.plan.route) + first
             if not await self._clear(home):
                 await self._hold(result, leg_began)
                 return result

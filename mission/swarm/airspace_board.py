@@ -114,10 +114,12 @@ class AirspaceBoard:
         except (KeyError, TypeError, ValueError):
             self.dropped += 1
             return
-        if not -1 <= progress <= 2 * len(spans):
+        claim = self.claims.get(drone)
+        # Progress counts the spans of the trip the schedule holds (a parked drone's gained two).
+        count = len(claim.trip.spans) if claim is not None else len(spans)
+        if not -1 <= progress <= 2 * count:
             self.dropped += 1
             return
-        claim = self.claims.get(drone)
         if claim is None:
             self.claims[drone] = _Claim(Trip(spans, airborne), progress)
             self._try_schedule()
@@ -128,7 +130,7 @@ class AirspaceBoard:
             return
         else:
             return
-        if progress == 2 * len(spans):
+        if progress == 2 * count:
             self.down.add(drone)
         self._bump()
 
@@ -157,8 +159,8 @@ class AirspaceBoard:
             tries = 1 if any(t.airborne for t in trips.values()) else ORDERS_TRIED
             made = best_schedule(members, trips, self.clearance_cm, self.gap_s, self.max_airborne, tries)
             self.schedules[room] = made
-            for drone in made.landed_in_place:
-                self.claims[drone].trip = made.trips[drone]
+            for drone in made.landed_in_place + made.parked:
+                self.claims[drone].trip = made.trips[drone]  # the spans the others now wait for
 
     def landed(self, drone: int) -> None:
         """``drone`` is on the ground for good (its ``landed``/``skipped`` event, or a failure on the ground)."""

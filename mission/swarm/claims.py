@@ -79,6 +79,7 @@ class DroneClaim:
             if schedule is None or self.drone not in schedule.after
             else sum(len(w) for w in schedule.after[self.drone]),
             "landed_in_place": self.lands_in_place(),
+            "parked": self.parked(),
             "messages": self.messages,
             "changes": self.changes,
             "dropped": self.board.dropped,
@@ -97,7 +98,15 @@ class DroneClaim:
         self._advance(2 * span + 1)
 
     def landed(self) -> None:
-        self._advance(2 * len(self.spans))
+        held = self.board.claims.get(self.drone) if self.board.round == self.round else None
+        self._advance(2 * len(held.trip.spans if held is not None else self.spans))  # (a parked trip has two more)
+
+    def scheduled(self) -> bool:
+        return self.board.round == self.round and self.board.schedule_of(self.drone) is not None
+
+    def parked(self) -> bool:
+        made = self.board.schedule_of(self.drone)
+        return made is not None and self.drone in made.parked
 
     def overdue(self) -> bool:
         return self.board.spans_overdue(self.drone)
