@@ -58,7 +58,8 @@ def main() -> int:
             continue
         recs = by_agent[k]
         flights = [r for r in recs if r["event"] == "flight"]
-        check(bool(flights) and flights[-1]["status"] == "landed", f"drone {k}'s last trip landed")
+        flown = [f for f in flights if f["status"] != "skipped"]  # a later round may keep it on the ground
+        check(bool(flown) and flown[-1]["status"] == "landed", f"drone {k}'s last trip landed")
         done_runs = {r["run"] for r in recs if r["event"] == "done"}
         flown_runs = {r["run"] for r in flights}
         check(done_runs <= flown_runs, f"agent {k}: a trip for every completed round {sorted(done_runs)}")

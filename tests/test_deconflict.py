@@ -207,6 +207,18 @@ def test_held_drones_whose_routes_pass_each_others_spots_only_after_they_left_bo
     assert closest >= SEPARATION
 
 
+def test_a_drone_held_up_in_the_parking_layer_comes_down_only_once_the_one_below_has_left():
+    # A hold caught drone 1 up in the parking layer, 10 cm beside where drone 2 hovers below.
+    one = Trip(trip_spans((60, 20), [(150, 20)], [3.0], (150, -20), SPEED, airborne=True, up=True), airborne=True)
+    two = Trip(trip_spans((60, 30), [(60, 100)], [3.0], (60, 140), SPEED, airborne=True), airborne=True)
+    assert one.spans[0].up and not one.spans[1].up and one.spans[1].a == one.spans[1].b == (60, 20)
+    plan = schedule([1, 2], {1: one, 2: two}, CLEARANCE)
+    assert plan.parked == [] and plan.landed_in_place == []
+    assert plan.starts[1][1] > plan.starts[2][1]  # its descent after drone 2 has gone
+    closest, _ = _fly_board_of({1: one, 2: two})
+    assert closest >= SEPARATION
+
+
 def _fly_board_of(trips: dict[int, Trip]):
     board = AirspaceBoard(CLEARANCE, max_airborne=len(trips), time_factor=1.0)
     board.start_round("1", list(trips))

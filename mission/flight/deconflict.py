@@ -76,14 +76,16 @@ class Span:
         return self.travel_s + self.hover_s
 
     def to_wire(self) -> list[float]:
-        return [self.a[0], self.a[1], self.b[0], self.b[1], self.travel_s, self.hover_s]
+        return [self.a[0], self.a[1], self.b[0], self.b[1], self.travel_s, self.hover_s, 1.0 if self.up else 0.0]
 
     @classmethod
     def from_wire(cls, values: list[float]) -> Span:
-        ax, ay, bx, by, travel, hover = (float(v) for v in values)
+        if len(values) != 7:
+            raise ValueError("a span is seven numbers")
+        ax, ay, bx, by, travel, hover, up = (float(v) for v in values)
         if not all(math.isfinite(v) for v in (ax, ay, bx, by, travel, hover)) or travel < 0 or hover < 0:
-            raise ValueError("a span needs six finite numbers, its times >= 0")
-        return cls((ax, ay), (bx, by), travel, hover)
+            raise ValueError("a span needs finite numbers, its times >= 0")
+        return cls((ax, ay), (bx, by), travel, hover, up == 1.0)
 
 
 def _point_segment(p: Point, a: Point, b: Point) -> float:
@@ -148,17 +150,25 @@ def trip_spans(
     pad: Point,
     speed_cm_s: float,
     airborne: bool,
+    up: bool = False,
 ) -> list[Span]:
     """The spans of a trip from ``start`` through ``points`` (hovering ``hovers``) to ``pad``.
 
     A drone on the ground starts with the takeoff span at its pad (no leg, the takeoff as its
     travel); one in the air (held for a new plan) with a span of no length where it hovers. The
     last span is the leg home, the landing its stay. A trip without points (a plan to stay on
-    the ground) has no spans; a held drone with none flies home.
+    the ground) has no spans; a held drone with none flies home. A held drone still ``up`` in
+    the parking layer (a hold came while it waited there) hovers up there first, out of
+    everybody's way, and its second span is its descent.
     """
     if not points and not airborne:
         return []
-    spans = [Span(pad, pad, TAKEOFF_S, 0.0)] if not airborne else [Span(start, start, 0.0, 0.0)]
+    if not airborne:
+        spans = [Span(pad, pad, TAKEOFF_S, 0.0)]
+    elif up:
+        spans = [Span(start, start, 0.0, 0.0, up=True), Span(start, start, PARK_CLIMB_S, 0.0)]
+    else:
+        spans = [Span(start, start, 0.0, 0.0)]
     here = pad if not airborne else start
     for point, hover in zip(points, hovers, strict=True):
         spans.append(Span(here, point, math.dist(here, point) / speed_cm_s, hover + CELL_OVERHEAD_S))
@@ -241,7 +251,9 @@ def parts(drone: int, trip: Trip, delay: float) -> list[Part]:
     stretch = trip.stretch
     out, t = [], 0.0 if stretch is not None else delay
     for k, span in enumerate(trip.spans):
-        out.append(Part(drone, 2 * k, span.a, span.b, t, t + span.travel_s))
+        # A leg is at the sensing height (a climb or a descent passes through it), but for the
+        # first span of a drone held up in the parking layer: it has no leg, it is up there.
+        out.append(Part(drone, 2 * k, span.a, span.b, t, t + span.travel_s, span.up and k == 0))
         end = t + span.duration_s + (delay if k == stretch else 0.0)
         out.append(Part(drone, 2 * k + 1, span.b, span.b, t, end, span.up))
         t = end
@@ -323,6 +335,95 @@ def _held_together(held: list[int], trips: dict[int, Trip], close: _Near, gap_s:
     return delays
 
 
+@dataclass
+class _Placement:
+    delays: dict[int, float] = field(default_factory=dict)
+    placed: list[Part] = field(default_factory=list)
+    trips: dict[int, Trip] = field(default_factory=dict)
+    parked: list[int] = field(default_factory=list)
+    landed: list[int] = field(default_factory=list)
+
+    @property
+    def parked_wait_s(self) -> float:
+        """How long the parked drones wait up there, in all (what a choice of whom to park costs)."""
+        return sum(self.delays[d] for d in self.parked)
+
+
+def _park(trip: Trip) -> Trip:
+    here = trip.spans[0].a
+    climb = Span(here, here, PARK_CLIMB_S, 0.0, up=True)
+    descend = Span(here, here, PARK_CLIMB_S, 0.0)
+    return Trip([trip.spans[0], climb, descend, *trip.spans[1:]], airborne=True)
+
+
+def _place_held(
+    held: list[int],
+    trips: dict[int, Trip],
+    close: _Near,
+    gap_s: float,
+    lookahead: bool,
+    first_parked: int | None = None,
+    base: tuple[Part, ...] = (),
+) -> _Placement:
+    """Place the held drones one by one, each as soon as its route keeps clear of the placed ones and
+    of where the others still hover; when none can go, one climbs into the parking layer.
+
+    Whom to park: with ``lookahead``, the one whose parking (the rest placed greedily after it)
+    makes the parked drones wait least up there (a long wait there costs battery: it hovers);
+    without, the first in order. A drone already up there never blocks anybody.
+    """
+    out = _Placement(placed=list(base), trips={d: trips[d] for d in held})
+    trips = out.trips
+    waiting = list(held)
+    if first_parked is not None:
+        trips[first_parked] = _park(trips[first_parked])
+        out.parked.append(first_parked)
+        waiting.remove(first_parked)
+        out.placed.extend(parts(first_parked, trips[first_parked], 0.0)[:3])
+    while waiting:
+        for drone in waiting:
+            blocked = [trips[o].spans[0].a for o in waiting if o != drone and not trips[o].spans[0].up]
+            delay = _earliest(drone, trips[drone], out.placed, blocked, close, gap_s, 0.0)
+            if delay is not None:
+                break
+        else:
+            candidates = [d for d in waiting if not trips[d].spans[0].up]
+            if not candidates:  # already up there, all of them: they wait there, in order
+                drone = waiting[0]
+                delay = _earliest(drone, trips[drone], out.placed, [], close, gap_s, 0.0)
+                assert delay is not None  # nothing else up there comes near it: it can always wait
+            else:
+                drone = candidates[0]
+                if lookahead and len(candidates) > 1:
+
+                    def cost(c: int) -> float:
+                        rest = _place_held(waiting, trips, close, gap_s, False, c, tuple(out.placed))
+                        return rest.parked_wait_s
+
+                    drone = min(candidates, key=cost)
+                # Each one's way passes where another one hovers: it climbs out of the way at once,
+                # into the parking layer, and comes down once the others are clear of its spot.
+                trips[drone] = _park(trips[drone])
+                out.parked.append(drone)
+                waiting.remove(drone)
+                out.placed.extend(parts(drone, trips[drone], 0.0)[:3])  # its spot, left by the climb at once
+                continue
+        waiting.remove(drone)
+        out.delays[drone] = delay
+        out.placed.extend(parts(drone, trips[drone], delay))
+    for drone in out.parked:  # up there, out of everybody's way: down once its spot and route are clear
+        out.placed = [p for p in out.placed if p.drone != drone]
+        delay = _earliest(drone, trips[drone], out.placed, [], close, gap_s, 0.0)
+        if delay is None:  # (not expected: nothing placed comes near the parking layer) land instead
+            here = trips[drone].spans[0].a
+            trips[drone] = Trip([Span(here, here, 0.0, 0.0), Span(here, here, 0.0, LAND_S)], airborne=True)
+            out.landed.append(drone)
+            delay = 0.0
+        out.delays[drone] = delay
+        out.placed.extend(parts(drone, trips[drone], delay))
+    return out
+
+
 def schedule(
     order: list[int],
     trips: dict[int, Trip],
@@ -344,44 +445,18 @@ def schedule(
     placed: list[Part] = []
     delays: dict[int, float] = {}
     trips = dict(trips)
-    waiting = [d for d in order if d in trips and trips[d].airborne and trips[d].spans]
-    hopeful = _held_together(waiting, trips, close, gap_s)
+    held = [d for d in order if d in trips and trips[d].airborne and trips[d].spans]
+    hopeful = _held_together(held, trips, close, gap_s)
     if hopeful is not None:
-        for drone in waiting:
+        for drone in held:
             delays[drone] = hopeful[drone]
             placed.extend(parts(drone, trips[drone], hopeful[drone]))
-        waiting = []
-    while waiting:
-        for drone in waiting:
-            blocked = [trips[o].spans[0].a for o in waiting if o != drone]
-            delay = _earliest(drone, trips[drone], placed, blocked, close, gap_s, 0.0)
-            if delay is not None:
-                break
-        else:
-            # Each one's way passes where another one hovers: the first climbs out of the way, into
-            # the parking layer, and comes down to fly its route once the others are clear of it.
-            drone = waiting[0]
-            here = trips[drone].spans[0].a
-            climb = Span(here, here, PARK_CLIMB_S, 0.0, up=True)
-            descend = Span(here, here, PARK_CLIMB_S, 0.0)
-            trips[drone] = Trip([trips[drone].spans[0], climb, descend, *trips[drone].spans[1:]], airborne=True)
-            result.parked.append(drone)
-            waiting.remove(drone)
-            placed.extend(parts(drone, trips[drone], 0.0)[:3])  # its spot, left by the climb at once
-            continue
-        waiting.remove(drone)
-        delays[drone] = delay
-        placed.extend(parts(drone, trips[drone], delay))
-    for drone in result.parked:  # up there, out of everybody's way: down once its spot and route are clear
-        placed = [p for p in placed if p.drone != drone]
-        delay = _earliest(drone, trips[drone], placed, [], close, gap_s, 0.0)
-        if delay is None:  # (cannot happen: nothing placed comes near the parking layer) land instead
-            here = trips[drone].spans[0].a
-            trips[drone] = Trip([Span(here, here, 0.0, 0.0), Span(here, here, 0.0, LAND_S)], airborne=True)
-            result.landed_in_place.append(drone)
-            delay = 0.0
-        delays[drone] = delay
-        placed.extend(parts(drone, trips[drone], delay))
+    else:
+        placement = _place_held(held, trips, close, gap_s, lookahead=True)
+        delays.update(placement.delays)
+        placed.extend(placement.placed)
+        trips.update(placement.trips)
+        result.parked, result.landed_in_place = placement.parked, placement.landed
     ends = {d: parts(d, trips[d], delays[d])[-1].end_s for d in delays}
     for drone in [d for d in order if d in trips and not trips[d].airborne and trips[d].spans]:
         index = order.index(drone)

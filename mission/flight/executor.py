@@ -207,6 +207,11 @@ class Flight:
         self.takeoff_wait_s = 0.0
         """Drone seconds it waited on the ground for its takeoff (the schedule's delay, or later)."""
 
+    @property
+    def parked_up(self) -> bool:
+        """Up in the parking layer, holding: the next round's spans start up there."""
+        return self._parked_up
+
     # ------------------------------------------------------------------ clock
     def mission_s(self) -> float:
         """Virtual seconds since the takeoff command (0 before it)."""
@@ -312,7 +317,13 @@ class Flight:
                     raise SafetyStop(f"airspace: no word from {waiting_for}")
                 if self._hold_requested:
                     return False
-                self._check_reserve()
+                if self._parked_up:
+                    # Up in the parking layer a drone may be above another one: even at the
+                    # reserve it waits for its descent's turn (then lands at its own spot).
+                    if self.stop_reason is not None:
+                        raise SafetyStop(self.stop_reason)
+                else:
+                    self._check_reserve()
                 if began is None:
                     began = self.mission_s()
                     self.state = "waiting-airspace"
@@ -339,9 +350,6 @@ class Flight:
         """
         claim = self.airspace
         assert claim is not None
-        if self._parked_up:
-            await self.drone.down(PARK_CLIMB_CM, VERTICAL_SPEED_CM_S)
-            self._parked_up = False
         while not claim.scheduled():
             version = claim.version
             if claim.overdue():
@@ -350,6 +358,14 @@ class Flight:
             await claim.changed(version, AIRSPACE_POLL_S)
         if claim.lands_in_place():
             raise SafetyStop("airspace: no way through for its route")
+        if self._parked_up:  # still up from the last round: its second span is the descent
+            if not await self._clear(1):
+                return None
+            claim.begin(1)
+            await self.drone.down(PARK_CLIMB_CM, VERTICAL_SPEED_CM_S)
+            self._parked_up = False
+            claim.arrived(1)
+            return 2
         if not claim.parked():
             return 1
         await self._clear(1)  # at once: nobody comes near its spot while it climbs
@@ -431,7 +447,9 @@ class Flight:
             while True:
                 await self.drone.hover(2.0)
                 state = self.drone.latest()
-                if state is not None and self._below_reserve(state.battery):
+                # Up in the parking layer it cannot come down blindly: the next round's schedule
+                # brings it down (a Tello's own low-battery landing is the last resort).
+                if state is not None and self._below_reserve(state.battery) and not self._parked_up:
                     break
         except DroneError as exc:
             trouble = str(exc)  # the leg below fails at once and says why

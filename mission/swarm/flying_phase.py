@@ -185,7 +185,7 @@ async def _fly_one(
         airborne = flight.holding
         points = [flight.grid.centre_cm(c) for c in plan.route]
         hovers = [float(plan.hover[c]) for c in plan.route]
-        spans = trip_spans(flight.position, points, hovers, flight.pad, flight.speed_cm_s, airborne)
+        spans = trip_spans(flight.position, points, hovers, flight.pad, flight.speed_cm_s, airborne, flight.parked_up)
         flight.airspace = DroneClaim(board, mesh, keys, run, drone_id, spans, airborne)
         flight.airspace.publish()
     telemetry = asyncio.create_task(
