@@ -354,33 +354,35 @@ class Flight:
             version = claim.version
             if claim.overdue():
                 raise SafetyStop("airspace: no schedule (the spans of the round did not all come)")
-            self._check_reserve()
+            if not self._parked_up:  # (up there it must not come down blindly, even at the reserve)
+                self._check_reserve()
             await claim.changed(version, AIRSPACE_POLL_S)
         if claim.lands_in_place():
             raise SafetyStop("airspace: no way through for its route")
         if self._parked_up:  # still up from the last round: its second span is the descent
-            if not await self._clear(1):
-                return None
-            claim.begin(1)
-            await self.drone.down(PARK_CLIMB_CM, VERTICAL_SPEED_CM_S)
-            self._parked_up = False
-            claim.arrived(1)
-            return 2
+            return 2 if await self._vertical_span(1, climb=False) else None
         if not claim.parked():
             return 1
-        await self._clear(1)  # at once: nobody comes near its spot while it climbs
-        claim.begin(1)
-        self._event("parking", cell=self.cell, climb_cm=PARK_CLIMB_CM)
-        await self.drone.up(PARK_CLIMB_CM, VERTICAL_SPEED_CM_S)
-        self._parked_up = True
-        claim.arrived(1)
-        if not await self._clear(2):
+        if not await self._vertical_span(1, climb=True):
             return None
-        claim.begin(2)
-        await self.drone.down(PARK_CLIMB_CM, VERTICAL_SPEED_CM_S)
-        self._parked_up = False
-        claim.arrived(2)
-        return 3
+        return 3 if await self._vertical_span(2, climb=False) else None
+
+    async def _vertical_span(self, span: int, climb: bool) -> bool:
+        """A parked drone's climb into the parking layer, or its descent from it, once the span is
+        clear (False: a hold came first, and it holds where it is, up or down)."""
+        claim = self.airspace
+        assert claim is not None
+        if not await self._clear(span):
+            return False
+        claim.begin(span)
+        if climb:
+            self._event("parking", cell=self.cell, climb_cm=PARK_CLIMB_CM)
+            await self.drone.up(PARK_CLIMB_CM, VERTICAL_SPEED_CM_S)
+        else:
+            await self.drone.down(PARK_CLIMB_CM, VERTICAL_SPEED_CM_S)
+        self._parked_up = climb
+        claim.arrived(span)
+        return True
 
     async def _land_here(self) -> None:
         """Land where the drone is: in a shared airspace the way home is another drone's, not this one's."""
