@@ -69,7 +69,7 @@ def main() -> int:
     cases = [("one-at-a-time", 1, []), ("ten-at-once", 10, [])]
     if args.silent:
         cases.append(("ten-drone-5-silent", 10, ["drone-silent:5:20"]))
-    console = Console()
+    console = Console(width=150)  # twelve columns
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for name, airborne, inject in cases:
