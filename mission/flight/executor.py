@@ -712,8 +712,9 @@ class Flight:
                 if self.airspace is not None:  # its first span is where it hovers
                     self.airspace.begin(0)
                     self.airspace.arrived(0)
-                self._check_reserve()  # it may have reached the reserve while it held
-                self._check_affordable(battery)
+                if not self._parked_up:  # (up in the parking layer: checked once it is down)
+                    self._check_reserve()  # it may have reached the reserve while it held
+                    self._check_affordable(battery)
             hover = self.plan.hover
             first = 1
             if self.airspace is not None and not takeoff:
