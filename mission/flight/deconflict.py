@@ -200,8 +200,7 @@ class Schedule:
     ``starts[d][k]`` is when drone ``d`` nominally starts span ``k`` (drone seconds from the
     round's start); ``after[d][k]`` lists the parts ``(other, j)`` that must have ended (the
     other's progress > j) before ``d`` starts span ``k``. ``landed_in_place`` names held drones
-    for which no schedule could be found (each one's route passes where another one hovers):
-    their trip became a landing where they are.
+    whose trip became a landing where they are: the last resort of parking, not expected.
     """
 
     starts: dict[int, list[float]] = field(default_factory=dict)
@@ -217,10 +216,8 @@ class Schedule:
 
     @property
     def end_s(self) -> float:
-        return max(
-            (starts[-1] + self.trips[d].spans[-1].duration_s for d, starts in self.starts.items() if starts),
-            default=0.0,
-        )
+        """When the last trip nominally lands."""
+        return max((ends[-1] for ends in self.ends.values() if ends), default=0.0)
 
     def before_takeoff(self, drone: int, ended) -> list[int]:
         """The drones whose parts near ``drone``'s trip should have ended by its nominal takeoff and have not.
@@ -241,9 +238,9 @@ class Schedule:
         }
         return sorted(late)
 
-    def waits(self) -> int:
-        """How many (part, span) orderings the flights enforce."""
-        return sum(len(w) for per_drone in self.after.values() for w in per_drone)
+    def waits(self, drone: int) -> int:
+        """How many parts of other drones ``drone``'s spans wait for (the orderings its flight enforces)."""
+        return sum(len(w) for w in self.after.get(drone, []))
 
 
 def parts(drone: int, trip: Trip, delay: float) -> list[Part]:
@@ -434,9 +431,9 @@ def schedule(
 ) -> Schedule:
     """The nominal schedule of the members ``order`` (the trip order: held drones first, then by id).
 
-    Held drones are placed first, in order, each as soon as its route keeps clear of the drones
-    placed so far and of where the others still hover; if none can be placed, the first of them
-    lands where it is instead. Then the ground trips, in order; with ``max_airborne``, a ground
+    Held drones are placed first (``_held_together``, else ``_place_held``: one by one, each as
+    soon as its route keeps clear of the drones placed so far and of where the others still
+    hover; if none can be placed, one parks). Then the ground trips, in order; with ``max_airborne``, a ground
     trip also waits for every trip at least ``max_airborne`` places ahead of it to land, exactly as
     ``TripGate`` lets it take off (a schedule that disagreed with the gate could deadlock).
     """
@@ -469,13 +466,10 @@ def schedule(
         placed.extend(mine)
         ends[drone] = mine[-1].end_s
     for drone, delay in delays.items():
-        result.trips[drone] = trips[drone]
-        result.ends[drone] = [p.end_s for p in parts(drone, trips[drone], delay)]
-        result.starts[drone] = [p.start_s for p in parts(drone, trips[drone], delay)[::2]]
-        if trips[drone].airborne:
-            result.starts[drone][0] = 0.0
-    for drone, delay in delays.items():
         mine = parts(drone, trips[drone], delay)
+        result.trips[drone] = trips[drone]
+        result.ends[drone] = [p.end_s for p in mine]
+        result.starts[drone] = [p.start_s for p in mine[::2]]  # a span starts with its leg
         result.after[drone] = [
             sorted(
                 {

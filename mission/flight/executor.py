@@ -199,9 +199,8 @@ class Flight:
         """Serial numbers seen in other drones' preflight events (serial -> drone)."""
         self.airspace: AirspaceClaim | None = None
         """This leg's claim on the shared airspace (None: the drone has the air to itself)."""
-        self.waiting_airspace_s = 0.0
-        """Drone seconds hovered waiting for the airspace, over the whole flight."""
         self._leg_waiting_s = 0.0
+        """Drone seconds this leg hovered waiting for the airspace (the leg's ``waiting_airspace_s``)."""
         self._parked_up = False
         """Up in the parking layer (a hold came while it waited there): it comes down first on resuming."""
         self.takeoff_wait_s = 0.0
@@ -332,7 +331,6 @@ class Flight:
         finally:
             if began is not None:
                 waited = self.mission_s() - began
-                self.waiting_airspace_s += waited
                 self._leg_waiting_s += waited
                 self.holding_j += self.power.hover_w * waited
                 self.state = "flying"

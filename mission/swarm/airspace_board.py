@@ -13,7 +13,6 @@ The board is sans-IO: it is fed, it answers, and it sets an event when something
 from __future__ import annotations
 
 import asyncio
-import math
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -266,9 +265,3 @@ class AirspaceBoard:
             pass
         finally:
             self._waiters.discard(waiter)
-
-    def next_frozen_end(self) -> float:
-        """Real seconds until the next frozen drone counts as down (inf without one)."""
-        now = time.monotonic()
-        ahead = [f.until - now for f in self.frozen.values() if f.until > now]
-        return min(ahead, default=math.inf)

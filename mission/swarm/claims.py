@@ -75,9 +75,7 @@ class DroneClaim:
             "spans": len(self.spans),
             "nominal_starts_s": None if mine is None else [round(t, 2) for t in mine],
             "nominal_end_s": None if schedule is None else round(schedule.end_s, 2),
-            "waits": None
-            if schedule is None or self.drone not in schedule.after
-            else sum(len(w) for w in schedule.after[self.drone]),
+            "waits": None if schedule is None else schedule.waits(self.drone),
             "landed_in_place": self.lands_in_place(),
             "parked": self.parked(),
             "messages": self.messages,
