@@ -2,7 +2,8 @@
 
 Standalone (JSON only), so that it reads the run folder wherever it was written:
 
-* every agent exited 0, every line of its records parses, and each drone's last trip landed;
+* every agent exited 0, every line of its records parses, and each drone's last trip ended on
+  the ground (landed, or at its battery reserve);
 * every EPOS round an agent completed has its trip in the records;
 * both sites kept flying while site A was cut off from the cloud (flight events of each site
   between the cut and the restore);
@@ -59,7 +60,12 @@ def main() -> int:
         recs = by_agent[k]
         flights = [r for r in recs if r["event"] == "flight"]
         flown = [f for f in flights if f["status"] != "skipped"]  # a later round may keep it on the ground
-        check(bool(flown) and flown[-1]["status"] == "landed", f"drone {k}'s last trip landed")
+        # Landed, or stopped at the battery reserve (it lands where it is): both end on the ground.
+        # (Waits for the airspace hover; over two rounds a drone can reach its reserve.)
+        last = flown[-1] if flown else {}
+        at_reserve = last.get("status") == "stopped" and last.get("error") == "battery reserve"
+        down = last.get("status") == "landed" or at_reserve
+        check(down, f"drone {k}'s last trip ended on the ground ({last.get('status')}, {last.get('error')})")
         done_runs = {r["run"] for r in recs if r["event"] == "done"}
         flown_runs = {r["run"] for r in flights}
         check(done_runs <= flown_runs, f"agent {k}: a trip for every completed round {sorted(done_runs)}")

@@ -13,6 +13,9 @@ from typing import Protocol
 from swarmsense.drivers.frames import Frame
 from swarmsense.drivers.state import DroneState
 
+MIN_GO_CM = 20
+"""A ``go`` must exceed this on at least one axis (SDK: x, y, z in -500..500, not all of them in -20..20)."""
+
 AUTOLAND_S = 15.0
 """A Tello lands by itself after this many seconds without a command (SDK 2.0/3.0 guides).
 

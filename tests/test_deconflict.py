@@ -13,12 +13,18 @@ import random
 
 import pytest
 
+from swarmsense.drivers.base import MIN_GO_CM
 from swarmsense.mission.flight.deconflict import (
+    CELL_OVERHEAD_S,
     LAND_S,
+    PIECE_CM,
     TAKEOFF_S,
     Span,
     Trip,
+    _Near,
     best_schedule,
+    leg_points,
+    near,
     parts,
     schedule,
     segment_distance,
@@ -114,6 +120,69 @@ def test_a_ground_trip_starts_with_its_takeoff_and_ends_with_the_leg_home_and_th
     held = trip_spans((40, 10), [], [], (0, -20), SPEED, airborne=True)
     assert held[0].travel_s == 0 and held[0].a == held[0].b == (40, 10) and held[-1].b == (0, -20)  # home
     assert trip_spans((0, -20), [], [], (0, -20), SPEED, airborne=False) == []  # stays on the ground
+
+
+def test_a_long_leg_is_claimed_in_pieces_each_one_a_go_a_tello_flies():
+    pieces = leg_points((0.0, 20.0), (150.0, 20.0), 50.0)
+    assert pieces == [(50.0, 20.0), (100.0, 20.0), (150.0, 20.0)]
+    assert len(leg_points((0.0, 20.0), (150.0, 20.0))) == math.ceil(150.0 / PIECE_CM)
+    assert leg_points((0.0, 20.0), (150.0, 20.0), None) == [(150.0, 20.0)]  # whole
+    assert leg_points((0.0, 0.0), (42.0, 29.5)) == [(42.0, 29.5)]  # a neighbour's cell: one piece
+    # 40 x 40 cm would make two pieces of 20 x 20: no Tello flies a go that short, so it stays whole.
+    assert leg_points((0.0, 0.0), (40.0, 40.0)) == [(40.0, 40.0)]
+    rng = random.Random(3)
+    for _ in range(300):
+        a = (rng.uniform(-20, 200), rng.uniform(-20, 200))
+        b = (rng.uniform(-20, 200), rng.uniform(-20, 200))
+        ends = leg_points(a, b)
+        assert ends[-1] == b
+        axis = max(abs(b[0] - a[0]), abs(b[1] - a[1]))
+        if len(ends) > 1:  # every piece a go a Tello flies
+            assert axis / len(ends) >= MIN_GO_CM + 2 - 1e-9
+        if math.dist(a, b) / len(ends) > PIECE_CM + 1e-9:  # longer than a piece: only as one more would be too short
+            assert axis / (len(ends) + 1) < MIN_GO_CM + 2
+        here = a
+        for end in ends:  # equal pieces along the line
+            assert math.dist(here, end) == pytest.approx(math.dist(a, b) / len(ends))
+            here = end
+    spans = trip_spans((0.0, 20.0), [(150.0, 20.0)], [13.0], (0.0, 20.0), SPEED, airborne=False, piece_cm=50.0)
+    assert [s.b for s in spans[1:4]] == pieces and [s.hover_s for s in spans[1:4]] == [0, 0, 13.0 + CELL_OVERHEAD_S]
+    assert [s.b for s in spans[4:]] == [(100.0, 20.0), (50.0, 20.0), (0.0, 20.0)] and spans[-1].hover_s == LAND_S
+    assert sum(s.travel_s for s in spans[1:]) == pytest.approx(300.0 / SPEED)  # the same line, the same time
+
+
+def test_the_table_of_near_pairs_agrees_with_near_bit_for_bit_also_at_the_clearance():
+    rng = random.Random(11)
+    points = [(rng.uniform(0, 160), rng.uniform(0, 120)) for _ in range(25)]
+    points += [(0.0, 0.0), (100.0, 0.0), (0.0, CLEARANCE), (100.0, CLEARANCE), (50.0, CLEARANCE + 1e-9)]
+    spans = [Span(a, b, 1.0, 1.0) for a, b in zip(points, points[1:] + points[:1], strict=True)]
+    spans += [Span((0.0, 0.0), (100.0, 0.0), 1.0, 1.0), Span((0.0, CLEARANCE), (100.0, CLEARANCE), 1.0, 1.0)]
+    table = _Near(CLEARANCE)
+    table.prime({1: Trip(spans)})
+    shapes = [(s.a, s.b) for s in spans] + [(s.b, s.b) for s in spans]
+    laid = [parts(1, Trip([Span(a, b, 1.0, 1.0)]), 0.0)[0] for a, b in shapes]
+    for p in laid:
+        for q in laid:
+            assert table.parts(p, q) == near(p.a, p.b, q.a, q.b, CLEARANCE), (p, q)
+    # Two parallel lines exactly the clearance apart are not near; a hair closer they are.
+    assert not near((0.0, 0.0), (100.0, 0.0), (0.0, CLEARANCE), (100.0, CLEARANCE), CLEARANCE)
+    assert near((0.0, 0.0), (100.0, 0.0), (0.0, CLEARANCE - 1e-9), (100.0, CLEARANCE - 1e-9), CLEARANCE)
+
+
+def test_pieces_let_a_drone_waiting_for_a_long_leg_go_once_that_leg_has_passed_it():
+    # Drone 1 flies a long line out to its cell at the far end; drone 2 senses a cell under the
+    # line's start. Claimed whole, drone 2 waits until drone 1 is at the far end; in pieces, only
+    # until the first piece has passed.
+    line = dict(points=[(200.0, 60.0)], hovers=[13.0], pad=(0.0, 40.0))
+    one = {piece: trip_spans(line["pad"], line["points"], line["hovers"], line["pad"], SPEED, False, piece_cm=piece)
+           for piece in (None, PIECE_CM)}  # fmt: skip
+    two = {piece: trip_spans((30.0, 0.0), [(30.0, 60.0)], [13.0], (30.0, 0.0), SPEED, False, piece_cm=piece)
+           for piece in (None, PIECE_CM)}  # fmt: skip
+    whole = schedule([1, 2], {1: Trip(one[None]), 2: Trip(two[None])}, CLEARANCE)
+    pieces = schedule([1, 2], {1: Trip(one[PIECE_CM]), 2: Trip(two[PIECE_CM])}, CLEARANCE)
+    assert whole.starts[2][0] > 0 and pieces.starts[2][0] > 0  # drone 2 waits either way
+    assert pieces.starts[2][0] < whole.starts[2][0] - 10.0  # but for one piece, not the whole leg
+    assert pieces.end_s < whole.end_s
 
 
 def test_two_trips_that_cross_are_apart_in_time_in_the_schedule_and_the_later_one_waits():

@@ -8,6 +8,7 @@ would see it. Two drones meet head-on on a line; the paper's ten fly at once; on
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -15,6 +16,8 @@ from pathlib import Path
 import pytest
 from conftest import EXAMPLES
 
+from swarmsense.mission.model.grid import pad_cm
+from swarmsense.mission.model.mission_file import load_mission
 from swarmsense.mission.results.records import read_records
 
 pytestmark = pytest.mark.slow  # whole launches
@@ -102,6 +105,14 @@ def test_two_drones_meeting_head_on_one_waits_and_they_never_conflict(tmp_path):
     waited = [k for k in _kinds(out, 2) if k in ("takeoff-waiting", "waiting-airspace")]
     assert waited and not [k for k in _kinds(out, 1) if k in ("takeoff-waiting", "waiting-airspace")]
     assert _airborne_at_once(document) == 2  # and yet both were in the air together
+    # Each flew exactly the pieces it claimed: one ``go`` a piece, every span but the takeoff; its
+    # three legs are more than three pieces (60 cm between the cells are two, 110 cm three).
+    log = json.loads((out / "emulator.json").read_text())
+    for drone, host in ((1, "127.0.0.1"), (2, "127.0.0.2")):
+        records = read_records(out / "agents" / f"agent-{drone}" / "records.jsonl")
+        (claim,) = [r for r in records if r["event"] == "airspace"]
+        gos = [c["command"] for c in log[host]["commands"] if c["command"].startswith("go ")]
+        assert claim["spans"] > 4 and len(gos) == claim["spans"] - 1, gos
 
 
 def test_the_same_drones_without_deconfliction_conflict(tmp_path):
@@ -142,6 +153,13 @@ def test_the_papers_ten_drones_fly_at_once_without_a_conflict(tmp_path, paper_al
     records = read_records(out / "agents" / "agent-1" / "records.jsonl")
     (claim,) = [r for r in records if r["event"] == "airspace"]
     assert claim["dropped"] == 0 and claim["nominal_end_s"] > 0 and claim["order"] == list(range(1, 11))
+    # After some 15 pieces of legs each, every drone is down on its pad to the rounding of one go
+    # (0.5 cm per axis): the go steps' roundings to whole cm never added up.
+    mission = load_mission(out / "mission.toml")
+    log = json.loads((out / "emulator.json").read_text())
+    for entry in mission.fleet.drones:
+        x, y, z = log[entry.host]["pose_cm"]
+        assert z == 0 and math.dist((x, y), pad_cm(mission, entry.id)) <= 0.71, (entry.id, x, y)
 
 
 def test_a_drone_gone_silent_keeps_its_space_and_the_others_finish(tmp_path, paper_all_at_once):

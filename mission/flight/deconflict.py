@@ -4,10 +4,11 @@ The rule, in full (the same in every agent, no coordinator):
 
 1. A trip is a list of **spans**. A span is the straight segment a drone flies *and the point it
    then stays at*, from the moment it leaves the segment's start until it leaves the segment's
-   end: the takeoff span is the pad itself; each cell's span is the leg to the cell plus its
-   hover; the last span is the leg home plus the landing. While a span lasts, the drone is
-   somewhere on its segment, so two drones whose current spans are farther apart than the
-   clearance (the separation plus a margin) cannot conflict.
+   end: the takeoff span is the pad itself; each leg is cut in pieces of at most ``PIECE_CM``,
+   a span each, the last one's stay the cell's hover; the last leg, home, ends with the
+   landing. While a span lasts, the drone is somewhere on its segment, so two drones whose
+   current spans are farther apart than the clearance (the separation plus a margin) cannot
+   conflict.
 2. Every member publishes its spans at the start of a round. From all of them, every agent
    computes the same **nominal schedule** (``schedule``): in the trip order, each trip gets the
    earliest start (a takeoff delay, or a wait where a held drone hovers) at which none of its
@@ -32,7 +33,9 @@ import math
 import random
 from dataclasses import dataclass, field
 
-from swarmsense.drivers.base import AUTOLAND_S, LONGEST_SILENCE_S
+import numpy as np
+
+from swarmsense.drivers.base import AUTOLAND_S, LONGEST_SILENCE_S, MIN_GO_CM
 
 Point = tuple[float, float]
 
@@ -47,6 +50,12 @@ PARK_CLIMB_CM = 70
 the drones at the sensing height, with 10 cm to spare."""
 PARK_CLIMB_S = PARK_CLIMB_CM / 40.0 + 1.0
 """Nominal drone seconds of that climb (or the descent): at 40 cm/s, and the reply."""
+PIECE_CM = 40.0
+"""The longest piece of a leg with a span of its own: a drone claims a long leg piece by piece
+(and may wait between two pieces, hovering), so a drone it passes waits for one piece of it, not
+for the whole line. On the paper's mission, ten at once, the nominal mission time is 43 % of the
+sequential one with whole legs, 35.1 % with pieces of at most 50 cm, 34.9 % with 40 cm (shorter
+pieces change little: a piece must exceed 20 cm on an axis to be a ``go`` at all)."""
 FROZEN_S = AUTOLAND_S + LONGEST_SILENCE_S + 5.0
 """Drone seconds after a drone's failure (or its agent's departure) until it is known down: a
 Tello lands by itself 15 s after the last command it heard, counted from the end of a motion of
@@ -88,22 +97,48 @@ class Span:
         return cls((ax, ay), (bx, by), travel, hover, up == 1.0)
 
 
-def _point_segment(p: Point, a: Point, b: Point) -> float:
-    dx, dy = b[0] - a[0], b[1] - a[1]
+def _point_segment2(px, py, ax, ay, bx, by):
+    """The squared distance from point p to segment ab, for floats and numpy arrays alike.
+
+    One expression for both, operation for operation: the vectorised pass of ``_Near.prime``
+    and the scalar ``near`` then agree to the last bit (IEEE arithmetic, no square root), so a
+    pair at the clearance's edge is near or not the same way in every agent.
+    """
+    dx, dy = bx - ax, by - ay
     length2 = dx * dx + dy * dy
-    t = 0.0 if length2 == 0 else max(0.0, min(1.0, ((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / length2))
-    return math.hypot(p[0] - a[0] - t * dx, p[1] - a[1] - t * dy)
+    if isinstance(length2, np.ndarray):
+        flat = length2 == 0
+        t = np.clip(((px - ax) * dx + (py - ay) * dy) / np.where(flat, 1.0, length2), 0.0, 1.0)
+        t = np.where(flat, 0.0, t)
+    else:
+        t = 0.0 if length2 == 0 else max(0.0, min(1.0, ((px - ax) * dx + (py - ay) * dy) / length2))
+    ex, ey = px - ax - t * dx, py - ay - t * dy
+    return ex * ex + ey * ey
 
 
-def _cross(p: Point, q: Point, r: Point) -> float:
-    return (q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0])
+def _cross(px, py, qx, qy, rx, ry):
+    return (qx - px) * (ry - py) - (qy - py) * (rx - px)
+
+
+def _segments_near(ax, ay, bx, by, cx, cy, dx, dy, clearance_cm: float):
+    """Whether segments ab and cd come closer than the clearance (crossing counts), floats or arrays."""
+    crossing = (_cross(ax, ay, bx, by, cx, cy) * _cross(ax, ay, bx, by, dx, dy) < 0) & (
+        _cross(cx, cy, dx, dy, ax, ay) * _cross(cx, cy, dx, dy, bx, by) < 0
+    )
+    nearest2 = _point_segment2(ax, ay, cx, cy, dx, dy)
+    for d2 in (_point_segment2(bx, by, cx, cy, dx, dy), _point_segment2(cx, cy, ax, ay, bx, by),
+               _point_segment2(dx, dy, ax, ay, bx, by)):  # fmt: skip
+        nearest2 = np.minimum(nearest2, d2) if isinstance(nearest2, np.ndarray) else min(nearest2, d2)
+    return crossing | (nearest2 < clearance_cm * clearance_cm)
 
 
 def segment_distance(a: Point, b: Point, c: Point, d: Point) -> float:
     """The least distance between segment ab and segment cd (0 where they cross)."""
-    if _cross(a, b, c) * _cross(a, b, d) < 0 and _cross(c, d, a) * _cross(c, d, b) < 0:
+    if _cross(*a, *b, *c) * _cross(*a, *b, *d) < 0 and _cross(*c, *d, *a) * _cross(*c, *d, *b) < 0:
         return 0.0
-    return min(_point_segment(a, c, d), _point_segment(b, c, d), _point_segment(c, a, b), _point_segment(d, a, b))
+    squares = (_point_segment2(*a, *c, *d), _point_segment2(*b, *c, *d), _point_segment2(*c, *a, *b),
+               _point_segment2(*d, *a, *b))  # fmt: skip
+    return math.sqrt(min(squares))
 
 
 @dataclass(frozen=True)
@@ -119,28 +154,102 @@ class Part:
     end_s: float
     up: bool = False
     """In the parking layer: clear of every part at the sensing height."""
+    shape: int = -1
+    """``shape_of(a, b, up)``: what ``_Near`` looks pairs up by (a number hashes faster than points)."""
+
+
+_SHAPES: dict[tuple[Point, Point, bool], int] = {}
+
+
+def shape_of(a: Point, b: Point, up: bool) -> int:
+    """A number for a part's geometry, the same for the same geometry for as long as the process runs.
+
+    (The table grows by the new geometries of each round: a few hundred numbers a round.)
+    """
+    key = (a, b, up)
+    found = _SHAPES.get(key)
+    if found is None:
+        found = _SHAPES.setdefault(key, len(_SHAPES))
+    return found
 
 
 def near(a: Point, b: Point, c: Point, d: Point, clearance_cm: float) -> bool:
-    return segment_distance(a, b, c, d) < clearance_cm
+    """Whether segments ab and cd come closer than ``clearance_cm`` (a point is a segment of no length)."""
+    return bool(_segments_near(*a, *b, *c, *d, clearance_cm))
 
 
 class _Near:
-    """``near`` remembered: a schedule asks about the same pairs of parts at every delay and order."""
+    """``near`` for every pair of part geometries a schedule asks about, worked out once (numpy).
+
+    A schedule asks about the same pairs at every delay and trip order: ~50,000 pairs for the
+    paper's ten trips, each many times. The table holds them as a boolean matrix over the
+    geometries (``Part.shape``), grown by a row and a column for one not seen before.
+    """
 
     def __init__(self, clearance_cm: float) -> None:
         self.clearance_cm = clearance_cm
-        self._known: dict[tuple[Point, Point, Point, Point], bool] = {}
+        self._index: dict[int, int] = {}
+        self._ends = np.zeros((0, 4))
+        self._up = np.zeros(0, dtype=bool)
+        self.matrix = np.zeros((0, 0), dtype=bool)
+
+    def prime(self, trips: dict[int, Trip]) -> None:
+        """Add the geometries of every part the trips can have (also up in the parking layer) at once."""
+        shapes = sorted(
+            {(s.a, s.b, up) for t in trips.values() for s in t.spans for up in (False, True)}
+            | {(s.b, s.b, up) for t in trips.values() for s in t.spans for up in (False, True)}
+        )
+        self._add([(shape_of(a, b, up), a, b, up) for a, b, up in shapes])
+
+    def _add(self, new: list[tuple[int, Point, Point, bool]]) -> None:
+        new = [n for n in new if n[0] not in self._index]
+        if not new:
+            return
+        first = len(self._index)
+        for k, (shape, *_) in enumerate(new):
+            self._index[shape] = first + k
+        ends = np.vstack([self._ends, np.array([[a[0], a[1], b[0], b[1]] for _, a, b, _ in new])])
+        up = np.concatenate([self._up, np.array([u for *_, u in new], dtype=bool)])
+        rows = ends[first:, None, :]  # the new ones against all (the old block is known)
+        cols = ends[None, :, :]
+        block = _segments_near(*(rows[..., k] for k in range(4)), *(cols[..., k] for k in range(4)), self.clearance_cm)
+        block &= up[first:, None] == up[None, :]
+        matrix = np.zeros((len(ends), len(ends)), dtype=bool)
+        matrix[:first, :first] = self.matrix
+        matrix[first:, :] = block
+        matrix[:, first:] = block.T  # (near is symmetric)
+        self._ends, self._up, self.matrix = ends, up, matrix
+
+    def local(self, part: Part) -> int:
+        """The row of ``part``'s geometry."""
+        found = self._index.get(part.shape)
+        if found is None:
+            self._add([(part.shape, part.a, part.b, part.up)])
+            found = self._index[part.shape]
+        return found
 
     def parts(self, p: Part, q: Part) -> bool:
-        return p.up == q.up and self(p.a, p.b, q.a, q.b)
+        return bool(self.matrix[self.local(p), self.local(q)])
 
     def __call__(self, a: Point, b: Point, c: Point, d: Point) -> bool:
-        key = (a, b, c, d)
-        found = self._known.get(key)
-        if found is None:
-            found = self._known[key] = near(a, b, c, d, self.clearance_cm)
-        return found
+        return near(a, b, c, d, self.clearance_cm)
+
+
+def leg_points(a: Point, b: Point, piece_cm: float | None = PIECE_CM) -> list[Point]:
+    """The ends of the pieces of the leg from ``a`` to ``b`` (``b`` last): equal pieces of at most
+    ``piece_cm`` (None: the leg whole), each long enough for a ``go`` on one axis at least.
+
+    The executor flies exactly these points, and ``trip_spans`` claims exactly these pieces: the
+    two must agree, so both ask this function.
+    """
+    if piece_cm is None:
+        return [b]
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    pieces = math.ceil(math.hypot(dx, dy) / piece_cm)
+    # A Tello flies no ``go`` of 20 cm or less on every axis: every piece must exceed it (2 cm to
+    # spare for the rounding to whole cm), or it would be skipped and the drone not be where claimed.
+    pieces = max(1, min(pieces, int(max(abs(dx), abs(dy)) // (MIN_GO_CM + 2))))
+    return [(a[0] + dx * k / pieces, a[1] + dy * k / pieces) for k in range(1, pieces)] + [b]
 
 
 def trip_spans(
@@ -151,15 +260,18 @@ def trip_spans(
     speed_cm_s: float,
     airborne: bool,
     up: bool = False,
+    piece_cm: float | None = PIECE_CM,
 ) -> list[Span]:
     """The spans of a trip from ``start`` through ``points`` (hovering ``hovers``) to ``pad``.
 
     A drone on the ground starts with the takeoff span at its pad (no leg, the takeoff as its
-    travel); one in the air (held for a new plan) with a span of no length where it hovers. The
-    last span is the leg home, the landing its stay. A trip without points (a plan to stay on
-    the ground) has no spans; a held drone with none flies home. A held drone still ``up`` in
-    the parking layer (a hold came while it waited there) hovers up there first, out of
-    everybody's way, and its second span is its descent.
+    travel); one in the air (held for a new plan) with a span of no length where it hovers. Each
+    leg is cut in pieces (``leg_points``), one span each: a piece short of the cell stays for no
+    time (the drone flies on, unless it must wait there). The last piece of the last leg ends at
+    the pad, the landing its stay. A trip without points (a plan to stay on the ground) has no
+    spans; a held drone with none flies home. A held drone still ``up`` in the parking layer (a
+    hold came while it waited there) hovers up there first, out of everybody's way, and its
+    second span is its descent.
     """
     if not points and not airborne:
         return []
@@ -170,10 +282,11 @@ def trip_spans(
     else:
         spans = [Span(start, start, 0.0, 0.0)]
     here = pad if not airborne else start
-    for point, hover in zip(points, hovers, strict=True):
-        spans.append(Span(here, point, math.dist(here, point) / speed_cm_s, hover + CELL_OVERHEAD_S))
-        here = point
-    spans.append(Span(here, pad, math.dist(here, pad) / speed_cm_s, LAND_S))
+    for point, stay in [*((p, h + CELL_OVERHEAD_S) for p, h in zip(points, hovers, strict=True)), (pad, LAND_S)]:
+        ends = leg_points(here, point, piece_cm)
+        for k, end in enumerate(ends):
+            spans.append(Span(here, end, math.dist(here, end) / speed_cm_s, stay if k == len(ends) - 1 else 0.0))
+            here = end
     return spans
 
 
@@ -250,9 +363,10 @@ def parts(drone: int, trip: Trip, delay: float) -> list[Part]:
     for k, span in enumerate(trip.spans):
         # A leg is at the sensing height (a climb or a descent passes through it), but for the
         # first span of a drone held up in the parking layer: it has no leg, it is up there.
-        out.append(Part(drone, 2 * k, span.a, span.b, t, t + span.travel_s, span.up and k == 0))
+        leg_up = span.up and k == 0
+        out.append(Part(drone, 2 * k, span.a, span.b, t, t + span.travel_s, leg_up, shape_of(span.a, span.b, leg_up)))
         end = t + span.duration_s + (delay if k == stretch else 0.0)
-        out.append(Part(drone, 2 * k + 1, span.b, span.b, t, end, span.up))
+        out.append(Part(drone, 2 * k + 1, span.b, span.b, t, end, span.up, shape_of(span.b, span.b, span.up)))
         t = end
     return out
 
@@ -277,34 +391,49 @@ def _earliest(
     in time (they must be clear as they are), the stay stretches by the delay (a placed part near
     it bounds the delay from above: it must have left before the other comes), and the rest is
     shifted. ``blocked`` are points held for good (where held drones not placed yet hover).
+    (Vectorised over the placed parts: this is where a schedule spends its time.)
     """
     mine = parts(drone, trip, 0.0)
-    stretch = trip.stretch
-    forbidden: list[tuple[float, float]] = []  # open intervals of delays
-    upper = math.inf
     for part in mine:
         if not part.up and any(close(part.a, part.b, p, p) for p in blocked):
             return None
-        fixed = stretch is not None and part.index < 2 * stretch + 1
-        stretched = stretch is not None and part.index == 2 * stretch + 1
-        for other in placed:
-            if other.drone == drone or not close.parts(part, other):
-                continue
-            if fixed:
-                if _overlap(part, other, gap_s):
-                    return None
-            elif stretched:
-                if part.start_s < other.end_s + gap_s:
-                    upper = min(upper, other.start_s - gap_s - part.end_s)
-            elif part.end_s > part.start_s or other.end_s > other.start_s:
-                forbidden.append((other.start_s - gap_s - part.end_s, other.end_s + gap_s - part.start_s))
+    others = [q for q in placed if q.drone != drone]
+    if not others:
+        return not_before
+    stretch = trip.stretch
+    table = close.matrix
+    theirs = np.array([close.local(q) for q in others])
+    table = close.matrix  # (it may have grown)
+    start = np.array([q.start_s for q in others])
+    end = np.array([q.end_s for q in others])
+    lasting = end > start
+    lows: list[np.ndarray] = []
+    highs: list[np.ndarray] = []
+    upper = math.inf
+    for part in mine:
+        hit = table[close.local(part), theirs]
+        if not hit.any():
+            continue
+        if stretch is not None and part.index < 2 * stretch + 1:  # fixed in time: must be clear as it is
+            both = hit & ((part.end_s > part.start_s) | lasting)
+            if (both & (start - gap_s < part.end_s) & (part.start_s < end + gap_s)).any():
+                return None
+        elif stretch is not None and part.index == 2 * stretch + 1:  # the stay that stretches
+            bound = hit & (part.start_s < end + gap_s)
+            if bound.any():
+                upper = min(upper, float((start[bound] - gap_s).min()) - part.end_s)
+        else:
+            both = hit if part.end_s > part.start_s else hit & lasting
+            lows.append(start[both] - gap_s - part.end_s)
+            highs.append(end[both] + gap_s - part.start_s)
     delay = not_before
-    moved = True
-    while moved:  # step past every forbidden interval ``delay`` falls in, until it falls in none
-        moved = False
-        for low, high in forbidden:
-            if low < delay < high:
-                delay, moved = high, True
+    if lows:
+        low, high = np.concatenate(lows), np.concatenate(highs)
+        while True:  # step past every forbidden (open) interval ``delay`` falls in, until it falls in none
+            inside = (low < delay) & (delay < high)
+            if not inside.any():
+                break
+            delay = float(high[inside].max())
     return delay if delay <= upper else None
 
 
@@ -437,11 +566,30 @@ def schedule(
     trip also waits for every trip at least ``max_airborne`` places ahead of it to land, exactly as
     ``TripGate`` lets it take off (a schedule that disagreed with the gate could deadlock).
     """
-    close = _Near(clearance_cm) if close is None else close
-    result = Schedule()
+    if close is None:
+        close = _Near(clearance_cm)
+        close.prime(trips)
+    return _finish(_place(order, trips, gap_s, max_airborne, close), close)
+
+
+@dataclass
+class _Placed:
+    """Where ``_place`` put every trip: what ``_finish`` turns into a ``Schedule``."""
+
+    trips: dict[int, Trip]
+    delays: dict[int, float]
+    placed: list[Part]
+    parked: list[int]
+    landed_in_place: list[int]
+    end_s: float
+
+
+def _place(order: list[int], trips: dict[int, Trip], gap_s: float, max_airborne: int | None, close: _Near) -> _Placed:
     placed: list[Part] = []
     delays: dict[int, float] = {}
     trips = dict(trips)
+    parked: list[int] = []
+    landed: list[int] = []
     held = [d for d in order if d in trips and trips[d].airborne and trips[d].spans]
     hopeful = _held_together(held, trips, close, gap_s)
     if hopeful is not None:
@@ -453,7 +601,7 @@ def schedule(
         delays.update(placement.delays)
         placed.extend(placement.placed)
         trips.update(placement.trips)
-        result.parked, result.landed_in_place = placement.parked, placement.landed
+        parked, landed = placement.parked, placement.landed
     ends = {d: parts(d, trips[d], delays[d])[-1].end_s for d in delays}
     for drone in [d for d in order if d in trips and not trips[d].airborne and trips[d].spans]:
         index = order.index(drone)
@@ -465,23 +613,29 @@ def schedule(
         mine = parts(drone, trips[drone], delay)
         placed.extend(mine)
         ends[drone] = mine[-1].end_s
-    for drone, delay in delays.items():
-        mine = parts(drone, trips[drone], delay)
-        result.trips[drone] = trips[drone]
+    return _Placed(trips, delays, placed, parked, landed, max(ends.values(), default=0.0))
+
+
+def _finish(done: _Placed, close: _Near) -> Schedule:
+    """The schedule of a placement: nominal starts and ends, and what each span waits for."""
+    result = Schedule(parked=done.parked, landed_in_place=done.landed_in_place)
+    everyone = done.placed
+    theirs = np.array([close.local(q) for q in everyone], dtype=int)
+    drones = np.array([q.drone for q in everyone], dtype=int)
+    begins = np.array([q.start_s for q in everyone])
+    for drone, delay in done.delays.items():
+        trip = done.trips[drone]
+        mine = parts(drone, trip, delay)
+        result.trips[drone] = trip
         result.ends[drone] = [p.end_s for p in mine]
         result.starts[drone] = [p.start_s for p in mine[::2]]  # a span starts with its leg
-        result.after[drone] = [
-            sorted(
-                {
-                    (other.drone, other.index)
-                    for other in placed
-                    if other.drone != drone
-                    and other.start_s < mine[2 * k].start_s
-                    and any(close.parts(p, other) for p in mine[2 * k : 2 * k + 2])
-                }
-            )
-            for k in range(len(trips[drone].spans))
-        ]
+        rows = close.matrix[np.array([close.local(p) for p in mine], dtype=int)][:, theirs]
+        others = drones != drone
+        waits = []
+        for k in range(len(trip.spans)):
+            hit = (rows[2 * k] | rows[2 * k + 1]) & others & (begins < mine[2 * k].start_s)
+            waits.append(sorted({(everyone[i].drone, everyone[i].index) for i in np.flatnonzero(hit)}))
+        result.after[drone] = waits
     return result
 
 
@@ -504,16 +658,16 @@ def best_schedule(
     ``max_airborne`` the order is the gate's and is not changed. Ties keep the earlier order.
     """
     close = _Near(clearance_cm)
-    best = schedule(order, trips, clearance_cm, gap_s, max_airborne, close)
+    close.prime(trips)
+    best = _place(order, trips, gap_s, max_airborne, close)
     flying = [d for d in order if d in trips and trips[d].spans]
-    if max_airborne is not None and max_airborne < len(flying):
-        return best
-    held = [d for d in order if d in trips and trips[d].airborne]
-    ground = [d for d in order if d not in held]
-    rng = random.Random(len(order))
-    for _ in range(tries - 1):
-        rng.shuffle(ground)
-        candidate = schedule(held + ground, trips, clearance_cm, gap_s, max_airborne, close)
-        if candidate.end_s < best.end_s:
-            best = candidate
-    return best
+    if max_airborne is None or max_airborne >= len(flying):
+        held = [d for d in order if d in trips and trips[d].airborne]
+        ground = [d for d in order if d not in held]
+        rng = random.Random(len(order))
+        for _ in range(tries - 1):
+            rng.shuffle(ground)
+            candidate = _place(held + ground, trips, gap_s, max_airborne, close)
+            if candidate.end_s < best.end_s:
+                best = candidate
+    return _finish(best, close)

@@ -24,9 +24,9 @@ from collections.abc import Awaitable, Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any, Protocol
 
-from swarmsense.drivers.base import LONGEST_SILENCE_S, Drone, DroneError
+from swarmsense.drivers.base import LONGEST_SILENCE_S, MIN_GO_CM, Drone, DroneError
 from swarmsense.drivers.frames import Frame
-from swarmsense.mission.flight.deconflict import PARK_CLIMB_CM
+from swarmsense.mission.flight.deconflict import PARK_CLIMB_CM, leg_points
 from swarmsense.mission.flight.safety import Geofence, PreflightFailed, SafetyStop
 from swarmsense.mission.model.grid import Grid, pad_cm
 from swarmsense.mission.model.mission_file import Mission
@@ -34,7 +34,6 @@ from swarmsense.mission.model.plans import Plan, home_plan
 from swarmsense.mission.model.power import power_model
 
 MAX_GO_CM = 500
-MIN_GO_CM = 20
 VERTICAL_SPEED_CM_S = 40
 """Speed of the climb or descent to the sensing height (the ``speed`` setting; ``go`` moves carry their own)."""
 
@@ -174,7 +173,11 @@ class Flight:
         self.pad = pad_cm(mission, drone_id)
         """Where it takes off and lands: its own pad, or the base cell's centre (the paper's one pad)."""
         self.position: tuple[float, float] = self.pad
-        """Where the drone is (map frame, cm): the pad, or the centre its last complete move reached."""
+        """Where the drone is (map frame, cm): the pad, or the point its last complete move reached
+        (a cell's centre, or the end of a piece of a leg), as planned and claimed."""
+        self._flown: tuple[float, float] = self.pad
+        """Where the ``go`` steps really took it: whole cm each, so within 0.5 cm per axis of
+        ``position`` (each move starts from here, so the roundings never add up)."""
         self.sensed: dict[int, float] = {}
         self.energy_planned_j = 0.0
         self.battery_start: int | None = None
@@ -252,10 +255,23 @@ class Flight:
         self.on_event(kind, {"time_s": self.mission_s(), **fields})
 
     # ------------------------------------------------------------------ flying
-    async def _go_to(self, cell: int) -> None:
-        """Fly to ``cell``'s centre (``self.cell`` changes once it is there)."""
-        await self._fly_to(self.grid.centre_cm(cell))
-        self.cell = cell
+    async def _leg(self, span: int, target: tuple[float, float], check_reserve: bool = True) -> int | None:
+        """Fly to ``target``; in a shared airspace piece by piece (``leg_points``), each piece once its
+        span is clear. Returns the span after the leg, or None: the swarm asked for a hold while a
+        piece waited, and the drone holds where it is (a clear piece is flown, hold or not).
+        """
+        claim = self.airspace
+        if claim is None:
+            await self._fly_to(target, check_reserve)
+            return span + 1
+        for point in leg_points(self.position, target):
+            if not await self._clear(span):
+                return None
+            claim.begin(span)
+            await self._fly_to(point, check_reserve)
+            claim.arrived(span)
+            span += 1
+        return span
 
     async def _go_home(self) -> None:
         """Fly back to the drone's pad (the base cell's centre unless it has a pad of its own).
@@ -272,10 +288,14 @@ class Flight:
         pass from above the reserve to empty. Position and planned energy follow each step, so a
         stop mid-leg flies home from where the drone really is.
         """
-        x, y = self.position
-        dx, dy = target[0] - x, target[1] - y
-        leg_j = self.power.maneuver_w * math.hypot(dx, dy) / 100.0 / self.power.ground_speed_mps
+        planned = math.dist(self.position, target)
+        leg_j = self.power.maneuver_w * planned / 100.0 / self.power.ground_speed_mps
         counted = self.energy_planned_j + leg_j  # the leg's exact planned energy, once it is flown
+        # The steps go from where the drone really is: from the planned point instead, each leg's
+        # rounding to whole cm would add to the last one's, and after a trip of short pieces the
+        # drone would be centimetres from where its claims say (that much of the clearance gone).
+        x, y = self._flown
+        dx, dy = target[0] - x, target[1] - y
         for step_x, step_y in split_move(dx, dy, self.speed_cm_s):
             forward, left = step_y, -step_x
             if max(abs(forward), abs(left)) <= MIN_GO_CM:
@@ -285,7 +305,7 @@ class Flight:
             self.geofence.check(x + step_x, y + step_y)
             await self.drone.move(forward, left, 0, self.speed_cm_s)
             x, y = x + step_x, y + step_y
-            self.position = (x, y)
+            self.position = self._flown = (x, y)
             metres = math.hypot(step_x, step_y) / 100.0
             self.energy_planned_j += self.power.maneuver_w * metres / self.power.ground_speed_mps
         self.position = target
@@ -720,15 +740,15 @@ class Flight:
                 if first is None:
                     await self._hold(result, leg_began)
                     return result
-            for span, cell in enumerate(self.plan.route, start=first):
+            span: int | None = first
+            for cell in self.plan.route:
                 self._check_reserve()
-                if self._hold_requested or not await self._clear(span):
+                if self._hold_requested:
                     break
-                if self.airspace is not None:
-                    self.airspace.begin(span)
-                await self._go_to(cell)
-                if self.airspace is not None:
-                    self.airspace.arrived(span)
+                span = await self._leg(span, self.grid.centre_cm(cell))
+                if span is None:
+                    break
+                self.cell = cell
                 arrive = self.mission_s()
                 if result.takeoff_to_first_cell_s is None and takeoff:
                     result.takeoff_to_first_cell_s = arrive
@@ -765,15 +785,11 @@ class Flight:
                 await self._hold(result, leg_began)
                 return result
             last_cell_at = self.mission_s()
-            home = len(self.plan.route) + first
-            if not await self._clear(home):
+            assert span is not None  # (a leg that did not end is a hold, and returned above)
+            # (No battery-reserve check on the way home: going home is what the reserve asks for.)
+            if await self._leg(span, self.pad, check_reserve=False) is None:
                 await self._hold(result, leg_began)
                 return result
-            if self.airspace is not None:
-                self.airspace.begin(home)
-            await self._go_home()
-            if self.airspace is not None:
-                self.airspace.arrived(home)
             await self.drone.land()
             if self.airspace is not None:
                 self.airspace.landed()

@@ -42,7 +42,7 @@ class _Claim:
 
 @dataclass
 class _Frozen:
-    """A drone that may still hover in the space it held: its current and next span, until ``until``."""
+    """A drone that may still hover in the space it held: its current span and the next two, until ``until``."""
 
     segments: list[tuple[Point, Point]]
     until: float  # time.monotonic()
@@ -153,8 +153,9 @@ class AirspaceBoard:
             if room in self.schedules or not all(d in self.claims for d in members):
                 continue
             trips = {d: self.claims[d].trip for d in members}
-            # Trying orders costs ~15 ms each on the event loop: only while nobody is in the air
-            # (a held drone's keeper must not wait for it). Every agent decides this alike.
+            # Trying orders costs ~4 ms each on the event loop (the paper's ten trips: ~20 ms for
+            # the first, which works out the geometry): only while nobody is in the air (a held
+            # drone's keeper must not wait for it). Every agent decides this alike.
             tries = 1 if any(t.airborne for t in trips.values()) else ORDERS_TRIED
             made = best_schedule(members, trips, self.clearance_cm, self.gap_s, self.max_airborne, tries)
             self.schedules[room] = made
@@ -168,10 +169,12 @@ class AirspaceBoard:
         self._bump()
 
     def freeze(self, drone: int) -> None:
-        """``drone`` failed, or its agent left: it may still hover in its current or next span.
+        """``drone`` failed, or its agent left: it may still hover in its current span or a next one.
 
-        It keeps them (across rounds) until a Tello that hears nothing has surely landed. One
-        that never took off is simply down.
+        Its current span and the next two: a leg's pieces are short, and a progress message may
+        have been lost just before (it is republished with telemetry, not at once). It keeps them
+        (across rounds) until a Tello that hears nothing has surely landed. One that never took
+        off is simply down.
         """
         claim = self.claims.get(drone)
         if claim is None or claim.progress < 0:
@@ -179,7 +182,7 @@ class AirspaceBoard:
                 self.landed(drone)
             return
         span = max(0, claim.progress // 2)
-        segments = [(s.a, s.b) for s in claim.trip.spans[span : span + 2]]
+        segments = [(s.a, s.b) for s in claim.trip.spans[span : span + 3]]
         self.frozen[drone] = _Frozen(segments, time.monotonic() + FROZEN_S / self.time_factor)
         self._bump()
 

@@ -162,6 +162,7 @@ def fleet_log(fleet: EmulatedFleet) -> dict:
             "energy_used_j": drone.energy_used_j,
             "battery": drone.battery,
             "virtual_s": drone.virtual_s,
+            "pose_cm": [round(drone.pose.x, 2), round(drone.pose.y, 2), round(drone.pose.z, 2)],
             "bad_datagrams": drone.bad_datagrams,
             "video": None
             if drone.stream is None and drone.streams_started == 0
