@@ -3,13 +3,20 @@
 from __future__ import annotations
 
 import asyncio
+import base64
+import contextlib
 import csv
+import io
 import json
+import re
 import shutil
+import socket
 import subprocess
 import sys
+from collections import Counter
 from pathlib import Path
 
+import aiohttp
 import numpy as np
 import pytest
 from meshkit import best_cells, open_hub
@@ -17,7 +24,8 @@ from PIL import Image
 
 from swarmsense.mission.cli import main
 from swarmsense.mission.live.dashboard import Dashboard
-from swarmsense.mission.live.watch import replay
+from swarmsense.mission.live.mcap_recording import read_recording
+from swarmsense.mission.live.watch import recorded_samples, replay
 from swarmsense.mission.model.mission_file import load_mission
 from swarmsense.mission.results.opendata import VISIT_COLUMNS
 from swarmsense.transport.envelope import pack
@@ -242,3 +250,127 @@ def test_the_dashboard_counts_malformed_and_foreign_samples_and_ignores_them():
     dashboard.feed("swarmsense/paper/drone/3/telemetry", pack("paper", 1, 0, 3, {"state": "sensing", "battery": 80}))
     dashboard.feed("swarmsense/paper/alive/3", False)
     assert dashboard.drones[3].battery == 80 and dashboard.drones[3].state == "left"
+
+
+# ---------------------------------------------------------------------------------------- the web view
+
+
+async def _devtools(url: str, user_dir: Path):
+    """Headless Chromium on ``url`` with its DevTools socket: (process, the page's websocket URL)."""
+    browser = await asyncio.create_subprocess_exec(
+        CHROMIUM, *CHROMIUM_FLAGS, "--remote-debugging-port=0", f"--user-data-dir={user_dir}",
+        "--window-size=1400,1000", url, stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.PIPE,
+    )  # fmt: skip
+    for _ in range(200):  # (bounded: Chromium prints its DevTools endpoint within a second or two)
+        line = await asyncio.wait_for(browser.stderr.readline(), 30)
+        if b"DevTools listening on " in line:
+            break
+    else:
+        raise AssertionError("Chromium did not say where its DevTools listen")
+    port = int(line.split(b"ws://127.0.0.1:")[1].split(b"/")[0])
+    async with aiohttp.ClientSession() as http:
+        for _ in range(50):
+            async with http.get(f"http://127.0.0.1:{port}/json/list") as response:
+                pages = [t for t in await response.json() if t["type"] == "page" and t["url"].startswith(url)]
+            if pages:
+                return browser, pages[0]["webSocketDebuggerUrl"]
+            await asyncio.sleep(0.1)
+    raise AssertionError("Chromium opened no page")
+
+
+async def _ask(socket_url: str, method: str, params: dict) -> dict:
+    async with aiohttp.ClientSession() as http, http.ws_connect(socket_url, max_msg_size=0) as ws:
+        await ws.send_json({"id": 1, "method": method, "params": params})
+        for _ in range(1000):
+            answer = await asyncio.wait_for(ws.receive_json(), 30)
+            if answer.get("id") == 1:
+                return answer["result"]
+    raise AssertionError(f"no answer to {method}")
+
+
+async def _dom(socket_url: str) -> str:
+    """The page's DOM as its scripts left it (what ``--dump-dom`` prints, but at any moment)."""
+    result = await _ask(socket_url, "Runtime.evaluate",
+                        {"expression": "document.documentElement.outerHTML", "returnByValue": True})  # fmt: skip
+    return result["result"]["value"]
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium (apt-get install chromium; .ci/run does)")
+async def test_the_web_view_of_a_replayed_mission_shows_every_drone_and_updates_and_the_recording_has_it_all(
+    demo, tmp_path
+):
+    out, _ = demo
+    run = out / "coordinated"
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    recording = tmp_path / "watch.mcap"
+    hub, endpoints = await open_hub()
+    browser = watcher = None
+    try:
+        watcher = subprocess.Popen(
+            [sys.executable, "-m", "swarmsense", "watch", "paper", "--connect", endpoints[0], "--duration", "22",
+             "--snapshot", "--web", f"127.0.0.1:{port}", "--record", str(recording)],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        url = f"http://127.0.0.1:{port}/"
+        async with aiohttp.ClientSession() as http:
+            for _ in range(100):  # until the view serves (bounded)
+                with contextlib.suppress(aiohttp.ClientError):
+                    async with http.get(url + "state.json") as response:
+                        if response.status == 200:
+                            break
+                await asyncio.sleep(0.1)
+            await asyncio.sleep(1.0)  # (its mesh subscriptions, too)
+            browser, page = await _devtools(url, tmp_path / "chromium")
+            replaying = asyncio.create_task(replay(run, hub, "paper", speed=5))
+            await asyncio.sleep(2.0)
+            async with http.get(url + "state.json") as response:
+                state = await response.json()
+            first = await _dom(page)
+            await asyncio.sleep(1.5)
+            second = await _dom(page)
+            shot = await _ask(page, "Page.captureScreenshot", {"format": "png"})
+            replayed = await replaying
+        printed, errors = await asyncio.get_running_loop().run_in_executor(None, watcher.communicate, None, 60)
+    finally:
+        if browser is not None:
+            browser.kill()
+            await browser.wait()
+        if watcher is not None and watcher.poll() is None:
+            watcher.kill()
+            watcher.wait(10)
+        await hub.close()
+    assert watcher.returncode == 0, errors
+    assert f"web view: http://127.0.0.1:{port}/" in printed
+    # /state.json during the replay: every drone with its battery, state and position.
+    assert [d["id"] for d in state["drones"]] == list(range(1, 11))
+    assert all(d["battery"] is not None and d["state"] and d["position_cm"] for d in state["drones"])
+    # The page: every drone (a row with its battery, a marker on the map), every cell; it updates.
+    for dom in (first, second):
+        rows = re.findall(r'<tr class="drone(?: stale)?" data-drone="(\d+)">', dom)
+        markers = re.findall(r'<circle [^>]*class="drone" data-drone="(\d+)"', dom)
+        assert sorted(map(int, rows)) == list(range(1, 11)) and sorted(map(int, markers)) == list(range(1, 11))
+        assert dom.count('class="cell"') == 16 and dom.count("%</td>") == 10
+    assert first != second
+    with Image.open(io.BytesIO(base64.b64decode(shot["data"]))) as image:
+        assert np.asarray(image.convert("L"), dtype=float).std() > 10  # not blank
+    # The recording: a channel per telemetry key, as many messages as the replay put there.
+    samples = recorded_samples(run)
+    assert replayed == len(samples)
+    published = Counter(f"swarmsense/paper/drone/{d}/telemetry" for _, kind, d, _, _ in samples if kind == "telemetry")
+    recorded = Counter(topic for topic, *_ in read_recording(recording) if topic.endswith("/telemetry"))
+    assert recorded == published
+
+
+@pytest.mark.slow
+def test_the_demo_records_each_case_in_mcap_with_its_pictures(demo):
+    out, _ = demo
+    for case in ("coordinated", "greedy"):
+        messages = list(read_recording(out / case / "recording.mcap"))
+        topics = Counter(topic for topic, *_ in messages)
+        assert all(topics[f"swarmsense/paper/drone/{d}/telemetry"] > 10 for d in range(1, 11)), topics
+        images = [m for m in messages if m[1] == "foxglove.CompressedImage"]
+        assert images and all(base64.b64decode(m[4]["data"]).startswith(b"\xff\xd8") for m in images)
+        assert topics["swarmsense/paper/membership"] >= 10

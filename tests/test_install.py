@@ -50,6 +50,7 @@ def test_the_wheel_holds_swarmsense_and_nothing_else_at_the_top(installed):
     tops = {name.split("/", 1)[0] for name in names}
     assert {t for t in tops if not t.endswith(".dist-info")} == {"swarmsense"}, tops
     assert "swarmsense/examples/paper.toml" in names and "swarmsense/agents/agent.py" in names
+    assert "swarmsense/mission/live/web_page.html" in names  # the web view's page ships with it
     # In the environment: the distribution's files are all under swarmsense/ (and its metadata).
     listing = "import importlib.metadata as m, json; print(json.dumps([str(f) for f in m.files('swarmsense')]))"
     files = subprocess.run(

@@ -23,8 +23,11 @@ from swarmsense.mission.model.mission_file import load_mission
 
 def cmd_watch(args: argparse.Namespace, console: Console) -> int:
     from swarmsense.mission.live.watch import watch
+    from swarmsense.mission.live.web import WebError, parse_address
     from swarmsense.transport.keys import KeySpace
 
+    if args.mission_id.endswith(".toml") and Path(args.mission_id).is_file():
+        args.mission_id = load_mission(args.mission_id).mission.id  # (a mission file names its id)
     try:
         KeySpace(args.mission_id)
     except ValueError as exc:
@@ -34,24 +37,43 @@ def cmd_watch(args: argparse.Namespace, console: Console) -> int:
     if args.snapshot:
         console = Console(width=args.width, force_terminal=False, color_system=None)
     try:
+        web = parse_address(args.web) if args.web else None
         record = Path(args.record) if args.record else None
-        dashboard = asyncio.run(
-            watch(args.mission_id, config, console, duration=args.duration, live=not args.snapshot, record=record)
+        follow = watch(
+            args.mission_id, config, console, duration=args.duration, live=not args.snapshot, record=record, web=web
         )
+        dashboard = asyncio.run(follow)
     except KeyboardInterrupt:
         return 130
+    except WebError as exc:
+        raise UsageError(str(exc)) from None
     if args.snapshot:
         console.print(dashboard.render())
     exit_now(0)
 
 
 def cmd_replay(args: argparse.Namespace, console: Console) -> int:
-    from swarmsense.mission.live.watch import replay
+    from swarmsense.mission.live.watch import replay, replay_recording
     from swarmsense.mission.results.report import ReportError, load_run
     from swarmsense.transport.bridge import Mesh
 
+    source = Path(args.run_dir)
+    if source.is_file():  # a recording of ``watch --record`` (MCAP or JSON lines)
+        default_connect(args)
+
+        async def again() -> int:
+            async with await Mesh.open(mesh_config_from(args)) as mesh:
+                await asyncio.sleep(args.wait)
+                return await replay_recording(source, mesh, args.speed)
+
+        try:
+            count = asyncio.run(again())
+        except (OSError, ValueError, KeyError) as exc:
+            raise UsageError(f"{source}: not a recording ({exc})") from None
+        console.print(f"replayed {count} messages of the recording {source}")
+        exit_now(0)
     try:
-        mission, _ = load_run(Path(args.run_dir))
+        mission, _ = load_run(source)
     except ReportError as exc:
         raise UsageError(str(exc)) from None
 
@@ -60,7 +82,7 @@ def cmd_replay(args: argparse.Namespace, console: Console) -> int:
     async def main() -> int:
         async with await Mesh.open(mesh_config_from(args)) as mesh:
             await asyncio.sleep(args.wait)  # let watchers connect and subscribe
-            return await replay(Path(args.run_dir), mesh, mission.mission.id, args.speed)
+            return await replay(source, mesh, mission.mission.id, args.speed)
 
     count = asyncio.run(main())
     console.print(f"replayed {count} samples of {args.run_dir} as mission {mission.mission.id}")
@@ -155,12 +177,16 @@ def cmd_deploy_secure(args: argparse.Namespace, console: Console) -> int:
 def register(sub: argparse._SubParsersAction) -> None:
     """Add this group's commands to the ``swarmsense`` parser."""
     watch = sub.add_parser("watch", help="a live dashboard of a mission on the mesh (read-only)")
-    watch.add_argument("mission_id", help="the mission's id (its key-space swarmsense/<id>)")
+    watch.add_argument("mission_id", help="the mission's id (its key-space swarmsense/<id>), or its mission file")
     watch.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
     watch.add_argument("--snapshot", action="store_true", help="no live view: print the final frame as text")
     watch.add_argument("--width", type=int, default=120, help="width of the --snapshot frame (120)")
     watch.add_argument(
-        "--record", metavar="FILE", help="append every sample, event and membership change received (JSON lines)"
+        "--record", metavar="FILE",
+        help="record every message received: MCAP for FILE.mcap (Foxglove, Lichtblick), else JSON lines",
+    )  # fmt: skip
+    watch.add_argument(
+        "--web", metavar="[HOST:]PORT", help="also serve the live view to browsers (read-only; host 127.0.0.1)"
     )
     # A client: a read-only observer reaches everything through the router or peer it connects to
     # (a peer without listen endpoints would get nothing routed through a router).
@@ -168,7 +194,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     watch.set_defaults(handler=cmd_watch)
 
     replay = sub.add_parser("replay", help="publish a recorded run's telemetry and events on the mesh again")
-    replay.add_argument("run_dir", help="a run folder of launch or demo")
+    replay.add_argument("run_dir", help="a run folder of launch or demo, or a recording (FILE.mcap, JSON lines)")
     replay.add_argument("--speed", type=float, default=1.0, help="replay this many times faster (1)")
     replay.add_argument("--wait", type=float, default=1.0, help="seconds to wait for watchers before starting (1)")
     zenoh_flags(replay, default_mode="client")

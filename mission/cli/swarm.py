@@ -43,7 +43,10 @@ def cmd_demo(args: argparse.Namespace, console: Console) -> int:
     )
     documents = {}
     for name, beta in (("coordinated", 0.0), ("greedy", 1.0)):
-        options = LaunchOptions(mission_path=path, out=out / name, plan_only=args.plan_only, speed=speed, beta=beta)
+        options = LaunchOptions(
+            mission_path=path, out=out / name, plan_only=args.plan_only, speed=speed, beta=beta,
+            record=out / name / "recording.mcap",
+        )  # fmt: skip
         code, document = run_launch(mission, options, console, name)
         if document is None:
             return code
@@ -153,6 +156,17 @@ def _launch_options(args: argparse.Namespace, mission, out: Path, **overrides) -
         speed=time_factor(args, mission),
         beta=args.beta,
     )
+    if getattr(args, "record", None) and not args.no_record:
+        settings["record"] = Path(args.record)
+    elif not getattr(args, "no_record", False):
+        settings["record"] = out / "recording.mcap"
+    if getattr(args, "web", None):
+        from swarmsense.mission.live.web import WebError, parse_address
+
+        try:
+            settings["web"] = parse_address(args.web)
+        except WebError as exc:
+            raise UsageError(str(exc)) from None
     settings.update(overrides)
     return LaunchOptions(**settings)
 
@@ -177,6 +191,8 @@ def run_launch(mission, options, console: Console, title: str) -> tuple[int, dic
     from rich.live import Live
 
     from swarmsense.mission.live.dashboard import Dashboard
+    from swarmsense.mission.live.watch import open_recorder
+    from swarmsense.mission.live.web import WebError, WebView
 
     progress = Progress(
         TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), console=console
@@ -184,8 +200,9 @@ def run_launch(mission, options, console: Console, title: str) -> tuple[int, dic
     joined = progress.add_task(f"{title}: agents joined", total=members)
     epos = progress.add_task(f"{title}: EPOS iterations", total=iterations)
     trips = progress.add_task(f"{title}: trips done", total=members, visible=flying)
-    # On a terminal, the same live view as `swarmsense watch`, under the progress bars.
-    dashboard = Dashboard(mission.mission.id) if console.is_terminal else None
+    # On a terminal, the same live view as `swarmsense watch`, under the progress bars (and in a
+    # browser with --web).
+    dashboard = Dashboard(mission.mission.id) if console.is_terminal or options.web else None
     live = Live(console=console, refresh_per_second=4, transient=True) if console.is_terminal else None
     last_draw = [0.0]
     announced: list[str] = []
@@ -208,9 +225,33 @@ def run_launch(mission, options, console: Console, title: str) -> tuple[int, dic
             live.update(Group(progress, dashboard.render()))
             last_draw[0] = time.monotonic()
 
+    async def observed() -> dict:
+        site = WebView(dashboard, *options.web) if options.web and dashboard is not None else None
+        recorder = open_recorder(options.record, mission.mission.id) if options.record is not None else None
+
+        def feed(key: str, value) -> None:
+            if dashboard is not None:
+                dashboard.feed(key, value)
+            if site is not None:
+                site.notify(key, value)
+
+        try:
+            if site is not None:
+                await site.start()
+                console.print(f"{title}: live view in a browser: {site.url}", markup=False, highlight=False)
+            return await launch(mission, options, update, feed if dashboard is not None else None, recorder)
+        finally:
+            if recorder is not None:
+                recorder.close()
+            if site is not None:
+                await site.stop()
+
     try:
         with live if live is not None else contextlib.nullcontext():
-            document = asyncio.run(launch(mission, options, update, dashboard.feed if dashboard is not None else None))
+            document = asyncio.run(observed())
+    except WebError as exc:
+        Console(stderr=True).print(f"swarmsense launch: {exc}", markup=False, highlight=False, soft_wrap=True)
+        return 2, None
     except (LaunchFailed, MeshError) as exc:
         Console(stderr=True).print(f"swarmsense launch: {exc}", markup=False, highlight=False, soft_wrap=True)
         return 3, None
@@ -373,6 +414,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     launch.add_argument("--agents-per-process", type=int, default=1, metavar="M", help="drones per process (1)")
     launch.add_argument("--out", help="run folder (default runs/<mission>-launch)")
+    launch.add_argument(
+        "--record", metavar="FILE", help="record the mission's messages here (default: the run folder's recording.mcap)"
+    )
+    launch.add_argument("--no-record", action="store_true", help="no recording")
+    launch.add_argument(
+        "--web", metavar="[HOST:]PORT", help="serve the live view to browsers meanwhile (read-only; host 127.0.0.1)"
+    )
     zenoh_flags(launch)
     round_flags(launch)
     launch.set_defaults(handler=cmd_launch)

@@ -134,8 +134,10 @@ def split_move(dx: float, dy: float, speed_cm_s: float | None = None) -> list[tu
 
 
 def map_summary(mission: Mission) -> dict[str, Any]:
-    """The map's shape and requirements, in every telemetry sample (``watch`` needs nothing else)."""
-    return {"rows": mission.map.rows, "cols": mission.map.cols, "required": mission.requirements()}
+    """The map's shape, size and requirements, in every telemetry sample (``watch`` needs nothing else)."""
+    return {"rows": mission.map.rows, "cols": mission.map.cols, "required": mission.requirements(),
+            "width_cm": mission.map.width_cm, "height_cm": mission.map.height_cm,
+            "reserve_percent": mission.execution.battery_reserve_percent}  # fmt: skip
 
 
 class Flight:
@@ -239,6 +241,12 @@ class Flight:
             "frames": self.frames_saved,
             "plan_s": self.plan.hover_s,
             "map": map_summary(self.mission),
+            # Where the drone was commanded to be (dead reckoning, map frame), and where it goes.
+            # A Tello here never turns: it faces +rows (heading 0) from takeoff to landing.
+            "position_cm": [round(self.position[0], 1), round(self.position[1], 1)],
+            "heading_deg": 0.0,
+            "pad_cm": [round(self.pad[0], 1), round(self.pad[1], 1)],
+            "route": list(self.plan.route),
         }
 
     def _frame_age(self) -> float | None:

@@ -9,6 +9,7 @@ on ``drone/<id>/frame``. Malformed or foreign samples are counted and ignored.
 from __future__ import annotations
 
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -19,6 +20,12 @@ from rich.text import Text
 from swarmsense.drivers.frames import MAX_FRAME_BYTES
 from swarmsense.transport.envelope import EnvelopeError, decode
 from swarmsense.transport.keys import KeySpace, last_id
+
+EVENTS_KEPT = 50
+"""The newest flight events the view keeps (the web view's event log)."""
+EVENT_FIELDS = ("cell", "time_s", "battery", "reason", "seconds", "span", "waiting_for", "where")
+"""What of an event the log shows (plain values only)."""
+COSTS_KEPT = 500
 
 STATE_STYLE = {
     "planning": "cyan",
@@ -53,6 +60,11 @@ class DroneView:
     """Cell pictures received on the mesh."""
     last_frame: dict[str, Any] | None = None
     """The latest picture: ``cell``, ``jpeg`` (bytes), ``time_s``."""
+    position_cm: tuple[float, float] | None = None
+    """Where its agent commanded it to be (map frame), from telemetry."""
+    heading_deg: float | None = None
+    pad_cm: tuple[float, float] | None = None
+    route: list[int] = field(default_factory=list)
 
 
 class Dashboard:
@@ -64,6 +76,11 @@ class Dashboard:
         self.rows = self.cols = 0
         self.required: list[float] = []
         self.epos: dict[str, Any] = {}
+        self.costs: list[tuple[int, int, float]] = []
+        """(run, iteration, global cost) as the root reported them: the curve of the web view."""
+        self.events: deque[dict[str, Any]] = deque(maxlen=EVENTS_KEPT)
+        self.width_cm = self.height_cm = 0.0
+        self.reserve_percent: float | None = None
         self.ignored = 0
         self.samples = 0
 
@@ -86,20 +103,25 @@ class Dashboard:
         if envelope.mission != self.keys.mission or drone is None or envelope.sender != drone:
             self.ignored += 1
             return
-        view = self.drones.setdefault(drone, DroneView(drone))
-        view.last_seen = now
-        self.samples += 1
+        view = self.drones.get(drone) or DroneView(drone)
         body = envelope.body
         try:
             if key.endswith("/event"):
-                view.last_event = str(body.get("kind", ""))
-                return
-            if key.endswith("/frame"):
+                kind = str(body.get("kind", ""))
+                detail = {k: v for k, v in body.items() if k in EVENT_FIELDS and isinstance(v, str | int | float)}
+                view.last_event = kind
+                self.events.append({"drone": drone, "kind": kind, **detail})
+            elif key.endswith("/frame"):
                 self._frame(view, body)
-                return
-            self._telemetry(view, body)
-        except (TypeError, ValueError, KeyError, AttributeError):
-            self.ignored += 1
+            else:
+                self._telemetry(view, body)
+        except (TypeError, ValueError, KeyError, AttributeError, IndexError):
+            self.ignored += 1  # (read whole before applied: a malformed sample changed nothing)
+            return
+        self.drones[drone] = view  # (a drone appears with its first sample that reads)
+        view.last_seen = now
+        view.frame_at = now if not key.endswith(("/event", "/frame")) else view.frame_at
+        self.samples += 1
 
     def _frame(self, view: DroneView, body: dict[str, Any]) -> None:
         jpeg = body["jpeg"]
@@ -109,27 +131,75 @@ class Dashboard:
         view.last_frame = {"cell": int(body["cell"]), "jpeg": jpeg, "time_s": _float(body.get("time_s"))}
 
     def _telemetry(self, view: DroneView, body: dict[str, Any]) -> None:
-        view.state = str(body.get("state", view.state))
-        view.battery = _int(body.get("battery"))
-        view.height_cm = _int(body.get("height_cm"))
-        view.cell = _int(body.get("cell"))
-        view.sensed = {int(c): float(s) for c, s in (body.get("sensed_s") or {}).items()}
-        view.plan_s = _float(body.get("plan_s"))
-        view.energy_planned_j = _float(body.get("energy_planned_j"))
-        view.energy_measured_j = _float(body.get("energy_measured_j"))
-        view.frame_age_s = _float(body.get("frame_age_s"))
-        view.frame_at = view.last_seen
-        grid = body.get("map")
+        """Read the whole sample first, then apply it: a malformed one changes nothing (it raises)."""
+        position, pad, grid, epos = body.get("position_cm"), body.get("pad_cm"), body.get("map"), body.get("epos")
+        fields = {
+            "state": str(body.get("state", view.state)),
+            "battery": _int(body.get("battery")),
+            "height_cm": _int(body.get("height_cm")),
+            "cell": _int(body.get("cell")),
+            "sensed": {int(c): float(s) for c, s in (body.get("sensed_s") or {}).items()},
+            "plan_s": _float(body.get("plan_s")),
+            "energy_planned_j": _float(body.get("energy_planned_j")),
+            "energy_measured_j": _float(body.get("energy_measured_j")),
+            "frame_age_s": _float(body.get("frame_age_s")),
+            "position_cm": None if position is None else (float(position[0]), float(position[1])),
+            "pad_cm": None if pad is None else (float(pad[0]), float(pad[1])),
+            "heading_deg": _float(body.get("heading_deg")),
+            "route": [int(c) for c in body.get("route") or []],
+        }
         if isinstance(grid, dict):
-            self.rows, self.cols = int(grid["rows"]), int(grid["cols"])
-            self.required = [float(r) for r in grid["required"]]
-        epos = body.get("epos")
+            reserve = grid.get("reserve_percent")
+            shape = (int(grid["rows"]), int(grid["cols"]), [float(r) for r in grid["required"]],
+                     float(grid.get("width_cm") or 0.0), float(grid.get("height_cm") or 0.0),
+                     None if reserve is None else float(reserve))  # fmt: skip
+        point = None
+        if isinstance(epos, dict) and epos.get("global_cost") is not None:
+            point = (int(epos.get("run") or 0), int(epos.get("iteration") or 0), float(epos["global_cost"]))
+        # (nothing below raises)
+        for name, value in fields.items():
+            setattr(view, name, value)
+        if isinstance(grid, dict):
+            self.rows, self.cols, self.required, self.width_cm, self.height_cm, self.reserve_percent = shape
         if isinstance(epos, dict):
             merged = {**self.epos, **{k: v for k, v in epos.items() if v is not None}}
             if merged.get("iteration", -1) >= self.epos.get("iteration", -1) or epos.get("run") != self.epos.get("run"):
                 self.epos = merged
+            if point is not None and (not self.costs or self.costs[-1][:2] != point[:2]):
+                self.costs.append(point)
+                del self.costs[:-COSTS_KEPT]
 
     # ------------------------------------------------------------------ output
+    def state(self, now: float | None = None) -> dict[str, Any]:
+        """The view as JSON (``/state.json`` of the web view): every drone, EPOS, the map."""
+        now = time.monotonic() if now is None else now
+        drones = []
+        for drone in sorted(self.drones):
+            view = self.drones[drone]
+            drones.append({
+                "id": drone, "state": view.state, "battery": view.battery, "cell": view.cell,
+                "position_cm": None if view.position_cm is None else list(view.position_cm),
+                "heading_deg": view.heading_deg, "pad_cm": None if view.pad_cm is None else list(view.pad_cm),
+                "route": view.route, "sensed_s": round(sum(view.sensed.values()), 2), "planned_s": view.plan_s,
+                "energy_planned_j": view.energy_planned_j, "energy_measured_j": view.energy_measured_j,
+                "age_s": round(now - view.last_seen, 3) if view.last_seen else None,
+                "last_event": view.last_event, "frames": view.frames,
+                "frame": None if view.last_frame is None else {"cell": view.last_frame["cell"],
+                                                                "time_s": view.last_frame["time_s"]},
+            })  # fmt: skip
+        grid = {"rows": self.rows, "cols": self.cols, "width_cm": self.width_cm, "height_cm": self.height_cm,
+                "required": self.required, "sensed": [round(s, 2) for s in self.sensed_total()],
+                "reserve_percent": self.reserve_percent}  # fmt: skip
+        return {
+            "mission": self.keys.mission,
+            "drones": drones,
+            "epos": {**self.epos, "costs": [list(c) for c in self.costs]},
+            "map": grid,
+            "events": list(self.events),
+            "ignored": self.ignored,
+            "samples": self.samples,
+        }
+
     def sensed_total(self) -> list[float]:
         cells = len(self.required)
         total = [0.0] * cells

@@ -16,6 +16,8 @@ from rich.console import Console
 from rich.live import Live
 
 from swarmsense.mission.live.dashboard import Dashboard
+from swarmsense.mission.live.mcap_recording import McapRecorder, read_recording
+from swarmsense.mission.live.web import WebView
 from swarmsense.mission.results.records import RecordWriter, read_records
 from swarmsense.transport.bridge import Inbox, Mesh
 from swarmsense.transport.config import MeshConfig
@@ -39,25 +41,50 @@ async def watch(
     refresh_hz: float = 4.0,
     live: bool = True,
     record: Path | None = None,
+    web: tuple[str, int] | None = None,
 ) -> Dashboard:
     """Follow the mission until ``duration`` seconds passed (or forever); returns the final state.
 
-    ``record``: every message received is appended to this JSON-lines file as it arrives (a
-    cloud-side recording of a deployment: ``recording`` records, see ``Recorder``).
+    ``record``: every message received is appended to this file as it arrives (a cloud-side
+    recording of a deployment): MCAP if its name ends in ``.mcap`` (``McapRecorder``, with the
+    plans and the operator's commands too), else JSON lines (``recording`` records, ``Recorder``).
+    ``web``: (host, port) of the browser view (``WebView``) served meanwhile on this loop.
     """
     dashboard = Dashboard(mission_id)
-    recorder = Recorder(record) if record is not None else None
+    site = WebView(dashboard, *web) if web is not None else None
+    if site is not None:
+        await site.start()  # (a port in use fails here, before anything else started)
+        console.print(f"web view: {site.url}", markup=False, highlight=False)
+    recorder = open_recorder(record, mission_id) if record is not None else None
 
     def take(key: str, value: bytes | bool) -> None:
-        dashboard.feed(key, value)
+        if isinstance(value, bool) or key.endswith(DASHBOARD_KINDS):
+            dashboard.feed(key, value)
+            if site is not None:
+                site.notify(key, value)
         if recorder is not None:
             recorder.add(key, value)
+
+    try:
+        await _follow(dashboard, config, console, duration, refresh_hz, live, recorder, take)
+    finally:
+        if recorder is not None:
+            recorder.close()
+        if site is not None:
+            await site.stop()
+    return dashboard
+
+
+async def _follow(dashboard, config, console, duration, refresh_hz, live, recorder, take) -> None:
 
     loop = asyncio.get_running_loop()
     end = None if duration is None else loop.time() + duration
     async with await Mesh.open(config) as mesh:
         inbox = mesh.inbox()
         subscribe_swarm(mesh, dashboard.keys, inbox)
+        if isinstance(recorder, McapRecorder):
+            mesh.subscribe(f"{dashboard.keys.root}/drone/*/plan", inbox)
+            mesh.subscribe(dashboard.keys.control, inbox)
         view = (
             Live(dashboard.render(), console=console, refresh_per_second=refresh_hz, transient=False) if live else None
         )
@@ -70,12 +97,20 @@ async def watch(
                     take(key, value)
                     while (item := inbox.get_nowait()) is not None:
                         take(*item)
+                if recorder is not None:
+                    recorder.tick()
                 if view is not None and loop.time() >= next_draw:
                     view.update(dashboard.render())
                     next_draw = loop.time() + 1.0 / refresh_hz
-    if recorder is not None:
-        recorder.close()
-    return dashboard
+
+
+DASHBOARD_KINDS = ("/telemetry", "/event", "/frame")
+"""The keys the dashboard reads (and membership); a recording may hold more."""
+
+
+def open_recorder(path: Path, mission_id: str) -> Recorder | McapRecorder:
+    """MCAP for a name ending in ``.mcap``, JSON lines for any other."""
+    return McapRecorder(path, mission_id) if path.suffix == ".mcap" else Recorder(path)
 
 
 class Recorder:
@@ -109,6 +144,9 @@ class Recorder:
             self.writer.write("recording", key=key, sender=envelope.sender, run=envelope.run, body=body)
         except TypeError as exc:  # bytes deeper in the body (not JSON): keep that it came, and from whom
             self.writer.write("recording", key=key, sender=envelope.sender, run=envelope.run, error=str(exc))
+
+    def tick(self) -> None:
+        """(Every line is flushed as it is written.)"""
 
     def close(self) -> None:
         self.writer.close()
@@ -147,3 +185,63 @@ async def replay(run_dir: Path, mesh: Mesh, mission_id: str, speed: float = 1.0)
         key = keys.telemetry(drone) if kind == "telemetry" else keys.event(drone)
         mesh.put(key, pack(mission_id, run, 0, drone, body))
     return len(samples)
+
+
+def recording_messages(path: Path) -> list[tuple[float, str, bytes | bool]]:
+    """(seconds, key, payload) of a ``watch --record`` file, MCAP or JSON lines, as put on the mesh.
+
+    Envelopes are packed again from the recorded sender, run and body (a frame's JPEG from its
+    ``foxglove.CompressedImage`` and the ``frame/info`` after it); membership comes back as the
+    liveliness it was. What was unreadable when recorded stays out.
+    """
+    out: list[tuple[float, str, bytes | bool]] = []
+    if path.suffix == ".mcap":
+        image: bytes | None = None
+        for topic, schema, log_ns, _, message in read_recording(path):
+            mission = topic.split("/")[1] if topic.count("/") >= 2 else ""
+            t = log_ns / 1e9
+            if schema == "foxglove.CompressedImage":
+                image = base64.b64decode(message["data"])
+            elif topic.endswith("/frame/info") and image is not None:
+                body = {**message["body"], "jpeg": image}
+                out.append((t, topic.removesuffix("/info"), pack(mission, message["run"], 0, message["sender"], body)))
+                image = None
+            elif schema == "swarmsense.Membership":
+                out.append((t, message["key"], bool(message["alive"])))
+            elif "body" in message:
+                out.append((t, topic, pack(mission, message["run"], 0, message["sender"], message["body"])))
+        return out
+    for record in read_records(path):
+        if record.get("event") != "recording" or "error" in record:
+            continue
+        key = record["key"]
+        if "alive" in record:
+            out.append((record["monotonic"], key, bool(record["alive"])))
+            continue
+        body = {
+            (name.removesuffix("_base64") if name.endswith("_base64") else name): (
+                base64.b64decode(value) if name.endswith("_base64") else value
+            )
+            for name, value in record["body"].items()
+        }
+        mission = key.split("/")[1]
+        out.append((record["monotonic"], key, pack(mission, record["run"], 0, record["sender"], body)))
+    return out
+
+
+async def replay_recording(path: Path, mesh: Mesh, speed: float = 1.0) -> int:
+    """Put a recording's messages back on the mesh with their original pacing / ``speed``.
+
+    Membership cannot be put back (it is the agents' own liveliness): it is left out.
+    """
+    messages = [m for m in recording_messages(path) if not isinstance(m[2], bool)]
+    if not messages:
+        return 0
+    first = messages[0][0]
+    started = time.monotonic()
+    for when, key, payload in messages:
+        delay = (when - first) / speed - (time.monotonic() - started)
+        if delay > 0:
+            await asyncio.sleep(delay)
+        mesh.put(key, payload)
+    return len(messages)

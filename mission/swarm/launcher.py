@@ -22,7 +22,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from swarmsense.agents.mesh_bus import RoundConfig
 from swarmsense.mission.model.mission_file import Mission
@@ -116,6 +116,18 @@ class LaunchOptions:
     """Extra ``swarmsense emulate`` flags (fault injection in tests)."""
     inject: list[Injection] = field(default_factory=list)
     """Faults to inject (``--inject``): agent faults by the launcher, drone faults by the emulator."""
+    record: Path | None = None
+    """Where ``run_launch`` records what the mesh carried about the drones (``watch --record``'s
+    formats: MCAP for ``.mcap``): telemetry, events, pictures, plans, operator commands, membership."""
+    web: tuple[str, int] | None = None
+    """(host, port) of the live view in a browser, served while the mission runs (``run_launch``)."""
+
+
+class Recording(Protocol):
+    """What ``launch`` records into (``live.watch``'s recorders; passed in, ``swarm`` imports no ``live``)."""
+
+    def add(self, key: str, value: bytes | bool) -> None: ...
+    def tick(self) -> None: ...
 
 
 @dataclass
@@ -199,12 +211,14 @@ async def launch(
     options: LaunchOptions,
     on_progress: Callable[[Progress], None] | None = None,
     on_sample: Callable[[str, object], None] | None = None,
+    recorder: Recording | None = None,
 ) -> dict[str, Any]:
     """Run the mission with local agent processes; returns the ``results.json`` document.
 
     Raises ``LaunchFailed`` if the round failed. Flight failures do not raise: the run
     folder is written with the failed drones marked, and ``document["failed_drones"]`` lists them.
-    ``on_sample(key, value)`` sees every telemetry and event sample and membership change (a live view).
+    ``on_sample(key, value)`` sees every telemetry and event sample, cell picture and membership
+    change (a live view); ``recorder`` gets those and the plans and operator commands too.
     """
     # SIGTERM ends the launch like Ctrl-C: the finally blocks stop the agents and the emulator.
     task = asyncio.current_task()
@@ -233,7 +247,9 @@ async def launch(
         emulator = await start_emulator(options.mission_path, options, logs)
     try:
         async with await Mesh.open(observer_config) as mesh:
-            result = await _observe(mission, options, mesh, keys, run, groups, logs, flying, on_progress, on_sample)
+            result = await _observe(
+                mission, options, mesh, keys, run, groups, logs, flying, on_progress, on_sample, recorder
+            )
     finally:
         if emulator is not None:
             await _stop([emulator], grace_s=5.0)
@@ -255,7 +271,7 @@ async def launch(
         raise LaunchFailed(str(exc)) from None
 
 
-async def _observe(mission, options, mesh, keys, run, groups, logs, flying, on_progress, on_sample=None):
+async def _observe(mission, options, mesh, keys, run, groups, logs, flying, on_progress, on_sample, recorder):
     """Start the agents, follow the round (and the flights) on the mesh, stop them on failure."""
     members = mission.fleet.ids
     connect = options.connect or tuple(await mesh.locators())
@@ -267,13 +283,19 @@ async def _observe(mission, options, mesh, keys, run, groups, logs, flying, on_p
     mesh.subscribe(keys.down(run, max(members)), inbox)
     mesh.subscribe(f"{keys.root}/drone/*/event", inbox)
     agent_faults = [i for i in options.inject if i.kind in AGENT_FAULTS]
-    if on_sample is not None or agent_faults:
+    if on_sample is not None or agent_faults or recorder is not None:
         mesh.subscribe(f"{keys.root}/drone/*/telemetry", inbox)
+    if on_sample is not None or recorder is not None:
+        mesh.subscribe(f"{keys.root}/drone/*/frame", inbox)
+    if recorder is not None:
+        mesh.subscribe(f"{keys.root}/drone/*/plan", inbox)
+        mesh.subscribe(keys.control, inbox)
     injected: set[int] = set()  # pids of the processes hit by an agent fault
     injection_log = RecordWriter(logs / "injections.jsonl") if options.inject else None
     telemetry_suffix = "/telemetry"
     progress = Progress(endpoint=connect[0] if connect else "")
     done_prefix = keys.done_all(run)[:-1]
+    alive_prefix = keys.alive_all[:-1]
     down_key = keys.down(run, max(members))
     processes: list[tuple[list[int], asyncio.subprocess.Process, Path]] = []
     for drones in groups:
@@ -301,10 +323,16 @@ async def _observe(mission, options, mesh, keys, run, groups, logs, flying, on_p
                 first_failure = now
             if (first_failure is not None and now - first_failure > options.grace_s) or now > deadline:
                 break
+            if recorder is not None:
+                recorder.tick()
             try:
                 key, value = await inbox.get(0.1)
             except TimeoutError:
                 continue
+            if recorder is not None and (key.startswith(alive_prefix) or "/drone/" in key or key == keys.control):
+                recorder.add(key, value)
+            if key.endswith(("/plan", "/control")):
+                continue  # (only recorded)
             if on_sample is not None and (isinstance(value, bool) or "/drone/" in key):
                 on_sample(key, value)
             if agent_faults and not isinstance(value, bool) and key.endswith(telemetry_suffix):
