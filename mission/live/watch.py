@@ -76,7 +76,7 @@ async def watch(
 
 
 async def _follow(dashboard, config, console, duration, refresh_hz, live, recorder, take) -> None:
-
+    """The mesh side of ``watch``: subscribe, take every message as it comes, redraw, flush."""
     loop = asyncio.get_running_loop()
     end = None if duration is None else loop.time() + duration
     async with await Mesh.open(config) as mesh:
