@@ -29,6 +29,9 @@ from swarmsense.mission.model.grid import pad_cm
 from swarmsense.mission.model.mission_file import load_mission
 from swarmsense.mission.swarm.launcher import LaunchOptions
 
+RECORDING = "recording.mcap"
+"""What ``launch`` and ``demo`` record into, in the run folder (unless ``--record``/``--no-record``)."""
+
 
 def cmd_demo(args: argparse.Namespace, console: Console) -> int:
     from swarmsense.mission.swarm.launcher import LaunchOptions
@@ -45,7 +48,7 @@ def cmd_demo(args: argparse.Namespace, console: Console) -> int:
     for name, beta in (("coordinated", 0.0), ("greedy", 1.0)):
         options = LaunchOptions(
             mission_path=path, out=out / name, plan_only=args.plan_only, speed=speed, beta=beta,
-            record=out / name / "recording.mcap",
+            record=out / name / RECORDING,
         )  # fmt: skip
         code, document = run_launch(mission, options, console, name)
         if document is None:
@@ -156,10 +159,8 @@ def _launch_options(args: argparse.Namespace, mission, out: Path, **overrides) -
         speed=time_factor(args, mission),
         beta=args.beta,
     )
-    if getattr(args, "record", None) and not args.no_record:
-        settings["record"] = Path(args.record)
-    elif not getattr(args, "no_record", False):
-        settings["record"] = out / "recording.mcap"
+    if not getattr(args, "no_record", False):
+        settings["record"] = Path(args.record) if getattr(args, "record", None) else out / RECORDING
     if getattr(args, "web", None):
         from swarmsense.mission.live.web import WebError, parse_address
 

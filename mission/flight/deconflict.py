@@ -401,9 +401,8 @@ def _earliest(
     if not others:
         return not_before
     stretch = trip.stretch
-    table = close.matrix
     theirs = np.array([close.local(q) for q in others])
-    table = close.matrix  # (it may have grown)
+    table = close.matrix  # (after ``local``: it may have grown)
     start = np.array([q.start_s for q in others])
     end = np.array([q.end_s for q in others])
     lasting = end > start

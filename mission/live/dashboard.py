@@ -115,12 +115,12 @@ class Dashboard:
                 self._frame(view, body)
             else:
                 self._telemetry(view, body)
+                view.frame_at = now  # (the telemetry's frame age is as of now)
         except (TypeError, ValueError, KeyError, AttributeError, IndexError):
             self.ignored += 1  # (read whole before applied: a malformed sample changed nothing)
             return
         self.drones[drone] = view  # (a drone appears with its first sample that reads)
         view.last_seen = now
-        view.frame_at = now if not key.endswith(("/event", "/frame")) else view.frame_at
         self.samples += 1
 
     def _frame(self, view: DroneView, body: dict[str, Any]) -> None:

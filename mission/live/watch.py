@@ -173,18 +173,25 @@ def recorded_samples(run_dir: Path) -> list[tuple[float, str, int, int, dict[str
 async def replay(run_dir: Path, mesh: Mesh, mission_id: str, speed: float = 1.0) -> int:
     """Publish a run's recorded telemetry and events with their original pacing / ``speed``."""
     keys = KeySpace(mission_id)
-    samples = recorded_samples(run_dir)
-    if not samples:
+    messages = [
+        (wall, (keys.telemetry if kind == "telemetry" else keys.event)(drone), pack(mission_id, run, 0, drone, body))
+        for wall, kind, drone, run, body in recorded_samples(run_dir)
+    ]
+    return await _put_paced(mesh, messages, speed)
+
+
+async def _put_paced(mesh: Mesh, messages: list[tuple[float, str, bytes]], speed: float) -> int:
+    """Put (seconds, key, payload) on the mesh at the pace of their seconds / ``speed``."""
+    if not messages:
         return 0
-    first = samples[0][0]
+    first = messages[0][0]
     started = time.monotonic()
-    for wall, kind, drone, run, body in samples:
-        delay = (wall - first) / speed - (time.monotonic() - started)
+    for when, key, payload in messages:
+        delay = (when - first) / speed - (time.monotonic() - started)
         if delay > 0:
             await asyncio.sleep(delay)
-        key = keys.telemetry(drone) if kind == "telemetry" else keys.event(drone)
-        mesh.put(key, pack(mission_id, run, 0, drone, body))
-    return len(samples)
+        mesh.put(key, payload)
+    return len(messages)
 
 
 def recording_messages(path: Path) -> list[tuple[float, str, bytes | bool]]:
@@ -235,13 +242,4 @@ async def replay_recording(path: Path, mesh: Mesh, speed: float = 1.0) -> int:
     Membership cannot be put back (it is the agents' own liveliness): it is left out.
     """
     messages = [m for m in recording_messages(path) if not isinstance(m[2], bool)]
-    if not messages:
-        return 0
-    first = messages[0][0]
-    started = time.monotonic()
-    for when, key, payload in messages:
-        delay = (when - first) / speed - (time.monotonic() - started)
-        if delay > 0:
-            await asyncio.sleep(delay)
-        mesh.put(key, payload)
-    return len(messages)
+    return await _put_paced(mesh, messages, speed)  # type: ignore[arg-type]
