@@ -38,7 +38,10 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import fcntl
 import math
+import struct
+import termios
 import time
 import zlib
 from collections.abc import Callable
@@ -648,8 +651,7 @@ class EmulatedTello(asyncio.DatagramProtocol):
             if sag is not None and not self._sagged and now >= sag[0]:
                 self._sagged = True
                 self.energy_left_j = max(0.0, self.energy_left_j - power.battery_j * sag[1] / 100.0)
-            if self.flying and self._autoland_due(now):
-                self._fall_quiet(f"(auto-land: no command for {self.config.autoland_s:g} s)")
+            self._land_if_quiet(now)
             if self.flying and self.energy_left_j <= 0:
                 self._fall_quiet("(battery empty: landing)")
 
@@ -669,11 +671,32 @@ class EmulatedTello(asyncio.DatagramProtocol):
         self.pose.z = max(10.0, self.pose.z + up * dt)
         self.pose.yaw = _signed(self.pose.yaw + yaw_rate * dt)
 
+    def _land_if_quiet(self, now: float) -> None:
+        """The physics tick's auto-land: no command for ``autoland_s`` (virtual), none waiting unread."""
+        if self.flying and self._autoland_due(now) and not self._datagram_waiting():
+            self._fall_quiet(f"(auto-land: no command for {self.config.autoland_s:g} s)")
+
     def _autoland_due(self, now: float) -> bool:
         if now - self.quiet_since_s <= self.config.autoland_s:
             return False
         moving = self.motion is not None and not self.motion.done()
         return self.config.autoland_from == "received" or not moving
+
+    def _datagram_waiting(self) -> bool:
+        """A command sits in the socket, not yet read: it came before this tick, so the drone heard it.
+
+        Without this look, a moment in which this process was busy (ten drones on one loop, a
+        host short of CPU) would land a drone whose keepalive had arrived in time: a tick due
+        during that moment can run before the loop reads the socket again. The auto-land waits
+        the one tick it takes to read it (and a silent drone, which ignores it, lands then).
+        """
+        sock = self.transport.get_extra_info("socket") if self.transport is not None else None
+        if sock is None:
+            return False
+        with contextlib.suppress(OSError):
+            pending = fcntl.ioctl(sock.fileno(), termios.FIONREAD, b"\0\0\0\0")
+            return struct.unpack("i", pending)[0] > 0  # (Linux: the size of the next datagram)
+        return False
 
     def _fall_quiet(self, why: str) -> None:
         """It lands by itself (a Tello descends slowly; this one at once); a motion in progress ends unanswered."""

@@ -14,12 +14,13 @@ distance/speed x 1.5 + a margin, and stale replies are drained before each comma
 checked; ``emergency`` bypasses the queue; arguments are cast to ``int`` and range-checked
 before anything is sent.
 
-Keeping the drone alive: from takeoff until it is told to land, a keeper task sends
+Keeping the drone alive: from takeoff until it is told to land, a keeper thread sends
 ``keepalive`` whenever ``keepalive_s`` of *drone* time (real seconds x the time factor) have
 passed since the last command was sent, whatever the flight is doing meanwhile (hovering at a
 cell, holding while the swarm re-plans, waiting for its turn or for a reply, flying home). Its
 wake-up is scheduled for that moment; a keepalive that falls due during a motion goes out right
-after the motion's reply (one worker: never during a motion). No motion may last longer than
+after the motion's reply (one worker: never during a motion), unless the flight's next command
+does. The keeper is a thread, so that a busy event loop cannot silence the drone. No motion may last longer than
 ``LONGEST_SILENCE_S``, so the drone hears a command at least every ~10 s under either reading of
 the Tello's 15 s auto-land rule.
 """
@@ -27,6 +28,7 @@ the Tello's 15 s auto-land rule.
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import contextlib
 import logging
 import math
@@ -195,10 +197,11 @@ class TelloDrone:
         """Set by ``emergency`` and ``close``: a command still waiting for its reply gives up."""
         self._sent_at: float | None = None
         """Real (monotonic) time the last command went out."""
-        self._keeper: asyncio.Task | None = None
-        self._pending = 0
-        """Commands handed to the worker and not yet answered (counted on the event loop)."""
-        self._idle: asyncio.Event | None = None
+        self._keeper: tuple[threading.Thread, threading.Event] | None = None
+        """The keeper thread and the event that ends it, from takeoff until the drone is told to land."""
+        self._queued = 0
+        """Items handed to the worker and not yet done (counted in the threads, under ``_work``)."""
+        self._work = threading.Condition()
         self.keepalives = 0
         """``keepalive``s sent (by the keeper, while airborne)."""
         self.longest_silence_s = 0.0
@@ -299,74 +302,93 @@ class TelloDrone:
     # ------------------------------------------------------------------ keeping it alive
     def _start_keeper(self) -> None:
         if self.keepalive_s is not None and self._keeper is None:
-            self._keeper = asyncio.get_running_loop().create_task(self._keep_alive(self.keepalive_s / self.time_factor))
+            stop = threading.Event()
+            interval = self.keepalive_s / self.time_factor
+            thread = threading.Thread(
+                target=self._keep_alive, args=(interval, stop), name=f"keeper-{self.name}", daemon=True
+            )
+            self._keeper = (thread, stop)
+            thread.start()
 
-    def _stop_keeper(self) -> None:
-        if self._keeper is not None:
-            self._keeper.cancel()
-            self._keeper = None
+    def _stop_keeper(self) -> threading.Thread | None:
+        """End the keeper (at once: it sends nothing more); returns its thread, for ``close`` to join."""
+        if self._keeper is None:
+            return None
+        thread, stop = self._keeper
+        self._keeper = None
+        stop.set()
+        with self._work:
+            self._work.notify_all()
+        return thread
 
-    async def _keep_alive(self, interval: float) -> None:
-        """Sleep until ``interval`` (real s) after the last command sent; then queue a ``keepalive``.
+    def _submit(self, fn: Callable[..., Any], *args: Any) -> concurrent.futures.Future[Any]:
+        """Hand ``fn`` to the worker (any thread); the keeper sees it queued until it is done."""
+        with self._work:
+            future = self._worker.submit(fn, *args)
+            self._queued += 1
+        future.add_done_callback(self._done_in_worker)
+        return future
 
-        The worker sends it only if still due when its turn comes (a command may have gone out
-        meanwhile). A lost reply is not an error here: a drone that is gone is noticed by its
-        state going stale, by whatever the flight does next.
+    def _done_in_worker(self, _future: concurrent.futures.Future[Any]) -> None:
+        with self._work:
+            self._queued -= 1
+            self._work.notify_all()
+
+    def _keep_alive(self, interval: float, stop: threading.Event) -> None:
+        """The keeper thread: a ``keepalive`` once ``interval`` (real s) passed since the last command sent.
+
+        A thread, not a task on the event loop: the loop may be busy for a moment (a schedule
+        computed, a frame encoded, a host short of CPU), and at a time factor of 50 a third of a
+        second of it is 15 s of drone time, the Tello's auto-land. While the worker has a command
+        (a motion, most often), the keepalive waits for it (one worker: never during a motion);
+        once it is done, the flight has a tenth of the interval to queue its next command, which
+        makes a keepalive needless. The worker sends it only if still due when its turn comes. A
+        lost reply is not an error here: a drone that is gone is noticed by its state going stale,
+        by whatever the flight does next.
         """
-        while True:
+        grace = interval * 0.1
+        while not stop.is_set():
             sent = self._sent_at if self._sent_at is not None else time.monotonic()
             delay = sent + interval - time.monotonic()
             if delay > 0:
-                await asyncio.sleep(delay)
+                stop.wait(delay)
                 continue
-            if self._pending:
-                # A command is on its way (a motion, most often): it goes out, or its answer comes,
-                # before a keepalive could. Once it is done, the flight's next command (queued in
-                # the same turn of the loop, if there is one) makes a keepalive needless.
-                await self._idle_event().wait()
-                await asyncio.sleep(0)
-                continue
+            with self._work:
+                busy = self._queued > 0
+                if busy:
+                    self._work.wait_for(lambda: not self._queued or stop.is_set(), timeout=interval)
+            if busy:
+                stop.wait(grace)
+                continue  # looked at again: a command sent meanwhile puts the keepalive off
             try:
-                queued = self._worker.submit(self._keepalive_if_due, interval)
+                queued = self._submit(self._keepalive_if_due, interval)
             except RuntimeError:
                 return  # the worker was shut down: the drone is closed
             with contextlib.suppress(Exception):
-                await asyncio.wrap_future(queued)
+                queued.result()
 
     def _keepalive_if_due(self, interval: float) -> None:
         """In the worker: a ``keepalive`` if nothing was sent for ``interval`` (a little early is fine)."""
+        if self._keeper is None:
+            return  # told to land (or closed) meanwhile: not kept alive any more
         if self._sent_at is not None and time.monotonic() - self._sent_at < interval * 0.98:
             return
         self.keepalives += 1
         self._send("keepalive", self._reply_timeout())
 
-    def _idle_event(self) -> asyncio.Event:
-        if self._idle is None:
-            self._idle = asyncio.Event()
-            self._idle.set()
-        return self._idle
-
     async def _command(self, command: str, timeout: float) -> str:
         """Send ``command`` through the worker; raise ``DroneUnresponsive`` if the state goes stale meanwhile."""
         self._loop = asyncio.get_running_loop()
-        idle = self._idle_event()
-        future = asyncio.wrap_future(self._worker.submit(self._send, command, timeout))
-        self._pending += 1
-        idle.clear()
-        try:
-            deadline = time.monotonic() + timeout + 2.0
-            while True:
-                done, _ = await asyncio.wait({future}, timeout=self._until_stale())
-                if done:
-                    return future.result()
-                if self._latest is not None and self.latest() is None:
-                    raise DroneUnresponsive(f"{self.name}: no state for {self.stale_after_s:g} s during {command!r}")
-                if time.monotonic() > deadline:
-                    raise DroneUnresponsive(f"{self.name}: {command!r} did not return within {timeout + 2:g} s")
-        finally:
-            self._pending -= 1
-            if not self._pending:
-                idle.set()
+        future = asyncio.wrap_future(self._submit(self._send, command, timeout))
+        deadline = time.monotonic() + timeout + 2.0
+        while True:
+            done, _ = await asyncio.wait({future}, timeout=self._until_stale())
+            if done:
+                return future.result()
+            if self._latest is not None and self.latest() is None:
+                raise DroneUnresponsive(f"{self.name}: no state for {self.stale_after_s:g} s during {command!r}")
+            if time.monotonic() > deadline:
+                raise DroneUnresponsive(f"{self.name}: {command!r} did not return within {timeout + 2:g} s")
 
     def _reply_timeout(self) -> float:
         """Real seconds to wait for a query's or a setting's reply: ``response_timeout``, but in the
@@ -563,8 +585,10 @@ class TelloDrone:
         return await self._query("battery?", int)
 
     async def close(self) -> None:
-        self._stop_keeper()
+        keeper = self._stop_keeper()
         self._abandon.set()
+        if keeper is not None:
+            await asyncio.to_thread(keeper.join, 1.0)  # it ends at once, or after a reply wait it abandons
         grabber, self._grabber = self._grabber, None
         if grabber is not None:
             with contextlib.suppress(Exception):  # no reply awaited: closing must not wait on the drone

@@ -6,6 +6,7 @@ import asyncio
 import gc
 import itertools
 import socket
+import threading
 import time
 
 import numpy as np
@@ -256,6 +257,61 @@ async def test_the_keeper_holds_an_accelerated_drone_up_through_a_minute_of_hove
         arrivals = [e.virtual_s for e in rig.emulator.log if not e.command.startswith("(")]
         assert max(b - a for a, b in itertools.pairwise(arrivals)) < 11.0
         assert rig.drone.longest_silence_s < 11.0
+
+
+@pytest.mark.slow
+async def test_a_busy_event_loop_does_not_silence_the_drone():
+    """The keeper is a thread: the agent's loop held up for 0.6 s (30 drone s at x50: a schedule
+    computed, a host short of CPU) and the drone, on an emulator running apart, stays up."""
+    loop = asyncio.new_event_loop()
+    thread = threading.Thread(target=loop.run_forever, name="emulator-loop", daemon=True)
+    thread.start()
+    config = _config(time_factor=50.0)
+    fleet = EmulatedFleet([config])
+    asyncio.run_coroutine_threadsafe(fleet.__aenter__(), loop).result(5.0)
+    link = TelloLink(0, 0, bind_host="127.0.0.1")
+    drone = TelloDrone("test", config.host, link, time_factor=50.0)
+    try:
+        emulator = fleet.drones[config.host]
+        await drone.connect()
+        await drone.takeoff()
+        before = drone.keepalives
+        time.sleep(0.6)  # the event loop does nothing else meanwhile
+        assert drone.keepalives - before >= 4  # every 5 drone s of the 30
+        assert emulator.flying and not any("auto-land" in e.command for e in emulator.log)
+        await drone.land()
+    finally:
+        await drone.close()
+        link.close()
+        asyncio.run_coroutine_threadsafe(fleet.__aexit__(None, None, None), loop).result(5.0)
+        loop.call_soon_threadsafe(loop.stop)
+        thread.join(5.0)
+        loop.close()
+
+
+@pytest.mark.slow
+async def test_a_command_that_came_while_the_emulator_was_busy_counts():
+    """A tick that runs before the emulator reads its socket (its loop was held up) does not land
+    a drone whose keepalive is waiting there, unread: the drone heard it in time."""
+    async with _Rig(time_factor=50.0) as rig:
+        rig.drone.keepalive_s = None  # sent by hand here
+        await rig.drone.connect()
+        await rig.drone.takeoff()
+        time.sleep(0.2)  # 10 drone s, this loop (the emulator's too) held up
+        rig.drone._sent("keepalive")  # arrives in time ...
+        time.sleep(0.15)  # ... and waits unread: 17.5 drone s since the takeoff's end
+        rig.emulator._land_if_quiet(rig.emulator.virtual_s)  # the tick that comes first
+        assert rig.emulator.flying
+        for _ in range(50):  # bounded: the loop reads it now
+            if rig.emulator.executed("keepalive"):
+                break
+            await asyncio.sleep(0.005)
+        assert rig.emulator.flying and rig.emulator.executed("keepalive")
+        for _ in range(100):  # and without another command it lands 15 drone s later (0.3 s)
+            if not rig.emulator.flying:
+                break
+            await asyncio.sleep(0.02)
+        assert not rig.emulator.flying
 
 
 @pytest.mark.slow
