@@ -1,14 +1,15 @@
 #!/usr/bin/env bash
 # The edge-to-cloud deployment on one Linux machine: three "hosts" as network namespaces.
 #
-#   cloud  (10.201.1.1, 10.201.2.1): the cloud router, and the operator recording telemetry
+#   cloud  (10.201.1.1, 10.201.2.1): the cloud router, and the operator recording the mission (MCAP)
 #   site-a (10.201.1.2): its router (connected to the cloud), drones 1-3 (emulated) and agents 1-3
 #   site-b (10.201.2.2): its router (connected to the cloud), drones 4-5 (emulated) and agents 4-5
 #
 # Everything runs with the security profile of `swarmsense deploy secure` (mTLS, users and
 # passwords, access control; no plain TCP). The mission (deploy/netns-mission.toml) is planned
 # with EPOS across the three hosts and flown; while all five drones are in the air the link
-# between site A and the cloud is cut, then restored. The script then checks the run
+# between site A and the cloud is cut, then restored. The cloud then writes the run's report from
+# its recording alone (swarmsense report --recording), the script checks the run
 # (deploy/netns_check.py) and tears everything down. Exit 0 when every check passes.
 #
 # Usage (as root): deploy/netns-demo.sh [WORKDIR]     environment: PYTHON (a Python with swarmsense
@@ -91,7 +92,7 @@ in_ns "$CLOUD" "$PYTHON" -m swarmsense router --config "$SECURE/router.json5" \
 PIDS+=($!)
 wait_for "$LOGS/router-cloud.log" "listening on" 30
 in_ns "$CLOUD" "$PYTHON" -m swarmsense watch netns --config "$SECURE/operator.json5" \
-  --connect tls/10.201.1.1:7447 --snapshot --record "$WORK/cloud-recording.jsonl" > "$LOGS/watch.log" 2>&1 &
+  --connect tls/10.201.1.1:7447 --snapshot --record "$WORK/cloud-recording.mcap" > "$LOGS/watch.log" 2>&1 &
 WATCH=$!
 PIDS+=($WATCH)
 
@@ -148,18 +149,26 @@ for entry in "${AGENTS[@]}"; do
   echo "$k $code" >> "$WORK/exit-codes.txt"
   [ "$code" = 0 ] || FAILED=1
 done
-sleep 1  # the last telemetry reaches the cloud recording
-kill -TERM "$WATCH" 2>/dev/null || true
-# Each site's emulator writes its command and airspace log as it stops (TERM to the Python
-# process itself: the recorded PIDs are the wrappers').
-for ns in "$SITE_A" "$SITE_B"; do
+# Ends the Python processes in namespace NS whose command line has TEXT (TERM to the process
+# itself: the recorded PIDs are the wrappers'), waiting for each at most 10 s.
+stop_in_ns() {
+  local ns="$1" text="$2"
   for pid in $(ip netns pids "$ns" 2>/dev/null); do
-    if tr '\0' ' ' < "/proc/$pid/cmdline" 2>/dev/null | grep -q "swarmsense emulate"; then
+    if tr '\0' ' ' < "/proc/$pid/cmdline" 2>/dev/null | grep -q "$text"; then
       kill -TERM "$pid" 2>/dev/null || true
-      for _ in $(seq 100); do kill -0 "$pid" 2>/dev/null || break; sleep 0.1; done  # at most 10 s
+      for _ in $(seq 100); do kill -0 "$pid" 2>/dev/null || break; sleep 0.1; done
     fi
   done
-done
+}
+sleep 1  # the agents' last records and telemetry reach the cloud recording
+kill -TERM "$WATCH" 2>/dev/null || true
+stop_in_ns "$CLOUD" "swarmsense watch"  # (its recording is whole once it has stopped)
+# Each site's emulator writes its command and airspace log as it stops.
+for ns in "$SITE_A" "$SITE_B"; do stop_in_ns "$ns" "swarmsense emulate"; done
+
+say "the cloud's report, from its recording alone (the agents' records stay at the sites)"
+ss report "$WORK/cloud" --recording "$WORK/cloud-recording.mcap" --mission "$MISSION" \
+  > "$LOGS/cloud-report.log" 2>&1 || FAILED=1
 
 say "one host for comparison: the same EPOS phase with every agent on loopback"
 ss launch "$MISSION" --plan-only --out "$WORK/one-host" > "$LOGS/one-host.log" 2>&1 || FAILED=1

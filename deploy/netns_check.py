@@ -1,6 +1,7 @@
 """Checks a run of ``deploy/netns-demo.sh``; prints what it measured; exit 0 when all pass.
 
-Standalone (JSON only), so that it reads the run folder wherever it was written:
+Standalone (JSON, and the cloud's MCAP recording through swarmsense's reader), so that it
+reads the run folder wherever it was written:
 
 * every agent exited 0, every line of its records parses, and each drone's last trip ended on
   the ground (landed, or at its battery reserve);
@@ -9,6 +10,8 @@ Standalone (JSON only), so that it reads the run folder wherever it was written:
   between the cut and the restore);
 * the cloud's recording got site B's telemetry during the cut and none of site A's, and site
   A's telemetry again after the restore; and cell pictures (JPEG) from both sites;
+* the cloud's report, written from its recording alone, has every agent's records byte for byte
+  and counts every drone's sensing;
 * the first round chose the plans the same mission chooses with every agent on one host, and
   the EPOS phase across the three hosts against one host; how soon site A was heard again.
 """
@@ -28,6 +31,23 @@ DETECTION_S = 2.0
 def records(path: Path) -> list[dict]:
     lines = path.read_text(encoding="utf-8").splitlines()
     return [json.loads(line) for line in lines if line.strip()]
+
+
+def recorded(path: Path) -> list[dict]:
+    """The cloud's MCAP recording as ``{"key", "time", "sender", "body"}`` (a frame's JPEG in ``jpeg``)."""
+    from swarmsense.mission.live.mcap_recording import read_recording
+
+    out, image = [], None
+    for topic, schema, log_ns, _, message in read_recording(path):
+        if schema == "foxglove.CompressedImage":
+            image = base64.b64decode(message["data"])
+        elif topic.endswith("/frame/info"):
+            out.append({"key": topic.removesuffix("/info"), "time": log_ns / 1e9, "sender": message["sender"],
+                        "body": {**message["body"], "jpeg": image or b""}})  # fmt: skip
+            image = None
+        elif "sender" in message:
+            out.append({"key": topic, "time": log_ns / 1e9, "sender": message["sender"], "body": message["body"]})
+    return out
 
 
 def main() -> int:
@@ -81,8 +101,8 @@ def main() -> int:
         count = flying_between(agents, args.cut, args.restore)
         check(count > 0, f"site {name} kept flying during the cut ({count} flight events)")
 
-    recording = records(args.work / "cloud-recording.jsonl")
-    telemetry = [r for r in recording if r["key"].endswith("/telemetry") and "sender" in r]
+    recording = recorded(args.work / "cloud-recording.mcap")
+    telemetry = [r for r in recording if r["key"].endswith("/telemetry")]
 
     def samples(agents: list[int], start: float, end: float) -> int:
         return sum(1 for r in telemetry if r["sender"] in agents and start < r["time"] < end)
@@ -95,13 +115,36 @@ def main() -> int:
     check(after_a > 0, f"site A's telemetry reached the cloud again after the restore ({after_a} samples)")
 
     # The sensor data: each site's cell pictures (JPEG) in the cloud's recording, readable.
-    frames = [r for r in recording if r["key"].endswith("/frame") and "sender" in r]
-    readable = [r for r in frames if base64.b64decode(r["body"].get("jpeg_base64", ""))[:2] == b"\xff\xd8"]
+    frames = [r for r in recording if r["key"].endswith("/frame")]
+    readable = [r for r in frames if r["body"]["jpeg"][:2] == b"\xff\xd8"]
     frames_a = sum(r["sender"] in site_a for r in readable)
     frames_b = sum(r["sender"] in site_b for r in readable)
     check(frames_a > 0 and frames_b > 0, f"the cloud recorded pictures from both sites (A {frames_a}, B {frames_b})")
     check(len(readable) == len(frames), f"every recorded picture is a JPEG ({len(readable)} of {len(frames)})")
-    frame_bytes = [len(base64.b64decode(r["body"]["jpeg_base64"])) for r in readable]
+    frame_bytes = [len(r["body"]["jpeg"]) for r in readable]
+
+    # The cloud's own report, from the recording alone: every agent's records as the agent wrote
+    # them (what the cut kept from the cloud came with the agent's last sweep), all the sensing.
+    cloud = args.work / "cloud"
+    same = [
+        k for k in site_a + site_b
+        if (cloud / "agents" / f"agent-{k}" / "records.jsonl").is_file()
+        and (cloud / "agents" / f"agent-{k}" / "records.jsonl").read_bytes()
+        == (args.work / "agents" / f"agent-{k}" / "records.jsonl").read_bytes()
+    ]  # fmt: skip
+    check(same == site_a + site_b, f"the cloud's recording holds every agent's records, byte for byte ({same})")
+    try:
+        cloud_run = json.loads((cloud / "results.json").read_text())
+    except (OSError, ValueError) as exc:
+        cloud_run = {}
+        check(False, f"the cloud wrote results.json from its recording ({exc})")
+    sensed = sum(r["seconds"] for recs in by_agent.values() for r in recs if r.get("kind") == "sensed")
+    cloud_sensed = sum(cloud_run.get("sensed_s", []))
+    check(
+        abs(cloud_sensed - sensed) < 1e-6 and sensed > 0,
+        f"the cloud's results count every drone's sensing ({cloud_sensed:.1f} s; the agents' records: {sensed:.1f} s)",
+    )
+    check((cloud / "report" / "index.html").is_file(), "the cloud's report page was written")
 
     # The air: each site's drones flew at once in their room, and never came too close.
     airspaces = {}

@@ -209,6 +209,27 @@ def test_swarmsense_report_regenerates_everything_from_the_records_alone(demo, t
     assert (run / "data" / "visits.csv").read_text() == (out / "coordinated" / "data" / "visits.csv").read_text()
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("case", ["coordinated", "greedy"])
+def test_a_cases_report_comes_from_its_recording_alone(demo, case, tmp_path):
+    """The cloud's view of a deployment: no agent folder, no results, only recording.mcap and the mission."""
+    out, _ = demo
+    run = out / case
+    cloud = tmp_path / "cloud"
+    recording, mission = run / "recording.mcap", run / "mission.toml"
+    assert main(["report", str(cloud), "--recording", str(recording), "--mission", str(mission)]) == 0
+    for drone in range(1, 11):
+        name = f"agent-{drone}/records.jsonl"
+        assert (cloud / "agents" / name).read_bytes() == (run / "agents" / name).read_bytes(), name
+    rebuilt, flown = json.loads((cloud / "results.json").read_text()), _results(out, case)
+    assert rebuilt["beta"] == flown["beta"] and rebuilt["drones"] == flown["drones"]
+    for key in ("sensed_s", "energy_measured_j", "final_inefficiency", "rounds", "frames", "mission_s"):
+        assert rebuilt[key] == flown[key], key
+    assert rebuilt["epos"]["global_cost"] == flown["epos"]["global_cost"]
+    assert (cloud / "data" / "visits.csv").read_text() == (run / "data" / "visits.csv").read_text()
+    assert len(_figures(cloud / "report")) == 5  # the mosaic too: the pictures came from the mesh's JPEGs
+
+
 def test_report_of_a_folder_that_is_not_a_run_says_so(tmp_path, capsys):
     assert main(["report", str(tmp_path)]) == 2
     assert "no mission.toml (not a run folder" in capsys.readouterr().err

@@ -68,6 +68,10 @@ class KeySpace:
         """The downward camera's picture of each sensed cell (a JPEG of a few kB)."""
         return f"{self.root}/drone/{drone}/frame"
 
+    def records(self, drone: int) -> str:
+        """The agent's folder as it grows (its records' lines, its small files): for a recorder elsewhere."""
+        return f"{self.root}/drone/{drone}/records"
+
     @property
     def control(self) -> str:
         return f"{self.root}/control"

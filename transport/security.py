@@ -199,6 +199,7 @@ def access_policy(keys: KeySpace, agents: list[int]) -> dict[str, Any]:
             keys.event(agent),
             keys.airspace(agent),
             keys.frame(agent),
+            keys.records(agent),
         ]
         rules.append(_rule(f"{name}-publish", ["put"], "ingress", own))
         tokens = [keys.alive(agent), f"{root}/epos/*/done/{agent}"]

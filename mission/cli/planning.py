@@ -14,7 +14,7 @@ from swarmsense.agents.outputs import write_outputs
 from swarmsense.agents.properties import load_experiment
 from swarmsense.agents.run import run_epos
 from swarmsense.mission.cli.common import UsageError, example_mission, progress_bars
-from swarmsense.mission.model.mission_file import load_mission
+from swarmsense.mission.model.mission_file import MissionError, load_mission
 
 
 def cmd_epos(args: argparse.Namespace, console: Console) -> int:
@@ -109,6 +109,8 @@ def cmd_report(args: argparse.Namespace, console: Console) -> int:
     from swarmsense.mission.results.report import ReportError, write_comparison, write_report
 
     run_dir = Path(args.run_dir)
+    if args.recording:
+        _rebuild(run_dir, Path(args.recording), args.mission, console)
     cases = [c for c in ("coordinated", "greedy") if (run_dir / c / "results.json").is_file()]
     try:
         if not (run_dir / "results.json").is_file() and cases:
@@ -121,6 +123,23 @@ def cmd_report(args: argparse.Namespace, console: Console) -> int:
         raise UsageError(str(exc)) from None
     console.print(f"wrote {index}")
     return 0
+
+
+def _rebuild(run_dir: Path, recording: Path, mission_file: str | None, console: Console) -> None:
+    """Put ``run_dir`` together from ``recording`` where the agents' records are not there."""
+    from swarmsense.mission.live.rebuild import RebuildError, rebuild_run
+    from swarmsense.mission.results.assemble import IncompleteRun
+
+    source = Path(mission_file) if mission_file else run_dir / "mission.toml"
+    if not source.is_file():
+        raise UsageError(f"{run_dir}: no mission.toml; say which mission the recording is of (--mission FILE)")
+    try:
+        mission = load_mission(source)
+        done = rebuild_run(recording, run_dir, mission)
+    except (MissionError, RebuildError, IncompleteRun) as exc:
+        raise UsageError(str(exc)) from None
+    for line in done.lines():
+        console.print(line, markup=False, highlight=False)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -152,4 +171,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     report = sub.add_parser("report", help="regenerate a run folder's report/ from its records (no mesh, no drones)")
     report.add_argument("run_dir", help="a run folder of plan, launch or demo (a demo folder: both cases)")
+    report.add_argument(
+        "--recording",
+        help="an MCAP recording of the run (watch --record, launch's recording.mcap): the agents' folders, "
+        "frames and results.json missing from RUN_DIR are written from it first (a deployment's agents "
+        "keep their records on their own machines)",
+    )
+    report.add_argument("--mission", help="the mission file, if RUN_DIR has no mission.toml yet (with --recording)")
     report.set_defaults(handler=cmd_report)

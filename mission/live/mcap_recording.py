@@ -81,6 +81,23 @@ def free_name(path: Path) -> Path:
     return found
 
 
+def _records_text(body: dict[str, Any]) -> dict[str, Any]:
+    """A ``records`` batch (``swarm.records_feed``) with its UTF-8 bytes as text: ``{"seq", "at", "text", "files"}``.
+
+    Anything that is not such a batch is kept as it came (``rebuild`` counts it as unreadable).
+    """
+    text, files = body.get("text"), body.get("files")
+    if not isinstance(text, bytes) or not isinstance(files, dict):
+        return body
+    if not all(isinstance(v, bytes) for v in files.values()):
+        return body
+    try:
+        decoded = {str(name): data.decode("utf-8") for name, data in files.items()}
+        return {"seq": body.get("seq"), "at": body.get("at"), "text": text.decode("utf-8"), "files": decoded}
+    except UnicodeDecodeError:
+        return body
+
+
 class McapRecorder:
     """Appends what ``watch`` receives to an MCAP file (same ``add``/``close`` as ``Recorder``)."""
 
@@ -155,6 +172,8 @@ class McapRecorder:
             message = {"sender": envelope.sender, "run": envelope.run, "body": _plain(info)}
             self._write(f"{key}/info", "swarmsense.Envelope", _ENVELOPE, message, publish_ns)
             return
+        if kind == "records":
+            body = _records_text(body)  # an agent's folder as text a person (and Foxglove) can read
         message = {"sender": envelope.sender, "run": envelope.run, "body": _plain(body)}
         self._write(key, f"swarmsense.{kind.capitalize()}", _ENVELOPE, message, publish_ns)
 

@@ -84,6 +84,7 @@ async def _follow(dashboard, config, console, duration, refresh_hz, live, record
         subscribe_swarm(mesh, dashboard.keys, inbox)
         if isinstance(recorder, McapRecorder):
             mesh.subscribe(f"{dashboard.keys.root}/drone/*/plan", inbox)
+            mesh.subscribe(f"{dashboard.keys.root}/drone/*/records", inbox)
             mesh.subscribe(dashboard.keys.control, inbox)
         view = (
             Live(dashboard.render(), console=console, refresh_per_second=refresh_hz, transient=False) if live else None
@@ -239,7 +240,8 @@ def recording_messages(path: Path) -> list[tuple[float, str, bytes | bool]]:
 async def replay_recording(path: Path, mesh: Mesh, speed: float = 1.0) -> int:
     """Put a recording's messages back on the mesh with their original pacing / ``speed``.
 
-    Membership cannot be put back (it is the agents' own liveliness): it is left out.
+    Membership cannot be put back (it is the agents' own liveliness): it is left out, and so are
+    the agents' folders (``records``: what ``report --recording`` reads, not the live view).
     """
-    messages = [m for m in recording_messages(path) if not isinstance(m[2], bool)]
+    messages = [m for m in recording_messages(path) if not isinstance(m[2], bool) and not m[1].endswith("/records")]
     return await _put_paced(mesh, messages, speed)  # type: ignore[arg-type]

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import IO, Any
 
@@ -31,16 +32,24 @@ def run_folder_of(out: Path) -> Path:
 
 
 class RecordWriter:
-    """An append-only JSONL log; every line carries the wall and monotonic time of the event."""
+    """An append-only JSONL log; every line carries the wall and monotonic time of the event.
 
-    def __init__(self, path: Path) -> None:
+    ``tee`` gets every line too, as written (the agent's records feed puts them on the mesh,
+    so that a recorder on another machine holds them as well).
+    """
+
+    def __init__(self, path: Path, tee: Callable[[str], None] | None = None) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         self.path = path
+        self.tee = tee
         self._file: IO[str] = path.open("a", encoding="utf-8", buffering=1)
 
     def write(self, event: str, **fields: Any) -> None:
         line = {"event": event, "time": time.time(), "monotonic": time.monotonic(), **fields}
-        self._file.write(json.dumps(line, default=_plain) + "\n")
+        text = json.dumps(line, default=_plain) + "\n"
+        self._file.write(text)
+        if self.tee is not None:
+            self.tee(text)
 
     def close(self) -> None:
         self._file.close()

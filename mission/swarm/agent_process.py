@@ -37,6 +37,7 @@ from swarmsense.mission.results.records import RecordWriter, agent_dir, plan_to_
 from swarmsense.mission.swarm.airspace_board import AirspaceBoard
 from swarmsense.mission.swarm.flying_phase import bring_home, fly_hosted, listen_for_trips
 from swarmsense.mission.swarm.monitor import GRACE_S, MissionMonitor
+from swarmsense.mission.swarm.records_feed import RecordsFeed
 from swarmsense.transport.bridge import Mesh, MeshError
 from swarmsense.transport.config import MeshConfig
 from swarmsense.transport.envelope import pack
@@ -89,22 +90,26 @@ async def run_agents(
     members = mission.fleet.ids
     params = epos_params(mission, beta)
     required = np.asarray(mission.requirements(), dtype=np.float64)
+    keys = KeySpace(mission.mission.id)
     writers: dict[int, RecordWriter] = {}
+    feeds: dict[int, RecordsFeed] = {}
+    """Each hosted drone's folder on the mesh too (``records_feed``), for a recorder elsewhere."""
     for drone in drones:
         folder = agent_dir(out, drone)
         write_plans_json(folder / "plans.json", plans[drone])
-        writers[drone] = RecordWriter(folder / "records.jsonl")
+        feeds[drone] = RecordsFeed(keys, drone, folder)
+        writers[drone] = RecordWriter(folder / "records.jsonl", tee=feeds[drone].line)
         writers[drone].write(
             "planned",
             run=round_config.run,
             mission=mission.mission.id,
             drone=drone,
             seed=seed,
+            beta=params.beta,
             plans=len(plans[drone]),
             members=members,
         )
     hosted = {d: epos_inputs(plans[d]) for d in drones}
-    keys = KeySpace(mission.mission.id)
     state: dict[str, Any] = {}
     progress: dict[str, Any] = {"run": round_config.run, "iteration": -1, "iterations": params.num_iterations}
 
@@ -138,6 +143,10 @@ async def run_agents(
             writer.close()
         return AgentOutcome(EXIT_ROUND_FAILED, str(exc))
     log_all("mesh-open", zid=mesh.zid, mode=mesh_config.mode, time_factor=time_factor)
+    for feed in feeds.values():
+        feed.mesh = mesh
+        feed.flush()
+    feeding = asyncio.gather(*(feed.run() for feed in feeds.values()))
     trips = listen_for_trips(mesh, keys) if fly else None
     execution = mission.execution
     run, reason, rounds_left = round_config.run, "initial", execution.max_rounds
@@ -292,6 +301,9 @@ async def run_agents(
     finally:
         if follower is not None:
             follower.cancel()
+        feeding.cancel()
+        for feed in feeds.values():
+            feed.sweep()  # the last lines (the process's outcome), and the whole folder once more
         outcome.clean_close = await mesh.close()
         for writer in writers.values():
             writer.close()

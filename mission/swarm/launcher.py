@@ -289,6 +289,7 @@ async def _observe(mission, options, mesh, keys, run, groups, logs, flying, on_p
         mesh.subscribe(f"{keys.root}/drone/*/frame", inbox)
     if recorder is not None:
         mesh.subscribe(f"{keys.root}/drone/*/plan", inbox)
+        mesh.subscribe(f"{keys.root}/drone/*/records", inbox)
         mesh.subscribe(keys.control, inbox)
     injected: set[int] = set()  # pids of the processes hit by an agent fault
     injection_log = RecordWriter(logs / "injections.jsonl") if options.inject else None

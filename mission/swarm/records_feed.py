@@ -1,0 +1,144 @@
+"""An agent's folder on the mesh: its records and its small files, for a recorder elsewhere.
+
+On one machine the launcher reads every agent's ``agent-<id>/`` folder when the processes
+end. In a deployment the agents write theirs on their own devices, and the cloud has only
+what came over the mesh. So each agent also puts its folder on ``drone/<id>/records`` as it
+grows: every line of ``records.jsonl`` (through the writer's ``tee``) and the newest text of
+each JSON file beside it (``plans.json``, ``plans-run<r>.json``, ``selection.json``,
+``flight.json``, looked at once a batch by size and modification time), in batches about once
+a second, numbered from 0, as UTF-8 bytes, each with its place in the file (``at``, bytes). As
+its mesh closes, the agent sends the whole folder once more (``sweep``), which fills in any
+batch lost on the way. A recorder (``watch --record``, ``launch``) keeps them in the MCAP
+file; ``swarmsense report --recording`` writes the folders back (``live.rebuild``), and a
+hole in a file's text that the sweep did not fill says what was lost (an agent killed before it).
+
+Only what the agent writes anyway goes out: its telemetry lines are the same samples as the
+telemetry key, about 600 bytes each at ``telemetry_hz``, which roughly doubles an agent's
+telemetry traffic; the EPOS records of a round are a few kB (the root's, with the global
+response, ~20 kB).
+"""
+
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+from typing import Any
+
+from swarmsense.transport.bridge import Mesh
+from swarmsense.transport.envelope import pack
+from swarmsense.transport.keys import KeySpace
+
+FLUSH_S = 1.0
+"""Real seconds between two batches (a batch goes out sooner once it holds ``BATCH_BYTES``)."""
+BATCH_BYTES = 60 * 1024
+"""Text per batch at most, and per mirrored file: under the envelope's 64 kB binary field (its text
+fields are capped at 1 kB, so lines and files go as UTF-8 bytes)."""
+
+
+class RecordsFeed:
+    """One drone's folder, fed line by line and put on the mesh in numbered batches."""
+
+    def __init__(self, keys: KeySpace, drone: int, folder: Path) -> None:
+        self.keys = keys
+        self.drone = drone
+        self.folder = folder
+        self.mesh: Mesh | None = None
+        """Set once the mesh is open; lines written before wait for it (the plans come first)."""
+        self.seq = 0
+        """The next batch's number."""
+        self.kept_local: list[str] = []
+        """Files too big to go out (over ``BATCH_BYTES``: none are, in practice)."""
+        self._lines: list[bytes] = []
+        self._size = 0
+        records = folder / "records.jsonl"
+        self._at = records.stat().st_size if records.is_file() else 0
+        """Where in ``records.jsonl`` the lines waiting to go begin (bytes; the writer appends)."""
+        self._files: dict[str, tuple[int, int]] = {}
+        """Each mirrored file's (size, mtime_ns) as last sent."""
+
+    def line(self, text: str) -> None:
+        """A line of ``records.jsonl`` (the writer's ``tee``); one longer than a batch goes in pieces."""
+        data = text.encode("utf-8")
+        for start in range(0, len(data), BATCH_BYTES):
+            piece = data[start : start + BATCH_BYTES]
+            if self._size + len(piece) > BATCH_BYTES:
+                self.flush()
+            self._lines.append(piece)
+            self._size += len(piece)
+
+    def _changed_files(self) -> dict[str, bytes]:
+        changed: dict[str, bytes] = {}
+        for path in sorted(self.folder.glob("*.json")):
+            try:
+                stat = path.stat()
+                if self._files.get(path.name) == (stat.st_size, stat.st_mtime_ns):
+                    continue
+                data = path.read_bytes()
+            except OSError:
+                continue  # being replaced right now: the next batch has it
+            self._files[path.name] = (stat.st_size, stat.st_mtime_ns)
+            if len(data) > BATCH_BYTES:
+                self.kept_local.append(f"{path.name} ({len(data)} bytes)")
+                continue
+            changed[path.name] = data
+        return changed
+
+    def flush(self) -> None:
+        """Put what came since the last batch (nothing if nothing did); before the mesh is open, keep it."""
+        if self.mesh is None:
+            return
+        files = self._changed_files()
+        if not self._lines and not files:
+            return
+        together: dict[str, bytes] = {}
+        for name in list(files):
+            if sum(map(len, together.values())) + len(files[name]) <= 2 * BATCH_BYTES:
+                together[name] = files.pop(name)
+        batch: list[bytes] = []
+        for piece in self._lines:  # (more than a batch only if the mesh opened late)
+            if batch and sum(map(len, batch)) + len(piece) > BATCH_BYTES:
+                self._put(self._at, b"".join(batch), {})
+                self._at += sum(map(len, batch))
+                batch = []
+            batch.append(piece)
+        self._put(self._at, b"".join(batch), together)
+        self._at += sum(map(len, batch))
+        self._lines, self._size = [], 0
+        for name, data in files.items():  # (the envelope holds 256 kB: the rest go one by one)
+            self._put(self._at, b"", {name: data})
+
+    def sweep(self) -> None:
+        """All of ``records.jsonl`` and every file once more (the agent's last act before its mesh closes).
+
+        A batch lost on the way (a link cut, a recorder that joined late) is filled in: the reader
+        places text by its offset in the file. A few MB at most, for a long real flight.
+        """
+        self.flush()
+        if self.mesh is None:
+            return
+        self._files.clear()
+        files = self._changed_files()
+        path = self.folder / "records.jsonl"
+        try:
+            data = path.read_bytes()[: self._at]  # (what was fed; a line being written stays out)
+        except OSError:
+            data = b""
+        at = 0
+        while at < len(data):
+            end = data.rfind(b"\n", at, at + BATCH_BYTES) + 1 or min(len(data), at + BATCH_BYTES)
+            self._put(at, data[at:end], {})
+            at = end
+        for name, text in files.items():
+            self._put(self._at, b"", {name: text})
+
+    def _put(self, at: int, text: bytes, files: dict[str, bytes]) -> None:
+        body: dict[str, Any] = {"seq": self.seq, "at": at, "text": text, "files": files}
+        assert self.mesh is not None
+        self.mesh.put(self.keys.records(self.drone), pack(self.keys.mission, 0, 0, self.drone, body))
+        self.seq += 1
+
+    async def run(self) -> None:
+        """Flush every ``FLUSH_S`` until cancelled (the agent flushes once more before its mesh closes)."""
+        while True:
+            await asyncio.sleep(FLUSH_S)
+            self.flush()
