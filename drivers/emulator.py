@@ -820,3 +820,4 @@ class EmulatedFleet:
         for drone in self.drones.values():
             with contextlib.suppress(Exception):
                 drone.close()
+        await asyncio.sleep(0)  # a transport's socket closes on the loop's next turn: the ports are free after this

@@ -13,7 +13,7 @@ from rich.console import Console
 
 from swarmsense.agents.agent import NoPlanSelectable
 from swarmsense.agents.properties import PropertiesError
-from swarmsense.mission.cli import operator, planning, swarm
+from swarmsense.mission.cli import fleet, operator, planning, swarm
 from swarmsense.mission.cli.common import UsageError
 from swarmsense.mission.model.mission_file import MissionError
 from swarmsense.transport.bridge import MeshError
@@ -24,7 +24,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="swarmsense", description="UAV swarm intelligence for distributed sensing.")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    for group in (planning, swarm, operator):
+    for group in (planning, swarm, operator, fleet):
         group.register(sub)
     return parser
 

@@ -318,6 +318,8 @@ def cmd_launch(args: argparse.Namespace, console: Console) -> int:
     mission = load_mission(args.mission)
     out = Path(args.out) if args.out else Path("runs") / f"{mission.mission.id}-launch"
     options = _launch_options(args, mission, out)
+    if mission.fleet.driver == "tello" and not options.plan_only:
+        _check_fleet_first(mission, set(args.skip_check), console)
     code, _ = run_launch(mission, options, console, mission.mission.id)
     if code in (0, 4):
         from swarmsense.mission.results.report import write_report
@@ -325,6 +327,25 @@ def cmd_launch(args: argparse.Namespace, console: Console) -> int:
         index = write_report(out)
         console.print(f"wrote {out}/ (report: {index})")
     exit_now(code)
+
+
+def _check_fleet_first(mission, skip: set[str], console: Console) -> None:
+    """Real Tellos: ``fleet check``'s go/no-go before any agent starts; a failed check refuses the launch.
+
+    (Emulated fleets are started by ``launch`` itself and skip it: their faults, injected by reply
+    count for the tests, would count the check's replies too.)
+    """
+    from swarmsense.mission.swarm.fleet_check import CHECKS, check_fleet
+
+    unknown = skip - set(CHECKS)
+    if unknown:
+        raise UsageError(f"--skip-check: {', '.join(sorted(unknown))} is not one of {', '.join(CHECKS)}")
+    reports = asyncio.run(check_fleet(mission, skip=skip))
+    failures = [f.line() for r in reports for f in r.failures]
+    if failures:
+        lines = "\n  ".join(failures)
+        raise UsageError(f"fleet check failed, not launching (--skip-check NAME to fly anyway):\n  {lines}")
+    console.print(f"fleet check: all {len(reports)} drones go", highlight=False)
 
 
 def cmd_emulate(args: argparse.Namespace, console: Console) -> int:
@@ -419,6 +440,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--record", metavar="FILE", help="record the mission's messages here (default: the run folder's recording.mcap)"
     )
     launch.add_argument("--no-record", action="store_true", help="no recording")
+    launch.add_argument(
+        "--skip-check", action="append", default=[], metavar="NAME",
+        help="real Tellos: fly although this check of `fleet check` fails (reachable, state, sdk, serial, battery, "
+        "temperature, wifi, video, pad)",
+    )  # fmt: skip
     launch.add_argument(
         "--web", metavar="[HOST:]PORT", help="serve the live view to browsers meanwhile (read-only; host 127.0.0.1)"
     )

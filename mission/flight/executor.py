@@ -425,6 +425,9 @@ class Flight:
         if not sdk.isdigit() or int(sdk) < 30:
             raise PreflightFailed("sdk", f"SDK {sdk!r}: 3.0 or later is needed (per-drone ports)")
         serial = await self.drone.query("sn?")
+        recorded = next((e.serial for e in self.mission.fleet.drones if e.id == self.drone_id), None)
+        if recorded is not None and serial != recorded:
+            raise PreflightFailed("serial", f"the drone at this address is {serial}, the mission says {recorded}")
         if serial in self.known_serials and self.known_serials[serial] != self.drone_id:
             raise PreflightFailed("serial", f"{serial} is also drone {self.known_serials[serial]}'s serial number")
         capacity = self.mission.drone.battery_energy_j

@@ -169,6 +169,9 @@ class DroneEntry(_Section):
     """Where the drone takes off and lands, in the map frame (x along the columns, y along the rows,
     from cell 0's outer corner); default: the base cell's centre. May lie outside the map, inside
     the geofence."""
+    serial: str | None = Field(default=None, min_length=1, max_length=32, pattern=r"^[A-Za-z0-9]+$")
+    """The drone's serial number (``sn?``; ``fleet scan --write`` fills it in): ``fleet check`` and
+    the preflight refuse a drone that answers with another one (the wrong drone at this address)."""
     airspace: str = Field(default="shared", min_length=1, max_length=64)
     """The room the drone flies in: deconfliction keeps apart the drones of one airspace only
     (the sites of an edge deployment fly in different rooms; a cut between them then does not
@@ -197,10 +200,15 @@ class FleetSpec(_Section):
     @classmethod
     def _distinct(cls, drones: list[DroneEntry]) -> list[DroneEntry]:
         seen: set[int] = set()
+        serials: dict[str, int] = {}
         for drone in drones:
             if drone.id in seen:
                 raise ValueError(f"drone id {drone.id} appears twice")
             seen.add(drone.id)
+            if drone.serial is not None:
+                if drone.serial in serials:
+                    raise ValueError(f"serial {drone.serial} is drone {serials[drone.serial]}'s and drone {drone.id}'s")
+                serials[drone.serial] = drone.id
         return drones
 
     @property
