@@ -230,6 +230,32 @@ def test_a_cases_report_comes_from_its_recording_alone(demo, case, tmp_path):
     assert len(_figures(cloud / "report")) == 5  # the mosaic too: the pictures came from the mesh's JPEGs
 
 
+@pytest.mark.slow
+def test_a_mission_calibrated_on_the_coordinated_run_plans_within_5_percent_of_what_it_measures(demo, tmp_path):
+    """Uncalibrated, each drone's plan is 10-14 % below its battery's drop (takeoff and landing
+    are in no plan, the emulated drones draw 5 % more than the model)."""
+    out, _ = demo
+    calibrated = tmp_path / "calibrated.toml"
+    paper = out / "coordinated" / "mission.toml"
+    assert main(["calibrate", str(out / "coordinated"), "--mission", str(paper), "--out", str(calibrated)]) == 0
+    run = tmp_path / "run"
+    done = subprocess.run(
+        [sys.executable, "-m", "swarmsense", "launch", str(calibrated), "--speed", "50", "--out", str(run)],
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr[-2000:]
+
+    def errors(document: dict) -> list[float]:
+        drones = document["drones"]
+        return [abs(d["energy_measured_j"] - d["energy_planned_j"]) / d["energy_measured_j"] for d in drones]
+
+    before = errors(_results(out, "coordinated"))
+    after = errors(json.loads((run / "results.json").read_text()))
+    assert min(before) > 0.08  # the gap calibration closes
+    assert sorted(after)[len(after) // 2] <= 0.05 and max(after) <= 0.08, after
+    assert "model (J)" in (run / "report" / "report.md").read_text()
+
+
 def test_report_of_a_folder_that_is_not_a_run_says_so(tmp_path, capsys):
     assert main(["report", str(tmp_path)]) == 2
     assert "no mission.toml (not a run folder" in capsys.readouterr().err

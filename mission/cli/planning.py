@@ -142,6 +142,46 @@ def _rebuild(run_dir: Path, recording: Path, mission_file: str | None, console: 
         console.print(line, markup=False, highlight=False)
 
 
+def cmd_calibrate(args: argparse.Namespace, console: Console) -> int:
+    from swarmsense.mission.model.power import power_model
+    from swarmsense.mission.results.calibration import CalibrationError, calibrate, calibrated_mission
+
+    mission = load_mission(args.mission)
+    runs = [Path(r) for r in args.run_dir]
+    for run in runs:
+        if not (run / "agents").is_dir():
+            raise UsageError(f"{run}: no agents/ folder (not a flown run folder of launch or demo)")
+    out = Path(args.out)
+    if out.suffix != ".toml":
+        raise UsageError(f"--out {out}: a mission file ends in .toml")
+    try:
+        fits, fleet = calibrate(runs, mission)
+    except CalibrationError as exc:
+        raise UsageError(str(exc)) from None
+    model = power_model(mission.drone)
+    table = Table(title=f"fitted to {len(runs)} run(s); the model: hover {model.hover_w:.2f} W, "
+                  f"manoeuvre {model.maneuver_w:.2f} W, takeoff/landing not in it")  # fmt: skip
+    for column in ("drone", "hover W", "manoeuvre W", "takeoff/landing J", "readings", "trips", "rms J"):
+        table.add_column(column, justify="right")
+    for drone, fit in [*sorted(fits.items()), (None, fleet)]:
+        table.add_row(
+            "all together" if drone is None else str(drone) + (" (fleet's)" if fit.pooled else ""),
+            f"{fit.hover_w:.2f} +- {fit.hover_sigma_w:.2f}",
+            f"{fit.maneuver_w:.2f} +- {fit.maneuver_sigma_w:.2f}",
+            f"{fit.takeoff_landing_j:.0f} +- {fit.takeoff_landing_sigma_j:.0f}",
+            str(fit.points), str(fit.trips), f"{fit.residual_rms_j:.0f}",
+        )  # fmt: skip
+    if args.json:
+        print(json.dumps({"drones": {str(d): f.to_json() for d, f in fits.items()}, "fleet": fleet.to_json()}))
+    else:
+        console.print(table)
+    out.write_text(calibrated_mission(mission, fits, runs), encoding="utf-8")
+    load_mission(out)  # what was written loads back
+    if not args.json:
+        console.print(f"wrote {out}: the mission with each drone's fitted power", highlight=False)
+    return 0
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     """Add this group's commands to the ``swarmsense`` parser."""
     epos = sub.add_parser("epos", help="run a Java EPOS epos.properties on an EPOS dataset")
@@ -179,3 +219,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     report.add_argument("--mission", help="the mission file, if RUN_DIR has no mission.toml yet (with --recording)")
     report.set_defaults(handler=cmd_report)
+
+    calibrate = sub.add_parser(
+        "calibrate", help="fit each drone's hover and manoeuvre power and takeoff/landing energy to flown runs"
+    )
+    calibrate.add_argument("run_dir", nargs="+", help="flown run folders (launch, or a demo case folder)")
+    calibrate.add_argument("--mission", required=True, help="the mission file to calibrate (TOML)")
+    calibrate.add_argument("--out", required=True, help="the calibrated mission file to write (TOML)")
+    calibrate.add_argument("--json", action="store_true", help="print the fits as JSON")
+    calibrate.set_defaults(handler=cmd_calibrate)

@@ -31,7 +31,6 @@ from swarmsense.mission.flight.safety import Geofence, PreflightFailed, SafetySt
 from swarmsense.mission.model.grid import Grid, pad_cm
 from swarmsense.mission.model.mission_file import Mission
 from swarmsense.mission.model.plans import Plan, home_plan
-from swarmsense.mission.model.power import power_model
 
 MAX_GO_CM = 500
 VERTICAL_SPEED_CM_S = 40
@@ -167,7 +166,7 @@ class Flight:
         self.frames_saved = 0
         self._saving: set[asyncio.Future] = set()
         self.grid = Grid.of(mission.map)
-        self.power = power_model(mission.drone)
+        self.power = mission.power_of(drone_id)
         self.speed_cm_s = max(10, min(100, round(mission.drone.ground_speed_mps * 100)))
         self.state = "waiting"
         self.cell: int = mission.map.base_cell

@@ -18,7 +18,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from swarmsense.agents.costs import GLOBAL_COSTS, LOCAL_COSTS, SCALINGS
 from swarmsense.agents.params import MAX_CHILDREN
 from swarmsense.drivers.base import AUTOLAND_S, LONGEST_SILENCE_S, SILENCE_MARGIN_S
-from swarmsense.mission.model.power import power_model
+from swarmsense.mission.model.power import PowerModel, power_model
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -162,6 +162,16 @@ class EposSpec(_Section):
         return self
 
 
+class DronePower(_Section):
+    """One drone's own energy figures (``swarmsense calibrate`` fits them to its flights): they
+    replace the model's for its plans and its expected energy."""
+
+    hover_w: float = Field(gt=0, le=1000)
+    maneuver_w: float = Field(gt=0, le=1000)
+    takeoff_landing_j: float = Field(default=0.0, ge=0, le=100000)
+    """Energy a trip takes besides its hovers and legs (takeoff, climb and descent, landing)."""
+
+
 class DroneEntry(_Section):
     id: int = Field(ge=0, le=65535)
     host: str = "127.0.0.1"
@@ -176,6 +186,8 @@ class DroneEntry(_Section):
     """The room the drone flies in: deconfliction keeps apart the drones of one airspace only
     (the sites of an edge deployment fly in different rooms; a cut between them then does not
     leave a drone waiting for word from a room it cannot meet)."""
+    power: DronePower | None = None
+    """This drone's calibrated figures; default: the ``[drone]`` model's, with no takeoff/landing energy."""
     command_port: int | None = Field(default=None, ge=1025, le=65535)
     """Local UDP port the agent sends commands from (default 9000 + 3 x the drone's rank in the fleet)."""
     state_port: int | None = Field(default=None, ge=1025, le=65535)
@@ -348,6 +360,15 @@ class Mission(_Section):
                 f"({self.plans.min_cells} cells x {self.plans.hover_seconds:g} s hovering = {smallest:.0f} J)"
             )
         return self
+
+    def power_of(self, drone: int | None) -> PowerModel:
+        """Drone ``drone``'s power figures: its calibrated ``power`` where it has one, else the model's."""
+        model = power_model(self.drone)
+        entry = next((e for e in self.fleet.drones if e.id == drone), None)
+        if entry is None or entry.power is None:
+            return model
+        own = entry.power
+        return PowerModel(own.hover_w, own.maneuver_w, model.ground_speed_mps, own.takeoff_landing_j)
 
     def requirements(self) -> list[float]:
         """Hover seconds required per cell: the list, or equation (1) over the density grid."""

@@ -19,7 +19,7 @@ import numpy as np
 from swarmsense.agents.params import EposParams
 from swarmsense.mission.model.grid import Grid, own_pad
 from swarmsense.mission.model.mission_file import Mission, MissionError
-from swarmsense.mission.model.power import PowerModel, power_model
+from swarmsense.mission.model.power import PowerModel
 from swarmsense.mission.model.tour import shortest_tour
 
 MAX_DRAWS_PER_PLAN = 200
@@ -79,7 +79,7 @@ def stay_plan(cells: int) -> Plan:
 def home_plan(mission: Mission, start: int, drone: int | None = None) -> Plan:
     """Drone ``drone`` in the air at ``start``, sensing nothing more: straight back to its pad (or the base)."""
     pad = None if drone is None else own_pad(mission, drone)
-    return make_plan([], mission, Grid.of(mission.map), power_model(mission.drone), 0.0, start, pad)
+    return make_plan([], mission, Grid.of(mission.map), mission.power_of(drone), 0.0, start, pad)
 
 
 def replan_plans(
@@ -124,7 +124,7 @@ def generate_plans(
     spec = mission.plans
     hover = spec.hover_seconds if hover_seconds is None else hover_seconds
     grid = Grid.of(mission.map)
-    power = power_model(mission.drone)
+    power = mission.power_of(agent_id)
     pad = own_pad(mission, agent_id)
     if candidates is None:
         requirements = mission.requirements()

@@ -47,10 +47,13 @@ class PowerModel:
     hover_w: float
     maneuver_w: float
     ground_speed_mps: float
+    takeoff_landing_j: float = 0.0
+    """A trip's energy besides hovers and legs (takeoff, climb/descent, landing): 0 in the model,
+    fitted per drone by ``swarmsense calibrate``."""
 
     def energy_j(self, distance_m: float, hover_s: float) -> float:
-        """Planned energy of a route: ``P_f * L / v + P_h * t_hover``."""
-        return self.maneuver_w * distance_m / self.ground_speed_mps + self.hover_w * hover_s
+        """Planned energy of a route: ``P_f * L / v + P_h * t_hover`` (+ the takeoff and landing, if calibrated)."""
+        return self.maneuver_w * distance_m / self.ground_speed_mps + self.hover_w * hover_s + self.takeoff_landing_j
 
 
 def induced_velocity(thrust: float, speed: float, pitch: float, c: float) -> float:

@@ -20,24 +20,41 @@ from swarmsense.mission.model.mission_file import Mission
 from swarmsense.mission.model.power import power_model
 
 
+def unplanned_s(
+    mission: Mission, drone: int, cells: list[int], to_first_cell_s: float | None, from_last_cell_s: float | None
+) -> float:
+    """A trip's seconds that its plan has no leg for: takeoff, climb or descent, landing (the time
+    from takeoff to the first cell and from the last cell to the ground, less those two legs)."""
+    if not cells or to_first_cell_s is None or from_last_cell_s is None:
+        return 0.0
+    speed = mission.drone.ground_speed_mps
+    # The legs from and to the drone's pad (or the base cell), as its plans measured them.
+    base, distance = Grid.of(mission.map).tour_ends(mission.map.base_cell, own_pad(mission, drone))
+    first_leg = distance(base, cells[0]) / speed
+    last_leg = distance(cells[-1], base) / speed
+    return max(0.0, to_first_cell_s - first_leg) + max(0.0, from_last_cell_s - last_leg)
+
+
 def account_energy(document: dict[str, Any], mission: Mission) -> None:
     """Add the calibration and error fields to a flown run's ``results.json`` document, in place."""
     power = power_model(mission.drone)
-    grid = Grid.of(mission.map)
     quantum = mission.drone.battery_energy_j / 100.0
     calibrated_total = 0.0
     for drone in document["drones"]:
+        own = mission.power_of(drone["id"])
+        drone["power"] = {"hover_w": own.hover_w, "maneuver_w": own.maneuver_w,
+                          "takeoff_landing_j": own.takeoff_landing_j}  # fmt: skip
+        if "distance_m" in drone and "flight_s" in drone:
+            # What the uncalibrated model says the plan costs (the same as planned, unless calibrated).
+            travel_s = drone["distance_m"] / power.ground_speed_mps
+            drone["energy_model_j"] = power.maneuver_w * travel_s + power.hover_w * (drone["flight_s"] - travel_s)
         if drone.get("flight") != "landed" or drone.get("trips", 1) != 1 or not drone.get("cells"):
             continue  # a stopped, failed or re-planned trip has no single complete plan to compare with
-        cells = drone["cells"]
-        # The legs from and to the drone's pad (or the base cell), as its plans measured them.
-        base, distance = grid.tour_ends(mission.map.base_cell, own_pad(mission, drone["id"]))
-        first_leg = distance(base, cells[0]) / power.ground_speed_mps if cells else 0.0
-        last_leg = distance(cells[-1], base) / power.ground_speed_mps if cells else 0.0
-        calibration_s = max(0.0, drone["takeoff_to_first_cell_s"] - first_leg) + max(
-            0.0, drone["last_cell_to_landed_s"] - last_leg
-        )
-        calibration_j = calibration_s * power.maneuver_w
+        calibration_s = unplanned_s(mission, drone["id"], drone["cells"], drone["takeoff_to_first_cell_s"],
+                                    drone["last_cell_to_landed_s"])  # fmt: skip
+        fitted = drone["id"] in mission.fleet.ids and mission.fleet.entry(drone["id"]).power is not None
+        # (A drone with its own fitted figures has its takeoff and landing in its plans already.)
+        calibration_j = 0.0 if fitted else calibration_s * power.maneuver_w
         drone["calibration_s"] = calibration_s
         drone["calibration_j"] = calibration_j
         drone["energy_calibrated_j"] = drone["energy_planned_j"] + calibration_j

@@ -187,18 +187,20 @@ def drone_rows(document: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
         ]  # fmt: skip
         return header, rows
     header = ["drone", "battery start %", "end %", "diff %", "visited cells", "time (s)", "measured power (W)",
-              "planned hover (W)", "planned manoeuvre (W)", "planned (J)", "calibrated (J)", "measured (J)",
-              "error (J)", "flight"]  # fmt: skip
+              "planned hover (W)", "planned manoeuvre (W)", "model (J)", "planned (J)", "calibrated (J)",
+              "measured (J)", "error (J)", "flight"]  # fmt: skip
     rows = []
     for d in document["drones"]:
         if d.get("battery_end") is None:
-            rows.append([str(d["id"])] + ["-"] * 12 + [str(d.get("flight"))])
+            rows.append([str(d["id"])] + ["-"] * (len(header) - 2) + [str(d.get("flight"))])
             continue
         measured_w = d["energy_measured_j"] / d["time_s"] if d["time_s"] else 0.0
+        own = d.get("power", power)  # (a calibrated drone plans with its own fitted figures)
         rows.append(
             [str(d["id"]), str(d["battery_start"]), str(d["battery_end"]), str(d["battery_start"] - d["battery_end"]),
              " ".join(str(v["cell"]) for v in d["visits"]), f"{d['time_s']:.1f}", f"{measured_w:.2f}",
-             f"{power['hover_w']:.2f}", f"{power['maneuver_w']:.2f}", f"{d['energy_planned_j']:.0f}",
+             f"{own['hover_w']:.2f}", f"{own['maneuver_w']:.2f}", f"{d.get('energy_model_j', float('nan')):.0f}",
+             f"{d['energy_planned_j']:.0f}",
              f"{d.get('energy_calibrated_j', float('nan')):.0f}", f"{d['energy_measured_j']:.0f}",
              f"{d.get('error_j', float('nan')):+.0f}", d["flight"]]
         )  # fmt: skip
