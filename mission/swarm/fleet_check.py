@@ -26,7 +26,7 @@ from swarmsense.drivers.probe import parse_temperature
 from swarmsense.drivers.tello import TelloDrone, TelloLink
 from swarmsense.mission.flight.safety import Geofence
 from swarmsense.mission.model.grid import pad_cm
-from swarmsense.mission.model.mission_file import Mission
+from swarmsense.mission.model.mission_file import Mission, MissionError
 from swarmsense.mission.model.plans import generate_plans
 
 CHECKS = ("reachable", "state", "sdk", "serial", "battery", "temperature", "wifi", "video", "pad")
@@ -77,7 +77,10 @@ class DroneReport:
 
 def largest_plan_percent(mission: Mission, drone: int) -> float:
     """The battery (percent) the drone's costliest plan needs, plus the reserve (as the preflight asks)."""
-    plans = generate_plans(mission, drone, mission.plans.seed, mission.plans.hover_seconds)
+    try:
+        plans = generate_plans(mission, drone, mission.plans.seed, mission.plans.hover_seconds)
+    except MissionError:
+        return math.inf  # no plan fits the battery at all (the check says so)
     largest = max(p.energy_j for p in plans)
     return largest / mission.drone.battery_energy_j * 100 + mission.execution.battery_reserve_percent
 
@@ -157,13 +160,15 @@ async def _check_drone(mission: Mission, drone: int, link: TelloLink, skip: set[
 
 def _judge(mission: Mission, report: DroneReport, needed: float) -> None:
     """The checks on what the drone answered."""
-    report.needed_percent = round(needed, 1)
+    report.needed_percent = round(needed, 1) if math.isfinite(needed) else None
     if report.sdk is not None and (not report.sdk.isdigit() or int(report.sdk) < 30):
         report.fail("sdk", f"SDK {report.sdk!r}: 3.0 (30) or later is needed (per-drone ports)")
     recorded = mission.fleet.entry(report.drone).serial
     if report.serial is not None and recorded is not None and report.serial != recorded:
         report.fail("serial", f"the drone at {report.host} is {report.serial}, the mission says {recorded}")
-    if report.battery is not None and report.battery < needed:
+    if math.isinf(needed):
+        report.fail("battery", "no plan of this drone fits even a full battery (see plans and drone in the mission)")
+    elif report.battery is not None and report.battery < needed:
         report.fail("battery", f"{report.battery} % < {needed:.1f} % (its largest plan plus the reserve)")
     if report.temperature_c is not None and report.temperature_c[1] > MAX_TEMP_C:
         report.fail("temperature", f"{report.temperature_c[1]} C > {MAX_TEMP_C} C")
