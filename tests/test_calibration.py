@@ -82,6 +82,10 @@ def test_calibrate_writes_a_mission_whose_plans_use_each_drones_fit(tmp_path, ca
     assert main(["calibrate", str(tmp_path / "run"), "--mission", paper, "--out", str(out), "--json"]) == 0
     printed = json.loads(capsys.readouterr().out)
     assert printed["fleet"]["points"] == 10 * 3 * 11 and set(printed["drones"]) == {str(d) for d in range(1, 11)}
+    copy = tmp_path / "mine.toml"
+    copy.write_text((EXAMPLES / "paper.toml").read_text())
+    assert main(["calibrate", str(tmp_path / "run"), "--mission", str(copy), "--out", str(copy)]) == 2
+    assert copy.read_text() == (EXAMPLES / "paper.toml").read_text()  # never written over its input
     calibrated = load_mission(out)
     own = calibrated.power_of(4)
     assert calibrated.fleet.entry(4).power is not None and own.hover_w != power_model(mission.drone).hover_w

@@ -154,6 +154,8 @@ def cmd_calibrate(args: argparse.Namespace, console: Console) -> int:
     out = Path(args.out)
     if out.suffix != ".toml":
         raise UsageError(f"--out {out}: a mission file ends in .toml")
+    if out.resolve() == Path(args.mission).resolve():
+        raise UsageError(f"--out {out} is the mission itself: write the calibrated mission beside it")
     try:
         fits, fleet = calibrate(runs, mission)
     except CalibrationError as exc:
