@@ -46,6 +46,8 @@ class RecordsFeed:
         """Set once the mesh is open; lines written before wait for it (the plans come first)."""
         self.seq = 0
         """The next batch's number."""
+        self.failed_puts = 0
+        """Batches the mesh refused (counted; the flight goes on, and the folder is on disk)."""
         self.kept_local: list[str] = []
         """Files too big to go out (over ``BATCH_BYTES``: none are, in practice)."""
         self._lines: list[bytes] = []
@@ -134,8 +136,11 @@ class RecordsFeed:
     def _put(self, at: int, text: bytes, files: dict[str, bytes]) -> None:
         body: dict[str, Any] = {"seq": self.seq, "at": at, "text": text, "files": files}
         assert self.mesh is not None
-        self.mesh.put(self.keys.records(self.drone), pack(self.keys.mission, 0, 0, self.drone, body))
         self.seq += 1
+        try:
+            self.mesh.put(self.keys.records(self.drone), pack(self.keys.mission, 0, 0, self.drone, body))
+        except Exception:  # (a session closing under it): the records are on disk; the sweep may resend them
+            self.failed_puts += 1
 
     async def run(self) -> None:
         """Flush every ``FLUSH_S`` until cancelled (the agent flushes once more before its mesh closes)."""
