@@ -19,7 +19,6 @@ reads the run folder wherever it was written:
 from __future__ import annotations
 
 import argparse
-import base64
 import json
 import sys
 from pathlib import Path
@@ -35,19 +34,13 @@ def records(path: Path) -> list[dict]:
 
 def recorded(path: Path) -> list[dict]:
     """The cloud's MCAP recording as ``{"key", "time", "sender", "body"}`` (a frame's JPEG in ``jpeg``)."""
-    from swarmsense.mission.live.mcap_recording import read_recording
+    from swarmsense.mission.live.mcap_recording import recorded_messages
 
-    out, image = [], None
-    for topic, schema, log_ns, _, message in read_recording(path):
-        if schema == "foxglove.CompressedImage":
-            image = base64.b64decode(message["data"])
-        elif topic.endswith("/frame/info"):
-            out.append({"key": topic.removesuffix("/info"), "time": log_ns / 1e9, "sender": message["sender"],
-                        "body": {**message["body"], "jpeg": image or b""}})  # fmt: skip
-            image = None
-        elif "sender" in message:
-            out.append({"key": topic, "time": log_ns / 1e9, "sender": message["sender"], "body": message["body"]})
-    return out
+    return [
+        {"key": topic, "time": log_ns / 1e9, "sender": message["sender"], "body": message["body"]}
+        for topic, _, log_ns, message in recorded_messages(path)
+        if "sender" in message
+    ]
 
 
 def main() -> int:

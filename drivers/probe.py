@@ -160,7 +160,7 @@ class SdkProbe:
                 found.problems.append(f"{query} no reply")
                 break
             try:
-                _read(found, query, answer)
+                read_reply(found, query, answer)
             except ValueError:
                 found.problems.append(f"{query} {answer!r}")
         self._replies.queues.pop(host, None)
@@ -178,21 +178,23 @@ class SdkProbe:
         return list(await asyncio.gather(*(one(k, h) for k, h in enumerate(hosts))))
 
 
-def _read(found: Found, query: str, answer: str) -> None:
+def read_reply(into: Any, query: str, answer: str) -> None:
+    """Set ``into``'s field for a read query (``serial``, ``sdk``, ``battery``, ``temperature_c``,
+    ``wifi_snr``) from its reply; ``ValueError`` for a reply that does not parse (``fleet check`` too)."""
     if query == "sn?":
         if not answer or answer.lower() in ("ok", "error") or not answer.isalnum():
             raise ValueError(answer)
-        found.serial = answer
+        into.serial = answer
     elif query == "sdk?":
         if not answer.isdigit():
             raise ValueError(answer)
-        found.sdk = answer
+        into.sdk = answer
     elif query == "battery?":
-        found.battery = int(answer)
+        into.battery = int(answer)
     elif query == "temp?":
-        found.temperature_c = parse_temperature(answer)
+        into.temperature_c = parse_temperature(answer)
     elif query == "wifi?":
-        found.wifi_snr = int(answer)
+        into.wifi_snr = int(answer)
 
 
 def parse_temperature(answer: str) -> tuple[int, int]:

@@ -87,14 +87,22 @@ def cmd_scan(args: argparse.Namespace, console: Console) -> int:
     return 0 if drones else 1
 
 
-def cmd_check(args: argparse.Namespace, console: Console) -> int:
-    from swarmsense.mission.swarm.fleet_check import CHECKS, check_fleet
+def skipped_checks(names: list[str]) -> set[str]:
+    """``--skip-check NAME...`` as a set; a name that is no check is a usage error (``fleet check``, ``launch``)."""
+    from swarmsense.mission.swarm.fleet_check import CHECKS
 
-    mission = load_mission(args.mission)
-    skip = set(args.skip_check)
+    skip = set(names)
     unknown = skip - set(CHECKS)
     if unknown:
         raise UsageError(f"--skip-check: {', '.join(sorted(unknown))} is not one of {', '.join(CHECKS)}")
+    return skip
+
+
+def cmd_check(args: argparse.Namespace, console: Console) -> int:
+    from swarmsense.mission.swarm.fleet_check import check_fleet
+
+    mission = load_mission(args.mission)
+    skip = skipped_checks(args.skip_check)
     reports = asyncio.run(check_fleet(mission, skip=skip, timeout_s=args.timeout))
     failures = [f for r in reports for f in r.failures]
     if args.json:

@@ -24,6 +24,7 @@ from swarmsense.mission.cli.common import (
     zenoh_flags,
     zenoh_mode,
 )
+from swarmsense.mission.cli.fleet import skipped_checks
 from swarmsense.mission.cli.planning import summary_table, totals_line
 from swarmsense.mission.model.grid import pad_cm
 from swarmsense.mission.model.mission_file import load_mission
@@ -318,8 +319,9 @@ def cmd_launch(args: argparse.Namespace, console: Console) -> int:
     mission = load_mission(args.mission)
     out = Path(args.out) if args.out else Path("runs") / f"{mission.mission.id}-launch"
     options = _launch_options(args, mission, out)
+    skip = skipped_checks(args.skip_check)  # (a misspelt name is an error whatever the fleet)
     if mission.fleet.driver == "tello" and not options.plan_only:
-        _check_fleet_first(mission, set(args.skip_check), console)
+        _check_fleet_first(mission, skip, console)
     code, _ = run_launch(mission, options, console, mission.mission.id)
     if code in (0, 4):
         from swarmsense.mission.results.report import write_report
@@ -335,11 +337,8 @@ def _check_fleet_first(mission, skip: set[str], console: Console) -> None:
     (Emulated fleets are started by ``launch`` itself and skip it: their faults, injected by reply
     count for the tests, would count the check's replies too.)
     """
-    from swarmsense.mission.swarm.fleet_check import CHECKS, check_fleet
+    from swarmsense.mission.swarm.fleet_check import check_fleet
 
-    unknown = skip - set(CHECKS)
-    if unknown:
-        raise UsageError(f"--skip-check: {', '.join(sorted(unknown))} is not one of {', '.join(CHECKS)}")
     reports = asyncio.run(check_fleet(mission, skip=skip))
     failures = [f.line() for r in reports for f in r.failures]
     if failures:

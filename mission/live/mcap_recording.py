@@ -217,3 +217,23 @@ def read_recording(path: Path) -> Iterator[tuple[str, str, int, int, dict[str, A
                     )
         except (McapError, EOFError, ValueError):
             return  # a truncated last record: what came before is what there is
+
+
+def recorded_messages(path: Path) -> Iterator[tuple[str, str, int, dict[str, Any]]]:
+    """(topic, schema name, log time ns, message) of ``path``, each cell picture put back together.
+
+    A picture is recorded as a ``foxglove.CompressedImage`` followed by its ``.../frame/info``;
+    here the two come out as one message on ``.../frame`` whose body has the JPEG bytes in ``jpeg``
+    (and the image record itself is not yielded).
+    """
+    image: bytes | None = None
+    for topic, schema, log_ns, _, message in read_recording(path):
+        if schema == "foxglove.CompressedImage":
+            image = base64.b64decode(message.get("data", ""))
+        elif topic.endswith("/frame/info"):
+            if image is not None:
+                body = {**message.get("body", {}), "jpeg": image}
+                yield topic.removesuffix("/info"), schema, log_ns, {**message, "body": body}
+            image = None
+        else:
+            yield topic, schema, log_ns, message

@@ -18,7 +18,6 @@ goes on with the lines around it; an EPOS round the records do not hold whole fa
 
 from __future__ import annotations
 
-import base64
 import io
 import re
 from dataclasses import dataclass, field
@@ -27,12 +26,12 @@ from typing import Any
 
 from PIL import Image
 
-from swarmsense.mission.live.mcap_recording import read_recording
+from swarmsense.mission.live.mcap_recording import recorded_messages
 from swarmsense.mission.model.mission_file import Mission
 from swarmsense.mission.results.assemble import assemble
 from swarmsense.mission.results.records import agent_dir, read_records
 
-_TOPIC = re.compile(r"^swarmsense/([A-Za-z0-9_\-]+)/drone/(\d+)/(records|frame/info)$")
+_TOPIC = re.compile(r"^swarmsense/([A-Za-z0-9_\-]+)/drone/(\d+)/(records|frame)$")
 
 
 class RebuildError(ValueError):
@@ -136,13 +135,9 @@ def write_agent_folders(recording: Path, out: Path, mission: Mission) -> Rebuilt
         raise RebuildError(f"{recording}: no such file")
     batches: dict[int, list[tuple[int, int, str, dict[str, str]]]] = {}
     frames: list[tuple[int, int, int, bytes]] = []
-    image: bytes | None = None
     done = Rebuilt()
     missions: set[str] = set()
-    for topic, schema, _, _, message in read_recording(recording):
-        if schema == "foxglove.CompressedImage":
-            image = base64.b64decode(message.get("data", ""))
-            continue
+    for topic, _, _, message in recorded_messages(recording):
         found = _TOPIC.match(topic)
         if found is None:
             continue
@@ -150,11 +145,10 @@ def write_agent_folders(recording: Path, out: Path, mission: Mission) -> Rebuilt
         if found.group(1) != mission.mission.id:
             continue
         drone = int(found.group(2))
-        if found.group(3) == "frame/info":
-            body = message.get("body", {})
-            if image is not None and isinstance(body.get("cell"), int):
-                frames.append((drone, int(message.get("run", 0)), body["cell"], image))
-            image = None
+        if found.group(3) == "frame":
+            body = message["body"]
+            if isinstance(body.get("cell"), int):
+                frames.append((drone, int(message.get("run", 0)), body["cell"], body["jpeg"]))
             continue
         batch = _batch(message)
         if batch is None:

@@ -16,7 +16,7 @@ from rich.console import Console
 from rich.live import Live
 
 from swarmsense.mission.live.dashboard import Dashboard
-from swarmsense.mission.live.mcap_recording import McapRecorder, read_recording
+from swarmsense.mission.live.mcap_recording import McapRecorder, recorded_messages
 from swarmsense.mission.live.web import WebView
 from swarmsense.mission.results.records import RecordWriter, read_records
 from swarmsense.transport.bridge import Inbox, Mesh
@@ -204,17 +204,10 @@ def recording_messages(path: Path) -> list[tuple[float, str, bytes | bool]]:
     """
     out: list[tuple[float, str, bytes | bool]] = []
     if path.suffix == ".mcap":
-        image: bytes | None = None
-        for topic, schema, log_ns, _, message in read_recording(path):
+        for topic, schema, log_ns, message in recorded_messages(path):
             mission = topic.split("/")[1] if topic.count("/") >= 2 else ""
             t = log_ns / 1e9
-            if schema == "foxglove.CompressedImage":
-                image = base64.b64decode(message["data"])
-            elif topic.endswith("/frame/info") and image is not None:
-                body = {**message["body"], "jpeg": image}
-                out.append((t, topic.removesuffix("/info"), pack(mission, message["run"], 0, message["sender"], body)))
-                image = None
-            elif schema == "swarmsense.Membership":
+            if schema == "swarmsense.Membership":
                 out.append((t, message["key"], bool(message["alive"])))
             elif "body" in message:
                 out.append((t, topic, pack(mission, message["run"], 0, message["sender"], message["body"])))

@@ -3,7 +3,8 @@
 Before a swarm flight a lab wants to know, for each drone of the mission, that the drone at
 its address answers, is the drone the mission says (its serial), speaks SDK 3.0, has battery
 for its largest plan plus the reserve, is not too hot, hears the Wi-Fi well, and sends video
-to its port; and that its pad is inside the geofence and apart from the others. Each drone is
+to its port; and that its pad is apart from the others (inside the geofence: the mission does not
+load otherwise). Each drone is
 asked through the same driver the agents fly with (``drivers.tello``: ``command``, ``port``,
 state packets, read queries, ``downvision``/``streamon`` and a frame, ``streamoff``), all
 drones at once, each bounded in time. Nothing here starts a motor.
@@ -22,14 +23,15 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from swarmsense.drivers.base import DroneError
-from swarmsense.drivers.probe import parse_temperature
+from swarmsense.drivers.probe import read_reply
 from swarmsense.drivers.tello import TelloDrone, TelloLink
-from swarmsense.mission.flight.safety import Geofence
 from swarmsense.mission.model.grid import pad_cm
 from swarmsense.mission.model.mission_file import Mission, MissionError
 from swarmsense.mission.model.plans import generate_plans
 
 CHECKS = ("reachable", "state", "sdk", "serial", "battery", "temperature", "wifi", "video", "pad")
+QUERIES = {"sdk?": "sdk", "sn?": "serial", "temp?": "temperature", "wifi?": "wifi"}
+"""The read queries asked of each drone, and the check each one answers."""
 MAX_TEMP_C = 90
 """Chosen: the hotter of ``temp?``'s two readings at most this (a Tello idling on a desk reads
 ~60-70 C; it warns and shuts down when it overheats, in the mid 90s)."""
@@ -85,24 +87,22 @@ def largest_plan_percent(mission: Mission, drone: int) -> float:
     return largest / mission.drone.battery_energy_j * 100 + mission.execution.battery_reserve_percent
 
 
-def _ground_checks(mission: Mission) -> dict[int, list[tuple[str, str]]]:
-    """The checks that need no drone: each pad inside the geofence and, where several drones fly
-    at once, apart from the others by the clearance (one at a time, they may share the base cell)."""
+def _pad_checks(mission: Mission) -> dict[int, list[tuple[str, str]]]:
+    """The check that needs no drone: where several drones fly at once, each pad apart from the
+    others of its airspace by the clearance deconfliction keeps (one at a time, they may share the
+    base cell). Loading the mission already refused pads outside the geofence or closer than the
+    separation; this asks the clearance (separation + margin) on top."""
     found: dict[int, list[tuple[str, str]]] = {d: [] for d in mission.fleet.ids}
-    fence = Geofence(mission.map.width_cm, mission.map.height_cm, mission.execution.geofence_margin_cm)
+    if mission.execution.max_airborne <= 1:
+        return found
     pads = {d: pad_cm(mission, d) for d in mission.fleet.ids}
-    for drone, (x, y) in pads.items():
-        try:
-            fence.check(x, y)
-        except DroneError as exc:
-            found[drone].append(("pad", str(exc).replace("a move to", "its pad at")))
-    if mission.execution.max_airborne > 1:
-        separation = mission.execution.clearance_cm
-        for a in pads:
-            for b in pads:
-                gap = math.dist(pads[a], pads[b])
-                if a != b and gap < separation:
-                    found[a].append(("pad", f"{gap:.0f} cm from drone {b}'s pad (< {separation:g} cm)"))
+    room = {e.id: e.airspace for e in mission.fleet.drones}
+    clearance = mission.execution.clearance_cm
+    for a in pads:
+        for b in pads:
+            gap = math.dist(pads[a], pads[b])
+            if a != b and room[a] == room[b] and gap < clearance:
+                found[a].append(("pad", f"{gap:.0f} cm from drone {b}'s pad (< {clearance:g} cm)"))
     return found
 
 
@@ -122,23 +122,16 @@ async def _check_drone(mission: Mission, drone: int, link: TelloLink, skip: set[
             return report  # nothing else can be asked of a drone that does not answer
         state = driver.latest()
         report.battery = state.battery if state is not None else None
-        for query in ("sdk?", "sn?", "temp?", "wifi?"):
+        for query, check in QUERIES.items():
             try:
                 answer = await driver.query(query)
             except DroneError as exc:
-                report.fail({"sdk?": "sdk", "sn?": "serial", "temp?": "temperature", "wifi?": "wifi"}[query], str(exc))
+                report.fail(check, str(exc))
                 continue
             try:
-                if query == "sdk?":
-                    report.sdk = answer
-                elif query == "sn?":
-                    report.serial = answer
-                elif query == "temp?":
-                    report.temperature_c = parse_temperature(answer)
-                else:
-                    report.wifi_snr = int(answer)
+                read_reply(report, query, answer)
             except ValueError:
-                report.fail(query.rstrip("?").replace("temp", "temperature"), f"{query} answered {answer!r}")
+                report.fail(check, f"{query} answered {answer!r}")
         if "video" not in skip:
             began = time.monotonic()
             try:
@@ -185,7 +178,7 @@ async def check_fleet(
     """Every drone's report, failures included (checks named in ``skip`` are not made)."""
     drones = mission.fleet.ids
     needed = {d: largest_plan_percent(mission, d) for d in drones}
-    ground = _ground_checks(mission)
+    ground = _pad_checks(mission)
     link = TelloLink(0, 0, bind_host=bind_host)
     try:
         reports = list(await asyncio.gather(*(_check_drone(mission, d, link, skip, timeout_s) for d in drones)))
