@@ -38,10 +38,9 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import fcntl
 import math
+import socket
 import struct
-import termios
 import time
 import zlib
 from collections.abc import Callable
@@ -77,6 +76,10 @@ BODY_MOVES = {
 RC_CM_S_PER_UNIT = 1.0
 """Chosen: a stick value of 100 is 100 cm/s (1 m/s) along its axis; yaw 100 is 100 deg/s. The
 guides give the range (-100..100), not the speeds."""
+
+
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
+"""Linux's socket option for a datagram's arrival time in ns (Python names it only on some builds)."""
 
 
 @dataclass(frozen=True)
@@ -225,6 +228,8 @@ class EmulatedTello(asyncio.DatagramProtocol):
         self.transport, _ = await loop.create_datagram_endpoint(
             lambda: self, local_addr=(self.config.host, self.config.port)
         )
+        with contextlib.suppress(OSError):  # arrival stamps for the auto-land's look at unread commands
+            self.transport.get_extra_info("socket").setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
         self._tasks = [asyncio.create_task(self._physics()), asyncio.create_task(self._send_state())]
 
     def close(self) -> None:
@@ -672,9 +677,19 @@ class EmulatedTello(asyncio.DatagramProtocol):
         self.pose.yaw = _signed(self.pose.yaw + yaw_rate * dt)
 
     def _land_if_quiet(self, now: float) -> None:
-        """The physics tick's auto-land: no command for ``autoland_s`` (virtual), none waiting unread."""
-        if self.flying and self._autoland_due(now) and not self._datagram_waiting():
-            self._fall_quiet(f"(auto-land: no command for {self.config.autoland_s:g} s)")
+        """The physics tick's auto-land: no command heard for ``autoland_s`` (virtual).
+
+        A command waiting unread in the socket counts if it arrived before the deadline (its
+        kernel arrival time): then the drone heard it in time, and this process was only late to
+        read it (ten drones on one loop, a host short of CPU). One that arrived after the
+        deadline does not save the drone, as on a Tello.
+        """
+        if not (self.flying and self._autoland_due(now)):
+            return
+        arrived = self._waiting_since()
+        if arrived is not None and arrived - self.quiet_since_s <= self.config.autoland_s:
+            return  # the loop reads it next, and the count starts again from there
+        self._fall_quiet(f"(auto-land: no command for {self.config.autoland_s:g} s)")
 
     def _autoland_due(self, now: float) -> bool:
         if now - self.quiet_since_s <= self.config.autoland_s:
@@ -682,21 +697,28 @@ class EmulatedTello(asyncio.DatagramProtocol):
         moving = self.motion is not None and not self.motion.done()
         return self.config.autoland_from == "received" or not moving
 
-    def _datagram_waiting(self) -> bool:
-        """A command sits in the socket, not yet read: it came before this tick, so the drone heard it.
+    def _waiting_since(self) -> float | None:
+        """Virtual time the first datagram waiting unread in the socket arrived (None: none waits).
 
-        Without this look, a moment in which this process was busy (ten drones on one loop, a
-        host short of CPU) would land a drone whose keepalive had arrived in time: a tick due
-        during that moment can run before the loop reads the socket again. The auto-land waits
-        the one tick it takes to read it (and a silent drone, which ignores it, lands then).
+        Peeked, not read (the transport reads it), with the kernel's arrival stamp
+        (``SO_TIMESTAMPNS``, set at start); without a stamp it counts as arriving now.
         """
         sock = self.transport.get_extra_info("socket") if self.transport is not None else None
         if sock is None:
-            return False
-        with contextlib.suppress(OSError):
-            pending = fcntl.ioctl(sock.fileno(), termios.FIONREAD, b"\0\0\0\0")
-            return struct.unpack("i", pending)[0] > 0  # (Linux: the size of the next datagram)
-        return False
+            return None
+        peek = socket.socket(fileno=socket.dup(sock.fileno()))
+        try:
+            _, ancillary, _, _ = peek.recvmsg(1, socket.CMSG_SPACE(16), socket.MSG_PEEK | socket.MSG_DONTWAIT)
+        except OSError:
+            return None  # nothing waiting (or the socket is closing)
+        finally:
+            peek.close()
+        for level, kind, data in ancillary:
+            if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(data) >= 16:
+                sec, nsec = struct.unpack("qq", data[:16])
+                age = time.time() - (sec + nsec / 1e9)  # (the stamp is wall-clock time)
+                return self.virtual_s - max(0.0, age) * self.config.time_factor
+        return self.virtual_s
 
     def _fall_quiet(self, why: str) -> None:
         """It lands by itself (a Tello descends slowly; this one at once); a motion in progress ends unanswered."""

@@ -315,6 +315,20 @@ async def test_a_command_that_came_while_the_emulator_was_busy_counts():
 
 
 @pytest.mark.slow
+async def test_a_command_that_came_after_the_deadline_does_not_save_the_drone_though_it_waits_unread():
+    """No more forgiving than a Tello: the unread keepalive's arrival time is what counts."""
+    async with _Rig(time_factor=50.0) as rig:
+        rig.drone.keepalive_s = None  # sent by hand here
+        await rig.drone.connect()
+        await rig.drone.takeoff()
+        time.sleep(0.34)  # 17 drone s, this loop (the emulator's too) held up: past the 15 s
+        rig.drone._sent("keepalive")  # arrives too late ...
+        time.sleep(0.02)  # ... and waits unread
+        rig.emulator._land_if_quiet(rig.emulator.virtual_s)
+        assert not rig.emulator.flying
+
+
+@pytest.mark.slow
 async def test_without_keepalives_a_hovering_drone_lands_by_itself():
     async with _Rig(time_factor=50.0) as rig:
         rig.drone.keepalive_s = None
