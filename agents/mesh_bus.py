@@ -10,8 +10,11 @@ One process hosts one agent (a drone) or many (scale tests); they share one sess
 2. **join**: wait until every expected member's token is seen and every ``up`` publisher has
    its subscriber (nothing is sent before its receiver is known to listen);
 3. **iterate**: start the agents and dispatch messages until every hosted agent is done. A
-   member whose token disappears, or a silence longer than ``step_timeout``, ends the round
-   with ``RoundFailed``;
+   member whose token disappears and does not come back within ``membership.CONFIRM_S``, or a
+   silence longer than ``step_timeout``, ends the round with ``RoundFailed``. A token that comes
+   back belonged to a member that was only slow: its links closed and reopened, and whatever
+   was sent meanwhile may be lost, so every hosted agent sends its last message once more
+   (the receiver drops what it already has as a duplicate or an old iteration);
 4. **finish**: declare ``done`` tokens and wait until every member is done, so no process
    closes its session before everything it sent has been consumed.
 
@@ -22,7 +25,6 @@ Every message is checked at the edge: undecodable, invalid, foreign (another mis
 
 from __future__ import annotations
 
-import asyncio
 import time
 from collections import Counter
 from collections.abc import Callable, Sequence
@@ -82,6 +84,10 @@ class BusReport:
     """Time spent handling messages (decode, EPOS, encode, publish) while iterating."""
     cpu_s: float = 0.0
     """CPU time of the whole process (every thread, Zenoh's included) from joined to finished."""
+    returned: int = 0
+    """Members whose token vanished and came back within the confirmation (not departures)."""
+    resent: int = 0
+    """Messages sent once more after such a return (the receivers keep the first copy)."""
 
     @property
     def epos_seconds(self) -> float:
@@ -122,6 +128,9 @@ class MeshBus:
         self._up_pub: dict[int, object] = {}
         self._down_pub: dict[int, object] = {}
         self._history_len = {a: 0 for a in self.agents}
+        self._last_sent: dict[int, tuple[object, bytes]] = {}
+        """Per hosted agent, its last message and the publisher it went on (sent again after a return)."""
+        self._joining = True
         self._alive_prefix = keys.alive_all[:-1]
         self._done_prefix = keys.done_all(config.run)[:-1]
 
@@ -177,28 +186,55 @@ class MeshBus:
         self, inbox: Inbox, reached: Callable[[], bool], timeout: float, on_item: Callable[[str, object], None]
     ) -> bool:
         """Feed ``on_item`` until ``reached()``; False if ``timeout`` seconds passed first."""
-        loop = asyncio.get_running_loop()
-        deadline = loop.time() + timeout
+        deadline = time.monotonic() + timeout
         while not reached():
-            remaining = deadline - loop.time()
+            remaining = deadline - time.monotonic()
             if remaining <= 0:
                 return False
-            try:
-                key, value = await inbox.get(remaining)
-            except TimeoutError:
-                continue
-            on_item(key, value)
+            item = await self._next(inbox, remaining)
+            if item is not None:
+                on_item(*item)
         return True
+
+    async def _next(self, inbox: Inbox, timeout: float) -> tuple[str, object] | None:
+        """The next inbox item within ``timeout`` seconds (None if none came), ending the round
+        if a vanished member's confirmation runs out first.
+
+        What already waits in the inbox is read before any confirmation: a starved process
+        must not count a member gone whose token's return it simply has not read yet.
+        """
+        item = inbox.get_nowait()
+        if item is not None:
+            return item
+        self._confirm()
+        due = self.alive.next_due()
+        wait = timeout if due is None else max(0.0, min(timeout, due - time.monotonic()))
+        try:
+            return await inbox.get(wait)
+        except TimeoutError:
+            self._confirm()
+            return None
+
+    def _confirm(self) -> None:
+        """Raise ``RoundFailed`` for a member whose token stayed away for ``CONFIRM_S``."""
+        for agent in self.alive.due():
+            if agent in self.done.seen:
+                self.alive.suspects.pop(agent, None)  # it finished the round: everything it sent is out
+                continue
+            if self._joining:
+                raise RoundFailed(f"run {self.config.run}: member {agent} left the mesh before the round started")
+            raise RoundFailed(
+                f"run {self.config.run}: member {agent} left the mesh mid-round (process killed, hung or cut off)"
+            )
 
     async def _join(self, inbox: Inbox) -> list[tuple[str, object]]:
         """Wait for every member and for every publisher's subscriber; buffer early messages."""
-        loop = asyncio.get_running_loop()
-        deadline = loop.time() + self.config.join_timeout
+        deadline = time.monotonic() + self.config.join_timeout
         pending: list[tuple[str, object]] = []
 
         def on_item(key: str, value: object) -> None:
             if isinstance(value, bool):
-                self._liveliness(key, value, joining=True)
+                self._liveliness(key, value)
             else:
                 pending.append((key, value))
 
@@ -208,12 +244,13 @@ class MeshBus:
                 f"{self.config.join_timeout:g} s"
             )
         publishers = [*self._up_pub.values(), *self._down_pub.values()]
-        unmatched = await self.mesh.wait_matching(publishers, max(0.5, deadline - loop.time()))
+        unmatched = await self.mesh.wait_matching(publishers, max(0.5, deadline - time.monotonic()))
         if unmatched:
             raise RoundFailed(f"run {self.config.run}: nobody subscribed to {', '.join(unmatched[:5])}")
+        self._joining = False
         while (item := inbox.get_nowait()) is not None:
             if isinstance(item[1], bool):
-                self._liveliness(*item, joining=False)
+                self._liveliness(*item)
             else:
                 pending.append(item)
         return pending
@@ -223,15 +260,16 @@ class MeshBus:
         timeout = self.config.step_timeout
         clock = time.perf_counter
         report = self.report
+        last = time.monotonic()
         while not all(a.done for a in agents):
-            try:
-                key, value = await inbox.get(timeout)
-            except TimeoutError:
-                raise RoundFailed(
-                    f"run {self.config.run}: no message for {timeout:g} s; {self._waiting_for()}"
-                ) from None
+            item = await self._next(inbox, last + timeout - time.monotonic())
+            if item is None:
+                if time.monotonic() - last < timeout:
+                    continue  # woke up for a suspect's confirmation, which it passed
+                raise RoundFailed(f"run {self.config.run}: no message for {timeout:g} s; {self._waiting_for()}")
+            last = time.monotonic()
             started = clock()
-            self._handle(key, value)
+            self._handle(*item)
             report.busy_s += clock() - started
 
     async def _finish(self, inbox: Inbox) -> None:
@@ -244,7 +282,7 @@ class MeshBus:
     # ------------------------------------------------------------------ messages
     def _handle(self, key: str, value: object) -> None:
         if isinstance(value, bool):
-            self._liveliness(key, value, joining=False)
+            self._liveliness(key, value)
             return
         assert isinstance(value, bytes)
         report = self.report
@@ -313,6 +351,7 @@ class MeshBus:
                     downs = []
                 payload = pack(mission, run, message.iteration, sender, up_body(message))
                 self._up_pub[sender].put(payload)
+                self._last_sent[sender] = (self._up_pub[sender], payload)
                 self._count_sent(payload)
             else:
                 if downs and downs[0][1].iteration != message.iteration:
@@ -325,6 +364,7 @@ class MeshBus:
     def _publish_downs(self, sender: int, downs: list[tuple[int, Down]]) -> None:
         payload = pack(self.keys.mission, self.config.run, downs[0][1].iteration, sender, down_body(downs))
         self._down_pub[sender].put(payload)
+        self._last_sent[sender] = (self._down_pub[sender], payload)
         self._count_sent(payload)
 
     def _count_sent(self, payload: bytes) -> None:
@@ -337,23 +377,22 @@ class MeshBus:
             self.report.drop_examples.append(f"{reason} {key}: {detail}".strip())
 
     # ------------------------------------------------------------------ membership
-    def _liveliness(self, key: str, present: bool, joining: bool) -> None:
+    def _liveliness(self, key: str, present: bool) -> None:
         if key.startswith(self._done_prefix):
             self.done.update(key, present)
             return
         if not key.startswith(self._alive_prefix):
             return
+        returned = self.alive.returned
         change = self.alive.update(key, present)
-        if change is None or present:
-            return
-        agent = change[0]
-        if agent in self.done.seen:
-            return  # it finished the round: everything it sent is out
-        if joining:
-            raise RoundFailed(f"run {self.config.run}: member {agent} left the mesh before the round started")
-        raise RoundFailed(
-            f"run {self.config.run}: member {agent} left the mesh mid-round (process killed, hung or cut off)"
-        )
+        if change is None or self.alive.returned == returned:
+            return  # a join, or a vanish (a suspect until ``_confirm`` decides)
+        # It was only slow: its links closed and reopened, and a message may have been lost with them.
+        self.report.returned += 1
+        for publisher, payload in self._last_sent.values():
+            publisher.put(payload)
+            self.report.resent += 1
+            self._count_sent(payload)
 
     def _waiting_for(self) -> str:
         parts = []

@@ -24,7 +24,7 @@ import sys
 from pathlib import Path
 
 DETECTION_S = 2.0
-"""After the cut, the cloud may still get what was already in flight; by then it must stop (lease 1 s)."""
+"""After the cut, the cloud may still get what was already in flight; by then it must stop (lease 2 s)."""
 
 
 def records(path: Path) -> list[dict]:

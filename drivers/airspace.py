@@ -105,16 +105,17 @@ class Airspace:
         self._last = (now, current)
         span = max(0.0, now - then)
         steps = max(1, math.ceil(span / STEP_S))
+        # Only drones in the air at either end of the interval can meet (a fleet of a hundred has
+        # ten in the air: the rest are not walked through every step).
+        involved = [name for name, end in current.items() if end is not None or before.get(name) is not None]
         for k in range(1, steps + 1):
             share = k / steps
             t = then + span * share
             at = {}
-            for name, end in current.items():
-                start = before.get(name)
+            for name in involved:
+                end, start = current[name], before.get(name)
                 moment = changed.get(name)
-                if end is None and start is None:
-                    at[name] = None
-                elif end is None:
+                if end is None:
                     # Touched down since the last look: in the air (where it was) until the touchdown.
                     at[name] = start if moment is None or t <= moment else None
                 elif start is None:

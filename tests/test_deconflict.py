@@ -11,6 +11,7 @@ import itertools
 import math
 import random
 
+import numpy as np
 import pytest
 
 from swarmsense.drivers.base import MIN_GO_CM
@@ -343,3 +344,26 @@ def test_a_frozen_drone_keeps_its_space_until_it_has_surely_landed_by_itself():
     assert board.may_start(2, 1) == (False, "drones 1")
     board.frozen[1].until = 0.0  # the Tello's auto-land has surely brought it down
     assert board.may_start(2, 1)[0]
+
+
+def test_a_schedule_too_large_to_tabulate_is_refused_in_one_line(monkeypatch):
+    from swarmsense.mission.flight import deconflict
+
+    monkeypatch.setattr(deconflict, "MAX_SHAPES", 10)
+    close = deconflict._Near(28.0)
+    points = [((float(k), 0.0), (float(k), 50.0), False) for k in range(11)]
+    with pytest.raises(deconflict.ScheduleTooLarge, match=r"deconflicting 11 part geometries .* at most 10"):
+        close._add([(deconflict.shape_of(a, b, up), a, b, up) for a, b, up in points])
+
+
+def test_the_table_worked_out_in_blocks_equals_the_scalar_near(monkeypatch):
+    from swarmsense.mission.flight import deconflict
+
+    monkeypatch.setattr(deconflict, "ROWS_PER_BLOCK", 3)
+    rng = np.random.default_rng(5)
+    ends = [((float(x0), float(y0)), (float(x1), float(y1))) for x0, y0, x1, y1 in rng.uniform(0, 200, (20, 4))]
+    close = deconflict._Near(28.0)
+    close._add([(deconflict.shape_of(a, b, False), a, b, False) for a, b in ends])
+    for i, (a, b) in enumerate(ends):
+        for j, (c, d) in enumerate(ends):
+            assert close.matrix[i, j] == deconflict.near(a, b, c, d, 28.0)

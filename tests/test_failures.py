@@ -153,6 +153,64 @@ def test_launch_reports_a_killed_agent_and_ends_every_process(tmp_path):
         launch.wait(10)
 
 
+def _hogs(count: int) -> list[subprocess.Popen]:
+    """``count`` processes that only burn CPU (more busy processes than the machine has cores)."""
+    return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(count)]
+
+
+def test_agents_paused_past_the_lease_beside_a_cpu_hog_are_not_departures(tmp_path):
+    """A 10-drone round on a 2-core host with 3 CPU hogs beside it, and two agent processes paused
+    mid-round (SIGSTOP, then SIGCONT): one for 1.5 s (longer than the old 1 s lease), one for
+    2.5 s (longer than the 2 s lease: its links close and its token vanishes, then comes back).
+    Neither is a departure: the round completes, selections equal ``plan``'s bit for bit."""
+    from swarmsense.mission.cli import main
+
+    drones = 10
+    mission = write_mission(tmp_path, drones=drones, iterations=1500)
+    planned = tmp_path / "planned"
+    assert main(["plan", str(mission), "--out", str(planned)]) == 0
+    out = tmp_path / "run"
+    hogs = _hogs(max(3, (os.cpu_count() or 2) + 1))
+    launch = subprocess.Popen(
+        [*CLI, "launch", str(mission), "--plan-only", "--out", str(out), "--agents-per-process", "1"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and min(_iterations(out / "agents", d) for d in range(1, drones + 1)) < 20:
+            assert launch.poll() is None, launch.stderr.read()
+            time.sleep(0.05)
+        pids = _agent_pids((out / "agents").resolve())
+        assert sorted(pids) == list(range(1, drones + 1))
+        for drone, pause_s in ((3, 1.5), (8, 2.5)):
+            assert _iterations(out / "agents", drone) < 1500, "the round ended before the pause"
+            os.kill(pids[drone], signal.SIGSTOP)
+            time.sleep(pause_s)
+            os.kill(pids[drone], signal.SIGCONT)
+        code = launch.wait(300)
+        stderr = launch.stderr.read()
+    finally:
+        for proc in [*hogs, launch]:
+            if proc.poll() is None:
+                proc.kill()
+            proc.wait(10)
+    assert code == 0, stderr
+    assert "left the mesh" not in stderr
+    done = {}
+    for drone in range(1, drones + 1):
+        records = [json.loads(line) for line in (out / "agents" / f"agent-{drone}" / "records.jsonl").open()]
+        assert not [r for r in records if r["event"] == "failed"], drone
+        done[drone] = next(r for r in records if r["event"] == "done")
+    # The 2.5 s pause outlasted the lease: somebody saw a token vanish and come back, and healed.
+    assert sum(d["returned"] for d in done.values()) >= 1
+    a = json.loads((planned / "results.json").read_text())
+    b = json.loads((out / "results.json").read_text())
+    assert [d["plan_index"] for d in b["drones"]] == [d["plan_index"] for d in a["drones"]]
+    assert b["epos"]["global_cost"] == a["epos"]["global_cost"]
+
+
 class _Namespaces:
     """Two network namespaces joined by a veth pair, made (and removed) by the test itself."""
 

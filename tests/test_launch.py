@@ -14,6 +14,7 @@ from conftest import EXAMPLES, ROOT
 from meshkit import write_mission
 
 from swarmsense.mission.cli import main
+from swarmsense.mission.results.records import read_records
 
 PAPER = EXAMPLES / "paper.toml"
 CLI = [sys.executable, "-m", "swarmsense"]
@@ -50,7 +51,7 @@ def _assert_same_run(planned: Path, launched: Path) -> dict:
 
 @pytest.mark.slow
 def test_launch_with_one_process_per_drone_equals_plan(planned, tmp_path):
-    done = _launch(tmp_path / "run")
+    done = _launch(tmp_path / "run", "--agents-per-process", "1")
     assert done.returncode == 0, done.stderr
     document = _assert_same_run(planned, tmp_path / "run")
     mesh = document["epos"]["mesh"]
@@ -72,6 +73,33 @@ def test_launch_with_several_agents_per_process_equals_plan(planned, tmp_path):
     done = _launch(tmp_path / "run", "--agents-per-process", "4")
     assert done.returncode == 0, done.stderr
     assert _assert_same_run(planned, tmp_path / "run")["epos"]["mesh"]["processes"] == 3
+
+
+@pytest.mark.slow
+def test_launch_of_sixty_drones_sizes_itself_and_loses_no_member(tmp_path):
+    """The paper's map with a 60-drone fleet and default options. One process per drone lost
+    living members here (their links' 1 s leases ran out under the start-up load of 60 processes);
+    launch now groups the agents, and the selections are still ``plan``'s bit for bit."""
+    from swarmsense.mission.swarm.launcher import auto_agents_per_process
+
+    text = PAPER.read_text(encoding="utf-8")
+    start = text.index("drones = [")
+    fleet = "drones = [\n" + "".join(f'  {{ id = {k}, host = "127.0.0.{k}" }},\n' for k in range(1, 61)) + "]"
+    mission = tmp_path / "sixty.toml"
+    mission.write_text(text[:start] + fleet + text[text.index("]", start) + 1 :], encoding="utf-8")
+    planned = tmp_path / "planned"
+    assert main(["plan", str(mission), "--out", str(planned)]) == 0
+    done = _launch(tmp_path / "run", mission=mission)
+    assert done.returncode == 0, done.stderr
+    per = auto_agents_per_process(60)
+    processes = -(-60 // per)
+    assert f"60 agents in {processes} processes" in " ".join(done.stdout.split())
+    assert "left the mesh" not in done.stdout + done.stderr
+    mesh = _assert_same_run(planned, tmp_path / "run")["epos"]["mesh"]
+    assert mesh["processes"] == processes and mesh["agents_per_process"] == per
+    for drone in range(1, 61):
+        events = [r["event"] for r in read_records(tmp_path / "run" / "agents" / f"agent-{drone}" / "records.jsonl")]
+        assert "failed" not in events and events[-1] == "done", drone
 
 
 def _start_router(*extra: str) -> tuple[subprocess.Popen, str]:

@@ -17,6 +17,7 @@ import pytest
 from conftest import EXAMPLES
 
 from swarmsense.mission.results.records import read_records
+from swarmsense.transport.config import DEFAULT_LEASE_MS
 
 pytestmark = pytest.mark.slow  # whole launches
 
@@ -110,7 +111,7 @@ def test_an_agent_killed_while_flying_has_its_unfinished_cells_taken_over(tmp_pa
     taken_over = set().union(*(_cells_sensed_by(out, d, 2) for d in range(2, 11)))
     assert unfinished <= taken_over
     # A member left: every survivor let its token's lease run out before reading the membership.
-    assert {r["settle_s"] for r in _replan_records(out, range(2, 11))} == {1.5}
+    assert {r["settle_s"] for r in _replan_records(out, range(2, 11))} == {DEFAULT_LEASE_MS / 1000 + 0.5}
 
 
 def _replan_records(out: Path, drones) -> list[dict]:

@@ -11,10 +11,10 @@ from hypothesis import strategies as st
 from meshkit import LOOPBACK, open_hub, open_peer
 
 from swarmsense.transport.bridge import Mesh
-from swarmsense.transport.config import MeshConfig, MeshConfigError
+from swarmsense.transport.config import DEFAULT_LEASE_MS, MeshConfig, MeshConfigError
 from swarmsense.transport.envelope import MAX_PAYLOAD, Envelope, EnvelopeError, decode, encode, pack
 from swarmsense.transport.keys import KeySpace, last_id
-from swarmsense.transport.membership import Membership
+from swarmsense.transport.membership import CONFIRM_S, Membership
 
 msgpack_values = st.recursive(
     st.none()
@@ -94,7 +94,7 @@ def test_a_zenoh_config_file_is_read_and_explicit_endpoints_win(tmp_path):
     path.write_text('{ mode: "peer", connect: { endpoints: ["tcp/127.0.0.1:9"] } }', encoding="utf-8")
     config = MeshConfig(config_file=path, listen=(LOOPBACK,)).to_zenoh()
     assert '"tcp/127.0.0.1:9"' in config.get_json("connect/endpoints")
-    assert config.get_json("transport/link/tx/lease") == "1000"
+    assert config.get_json("transport/link/tx/lease") == str(DEFAULT_LEASE_MS)
     assert config.get_json("scouting/multicast/enabled") == "false"
     broken = tmp_path / "broken.json5"
     broken.write_text("{ mode: ", encoding="utf-8")
@@ -155,3 +155,41 @@ def test_membership_tells_expected_members_from_strangers():
     assert members.complete and members.complete_at is not None
     assert members.update("swarmsense/m/alive/2", False) == (2, False)
     assert members.missing == [2] and members.all_seen and 2 in members.departed
+
+
+def test_a_vanished_member_is_a_suspect_until_its_confirmation_runs_out():
+    members = Membership.of([1, 2, 3])
+    for k in (1, 2, 3):
+        members.update(f"swarmsense/m/alive/{k}", True)
+    members.update("swarmsense/m/alive/2", False)
+    vanished = members.suspects[2]
+    assert members.due(vanished + CONFIRM_S / 2) == [] and members.next_due() == vanished + CONFIRM_S
+    assert members.due(vanished + CONFIRM_S) == [2]
+    # Back in time: it was only slow, not a departure.
+    members.update("swarmsense/m/alive/2", True)
+    assert members.suspects == {} and members.returned == 1 and members.due(vanished + 10) == []
+    assert members.next_due() is None and members.complete
+    # A repeated vanish event of an absent member does not restart its confirmation.
+    members.update("swarmsense/m/alive/3", False)
+    first = members.suspects[3]
+    members.update("swarmsense/m/alive/3", False)
+    assert members.suspects[3] == first
+
+
+async def test_the_flight_monitor_replans_only_for_a_token_that_stays_away():
+    from swarmsense.mission.swarm.monitor import MissionMonitor
+
+    keys = KeySpace("m")
+    monitor = MissionMonitor(keys, [1, 2, 3], cells=4)
+    monitor.start_round(1, [1, 2, 3], max_airborne=1)
+    monitor.feed(keys.alive(2), False)
+    await asyncio.sleep(CONFIRM_S / 2)
+    monitor.feed(keys.alive(2), True)  # back within the confirmation
+    await asyncio.sleep(CONFIRM_S)
+    assert monitor.trigger is None and monitor.failed == set() and monitor.returned == 1
+    monitor.feed(keys.alive(3), False)
+    await asyncio.sleep(CONFIRM_S / 2)
+    assert monitor.trigger is None  # still a suspect
+    await asyncio.sleep(CONFIRM_S / 2 + 0.1)
+    assert monitor.failed == {3} and monitor.departed == {3}
+    assert monitor.trigger == "run 1: agent 3 left the mesh during the flights"

@@ -2,8 +2,10 @@
 
 A ``MeshConfig`` is a plain value; ``to_zenoh()`` turns it into a ``zenoh.Config`` with the
 same JSON5 keys ``zenohd`` uses. The defaults are the safe ones for a testbed: multicast
-scouting off (explicit endpoints only), and a 1 s lease so that a hung or cut-off peer is
-noticed in about a second instead of Zenoh's default ten.
+scouting off (explicit endpoints only), and a 2 s lease so that a hung or cut-off peer is
+noticed in seconds instead of Zenoh's default ten. (1 s was tried first: on a 2-core host
+with 60 agent processes starting, links of living peers expired; see ``membership`` for how a
+link that expires and reopens is told from a departure.)
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import zenoh
 
 Mode = Literal["peer", "client", "router"]
 
-DEFAULT_LEASE_MS = 1000
+DEFAULT_LEASE_MS = 2000
 """Lease of every link: a peer silent for this long is declared gone (tokens vanish)."""
 
 DEFAULT_KEEP_ALIVE = 4

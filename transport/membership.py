@@ -2,7 +2,14 @@
 
 A token ``.../alive/<id>`` appears when an agent joins and disappears when its process
 exits (within milliseconds: the socket closes) or hangs or is cut off (after the lease,
-~1 s). ``Membership`` records both, and when each member was seen first and last.
+2 s). ``Membership`` records both, and when each member was seen first and last.
+
+A vanished token is not yet a departure. A process that was only slow (CPU-starved, or
+paused by the OS for longer than the lease) loses its links, and its tokens with them, and
+reconnects the moment it runs again: its tokens come back within milliseconds. So a
+vanished member is a *suspect* for ``CONFIRM_S``; only one still absent after that has
+left (``due``). A killed member is thus known within ``CONFIRM_S``, a frozen or cut-off one
+within the lease plus ``CONFIRM_S`` (3 s), and a pause of up to about that long is survived.
 """
 
 from __future__ import annotations
@@ -12,6 +19,9 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 from swarmsense.transport.keys import last_id
+
+CONFIRM_S = 1.0
+"""How long a vanished token has to come back before its member counts as gone."""
 
 
 @dataclass
@@ -24,6 +34,10 @@ class Membership:
     departed: dict[int, float] = field(default_factory=dict)
     strangers: set[int] = field(default_factory=set)
     complete_at: float | None = None
+    suspects: dict[int, float] = field(default_factory=dict)
+    """Members whose token vanished and has not come back: monotonic time it vanished."""
+    returned: int = 0
+    """Tokens that vanished and came back (departures that were not: a slow or paused member)."""
 
     @classmethod
     def of(cls, expected: Iterable[int]) -> Membership:
@@ -43,12 +57,23 @@ class Membership:
         if present:
             self.present.add(agent)
             self.seen.add(agent)
+            if self.suspects.pop(agent, None) is not None:
+                self.returned += 1
             if self.complete_at is None and self.complete:
                 self.complete_at = time.monotonic()
-        else:
+        elif agent in self.present:
             self.present.discard(agent)
-            self.departed[agent] = time.monotonic()
+            self.departed[agent] = self.suspects[agent] = time.monotonic()
         return agent, present
+
+    def due(self, now: float | None = None, confirm_s: float = CONFIRM_S) -> list[int]:
+        """The suspects absent for ``confirm_s`` or longer: they have left."""
+        now = time.monotonic() if now is None else now
+        return sorted(a for a, at in self.suspects.items() if now - at >= confirm_s)
+
+    def next_due(self, confirm_s: float = CONFIRM_S) -> float | None:
+        """Monotonic time the earliest suspect is confirmed gone, or None without suspects."""
+        return min(self.suspects.values()) + confirm_s if self.suspects else None
 
     @property
     def complete(self) -> bool:

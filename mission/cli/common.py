@@ -13,7 +13,7 @@ from typing import NoReturn
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from swarmsense.transport.config import MeshConfig
+from swarmsense.transport.config import DEFAULT_LEASE_MS, MeshConfig
 
 
 def exit_now(code: int) -> NoReturn:
@@ -122,7 +122,12 @@ def zenoh_flags(parser: argparse.ArgumentParser, modes: bool = True, default_mod
         "--multicast", action="store_true", help="enable Zenoh multicast scouting (off: explicit endpoints only)"
     )
     parser.add_argument(
-        "--lease", type=int, default=1000, metavar="MS", help="link lease: a silent peer is gone after MS ms (1000)"
+        "--lease",
+        type=int,
+        default=DEFAULT_LEASE_MS,
+        metavar="MS",
+        help=f"link lease: a silent peer's links close after MS ms ({DEFAULT_LEASE_MS}); it counts as gone "
+        "if its token is not back 1 s later",
     )
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 from pathlib import Path
 
 from rich.console import Console
@@ -91,18 +92,48 @@ def cmd_init(args: argparse.Namespace, console: Console) -> int:
         raise UsageError(f"{target} exists; give --force to overwrite it")
     if target.suffix != ".toml":
         raise UsageError(f"{target}: a mission file ends in .toml")
-    text = example_mission("paper.toml").read_text(encoding="utf-8")
+    if args.drones is not None:
+        from swarmsense.mission.model.scaled import scaled_mission
+
+        rows, cols = _grid(args.grid) if args.grid else (None, None)
+        if args.max_airborne < 1:
+            raise UsageError("--max-airborne must be at least 1")
+        try:
+            name = re.sub(r"[^A-Za-z0-9_\-]", "-", target.stem)[:64] or "scaled"
+            text = scaled_mission(args.drones, rows, cols, max_airborne=args.max_airborne, mission_id=name)
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
+    else:
+        text = example_mission("paper.toml").read_text(encoding="utf-8")
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
         target.write_text(text, encoding="utf-8")
     except OSError as exc:
         raise UsageError(f"{target}: cannot write it ({exc.strerror})") from None
+    if args.drones is not None:
+        try:
+            mission = load_mission(target)
+        except MissionError as exc:
+            raise UsageError(str(exc)) from None
+        console.print(
+            f"wrote {target}: {args.drones} emulated drones on a {mission.map.rows} x {mission.map.cols} map, "
+            f"{mission.execution.max_airborne} in the air at once. Next: swarmsense launch {target} --speed 50",
+            highlight=False,
+        )
+        return 0
     console.print(
         f"wrote {target}: the paper's mission, every table explained. Next: swarmsense plan {target} "
         f"(EPOS in one process), or swarmsense launch {target} --speed 50 (10 emulated drones)",
         highlight=False,
     )
     return 0
+
+
+def _grid(text: str) -> tuple[int, int]:
+    rows, _, cols = text.lower().partition("x")
+    if not (rows.isdigit() and cols.isdigit()):
+        raise UsageError(f"--grid {text!r}: expected ROWSxCOLS, e.g. 10x10")
+    return int(rows), int(cols)
 
 
 def cmd_report(args: argparse.Namespace, console: Console) -> int:
@@ -209,6 +240,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     init = sub.add_parser("init", help="write an annotated mission file to start from (the paper's setup)")
     init.add_argument("file", help="the mission file to write (FILE.toml)")
     init.add_argument("--force", action="store_true", help="overwrite an existing file")
+    init.add_argument(
+        "--drones", type=int, metavar="N", help="instead: a mission of N emulated drones on a map that grows with them"
+    )
+    init.add_argument(
+        "--grid", metavar="RxC", help="with --drones: the map's rows x columns (default: ~1 cell per drone)"
+    )
+    init.add_argument(
+        "--max-airborne", type=int, default=1, metavar="K", help="with --drones: drones in the air at once (1)"
+    )
     init.set_defaults(handler=cmd_init)
 
     report = sub.add_parser("report", help="regenerate a run folder's report/ from its records (no mesh, no drones)")

@@ -35,21 +35,22 @@ RECORDING = "recording.mcap"
 
 
 def cmd_demo(args: argparse.Namespace, console: Console) -> int:
-    from swarmsense.mission.swarm.launcher import LaunchOptions
+    from swarmsense.mission.swarm.launcher import LaunchOptions, auto_agents_per_process
 
     path = example_mission("paper.toml")
     mission = load_mission(path)
     out = Path(args.out)
     speed = time_factor(args, mission)
     console.print(
-        f"[bold]The paper's mission[/bold] ({path.name}): 10 agent processes plan over Zenoh, then fly "
+        f"[bold]The paper's mission[/bold] ({path.name}): 10 agents plan over Zenoh, then fly "
         f"10 emulated Tello EDUs one trip at a time, time x{speed:g}; coordinated (beta 0), then greedy (beta 1)"
     )
     documents = {}
+    per_process = auto_agents_per_process(len(mission.fleet.ids))
     for name, beta in (("coordinated", 0.0), ("greedy", 1.0)):
         options = LaunchOptions(
             mission_path=path, out=out / name, plan_only=args.plan_only, speed=speed, beta=beta,
-            record=out / name / RECORDING,
+            record=out / name / RECORDING, agents_per_process=per_process,
         )  # fmt: skip
         code, document = run_launch(mission, options, console, name)
         if document is None:
@@ -136,9 +137,9 @@ def _launch_options(args: argparse.Namespace, mission, out: Path, **overrides) -
 
     if zenoh_mode(args) == "client" and not args.connect and not args.config:
         raise UsageError("--mode client needs --connect (a router's endpoint)")
-    if args.agents_per_process < 1:
+    if args.agents_per_process is not None and args.agents_per_process < 1:
         raise UsageError("--agents-per-process must be at least 1")
-    from swarmsense.mission.swarm.launcher import parse_injections
+    from swarmsense.mission.swarm.launcher import auto_agents_per_process, parse_injections
 
     try:
         inject = parse_injections(getattr(args, "inject", []) or [], mission.fleet.ids)
@@ -148,7 +149,7 @@ def _launch_options(args: argparse.Namespace, mission, out: Path, **overrides) -
         inject=inject,
         mission_path=Path(args.mission),
         out=out,
-        agents_per_process=args.agents_per_process,
+        agents_per_process=args.agents_per_process or auto_agents_per_process(len(mission.fleet.ids)),
         mode=zenoh_mode(args),
         connect=tuple(args.connect),
         listen=tuple(args.listen),
@@ -175,12 +176,28 @@ def _launch_options(args: argparse.Namespace, mission, out: Path, **overrides) -
 
 def run_launch(mission, options, console: Console, title: str) -> tuple[int, dict | None]:
     """Launch with progress bars and print the tables; (exit code, results document)."""
-    from swarmsense.mission.swarm.launcher import LaunchFailed, launch
+    from swarmsense.mission.swarm.launcher import (
+        PROCESSES_PER_CORE,
+        LaunchFailed,
+        auto_agents_per_process,
+        launch,
+        usable_cores,
+    )
     from swarmsense.transport.bridge import MeshError
 
     iterations = mission.epos.iterations
     members = len(mission.fleet.ids)
     flying = not options.plan_only and mission.fleet.driver != "none"
+    per = options.agents_per_process
+    layout = f"{title}: {members} agents in {-(-members // per)} processes"
+    if per > 1:
+        layout += f" of up to {per} (consecutive ids)"
+    if per == auto_agents_per_process(members):
+        layout += (
+            f"; chosen for this machine's {usable_cores()} cores (at most {PROCESSES_PER_CORE} per core; "
+            "--agents-per-process M to choose)"
+        )
+    console.print(layout, soft_wrap=True, markup=False, highlight=False)
     if mission.pads_laid_out:
         where = {d: pad_cm(mission, d) for d in mission.pads_laid_out}
         pads = ", ".join(f"{d}: ({x:g}, {y:g})" for d, (x, y) in where.items())
@@ -433,7 +450,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="kill-agent:K:planning|flying, freeze-agent:K:planning|flying, drone-silent:K:SECONDS, "
         "battery-sag:K:FACTOR, lose-reply:K:N, video-loss:K:SECONDS (repeatable)",
     )
-    launch.add_argument("--agents-per-process", type=int, default=1, metavar="M", help="drones per process (1)")
+    launch.add_argument(
+        "--agents-per-process",
+        type=int,
+        metavar="M",
+        help="drones per agent process (default: one per drone up to 5 processes per CPU core, then groups of "
+        "consecutive ids)",
+    )
     launch.add_argument("--out", help="run folder (default runs/<mission>-launch)")
     launch.add_argument(
         "--record", metavar="FILE", help="record the mission's messages here (default: the run folder's recording.mcap)"

@@ -178,6 +178,18 @@ def near(a: Point, b: Point, c: Point, d: Point, clearance_cm: float) -> bool:
     return bool(_segments_near(*a, *b, *c, *d, clearance_cm))
 
 
+MAX_SHAPES = 12_000
+"""Part geometries ``_Near`` tabulates at most: a 144 MB table. The table grows with the square
+of the fleet's spans; a hundred drones with ten in the air (~24,000 geometries) would take
+gigabytes per process, which the host's memory cannot hold (its OOM killer ended every agent)."""
+ROWS_PER_BLOCK = 256
+"""Rows of the table worked out at once (the float intermediates are ~64 bytes per cell)."""
+
+
+class ScheduleTooLarge(ValueError):
+    """More part geometries than ``MAX_SHAPES``: ``str()`` says how many and what to change."""
+
+
 class _Near:
     """``near`` for every pair of part geometries a schedule asks about, worked out once (numpy).
 
@@ -206,13 +218,23 @@ class _Near:
         if not new:
             return
         first = len(self._index)
+        if first + len(new) > MAX_SHAPES:
+            raise ScheduleTooLarge(
+                f"deconflicting {first + len(new)} part geometries needs a {first + len(new)}^2 table; at most "
+                f"{MAX_SHAPES} are computed here (fewer drones, shorter trips or larger pieces, or "
+                "execution.max_airborne = 1)"
+            )
         for k, (shape, *_) in enumerate(new):
             self._index[shape] = first + k
         ends = np.vstack([self._ends, np.array([[a[0], a[1], b[0], b[1]] for _, a, b, _ in new])])
         up = np.concatenate([self._up, np.array([u for *_, u in new], dtype=bool)])
-        rows = ends[first:, None, :]  # the new ones against all (the old block is known)
         cols = ends[None, :, :]
-        block = _segments_near(*(rows[..., k] for k in range(4)), *(cols[..., k] for k in range(4)), self.clearance_cm)
+        block = np.empty((len(new), len(ends)), dtype=bool)
+        for lo in range(0, len(new), ROWS_PER_BLOCK):  # the new ones against all (the old block is known),
+            rows = ends[first + lo : first + lo + ROWS_PER_BLOCK, None, :]  # a few rows at a time: bounded memory
+            block[lo : lo + ROWS_PER_BLOCK] = _segments_near(
+                *(rows[..., k] for k in range(4)), *(cols[..., k] for k in range(4)), self.clearance_cm
+            )
         block &= up[first:, None] == up[None, :]
         matrix = np.zeros((len(ends), len(ends)), dtype=bool)
         matrix[:first, :first] = self.matrix

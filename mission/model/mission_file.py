@@ -314,6 +314,17 @@ def _ring(width: float, height: float, offset: float, spacing: float) -> list[tu
     return points
 
 
+def pad_points(width: float, height: float, margin: float, spacing: float) -> list[tuple[float, float]]:
+    """Where default pads may go: rings ``spacing`` apart from half the geofence ``margin`` out to
+    the fence, points ``spacing`` apart on each, and none closer than that to an earlier one."""
+    offsets = [margin / 2 + k * spacing for k in range(int((margin / 2) // spacing) + 1)]
+    points: list[tuple[float, float]] = []
+    for point in (p for offset in offsets for p in _ring(width, height, offset, spacing)):
+        if all(math.dist(point, other) >= spacing for other in points):
+            points.append(point)
+    return points
+
+
 class Mission(_Section):
     mission: MissionInfo
     map: MapSpec
@@ -386,7 +397,9 @@ class Mission(_Section):
         Where ``max_airborne > 1`` and a drone has no ``pad_cm``, its pad is laid out on a ring
         just outside the map (half the geofence margin out, inside the fence), starting at cell
         0's corner and going along the base edge, spaced by ``PAD_SPACING`` x the separation, in
-        drone id order; explicit pads are kept and the layout keeps clear of them. With one
+        drone id order; a full ring goes on to the next one, that spacing farther out, while it is
+        inside the fence (a large fleet needs a wide margin: ``scaled.scaled_mission`` sets one);
+        explicit pads are kept and the layout keeps clear of them. With one
         drone in the air at a time the pads stay at the base cell (the paper's single pad).
         """
         separation = self.execution.separation_cm
@@ -404,7 +417,8 @@ class Mission(_Section):
         spacing = PAD_SPACING * separation
         taken = [p for _, p in given]
         laid: dict[int, tuple[float, float]] = {}
-        for point in _ring(self.map.width_cm, self.map.height_cm, self.execution.geofence_margin_cm / 2, spacing):
+        points = pad_points(self.map.width_cm, self.map.height_cm, self.execution.geofence_margin_cm, spacing)
+        for point in points:
             if len(laid) == len(missing):
                 break
             if all(math.dist(point, other) >= spacing for other in taken):

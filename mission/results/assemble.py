@@ -216,7 +216,8 @@ def _done_records(records: dict[int, list[dict[str, Any]]]) -> dict[str, dict[st
     """One ``done`` record per process (agents of one process log the same bus report)."""
     by_process: dict[str, dict[str, Any]] = {}
     for recs in records.values():
-        zid = next((r["zid"] for r in recs if r["event"] == "mesh-open"), None)
+        # The last run's session: a folder reused by another launch holds the records of both.
+        zid = next((r["zid"] for r in reversed(recs) if r["event"] == "mesh-open"), None)
         done = next((r for r in reversed(recs) if r["event"] == "done"), None)
         if zid is not None and done is not None:
             by_process[zid] = done

@@ -397,6 +397,8 @@ def _report_fields(report: BusReport) -> dict[str, Any]:
         "received_bytes": report.received_bytes,
         "dropped": dict(report.dropped),
         "drop_examples": report.drop_examples,
+        "returned": report.returned,
+        "resent": report.resent,
     }
 
 

@@ -93,11 +93,40 @@ class LaunchFailed(RuntimeError):
     """The round did not complete; ``str()`` is the explanation for the user (several lines)."""
 
 
+PROCESSES_PER_CORE = 5
+"""Agent processes ``launch`` runs per CPU core by default. Measured on 2 cores: 10 processes
+(one per drone of the paper's fleet) plan at 5-7 ms per iteration; 30 at 25 ms; 60 lose living
+members when their links' leases run out under the start-up load (``bench/scale.py``)."""
+
+
+def usable_cores() -> int:
+    """The CPU cores this process may run on (its affinity, which a container or ``taskset`` narrows)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def auto_agents_per_process(drones: int, cores: int | None = None) -> int:
+    """Agents per process when ``--agents-per-process`` is not given: one per drone up to
+    ``PROCESSES_PER_CORE`` processes per core, then as few per process as keep within that.
+
+    One process per drone is the deployment model on devices; on one machine, beyond a few
+    processes per core, Python start-up, Zenoh's threads and the links between every pair of
+    peers (n x (n-1) / 2 of them) cost more than they show. Groups are consecutive ids: a
+    parent's children in the EPOS tree mostly have ids next to its own, so most tree edges
+    stay inside a process.
+    """
+    limit = PROCESSES_PER_CORE * (cores if cores is not None else usable_cores())
+    return max(1, -(-drones // limit))
+
+
 @dataclass
 class LaunchOptions:
     mission_path: Path
     out: Path
     agents_per_process: int = 1
+    """Drones per agent process (``auto_agents_per_process`` when the user gives none)."""
     mode: str = "peer"
     connect: tuple[str, ...] = ()
     listen: tuple[str, ...] = ()

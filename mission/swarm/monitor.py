@@ -21,11 +21,12 @@ from swarmsense.mission.swarm.airspace_board import AirspaceBoard
 from swarmsense.transport.bridge import Inbox
 from swarmsense.transport.envelope import EnvelopeError, decode
 from swarmsense.transport.keys import KeySpace, last_id
+from swarmsense.transport.membership import CONFIRM_S
 
 FINISHED = {"landed", "failure", "skipped", "holding"}
 """Events that end a drone's part in a round ("holding": it hovers in the air for the next round's plan)."""
 GRACE_S = 1.0
-"""How long a departed agent's last events get to arrive before it counts as lost mid-trip."""
+"""How long this agent's last events get to arrive before its token goes (at its exit)."""
 
 
 class MissionMonitor:
@@ -46,7 +47,12 @@ class MissionMonitor:
         self.sensed: dict[int, list[tuple[int, float]]] = {d: [] for d in fleet}
         self.trigger: str | None = None
         self.departed: set[int] = set()
-        """Agents whose ``alive`` token vanished during this round (reset with every round)."""
+        """Agents whose ``alive`` token vanished during this round and stayed away (reset with every round)."""
+        self.returned = 0
+        """Tokens that vanished and came back within ``CONFIRM_S``: agents that were only slow."""
+        self._vanished: dict[int, int] = {}
+        """Agents whose token is away, each with the number of its vanish (a later vanish has its own timer)."""
+        self._vanishes = 0
         self.requirements: list[float] | None = None
         self.land_all = False
         self.gate = TripGate(self.members)
@@ -77,6 +83,17 @@ class MissionMonitor:
         self.airborne.discard(drone)
         self.gate.finish(drone)
         self._changed.set()
+
+    def _confirm(self, agent: int, vanish: int, run: int) -> None:
+        """``agent``'s token is still away ``CONFIRM_S`` after vanish number ``vanish``: it left."""
+        if self._vanished.get(agent) != vanish:
+            return  # it came back (and may have vanished again: that vanish has its own timer)
+        del self._vanished[agent]
+        self.failed.add(agent)  # gone: it will not fly again
+        self.departed.add(agent)
+        if self.airspace is not None:
+            self.airspace.freeze(agent)  # its drone may hover where it was until it lands by itself
+        self._departed(agent, run)
 
     def _departed(self, agent: int, run: int) -> None:
         if run != self.run or agent in self.finished:
@@ -143,15 +160,20 @@ class MissionMonitor:
     def feed(self, key: str, value: bytes | bool) -> None:
         if isinstance(value, bool):
             agent = last_id(key)
-            if agent is None or value or not key.startswith(self.keys.alive_all[:-1]) or agent not in self.fleet:
+            if agent is None or not key.startswith(self.keys.alive_all[:-1]) or agent not in self.fleet:
                 return
-            self.failed.add(agent)  # gone: it will not fly again
-            self.departed.add(agent)
-            if self.airspace is not None:
-                self.airspace.freeze(agent)  # its drone may hover where it was until it lands by itself
-            # Its last events may still be on their way (data and declarations travel on different
-            # priorities): decide after a grace period whether it left unfinished.
-            asyncio.get_running_loop().call_later(GRACE_S, self._departed, agent, self.run)
+            if value:
+                if self._vanished.pop(agent, None) is not None:
+                    self.returned += 1  # back in time: it was only slow, its drone flies on
+                return
+            # A suspect for CONFIRM_S (``transport.membership``): a slow agent's token comes back,
+            # and re-planning in flight for it would be needless. Meanwhile its drone's claims stand
+            # as last known, and the schedule keeps everyone else waiting on its unfinished parts.
+            # The wait also lets its last events arrive (data and declarations travel on different
+            # priorities) before deciding whether it left unfinished.
+            self._vanishes += 1
+            self._vanished[agent] = self._vanishes
+            asyncio.get_running_loop().call_later(CONFIRM_S, self._confirm, agent, self._vanishes, self.run)
             return
         try:
             envelope = decode(value)
