@@ -11,7 +11,8 @@ and the processes:
 
 and for the fleets up to ``--fly-max`` (100), the same mission flown at x50 with
 ``execution.max_airborne = 10``: mission time (virtual s), wall time, CPU seconds of every
-process (agents and emulator), airspace conflicts, final inefficiency, and the emulator's peak RSS.
+process (agents and emulator), airspace conflicts, final inefficiency, and the emulator's peak
+RSS and CPU (its share of one core over the wall time).
 
 Writes the table (stdout, ``--json``) and ``bench/scale.png``: each cost against the fleet size.
 
@@ -39,6 +40,7 @@ from swarmsense.mission.results.records import read_records
 HERE = Path(__file__).resolve().parent
 CLI = [sys.executable, "-m", "swarmsense"]
 PAGE_KB = os.sysconf("SC_PAGE_SIZE") / 1024
+TICKS = os.sysconf("SC_CLK_TCK")
 
 
 class Sampler:
@@ -46,6 +48,7 @@ class Sampler:
 
     def __init__(self) -> None:
         self.peak_kb: dict[int, float] = {}
+        self.cpu_s: dict[int, float] = {}
         self.kind: dict[int, str] = {}
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -81,6 +84,8 @@ class Sampler:
                         words = [a.decode(errors="replace") for a in argv]
                         self.kind[pid] = next((w for w in ("agent", "emulate", "launch") if w in words), "other")
                     self.peak_kb[pid] = max(self.peak_kb.get(pid, 0.0), rss_pages * PAGE_KB)
+                    fields = stat.rsplit(")", 1)[1].split()
+                    self.cpu_s[pid] = (int(fields[11]) + int(fields[12])) / TICKS
 
     @staticmethod
     def _descends(pid: int, ancestor: int, parents: dict[int, int]) -> bool:
@@ -94,6 +99,10 @@ class Sampler:
 
     def peaks(self, kind: str) -> list[float]:
         return [kb / 1024 for pid, kb in self.peak_kb.items() if self.kind.get(pid) == kind]
+
+    def cpu(self, kind: str) -> float:
+        """CPU seconds of the processes of ``kind`` (as last sampled: up to 0.25 s before each exited)."""
+        return sum(s for pid, s in self.cpu_s.items() if self.kind.get(pid) == kind)
 
 
 def cpu_of_children() -> float:
@@ -175,6 +184,8 @@ def fly_case(work: Path, drones: int) -> dict:
         "failed_drones": document.get("failed_drones", []),
         "down": landed,
         "emulator_rss_mb": max(emulators) if emulators else None,
+        "emulator_cpu_s": sampler.cpu("emulate"),
+        "emulator_cpu_share": sampler.cpu("emulate") / wall,
     }
 
 
@@ -229,7 +240,7 @@ def main() -> None:
     parser.add_argument("--plot", default=str(HERE / "scale.png"))
     args = parser.parse_args()
     sizes = [int(s) for s in args.sizes.split(",")]
-    console = Console()
+    console = Console(width=200)
     rows: list[dict] = []
     with tempfile.TemporaryDirectory(prefix="scale-") as tmp:
         work = Path(tmp)

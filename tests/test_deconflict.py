@@ -346,14 +346,34 @@ def test_a_frozen_drone_keeps_its_space_until_it_has_surely_landed_by_itself():
     assert board.may_start(2, 1)[0]
 
 
-def test_a_schedule_too_large_to_tabulate_is_refused_in_one_line(monkeypatch):
+def test_a_large_fleet_worked_out_pair_by_pair_gets_the_schedule_of_the_table(tmp_path):
+    """Beyond ``DENSE_MAX`` geometries ``_Near`` keeps no table: the same schedule, bit for bit."""
     from swarmsense.mission.flight import deconflict
+    from swarmsense.mission.model.grid import Grid, pad_cm
+    from swarmsense.mission.model.mission_file import load_mission
+    from swarmsense.mission.model.plans import generate_plans
+    from swarmsense.mission.model.scaled import scaled_mission
 
-    monkeypatch.setattr(deconflict, "MAX_SHAPES", 10)
-    close = deconflict._Near(28.0)
-    points = [((float(k), 0.0), (float(k), 50.0), False) for k in range(11)]
-    with pytest.raises(deconflict.ScheduleTooLarge, match=r"deconflicting 11 part geometries .* at most 10"):
-        close._add([(deconflict.shape_of(a, b, up), a, b, up) for a, b, up in points])
+    path = tmp_path / "m.toml"
+    path.write_text(scaled_mission(30, max_airborne=10), encoding="utf-8")
+    mission = load_mission(path)
+    grid = Grid.of(mission.map)
+    trips = {}
+    for d in mission.fleet.ids:
+        plan = generate_plans(mission, d, seed=1)[d % 16]
+        pad = pad_cm(mission, d)
+        points = [grid.centre_cm(c) for c in plan.route]
+        hovers = [float(plan.hover[c]) for c in plan.route]
+        trips[d] = Trip(trip_spans(pad, points, hovers, pad, 10.0, False))
+    made = {}
+    for dense_max in (10**9, 0):
+        close = deconflict._Near(mission.execution.clearance_cm, dense_max=dense_max)
+        close.prime(trips)
+        assert close.dense == (dense_max > 0)
+        made[dense_max] = schedule(mission.fleet.ids, trips, mission.execution.clearance_cm, 1.0, 10, close=close)
+    table, pairs = made[10**9], made[0]
+    assert (table.starts, table.ends, table.after) == (pairs.starts, pairs.ends, pairs.after)
+    assert sum(table.waits(d) for d in table.after) > 1000  # the trips do meet
 
 
 def test_the_table_worked_out_in_blocks_equals_the_scalar_near(monkeypatch):

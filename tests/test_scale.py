@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import pytest
+from conftest import EXAMPLES
 
 from swarmsense.mission.cli import main
 from swarmsense.mission.model.mission_file import PAD_SPACING, load_mission
@@ -35,6 +36,7 @@ def test_a_scaled_mission_has_its_fleet_its_map_and_a_supply_that_brackets_the_d
     demand = sum(mission.requirements())
     per_visit = mission.plans.hover_seconds
     assert 100 * mission.plans.min_cells * per_visit <= demand <= 100 * mission.plans.max_cells * per_visit
+    assert mission.execution.wait_timeout_s >= 600 * 10  # ten waves of ten ahead of the last trip
     plans = generate_plans(mission, 100, seed=1)
     assert len(plans) == 16 and all(4 <= len(p.route) <= 6 for p in plans)
 
@@ -90,3 +92,31 @@ def test_the_fleet_can_just_meet_the_demand_of_its_scaled_map(tmp_path, drones):
     visit = mission.plans.hover_seconds
     assert drones * mission.plans.min_cells * visit <= demand * 1.2
     assert drones * mission.plans.max_cells * visit >= demand
+
+
+def test_a_replanning_round_on_a_large_map_sends_drones_where_the_shape_cost_keeps_all_home():
+    """Each drone may stay on the ground in a re-planning round. Under the paper's shape cost (RSS
+    over unit-length responses) nobody flying scores 1 and any single plan of a few cells of a
+    large map more, so every agent stays; the re-planning cost (squared seconds) sends them."""
+    import numpy as np
+
+    from swarmsense.agents.run import run_epos
+    from swarmsense.mission.model.plans import epos_params
+    from swarmsense.mission.swarm.agent_process import round_params
+
+    rng = np.random.default_rng(2)
+    cells, drones = 100, 110  # supply 110 x 60 s, demand 100 x 60 s
+    target = np.full(cells, 60.0)
+    plans, scores = [], []
+    for _ in range(drones):
+        options = np.zeros((9, cells))  # option 0: stay on the ground
+        for k in range(1, 9):
+            options[k, rng.choice(cells, size=5, replace=False)] = 12.0
+        plans.append(options)
+        scores.append(np.r_[0.0, rng.uniform(4000, 6000, 8)])
+    params = epos_params(load_mission(EXAMPLES / "paper.toml"))  # RSS over unit-length responses
+    shape = run_epos(plans, scores, round_params(params, replanning=False), target)
+    amount = run_epos(plans, scores, round_params(params, replanning=True), target)
+    assert (shape.selections[-1] == 0).all() and shape.global_response[-1].sum() == 0
+    flying = int((amount.selections[-1] != 0).sum())
+    assert flying >= 80 and abs(amount.global_response[-1].sum() - target.sum()) < 0.1 * target.sum()

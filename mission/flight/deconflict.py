@@ -178,28 +178,40 @@ def near(a: Point, b: Point, c: Point, d: Point, clearance_cm: float) -> bool:
     return bool(_segments_near(*a, *b, *c, *d, clearance_cm))
 
 
-MAX_SHAPES = 12_000
-"""Part geometries ``_Near`` tabulates at most: a 144 MB table. The table grows with the square
-of the fleet's spans; a hundred drones with ten in the air (~24,000 geometries) would take
-gigabytes per process, which the host's memory cannot hold (its OOM killer ended every agent)."""
+DENSE_MAX = 3000
+"""Geometries up to which ``_Near`` works out every pair at once, as a table (9 MB; the paper's ten
+trips have ~600). A hundred drones with ten in the air have ~10,000: a 100 MB table per agent
+process that took 10 s to fill (and, worked out at once, gigabytes of intermediates, which the
+host's memory could not hold). Beyond it, each question is worked out when asked, for the parts
+asked about only: the same expression, element for element, so the same answers."""
 ROWS_PER_BLOCK = 256
 """Rows of the table worked out at once (the float intermediates are ~64 bytes per cell)."""
 
 
-class ScheduleTooLarge(ValueError):
-    """More part geometries than ``MAX_SHAPES``: ``str()`` says how many and what to change."""
+@dataclass(frozen=True)
+class _Geometry:
+    """Some parts' geometries as arrays, for asking ``_Near`` about many at once."""
+
+    ends: np.ndarray
+    """(n, 4): each part's ``a`` and ``b``."""
+    up: np.ndarray
+    index: np.ndarray | None
+    """Their rows in the table (None when ``_Near`` keeps none)."""
 
 
 class _Near:
-    """``near`` for every pair of part geometries a schedule asks about, worked out once (numpy).
+    """``near`` for the pairs of part geometries a schedule asks about (numpy).
 
     A schedule asks about the same pairs at every delay and trip order: ~50,000 pairs for the
-    paper's ten trips, each many times. The table holds them as a boolean matrix over the
-    geometries (``Part.shape``), grown by a row and a column for one not seen before.
+    paper's ten trips, each many times. Up to ``DENSE_MAX`` geometries the table holds them all
+    as a boolean matrix over the geometries (``Part.shape``), grown by a row and a column for one
+    not seen before; beyond, ``hits`` works out just the pairs it is asked about.
     """
 
-    def __init__(self, clearance_cm: float) -> None:
+    def __init__(self, clearance_cm: float, dense_max: int = DENSE_MAX) -> None:
         self.clearance_cm = clearance_cm
+        self.dense_max = dense_max
+        self.dense = True
         self._index: dict[int, int] = {}
         self._ends = np.zeros((0, 4))
         self._up = np.zeros(0, dtype=bool)
@@ -211,6 +223,9 @@ class _Near:
             {(s.a, s.b, up) for t in trips.values() for s in t.spans for up in (False, True)}
             | {(s.b, s.b, up) for t in trips.values() for s in t.spans for up in (False, True)}
         )
+        if len(shapes) + len(self._index) > self.dense_max:
+            self.dense = False  # too many for a table: ``hits`` answers each question as it comes
+            return
         self._add([(shape_of(a, b, up), a, b, up) for a, b, up in shapes])
 
     def _add(self, new: list[tuple[int, Point, Point, bool]]) -> None:
@@ -218,29 +233,42 @@ class _Near:
         if not new:
             return
         first = len(self._index)
-        if first + len(new) > MAX_SHAPES:
-            raise ScheduleTooLarge(
-                f"deconflicting {first + len(new)} part geometries needs a {first + len(new)}^2 table; at most "
-                f"{MAX_SHAPES} are computed here (fewer drones, shorter trips or larger pieces, or "
-                "execution.max_airborne = 1)"
-            )
         for k, (shape, *_) in enumerate(new):
             self._index[shape] = first + k
         ends = np.vstack([self._ends, np.array([[a[0], a[1], b[0], b[1]] for _, a, b, _ in new])])
         up = np.concatenate([self._up, np.array([u for *_, u in new], dtype=bool)])
-        cols = ends[None, :, :]
         block = np.empty((len(new), len(ends)), dtype=bool)
         for lo in range(0, len(new), ROWS_PER_BLOCK):  # the new ones against all (the old block is known),
-            rows = ends[first + lo : first + lo + ROWS_PER_BLOCK, None, :]  # a few rows at a time: bounded memory
-            block[lo : lo + ROWS_PER_BLOCK] = _segments_near(
-                *(rows[..., k] for k in range(4)), *(cols[..., k] for k in range(4)), self.clearance_cm
+            block[lo : lo + ROWS_PER_BLOCK] = self._block(  # a few rows at a time: bounded memory
+                ends[first + lo : first + lo + ROWS_PER_BLOCK], up[first + lo : first + lo + ROWS_PER_BLOCK], ends, up
             )
-        block &= up[first:, None] == up[None, :]
         matrix = np.zeros((len(ends), len(ends)), dtype=bool)
         matrix[:first, :first] = self.matrix
         matrix[first:, :] = block
         matrix[:, first:] = block.T  # (near is symmetric)
         self._ends, self._up, self.matrix = ends, up, matrix
+
+    def _block(self, rows: np.ndarray, rows_up: np.ndarray, cols: np.ndarray, cols_up: np.ndarray) -> np.ndarray:
+        """(len(rows), len(cols)): which row geometry comes near which column geometry.
+
+        Only pairs whose bounding boxes come within the clearance (and 1 cm, for the rounding)
+        can be near: the exact expression is worked out for those alone (on a map of a hundred
+        trips, a few in a hundred), element for element as for all of them.
+        """
+        reach = self.clearance_cm + 1.0
+        box_r = np.minimum(rows[:, :2], rows[:, 2:]), np.maximum(rows[:, :2], rows[:, 2:])
+        box_c = np.minimum(cols[:, :2], cols[:, 2:]), np.maximum(cols[:, :2], cols[:, 2:])
+        candidate = rows_up[:, None] == cols_up[None, :]
+        for axis in (0, 1):
+            candidate &= box_r[0][:, None, axis] - reach <= box_c[1][None, :, axis]
+            candidate &= box_c[0][None, :, axis] - reach <= box_r[1][:, None, axis]
+        i, j = np.nonzero(candidate)
+        block = np.zeros(candidate.shape, dtype=bool)
+        if len(i):
+            block[i, j] = _segments_near(
+                *(rows[i, k] for k in range(4)), *(cols[j, k] for k in range(4)), self.clearance_cm
+            )
+        return block
 
     def local(self, part: Part) -> int:
         """The row of ``part``'s geometry."""
@@ -250,8 +278,25 @@ class _Near:
             found = self._index[part.shape]
         return found
 
+    def geometry(self, items: list[Part]) -> _Geometry:
+        ends = np.array([[p.a[0], p.a[1], p.b[0], p.b[1]] for p in items], dtype=float).reshape(-1, 4)
+        up = np.array([p.up for p in items], dtype=bool)
+        index = np.array([self.local(p) for p in items], dtype=int) if self.dense else None
+        return _Geometry(ends, up, index)
+
+    def hits(self, mine: list[Part], theirs: _Geometry) -> np.ndarray:
+        """(len(mine), len(theirs)): which of ``theirs`` each of ``mine`` comes near."""
+        if self.dense:
+            rows = np.array([self.local(p) for p in mine], dtype=int)
+            assert theirs.index is not None
+            return self.matrix[rows][:, theirs.index]  # (after ``local``: the table may have grown)
+        mine_geometry = self.geometry(mine)
+        return self._block(mine_geometry.ends, mine_geometry.up, theirs.ends, theirs.up)
+
     def parts(self, p: Part, q: Part) -> bool:
-        return bool(self.matrix[self.local(p), self.local(q)])
+        if self.dense:
+            return bool(self.matrix[self.local(p), self.local(q)])
+        return p.up == q.up and near(p.a, p.b, q.a, q.b, self.clearance_cm)
 
     def __call__(self, a: Point, b: Point, c: Point, d: Point) -> bool:
         return near(a, b, c, d, self.clearance_cm)
@@ -419,20 +464,22 @@ def _earliest(
     for part in mine:
         if not part.up and any(close(part.a, part.b, p, p) for p in blocked):
             return None
+    stretch = trip.stretch
     others = [q for q in placed if q.drone != drone]
+    if stretch is None:
+        # A part that ends (with the gap) by ``not_before`` forbids only delays below it: every
+        # interval it forbids ends by then. A hundred trips ten at a time: most of them.
+        others = [q for q in others if q.end_s + gap_s > not_before]
     if not others:
         return not_before
-    stretch = trip.stretch
-    theirs = np.array([close.local(q) for q in others])
-    table = close.matrix  # (after ``local``: it may have grown)
+    table = close.hits(mine, close.geometry(others))
     start = np.array([q.start_s for q in others])
     end = np.array([q.end_s for q in others])
     lasting = end > start
     lows: list[np.ndarray] = []
     highs: list[np.ndarray] = []
     upper = math.inf
-    for part in mine:
-        hit = table[close.local(part), theirs]
+    for part, hit in zip(mine, table, strict=True):
         if not hit.any():
             continue
         if stretch is not None and part.index < 2 * stretch + 1:  # fixed in time: must be clear as it is
@@ -641,7 +688,7 @@ def _finish(done: _Placed, close: _Near) -> Schedule:
     """The schedule of a placement: nominal starts and ends, and what each span waits for."""
     result = Schedule(parked=done.parked, landed_in_place=done.landed_in_place)
     everyone = done.placed
-    theirs = np.array([close.local(q) for q in everyone], dtype=int)
+    theirs = close.geometry(everyone)
     drones = np.array([q.drone for q in everyone], dtype=int)
     begins = np.array([q.start_s for q in everyone])
     for drone, delay in done.delays.items():
@@ -650,7 +697,7 @@ def _finish(done: _Placed, close: _Near) -> Schedule:
         result.trips[drone] = trip
         result.ends[drone] = [p.end_s for p in mine]
         result.starts[drone] = [p.start_s for p in mine[::2]]  # a span starts with its leg
-        rows = close.matrix[np.array([close.local(p) for p in mine], dtype=int)][:, theirs]
+        rows = close.hits(mine, theirs)
         others = drones != drone
         waits = []
         for k in range(len(trip.spans)):

@@ -635,7 +635,11 @@ class Flight:
         capacity = self.mission.drone.battery_energy_j
         measured = self._measured_j(self.battery_start, battery)
         # Hovering in place while the swarm re-planned is in no plan, but expected: it counts as planned.
-        expected = self.energy_planned_j + self.holding_j
+        # So is a trip that only takes longer than its plan (the moments between two commands, a
+        # host short of CPU at x50: ~2 drone s per command with a hundred drones on 2 cores): at
+        # the model's least power for the time flown, it is the power that drifted, not the time.
+        power = self.power
+        expected = max(self.energy_planned_j + self.holding_j, min(power.hover_w, power.maneuver_w) * self.mission_s())
         allowance = UNPLANNED_PERCENT * capacity / 100
         allowed = expected * (1 + self.mission.execution.energy_drift_percent / 100) + allowance
         if self.energy_planned_j > 0 and measured > allowed:

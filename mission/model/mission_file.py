@@ -261,7 +261,9 @@ class ExecutionSpec(_Section):
     geofence_margin_cm: float = Field(default=30.0, ge=0)
     """No move may end farther than this outside the map."""
     energy_drift_percent: float = Field(default=30.0, gt=0)
-    """Measured energy this much above the plan so far (and 1 % of the pack) asks the swarm to re-plan."""
+    """Measured energy this much above the plan so far (and 1 % of the pack) asks the swarm to re-plan.
+    A trip that only takes longer than planned is expected to use the model's power for that time:
+    it is drift only beyond that as well (the power drifted, not the time)."""
     replan: bool = True
     """When a member is lost mid-round, the survivors start a new round among themselves."""
     max_rounds: int = Field(default=5, ge=0, le=100)

@@ -65,6 +65,9 @@ def scaled_mission(
         spacing = PAD_SPACING * ExecutionSpec().separation_cm
         while len(pad_points(width, height, margin, spacing)) < drones:
             margin += spacing
+    # The last trips wait for every wave ahead of them: ~400 drone s each, ten in the air at once.
+    waves = math.ceil(drones / max_airborne)
+    wait_timeout = max(3600, 600 * waves)
     values = ", ".join(f"{r:g}" for r in requirements)
     fleet = "\n".join(f'  {{ id = {k + 1}, host = "{host_of(k)}" }},' for k in range(drones))
     name = mission_id or f"scale{drones}"
@@ -96,6 +99,7 @@ children = 2
 [execution]
 max_airborne = {max_airborne}
 geofence_margin_cm = {margin:g}
+wait_timeout_s = {wait_timeout}
 
 [fleet]
 driver = "{driver}"
