@@ -1,9 +1,15 @@
-"""Shared fixtures: the vendored EPOS datasets and the repository's example missions."""
+"""Shared fixtures: the vendored EPOS datasets and the repository's example missions; and the
+guard that fails a test whose processes outlive it."""
 
 from __future__ import annotations
 
+import contextlib
+import os
 import random
 import shutil
+import signal
+import time
+import uuid
 from pathlib import Path
 
 import pytest
@@ -59,3 +65,66 @@ def make_r4_dataset(root: Path) -> None:
             out.append(f"{rng.random():.6f}:{values}")
         (target / f"agent_{agent}.plans").write_text("\n".join(out) + "\n", encoding="utf-8")
     shutil.copy(source / "zero.target", target / "zero.target")
+
+
+# ---------------------------------------------------------------- processes left behind
+SESSION_ENV = "SWARMSENSE_TEST_SESSION"
+"""Every process the tests start inherits this variable (through ``launch``, ``ip netns exec``,
+a shell script's background jobs): the guard finds them by it, wherever they were reparented."""
+LINGER_S = 5.0
+"""How long a test's processes get to end after it (a SIGTERM'd agent lands and closes its session)."""
+
+
+def _marked(marker: bytes) -> dict[int, str]:
+    """Living processes (not zombies) whose environment holds ``marker``, with their command lines."""
+    found = {}
+    for entry in os.scandir("/proc"):
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            if marker not in Path(entry.path, "environ").read_bytes():
+                continue
+            if Path(entry.path, "stat").read_text().rsplit(")", 1)[1].split()[0] in ("Z", "X"):
+                continue
+            argv = Path(entry.path, "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        found[int(entry.name)] = argv.strip()
+    return found
+
+
+@pytest.fixture(scope="session")
+def _session_marker() -> bytes:
+    value = uuid.uuid4().hex
+    os.environ[SESSION_ENV] = value
+    return f"{SESSION_ENV}={value}".encode()
+
+
+def _left_over(marker: bytes, before: set[int]) -> str:
+    """Wait up to ``LINGER_S`` for the marked processes not in ``before`` to end; kill and name any left."""
+    deadline = time.monotonic() + LINGER_S
+    while (left := {p: c for p, c in _marked(marker).items() if p not in before}) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    for pid in left:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
+    return "; ".join(f"{pid}: {command[:160]}" for pid, command in sorted(left.items()))
+
+
+@pytest.fixture(autouse=True)
+def no_process_outlives_its_test(_session_marker: bytes):
+    """Fail a test that leaves a process running, naming it (and end that process)."""
+    before = set(_marked(_session_marker))
+    yield
+    if named := _left_over(_session_marker, before):
+        pytest.fail(f"processes started by this test still ran {LINGER_S:g} s after it: {named}")
+
+
+def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
+    """After the last test and every fixture's teardown: nothing the tests started may run on."""
+    value = os.environ.get(SESSION_ENV)
+    if value is None:
+        return
+    if named := _left_over(f"{SESSION_ENV}={value}".encode(), set()):
+        session.config.get_terminal_writer().line(f"processes started by the tests outlived the session: {named}")
+        session.exitstatus = 1

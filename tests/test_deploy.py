@@ -57,3 +57,39 @@ def test_the_netns_demo_flies_across_three_secured_hosts_through_a_cut_and_a_res
                 if ns.startswith("ss") and ns.endswith(("cloud", "a", "b"))]  # fmt: skip
     # And nothing it started is left running, in any namespace.
     assert not _demo_processes(work) - before
+
+
+def test_the_netns_demo_killed_midway_leaves_nothing_running(tmp_path):
+    """SIGTERM to the script while the drones fly: it ends every process in its namespaces (the
+    agents land their drones), deletes the namespaces, and leaves nothing running."""
+    import signal
+    import time
+
+    work = tmp_path / "netns"
+    before = _demo_processes(work)
+    script = subprocess.Popen(
+        ["bash", str(ROOT / "deploy" / "netns-demo.sh"), str(work)],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env={**os.environ, "PYTHON": sys.executable},
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 180
+        while time.monotonic() < deadline and not list(work.glob("agents/agent-*/records.jsonl")):
+            assert script.poll() is None, script.stdout.read()
+            time.sleep(0.1)
+        while time.monotonic() < deadline:
+            if any(
+                '"kind": "takeoff"' in p.read_text(errors="replace") for p in work.glob("agents/agent-*/records.jsonl")
+            ):
+                break
+            time.sleep(0.1)
+        script.send_signal(signal.SIGTERM)
+        script.wait(60)
+        output = script.stdout.read()
+    finally:
+        if script.poll() is None:
+            script.kill()
+            script.wait(10)
+    assert "torn down" in output, output[-3000:]
+    assert not [ns for ns in subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout.split()
+                if ns.startswith("ss") and ns.endswith(("cloud", "a", "b"))]  # fmt: skip
+    assert not _demo_processes(work) - before

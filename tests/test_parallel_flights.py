@@ -170,6 +170,9 @@ def test_a_drone_gone_silent_keeps_its_space_and_the_others_finish(tmp_path, pap
     document = json.loads((out / "results.json").read_text())
     assert document["failed_drones"] == [5], done.stderr[-2000:]
     others = [d for d in document["drones"] if d["id"] != 5]
-    assert all(d["flight"] == "landed" for d in others) and len(others) == 9
+    # Each of the others landed, or had the plan to stay on the ground in the re-planning round
+    # (its squared-seconds cost may leave a drone home when the rest cover what drone 5 left).
+    assert all(d["flight"] in ("landed", "skipped") for d in others) and len(others) == 9
+    assert sum(d["flight"] == "landed" for d in others) >= 6
     assert document["final_inefficiency"] <= 0.10
     assert any("drone 5 failed" in r["reason"] for r in document["rounds"][1:])

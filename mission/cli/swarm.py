@@ -53,7 +53,11 @@ def cmd_demo(args: argparse.Namespace, console: Console) -> int:
             record=out / name / RECORDING, agents_per_process=per_process,
         )  # fmt: skip
         code, document = run_launch(mission, options, console, name)
-        if document is None:
+        if document is None or code > 128:  # failed, or stopped by the operator
+            if document is not None:
+                from swarmsense.mission.results.report import write_report
+
+                console.print(f"wrote {out / name}/ (report: {write_report(out / name)})")
             return code
         documents[name] = document
     coordinated, greedy = documents["coordinated"], documents["greedy"]
@@ -90,7 +94,9 @@ def cmd_demo(args: argparse.Namespace, console: Console) -> int:
 
 def cmd_agent(args: argparse.Namespace, console: Console) -> int:
     from swarmsense.mission.swarm.agent_process import run_agents_blocking
+    from swarmsense.mission.swarm.children import die_with_parent
 
+    die_with_parent()
     mission = load_mission(args.mission)
     mesh_config = mesh_config_from(args)
     out = Path(args.out) if args.out else Path("runs") / f"{mission.mission.id}-agents"
@@ -179,6 +185,7 @@ def run_launch(mission, options, console: Console, title: str) -> tuple[int, dic
     from swarmsense.mission.swarm.launcher import (
         PROCESSES_PER_CORE,
         LaunchFailed,
+        LaunchStopped,
         auto_agents_per_process,
         launch,
         usable_cores,
@@ -274,9 +281,14 @@ def run_launch(mission, options, console: Console, title: str) -> tuple[int, dic
     except (LaunchFailed, MeshError) as exc:
         Console(stderr=True).print(f"swarmsense launch: {exc}", markup=False, highlight=False, soft_wrap=True)
         return 3, None
-    except asyncio.CancelledError:
-        Console(stderr=True).print("swarmsense launch: terminated; the agents and the emulator were stopped")
-        return 143, None
+    except LaunchStopped as exc:
+        if exc.document is not None and flying:
+            console.print(_flight_table(f"{title}: flights (stopped)", exc.document))
+        folder = f"the run folder {options.out}/ has the records" + (
+            " and the report" if exc.document is not None else " (the planning had not completed: no report)"
+        )
+        Console(stderr=True).print(f"swarmsense launch: {exc}; {folder}", markup=False, highlight=False, soft_wrap=True)
+        return 128 + exc.signum, exc.document
     console.print(summary_table(f"{title}: {members} agents over Zenoh", document))
     if flying:
         console.print(_flight_table(f"{title}: flights", document))
@@ -339,8 +351,8 @@ def cmd_launch(args: argparse.Namespace, console: Console) -> int:
     skip = skipped_checks(args.skip_check)  # (a misspelt name is an error whatever the fleet)
     if mission.fleet.driver == "tello" and not options.plan_only:
         _check_fleet_first(mission, skip, console)
-    code, _ = run_launch(mission, options, console, mission.mission.id)
-    if code in (0, 4):
+    code, document = run_launch(mission, options, console, mission.mission.id)
+    if code in (0, 4) or document is not None:
         from swarmsense.mission.results.report import write_report
 
         index = write_report(out)
@@ -365,6 +377,9 @@ def _check_fleet_first(mission, skip: set[str], console: Console) -> None:
 
 
 def cmd_emulate(args: argparse.Namespace, console: Console) -> int:
+    from swarmsense.mission.swarm.children import die_with_parent
+
+    die_with_parent()
     from swarmsense.mission.swarm.emulated_fleet import (
         FaultSpecError,
         airspace_limits,

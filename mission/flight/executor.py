@@ -880,7 +880,10 @@ class Flight:
                 await self._go_home()
                 await self.drone.land()
             else:
-                await self.drone.wait_landed(5.0)
+                if self._landing is None:  # stopped before ``land_now`` could act (during the takeoff)
+                    self._landing = asyncio.ensure_future(self.drone.land_now())
+                    await self._landing
+                await self.drone.wait_landed(max(5.0, 10.0 / self.time_factor))
         except DroneError as exc:
             result.error = f"{reason}; then: {exc}"
         result.time_s = self.mission_s() - leg_began

@@ -20,6 +20,8 @@ import asyncio
 import contextlib
 import json
 import signal
+import sys
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -71,6 +73,32 @@ def _hosted_plans(mission: Mission, drones: list[int], seed: int) -> dict[int, l
     return {d: generate_plans(mission, d, seed) for d in drones}
 
 
+STOPPED = "stopped by the operator"
+"""Why a drone landed when its agent was told to stop (SIGINT, SIGTERM)."""
+
+
+@dataclass
+class Stop:
+    """An operator's stop for ``run_agents`` (SIGINT or SIGTERM): land what flies where it is,
+    start nothing more, write the records, end.
+
+    Only the first signal counts: a second one (a nervous Ctrl-C) does not cut the motors of a
+    landing drone; ``land-all --emergency --yes`` stays the only way to do that.
+    """
+
+    signum: int | None = None
+    on_request: Callable[[int], None] | None = None
+
+    def request(self, signum: int) -> bool:
+        """The first signal: act on it (True); any later one: nothing (False)."""
+        if self.signum is not None:
+            return False
+        self.signum = signum
+        if self.on_request is not None:
+            self.on_request(signum)
+        return True
+
+
 async def run_agents(
     mission: Mission,
     drones: list[int],
@@ -81,8 +109,13 @@ async def run_agents(
     fly: bool = False,
     time_factor: float = 1.0,
     beta: float | None = None,
+    stop: Stop | None = None,
 ) -> AgentOutcome:
-    """Plan, join the mesh, run the EPOS round for ``drones``, fly if asked, write the records."""
+    """Plan, join the mesh, run the EPOS round for ``drones``, fly if asked, write the records.
+
+    ``stop``: once requested, drones in the air land where they are (``landed (stopped by the
+    operator)``) and the agent ends after they are down; with none in the air it ends at once
+    (a drone held between rounds lands where it is)."""
     round_config = round_config or RoundConfig()
     if fly and mission.fleet.driver == "none":
         fly = False
@@ -157,6 +190,15 @@ async def run_agents(
         board = AirspaceBoard(execution.clearance_cm, execution.max_airborne, time_factor, rooms=rooms)
     monitor = MissionMonitor(keys, mission.fleet.ids, mission.map.cells, board)
     follower = asyncio.create_task(monitor.follow(trips)) if trips is not None else None
+    main_task = asyncio.current_task()
+    if stop is not None:
+
+        def on_stop(signum: int) -> None:
+            log_all("stopping", signal=signal.Signals(signum).name, airborne=sorted(monitor.airborne & set(drones)))
+            if not monitor.stop_here(STOPPED) and main_task is not None:
+                main_task.cancel()  # nothing of ours flying: end now (a held drone lands on the way out)
+
+        stop.on_request = on_stop
     battery_left: dict[int, int] = {}
     held: dict[int, Flight] = {}
     """Hosted drones hovering in the air between rounds; they continue with the next round's plans."""
@@ -264,6 +306,8 @@ async def run_agents(
                 end = flight.battery_end if flight.battery_end is not None else flight.battery_start
                 if end is not None and end >= 0:
                     battery_left[d] = end
+            if stop is not None and stop.signum is not None:
+                break  # ours are down: the others' agents were told, or fly on without us
             await monitor.wait_round_over(execution.wait_timeout_s / time_factor)
             if monitor.land_all or monitor.trigger is None or not execution.replan or rounds_left <= 0:
                 break
@@ -284,7 +328,10 @@ async def run_agents(
         if fly:
             await asyncio.sleep(GRACE_S)  # let this agent's last events arrive before its token goes
         failed = [d for d, fs in outcome.flights.items() if any(f.status == "failed" for f in fs)]
-        if failed:
+        if stop is not None and stop.signum is not None:
+            outcome.code, outcome.message = 128 + stop.signum, f"{STOPPED}: every drone of this process is down"
+            log_all("stopped", signal=signal.Signals(stop.signum).name)
+        elif failed:
             outcome.code = EXIT_FLIGHT_FAILED
             outcome.message = "; ".join(
                 f"drone {d}: {next(f.error for f in outcome.flights[d] if f.status == 'failed')}" for d in failed
@@ -298,7 +345,7 @@ async def run_agents(
         log_all("failed", run=run, reason="terminated (SIGTERM or Ctrl-C)")
         await _cancel(between)
         for flight in held.values():
-            flight.land_now("terminated")  # a drone held in the air lands where it is
+            flight.land_now(STOPPED)  # a drone held in the air lands where it is
         await _bring_home(mission, mesh, keys, run, held, writers, out, time_factor, monitor, outcome)
         raise
     finally:
@@ -423,16 +470,31 @@ def _report_fields(report: BusReport) -> dict[str, Any]:
 
 
 def run_agents_blocking(*args: Any, **kwargs: Any) -> AgentOutcome:
-    """``run_agents`` under ``asyncio.run``, with SIGTERM turned into a clean shutdown."""
+    """``run_agents`` under ``asyncio.run``, with SIGINT and SIGTERM turned into a ``Stop``."""
+
+    stop = Stop()
+
+    def on_signal(signum: int) -> None:
+        if not stop.request(signum):
+            print(
+                "swarmsense agent: already stopping: the drones land where they are "
+                "(swarmsense land-all --emergency --yes cuts the motors)",
+                file=sys.stderr,
+                flush=True,
+            )
 
     async def main() -> AgentOutcome:
-        task = asyncio.current_task()
         loop = asyncio.get_running_loop()
+        task = asyncio.current_task()
         assert task is not None
-        loop.add_signal_handler(signal.SIGTERM, task.cancel)
-        return await run_agents(*args, **kwargs)
+        stop.on_request = lambda signum: task.cancel()  # before anything flies (``run_agents`` takes over)
+        loop.add_signal_handler(signal.SIGTERM, on_signal, signal.SIGTERM)
+        if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:  # (a background job of a script ignores it)
+            loop.add_signal_handler(signal.SIGINT, on_signal, signal.SIGINT)
+        return await run_agents(*args, **kwargs, stop=stop)
 
     try:
         return asyncio.run(main())
     except asyncio.CancelledError:
-        return AgentOutcome(143, "terminated", clean_close=True)
+        code = 128 + (stop.signum or signal.SIGTERM)
+        return AgentOutcome(code, "terminated", clean_close=True)

@@ -14,6 +14,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from swarmsense.drivers.airspace import AirspaceLimits
+from swarmsense.drivers.base import AUTOLAND_S
 from swarmsense.drivers.camera import CameraScene
 from swarmsense.drivers.emulator import EmulatedFleet, EmulatorConfig, Faults, PowerFigures
 from swarmsense.mission.model.grid import pad_cm
@@ -137,7 +138,12 @@ async def serve(
     limits: AirspaceLimits | None = None,
 ) -> None:
     """Run the emulators until SIGINT/SIGTERM; then write every drone's command log and the
-    airspace's to ``log``. Conflicts and auto-landings are printed as they happen."""
+    airspace's to ``log``. Conflicts and auto-landings are printed as they happen.
+
+    A drone still in the air when the signal comes is given the time to come down first (its
+    agent lands it, or, silent, it lands by itself after the Tello's 15 s): the emulator does not
+    end under a flying drone, as the air does not vanish under a real one. Bounded.
+    """
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -149,6 +155,13 @@ async def serve(
     async with EmulatedFleet(configs, limits, said) as fleet:
         ready(fleet)
         await stop.wait()
+        factor = configs[0].time_factor if configs else 1.0
+        deadline = loop.time() + 2.0 + (AUTOLAND_S + 10.0) / factor
+        flying = [d.config.drone_id for d in fleet.drones.values() if d.flying]
+        if flying:
+            print(f"stopping: waiting for drones {flying} to come down", flush=True)
+        while any(d.flying for d in fleet.drones.values()) and loop.time() < deadline:
+            await asyncio.sleep(0.05)
         if log is not None:
             log.parent.mkdir(parents=True, exist_ok=True)
             log.write_text(json.dumps(fleet_log(fleet), indent=1) + "\n", encoding="utf-8")
@@ -163,6 +176,7 @@ def fleet_log(fleet: EmulatedFleet) -> dict:
             "battery": drone.battery,
             "virtual_s": drone.virtual_s,
             "pose_cm": [round(drone.pose.x, 2), round(drone.pose.y, 2), round(drone.pose.z, 2)],
+            "flying": drone.flying,
             "bad_datagrams": drone.bad_datagrams,
             "video": None
             if drone.stream is None and drone.streams_started == 0

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import os
 import signal
 import sys
@@ -28,6 +29,7 @@ from swarmsense.agents.mesh_bus import RoundConfig
 from swarmsense.mission.model.mission_file import Mission
 from swarmsense.mission.results.assemble import IncompleteRun, assemble
 from swarmsense.mission.results.records import RecordWriter
+from swarmsense.mission.swarm.children import child_options
 from swarmsense.transport.bridge import Mesh
 from swarmsense.transport.config import MeshConfig
 from swarmsense.transport.envelope import EnvelopeError, decode
@@ -91,6 +93,34 @@ def emulator_flags(injections: list[Injection]) -> list[str]:
 
 class LaunchFailed(RuntimeError):
     """The round did not complete; ``str()`` is the explanation for the user (several lines)."""
+
+
+class LaunchStopped(RuntimeError):
+    """The operator stopped the launch (SIGINT, SIGTERM): every agent landed its drones and ended.
+
+    ``document`` is the run folder's ``results.json`` if the planning had completed (what flew),
+    else None; ``str()`` says what happened, for the user.
+    """
+
+    def __init__(self, signum: int, document: dict[str, Any] | None, message: str) -> None:
+        super().__init__(message)
+        self.signum = signum
+        self.document = document
+
+
+STOP_GRACE_S = 20.0
+"""Real seconds the agents get, after the operator's stop, to land their drones and end (plus
+the longest landing on the drones' clock, ``STOP_LANDING_S``); then they are killed."""
+STOP_LANDING_S = 30.0
+"""Drone seconds a stopped drone takes at most to come down (the Tello's 15 s silence landing included)."""
+
+
+@dataclass
+class _StopRequest:
+    """The first SIGINT or SIGTERM to the launcher; the agents are told once."""
+
+    signum: int | None = None
+    forwarded_at: float | None = None
 
 
 PROCESSES_PER_CORE = 5
@@ -222,7 +252,7 @@ async def start_emulator(mission_path: Path, options: LaunchOptions, logs: Path)
     command += options.emulator_args + emulator_flags(options.inject)
     with (logs / "emulator.log").open("wb") as sink:
         proc = await asyncio.create_subprocess_exec(
-            *command, stdin=asyncio.subprocess.DEVNULL, stdout=asyncio.subprocess.PIPE, stderr=sink
+            *command, stdin=asyncio.subprocess.DEVNULL, stdout=asyncio.subprocess.PIPE, stderr=sink, **child_options()
         )
     assert proc.stdout is not None
     try:
@@ -249,10 +279,33 @@ async def launch(
     ``on_sample(key, value)`` sees every telemetry and event sample, cell picture and membership
     change (a live view); ``recorder`` gets those and the plans and operator commands too.
     """
-    # SIGTERM ends the launch like Ctrl-C: the finally blocks stop the agents and the emulator.
-    task = asyncio.current_task()
-    if task is not None:
-        asyncio.get_running_loop().add_signal_handler(signal.SIGTERM, task.cancel)
+    # SIGINT and SIGTERM stop the mission: the agents are told (SIGTERM), land their drones where
+    # they are and end; then the emulator stops and the run folder is written from their records.
+    stop = _StopRequest()
+    loop = asyncio.get_running_loop()
+
+    def on_signal(signum: int) -> None:
+        if stop.signum is None:
+            stop.signum = signum
+        else:
+            print(
+                "swarmsense launch: already stopping: the drones land where they are "
+                "(swarmsense land-all --emergency --yes cuts the motors)",
+                file=sys.stderr,
+                flush=True,
+            )
+
+    loop.add_signal_handler(signal.SIGTERM, on_signal, signal.SIGTERM)
+    if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
+        loop.add_signal_handler(signal.SIGINT, on_signal, signal.SIGINT)
+    try:
+        return await _launch(mission, options, stop, on_progress, on_sample, recorder)
+    finally:
+        loop.remove_signal_handler(signal.SIGTERM)
+        loop.remove_signal_handler(signal.SIGINT)
+
+
+async def _launch(mission, options, stop, on_progress, on_sample, recorder) -> dict[str, Any]:
     members = mission.fleet.ids
     groups = process_groups(members, options.agents_per_process)
     keys = KeySpace(mission.mission.id)
@@ -277,12 +330,14 @@ async def launch(
     try:
         async with await Mesh.open(observer_config) as mesh:
             result = await _observe(
-                mission, options, mesh, keys, run, groups, logs, flying, on_progress, on_sample, recorder
+                mission, options, mesh, keys, run, groups, logs, flying, on_progress, on_sample, recorder, stop
             )
     finally:
-        if emulator is not None:
-            await _stop([emulator], grace_s=5.0)
+        if emulator is not None:  # (it waits for a drone still in the air to come down: bounded)
+            await _stop([emulator], grace_s=5.0 + STOP_LANDING_S / options.speed)
     processes, epos_seconds, injected = result
+    if stop.signum is not None:
+        return _stopped(mission, options, processes, epos_seconds, flying, stop.signum)
     failures = [
         (drones, proc.returncode, err)
         for drones, proc, err in processes
@@ -300,7 +355,25 @@ async def launch(
         raise LaunchFailed(str(exc)) from None
 
 
-async def _observe(mission, options, mesh, keys, run, groups, logs, flying, on_progress, on_sample, recorder):
+def _stopped(mission, options, processes, epos_seconds, flying, signum: int) -> dict[str, Any]:
+    """After the operator's stop: the run folder of what was planned and flown, then ``LaunchStopped``."""
+    name = signal.Signals(signum).name
+    killed = [drones for drones, proc, _ in processes if proc.returncode in (-signal.SIGKILL, None)]
+    layout = {"processes": len(processes), "agents_per_process": options.agents_per_process, "mode": options.mode}
+    try:
+        document = assemble(mission, options.out, epos_seconds, layout, options.beta, options.seed, flying)
+    except IncompleteRun:
+        document = None  # stopped while planning: the agents' records are all there is
+    line = f"stopped by {name}: every agent landed its drones and ended"
+    if killed:
+        line = f"stopped by {name}: agents of drones {killed} did not end in time and were killed"
+    if document is not None:
+        document["stopped"] = {"signal": name, "killed": killed}
+        (options.out / "results.json").write_text(json.dumps(document, indent=2) + "\n", encoding="utf-8")
+    raise LaunchStopped(signum, document, line)
+
+
+async def _observe(mission, options, mesh, keys, run, groups, logs, flying, on_progress, on_sample, recorder, stop):
     """Start the agents, follow the round (and the flights) on the mesh, stop them on failure."""
     members = mission.fleet.ids
     connect = options.connect or tuple(await mesh.locators())
@@ -336,6 +409,7 @@ async def _observe(mission, options, mesh, keys, run, groups, logs, flying, on_p
                 stdin=asyncio.subprocess.DEVNULL,
                 stdout=sink,
                 stderr=sink,
+                **child_options(),
             )
         processes.append((drones, proc, err))
     r = options.round
@@ -347,11 +421,22 @@ async def _observe(mission, options, mesh, keys, run, groups, logs, flying, on_p
     try:
         while any(p.returncode is None and p.pid not in injected for _, p, _ in processes):
             now = time.monotonic()
-            if first_failure is None and any(
+            if stop.signum is not None:
+                if stop.forwarded_at is None:
+                    stop.forwarded_at = now
+                    for _, proc, _ in processes:  # each lands its drones where they are, then ends
+                        if proc.returncode is None:
+                            with contextlib.suppress(ProcessLookupError):
+                                proc.terminate()
+                if now - stop.forwarded_at > STOP_GRACE_S + STOP_LANDING_S / options.speed:
+                    break  # (the finally kills what is left)
+            elif first_failure is None and any(
                 p.returncode not in (None, 0, 4) and p.pid not in injected for _, p, _ in processes
             ):
                 first_failure = now
-            if (first_failure is not None and now - first_failure > options.grace_s) or now > deadline:
+            if stop.signum is None and (
+                (first_failure is not None and now - first_failure > options.grace_s) or now > deadline
+            ):
                 break
             if recorder is not None:
                 recorder.tick()

@@ -224,6 +224,17 @@ class MissionMonitor:
                 self.failed.add(drone)
                 self._replan(f"run {self.run}: drone {drone} landed at its battery reserve")
 
+    def stop_here(self, reason: str) -> bool:
+        """Land this process's drones where they are and start no more trips (an operator's
+        SIGINT/SIGTERM to this agent: a land-all of its own). True if a flight was under way."""
+        under_way = any(f.state not in ("landed", "failed") for f in self.flights.values())
+        self.land_all = True
+        for flight in self.flights.values():
+            flight.land_now(reason)
+        self.gate.stop()
+        self._changed.set()
+        return under_way
+
     def _control(self, body: dict[str, Any]) -> None:
         command = body.get("command")
         if command == "land-all":

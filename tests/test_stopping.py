@@ -1,0 +1,163 @@
+"""Stopping is safe and clean: SIGTERM or a Ctrl-C lands the drones in the air, the run folder is
+written, and no process is left running (``conftest.no_process_outlives_its_test`` checks that
+for every test).
+
+Real processes: ``swarmsense launch`` of the paper's mission on emulated drones, signalled while
+a drone flies; at x20, and once in real time (a Ctrl-C to the terminal's process group).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from conftest import EXAMPLES
+
+from swarmsense.mission.results.records import read_records
+from swarmsense.mission.swarm.agent_process import STOPPED, Stop
+
+MOTIONS = ("takeoff", "land", "up", "down", "left", "right", "forward", "back", "go", "cw", "ccw", "stop", "emergency")
+
+
+def test_only_the_first_stop_acts():
+    seen = []
+    stop = Stop(on_request=seen.append)
+    assert stop.request(signal.SIGINT) and stop.signum == signal.SIGINT
+    assert not stop.request(signal.SIGINT) and not stop.request(signal.SIGTERM)
+    assert seen == [signal.SIGINT]  # a second Ctrl-C does nothing more (no motors cut)
+
+
+def _airborne(out: Path, since: str = "takeoff") -> int | None:
+    """The first drone whose agent recorded ``since`` (its takeoff, a cell reached) and no landing yet."""
+    for path in sorted((out / "agents").glob("agent-*/records.jsonl")):
+        text = path.read_text(encoding="utf-8", errors="replace")
+        if f'"kind": "{since}"' in text and '"kind": "landed"' not in text:
+            return int(path.parent.name.split("-")[1])
+    return None
+
+
+def _stop_while_flying(
+    tmp_path: Path, speed: str, send, ignore_sigint: bool = False
+) -> tuple[subprocess.Popen, Path, int, float, float]:
+    out = tmp_path / "run"
+    command = [sys.executable, "-m", "swarmsense", "launch", str(EXAMPLES / "paper.toml"), "--speed", speed]
+    command += ["--out", str(out)]
+    if ignore_sigint:  # as a background job of a script starts it (inherited by its children too)
+        command = ["bash", "-c", 'trap "" INT; exec "$@"', "bash", *command]
+    launch = subprocess.Popen(
+        command,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,  # a terminal's process group of its own
+    )
+    try:
+        deadline = time.monotonic() + 120
+        drone = None
+        while time.monotonic() < deadline and drone is None:
+            assert launch.poll() is None, launch.stderr.read()
+            drone = _airborne(out, "cell-reached") if (out / "agents").is_dir() else None
+            time.sleep(0.05)
+        assert drone is not None, "no drone reached a cell"
+        time.sleep(0.2)  # sensing it, or on the way to the next one
+        sent = time.monotonic()
+        send(launch)
+        launch.wait(120)
+        ended = time.monotonic() - sent
+    finally:
+        if launch.poll() is None:
+            launch.kill()
+            launch.wait(10)
+    landed_at = max(
+        r["monotonic"]
+        for path in (out / "agents").glob("agent-*/records.jsonl")
+        for r in read_records(path)
+        if r["event"] == "flight-event" and r.get("kind") == "landed"
+    )
+    return launch, out, drone, landed_at - sent, ended
+
+
+def _assert_every_drone_down(out: Path, drone: int) -> None:
+    log = json.loads((out / "emulator.json").read_text())
+    flew = 0
+    for host, record in log.items():
+        if host == "airspace":
+            continue
+        motions = [c["command"].split()[0] for c in record["commands"] if c["command"].split()[0] in MOTIONS]
+        if "takeoff" not in motions:
+            continue
+        flew += 1
+        assert motions[-1] == "land", (host, motions[-5:])  # no motion after the landing, nothing left in the air
+        assert not record["flying"], host
+    assert flew >= 1
+    records = read_records(out / "agents" / f"agent-{drone}" / "records.jsonl")
+    landed = [r for r in records if r["event"] == "flight-event" and r.get("kind") == "landed"]
+    assert landed and landed[-1]["reason"] == STOPPED
+    assert records[-1]["event"] == "stopped" or any(r["event"] == "stopped" for r in records)
+
+
+@pytest.mark.slow
+def test_sigterm_to_launch_lands_the_drone_in_the_air_and_writes_the_run(tmp_path):
+    # Started with SIGINT ignored, as a script's background job: SIGTERM does it all the same.
+    launch, out, drone, landed_s, ended_s = _stop_while_flying(
+        tmp_path, "20", lambda p: p.send_signal(signal.SIGTERM), ignore_sigint=True
+    )
+    stderr = launch.stderr.read()
+    assert launch.returncode == 143, stderr
+    assert "stopped by SIGTERM: every agent landed its drones and ended" in " ".join(stderr.split())
+    _assert_every_drone_down(out, drone)
+    document = json.loads((out / "results.json").read_text())
+    assert document["stopped"] == {"signal": "SIGTERM", "killed": []}
+    assert (out / "report" / "index.html").is_file()
+    print(f"SIGTERM at x20: the last drone down after {landed_s:.2f} s, the launcher ended after {ended_s:.2f} s")
+
+
+@pytest.mark.slow
+def test_ctrl_c_in_a_terminal_lands_the_drone_in_real_time(tmp_path):
+    # A terminal's Ctrl-C goes to its whole foreground process group; the agents have sessions of
+    # their own, so the launcher alone gets it, and stops them in order.
+    launch, out, drone, landed_s, ended_s = _stop_while_flying(tmp_path, "1", lambda p: os.killpg(p.pid, signal.SIGINT))
+    stderr = launch.stderr.read()
+    assert launch.returncode == 130, stderr
+    _assert_every_drone_down(out, drone)
+    assert json.loads((out / "results.json").read_text())["stopped"]["signal"] == "SIGINT"
+    print(f"Ctrl-C at x1: the last drone down after {landed_s:.2f} s, the launcher ended after {ended_s:.2f} s")
+
+
+@pytest.mark.slow
+def test_an_agent_started_by_launch_ends_when_the_launcher_is_killed(tmp_path):
+    """However the launcher ends (here SIGKILL, no chance to stop anything), its agents get SIGTERM."""
+    out = tmp_path / "run"
+    command = [sys.executable, "-m", "swarmsense", "launch", str(EXAMPLES / "paper.toml"), "--speed", "20"]
+    launch = subprocess.Popen(
+        [*command, "--out", str(out)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and (_airborne(out) if (out / "agents").is_dir() else None) is None:
+            assert launch.poll() is None
+            time.sleep(0.05)
+        drone = _airborne(out)
+        assert drone is not None
+        launch.kill()
+        launch.wait(10)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            records = read_records(out / "agents" / f"agent-{drone}" / "records.jsonl")
+            if any(r["event"] == "stopped" for r in records):
+                break
+            time.sleep(0.1)
+        landed = [r for r in records if r["event"] == "flight-event" and r.get("kind") == "landed"]
+        assert landed and landed[-1]["reason"] == STOPPED  # its agent landed it, told by the kernel
+    finally:
+        if launch.poll() is None:
+            launch.kill()
+            launch.wait(10)
