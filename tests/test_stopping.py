@@ -20,7 +20,8 @@ import pytest
 from conftest import EXAMPLES
 
 from swarmsense.mission.results.records import read_records
-from swarmsense.mission.swarm.agent_process import STOPPED, Stop
+from swarmsense.mission.swarm.agent_process import STOPPED
+from swarmsense.mission.swarm.stopping import Stop
 
 MOTIONS = ("takeoff", "land", "up", "down", "left", "right", "forward", "back", "go", "cw", "ccw", "stop", "emergency")
 

@@ -192,9 +192,9 @@ ROWS_PER_BLOCK = 256
 class _Geometry:
     """Some parts' geometries as arrays, for asking ``_Near`` about many at once."""
 
-    ends: np.ndarray
-    """(n, 4): each part's ``a`` and ``b``."""
-    up: np.ndarray
+    ends: np.ndarray | None
+    """(n, 4): each part's ``a`` and ``b`` (None when ``_Near`` keeps a table: it needs only the rows)."""
+    up: np.ndarray | None
     index: np.ndarray | None
     """Their rows in the table (None when ``_Near`` keeps none)."""
 
@@ -279,10 +279,11 @@ class _Near:
         return found
 
     def geometry(self, items: list[Part]) -> _Geometry:
+        """What ``hits`` needs of ``items``: their rows in the table, or (without one) their ends."""
+        if self.dense:
+            return _Geometry(None, None, np.array([self.local(p) for p in items], dtype=int))
         ends = np.array([[p.a[0], p.a[1], p.b[0], p.b[1]] for p in items], dtype=float).reshape(-1, 4)
-        up = np.array([p.up for p in items], dtype=bool)
-        index = np.array([self.local(p) for p in items], dtype=int) if self.dense else None
-        return _Geometry(ends, up, index)
+        return _Geometry(ends, np.array([p.up for p in items], dtype=bool), None)
 
     def hits(self, mine: list[Part], theirs: _Geometry) -> np.ndarray:
         """(len(mine), len(theirs)): which of ``theirs`` each of ``mine`` comes near."""
@@ -291,6 +292,8 @@ class _Near:
             assert theirs.index is not None
             return self.matrix[rows][:, theirs.index]  # (after ``local``: the table may have grown)
         mine_geometry = self.geometry(mine)
+        assert mine_geometry.ends is not None and mine_geometry.up is not None
+        assert theirs.ends is not None and theirs.up is not None
         return self._block(mine_geometry.ends, mine_geometry.up, theirs.ends, theirs.up)
 
     def parts(self, p: Part, q: Part) -> bool:

@@ -20,8 +20,6 @@ import asyncio
 import contextlib
 import json
 import signal
-import sys
-from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -41,6 +39,7 @@ from swarmsense.mission.swarm.airspace_board import AirspaceBoard
 from swarmsense.mission.swarm.flying_phase import bring_home, fly_hosted, listen_for_trips
 from swarmsense.mission.swarm.monitor import GRACE_S, MissionMonitor
 from swarmsense.mission.swarm.records_feed import RecordsFeed
+from swarmsense.mission.swarm.stopping import Stop, handle_stop_signals
 from swarmsense.transport.bridge import Mesh, MeshError
 from swarmsense.transport.config import MeshConfig
 from swarmsense.transport.envelope import pack
@@ -75,28 +74,6 @@ def _hosted_plans(mission: Mission, drones: list[int], seed: int) -> dict[int, l
 
 STOPPED = "stopped by the operator"
 """Why a drone landed when its agent was told to stop (SIGINT, SIGTERM)."""
-
-
-@dataclass
-class Stop:
-    """An operator's stop for ``run_agents`` (SIGINT or SIGTERM): land what flies where it is,
-    start nothing more, write the records, end.
-
-    Only the first signal counts: a second one (a nervous Ctrl-C) does not cut the motors of a
-    landing drone; ``land-all --emergency --yes`` stays the only way to do that.
-    """
-
-    signum: int | None = None
-    on_request: Callable[[int], None] | None = None
-
-    def request(self, signum: int) -> bool:
-        """The first signal: act on it (True); any later one: nothing (False)."""
-        if self.signum is not None:
-            return False
-        self.signum = signum
-        if self.on_request is not None:
-            self.on_request(signum)
-        return True
 
 
 async def run_agents(
@@ -474,23 +451,11 @@ def run_agents_blocking(*args: Any, **kwargs: Any) -> AgentOutcome:
 
     stop = Stop()
 
-    def on_signal(signum: int) -> None:
-        if not stop.request(signum):
-            print(
-                "swarmsense agent: already stopping: the drones land where they are "
-                "(swarmsense land-all --emergency --yes cuts the motors)",
-                file=sys.stderr,
-                flush=True,
-            )
-
     async def main() -> AgentOutcome:
-        loop = asyncio.get_running_loop()
         task = asyncio.current_task()
         assert task is not None
         stop.on_request = lambda signum: task.cancel()  # before anything flies (``run_agents`` takes over)
-        loop.add_signal_handler(signal.SIGTERM, on_signal, signal.SIGTERM)
-        if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:  # (a background job of a script ignores it)
-            loop.add_signal_handler(signal.SIGINT, on_signal, signal.SIGINT)
+        handle_stop_signals(stop, "agent")
         return await run_agents(*args, **kwargs, stop=stop)
 
     try:

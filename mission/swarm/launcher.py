@@ -30,6 +30,7 @@ from swarmsense.mission.model.mission_file import Mission
 from swarmsense.mission.results.assemble import IncompleteRun, assemble
 from swarmsense.mission.results.records import RecordWriter
 from swarmsense.mission.swarm.children import child_options
+from swarmsense.mission.swarm.stopping import Stop, handle_stop_signals
 from swarmsense.transport.bridge import Mesh
 from swarmsense.transport.config import MeshConfig
 from swarmsense.transport.envelope import EnvelopeError, decode
@@ -113,14 +114,6 @@ STOP_GRACE_S = 20.0
 the longest landing on the drones' clock, ``STOP_LANDING_S``); then they are killed."""
 STOP_LANDING_S = 30.0
 """Drone seconds a stopped drone takes at most to come down (the Tello's 15 s silence landing included)."""
-
-
-@dataclass
-class _StopRequest:
-    """The first SIGINT or SIGTERM to the launcher; the agents are told once."""
-
-    signum: int | None = None
-    forwarded_at: float | None = None
 
 
 PROCESSES_PER_CORE = 5
@@ -281,28 +274,12 @@ async def launch(
     """
     # SIGINT and SIGTERM stop the mission: the agents are told (SIGTERM), land their drones where
     # they are and end; then the emulator stops and the run folder is written from their records.
-    stop = _StopRequest()
-    loop = asyncio.get_running_loop()
-
-    def on_signal(signum: int) -> None:
-        if stop.signum is None:
-            stop.signum = signum
-        else:
-            print(
-                "swarmsense launch: already stopping: the drones land where they are "
-                "(swarmsense land-all --emergency --yes cuts the motors)",
-                file=sys.stderr,
-                flush=True,
-            )
-
-    loop.add_signal_handler(signal.SIGTERM, on_signal, signal.SIGTERM)
-    if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
-        loop.add_signal_handler(signal.SIGINT, on_signal, signal.SIGINT)
+    stop = Stop()
+    stop_handlers = handle_stop_signals(stop, "launch")
     try:
         return await _launch(mission, options, stop, on_progress, on_sample, recorder)
     finally:
-        loop.remove_signal_handler(signal.SIGTERM)
-        loop.remove_signal_handler(signal.SIGINT)
+        stop_handlers()
 
 
 async def _launch(mission, options, stop, on_progress, on_sample, recorder) -> dict[str, Any]:
@@ -417,18 +394,20 @@ async def _observe(mission, options, mesh, keys, run, groups, logs, flying, on_p
     if flying:
         deadline += mission.execution.wait_timeout_s / options.speed + 120.0
     first_failure: float | None = None
+    forwarded_at: float | None = None
+    """When the operator's stop was passed on to the agents."""
     all_done_at: float | None = None
     try:
         while any(p.returncode is None and p.pid not in injected for _, p, _ in processes):
             now = time.monotonic()
             if stop.signum is not None:
-                if stop.forwarded_at is None:
-                    stop.forwarded_at = now
+                if forwarded_at is None:
+                    forwarded_at = now
                     for _, proc, _ in processes:  # each lands its drones where they are, then ends
                         if proc.returncode is None:
                             with contextlib.suppress(ProcessLookupError):
                                 proc.terminate()
-                if now - stop.forwarded_at > STOP_GRACE_S + STOP_LANDING_S / options.speed:
+                if now - forwarded_at > STOP_GRACE_S + STOP_LANDING_S / options.speed:
                     break  # (the finally kills what is left)
             elif first_failure is None and any(
                 p.returncode not in (None, 0, 4) and p.pid not in injected for _, p, _ in processes
