@@ -193,3 +193,20 @@ async def test_the_flight_monitor_replans_only_for_a_token_that_stays_away():
     await asyncio.sleep(CONFIRM_S / 2 + 0.1)
     assert monitor.failed == {3} and monitor.departed == {3}
     assert monitor.trigger == "run 1: agent 3 left the mesh during the flights"
+
+
+async def test_an_event_of_a_round_not_begun_here_counts_once_it_begins():
+    """An agent that planned first may skip (or take off) before this one's round begins: the
+    event is kept, not dropped, or that drone would never count as finished here."""
+    from swarmsense.mission.swarm.monitor import MissionMonitor
+
+    keys = KeySpace("m")
+    monitor = MissionMonitor(keys, [1, 2, 3], cells=4)
+    monitor.start_round(1, [1, 2, 3], max_airborne=1)
+    monitor.feed(keys.event(2), pack("m", 2, 0, 2, {"kind": "skipped", "time_s": 0.0}))
+    monitor.feed(keys.event(3), pack("m", 3, 0, 3, {"kind": "takeoff", "time_s": 0.0}))
+    assert monitor.finished == set()  # (round 1 here)
+    monitor.start_round(2, [1, 2, 3], max_airborne=1)
+    assert monitor.finished == {2} and monitor.airborne == set()
+    monitor.start_round(3, [1, 3], max_airborne=1)
+    assert monitor.airborne == {3}

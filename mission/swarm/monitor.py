@@ -25,6 +25,8 @@ from swarmsense.transport.membership import CONFIRM_S
 
 FINISHED = {"landed", "failure", "skipped", "holding"}
 """Events that end a drone's part in a round ("holding": it hovers in the air for the next round's plan)."""
+EARLY_LIMIT = 10_000
+"""Events of rounds not begun here yet that are kept at most (a few per drone are expected)."""
 GRACE_S = 1.0
 """How long this agent's last events get to arrive before its token goes (at its exit)."""
 
@@ -53,6 +55,8 @@ class MissionMonitor:
         self._vanished: dict[int, int] = {}
         """Agents whose token is away, each with the number of its vanish (a later vanish has its own timer)."""
         self._vanishes = 0
+        self._early: list[tuple[int, int, dict[str, Any]]] = []
+        """(run, drone, body) of events of rounds not begun here yet (``start_round`` applies them)."""
         self.requirements: list[float] | None = None
         self.land_all = False
         self.gate = TripGate(self.members)
@@ -70,12 +74,16 @@ class MissionMonitor:
         return held + sorted(d for d in members if d not in self.holding)
 
     def start_round(self, run: int, members: list[int], max_airborne: int) -> TripGate:
+        early = [(d, body) for r, d, body in self._early if r == run]
         self.run, self.members = run, list(members)
         self.finished, self.trigger, self.departed = set(), None, set()
         self.flights = {}
+        self._early = [e for e in self._early if e[0] > run]
         self.gate = TripGate(self.members, max_airborne)
         if self.airspace is not None:
             self.airspace.start_round(str(run), self.members)
+        for drone, body in early:  # what came before this round began here
+            self._round_event(drone, body)
         return self.gate
 
     def _finish(self, drone: int) -> None:
@@ -207,8 +215,21 @@ class MissionMonitor:
             for flight in self.flights.values():
                 flight.known_serials.setdefault(body["serial"], drone)
             return
+        if envelope.run > self.run:
+            # Of a round that has not begun here yet: an agent that ended its planning first may
+            # already have taken off, or skipped (a plan to stay). Dropped, that drone would never
+            # count as finished here, and this agent would wait for it, then take its exit for a
+            # departure. Kept for ``start_round`` (bounded: a flood is dropped).
+            if len(self._early) < EARLY_LIMIT:
+                self._early.append((envelope.run, drone, body))
+            return
         if envelope.run != self.run:
             return
+        self._round_event(drone, body)
+
+    def _round_event(self, drone: int, body: dict[str, Any]) -> None:
+        """One of ``drone``'s events of the current round: who is airborne, finished, failed."""
+        kind = body.get("kind")
         if kind in ("takeoff", "continued"):
             self.airborne.add(drone)
             self.holding.discard(drone)
