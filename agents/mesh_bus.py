@@ -35,7 +35,7 @@ from swarmsense.agents.messages import Down, Send, Up
 from swarmsense.agents.wire import WireError, down_body, parse_down, parse_up, up_body
 from swarmsense.transport.bridge import Inbox, Mesh
 from swarmsense.transport.envelope import EnvelopeError, decode, pack
-from swarmsense.transport.keys import KeySpace, last_id
+from swarmsense.transport.keys import KeySpace, agent_of
 from swarmsense.transport.membership import Membership
 
 IterationHook = Callable[[EposAgent, IterationRecord], None]
@@ -299,7 +299,7 @@ class MeshBus:
         if envelope.run != self.config.run:
             self._drop("other-run", key, f"run {envelope.run}")
             return
-        if envelope.sender != last_id(key):
+        if envelope.sender != agent_of(key):
             self._drop("sender-mismatch", key, f"sender {envelope.sender}")
             return
         try:

@@ -10,7 +10,7 @@ from __future__ import annotations
 from collections.abc import AsyncIterator
 from typing import Protocol
 
-from swarmsense.drivers.frames import Frame
+from swarmsense.drivers.frame import Frame
 from swarmsense.drivers.state import DroneState
 
 MIN_GO_CM = 20

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import io
 import socket
 import threading
 import time
@@ -29,52 +28,13 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import av
-import numpy as np
-from PIL import Image
+
+from swarmsense.drivers.frame import Frame
 
 RECEIVE_TIMEOUT_S = 0.1
 """How long the thread blocks in one ``recvfrom``: the bound on ``stop()``."""
 RECEIVE_BUFFER = 1 << 20
 """Socket buffer: a forward-camera keyframe is ~60 datagrams; a short stall must not drop it."""
-MAX_FRAME_BYTES = 60 * 1024
-"""The largest JPEG a frame may be on the mesh (a 320x240 grey frame is 5-10 kB at quality 75),
-below the envelope's 64 kB cap on a binary field (``transport/envelope.py: MAX_BINARY``)."""
-
-
-@dataclass(frozen=True)
-class Frame:
-    """One decoded picture: grey, rows x columns, and when its last datagram arrived."""
-
-    image: np.ndarray
-    arrived: float
-    """``time.monotonic()`` on arrival (this host's clock)."""
-    index: int
-    """1 for the first frame the grabber decoded, then counting up."""
-
-    def png(self) -> bytes:
-        buffer = io.BytesIO()
-        Image.fromarray(self.image, mode="L").save(buffer, format="PNG")
-        return buffer.getvalue()
-
-    def jpeg(self, quality: int = 75, limit: int = MAX_FRAME_BYTES) -> bytes:
-        """JPEG-compressed, at ``quality``; lower quality, then half the size, until it fits in ``limit``.
-
-        A downward frame is 5-10 kB at 75; only a forward-camera frame full of fine detail needs
-        the steps down (the cap holds for any picture: the mesh refuses anything bigger).
-        """
-        picture = Image.fromarray(self.image, mode="L")
-        step = quality
-        while True:
-            buffer = io.BytesIO()
-            picture.save(buffer, format="JPEG", quality=step)
-            data = buffer.getvalue()
-            if len(data) <= limit:
-                return data
-            if step > 20:
-                step -= 20
-            else:
-                picture = picture.resize((max(1, picture.width // 2), max(1, picture.height // 2)))
-                step = quality
 
 
 @dataclass

@@ -43,7 +43,8 @@ import djitellopy
 import djitellopy.tello as tello_module
 
 from swarmsense.drivers.base import AUTOLAND_S, LONGEST_SILENCE_S, DroneError, DroneUnresponsive
-from swarmsense.drivers.frames import Frame, FrameGrabber
+from swarmsense.drivers.frame import Frame
+from swarmsense.drivers.frames import FrameGrabber
 from swarmsense.drivers.state import DroneState, StateError, parse_state
 
 log = logging.getLogger(__name__)

@@ -17,7 +17,8 @@ from meshkit import write_mission
 from PIL import Image
 
 from swarmsense.drivers.camera import CameraScene, StreamSource, VideoStream, render_downward
-from swarmsense.drivers.frames import MAX_FRAME_BYTES, Frame, FrameGrabber
+from swarmsense.drivers.frame import MAX_FRAME_BYTES, Frame
+from swarmsense.drivers.frames import FrameGrabber
 from swarmsense.mission.live.dashboard import Dashboard
 from swarmsense.mission.live.watch import Recorder
 from swarmsense.mission.model.grid import Grid

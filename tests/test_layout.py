@@ -1,5 +1,7 @@
-"""The house: imports point down the layers of ARCHITECTURE.md, no module is part of an import
-circle (function-level imports included), and no folder holds more than 30 % of the source."""
+"""The house: imports point down the layers of ARCHITECTURE.md (exactly as its codemap says: the
+only exceptions it names are allowed), no module is part of an import circle (function-level
+imports included), the pure model imports nothing heavy, and no folder holds more than 30 % of
+the source."""
 
 from __future__ import annotations
 
@@ -19,12 +21,12 @@ PACKAGES = {
 
 # What each part must not import (ARCHITECTURE.md's codemap), as module-name prefixes.
 FORBIDDEN = {
-    "swarmsense.agents": ["swarmsense.mission", "swarmsense.drivers"],
+    "swarmsense.agents": ["swarmsense.mission", "swarmsense.drivers", "swarmsense.transport"],
     "swarmsense.transport": ["swarmsense.agents", "swarmsense.mission", "swarmsense.drivers"],
     "swarmsense.drivers": ["swarmsense.agents", "swarmsense.mission", "swarmsense.transport"],
     "swarmsense.mission.model": ["swarmsense.mission.flight", "swarmsense.mission.results", "swarmsense.mission.swarm",
                                  "swarmsense.mission.live", "swarmsense.mission.cli", "swarmsense.transport",
-                                 "swarmsense.drivers.tello", "swarmsense.drivers.emulator"],
+                                 "swarmsense.drivers"],
     "swarmsense.mission.flight": ["swarmsense.mission.results", "swarmsense.mission.swarm", "swarmsense.mission.live",
                                   "swarmsense.mission.cli", "swarmsense.transport"],
     "swarmsense.mission.results": ["swarmsense.mission.swarm", "swarmsense.mission.live", "swarmsense.mission.cli",
@@ -32,6 +34,17 @@ FORBIDDEN = {
     "swarmsense.mission.swarm": ["swarmsense.mission.live", "swarmsense.mission.cli"],
     "swarmsense.mission.live": ["swarmsense.mission.swarm", "swarmsense.mission.cli"],
 }  # fmt: skip
+
+# The exceptions the codemap names: (importer prefix, imported module) pairs allowed despite the above.
+ALLOWED = {
+    ("swarmsense.agents.mesh_bus", "swarmsense.transport"),  # the mesh bus drives EPOS over Zenoh
+    ("swarmsense.agents.wire", "swarmsense.transport"),  # its messages' envelope
+    ("swarmsense.mission.model", "swarmsense.drivers.base"),  # the Tello's constants (15 s, 20 cm)
+    ("swarmsense.mission.model", "swarmsense.drivers.frame"),  # (through drivers.base: no heavy import)
+    ("swarmsense.mission.model", "swarmsense.drivers.state"),  # (through drivers.base: no heavy import)
+}
+HEAVY = ("av", "matplotlib", "aiohttp", "zenoh", "mcap", "djitellopy", "rich")
+"""Third-party packages the pure model (and what it imports) must not import at module level."""
 
 
 def _modules() -> dict[str, Path]:
@@ -118,8 +131,47 @@ def test_every_layer_imports_only_the_layers_below_it():
     for name, targets in _graph().items():
         for part, forbidden in FORBIDDEN.items():
             if name == part or name.startswith(part + "."):
-                broken += [(name, t) for t in targets for f in forbidden if t == f or t.startswith(f + ".")]
+                broken += [(name, t) for t in targets for f in forbidden if _under(t, f) and not _allowed(name, t)]
     assert not broken, broken
+
+
+def _under(name: str, prefix: str) -> bool:
+    return name == prefix or name.startswith(prefix + ".")
+
+
+def _allowed(importer: str, target: str) -> bool:
+    return any(_under(importer, a) and _under(target, b) for a, b in ALLOWED)
+
+
+def _top_level_imports(path: Path) -> set[str]:
+    """The modules a file imports when it is imported (not those imported inside functions)."""
+    names: set[str] = set()
+    for node in ast.parse(path.read_text(encoding="utf-8")).body:
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+            names.add(node.module)
+            names.update(f"{node.module}.{alias.name}" for alias in node.names)
+    return names
+
+
+def test_reading_a_mission_imports_nothing_heavy():
+    """``model`` (what a mission is) reaches no video, plotting, web or mesh library at import time:
+    every command reads a mission file, and an agent on an edge device pays for each import."""
+    modules = _modules()
+    seen: set[str] = set()
+    todo = [m for m in modules if _under(m, "swarmsense.mission.model")]
+    heavy = []
+    while todo:
+        name = todo.pop()
+        if name in seen:
+            continue
+        seen.add(name)
+        imported = _top_level_imports(modules[name])
+        heavy += [(name, i) for i in imported if i.split(".")[0] in HEAVY]
+        todo += [i for i in imported if i in modules]
+    assert "swarmsense.drivers.base" in seen  # (the walk follows project imports)
+    assert not heavy, heavy
 
 
 def test_no_source_folder_holds_more_than_30_percent_of_the_source_lines():

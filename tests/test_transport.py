@@ -13,7 +13,7 @@ from meshkit import LOOPBACK, open_hub, open_peer
 from swarmsense.transport.bridge import Mesh
 from swarmsense.transport.config import DEFAULT_LEASE_MS, MeshConfig, MeshConfigError
 from swarmsense.transport.envelope import MAX_PAYLOAD, Envelope, EnvelopeError, decode, encode, pack
-from swarmsense.transport.keys import KeySpace, last_id
+from swarmsense.transport.keys import Key, KeySpace, agent_of, parse
 from swarmsense.transport.membership import CONFIRM_S, Membership
 
 msgpack_values = st.recursive(
@@ -77,9 +77,24 @@ def test_keys_carry_the_publishers_id_and_parse_strictly():
     assert keys.down(3, 9) == "swarmsense/paper/epos/3/down/9"
     assert keys.alive(4) == "swarmsense/paper/alive/4"
     assert keys.plan(4) == "swarmsense/paper/drone/4/plan"
-    assert last_id(keys.done(1, 12)) == 12
-    assert last_id("swarmsense/paper/alive/x") is None
-    assert last_id("swarmsense/paper/alive/-1") is None
+    assert agent_of(keys.done(1, 12)) == 12
+    assert agent_of(keys.telemetry(5)) == 5
+    assert parse(keys.up(3, 7)) == Key("paper", "up", 7, 3)
+    assert parse(keys.airspace(2)) == Key("paper", "airspace", 2)
+    assert parse(keys.control) == Key("paper", "control")
+    for bad in (
+        "swarmsense/paper/alive/x",
+        "swarmsense/paper/alive/-1",
+        "swarmsense/paper/drone/3/secrets",
+        "swarmsense/paper/epos/x/up/3",
+        "other/paper/alive/3",
+        "swarmsense/paper",
+        "swarmsense/pa per/control",
+        "swarmsense/paper/alive/1234567890",
+        "swarmsense/paper/control/3",
+    ):
+        assert parse(bad) is None, bad
+        assert agent_of(bad) is None, bad
     with pytest.raises(ValueError, match="key chunk"):
         KeySpace("a/b")
 

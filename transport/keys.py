@@ -1,8 +1,10 @@
-"""The key-space ``swarmsense/<mission>/...`` of ``docs/architecture.md``.
+"""The key-space ``swarmsense/<mission>/...`` (ARCHITECTURE.md, "Key-space").
 
-Every key an agent publishes ends with its own id, so one access-control rule per agent
-("agent k may publish only keys of agent k") secures the mesh. Parsing is strict: a key
-that does not have the expected shape gives ``None``, never an exception.
+Every key an agent publishes names its own id: at the end (``alive/<k>``, ``epos/<run>/up/<k>``)
+or after ``drone/`` (``drone/<k>/telemetry``), so one access-control rule per agent ("agent k
+may publish only keys of agent k") secures the mesh. ``control`` is the one key without an id:
+operators publish it. ``parse`` is the one reader of keys: strict, a key that does not have one
+of these shapes gives ``None``, never an exception.
 """
 
 from __future__ import annotations
@@ -77,9 +79,50 @@ class KeySpace:
         return f"{self.root}/control"
 
 
-def last_id(key: str) -> int | None:
-    """The agent id a key ends with (``.../alive/7`` -> 7), or None if it does not end with one."""
-    tail = key.rsplit("/", 1)[-1]
-    if not tail.isdigit() or len(tail) > 9:
+DRONE_KINDS = frozenset({"plan", "telemetry", "event", "airspace", "frame", "records"})
+EPOS_KINDS = frozenset({"up", "down", "done"})
+
+
+@dataclass(frozen=True)
+class Key:
+    """What a key says: its mission, its kind, the agent it names (None for ``control``), its round."""
+
+    mission: str
+    kind: str
+    """"alive", "up", "down", "done", "control", or a drone key's last part ("telemetry", ...)."""
+    agent: int | None = None
+    run: int | None = None
+
+    @property
+    def is_drone(self) -> bool:
+        return self.kind in DRONE_KINDS
+
+
+def parse(key: str) -> Key | None:
+    """The parts of a swarmsense key, or None for any other shape (a foreign or malformed key)."""
+    parts = key.split("/")
+    if len(parts) < 3 or parts[0] != PREFIX or not _CHUNK.match(parts[1]):
         return None
-    return int(tail)
+    mission, rest = parts[1], parts[2:]
+    if rest == ["control"]:
+        return Key(mission, "control")
+    if len(rest) == 2 and rest[0] == "alive":
+        agent = _id(rest[1])
+        return None if agent is None else Key(mission, "alive", agent)
+    if len(rest) == 3 and rest[0] == "drone" and rest[2] in DRONE_KINDS:
+        agent = _id(rest[1])
+        return None if agent is None else Key(mission, rest[2], agent)
+    if len(rest) == 4 and rest[0] == "epos" and rest[2] in EPOS_KINDS:
+        run, agent = _id(rest[1]), _id(rest[3])
+        return None if run is None or agent is None else Key(mission, rest[2], agent, run)
+    return None
+
+
+def _id(text: str) -> int | None:
+    return int(text) if text.isdigit() and len(text) <= 9 else None
+
+
+def agent_of(key: str) -> int | None:
+    """The agent a key names (``.../alive/7``, ``.../epos/2/up/7``, ``.../drone/7/event`` -> 7), or None."""
+    parsed = parse(key)
+    return None if parsed is None else parsed.agent

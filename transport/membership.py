@@ -18,7 +18,7 @@ import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
-from swarmsense.transport.keys import last_id
+from swarmsense.transport.keys import agent_of
 
 CONFIRM_S = 1.0
 """How long a vanished token has to come back before its member counts as gone."""
@@ -45,7 +45,7 @@ class Membership:
 
     def update(self, key: str, present: bool) -> tuple[int, bool] | None:
         """Apply one liveliness event; returns ``(id, present)`` for expected ids, else None."""
-        agent = last_id(key)
+        agent = agent_of(key)
         if agent is None:
             return None
         if agent not in self.expected:

@@ -25,7 +25,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any, Protocol
 
 from swarmsense.drivers.base import LONGEST_SILENCE_S, MIN_GO_CM, Drone, DroneError
-from swarmsense.drivers.frames import Frame
+from swarmsense.drivers.frame import Frame
 from swarmsense.mission.flight.deconflict import PARK_CLIMB_CM, leg_points
 from swarmsense.mission.flight.safety import Geofence, PreflightFailed, SafetyStop
 from swarmsense.mission.model.grid import Grid, pad_cm

@@ -17,9 +17,9 @@ from rich.console import Group
 from rich.table import Table
 from rich.text import Text
 
-from swarmsense.drivers.frames import MAX_FRAME_BYTES
+from swarmsense.drivers.frame import MAX_FRAME_BYTES
 from swarmsense.transport.envelope import EnvelopeError, decode
-from swarmsense.transport.keys import KeySpace, last_id
+from swarmsense.transport.keys import KeySpace, agent_of
 
 EVENTS_KEPT = 50
 """The newest flight events the view keeps (the web view's event log)."""
@@ -88,7 +88,7 @@ class Dashboard:
     def feed(self, key: str, value: bytes | bool, now: float | None = None) -> None:
         now = time.monotonic() if now is None else now
         if isinstance(value, bool):
-            agent = last_id(key)
+            agent = agent_of(key)
             if agent is not None and key.startswith(self.keys.alive_all[:-1]):
                 view = self.drones.setdefault(agent, DroneView(agent))
                 if not value and view.state not in ("landed", "failed"):
@@ -99,7 +99,7 @@ class Dashboard:
         except EnvelopeError:
             self.ignored += 1
             return
-        drone = last_id(key.rsplit("/", 1)[0])
+        drone = agent_of(key)
         if envelope.mission != self.keys.mission or drone is None or envelope.sender != drone:
             self.ignored += 1
             return

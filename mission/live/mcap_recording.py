@@ -28,6 +28,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from swarmsense.transport.envelope import EnvelopeError, decode
+from swarmsense.transport.keys import agent_of, parse
 
 FLUSH_S = 1.0
 """At most this many seconds of messages are only in memory (a hard kill loses them)."""
@@ -144,8 +145,7 @@ class McapRecorder:
     def add(self, key: str, value: bytes | bool) -> None:
         now_ns = time.time_ns()
         if isinstance(value, bool):
-            agent = key.rsplit("/", 1)[-1]
-            message = {"agent": int(agent) if agent.isdigit() else None, "key": key, "alive": value}
+            message = {"agent": agent_of(key), "key": key, "alive": value}
             self._write(f"{self.root}/membership", "swarmsense.Membership", MEMBERSHIP, message, now_ns)
             return
         try:
@@ -156,7 +156,8 @@ class McapRecorder:
             self._write(f"{self.root}/unreadable", "swarmsense.Unreadable", UNREADABLE, message, now_ns)
             return
         body = envelope.body
-        kind = key.rsplit("/", 1)[-1]
+        parsed = parse(key)
+        kind = "" if parsed is None else parsed.kind
         publish_ns = now_ns  # (an envelope carries no clock of its sender: when it came is when it was put)
         jpeg = body.get("jpeg")
         if kind == "frame" and isinstance(jpeg, bytes):

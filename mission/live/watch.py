@@ -22,7 +22,7 @@ from swarmsense.mission.results.records import RecordWriter, read_records
 from swarmsense.transport.bridge import Inbox, Mesh
 from swarmsense.transport.config import MeshConfig
 from swarmsense.transport.envelope import EnvelopeError, decode, pack
-from swarmsense.transport.keys import KeySpace
+from swarmsense.transport.keys import KeySpace, parse
 
 
 def subscribe_swarm(mesh: Mesh, keys: KeySpace, inbox: Inbox) -> None:
@@ -205,7 +205,8 @@ def recording_messages(path: Path) -> list[tuple[float, str, bytes | bool]]:
     out: list[tuple[float, str, bytes | bool]] = []
     if path.suffix == ".mcap":
         for topic, schema, log_ns, message in recorded_messages(path):
-            mission = topic.split("/")[1] if topic.count("/") >= 2 else ""
+            parsed = parse(topic)
+            mission = "" if parsed is None else parsed.mission
             t = log_ns / 1e9
             if schema == "swarmsense.Membership":
                 out.append((t, message["key"], bool(message["alive"])))
@@ -225,7 +226,10 @@ def recording_messages(path: Path) -> list[tuple[float, str, bytes | bool]]:
             )
             for name, value in record["body"].items()
         }
-        mission = key.split("/")[1]
+        parsed = parse(key)
+        if parsed is None:
+            continue  # (a recorder writes only keys of the mission's key-space)
+        mission = parsed.mission
         out.append((record["monotonic"], key, pack(mission, record["run"], 0, record["sender"], body)))
     return out
 

@@ -25,7 +25,7 @@ from typing import Any
 from aiohttp import web
 
 from swarmsense.mission.live.dashboard import Dashboard
-from swarmsense.transport.keys import last_id
+from swarmsense.transport.keys import agent_of
 
 STATE_HZ = 4.0
 """How often the page gets the whole view (it is a few kB for ten drones)."""
@@ -110,7 +110,7 @@ class WebView:
         """After the dashboard took a sample: a new picture goes out at once (the rest with the view)."""
         if isinstance(value, bool) or not key.endswith("/frame"):
             return
-        drone = last_id(key.rsplit("/", 1)[0])
+        drone = agent_of(key)
         view = self.dashboard.drones.get(drone) if drone is not None else None
         if view is not None and view.last_frame is not None:
             self._broadcast({"type": "frame", "drone": drone, "cell": view.last_frame["cell"], "n": view.frames})

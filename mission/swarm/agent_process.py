@@ -43,7 +43,7 @@ from swarmsense.mission.swarm.stopping import Stop, handle_stop_signals
 from swarmsense.transport.bridge import Mesh, MeshError
 from swarmsense.transport.config import MeshConfig
 from swarmsense.transport.envelope import pack
-from swarmsense.transport.keys import KeySpace, last_id
+from swarmsense.transport.keys import KeySpace, agent_of
 
 EXIT_ROUND_FAILED = 3
 EXIT_FLIGHT_FAILED = 4
@@ -399,7 +399,7 @@ async def live_members(mesh: Mesh, keys: KeySpace, settle_s: float) -> set[int]:
             key, value = await inbox.get(remaining)
         except TimeoutError:
             break
-        agent = last_id(key)
+        agent = agent_of(key)
         if agent is not None:
             (present.add if value else present.discard)(agent)
     return present

@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from swarmsense.drivers.base import DroneError
-from swarmsense.drivers.frames import Frame
+from swarmsense.drivers.frame import Frame
 from swarmsense.drivers.tello import TelloDrone, TelloLink
 from swarmsense.mission.flight.deconflict import trip_spans
 from swarmsense.mission.flight.executor import AIRSPACE_POLL_S, VERTICAL_SPEED_CM_S, Flight, FlightResult

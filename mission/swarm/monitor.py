@@ -20,7 +20,7 @@ from swarmsense.mission.flight.turns import TripGate
 from swarmsense.mission.swarm.airspace_board import AirspaceBoard
 from swarmsense.transport.bridge import Inbox
 from swarmsense.transport.envelope import EnvelopeError, decode
-from swarmsense.transport.keys import KeySpace, last_id
+from swarmsense.transport.keys import KeySpace, agent_of
 from swarmsense.transport.membership import CONFIRM_S
 
 FINISHED = {"landed", "failure", "skipped", "holding"}
@@ -167,7 +167,7 @@ class MissionMonitor:
 
     def feed(self, key: str, value: bytes | bool) -> None:
         if isinstance(value, bool):
-            agent = last_id(key)
+            agent = agent_of(key)
             if agent is None or not key.startswith(self.keys.alive_all[:-1]) or agent not in self.fleet:
                 return
             if value:
@@ -193,7 +193,7 @@ class MissionMonitor:
         if key == self.keys.control:
             self._control(body)
             return
-        drone = last_id(key.rsplit("/", 1)[0])
+        drone = agent_of(key)
         if drone is None or envelope.sender != drone or drone not in self.fleet:
             return
         if key.endswith("/airspace"):
