@@ -23,6 +23,7 @@ def java_double(value: float) -> str:
     sign, digit_tuple, exponent = Decimal(repr(value)).as_tuple()
     digits = "".join(map(str, digit_tuple)).rstrip("0") or "0"
     # Position of the decimal point relative to the start of ``digits``.
+    assert isinstance(exponent, int)  # (a finite float: not 'n', 'N' or 'F')
     point = len(digit_tuple) + exponent
     prefix = "-" if sign else ""
     magnitude = abs(value)

@@ -30,6 +30,8 @@ from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
+import zenoh
+
 from swarmsense.agents.agent import EposAgent, IterationRecord, Phase, ProtocolError
 from swarmsense.agents.messages import Down, Send, Up
 from swarmsense.agents.wire import WireError, down_body, parse_down, parse_up, up_body
@@ -125,10 +127,10 @@ class MeshBus:
         self._dim = next(iter(self.agents.values())).plans.shape[1] if self.agents else 0
         self._up_route: dict[str, EposAgent] = {}
         self._down_route: dict[str, list[EposAgent]] = {}
-        self._up_pub: dict[int, object] = {}
-        self._down_pub: dict[int, object] = {}
+        self._up_pub: dict[int, zenoh.Publisher] = {}
+        self._down_pub: dict[int, zenoh.Publisher] = {}
         self._history_len = {a: 0 for a in self.agents}
-        self._last_sent: dict[int, tuple[object, bytes]] = {}
+        self._last_sent: dict[int, tuple[zenoh.Publisher, bytes]] = {}
         """Per hosted agent, its last message and the publisher it went on (sent again after a return)."""
         self._joining = True
         self._alive_prefix = keys.alive_all[:-1]
@@ -151,8 +153,8 @@ class MeshBus:
         await self._iterate(inbox)
         self.report.finished_s = time.monotonic()
         self.report.cpu_s = time.process_time() - cpu_started
-        for agent in self.agents:
-            self.mesh.declare_token(self.keys.done(self.config.run, agent))
+        for agent_id in self.agents:
+            self.mesh.declare_token(self.keys.done(self.config.run, agent_id))
         await self._finish(inbox)
         self.report.all_done_s = time.monotonic()
         return self.report
@@ -178,8 +180,8 @@ class MeshBus:
                 self._down_pub[agent.agent] = self.mesh.publisher(self.keys.down(run, agent.agent))
         self.mesh.watch_liveliness(self.keys.alive_all, inbox)
         self.mesh.watch_liveliness(self.keys.done_all(run), inbox)
-        for agent in self.agents:
-            self.mesh.declare_token(self.keys.alive(agent))
+        for agent_id in self.agents:
+            self.mesh.declare_token(self.keys.alive(agent_id))
         return inbox
 
     async def _wait_until(

@@ -26,9 +26,12 @@ STEP_S = 0.05
 
 
 class Flyer(Protocol):
-    name: str
-    flying: bool
-    virtual_s: float
+    @property
+    def name(self) -> str: ...
+    @property
+    def flying(self) -> bool: ...
+    @property
+    def virtual_s(self) -> float: ...
 
     @property
     def pose(self) -> Any: ...
@@ -122,7 +125,8 @@ class Airspace:
                     # Took off since the last look: it rose from its pad (where it is now) from then on.
                     at[name] = end if moment is None or t >= moment else None
                 else:
-                    at[name] = tuple(a + (b - a) * share for a, b in zip(start, end, strict=True))
+                    (ax, ay, az), (bx, by, bz) = start, end
+                    at[name] = (ax + (bx - ax) * share, ay + (by - ay) * share, az + (bz - az) * share)
             self._check(t, at)
 
     def _check(self, t: float, at: dict[str, tuple[float, float, float] | None]) -> None:

@@ -28,6 +28,7 @@ from fractions import Fraction
 
 import av
 import numpy as np
+from av.video.codeccontext import VideoCodecContext
 from PIL import Image
 
 DATAGRAM = 1460
@@ -173,12 +174,12 @@ class VideoStream:
     def running(self) -> bool:
         return self._thread.is_alive() and not self._stop.is_set()
 
-    def _encoder(self, size: tuple[int, int], fps: float) -> av.CodecContext:
+    def _encoder(self, size: tuple[int, int], fps: float) -> VideoCodecContext:
         codec = av.CodecContext.create("libx264", "w")
         codec.width, codec.height = size
         codec.pix_fmt = "yuv420p"
         codec.time_base = Fraction(1, max(1, round(fps)))
-        codec.framerate = max(1, round(fps))
+        codec.framerate = Fraction(max(1, round(fps)))
         codec.gop_size = GOP
         codec.max_b_frames = 0
         codec.thread_count = 1
@@ -197,10 +198,11 @@ class VideoStream:
             else:
                 picture = render_forward(yaw, height)
             self._last_frame, self._last_key = _yuv420(picture), key
+        assert self._last_frame is not None
         return self._last_frame
 
     def _run(self) -> None:
-        codec: av.CodecContext | None = None
+        codec: VideoCodecContext | None = None
         shape: tuple[bool, int] | None = None
         index = 0
         next_at = time.monotonic()
@@ -213,6 +215,7 @@ class VideoStream:
             began = time.monotonic()
             frame = self._frame(downward)
             frame.pts = index
+            assert codec is not None  # (made on the first pass: shape starts as None)
             payload = b"".join(bytes(packet) for packet in codec.encode(frame))
             if payload:
                 if index % GOP == 0:

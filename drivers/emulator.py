@@ -480,26 +480,28 @@ class EmulatedTello(asyncio.DatagramProtocol):
                 return "error"
             self.takeoff_at_s = self.virtual_s
             rise = self.config.takeoff_height_cm - self.pose.z
-            return self._run(entry, addr, self.config.takeoff_s, (0.0, 0.0, rise), takeoff=True)
+            self._run(entry, addr, self.config.takeoff_s, (0.0, 0.0, rise), takeoff=True)
+            return None
         if not self.flying:
             return "error Motor stop"
         self.rc = (0, 0, 0, 0)  # a command takes the sticks over
         if verb == "land":
-            return self._run(
-                entry, addr, self.pose.z / self.config.vertical_speed_cm_s, (0.0, 0.0, -self.pose.z), land=True
-            )
+            self._run(entry, addr, self.pose.z / self.config.vertical_speed_cm_s, (0.0, 0.0, -self.pose.z), land=True)
+            return None
         if verb in ("cw", "ccw"):
             value = _ints(args, 1)
             if value is None or not 1 <= value[0] <= 360:
                 return "out of range"
             turn = value[0] if verb == "cw" else -value[0]
-            return self._run(entry, addr, value[0] / 90.0, (0.0, 0.0, 0.0), turn=turn)
+            self._run(entry, addr, value[0] / 90.0, (0.0, 0.0, 0.0), turn=turn)
+            return None
         if verb == "flip":
             if args not in (["l"], ["r"], ["f"], ["b"]):
                 return "error"
             if self.battery <= MIN_FLIP_BATTERY:
                 return "error"
-            return self._run(entry, addr, 1.5, (0.0, 0.0, 0.0))  # Chosen: 1.5 s, back where it started
+            self._run(entry, addr, 1.5, (0.0, 0.0, 0.0))
+            return None  # Chosen: 1.5 s, back where it started
         if verb == "curve":
             return self._curve(args, addr, entry)
         if verb == "go":
@@ -516,7 +518,8 @@ class EmulatedTello(asyncio.DatagramProtocol):
             if self.pose.z + z < 10:
                 return "error"
             dx, dy = self.pose.body_to_map(x, y)
-            return self._run(entry, addr, math.sqrt(x * x + y * y + z * z) / speed, (dx, dy, float(z)))
+            self._run(entry, addr, math.sqrt(x * x + y * y + z * z) / speed, (dx, dy, float(z)))
+            return None
         value = _ints(args, 1)
         if value is None or not 20 <= value[0] <= 500:
             return "out of range"
@@ -524,7 +527,8 @@ class EmulatedTello(asyncio.DatagramProtocol):
         if self.pose.z + up < 10:
             return "error"
         dx, dy = self.pose.body_to_map(forward, left)
-        return self._run(entry, addr, value[0] / self.speed_cm_s, (dx, dy, float(up)))
+        self._run(entry, addr, value[0] / self.speed_cm_s, (dx, dy, float(up)))
+        return None
 
     def _curve(self, args: list[str], addr: tuple[str, int], entry: LogEntry) -> str | None:
         """``curve x1 y1 z1 x2 y2 z2 speed``: an arc from here through point 1 to point 2 (body frame)."""
@@ -555,7 +559,8 @@ class EmulatedTello(asyncio.DatagramProtocol):
         end = where(1.0)
         if end[2] < 10:
             return "error"
-        return self._run(entry, addr, radius * angle / speed, path=where)
+        self._run(entry, addr, radius * angle / speed, path=where)
+        return None
 
     def _run(
         self,
@@ -591,7 +596,7 @@ class EmulatedTello(asyncio.DatagramProtocol):
                     self.pose.x, self.pose.y, self.pose.z = here = at(share)
                     self.pose.yaw = start.yaw + turn * share
                     dt = max(1e-6, self.virtual_s - last_t)
-                    self.velocity = tuple((b - a) / dt for a, b in zip(last, here, strict=True))
+                    self.velocity = ((here[0] - last[0]) / dt, (here[1] - last[1]) / dt, (here[2] - last[2]) / dt)
                     last, last_t = here, self.virtual_s
                     await asyncio.sleep(min(self.TICK_S, (duration_s - elapsed) / self.config.time_factor))
                 self.pose.x, self.pose.y, self.pose.z = at(1.0)
@@ -784,9 +789,10 @@ def _arc(p1: list[int], p2: list[int]):
 
     def point_at(share: float) -> tuple[float, float, float]:
         theta = swept * share
-        return tuple(
+        x, y, z = (
             c + radius * (math.cos(theta) * uu + math.sin(theta) * vv) for c, uu, vv in zip(centre, u, v, strict=True)
         )
+        return x, y, z
 
     return radius, swept, point_at
 

@@ -28,6 +28,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import av
+from av.video.codeccontext import VideoCodecContext
 
 from swarmsense.drivers.frame import Frame
 
@@ -173,7 +174,7 @@ class FrameGrabber:
         finally:
             self.stats.cpu_s = time.thread_time() - started
             with contextlib.suppress(Exception):
-                codec.close()
+                codec.close()  # type: ignore[attr-defined]  # (PyAV has it; its stub does not)
 
     def _failed(self) -> None:
         if self._synced:
@@ -182,7 +183,7 @@ class FrameGrabber:
         else:
             self.stats.before_keyframe += 1
 
-    def _feed(self, codec: av.CodecContext, data: bytes, arrived: float) -> None:
+    def _feed(self, codec: VideoCodecContext, data: bytes, arrived: float) -> None:
         try:
             packets = codec.parse(data)
         except av.error.FFmpegError:

@@ -549,7 +549,8 @@ class TelloDrone:
     async def land(self) -> None:
         """Land. Once asked to, the drone is not kept alive any more, whether the ``ok`` comes or not:
         a drone that does not answer lands by itself 15 s later rather than hover on our keepalives."""
-        height = self.latest().height_cm if self.latest() is not None else 100
+        state = self.latest()
+        height = state.height_cm if state is not None else 100
         try:
             await self._motion("land", max(height, 20), 40.0)
         finally:

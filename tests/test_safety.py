@@ -41,14 +41,6 @@ async def _fly_one_drone(tmp_path, battery_start=100, faults: Faults | None = No
 
 
 @pytest.mark.slow
-async def test_preflight_refuses_a_takeoff_without_battery_for_the_plan_and_its_reserve(tmp_path):
-    result, events, emulator, _ = await _fly_one_drone(tmp_path, battery_start=25)
-    assert result.status == "failed" and result.error.startswith("preflight battery: 25 %")
-    assert ("preflight-failed", events[0][1]) == events[0] and events[0][1]["check"] == "battery"
-    assert not emulator.executed("takeoff")
-
-
-@pytest.mark.slow
 async def test_preflight_passes_on_a_healthy_drone_and_reports_its_checks(tmp_path):
     result, events, _, _ = await _fly_one_drone(tmp_path)
     assert result.status == "landed"

@@ -49,6 +49,8 @@ async def in_daemon_thread(fn: Callable[[], T], timeout: float) -> T:
             setter(value)
 
     def work() -> None:
+        setter: Callable[[Any], None]
+        value: Any
         try:
             result = fn()
         except BaseException as exc:
@@ -212,7 +214,7 @@ class Mesh:
         waiting = list(publishers)
         deadline = self._loop.time() + timeout
         while True:
-            waiting = [p for p in waiting if not p.matching_status.matching]
+            waiting = [p for p in waiting if not p.matching_status.matching]  # type: ignore[attr-defined]  # (the stub says bool)
             if not waiting or self._loop.time() >= deadline:
                 return [str(p.key_expr) for p in waiting]
             await asyncio.sleep(0.002)

@@ -53,7 +53,7 @@ def validate(model: type[WireModel], data: Any, error: type[Rejected], reason: s
 class Envelope(WireModel):
     """What every mesh message carries around its body."""
 
-    version: Literal[1] = VERSION
+    version: Literal[1] = 1  # (VERSION)
     mission: str = Field(min_length=1, max_length=64)
     run: int = Field(ge=0, le=MAX_ID)
     iteration: int = Field(ge=0, le=MAX_ID)

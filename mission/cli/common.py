@@ -13,7 +13,7 @@ from typing import NoReturn
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from swarmsense.transport.config import DEFAULT_LEASE_MS, MeshConfig
+from swarmsense.transport.config import DEFAULT_LEASE_MS, MeshConfig, Mode
 
 
 def exit_now(code: int) -> NoReturn:
@@ -52,7 +52,7 @@ def default_connect(args: argparse.Namespace) -> None:
         args.connect = [LOCAL_ROUTER]
 
 
-def zenoh_mode(args: argparse.Namespace) -> str:
+def zenoh_mode(args: argparse.Namespace) -> Mode:
     """``--mode``, else the ``--config`` file's ``mode``, else the command's default."""
     if getattr(args, "mode", None):
         return args.mode
@@ -68,7 +68,7 @@ def zenoh_mode(args: argparse.Namespace) -> str:
     return args.default_mode
 
 
-def mesh_config_from(args: argparse.Namespace, mode: str | None = None, admin: bool = False) -> MeshConfig:
+def mesh_config_from(args: argparse.Namespace, mode: Mode | None = None, admin: bool = False) -> MeshConfig:
     config_file = Path(args.config) if args.config else None
     if config_file is not None and not config_file.is_file():
         raise UsageError(f"--config: {config_file} is not a file")

@@ -93,7 +93,7 @@ def cmd_demo(args: argparse.Namespace, console: Console) -> int:
 
 
 def cmd_agent(args: argparse.Namespace, console: Console) -> int:
-    from swarmsense.mission.swarm.agent_process import run_agents_blocking
+    from swarmsense.mission.swarm.agent_process import AgentOptions, run_agents_blocking
     from swarmsense.mission.swarm.children import die_with_parent
 
     die_with_parent()
@@ -101,17 +101,8 @@ def cmd_agent(args: argparse.Namespace, console: Console) -> int:
     mesh_config = mesh_config_from(args)
     out = Path(args.out) if args.out else Path("runs") / f"{mission.mission.id}-agents"
     speed = time_factor(args, mission)
-    outcome = run_agents_blocking(
-        mission,
-        args.drone,
-        mesh_config,
-        out,
-        round_config(args),
-        args.seed,
-        fly=not args.plan_only,
-        time_factor=speed,
-        beta=args.beta,
-    )
+    options = AgentOptions(round_config(args), args.seed, fly=not args.plan_only, time_factor=speed, beta=args.beta)
+    outcome = run_agents_blocking(mission, args.drone, mesh_config, out, options)
     errors = Console(stderr=True)
     if outcome.report is not None and outcome.code in (0, 4):
         report = outcome.report

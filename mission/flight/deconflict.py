@@ -265,9 +265,8 @@ class _Near:
         i, j = np.nonzero(candidate)
         block = np.zeros(candidate.shape, dtype=bool)
         if len(i):
-            block[i, j] = _segments_near(
-                *(rows[i, k] for k in range(4)), *(cols[j, k] for k in range(4)), self.clearance_cm
-            )
+            r, c = [rows[i, k] for k in range(4)], [cols[j, k] for k in range(4)]
+            block[i, j] = _segments_near(r[0], r[1], r[2], r[3], c[0], c[1], c[2], c[3], self.clearance_cm)
         return block
 
     def local(self, part: Part) -> int:

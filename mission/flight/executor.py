@@ -22,7 +22,7 @@ import math
 import time
 from collections.abc import Awaitable, Callable
 from dataclasses import asdict, dataclass, field
-from typing import Any, Protocol
+from typing import Any, Literal, Protocol
 
 from swarmsense.drivers.base import LONGEST_SILENCE_S, MIN_GO_CM, Drone, DroneError
 from swarmsense.drivers.frame import Frame
@@ -48,6 +48,21 @@ MIN_FRAME_WAIT_S = 0.05
 hover: a hover cut short by a re-plan still gives the camera a frame's time."""
 
 
+FlightState = Literal["waiting", "flying", "sensing", "holding", "waiting-airspace", "landed", "failed"]
+"""What a flight is doing, as telemetry shows it: on the ground before its trip ("waiting"), in the
+air on a leg ("flying"), hovering at a cell ("sensing"), hovering between two rounds ("holding"),
+hovering until the shared airspace lets it go on ("waiting-airspace"), and its two ends."""
+
+HOLDS_IN: frozenset[FlightState] = frozenset({"flying", "sensing", "holding", "waiting-airspace"})
+"""The states in which a re-plan's hold request is taken: every airborne one. A drone waiting for
+the airspace holds too: it is already hovering in place, and the schedule it waits on belongs to
+the round that is being re-planned (the next round's schedule places it where it hovers)."""
+
+LANDS_AT_ONCE_IN: frozenset[FlightState] = frozenset({"flying", "sensing", "holding"})
+"""The states in which ``land_now`` sends its landing at once. A drone waiting for the airspace is
+in none of them: its wait sees ``stop_reason`` within ``AIRSPACE_POLL_S`` and lands from there
+(a command sent into the wait's hover would race the wait's own landing)."""
+
 AIRSPACE_POLL_S = 0.2
 """Real seconds between two looks at the battery (and a frozen drone's end) while waiting for airspace."""
 
@@ -55,8 +70,9 @@ AIRSPACE_POLL_S = 0.2
 class AirspaceClaim(Protocol):
     """The flight's side of the shared airspace (``swarm.claims.DroneClaim``): may it start span k?"""
 
-    version: int
-
+    @property
+    def version(self) -> int: ...
+    def may_take_off(self) -> tuple[bool, str]: ...
     def may_start(self, span: int) -> tuple[bool, str]: ...
     def scheduled(self) -> bool: ...
     def parked(self) -> bool: ...
@@ -168,7 +184,7 @@ class Flight:
         self.grid = Grid.of(mission.map)
         self.power = mission.power_of(drone_id)
         self.speed_cm_s = max(10, min(100, round(mission.drone.ground_speed_mps * 100)))
-        self.state = "waiting"
+        self.state: FlightState = "waiting"
         self.cell: int = mission.map.base_cell
         """Where the drone is: the base, or the cell its last complete move reached."""
         self.pad = pad_cm(mission, drone_id)
@@ -443,7 +459,7 @@ class Flight:
     def land_now(self, reason: str, emergency: bool = False) -> None:
         """Stop the trip at once (operator's land-all, or emergency); the flight coroutine ends it."""
         self.stop_reason = "emergency" if emergency else reason
-        if self.state in ("flying", "sensing", "holding"):
+        if self.state in LANDS_AT_ONCE_IN:
             if not self._returning:
                 self._end_hold_now()
             command = self.drone.emergency() if emergency else self.drone.land_now()
@@ -460,9 +476,10 @@ class Flight:
     def request_hold(self) -> None:
         """The swarm re-plans: stop at the next cell boundary (or cut the hover short) and hover there.
 
-        Only an airborne drone holds; one still on the ground re-plans without taking off.
+        Only an airborne drone holds (``HOLDS_IN``); one still on the ground re-plans without taking
+        off. A drone waiting for the airspace ends its wait where it hovers and holds there.
         """
-        if self._started is not None and self.state in ("flying", "sensing", "holding"):
+        if self._started is not None and self.state in HOLDS_IN:
             self._hold_requested = True
 
     async def _hold_position(self) -> None:
@@ -748,7 +765,7 @@ class Flight:
                     self._check_reserve()  # it may have reached the reserve while it held
                     self._check_affordable(battery)
             hover = self.plan.hover
-            first = 1
+            first: int | None = 1
             if self.airspace is not None and not takeoff:
                 first = await self._park_if_told()
                 if first is None:
@@ -759,6 +776,7 @@ class Flight:
                 self._check_reserve()
                 if self._hold_requested:
                     break
+                assert span is not None  # (a leg that ended in a hold left the loop)
                 span = await self._leg(span, self.grid.centre_cm(cell))
                 if span is None:
                     break
@@ -837,7 +855,7 @@ class Flight:
             if takeoff:
                 result.takeoff_wait_s = self.takeoff_wait_s
             result.energy_planned_j = self.energy_planned_j - energy_before
-            result.lost_replies = list(getattr(self.drone, "lost_replies", []))
+            result.lost_replies = list(self.drone.lost_replies)
             if result.status != "holding":
                 await self._stop_camera()  # landed, stopped or failed: the stream is of no more use
             await self._saved()
@@ -869,14 +887,15 @@ class Flight:
             result.time_s = 0.0
             return
         try:
-            if self.stop_reason is None and self.drone.latest() is not None and self.airspace is not None:
+            state = self.drone.latest()
+            if self.stop_reason is None and state is not None and self.airspace is not None:
                 # Battery reserve, or an airspace that cannot be flown: another drone may be on the
                 # way home, or waiting for this one's space; a vertical landing stays in its own.
                 self._event("battery-reserve" if reason == "battery reserve" else "airspace-landing",
-                            battery=self.drone.latest().battery, where="in place")  # fmt: skip
+                            battery=state.battery, where="in place")  # fmt: skip
                 await self._land_here()
             elif reason == "battery reserve":
-                self._event("battery-reserve", battery=self.drone.latest() and self.drone.latest().battery)
+                self._event("battery-reserve", battery=state.battery if state is not None else None)
                 await self._go_home()
                 await self.drone.land()
             else:

@@ -507,7 +507,7 @@ def parse_mission(data: dict[str, Any], source: str = "<mission>", source_dir: s
         first = exc.errors()[0]
         more = len(exc.errors()) - 1
         suffix = f" (and {more} more problem{'s' if more > 1 else ''})" if more else ""
-        raise MissionError(f"{source}: {_describe(first)}{suffix}") from None
+        raise MissionError(f"{source}: {_describe(dict(first))}{suffix}") from None
     if mission.map.density_file is not None:
         try:
             mission.requirements()

@@ -126,12 +126,12 @@ def _rounds(records: dict[int, list[dict[str, Any]]]) -> list[dict[str, Any]]:
     for recs in records.values():
         for rec in recs:
             run = rec.get("run")
-            if rec["event"] == "round" and run not in rounds:
+            if rec["event"] == "round" and isinstance(run, int) and run not in rounds:
                 rounds[run] = {"run": run, "reason": rec["reason"], "members": rec["members"], "completed": False,
                                "global_cost": None}  # fmt: skip
     for recs in records.values():
         for rec in recs:
-            entry = rounds.get(rec.get("run"))
+            entry = rounds.get(rec.get("run", -1))
             if entry is None:
                 continue
             if rec["event"] == "done":

@@ -70,20 +70,20 @@ def build_mosaic(run_dir: Path, mission: Mission, document: dict[str, Any]) -> M
     shown: dict[int, str] = {}
     missing: dict[int, str] = {}
     for cell in range(mission.map.cells):
-        visit = latest.get(cell)
-        if visit is None:
+        shown_visit = latest.get(cell)
+        if shown_visit is None:
             sensed_without = any(v.get("frame_missing") for v in visits if v["cell"] == cell)
             missing[cell] = "no frame" if sensed_without else "not visited"
             continue
         left, top, right, bottom = cell_box(mission, size, cell)
         try:
-            with Image.open(run_dir / visit["frame"]) as picture:
+            with Image.open(run_dir / shown_visit["frame"]) as picture:
                 tile = picture.convert("L").resize((right - left, bottom - top), Image.Resampling.BILINEAR)
         except OSError:
             missing[cell] = "unreadable frame"
             continue
         canvas.paste(tile, (left, top))
-        shown[cell] = visit["frame"]
+        shown[cell] = shown_visit["frame"]
     return Mosaic(np.asarray(canvas, dtype=np.uint8), shown, missing)
 
 
@@ -99,12 +99,13 @@ def mosaic_figure(path: Path, run_dir: Path, mission: Mission, document: dict[st
     panels: list[tuple[str, np.ndarray]] = []
     if truth.is_file():
         with Image.open(truth) as picture:
-            panels.append(("map.png: the floor", np.asarray(picture.convert("L"))))
+            floor: np.ndarray = np.asarray(picture.convert("L"))
+            panels.append(("map.png: the floor", floor))
     panels.append((f"from the swarm's frames ({len(mosaic.frames)} of {mission.map.cells} cells)", mosaic.image))
     height, width = mosaic.image.shape
     fig, axes = plt.subplots(1, len(panels), figsize=(5.6 * len(panels), 5.6 * height / width + 0.8), squeeze=False)
-    for ax, (name, picture) in zip(axes.flat, panels, strict=True):
-        ax.imshow(picture, cmap="gray", vmin=0, vmax=255, extent=(0, width, height, 0))
+    for ax, (name, panel) in zip(axes.flat, panels, strict=True):
+        ax.imshow(panel, cmap="gray", vmin=0, vmax=255, extent=(0, width, height, 0))
         ax.set_title(name, fontsize=10)
         ax.set_xticks([])
         ax.set_yticks([])

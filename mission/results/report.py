@@ -275,8 +275,8 @@ def write_report(run_dir: Path) -> Path:
     if document.get("timeline", {}).get("drones"):
         figures["who was in the air when"] = timeline_figure(folder / "timeline.png", document)
     if has_frames(document):
-        mosaic = mosaic_figure(folder / "mosaic.png", run_dir, mission, document)
-        figures["the sensing map from the swarm's frames"] = mosaic.path
+        mosaic_figure(folder / "mosaic.png", run_dir, mission, document)
+        figures["the sensing map from the swarm's frames"] = folder / "mosaic.png"
     header, rows = drone_rows(document)
     summary = totals(document)
     title = f"{document['mission']}: beta {document['beta']:g}, seed {document['seed']}"
@@ -328,7 +328,7 @@ def write_comparison(demo_dir: Path, cases: list[str]) -> Path:
     energy = _comparison_energy(folder / "energy.png", {c: d for c, (_, d) in runs.items()})
     final = _final_maps(folder / "final_maps.png", runs)
     mosaics = {
-        case: mosaic_figure(folder / f"mosaic_{case}.png", demo_dir / case, mission, document, title=case).path
+        case: _mosaic(folder / f"mosaic_{case}.png", demo_dir / case, mission, document, case)
         for case, (mission, document) in runs.items()
         if has_frames(document)
     }
@@ -364,6 +364,11 @@ def write_comparison(demo_dir: Path, cases: list[str]) -> Path:
     markdown += ["", f"![energy]({energy.name})", "", f"![global cost]({cost.name})", ""]
     (folder / "report.md").write_text("\n".join(markdown), encoding="utf-8")
     return index
+
+
+def _mosaic(path: Path, run_dir: Path, mission: Mission, document: dict[str, Any], title: str) -> Path:
+    mosaic_figure(path, run_dir, mission, document, title=title)
+    return path
 
 
 def _final_maps(path: Path, runs: dict[str, tuple[Mission, dict[str, Any]]]) -> Path:

@@ -23,7 +23,7 @@ from swarmsense.mission.model.sensing_image import write_map_png
 def results_document(result: PlanningResult) -> dict[str, Any]:
     power = power_model(result.mission.drone)
     selection = result.selection
-    drones = [
+    drones: list[dict[str, Any]] = [
         {
             "id": m,
             "epos_index": index,

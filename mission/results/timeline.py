@@ -50,7 +50,7 @@ def timeline(records: dict[int, list[dict[str, Any]]]) -> dict[str, Any]:
         lane: list[dict[str, Any]] = []
         state, since = None, 0.0
         for rec in evs:
-            kind, at = rec.get("kind"), (rec["time"] - first) * factor
+            kind, at = str(rec.get("kind")), (rec["time"] - first) * factor
             if state is None and kind != "takeoff":
                 continue  # on the ground: only a takeoff starts a lane's next part
             if state is not None and (kind in _NEXT_STATE or kind in _ENDS):

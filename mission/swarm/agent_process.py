@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from swarmsense.agents.agent import EposAgent, IterationRecord
+from swarmsense.agents.costs import GlobalCost
 from swarmsense.agents.mesh_bus import BusReport, MeshBus, RoundConfig, RoundFailed
 from swarmsense.agents.params import EposParams
 from swarmsense.agents.run import build_hosted_agents
@@ -36,7 +37,7 @@ from swarmsense.mission.model.plans import Plan, epos_inputs, epos_params, gener
 from swarmsense.mission.model.power import power_model
 from swarmsense.mission.results.records import RecordWriter, agent_dir, plan_to_json, write_plans_json
 from swarmsense.mission.swarm.airspace_board import AirspaceBoard
-from swarmsense.mission.swarm.flying_phase import bring_home, fly_hosted, listen_for_trips
+from swarmsense.mission.swarm.flying_phase import Hangar, listen_for_trips
 from swarmsense.mission.swarm.monitor import GRACE_S, MissionMonitor
 from swarmsense.mission.swarm.records_feed import RecordsFeed
 from swarmsense.mission.swarm.stopping import Stop, handle_stop_signals
@@ -76,16 +77,25 @@ STOPPED = "stopped by the operator"
 """Why a drone landed when its agent was told to stop (SIGINT, SIGTERM)."""
 
 
+@dataclass(frozen=True)
+class AgentOptions:
+    """How an agent process runs, beyond what it plans and where (``swarmsense agent``'s flags)."""
+
+    round_config: RoundConfig = field(default_factory=RoundConfig)
+    seed: int | None = None
+    """The plans' seed (None: the mission's)."""
+    fly: bool = False
+    time_factor: float = 1.0
+    beta: float | None = None
+    """EPOS's beta (None: the mission's)."""
+
+
 async def run_agents(
     mission: Mission,
     drones: list[int],
     mesh_config: MeshConfig,
     out: Path,
-    round_config: RoundConfig | None = None,
-    seed: int | None = None,
-    fly: bool = False,
-    time_factor: float = 1.0,
-    beta: float | None = None,
+    options: AgentOptions | None = None,
     stop: Stop | None = None,
 ) -> AgentOutcome:
     """Plan, join the mesh, run the EPOS round for ``drones``, fly if asked, write the records.
@@ -93,248 +103,348 @@ async def run_agents(
     ``stop``: once requested, drones in the air land where they are (``landed (stopped by the
     operator)``) and the agent ends after they are down; with none in the air it ends at once
     (a drone held between rounds lands where it is)."""
-    round_config = round_config or RoundConfig()
-    if fly and mission.fleet.driver == "none":
-        fly = False
-    seed = mission.plans.seed if seed is None else seed
-    plans = _hosted_plans(mission, drones, seed)
-    members = mission.fleet.ids
-    params = epos_params(mission, beta)
-    required = np.asarray(mission.requirements(), dtype=np.float64)
-    keys = KeySpace(mission.mission.id)
-    writers: dict[int, RecordWriter] = {}
-    feeds: dict[int, RecordsFeed] = {}
-    """Each hosted drone's folder on the mesh too (``records_feed``), for a recorder elsewhere."""
-    for drone in drones:
-        folder = agent_dir(out, drone)
-        write_plans_json(folder / "plans.json", plans[drone])
-        feeds[drone] = RecordsFeed(keys, drone, folder)
-        writers[drone] = RecordWriter(folder / "records.jsonl", tee=feeds[drone].line)
-        writers[drone].write(
-            "planned",
-            run=round_config.run,
-            mission=mission.mission.id,
-            drone=drone,
-            seed=seed,
-            beta=params.beta,
-            plans=len(plans[drone]),
-            members=members,
-        )
-    hosted = {d: epos_inputs(plans[d]) for d in drones}
-    state: dict[str, Any] = {}
-    progress: dict[str, Any] = {"run": round_config.run, "iteration": -1, "iterations": params.num_iterations}
+    return await AgentProcess(mission, drones, mesh_config, out, options or AgentOptions(), stop).run()
 
-    def on_iteration(agent: EposAgent, record: IterationRecord) -> None:
+
+class AgentProcess:
+    """One agent process: its drones' plans, records and feeds, the mesh, the monitor, the rounds.
+
+    ``run`` is the whole life: open the mesh, then rounds (plan with EPOS among the members,
+    fly, re-plan while the mission allows), then bring the held drones home and close. Each
+    step is a method; what the steps share lives here rather than in closures.
+    """
+
+    def __init__(
+        self,
+        mission: Mission,
+        drones: list[int],
+        mesh_config: MeshConfig,
+        out: Path,
+        options: AgentOptions,
+        stop: Stop | None,
+    ) -> None:
+        self.mission, self.mesh_config, self.out, self.stop = mission, mesh_config, out, stop
+        self.first_run = options.round_config.run
+        self.round_config = options.round_config
+        self.fly = options.fly and mission.fleet.driver != "none"
+        self.time_factor = options.time_factor
+        self.seed = mission.plans.seed if options.seed is None else options.seed
+        self.drones = list(drones)
+        self.plans = _hosted_plans(mission, self.drones, self.seed)
+        self.members = mission.fleet.ids
+        self.params = epos_params(mission, options.beta)
+        self.target = np.asarray(mission.requirements(), dtype=np.float64)
+        self.keys = KeySpace(mission.mission.id)
+        self.writers: dict[int, RecordWriter] = {}
+        self.feeds: dict[int, RecordsFeed] = {}
+        """Each hosted drone's folder on the mesh too (``records_feed``), for a recorder elsewhere."""
+        self._open_records()
+        self.hosted = {d: epos_inputs(self.plans[d]) for d in self.drones}
+        self.progress: dict[str, Any] = {
+            "run": self.first_run,
+            "iteration": -1,
+            "iterations": self.params.num_iterations,
+        }
+        self.run_id, self.reason, self.rounds_left = self.first_run, "initial", mission.execution.max_rounds
+        self.root = 0
+        self.cost: GlobalCost | None = None
+        self.outcome = AgentOutcome(0)
+        self.battery_left: dict[int, int] = {}
+        self.planning_s = 0.0
+        self.between: asyncio.Task | None = None
+        """Telemetry of the held drones between two rounds."""
+        self.bus: MeshBus | None = None
+
+    # ------------------------------------------------------------------ records
+    def _open_records(self) -> None:
+        for drone in self.drones:
+            folder = agent_dir(self.out, drone)
+            write_plans_json(folder / "plans.json", self.plans[drone])
+            self.feeds[drone] = RecordsFeed(self.keys, drone, folder)
+            self.writers[drone] = RecordWriter(folder / "records.jsonl", tee=self.feeds[drone].line)
+            self.writers[drone].write(
+                "planned", run=self.first_run, mission=self.mission.mission.id, drone=drone, seed=self.seed,
+                beta=self.params.beta, plans=len(self.plans[drone]), members=self.members,
+            )  # fmt: skip
+
+    def log_all(self, event: str, **fields: Any) -> None:
+        for writer in self.writers.values():
+            writer.write(event, **fields)
+
+    def _on_iteration(self, agent: EposAgent, record: IterationRecord) -> None:
         fields: dict[str, Any] = {
-            "run": state["run"],
+            "run": self.run_id,
             "t": record.iteration,
             "selected": record.selected,
             "local_cost": record.local_cost,
         }
-        if agent.agent == state["root"]:
+        if agent.agent == self.root:
+            assert self.cost is not None
             fields["global_response"] = record.global_response.tolist()
-            fields["global_cost"] = progress["global_cost"] = state["cost"].single(record.global_response)
-        progress["iteration"] = max(progress["iteration"], record.iteration)
-        writers[agent.agent].write("iteration", **fields)
+            fields["global_cost"] = self.progress["global_cost"] = self.cost.single(record.global_response)
+        self.progress["iteration"] = max(self.progress["iteration"], record.iteration)
+        self.writers[agent.agent].write("iteration", **fields)
 
-    def on_joined() -> None:
-        for writer in writers.values():
-            writer.write("joined", run=state["run"], members=progress["members"])
+    def _on_joined(self) -> None:
+        self.log_all("joined", run=self.run_id, members=self.progress["members"])
 
-    def log_all(event: str, **fields: Any) -> None:
-        for writer in writers.values():
-            writer.write(event, **fields)
+    # ------------------------------------------------------------------ the life of the process
+    async def run(self) -> AgentOutcome:
+        try:
+            self.mesh = await Mesh.open(self.mesh_config)
+        except MeshError as exc:
+            self.log_all("failed", run=self.first_run, reason=str(exc))
+            for writer in self.writers.values():
+                writer.close()
+            return AgentOutcome(EXIT_ROUND_FAILED, str(exc))
+        self.log_all("mesh-open", zid=self.mesh.zid, mode=self.mesh_config.mode, time_factor=self.time_factor)
+        for feed in self.feeds.values():
+            feed.mesh = self.mesh
+            feed.flush()
+        feeding = asyncio.gather(*(feed.run() for feed in self.feeds.values()))
+        trips = listen_for_trips(self.mesh, self.keys) if self.fly else None
+        self.monitor = MissionMonitor(self.keys, self.mission.fleet.ids, self.mission.map.cells, self._board())
+        self.hangar = Hangar(self.mission, self.mesh, self.writers, self.out, self.time_factor, self.monitor)
+        follower = asyncio.create_task(self.monitor.follow(trips)) if trips is not None else None
+        self._take_stop_requests()
+        try:
+            await self._rounds_and_home(flying=trips is not None)
+        finally:
+            if follower is not None:
+                follower.cancel()
+            feeding.cancel()
+            for feed in self.feeds.values():
+                feed.sweep()  # the last lines (the process's outcome), and the whole folder once more
+            self.outcome.clean_close = await self.mesh.close()
+            for writer in self.writers.values():
+                writer.close()
+        return self.outcome
 
-    outcome = AgentOutcome(0)
-    try:
-        mesh = await Mesh.open(mesh_config)
-    except MeshError as exc:
-        log_all("failed", run=round_config.run, reason=str(exc))
-        for writer in writers.values():
-            writer.close()
-        return AgentOutcome(EXIT_ROUND_FAILED, str(exc))
-    log_all("mesh-open", zid=mesh.zid, mode=mesh_config.mode, time_factor=time_factor)
-    for feed in feeds.values():
-        feed.mesh = mesh
-        feed.flush()
-    feeding = asyncio.gather(*(feed.run() for feed in feeds.values()))
-    trips = listen_for_trips(mesh, keys) if fly else None
-    execution = mission.execution
-    run, reason, rounds_left = round_config.run, "initial", execution.max_rounds
-    board = None
-    if execution.max_airborne > 1 and execution.deconflict:
-        rooms = {e.id: e.airspace for e in mission.fleet.drones}
-        board = AirspaceBoard(execution.clearance_cm, execution.max_airborne, time_factor, rooms=rooms)
-    monitor = MissionMonitor(keys, mission.fleet.ids, mission.map.cells, board)
-    follower = asyncio.create_task(monitor.follow(trips)) if trips is not None else None
-    main_task = asyncio.current_task()
-    if stop is not None:
+    def _board(self) -> AirspaceBoard | None:
+        execution = self.mission.execution
+        if execution.max_airborne > 1 and execution.deconflict:
+            rooms = {e.id: e.airspace for e in self.mission.fleet.drones}
+            return AirspaceBoard(execution.clearance_cm, execution.max_airborne, self.time_factor, rooms=rooms)
+        return None
+
+    def _take_stop_requests(self) -> None:
+        main_task = asyncio.current_task()
+        if self.stop is None:
+            return
 
         def on_stop(signum: int) -> None:
-            log_all("stopping", signal=signal.Signals(signum).name, airborne=sorted(monitor.airborne & set(drones)))
-            if not monitor.stop_here(STOPPED) and main_task is not None:
+            airborne = sorted(self.monitor.airborne & set(self.drones))
+            self.log_all("stopping", signal=signal.Signals(signum).name, airborne=airborne)
+            if not self.monitor.stop_here(STOPPED) and main_task is not None:
                 main_task.cancel()  # nothing of ours flying: end now (a held drone lands on the way out)
 
-        stop.on_request = on_stop
-    battery_left: dict[int, int] = {}
-    held: dict[int, Flight] = {}
-    """Hosted drones hovering in the air between rounds; they continue with the next round's plans."""
-    planning_s = 0.0
-    between: asyncio.Task | None = None
-    """Telemetry of the held drones between two rounds."""
-    target = required
-    bus: MeshBus | None = None
-    try:
-        while True:  # a round: plan (EPOS among ``members``), then fly; re-plan while the mission allows
-            this_round = replace(
-                round_config,
-                run=run,
-                join_timeout=round_config.join_timeout
-                if run == round_config.run
-                else min(round_config.join_timeout, 15.0),
-            )
-            progress.update(run=run, iteration=-1, members=members)
-            progress.pop("global_cost", None)
-            log_all("round", run=run, members=members, reason=reason, target=list(map(float, target)))
-            if run != round_config.run:
-                # Fewer drones: each hovers longer per cell so that the swarm keeps its sensing
-                # capacity; plans cover only the cells still to sense, within the battery left.
-                stretch = len(mission.fleet.ids) / len(members)
-                hover = mission.plans.hover_seconds * stretch
-                for d in drones:
-                    if d in held:
-                        # Hovering in the air: it plans from its cell, with the battery it has now,
-                        # less the hover while this round plans (as long as the last one, plus 1 s).
-                        now = held[d].drone.latest()
-                        battery_left[d] = now.battery if now is not None else battery_left[d]
-                        usable = _budget(mission, battery_left[d], (planning_s + 1.0) * time_factor)
-                        start = held[d].cell
-                        # Off the event loop: drawing plans for a nearly spent battery takes ~0.4 s
-                        # (most draws rejected), and the keeper must keep this drone in the air.
-                        # (Drones on the ground plan on the loop, as before: nothing to keep up.)
-                        plans[d] = await asyncio.to_thread(
-                            replan_plans, mission, d, seed + run, hover, list(target), usable, start
-                        )
-                    elif d in battery_left:
-                        usable = _budget(mission, battery_left[d], 0.0)
-                        plans[d] = replan_plans(mission, d, seed + run, hover, list(target), usable)
-                    else:
-                        plans[d] = generate_plans(mission, d, seed + run, hover)
-                    write_plans_json(agent_dir(out, d) / "plans.json", plans[d])
-                hosted = {d: epos_inputs(plans[d]) for d in drones}
-            for d in drones:
-                write_plans_json(agent_dir(out, d) / f"plans-run{run}.json", plans[d])
-            agents, cost = build_hosted_agents(
-                members, hosted, round_params(params, run != round_config.run), np.asarray(target, dtype=np.float64)
-            )
-            root = max(members)
-            state["run"], state["root"], state["cost"] = run, root, cost
-            bus = MeshBus(mesh, keys, agents, members, this_round, on_iteration=on_iteration, on_joined=on_joined)
-            await _cancel(between)
-            planning = asyncio.create_task(
-                _planning_telemetry(mesh, keys, mission, drones, progress, writers, execution.telemetry_hz, held)
-            )
-            planning_began = asyncio.get_running_loop().time()
-            try:
-                report = await bus.run()
-            except RoundFailed as exc:
-                # A member was lost while planning: the survivors start the next round among themselves.
-                log_all("failed", run=run, reason=str(exc), **_report_fields(bus.report))
-                if not execution.replan or rounds_left <= 0:
-                    raise
-                rounds_left -= 1
-                live = await live_members(mesh, keys, mesh_config.lease_ms / 1000.0 + 0.5)
-                survivors = sorted((live & set(mission.fleet.ids)) | set(drones))
-                if set(survivors) == set(members):
-                    raise  # nobody left: a silence, not a loss; re-planning the same round would not help
-                members, run, reason = survivors, run + 1, str(exc)
-                continue
-            finally:
-                planning_s = asyncio.get_running_loop().time() - planning_began
-                await _cancel(planning)
-            _planning_sample(mesh, keys, mission, drones, progress, writers, "waiting", held)
-            _publish_selections(mission, mesh, keys, out, agents, plans, run, members, outcome)
-            outcome.report = report
-            log_all("done", run=run, **_report_fields(report))
-            if not fly or trips is None:
-                break
-            chosen = {a.agent: plans[a.agent][a.selected] for a in agents}
-            flights = await fly_hosted(
-                mission,
-                mesh,
-                keys,
-                run,
-                chosen,
-                trips,
-                writers,
-                out,
-                time_factor,
-                order=monitor.trip_order(members),
-                monitor=monitor,
-                held=held,
-            )
-            if held:  # telemetry of the drones hovering in the air goes on until the next round plans
-                hz = execution.telemetry_hz
-                between = asyncio.create_task(
-                    _planning_telemetry(mesh, keys, mission, sorted(held), progress, writers, hz, held)
-                )
-            for d, flight in flights.items():
-                outcome.flights.setdefault(d, []).append(flight)
-                end = flight.battery_end if flight.battery_end is not None else flight.battery_start
-                if end is not None and end >= 0:
-                    battery_left[d] = end
-            if stop is not None and stop.signum is not None:
-                break  # ours are down: the others' agents were told, or fly on without us
-            await monitor.wait_round_over(execution.wait_timeout_s / time_factor)
-            if monitor.land_all or monitor.trigger is None or not execution.replan or rounds_left <= 0:
-                break
-            # The swarm re-plans: a drone failed, landed at its reserve, an agent left, or the operator asked.
-            rounds_left -= 1
-            reason = monitor.trigger
-            settle_s = monitor.settle_s(mesh_config.lease_ms / 1000.0)
-            live = await live_members(mesh, keys, settle_s)
-            usable = sorted((live & set(mission.fleet.ids)) - monitor.failed)
-            target = monitor.remaining(monitor.requirements or mission.requirements())
-            log_all("replan", run=run, reason=reason, usable=usable, remaining_s=float(target.sum()), settle_s=settle_s)
-            if not usable or float(target.sum()) < 1e-6 or not set(drones) & set(usable):
-                break  # nothing left to sense, or none of this process's drones can help
-            drones = [d for d in drones if d in usable]
-            members, run = usable, run + 1
-        await _cancel(between)
-        await _bring_home(mission, mesh, keys, run, held, writers, out, time_factor, monitor, outcome)
-        if fly:
-            await asyncio.sleep(GRACE_S)  # let this agent's last events arrive before its token goes
+        self.stop.on_request = on_stop
+
+    @property
+    def held(self) -> dict[int, Flight]:
+        """Hosted drones hovering in the air between rounds; they continue with the next round's plans."""
+        return self.hangar.held
+
+    async def _rounds_and_home(self, flying: bool) -> None:
+        try:
+            while await self._round(flying):
+                pass
+            await _cancel(self.between)
+            await self._bring_home()
+            if self.fly:
+                await asyncio.sleep(GRACE_S)  # let this agent's last events arrive before its token goes
+            self._final_code()
+        except RoundFailed as exc:
+            await _cancel(self.between)
+            flown = self.outcome.flights
+            report = self.bus.report if self.bus else None
+            self.outcome = AgentOutcome(EXIT_ROUND_FAILED, str(exc), report, flights=flown)
+            await self._bring_home()
+        except asyncio.CancelledError:
+            self.log_all("failed", run=self.run_id, reason="terminated (SIGTERM or Ctrl-C)")
+            await _cancel(self.between)
+            for flight in self.held.values():
+                flight.land_now(STOPPED)  # a drone held in the air lands where it is
+            await self._bring_home()
+            raise
+
+    def _final_code(self) -> None:
+        outcome = self.outcome
         failed = [d for d, fs in outcome.flights.items() if any(f.status == "failed" for f in fs)]
-        if stop is not None and stop.signum is not None:
-            outcome.code, outcome.message = 128 + stop.signum, f"{STOPPED}: every drone of this process is down"
-            log_all("stopped", signal=signal.Signals(stop.signum).name)
+        if self.stop is not None and self.stop.signum is not None:
+            outcome.code, outcome.message = 128 + self.stop.signum, f"{STOPPED}: every drone of this process is down"
+            self.log_all("stopped", signal=signal.Signals(self.stop.signum).name)
         elif failed:
             outcome.code = EXIT_FLIGHT_FAILED
             outcome.message = "; ".join(
                 f"drone {d}: {next(f.error for f in outcome.flights[d] if f.status == 'failed')}" for d in failed
             )
-    except RoundFailed as exc:
-        await _cancel(between)
-        flown = outcome.flights
-        outcome = AgentOutcome(EXIT_ROUND_FAILED, str(exc), bus.report if bus else None, flights=flown)
-        await _bring_home(mission, mesh, keys, run, held, writers, out, time_factor, monitor, outcome)
-    except asyncio.CancelledError:
-        log_all("failed", run=run, reason="terminated (SIGTERM or Ctrl-C)")
-        await _cancel(between)
-        for flight in held.values():
-            flight.land_now(STOPPED)  # a drone held in the air lands where it is
-        await _bring_home(mission, mesh, keys, run, held, writers, out, time_factor, monitor, outcome)
-        raise
-    finally:
-        if follower is not None:
-            follower.cancel()
-        feeding.cancel()
-        for feed in feeds.values():
-            feed.sweep()  # the last lines (the process's outcome), and the whole folder once more
-        outcome.clean_close = await mesh.close()
-        for writer in writers.values():
-            writer.close()
-    return outcome
+
+    # ------------------------------------------------------------------ one round
+    async def _round(self, flying: bool) -> bool:
+        """Plan (EPOS among the members), then fly; True if another round follows."""
+        run = self.run_id
+        self.progress.update(run=run, iteration=-1, members=self.members)
+        self.progress.pop("global_cost", None)
+        self.log_all("round", run=run, members=self.members, reason=self.reason, target=list(map(float, self.target)))
+        if run != self.first_run:
+            await self._replan_inputs()
+        for d in self.drones:
+            write_plans_json(agent_dir(self.out, d) / f"plans-run{run}.json", self.plans[d])
+        agents = await self._plan()
+        if agents is None:
+            return True  # a member was lost while planning: the survivors start the next round
+        if not self.fly or not flying:
+            return False
+        chosen = {a.agent: self.plans[a.agent][a.selected] for a in agents}
+        flights = await self.hangar.fly(run, chosen, self.monitor.trip_order(self.members))
+        if self.held:  # telemetry of the drones hovering in the air goes on until the next round plans
+            self.between = asyncio.create_task(self._planning_telemetry(sorted(self.held)))
+        for d, flight in flights.items():
+            self.outcome.flights.setdefault(d, []).append(flight)
+            end = flight.battery_end if flight.battery_end is not None else flight.battery_start
+            if end is not None and end >= 0:
+                self.battery_left[d] = end
+        if self.stop is not None and self.stop.signum is not None:
+            return False  # ours are down: the others' agents were told, or fly on without us
+        return await self._next_round()
+
+    async def _replan_inputs(self) -> None:
+        """Fewer drones: each hovers longer per cell so that the swarm keeps its sensing capacity;
+        plans cover only the cells still to sense, within the battery left."""
+        mission, run, seed, target = self.mission, self.run_id, self.seed, self.target
+        hover = mission.plans.hover_seconds * len(mission.fleet.ids) / len(self.members)
+        for d in self.drones:
+            held = self.held.get(d)
+            if held is not None:
+                # Hovering in the air: it plans from its cell, with the battery it has now,
+                # less the hover while this round plans (as long as the last one, plus 1 s).
+                now = held.drone.latest()
+                self.battery_left[d] = now.battery if now is not None else self.battery_left[d]
+                usable = _budget(mission, self.battery_left[d], (self.planning_s + 1.0) * self.time_factor)
+                # Off the event loop: drawing plans for a nearly spent battery takes ~0.4 s
+                # (most draws rejected), and the keeper must keep this drone in the air.
+                # (Drones on the ground plan on the loop, as before: nothing to keep up.)
+                self.plans[d] = await asyncio.to_thread(
+                    replan_plans, mission, d, seed + run, hover, list(target), usable, held.cell
+                )
+            elif d in self.battery_left:
+                usable = _budget(mission, self.battery_left[d], 0.0)
+                self.plans[d] = replan_plans(mission, d, seed + run, hover, list(target), usable)
+            else:
+                self.plans[d] = generate_plans(mission, d, seed + run, hover)
+            write_plans_json(agent_dir(self.out, d) / "plans.json", self.plans[d])
+        self.hosted = {d: epos_inputs(self.plans[d]) for d in self.drones}
+
+    async def _plan(self) -> list[EposAgent] | None:
+        """The round's EPOS over the mesh; None if a member was lost and the survivors plan again."""
+        run, first = self.run_id, self.first_run
+        config = self.round_config
+        join_timeout = config.join_timeout if run == first else min(config.join_timeout, 15.0)
+        this_round = replace(config, run=run, join_timeout=join_timeout)
+        target = np.asarray(self.target, dtype=np.float64)
+        agents, self.cost = build_hosted_agents(
+            self.members, self.hosted, round_params(self.params, run != first), target
+        )
+        self.root = max(self.members)
+        self.bus = bus = MeshBus(self.mesh, self.keys, agents, self.members, this_round,
+                                 on_iteration=self._on_iteration, on_joined=self._on_joined)  # fmt: skip
+        await _cancel(self.between)
+        planning = asyncio.create_task(self._planning_telemetry(self.drones))
+        planning_began = asyncio.get_running_loop().time()
+        try:
+            report = await bus.run()
+        except RoundFailed as exc:
+            self.log_all("failed", run=run, reason=str(exc), **_report_fields(bus.report))
+            await self._survivors_plan_again(exc)
+            return None
+        finally:
+            self.planning_s = asyncio.get_running_loop().time() - planning_began
+            await _cancel(planning)
+        self._planning_sample(self.drones, "waiting")
+        self._publish_selections(agents)
+        self.outcome.report = report
+        self.log_all("done", run=run, **_report_fields(report))
+        return agents
+
+    async def _survivors_plan_again(self, exc: RoundFailed) -> None:
+        """A member was lost while planning: the survivors start the next round among themselves
+        (or ``exc`` goes on: no re-planning, no rounds left, or a silence rather than a loss)."""
+        if not self.mission.execution.replan or self.rounds_left <= 0:
+            raise exc
+        self.rounds_left -= 1
+        live = await live_members(self.mesh, self.keys, self.mesh_config.lease_ms / 1000.0 + 0.5)
+        survivors = sorted((live & set(self.mission.fleet.ids)) | set(self.drones))
+        if set(survivors) == set(self.members):
+            raise exc  # nobody left: a silence, not a loss; re-planning the same round would not help
+        self.members, self.run_id, self.reason = survivors, self.run_id + 1, str(exc)
+
+    async def _next_round(self) -> bool:
+        """After the flights: whether the swarm re-plans (a drone failed, landed at its reserve, an
+        agent left, or the operator asked), and among whom."""
+        execution, monitor = self.mission.execution, self.monitor
+        await monitor.wait_round_over(execution.wait_timeout_s / self.time_factor)
+        if monitor.land_all or monitor.trigger is None or not execution.replan or self.rounds_left <= 0:
+            return False
+        self.rounds_left -= 1
+        self.reason = monitor.trigger
+        settle_s = monitor.settle_s(self.mesh_config.lease_ms / 1000.0)
+        live = await live_members(self.mesh, self.keys, settle_s)
+        usable = sorted((live & set(self.mission.fleet.ids)) - monitor.failed)
+        self.target = monitor.remaining(monitor.requirements or self.mission.requirements())
+        remaining = float(self.target.sum())
+        self.log_all("replan", run=self.run_id, reason=self.reason, usable=usable, remaining_s=remaining,
+                     settle_s=settle_s)  # fmt: skip
+        if not usable or remaining < 1e-6 or not set(self.drones) & set(usable):
+            return False  # nothing left to sense, or none of this process's drones can help
+        self.drones = [d for d in self.drones if d in usable]
+        self.members, self.run_id = usable, self.run_id + 1
+        return True
+
+    # ------------------------------------------------------------------ what goes out
+    async def _bring_home(self) -> None:
+        """The drones still holding in the air when the mission ends for this process fly home and land."""
+        if self.held:
+            landed = await self.hangar.bring_home(self.run_id)
+            for d, result in landed.items():
+                self.outcome.flights.setdefault(d, []).append(result)
+
+    def _publish_selections(self, agents: list[EposAgent]) -> None:
+        mission, run = self.mission, self.run_id
+        for agent in agents:
+            chosen = self.plans[agent.agent][agent.selected]
+            selection = {
+                "mission": mission.mission.id,
+                "run": run,
+                "members": self.members,
+                "drone": agent.agent,
+                "plan_index": agent.selected,
+                "plan": plan_to_json(chosen),
+            }
+            (agent_dir(self.out, agent.agent) / "selection.json").write_text(
+                json.dumps(selection, indent=2) + "\n", encoding="utf-8"
+            )
+            body = pack(mission.mission.id, run, agent.iteration, agent.agent, selection)
+            self.mesh.put(self.keys.plan(agent.agent), body)
+            self.outcome.selections[agent.agent] = agent.selected
+
+    async def _planning_telemetry(self, drones: list[int]) -> None:
+        """While EPOS runs: each hosted drone's telemetry says "planning" and how far the round is
+        (a drone holding in the air: its flight's state, "holding", with the round's progress)."""
+        while True:
+            self._planning_sample(drones, "planning")
+            await asyncio.sleep(1.0 / self.mission.execution.telemetry_hz)
+
+    def _planning_sample(self, drones: list[int], state: str) -> None:
+        run = self.progress["run"]
+        for drone in drones:
+            flight = self.held.get(drone)
+            if flight is not None:
+                body = {**flight.snapshot(), "epos": dict(self.progress)}
+            else:
+                body = {"state": state, "epos": dict(self.progress), "map": map_summary(self.mission)}
+            self.writers[drone].write("telemetry", run=run, drone=drone, **body)
+            self.mesh.put(self.keys.telemetry(drone), pack(self.keys.mission, run, 0, drone, body))
 
 
 def _budget(mission: Mission, battery_percent: int, hover_s: float) -> float:
@@ -342,32 +452,6 @@ def _budget(mission: Mission, battery_percent: int, hover_s: float) -> float:
     capacity = mission.drone.battery_energy_j
     usable = (battery_percent - mission.execution.battery_reserve_percent) / 100 * capacity
     return max(0.0, usable - power_model(mission.drone).hover_w * hover_s)
-
-
-async def _bring_home(mission, mesh, keys, run, held, writers, out, time_factor, monitor, outcome) -> None:
-    """The drones still holding in the air when the mission ends for this process fly home and land."""
-    if held:
-        landed = await bring_home(mission, mesh, keys, run, held, writers, out, time_factor, monitor)
-        for d, result in landed.items():
-            outcome.flights.setdefault(d, []).append(result)
-
-
-def _publish_selections(mission, mesh, keys, out, agents, plans, run, members, outcome) -> None:
-    for agent in agents:
-        chosen = plans[agent.agent][agent.selected]
-        selection = {
-            "mission": mission.mission.id,
-            "run": run,
-            "members": members,
-            "drone": agent.agent,
-            "plan_index": agent.selected,
-            "plan": plan_to_json(chosen),
-        }
-        (agent_dir(out, agent.agent) / "selection.json").write_text(
-            json.dumps(selection, indent=2) + "\n", encoding="utf-8"
-        )
-        mesh.put(keys.plan(agent.agent), pack(mission.mission.id, run, agent.iteration, agent.agent, selection))
-        outcome.selections[agent.agent] = agent.selected
 
 
 REPLAN_GLOBAL_COST = "SQR"
@@ -412,24 +496,6 @@ async def _cancel(task: asyncio.Task | None) -> None:
             await task
 
 
-async def _planning_telemetry(mesh, keys, mission, drones, progress, writers, hz: float, held) -> None:
-    """While EPOS runs: each hosted drone's telemetry says "planning" and how far the round is
-    (a drone holding in the air: its flight's state, "holding", with the round's progress)."""
-    while True:
-        _planning_sample(mesh, keys, mission, drones, progress, writers, "planning", held)
-        await asyncio.sleep(1.0 / hz)
-
-
-def _planning_sample(mesh, keys, mission, drones, progress, writers, state: str, held) -> None:
-    for drone in drones:
-        if drone in held:
-            body = {**held[drone].snapshot(), "epos": dict(progress)}
-        else:
-            body = {"state": state, "epos": dict(progress), "map": map_summary(mission)}
-        writers[drone].write("telemetry", run=progress["run"], drone=drone, **body)
-        mesh.put(keys.telemetry(drone), pack(keys.mission, progress["run"], 0, drone, body))
-
-
 def _report_fields(report: BusReport) -> dict[str, Any]:
     return {
         "epos_seconds": report.epos_seconds if report.finished_s else None,
@@ -446,7 +512,9 @@ def _report_fields(report: BusReport) -> dict[str, Any]:
     }
 
 
-def run_agents_blocking(*args: Any, **kwargs: Any) -> AgentOutcome:
+def run_agents_blocking(
+    mission: Mission, drones: list[int], mesh_config: MeshConfig, out: Path, options: AgentOptions
+) -> AgentOutcome:
     """``run_agents`` under ``asyncio.run``, with SIGINT and SIGTERM turned into a ``Stop``."""
 
     stop = Stop()
@@ -454,9 +522,13 @@ def run_agents_blocking(*args: Any, **kwargs: Any) -> AgentOutcome:
     async def main() -> AgentOutcome:
         task = asyncio.current_task()
         assert task is not None
-        stop.on_request = lambda signum: task.cancel()  # before anything flies (``run_agents`` takes over)
+
+        def cancel(signum: int) -> None:  # before anything flies (``run_agents`` takes over)
+            task.cancel()
+
+        stop.on_request = cancel
         handle_stop_signals(stop, "agent")
-        return await run_agents(*args, **kwargs, stop=stop)
+        return await run_agents(mission, drones, mesh_config, out, options, stop)
 
     try:
         return asyncio.run(main())

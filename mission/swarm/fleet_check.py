@@ -19,6 +19,7 @@ import asyncio
 import contextlib
 import math
 import time
+from collections.abc import Collection
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -106,7 +107,9 @@ def _pad_checks(mission: Mission) -> dict[int, list[tuple[str, str]]]:
     return found
 
 
-async def _check_drone(mission: Mission, drone: int, link: TelloLink, skip: set[str], timeout_s: float) -> DroneReport:
+async def _check_drone(
+    mission: Mission, drone: int, link: TelloLink, skip: Collection[str], timeout_s: float
+) -> DroneReport:
     entry = mission.fleet.entry(drone)
     report = DroneReport(drone, entry.host)
     driver = TelloDrone(
@@ -171,9 +174,9 @@ def _judge(mission: Mission, report: DroneReport, needed: float) -> None:
 
 async def check_fleet(
     mission: Mission,
-    skip: set[str] = frozenset(),
+    skip: Collection[str] = frozenset(),
     timeout_s: float = 1.0,
-    bind_host: str = "",  # type: ignore[assignment]
+    bind_host: str = "",
 ) -> list[DroneReport]:
     """Every drone's report, failures included (checks named in ``skip`` are not made)."""
     drones = mission.fleet.ids

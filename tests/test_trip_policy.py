@@ -1,0 +1,183 @@
+"""The flight's decisions, on an in-process fake drone: no socket, milliseconds a trip.
+
+Which command comes next, when a drone holds, flies home, lands where it is or fails: the
+executor decides, and these tests check the decisions. That the same commands reach a Tello
+correctly over UDP is checked against the SDK emulator by the slow tests (test_safety,
+test_in_flight, test_flight).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+
+import pytest
+from meshkit import write_mission
+
+from swarmsense.drivers.base import LONGEST_SILENCE_S, Drone
+from swarmsense.drivers.fake import FakeDrone, FakePower
+from swarmsense.mission.flight.executor import AIRSPACE_POLL_S, Flight
+from swarmsense.mission.model.mission_file import Mission, load_mission
+from swarmsense.mission.model.plans import generate_plans
+
+FACTOR = 1000.0
+
+
+@pytest.fixture
+def mission(tmp_path) -> Mission:
+    return load_mission(write_mission(tmp_path, drones=1, driver="emulator"))
+
+
+def _fake(mission: Mission, **kwargs) -> FakeDrone:
+    power = mission.power_of(1)
+    pack = FakePower(power.hover_w, power.maneuver_w, mission.drone.battery_energy_j)
+    return FakeDrone(pack, time_factor=FACTOR, **kwargs)
+
+
+def _flight(mission: Mission, drone: Drone, events: list, plan_index: int = 0) -> Flight:
+    plan = generate_plans(mission, 1)[plan_index]
+    return Flight(1, drone, mission, plan, FACTOR, lambda kind, fields: events.append((kind, fields)))
+
+
+def _at_pad(drone: FakeDrone) -> bool:
+    return drone.position_cm[:2] == pytest.approx([0.0, 0.0], abs=1.0)
+
+
+class StuckClaim:
+    """A shared airspace whose schedule lets spans before ``block_from`` go, and never the rest."""
+
+    def __init__(self, block_from: int) -> None:
+        self.block_from = block_from
+        self.begun: list[int] = []
+        self.landed_here = False
+
+    @property
+    def version(self) -> int:
+        return 0
+
+    def may_take_off(self) -> tuple[bool, str]:
+        return True, ""
+
+    def may_start(self, span: int) -> tuple[bool, str]:
+        return span < self.block_from, "drone 2"
+
+    def scheduled(self) -> bool:
+        return True
+
+    def parked(self) -> bool:
+        return False
+
+    def begin(self, span: int) -> None:
+        self.begun.append(span)
+
+    def arrived(self, span: int) -> None:
+        pass
+
+    def landed(self) -> None:
+        self.landed_here = True
+
+    def overdue(self) -> bool:
+        return False
+
+    def lands_in_place(self) -> bool:
+        return False
+
+    async def changed(self, since: int, timeout: float) -> None:
+        await asyncio.sleep(timeout)
+
+
+async def test_a_plan_is_flown_cell_by_cell_each_motion_once_and_lands_on_its_pad(mission):
+    drone, events = _fake(mission), []
+    flight = _flight(mission, drone, events)
+    result = await flight.fly()
+    kinds = [k for k, _ in events]
+    assert result.status == "landed" and not drone.flying and _at_pad(drone)
+    assert [v.cell for v in result.visits] == list(flight.plan.route)
+    assert kinds[:2] == ["preflight", "takeoff"] and kinds[-1] == "landed"
+    assert kinds.count("cell-reached") == kinds.count("sensed") == len(flight.plan.route)
+    assert len(drone.sent("takeoff")) == 1 and len(drone.sent("land")) == 1
+    for _, command in drone.commands:  # no motion longer than the Tello's silence allows
+        if command.startswith("go "):
+            x, y, _, speed = map(int, command.split()[1:])
+            assert math.hypot(x, y) / speed <= LONGEST_SILENCE_S + 1e-9
+    for visit in result.visits:  # each cell's seconds in full (more only by the host's lateness, x1000 here)
+        assert visit.sensed_s >= float(flight.plan.hover[visit.cell]) - 1e-6
+
+
+async def test_preflight_refuses_a_takeoff_without_battery_for_the_plan_and_its_reserve(mission):
+    drone, events = _fake(mission, battery_start=25), []
+    result = await _flight(mission, drone, events).fly()
+    assert result.status == "failed" and result.error.startswith("preflight battery: 25 %")
+    assert events[0][0] == "preflight-failed" and events[0][1]["check"] == "battery"
+    assert not drone.sent("takeoff")
+
+
+async def test_a_pack_that_sags_makes_the_drone_fly_home_and_land_at_the_reserve(mission):
+    drone, events = _fake(mission, drain=6.0), []
+    result = await _flight(mission, drone, events).fly()
+    kinds = [k for k, _ in events]
+    assert result.status == "stopped" and result.error == "battery reserve"
+    assert "battery-reserve" in kinds and kinds[-1] == "landed"
+    assert not drone.flying and _at_pad(drone)  # home first, then down
+    assert result.battery_end is not None and result.battery_end <= mission.execution.battery_reserve_percent + 2
+
+
+async def test_a_refused_motion_fails_the_trip_and_asks_for_one_landing(mission):
+    drone, events = _fake(mission, refuse={"go": "error Motor stop"}), []
+    result = await _flight(mission, drone, events).fly()
+    assert result.status == "failed" and "refused" in (result.error or "")
+    assert [k for k, _ in events][-1] == "failure"
+    assert len(drone.sent("go")) == 1  # refused once, never resent
+    assert len(drone.sent("land")) == 1
+
+
+async def test_a_drone_that_stops_answering_is_a_failure_within_a_bound(mission):
+    drone, events = _fake(mission, silent_after=8), []
+    result = await asyncio.wait_for(_flight(mission, drone, events).fly(), 5.0)
+    assert result.status == "failed" and "no " in (result.error or "")
+    assert "failure" in [k for k, _ in events]
+
+
+async def test_a_hold_request_while_waiting_for_the_airspace_holds_the_drone_where_it_hovers(mission):
+    """The explicit rule (``HOLDS_IN``): a re-plan reaches a drone waiting for the airspace too."""
+    drone, events = _fake(mission), []
+    flight = _flight(mission, drone, events)
+    claim = StuckClaim(block_from=3)  # the takeoff, the base cell, a piece of the next leg, then stuck
+    flight.airspace = claim
+
+    def on_event(kind: str, fields: dict) -> None:
+        events.append((kind, fields))
+        if kind == "waiting-airspace":
+            flight.request_hold()  # the swarm re-plans while this drone waits for drone 2
+
+    flight.on_event = on_event
+    held = await asyncio.wait_for(flight.fly(), 5.0)  # (without the rule: a wait with no end)
+    kinds = [k for k, _ in events]
+    assert held.status == "holding" and flight.holding and drone.flying
+    assert kinds.index("waiting-airspace") < kinds.index("airspace-clear") < kinds.index("holding")
+    assert claim.begun == [0, 1, 2] and held.waiting_airspace_s > 0
+    flight.airspace = None  # the next round: the air to itself
+    home = await asyncio.wait_for(flight.go_home(), 5.0)
+    assert home.status == "landed" and not drone.flying and _at_pad(drone)
+    assert len(drone.sent("takeoff")) == 1  # held in the air, never landed in between
+
+
+async def test_a_land_all_while_waiting_for_the_airspace_lands_where_it_hovers(mission):
+    drone, events = _fake(mission), []
+    flight = _flight(mission, drone, events)
+    flight.airspace = StuckClaim(block_from=3)
+    waiting = asyncio.Event()
+
+    def on_event(kind: str, fields: dict) -> None:
+        events.append((kind, fields))
+        if kind == "waiting-airspace":
+            waiting.set()
+
+    flight.on_event = on_event
+    trip = asyncio.ensure_future(flight.fly())
+    await asyncio.wait_for(waiting.wait(), 5.0)
+    flight.land_now("land-all")
+    result = await asyncio.wait_for(trip, 5.0 + AIRSPACE_POLL_S)
+    assert result.status == "stopped" and result.error == "land-all"
+    assert not drone.flying and not _at_pad(drone)  # where it waited, not at its pad
+    assert drone.sent("stop") and len(drone.sent("land")) == 1
