@@ -20,7 +20,7 @@ AUTOLAND_S = 15.0
 """A Tello lands by itself after this many seconds without a command (SDK 2.0/3.0 guides).
 
 The guides do not say whether the 15 s count from a command's arrival or from its end (see
-``tello-fidelity.md``); everything below is safe under both readings."""
+``docs/tello-facts.md``); everything below is safe under both readings."""
 
 SILENCE_MARGIN_S = 5.0
 """How far below ``AUTOLAND_S`` the longest silence towards a flying drone must stay: room for a

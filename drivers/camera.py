@@ -1,6 +1,6 @@
 """The emulated Tello's cameras: what they see, and the H.264 stream a Tello sends.
 
-What a Tello sends after ``streamon`` (``tello-fidelity.md``, section 2): raw H.264 Annex-B to
+What a Tello sends after ``streamon`` (``docs/tello-facts.md``, "Video"): raw H.264 Annex-B to
 the client's video port, cut into 1460-byte datagrams (a shorter one ends a frame; a frame that
 is an exact multiple of 1460 bytes gets a trailing zero byte so that the rule holds), 30 fps
 (or the ``setfps`` rate), SPS/PPS repeated with every keyframe (one every 30 frames) so that a

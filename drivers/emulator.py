@@ -1,6 +1,6 @@
 """A Tello SDK emulator: each emulated drone is a UDP endpoint ``<host>:8889`` that speaks the
 SDK 2.0/3.0 text protocol as a Tello EDU does, so the real djitellopy (ours, or a stock program)
-can fly it. ``tello-fidelity.md`` lists what a Tello does; where the guides are silent, the
+can fly it. ``docs/tello-facts.md`` lists what a Tello does; where the guides are silent, the
 choice made here is written next to the code (look for "Chosen:").
 
 **One clock for the drone.** Everything the drone does runs on its virtual clock, which runs
@@ -15,7 +15,7 @@ state port, 8890 or the one set by ``port``), and the video stream.
 
 Auto-land: the SDK guides say "15 s without a command" but not whether they count from a
 command's arrival or from its end (a motion's ``ok``). ``autoland_from="finished"`` (default,
-the reading of ``tello-fidelity.md``) counts from the later of the last command's arrival and
+the reading of ``docs/tello-facts.md``) counts from the later of the last command's arrival and
 the last motion's end, never during a motion; ``"received"`` counts from the arrival alone and
 lands even during a long motion, the strictest reading, for tests that the driver is safe
 under both.

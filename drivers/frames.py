@@ -1,7 +1,7 @@
 """The frame grabber: one drone's H.264 video, decoded in a thread, only the newest frame kept.
 
 A Tello sends raw H.264 Annex-B in 1460-byte datagrams to the client's video port
-(``tello-fidelity.md``, section 2). The grabber owns that port's socket and feeds every
+(``docs/tello-facts.md``, "Video"). The grabber owns that port's socket and feeds every
 datagram to a PyAV ``CodecContext`` parser and decoder; what comes out replaces the previous
 frame, stamped with the moment its last datagram arrived. That stamp is what the flight needs:
 "the first frame that arrived after the drone settled" is a comparison with it.
