@@ -50,7 +50,7 @@ from typing import Literal
 from swarmsense.drivers.airspace import Airspace, AirspaceLimits
 from swarmsense.drivers.base import AUTOLAND_S
 from swarmsense.drivers.camera import CameraScene, StreamSource, VideoStream
-from swarmsense.drivers.state import format_state
+from swarmsense.drivers.state import StatePacket
 
 SDK_PORT = 8889
 DEFAULT_STATE_PORT = 8890
@@ -383,69 +383,89 @@ class EmulatedTello(asyncio.DatagramProtocol):
         }
 
     def _setting(self, verb: str, args: list[str]) -> str | None:
-        if verb == "keepalive":
-            return "ok"
-        if verb == "streamon":
-            self._start_stream()
-            return "ok"
-        if verb == "streamoff":
-            self._stop_stream()
-            return "ok"
-        if verb == "downvision":
-            if args not in (["0"], ["1"]):
-                return "error"
-            self.downvision = args == ["1"]
-            return "ok"
-        if verb == "port":
-            ports = _ints(args, 2)
-            if ports is None or not all(1025 <= p <= 65535 for p in ports):
-                return "error"
-            self.state_port, self.video_port = ports
-            return "ok"
-        if verb == "speed":
-            value = _ints(args, 1)
-            if value is None or not 10 <= value[0] <= 100:
-                return "out of range"
-            self.speed_cm_s = float(value[0])
-            return "ok"
-        if verb == "stop":
-            if self.motion is not None:
-                self.motion.cancel()
-                self.motion = None
-            self.moving, self.rc, self.velocity = False, (0, 0, 0, 0), (0.0, 0.0, 0.0)
-            return "ok"
-        if verb == "setfps":
-            if args not in (["high"], ["middle"], ["low"]):
-                return "error"
-            self.fps = FPS[args[0]]
-            return "ok"
-        if verb == "setbitrate":
-            value = _ints(args, 1)
-            return "ok" if value is not None and 0 <= value[0] <= 5 else "error"  # accepted; x264 keeps its rate
-        if verb == "setresolution":
-            return "ok" if args in (["high"], ["low"]) else "error"  # accepted; the picture keeps its size
-        if verb in ("mon", "moff"):
-            self.pads = verb == "mon"
-            return "ok"
-        if verb == "mdirection":
-            return "ok" if args in (["0"], ["1"], ["2"]) else "error"
-        if verb == "jump":
-            return "error"  # needs two mission pads in sight; the emulated floor has none
-        if verb in ("wifi", "ap"):
-            if len(args) != 2:
-                return "error"
-            if verb == "ap":
-                self.station = (args[0], args[1])  # Chosen: remembered; the emulated drone stays where it is
-            return "ok"
-        if verb in ("motoron", "motoroff", "throwfly"):
-            return "error" if self.flying else "ok"  # ground-only commands; accepted, no motion emulated
-        if verb == "reboot":
-            self._stop_stream()
-            self.sdk_mode, self.client = False, None
-            return "ok"
-        if verb == "EXT":
-            return "ok"  # the RoboMaster TT expansion board's commands: accepted, ignored
-        return None
+        """A setting or a stream command, answered from the table ``_settings`` (None: not one)."""
+        handler = self._settings().get(verb)
+        return None if handler is None else handler(args)
+
+    def _settings(self) -> dict[str, Callable[[list[str]], str]]:
+        """The SDK's settings and stream commands (2.0 and 3.0): verb -> its handler's answer."""
+        return {
+            "keepalive": lambda args: "ok",
+            "streamon": lambda args: self._ok(self._start_stream),
+            "streamoff": lambda args: self._ok(self._stop_stream),
+            "downvision": self._set_downvision,
+            "port": self._set_ports,
+            "speed": self._set_speed,
+            "stop": lambda args: self._ok(self._stop),
+            "setfps": self._set_fps,
+            # Accepted; x264 keeps its rate and the picture its size.
+            "setbitrate": lambda args: "ok" if (v := _ints(args, 1)) is not None and 0 <= v[0] <= 5 else "error",
+            "setresolution": lambda args: "ok" if args in (["high"], ["low"]) else "error",
+            "mon": lambda args: self._set_pads(True),
+            "moff": lambda args: self._set_pads(False),
+            "mdirection": lambda args: "ok" if args in (["0"], ["1"], ["2"]) else "error",
+            "jump": lambda args: "error",  # needs two mission pads in sight; the emulated floor has none
+            "wifi": lambda args: "ok" if len(args) == 2 else "error",
+            "ap": self._set_station,
+            # Ground-only commands; accepted, no motion emulated.
+            "motoron": lambda args: "error" if self.flying else "ok",
+            "motoroff": lambda args: "error" if self.flying else "ok",
+            "throwfly": lambda args: "error" if self.flying else "ok",
+            "reboot": lambda args: self._ok(self._reboot),
+            "EXT": lambda args: "ok",  # the RoboMaster TT expansion board's commands: accepted, ignored
+        }
+
+    @staticmethod
+    def _ok(action: Callable[[], object]) -> str:
+        action()
+        return "ok"
+
+    def _set_downvision(self, args: list[str]) -> str:
+        if args not in (["0"], ["1"]):
+            return "error"
+        self.downvision = args == ["1"]
+        return "ok"
+
+    def _set_ports(self, args: list[str]) -> str:
+        ports = _ints(args, 2)
+        if ports is None or not all(1025 <= p <= 65535 for p in ports):
+            return "error"
+        self.state_port, self.video_port = ports
+        return "ok"
+
+    def _set_speed(self, args: list[str]) -> str:
+        value = _ints(args, 1)
+        if value is None or not 10 <= value[0] <= 100:
+            return "out of range"
+        self.speed_cm_s = float(value[0])
+        return "ok"
+
+    def _stop(self) -> None:
+        """``stop``: the motion under way ends where the drone is; it hovers."""
+        if self.motion is not None:
+            self.motion.cancel()
+            self.motion = None
+        self.moving, self.rc, self.velocity = False, (0, 0, 0, 0), (0.0, 0.0, 0.0)
+
+    def _set_pads(self, on: bool) -> str:
+        self.pads = on
+        return "ok"
+
+    def _set_fps(self, args: list[str]) -> str:
+        if args not in (["high"], ["middle"], ["low"]):
+            return "error"
+        self.fps = FPS[args[0]]
+        return "ok"
+
+    def _set_station(self, args: list[str]) -> str:
+        if len(args) != 2:
+            return "error"
+        self.station = (args[0], args[1])  # Chosen: remembered; the emulated drone stays where it is
+        return "ok"
+
+    def _reboot(self) -> None:
+        self._stop_stream()
+        self.sdk_mode, self.client = False, None
 
     def _tilt(self) -> tuple[int, int]:
         """Chosen: pitch and roll lean 1 degree per 10 cm/s into the motion (0 while hovering)."""
@@ -738,7 +758,7 @@ class EmulatedTello(asyncio.DatagramProtocol):
         pitch, roll = self._tilt()
         forward, right = self.pose.map_to_body(*self.velocity[:2])
         vz = self.velocity[2]
-        return format_state(
+        return StatePacket(
             int(self.height_cm),
             self.battery,
             int(self.motor_time_s),
@@ -749,7 +769,7 @@ class EmulatedTello(asyncio.DatagramProtocol):
             velocity_dm_s=(round(forward / 10), round(right / 10), round(-vz / 10)),
             temperature_c=self.temperatures,
             baro_m=self.baro_base_m + self.height_cm / 100,
-        )
+        ).text()
 
     async def _send_state(self) -> None:
         # Real time, at any speed: state is the link's, and a client's freshness checks are on its

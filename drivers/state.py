@@ -68,34 +68,38 @@ def parse_state(datagram: bytes | str, received: float | None = None) -> DroneSt
     )
 
 
-def format_state(
-    height_cm: int,
-    battery: int,
-    motor_time_s: int,
-    yaw: int = 0,
-    tof_cm: int | None = None,
-    *,
-    pads: bool = False,
-    pitch: int = 0,
-    roll: int = 0,
-    velocity_dm_s: tuple[int, int, int] = (0, 0, 0),
-    temperature_c: tuple[int, int] = (60, 62),
-    baro_m: float | None = None,
-    acceleration_mg: tuple[float, float, float] = (0.0, 0.0, -1000.0),
-) -> str:
-    """A state packet in the Tello SDK's format (what the emulator sends).
+@dataclass(frozen=True)
+class StatePacket:
+    """A state packet to send, in the Tello SDK's format (``text``): what the emulator reports.
 
     Without mission pads (``mon``) a Tello reports ``mid:-2`` and ``x/y/z -200``; with pads on
     and none in sight, ``mid:-1`` and ``-100``. ``baro`` is absolute (metres above sea level).
     """
-    tof = tof_cm if tof_cm is not None else max(10, height_cm)
-    mid, pad = (-1, -100) if pads else (-2, -200)
-    vgx, vgy, vgz = velocity_dm_s
-    agx, agy, agz = acceleration_mg
-    baro = baro_m if baro_m is not None else height_cm / 100
-    return (
-        f"mid:{mid};x:{pad};y:{pad};z:{pad};mpry:0,0,0;pitch:{pitch};roll:{roll};yaw:{yaw};"
-        f"vgx:{vgx};vgy:{vgy};vgz:{vgz};templ:{temperature_c[0]};temph:{temperature_c[1]};"
-        f"tof:{tof};h:{height_cm};bat:{battery};baro:{baro:.2f};time:{motor_time_s};"
-        f"agx:{agx:.2f};agy:{agy:.2f};agz:{agz:.2f};\r\n"
-    )
+
+    height_cm: int
+    battery: int
+    motor_time_s: int
+    yaw: int = 0
+    tof_cm: int | None = None
+    pads: bool = False
+    pitch: int = 0
+    roll: int = 0
+    velocity_dm_s: tuple[int, int, int] = (0, 0, 0)
+    temperature_c: tuple[int, int] = (60, 62)
+    baro_m: float | None = None
+    acceleration_mg: tuple[float, float, float] = (0.0, 0.0, -1000.0)
+
+    def text(self) -> str:
+        height_cm = self.height_cm
+        tof = self.tof_cm if self.tof_cm is not None else max(10, height_cm)
+        mid, pad = (-1, -100) if self.pads else (-2, -200)
+        vgx, vgy, vgz = self.velocity_dm_s
+        agx, agy, agz = self.acceleration_mg
+        baro = self.baro_m if self.baro_m is not None else height_cm / 100
+        templ, temph = self.temperature_c
+        return (
+            f"mid:{mid};x:{pad};y:{pad};z:{pad};mpry:0,0,0;pitch:{self.pitch};roll:{self.roll};yaw:{self.yaw};"
+            f"vgx:{vgx};vgy:{vgy};vgz:{vgz};templ:{templ};temph:{temph};"
+            f"tof:{tof};h:{height_cm};bat:{self.battery};baro:{baro:.2f};time:{self.motor_time_s};"
+            f"agx:{agx:.2f};agy:{agy:.2f};agz:{agz:.2f};\r\n"
+        )

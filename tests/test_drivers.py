@@ -14,7 +14,7 @@ import pytest
 
 from swarmsense.drivers.base import DroneError, DroneUnresponsive
 from swarmsense.drivers.emulator import EmulatedFleet, EmulatorConfig, Faults, PowerFigures
-from swarmsense.drivers.state import StateError, format_state, parse_state
+from swarmsense.drivers.state import StateError, StatePacket, parse_state
 from swarmsense.drivers.tello import TelloDrone, TelloLink
 
 POWER = PowerFigures(hover_w=31.8, maneuver_w=31.92, battery_j=15048.0, deviation=0.05)
@@ -48,7 +48,7 @@ class _Rig:
 
 
 def test_a_state_packet_parses_and_garbage_is_refused():
-    state = parse_state(format_state(height_cm=42, battery=87, motor_time_s=12).encode())
+    state = parse_state(StatePacket(height_cm=42, battery=87, motor_time_s=12).text().encode())
     assert (state.height_cm, state.battery, state.motor_time_s) == (42, 87, 12)
     assert state.age() < 1
     for bad in (b"\xff\xfe", b"bat:xx;h:1;tof:1;time:1;", b"h:10;bat:50;", b"nonsense"):

@@ -72,6 +72,28 @@ async def test_scan_writes_the_fleet_into_the_mission_keeping_known_ids_and_comm
     assert "# our lab" in path.read_text() and "written by `swarmsense fleet scan --write`" in path.read_text()
 
 
+def test_write_replaces_an_inline_fleet_and_keeps_every_other_line_byte_for_byte(tmp_path):
+    """The paper's file lists its drones inline (``drones = [...]``): the edit (tomlkit) turns them
+    into tables and leaves the rest of the file as it was, comments and spacing included."""
+    from swarmsense.mission.model.fleet_toml import write_fleet
+
+    path = tmp_path / "paper.toml"
+    path.write_text(EXAMPLE.read_text())
+    found = [(f"127.0.0.{k}", f"SER{k:02d}") for k in range(10, 0, -1)]
+    entries = write_fleet(path, found)
+    text = path.read_text()
+    assert [e.serial for e in entries] == [f"SER{k:02d}" for k in range(1, 11)]
+    assert text.count("\n[[fleet.drones]]\n") == 10 and "drones = [" not in text
+    before = EXAMPLE.read_text()
+    head = before[: before.index("drones = [")]
+    assert text.startswith(head)  # everything before the drones, comments included, unchanged
+    comments = [line for line in before[before.index("drones = [") :].splitlines() if line.startswith("#")]
+    assert comments and all(line in text.splitlines() for line in comments)  # the comments after it too
+    written = load_mission(path)
+    assert {e.host: e.serial for e in written.fleet.drones} == dict(found)
+    assert [e.id for e in written.fleet.drones] == list(range(1, 11))  # known hosts keep their ids
+
+
 @pytest.mark.slow
 async def test_fleet_check_passes_and_names_the_drone_with_a_low_battery_or_that_stopped_answering(capsys):
     mission = load_mission(EXAMPLE)

@@ -16,34 +16,26 @@ FOLDERS = ("agents", "transport", "drivers", "mission", "swarmsense")
 MAX_LINES = 80
 MAX_PARAMS = 6
 
-STILL_LONG = {
-    "mission/cli/swarm.py:run_launch": 136,
-    "mission/flight/executor.py:Flight._trip": 121,
-    "mission/swarm/launcher.py:_observe": 106,
-    "mission/cli/swarm.py:register": 96,
-}
+STILL_LONG: dict[str, int] = {}
 """Functions still over ``MAX_LINES`` (lines, nested definitions included): the debt left."""
 
 STILL_WIDE = {
-    "mission/swarm/launcher.py:_observe": 12,
-    "drivers/state.py:format_state": 12,
-    "mission/flight/deconflict.py:_segments_near": 9,
-    "mission/model/plans.py:generate_plans": 8,
+    "drivers/emulator.py:EmulatedTello._run": 8,
+    "drivers/tello.py:TelloDrone.__init__": 8,
+    "mission/flight/deconflict.py:trip_spans": 8,
+    "mission/flight/executor.py:Flight.__init__": 8,
     "mission/live/watch.py:watch": 8,
     "mission/live/watch.py:_follow": 8,
-    "mission/flight/executor.py:Flight.__init__": 8,
-    "mission/flight/deconflict.py:trip_spans": 8,
-    "drivers/tello.py:TelloDrone.__init__": 8,
-    "drivers/emulator.py:EmulatedTello._run": 8,
-    "transport/security.py:write_profile": 7,
-    "mission/swarm/claims.py:DroneClaim.__init__": 7,
-    "mission/results/assemble.py:assemble": 7,
-    "mission/model/scaled.py:scaled_mission": 7,
-    "mission/model/plans.py:replan_plans": 7,
-    "mission/model/plans.py:make_plan": 7,
-    "mission/flight/deconflict.py:_place_held": 7,
-    "mission/flight/deconflict.py:_earliest": 7,
+    "mission/model/plans.py:generate_plans": 8,
     "agents/mesh_bus.py:MeshBus.__init__": 7,
+    "transport/security.py:write_profile": 7,
+    "mission/flight/deconflict.py:_earliest": 7,
+    "mission/flight/deconflict.py:_place_held": 7,
+    "mission/model/plans.py:make_plan": 7,
+    "mission/model/plans.py:replan_plans": 7,
+    "mission/model/scaled.py:scaled_mission": 7,
+    "mission/results/assemble.py:assemble": 7,
+    "mission/swarm/claims.py:DroneClaim.__init__": 7,
 }
 """Functions still taking more than ``MAX_PARAMS`` parameters (``self`` and ``cls`` not counted)."""
 

@@ -173,19 +173,39 @@ def _launch_options(args: argparse.Namespace, mission, out: Path, **overrides) -
 
 def run_launch(mission, options, console: Console, title: str) -> tuple[int, dict | None]:
     """Launch with progress bars and print the tables; (exit code, results document)."""
-    from swarmsense.mission.swarm.launcher import (
-        PROCESSES_PER_CORE,
-        LaunchFailed,
-        LaunchStopped,
-        auto_agents_per_process,
-        launch,
-        usable_cores,
-    )
+    from swarmsense.mission.live.web import WebError
+    from swarmsense.mission.swarm.launcher import LaunchFailed, LaunchStopped
     from swarmsense.transport.bridge import MeshError
 
-    iterations = mission.epos.iterations
-    members = len(mission.fleet.ids)
     flying = not options.plan_only and mission.fleet.driver != "none"
+    _print_layout(mission, options, console, title)
+    screen = _LaunchScreen(mission, options, console, title, flying)
+    errors = Console(stderr=True)
+    try:
+        with screen.live if screen.live is not None else contextlib.nullcontext():
+            document = asyncio.run(_observed(mission, options, screen))
+    except WebError as exc:
+        errors.print(f"swarmsense launch: {exc}", markup=False, highlight=False, soft_wrap=True)
+        return 2, None
+    except (LaunchFailed, MeshError) as exc:
+        errors.print(f"swarmsense launch: {exc}", markup=False, highlight=False, soft_wrap=True)
+        return 3, None
+    except LaunchStopped as exc:
+        if exc.document is not None and flying:
+            console.print(_flight_table(f"{title}: flights (stopped)", exc.document))
+        folder = f"the run folder {options.out}/ has the records" + (
+            " and the report" if exc.document is not None else " (the planning had not completed: no report)"
+        )
+        errors.print(f"swarmsense launch: {exc}; {folder}", markup=False, highlight=False, soft_wrap=True)
+        return 128 + exc.signum, exc.document
+    return _print_results(mission, document, console, title, flying), document
+
+
+def _print_layout(mission, options, console: Console, title: str) -> None:
+    """How many processes (and why), and where the pads were laid out."""
+    from swarmsense.mission.swarm.launcher import PROCESSES_PER_CORE, auto_agents_per_process, usable_cores
+
+    members = len(mission.fleet.ids)
     per = options.agents_per_process
     layout = f"{title}: {members} agents in {-(-members // per)} processes"
     if per > 1:
@@ -204,82 +224,84 @@ def run_launch(mission, options, console: Console, title: str) -> tuple[int, dic
             f"own, laid out around the map (cm, map frame): {pads}",
             soft_wrap=True, markup=False, highlight=False,
         )  # fmt: skip
-    from rich.console import Group
-    from rich.live import Live
 
-    from swarmsense.mission.live.dashboard import Dashboard
-    from swarmsense.mission.live.watch import open_recorder
-    from swarmsense.mission.live.web import WebError, WebView
 
-    progress = Progress(
-        TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), console=console
-    )
-    joined = progress.add_task(f"{title}: agents joined", total=members)
-    epos = progress.add_task(f"{title}: EPOS iterations", total=iterations)
-    trips = progress.add_task(f"{title}: trips done", total=members, visible=flying)
-    # On a terminal, the same live view as `swarmsense watch`, under the progress bars (and in a
-    # browser with --web).
-    dashboard = Dashboard(mission.mission.id) if console.is_terminal or options.web else None
-    live = Live(console=console, refresh_per_second=4, transient=True) if console.is_terminal else None
-    last_draw = [0.0]
-    announced: list[str] = []
+class _LaunchScreen:
+    """The progress bars and, on a terminal (or with --web), the live view of `swarmsense watch`."""
 
-    def update(p) -> None:
-        if p.endpoint and not announced:
-            announced.append(p.endpoint)
-            console.print(
-                f"{title}: to follow it from another terminal: "
-                f"swarmsense watch {mission.mission.id} --connect {p.endpoint}",
+    def __init__(self, mission, options, console: Console, title: str, flying: bool) -> None:
+        from rich.live import Live
+
+        from swarmsense.mission.live.dashboard import Dashboard
+
+        self.mission, self.console, self.title = mission, console, title
+        self.members, self.iterations = len(mission.fleet.ids), mission.epos.iterations
+        self.progress = Progress(
+            TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+            console=console,
+        )  # fmt: skip
+        self.joined = self.progress.add_task(f"{title}: agents joined", total=self.members)
+        self.epos = self.progress.add_task(f"{title}: EPOS iterations", total=self.iterations)
+        self.trips = self.progress.add_task(f"{title}: trips done", total=self.members, visible=flying)
+        self.dashboard = Dashboard(mission.mission.id) if console.is_terminal or options.web else None
+        self.live = Live(console=console, refresh_per_second=4, transient=True) if console.is_terminal else None
+        self.last_draw = 0.0
+        self.announced = False
+
+    def update(self, p) -> None:
+        if p.endpoint and not self.announced:
+            self.announced = True
+            self.console.print(
+                f"{self.title}: to follow it from another terminal: "
+                f"swarmsense watch {self.mission.mission.id} --connect {p.endpoint}",
                 soft_wrap=True,
                 markup=False,
                 highlight=False,
             )
-            console.file.flush()
-        progress.update(joined, completed=p.joined)
-        progress.update(epos, completed=iterations if p.done == members else max(0, p.iteration + 1))
-        progress.update(trips, completed=len(p.landed))
-        if live is not None and dashboard is not None and time.monotonic() - last_draw[0] > 0.25:
-            live.update(Group(progress, dashboard.render()))
-            last_draw[0] = time.monotonic()
+            self.console.file.flush()
+        progress = self.progress
+        progress.update(self.joined, completed=p.joined)
+        done = self.iterations if p.done == self.members else max(0, p.iteration + 1)
+        progress.update(self.epos, completed=done)
+        progress.update(self.trips, completed=len(p.landed))
+        if self.live is not None and self.dashboard is not None and time.monotonic() - self.last_draw > 0.25:
+            from rich.console import Group
 
-    async def observed() -> dict:
-        site = WebView(dashboard, *options.web) if options.web and dashboard is not None else None
-        recorder = open_recorder(options.record, mission.mission.id) if options.record is not None else None
+            self.live.update(Group(progress, self.dashboard.render()))
+            self.last_draw = time.monotonic()
 
-        def feed(key: str, value) -> None:
-            if dashboard is not None:
-                dashboard.feed(key, value)
-            if site is not None:
-                site.notify(key, value)
 
-        try:
-            if site is not None:
-                await site.start()
-                console.print(f"{title}: live view in a browser: {site.url}", markup=False, highlight=False)
-            return await launch(mission, options, update, feed if dashboard is not None else None, recorder)
-        finally:
-            if recorder is not None:
-                recorder.close()
-            if site is not None:
-                await site.stop()
+async def _observed(mission, options, screen: _LaunchScreen) -> dict:
+    """The launch, with the live view in a browser (--web) and a recording (--record) around it."""
+    from swarmsense.mission.live.watch import open_recorder
+    from swarmsense.mission.live.web import WebView
+    from swarmsense.mission.swarm.launcher import launch
+
+    dashboard = screen.dashboard
+    site = WebView(dashboard, *options.web) if options.web and dashboard is not None else None
+    recorder = open_recorder(options.record, mission.mission.id) if options.record is not None else None
+
+    def feed(key: str, value) -> None:
+        if dashboard is not None:
+            dashboard.feed(key, value)
+        if site is not None:
+            site.notify(key, value)
 
     try:
-        with live if live is not None else contextlib.nullcontext():
-            document = asyncio.run(observed())
-    except WebError as exc:
-        Console(stderr=True).print(f"swarmsense launch: {exc}", markup=False, highlight=False, soft_wrap=True)
-        return 2, None
-    except (LaunchFailed, MeshError) as exc:
-        Console(stderr=True).print(f"swarmsense launch: {exc}", markup=False, highlight=False, soft_wrap=True)
-        return 3, None
-    except LaunchStopped as exc:
-        if exc.document is not None and flying:
-            console.print(_flight_table(f"{title}: flights (stopped)", exc.document))
-        folder = f"the run folder {options.out}/ has the records" + (
-            " and the report" if exc.document is not None else " (the planning had not completed: no report)"
-        )
-        Console(stderr=True).print(f"swarmsense launch: {exc}; {folder}", markup=False, highlight=False, soft_wrap=True)
-        return 128 + exc.signum, exc.document
+        if site is not None:
+            await site.start()
+            screen.console.print(f"{screen.title}: live view in a browser: {site.url}", markup=False, highlight=False)
+        return await launch(mission, options, screen.update, feed if dashboard is not None else None, recorder)
+    finally:
+        if recorder is not None:
+            recorder.close()
+        if site is not None:
+            await site.stop()
+
+
+def _print_results(mission, document: dict, console: Console, title: str, flying: bool) -> int:
+    """The tables and totals of a completed launch; its exit code (4 if a flight failed)."""
+    iterations, members = mission.epos.iterations, len(mission.fleet.ids)
     console.print(summary_table(f"{title}: {members} agents over Zenoh", document))
     if flying:
         console.print(_flight_table(f"{title}: flights", document))
@@ -291,22 +313,19 @@ def run_launch(mission, options, console: Console, title: str) -> tuple[int, dic
         f"{mesh['messages_per_iteration']:.0f} messages and {mesh['bytes_per_iteration'] / 1000:.1f} kB per iteration; "
         f"dropped {sum(mesh['dropped'].values())}"
     )
-    if flying:
-        console.print(
-            f"{title}: measured energy {document['energy_measured_j'] / 1000:.2f} kJ "
-            "(battery % x capacity x nominal voltage: 1 % = "
-            f"{mission.drone.battery_energy_j / 100:.0f} J per drone)"
-        )
-        failed = document.get("failed_drones", [])
-        if failed:
-            errors = Console(stderr=True)
-            for drone in document["drones"]:
-                if drone["id"] in failed:
-                    errors.print(
-                        f"drone {drone['id']}: flight {drone.get('flight')}: {drone.get('error')}", markup=False
-                    )
-            return 4, document
-    return 0, document
+    if not flying:
+        return 0
+    console.print(
+        f"{title}: measured energy {document['energy_measured_j'] / 1000:.2f} kJ "
+        "(battery % x capacity x nominal voltage: 1 % = "
+        f"{mission.drone.battery_energy_j / 100:.0f} J per drone)"
+    )
+    failed = document.get("failed_drones", [])
+    errors = Console(stderr=True)
+    for drone in document["drones"]:
+        if drone["id"] in failed:
+            errors.print(f"drone {drone['id']}: flight {drone.get('flight')}: {drone.get('error')}", markup=False)
+    return 4 if failed else 0
 
 
 def _flight_table(title: str, document: dict) -> Table:
@@ -420,12 +439,22 @@ def cmd_router(args: argparse.Namespace, console: Console) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add this group's commands to the ``swarmsense`` parser."""
+    _register_demo(sub)
+    _register_agent(sub)
+    _register_launch(sub)
+    _register_emulate(sub)
+    _register_router(sub)
+
+
+def _register_demo(sub: argparse._SubParsersAction) -> None:
     demo = sub.add_parser("demo", help="the paper's mission end to end on 10 emulated drones, coordinated and greedy")
     demo.add_argument("--out", default="runs/demo", help="output folder (default runs/demo)")
     demo.add_argument("--speed", type=float, default=50.0, help="time factor of the emulated flights (50)")
     demo.add_argument("--plan-only", action="store_true", help="plan over the mesh but do not fly")
     demo.set_defaults(handler=cmd_demo)
 
+
+def _register_agent(sub: argparse._SubParsersAction) -> None:
     agent = sub.add_parser("agent", help="the per-device agent process: plan, coordinate over Zenoh, record")
     agent.add_argument("mission", help="mission file (TOML)")
     agent.add_argument(
@@ -443,6 +472,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     round_flags(agent)
     agent.set_defaults(handler=cmd_agent)
 
+
+def _register_launch(sub: argparse._SubParsersAction) -> None:
     launch = sub.add_parser("launch", help="start every agent process on this machine and collect the run")
     launch.add_argument("mission", help="mission file (TOML)")
     launch.add_argument("--plan-only", action="store_true", help="stop after planning (do not fly)")
@@ -480,6 +511,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     round_flags(launch)
     launch.set_defaults(handler=cmd_launch)
 
+
+def _register_emulate(sub: argparse._SubParsersAction) -> None:
     emulate = sub.add_parser("emulate", help="Tello SDK emulators for the mission's fleet (UDP, 127.0.0.x:8889)")
     emulate.add_argument("mission", help="mission file (TOML)")
     emulate.add_argument("--speed", type=float, default=1.0, help="time factor: motions take 1/X of real time (1)")
@@ -511,6 +544,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     emulate.set_defaults(handler=cmd_emulate)
 
+
+def _register_router(sub: argparse._SubParsersAction) -> None:
     router = sub.add_parser("router", help="a Zenoh router for multi-machine deployments")
     zenoh_flags(router, modes=False)
     router.set_defaults(handler=cmd_router)

@@ -32,6 +32,7 @@ import itertools
 import math
 import random
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -120,8 +121,14 @@ def _cross(px, py, qx, qy, rx, ry):
     return (qx - px) * (ry - py) - (qy - py) * (rx - px)
 
 
-def _segments_near(ax, ay, bx, by, cx, cy, dx, dy, clearance_cm: float):
-    """Whether segments ab and cd come closer than the clearance (crossing counts), floats or arrays."""
+def _segments_near(ab: tuple[Any, Any, Any, Any], cd: tuple[Any, Any, Any, Any], clearance_cm: float) -> Any:
+    """Whether segments ab and cd come closer than the clearance (crossing counts), floats or arrays.
+
+    Each segment is ``(x0, y0, x1, y1)``, every coordinate a float or an array (the numpy table's
+    blocks pass columns, and the answer is then an array).
+    """
+    ax, ay, bx, by = ab
+    cx, cy, dx, dy = cd
     crossing = (_cross(ax, ay, bx, by, cx, cy) * _cross(ax, ay, bx, by, dx, dy) < 0) & (
         _cross(cx, cy, dx, dy, ax, ay) * _cross(cx, cy, dx, dy, bx, by) < 0
     )
@@ -175,7 +182,7 @@ def shape_of(a: Point, b: Point, up: bool) -> int:
 
 def near(a: Point, b: Point, c: Point, d: Point, clearance_cm: float) -> bool:
     """Whether segments ab and cd come closer than ``clearance_cm`` (a point is a segment of no length)."""
-    return bool(_segments_near(*a, *b, *c, *d, clearance_cm))
+    return bool(_segments_near((a[0], a[1], b[0], b[1]), (c[0], c[1], d[0], d[1]), clearance_cm))
 
 
 DENSE_MAX = 3000
@@ -266,7 +273,7 @@ class _Near:
         block = np.zeros(candidate.shape, dtype=bool)
         if len(i):
             r, c = [rows[i, k] for k in range(4)], [cols[j, k] for k in range(4)]
-            block[i, j] = _segments_near(r[0], r[1], r[2], r[3], c[0], c[1], c[2], c[3], self.clearance_cm)
+            block[i, j] = _segments_near((r[0], r[1], r[2], r[3]), (c[0], c[1], c[2], c[3]), self.clearance_cm)
         return block
 
     def local(self, part: Part) -> int:

@@ -740,6 +740,8 @@ class Flight:
             self.airspace.arrived(0)
 
     async def _trip(self, takeoff: bool) -> FlightResult:
+        """One leg: take off (or continue from the hold), visit the plan's cells, fly home and land;
+        or end in a hold, a stop or a failure. Never raises for drone trouble."""
         result = FlightResult(self.drone_id, "failed", battery_start=-1)
         energy_before = self.energy_planned_j
         leg_began = self.mission_s()
@@ -749,107 +751,21 @@ class Flight:
             if takeoff:
                 await self._take_off(result)
             else:
-                # The battery at the hold: the hovering while the swarm re-planned belongs to this leg.
-                result.battery_start = (
-                    self._held_battery if self._held_battery is not None else await self.drone.battery()
-                )
-                result.started_at = time.time()
-                self.state = "flying"
-                now = self.drone.latest()
-                battery = now.battery if now is not None else None
-                self._event("continued", cell=self.cell, route=list(self.plan.route), battery=battery)
-                if self.airspace is not None:  # its first span is where it hovers
-                    self.airspace.begin(0)
-                    self.airspace.arrived(0)
-                if not self._parked_up:  # (up in the parking layer: checked once it is down)
-                    self._check_reserve()  # it may have reached the reserve while it held
-                    self._check_affordable(battery)
-            hover = self.plan.hover
+                await self._continue(result)
             first: int | None = 1
             if self.airspace is not None and not takeoff:
                 first = await self._park_if_told()
-                if first is None:
-                    await self._hold(result, leg_began)
-                    return result
-            span: int | None = first
-            for cell in self.plan.route:
-                self._check_reserve()
-                if self._hold_requested:
-                    break
-                assert span is not None  # (a leg that ended in a hold left the loop)
-                span = await self._leg(span, self.grid.centre_cm(cell))
-                if span is None:
-                    break
-                self.cell = cell
-                arrive = self.mission_s()
-                if result.takeoff_to_first_cell_s is None and takeoff:
-                    result.takeoff_to_first_cell_s = arrive
-                battery_in = await self.drone.battery()
-                self._event("cell-reached", cell=cell, battery=battery_in)
-                self.state = "sensing"
-                began = time.monotonic()
-                # Settled once the move's reply is in and the settle time passed: the cell's frame is
-                # the first one to arrive after that, grabbed while the drone hovers (not after it).
-                settled = began + self.mission.execution.frame_settle_s / self.time_factor
-                grab = self._grab(settled, float(hover[cell])) if self.capture_frames else None
-                try:
-                    hovered = await self._hover(float(hover[cell]))
-                except BaseException:
-                    if grab is not None:
-                        grab.cancel()
-                    raise
-                sensed = (time.monotonic() - began) * self.time_factor
-                self.sensed[cell] = self.sensed.get(cell, 0.0) + sensed
-                self.energy_planned_j += self.power.hover_w * hovered
-                visit = Visit(cell, arrive, 0.0, battery_in, 0, sensed)
-                if self.capture_frames:
-                    await self._keep_frame(visit, grab, settled)
-                battery_out = await self.drone.battery()
-                self._check_drift(battery_out)
-                visit.leave_s, visit.battery_at_leave = self.mission_s(), battery_out
-                result.visits.append(visit)
-                self._event(
-                    "sensed", cell=cell, seconds=sensed, battery=battery_out, frame=visit.frame,
-                    frame_missing=visit.frame_missing,
-                )  # fmt: skip
-                self.state = "flying"
-            if self._hold_requested:
+            span = None if first is None else await self._visit_cells(result, first, takeoff)
+            # (A leg that did not end is a hold: its wait saw the request.)
+            if span is None or self._hold_requested or not await self._land_home(result, span, leg_began):
                 await self._hold(result, leg_began)
-                return result
-            last_cell_at = self.mission_s()
-            assert span is not None  # (a leg that did not end is a hold, and returned above)
-            # (No battery-reserve check on the way home: going home is what the reserve asks for.)
-            if await self._leg(span, self.pad, check_reserve=False) is None:
-                await self._hold(result, leg_began)
-                return result
-            await self.drone.land()
-            if self.airspace is not None:
-                self.airspace.landed()
-            result.time_s = self.mission_s() - leg_began
-            result.last_cell_to_landed_s = self.mission_s() - last_cell_at
-            await self._stop_camera()
-            await asyncio.sleep(0.3 / self.time_factor + 0.2)  # let the battery reading settle
-            result.battery_end = await self.drone.battery()
-            result.energy_measured_j = self._measured_j(result.battery_start, result.battery_end)
-            result.status = "landed"
-            self.state = "landed"
-            self._event("landed", battery=result.battery_end, energy_measured_j=result.energy_measured_j)
         except SafetyStop as exc:
             await self._stop(result, str(exc), leg_began)
         except DroneError as exc:
             if self.stop_reason is not None:  # a land-all abandoned the command in flight
                 await self._stop(result, self.stop_reason, leg_began)
             else:
-                result.error = str(exc)
-                result.time_s = self.mission_s() - leg_began
-                self.state = "failed"
-                kind = "preflight-failed" if isinstance(exc, PreflightFailed) else "failure"
-                fields = {"check": exc.check} if isinstance(exc, PreflightFailed) else {}
-                self._event(kind, reason=str(exc), **fields)
-                if kind == "preflight-failed":
-                    self._event("failure", reason=str(exc))
-                else:
-                    await self._safe_landing()
+                await self._fail(result, exc, leg_began)
         finally:
             result.waiting_airspace_s, self._leg_waiting_s = self._leg_waiting_s, 0.0
             if takeoff:
@@ -860,6 +776,107 @@ class Flight:
                 await self._stop_camera()  # landed, stopped or failed: the stream is of no more use
             await self._saved()
         return result
+
+    async def _continue(self, result: FlightResult) -> None:
+        """A held drone's next leg begins where it hovers, with the battery it had at the hold."""
+        # The battery at the hold: the hovering while the swarm re-planned belongs to this leg.
+        result.battery_start = self._held_battery if self._held_battery is not None else await self.drone.battery()
+        result.started_at = time.time()
+        self.state = "flying"
+        now = self.drone.latest()
+        battery = now.battery if now is not None else None
+        self._event("continued", cell=self.cell, route=list(self.plan.route), battery=battery)
+        if self.airspace is not None:  # its first span is where it hovers
+            self.airspace.begin(0)
+            self.airspace.arrived(0)
+        if not self._parked_up:  # (up in the parking layer: checked once it is down)
+            self._check_reserve()  # it may have reached the reserve while it held
+            self._check_affordable(battery)
+
+    async def _visit_cells(self, result: FlightResult, span: int, takeoff: bool) -> int | None:
+        """Fly to each cell of the plan and sense it; the span after the last one, or None when a
+        hold came while a piece of a leg waited for the airspace (the drone holds where it is)."""
+        for cell in self.plan.route:
+            self._check_reserve()
+            if self._hold_requested:
+                break
+            after = await self._leg(span, self.grid.centre_cm(cell))
+            if after is None:
+                return None
+            span = after
+            self.cell = cell
+            arrive = self.mission_s()
+            if result.takeoff_to_first_cell_s is None and takeoff:
+                result.takeoff_to_first_cell_s = arrive
+            result.visits.append(await self._sense(cell, arrive))
+        return span
+
+    async def _sense(self, cell: int, arrive: float) -> Visit:
+        """Hover the cell's seconds (fewer if the swarm re-plans) while its frame is grabbed."""
+        battery_in = await self.drone.battery()
+        self._event("cell-reached", cell=cell, battery=battery_in)
+        self.state = "sensing"
+        hover = float(self.plan.hover[cell])
+        began = time.monotonic()
+        # Settled once the move's reply is in and the settle time passed: the cell's frame is
+        # the first one to arrive after that, grabbed while the drone hovers (not after it).
+        settled = began + self.mission.execution.frame_settle_s / self.time_factor
+        grab = self._grab(settled, hover) if self.capture_frames else None
+        try:
+            hovered = await self._hover(hover)
+        except BaseException:
+            if grab is not None:
+                grab.cancel()
+            raise
+        sensed = (time.monotonic() - began) * self.time_factor
+        self.sensed[cell] = self.sensed.get(cell, 0.0) + sensed
+        self.energy_planned_j += self.power.hover_w * hovered
+        visit = Visit(cell, arrive, 0.0, battery_in, 0, sensed)
+        if self.capture_frames:
+            await self._keep_frame(visit, grab, settled)
+        battery_out = await self.drone.battery()
+        self._check_drift(battery_out)
+        visit.leave_s, visit.battery_at_leave = self.mission_s(), battery_out
+        self._event(
+            "sensed", cell=cell, seconds=sensed, battery=battery_out, frame=visit.frame,
+            frame_missing=visit.frame_missing,
+        )  # fmt: skip
+        self.state = "flying"
+        return visit
+
+    async def _land_home(self, result: FlightResult, span: int, leg_began: float) -> bool:
+        """Fly back to the pad and land; False if a hold came while the way home waited for the airspace.
+
+        No battery-reserve check on the way home: going home is what the reserve asks for.
+        """
+        last_cell_at = self.mission_s()
+        if await self._leg(span, self.pad, check_reserve=False) is None:
+            return False
+        await self.drone.land()
+        if self.airspace is not None:
+            self.airspace.landed()
+        result.time_s = self.mission_s() - leg_began
+        result.last_cell_to_landed_s = self.mission_s() - last_cell_at
+        await self._stop_camera()
+        await asyncio.sleep(0.3 / self.time_factor + 0.2)  # let the battery reading settle
+        result.battery_end = await self.drone.battery()
+        result.energy_measured_j = self._measured_j(result.battery_start, result.battery_end)
+        result.status = "landed"
+        self.state = "landed"
+        self._event("landed", battery=result.battery_end, energy_measured_j=result.energy_measured_j)
+        return True
+
+    async def _fail(self, result: FlightResult, exc: DroneError, leg_began: float) -> None:
+        """The drone refused or stopped answering: the leg fails (landing asked once, in the air)."""
+        result.error = str(exc)
+        result.time_s = self.mission_s() - leg_began
+        self.state = "failed"
+        if isinstance(exc, PreflightFailed):
+            self._event("preflight-failed", reason=str(exc), check=exc.check)
+            self._event("failure", reason=str(exc))
+        else:
+            self._event("failure", reason=str(exc))
+            await self._safe_landing()
 
     async def _hold(self, result: FlightResult, leg_began: float) -> None:
         """End this leg in the air: hover at the current cell until ``resume`` brings the next plan."""

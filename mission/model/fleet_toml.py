@@ -1,6 +1,7 @@
 """``fleet scan --write MISSION``: the drones found put into a mission file's ``[[fleet.drones]]``.
 
-Only those tables of the file change; its other lines, comments included, stay as they are.
+Only the drones of the file change; its other lines, comments included, stay as they are
+(``tomlkit``, a style-preserving TOML editor, does the edit).
 The drones are listed in serial order. A serial the file knows keeps its id and everything
 else its table says (pad, airspace, ports): only its host is updated. A table without a
 serial whose host answered takes that drone's serial. A new serial gets the smallest id not
@@ -9,13 +10,12 @@ in use. A drone of the file that was not found stays (the check will say it is m
 
 from __future__ import annotations
 
-import re
 from pathlib import Path
 
-from swarmsense.mission.model.mission_file import DroneEntry, Mission, MissionError, load_mission
+import tomlkit
+import tomlkit.items
 
-_HEADER = re.compile(r"^\s*\[")
-_DRONES = re.compile(r"^\s*\[\[\s*fleet\s*\.\s*drones\s*\]\]\s*(#.*)?$")
+from swarmsense.mission.model.mission_file import DroneEntry, Mission, load_mission
 
 
 def merged_fleet(mission: Mission, found: list[tuple[str, str]]) -> list[DroneEntry]:
@@ -38,47 +38,53 @@ def merged_fleet(mission: Mission, found: list[tuple[str, str]]) -> list[DroneEn
     return sorted(entries, key=lambda e: (e.serial is None, e.serial or "", e.id))
 
 
-def _table(entry: DroneEntry) -> str:
-    lines = ["[[fleet.drones]]", f"id = {entry.id}", f'host = "{entry.host}"']
+def _table(entry: DroneEntry) -> tomlkit.items.Table:
+    table = tomlkit.table()
+    table["id"] = entry.id
+    table["host"] = entry.host
     if entry.serial is not None:
-        lines.append(f'serial = "{entry.serial}"')
+        table["serial"] = entry.serial
     if entry.pad_cm is not None:
-        lines.append(f"pad_cm = [{entry.pad_cm[0]:g}, {entry.pad_cm[1]:g}]")
+        table["pad_cm"] = [_number(v) for v in entry.pad_cm]
     if entry.airspace != "shared":
-        lines.append(f'airspace = "{entry.airspace}"')
+        table["airspace"] = entry.airspace
     for name in ("command_port", "state_port", "video_port"):
         value = getattr(entry, name)
         if value is not None:
-            lines.append(f"{name} = {value}")
-    return "\n".join(lines) + "\n"
+            table[name] = value
+    return table
+
+
+def _number(value: float) -> int | float:
+    """A whole number of centimetres as an integer (``[40, 20]``, not ``[40.0, 20.0]``)."""
+    return int(value) if float(value).is_integer() else float(value)
 
 
 def write_fleet(path: Path, found: list[tuple[str, str]]) -> list[DroneEntry]:
-    """Rewrite ``path``'s ``[[fleet.drones]]`` tables with the drones found; returns the new list.
+    """Rewrite ``path``'s ``fleet.drones`` with the drones found; returns the new list.
 
-    The result is loaded back before anything is written: a file that would not load is left
-    as it was (``MissionError``).
+    The file is edited with ``tomlkit``: everything but the drones keeps its text, comments and
+    order; the drones become ``[[fleet.drones]]`` tables (an inline ``drones = [...]`` too). The
+    result is loaded back before anything is written: a file that would not load is left as it
+    was (``MissionError``).
     """
     mission = load_mission(path)
-    text = path.read_text(encoding="utf-8")
-    if re.search(r"^\s*drones\s*=", text, flags=re.MULTILINE):
-        raise MissionError(f"{path}: fleet.drones is written inline; use [[fleet.drones]] tables to let scan fill it")
-    kept: list[str] = []
-    inside = False
-    for line in text.splitlines(keepends=True):
-        if _DRONES.match(line):
-            inside = True
-            continue
-        if inside and _HEADER.match(line):
-            inside = False
-        if not inside:
-            kept.append(line)
-    body = "".join(kept).rstrip("\n") + "\n"
+    document = tomlkit.parse(path.read_text(encoding="utf-8"))
+    fleet = document.get("fleet")
+    if fleet is None:
+        fleet = tomlkit.table()
+        document["fleet"] = fleet
+    if "drones" in fleet:
+        del fleet["drones"]
     entries = merged_fleet(mission, found)
-    new_text = body + "\n# [[fleet.drones]] written by `swarmsense fleet scan --write`\n"
-    new_text += "\n".join(_table(e) for e in entries)
+    drones = tomlkit.aot()
+    for entry in entries:
+        drones.append(_table(entry))
+    fleet.add(tomlkit.nl())
+    fleet.add(tomlkit.comment("[[fleet.drones]] written by `swarmsense fleet scan --write`"))
+    fleet.append("drones", drones)
     trial = path.with_name(f".{path.name}.scan")
-    trial.write_text(new_text, encoding="utf-8")
+    trial.write_text(tomlkit.dumps(document), encoding="utf-8")
     try:
         load_mission(trial)
     finally:

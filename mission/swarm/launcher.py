@@ -31,7 +31,7 @@ from swarmsense.mission.results.assemble import IncompleteRun, assemble
 from swarmsense.mission.results.records import RecordWriter
 from swarmsense.mission.swarm.children import child_options
 from swarmsense.mission.swarm.stopping import Stop, handle_stop_signals
-from swarmsense.transport.bridge import Mesh
+from swarmsense.transport.bridge import Inbox, Mesh
 from swarmsense.transport.config import MeshConfig
 from swarmsense.transport.envelope import EnvelopeError, decode
 from swarmsense.transport.keys import KeySpace
@@ -277,15 +277,12 @@ async def launch(
     stop = Stop()
     stop_handlers = handle_stop_signals(stop, "launch")
     try:
-        return await _launch(mission, options, stop, on_progress, on_sample, recorder)
+        return await _launch(mission, options, stop, Watchers(on_progress, on_sample, recorder))
     finally:
         stop_handlers()
 
 
-async def _launch(mission, options, stop, on_progress, on_sample, recorder) -> dict[str, Any]:
-    members = mission.fleet.ids
-    groups = process_groups(members, options.agents_per_process)
-    keys = KeySpace(mission.mission.id)
+async def _launch(mission: Mission, options: LaunchOptions, stop: Stop, watchers: Watchers) -> dict[str, Any]:
     run = options.round.run
     flying = not options.plan_only and mission.fleet.driver != "none"
     observer_config = MeshConfig(
@@ -306,9 +303,7 @@ async def _launch(mission, options, stop, on_progress, on_sample, recorder) -> d
         emulator = await start_emulator(options.mission_path, options, logs)
     try:
         async with await Mesh.open(observer_config) as mesh:
-            result = await _observe(
-                mission, options, mesh, keys, run, groups, logs, flying, on_progress, on_sample, recorder, stop
-            )
+            result = await LaunchObserver(mission, options, mesh, stop, watchers).observe()
     finally:
         if emulator is not None:  # (it waits for a drone still in the air to come down: bounded)
             await _stop([emulator], grace_s=5.0 + STOP_LANDING_S / options.speed)
@@ -350,112 +345,167 @@ def _stopped(mission, options, processes, epos_seconds, flying, signum: int) -> 
     raise LaunchStopped(signum, document, line)
 
 
-async def _observe(mission, options, mesh, keys, run, groups, logs, flying, on_progress, on_sample, recorder, stop):
-    """Start the agents, follow the round (and the flights) on the mesh, stop them on failure."""
-    members = mission.fleet.ids
-    connect = options.connect or tuple(await mesh.locators())
-    inbox = mesh.inbox()
-    alive = Membership.of(members)
-    done = Membership.of(members)
-    mesh.watch_liveliness(keys.alive_all, inbox)
-    mesh.watch_liveliness(keys.done_all(run), inbox)
-    mesh.subscribe(keys.down(run, max(members)), inbox)
-    mesh.subscribe(f"{keys.root}/drone/*/event", inbox)
-    agent_faults = [i for i in options.inject if i.kind in AGENT_FAULTS]
-    if on_sample is not None or agent_faults or recorder is not None:
-        mesh.subscribe(f"{keys.root}/drone/*/telemetry", inbox)
-    if on_sample is not None or recorder is not None:
-        mesh.subscribe(f"{keys.root}/drone/*/frame", inbox)
-    if recorder is not None:
-        mesh.subscribe(f"{keys.root}/drone/*/plan", inbox)
-        mesh.subscribe(f"{keys.root}/drone/*/records", inbox)
-        mesh.subscribe(keys.control, inbox)
-    injected: set[int] = set()  # pids of the processes hit by an agent fault
-    injection_log = RecordWriter(logs / "injections.jsonl") if options.inject else None
-    telemetry_suffix = "/telemetry"
-    progress = Progress(endpoint=connect[0] if connect else "")
-    done_prefix = keys.done_all(run)[:-1]
-    alive_prefix = keys.alive_all[:-1]
-    down_key = keys.down(run, max(members))
-    processes: list[tuple[list[int], asyncio.subprocess.Process, Path]] = []
-    for drones in groups:
-        err = logs / f"agents-{drones[0]}.log"
-        with err.open("wb") as sink:
-            proc = await asyncio.create_subprocess_exec(
-                *agent_command(options, drones, connect),
-                stdin=asyncio.subprocess.DEVNULL,
-                stdout=sink,
-                stderr=sink,
-                **child_options(),
-            )
-        processes.append((drones, proc, err))
-    r = options.round
-    deadline = time.monotonic() + r.join_timeout + r.step_timeout * 3 + r.finish_timeout + 60.0
-    if flying:
-        deadline += mission.execution.wait_timeout_s / options.speed + 120.0
-    first_failure: float | None = None
-    forwarded_at: float | None = None
-    """When the operator's stop was passed on to the agents."""
-    all_done_at: float | None = None
-    try:
-        while any(p.returncode is None and p.pid not in injected for _, p, _ in processes):
-            now = time.monotonic()
-            if stop.signum is not None:
-                if forwarded_at is None:
-                    forwarded_at = now
-                    for _, proc, _ in processes:  # each lands its drones where they are, then ends
-                        if proc.returncode is None:
-                            with contextlib.suppress(ProcessLookupError):
-                                proc.terminate()
-                if now - forwarded_at > STOP_GRACE_S + STOP_LANDING_S / options.speed:
-                    break  # (the finally kills what is left)
-            elif first_failure is None and any(
-                p.returncode not in (None, 0, 4) and p.pid not in injected for _, p, _ in processes
-            ):
-                first_failure = now
-            if stop.signum is None and (
-                (first_failure is not None and now - first_failure > options.grace_s) or now > deadline
-            ):
-                break
-            if recorder is not None:
-                recorder.tick()
-            try:
-                key, value = await inbox.get(0.1)
-            except TimeoutError:
-                continue
-            if recorder is not None and (key.startswith(alive_prefix) or "/drone/" in key or key == keys.control):
-                recorder.add(key, value)
-            if key.endswith(("/plan", "/control")):
-                continue  # (only recorded)
-            if on_sample is not None and (isinstance(value, bool) or "/drone/" in key):
-                on_sample(key, value)
-            if agent_faults and not isinstance(value, bool) and key.endswith(telemetry_suffix):
-                _inject(agent_faults, key, value, processes, injected, injection_log)
-            if isinstance(value, bool):
-                if key.startswith(done_prefix):
-                    done.update(key, value)
-                    if done.all_seen and all_done_at is None:
-                        all_done_at = time.monotonic()
-                else:
-                    alive.update(key, value)
-            elif not key.endswith(telemetry_suffix):
-                with contextlib.suppress(EnvelopeError):
-                    envelope = decode(value)
-                    if envelope.run == run and envelope.mission == keys.mission:
-                        if key == down_key:
-                            progress.iteration = max(progress.iteration, envelope.iteration)
-                        elif envelope.body.get("kind") in ("landed", "failure"):
-                            progress.landed.add(envelope.sender)
-            progress.joined = len(alive.present)
-            progress.done = len(done.seen)
-            if on_progress is not None:
-                on_progress(progress)
-    finally:
-        await _stop(proc for _, proc, _ in processes)
-        if injection_log is not None:
-            injection_log.close()
-    epos_seconds = (all_done_at - alive.complete_at) if (all_done_at and alive.complete_at) else float("nan")
-    return processes, epos_seconds, injected
+@dataclass
+class Watchers:
+    """Who else sees the launch: a progress line, a live view (every sample), a recorder."""
+
+    on_progress: Callable[[Progress], None] | None = None
+    on_sample: Callable[[str, object], None] | None = None
+    recorder: Recording | None = None
+
+
+AgentProcesses = list[tuple[list[int], asyncio.subprocess.Process, Path]]
+"""Each agent process: its drones, the process, its log."""
+
+
+class LaunchObserver:
+    """Starts the agents, follows the round (and the flights) on the mesh, stops them when it ends.
+
+    It ends when every agent process has ended, on the first failure past ``options.grace_s``, at
+    the deadline derived from the round's timeouts, or after an operator's stop (forwarded to the
+    agents, who land their drones) once the stop grace has run out.
+    """
+
+    def __init__(self, mission: Mission, options: LaunchOptions, mesh: Mesh, stop: Stop, watchers: Watchers) -> None:
+        self.mission, self.options, self.mesh, self.stop, self.watchers = mission, options, mesh, stop, watchers
+        self.keys = keys = KeySpace(mission.mission.id)
+        self.run = run = options.round.run
+        self.flying = not options.plan_only and mission.fleet.driver != "none"
+        self.alive = Membership.of(mission.fleet.ids)
+        self.done = Membership.of(mission.fleet.ids)
+        self.agent_faults = [i for i in options.inject if i.kind in AGENT_FAULTS]
+        self.injected: set[int] = set()
+        """pids of the processes hit by an agent fault"""
+        self.processes: AgentProcesses = []
+        self.progress = Progress()
+        self.done_prefix, self.alive_prefix = keys.done_all(run)[:-1], keys.alive_all[:-1]
+        self.down_key = keys.down(run, max(mission.fleet.ids))
+        self.first_failure: float | None = None
+        self.forwarded_at: float | None = None
+        """When the operator's stop was passed on to the agents."""
+        self.all_done_at: float | None = None
+
+    async def observe(self) -> tuple[AgentProcesses, float, set[int]]:
+        """The agent processes (ended), the EPOS phase's seconds, the pids an agent fault hit."""
+        connect = self.options.connect or tuple(await self.mesh.locators())
+        inbox = self.mesh.inbox()
+        self._subscribe(inbox)
+        logs = self.options.out / "logs"
+        injection_log = RecordWriter(logs / "injections.jsonl") if self.options.inject else None
+        self.progress.endpoint = connect[0] if connect else ""
+        await self._spawn(connect, logs)
+        deadline = self._deadline()
+        try:
+            while not self._over(deadline):
+                if self.watchers.recorder is not None:
+                    self.watchers.recorder.tick()
+                try:
+                    key, value = await inbox.get(0.1)
+                except TimeoutError:
+                    continue
+                self._take(key, value, injection_log)
+        finally:
+            await _stop(proc for _, proc, _ in self.processes)
+            if injection_log is not None:
+                injection_log.close()
+        alive_at, done_at = self.alive.complete_at, self.all_done_at
+        epos_seconds = (done_at - alive_at) if (done_at and alive_at) else float("nan")
+        return self.processes, epos_seconds, self.injected
+
+    def _subscribe(self, inbox: Inbox) -> None:
+        mesh, keys, run, watchers = self.mesh, self.keys, self.run, self.watchers
+        mesh.watch_liveliness(keys.alive_all, inbox)
+        mesh.watch_liveliness(keys.done_all(run), inbox)
+        mesh.subscribe(self.down_key, inbox)
+        mesh.subscribe(f"{keys.root}/drone/*/event", inbox)
+        if watchers.on_sample is not None or self.agent_faults or watchers.recorder is not None:
+            mesh.subscribe(f"{keys.root}/drone/*/telemetry", inbox)
+        if watchers.on_sample is not None or watchers.recorder is not None:
+            mesh.subscribe(f"{keys.root}/drone/*/frame", inbox)
+        if watchers.recorder is not None:
+            mesh.subscribe(f"{keys.root}/drone/*/plan", inbox)
+            mesh.subscribe(f"{keys.root}/drone/*/records", inbox)
+            mesh.subscribe(keys.control, inbox)
+
+    async def _spawn(self, connect: tuple[str, ...], logs: Path) -> None:
+        for drones in process_groups(self.mission.fleet.ids, self.options.agents_per_process):
+            err = logs / f"agents-{drones[0]}.log"
+            with err.open("wb") as sink:
+                proc = await asyncio.create_subprocess_exec(
+                    *agent_command(self.options, drones, connect),
+                    stdin=asyncio.subprocess.DEVNULL,
+                    stdout=sink,
+                    stderr=sink,
+                    **child_options(),
+                )
+            self.processes.append((drones, proc, err))
+
+    def _deadline(self) -> float:
+        r = self.options.round
+        deadline = time.monotonic() + r.join_timeout + r.step_timeout * 3 + r.finish_timeout + 60.0
+        if self.flying:
+            deadline += self.mission.execution.wait_timeout_s / self.options.speed + 120.0
+        return deadline
+
+    def _over(self, deadline: float) -> bool:
+        """Whether to stop following: every agent ended, a failure's grace or the deadline passed,
+        or the stop grace ran out (an operator's stop is forwarded here, once)."""
+        processes, injected, options = self.processes, self.injected, self.options
+        if not any(p.returncode is None and p.pid not in injected for _, p, _ in processes):
+            return True
+        now = time.monotonic()
+        if self.stop.signum is not None:
+            if self.forwarded_at is None:
+                self.forwarded_at = now
+                for _, proc, _ in processes:  # each lands its drones where they are, then ends
+                    if proc.returncode is None:
+                        with contextlib.suppress(ProcessLookupError):
+                            proc.terminate()
+            # Past the grace the finally of ``observe`` kills what is left.
+            return now - self.forwarded_at > STOP_GRACE_S + STOP_LANDING_S / options.speed
+        if self.first_failure is None and any(
+            p.returncode not in (None, 0, 4) and p.pid not in injected for _, p, _ in processes
+        ):
+            self.first_failure = now
+        return (self.first_failure is not None and now - self.first_failure > options.grace_s) or now > deadline
+
+    def _take(self, key: str, value: bytes | bool, injection_log: RecordWriter | None) -> None:
+        """One message from the mesh: to the recorder and the live view, then membership and progress."""
+        watchers = self.watchers
+        recorded = key.startswith(self.alive_prefix) or "/drone/" in key or key == self.keys.control
+        if watchers.recorder is not None and recorded:
+            watchers.recorder.add(key, value)
+        if key.endswith(("/plan", "/control")):
+            return  # (only recorded)
+        if watchers.on_sample is not None and (isinstance(value, bool) or "/drone/" in key):
+            watchers.on_sample(key, value)
+        telemetry = key.endswith("/telemetry")
+        if self.agent_faults and not isinstance(value, bool) and telemetry:
+            assert injection_log is not None  # (faults to inject: the log is open)
+            _inject(self.agent_faults, key, value, self.processes, self.injected, injection_log)
+        if isinstance(value, bool):
+            if key.startswith(self.done_prefix):
+                self.done.update(key, value)
+                if self.done.all_seen and self.all_done_at is None:
+                    self.all_done_at = time.monotonic()
+            else:
+                self.alive.update(key, value)
+        elif not telemetry:
+            self._follow_round(key, value)
+        self.progress.joined = len(self.alive.present)
+        self.progress.done = len(self.done.seen)
+        if watchers.on_progress is not None:
+            watchers.on_progress(self.progress)
+
+    def _follow_round(self, key: str, value: bytes) -> None:
+        """The round's progress: the root's iteration (its ``down`` messages), the drones down."""
+        with contextlib.suppress(EnvelopeError):
+            envelope = decode(value)
+            if envelope.run == self.run and envelope.mission == self.keys.mission:
+                if key == self.down_key:
+                    self.progress.iteration = max(self.progress.iteration, envelope.iteration)
+                elif envelope.body.get("kind") in ("landed", "failure"):
+                    self.progress.landed.add(envelope.sender)
 
 
 def _inject(agent_faults, key, value, processes, injected, log) -> None:
