@@ -124,7 +124,6 @@ class AgentProcess:
         stop: Stop | None,
     ) -> None:
         self.mission, self.mesh_config, self.out, self.stop = mission, mesh_config, out, stop
-        self.first_run = options.round_config.run
         self.round_config = options.round_config
         self.fly = options.fly and mission.fleet.driver != "none"
         self.time_factor = options.time_factor
@@ -154,6 +153,11 @@ class AgentProcess:
         self.between: asyncio.Task | None = None
         """Telemetry of the held drones between two rounds."""
         self.bus: MeshBus | None = None
+
+    @property
+    def first_run(self) -> int:
+        """The process's first round (``--run``): later rounds re-plan."""
+        return self.round_config.run
 
     # ------------------------------------------------------------------ records
     def _open_records(self) -> None:
