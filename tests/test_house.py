@@ -24,8 +24,6 @@ STILL_WIDE = {
     "drivers/tello.py:TelloDrone.__init__": 8,
     "mission/flight/deconflict.py:trip_spans": 8,
     "mission/flight/executor.py:Flight.__init__": 8,
-    "mission/live/watch.py:watch": 8,
-    "mission/live/watch.py:_follow": 8,
     "mission/model/plans.py:generate_plans": 8,
     "agents/mesh_bus.py:MeshBus.__init__": 7,
     "transport/security.py:write_profile": 7,
@@ -33,7 +31,6 @@ STILL_WIDE = {
     "mission/flight/deconflict.py:_place_held": 7,
     "mission/model/plans.py:make_plan": 7,
     "mission/model/plans.py:replan_plans": 7,
-    "mission/model/scaled.py:scaled_mission": 7,
     "mission/results/assemble.py:assemble": 7,
     "mission/swarm/claims.py:DroneClaim.__init__": 7,
 }

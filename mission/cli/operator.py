@@ -22,7 +22,7 @@ from swarmsense.mission.model.mission_file import load_mission
 
 
 def cmd_watch(args: argparse.Namespace, console: Console) -> int:
-    from swarmsense.mission.live.watch import watch
+    from swarmsense.mission.live.watch import WatchOptions, watch
     from swarmsense.mission.live.web import WebError, parse_address
     from swarmsense.transport.keys import KeySpace
 
@@ -39,9 +39,8 @@ def cmd_watch(args: argparse.Namespace, console: Console) -> int:
     try:
         web = parse_address(args.web) if args.web else None
         record = Path(args.record) if args.record else None
-        follow = watch(
-            args.mission_id, config, console, duration=args.duration, live=not args.snapshot, record=record, web=web
-        )
+        options = WatchOptions(duration=args.duration, live=not args.snapshot, record=record, web=web)
+        follow = watch(args.mission_id, config, console, options)
         dashboard = asyncio.run(follow)
     except KeyboardInterrupt:
         return 130

@@ -100,7 +100,7 @@ def cmd_init(args: argparse.Namespace, console: Console) -> int:
             raise UsageError("--max-airborne must be at least 1")
         try:
             name = re.sub(r"[^A-Za-z0-9_\-]", "-", target.stem)[:64] or "scaled"
-            text = scaled_mission(args.drones, rows, cols, max_airborne=args.max_airborne, mission_id=name)
+            text = scaled_mission(args.drones, (rows, cols), max_airborne=args.max_airborne, mission_id=name)
         except ValueError as exc:
             raise UsageError(str(exc)) from None
     else:

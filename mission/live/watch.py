@@ -9,6 +9,8 @@ import asyncio
 import base64
 import contextlib
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -33,23 +35,31 @@ def subscribe_swarm(mesh: Mesh, keys: KeySpace, inbox: Inbox) -> None:
     mesh.watch_liveliness(keys.alive_all, inbox)
 
 
+@dataclass(frozen=True)
+class WatchOptions:
+    """How ``watch`` follows a mission (its command-line flags)."""
+
+    duration: float | None = None
+    """Seconds to follow (None: until stopped)."""
+    refresh_hz: float = 4.0
+    live: bool = True
+    """Redraw the view in place (False: only the final snapshot)."""
+    record: Path | None = None
+    web: tuple[str, int] | None = None
+
+
 async def watch(
-    mission_id: str,
-    config: MeshConfig,
-    console: Console,
-    duration: float | None = None,
-    refresh_hz: float = 4.0,
-    live: bool = True,
-    record: Path | None = None,
-    web: tuple[str, int] | None = None,
+    mission_id: str, config: MeshConfig, console: Console, options: WatchOptions | None = None
 ) -> Dashboard:
-    """Follow the mission until ``duration`` seconds passed (or forever); returns the final state.
+    """Follow the mission until ``options.duration`` seconds passed (or forever); returns the final state.
 
     ``record``: every message received is appended to this file as it arrives (a cloud-side
     recording of a deployment): MCAP if its name ends in ``.mcap`` (``McapRecorder``, with the
     plans and the operator's commands too), else JSON lines (``recording`` records, ``Recorder``).
     ``web``: (host, port) of the browser view (``WebView``) served meanwhile on this loop.
     """
+    options = options or WatchOptions()
+    record, web = options.record, options.web
     dashboard = Dashboard(mission_id)
     site = WebView(dashboard, *web) if web is not None else None
     if site is not None:
@@ -66,7 +76,7 @@ async def watch(
             recorder.add(key, value)
 
     try:
-        await _follow(dashboard, config, console, duration, refresh_hz, live, recorder, take)
+        await _follow(dashboard, config, console, options, recorder, take)
     finally:
         if recorder is not None:
             recorder.close()
@@ -75,8 +85,16 @@ async def watch(
     return dashboard
 
 
-async def _follow(dashboard, config, console, duration, refresh_hz, live, recorder, take) -> None:
+async def _follow(
+    dashboard: Dashboard,
+    config: MeshConfig,
+    console: Console,
+    options: WatchOptions,
+    recorder: Recorder | McapRecorder | None,
+    take: Callable[[str, bytes | bool], None],
+) -> None:
     """The mesh side of ``watch``: subscribe, take every message as it comes, redraw, flush."""
+    duration, refresh_hz, live = options.duration, options.refresh_hz, options.live
     loop = asyncio.get_running_loop()
     end = None if duration is None else loop.time() + duration
     async with await Mesh.open(config) as mesh:

@@ -35,14 +35,14 @@ def host_of(rank: int) -> str:
 
 def scaled_mission(
     drones: int,
-    rows: int | None = None,
-    cols: int | None = None,
+    grid: tuple[int | None, int | None] = (None, None),
     requirement_s: float = 60.0,
     max_airborne: int = 1,
     mission_id: str | None = None,
     driver: str = "emulator",
 ) -> str:
-    """The TOML text of a mission with ``drones`` drones (ids 1..N) on a ``rows`` x ``cols`` map.
+    """The TOML text of a mission with ``drones`` drones (ids 1..N) on a ``grid`` of rows x cols
+    (either None: the size ``grid_for`` gives the fleet).
 
     Each cell but the base requires ``requirement_s`` hover seconds. Plans visit 4 to 6 cells
     for ``requirement_s / 5`` s each, so the fleet's least and largest supply (4 and 6 visits per
@@ -52,7 +52,7 @@ def scaled_mission(
     if not 1 <= drones <= MAX_DRONES:
         raise ValueError(f"--drones: {drones} is outside 1..{MAX_DRONES}")
     default_rows, default_cols = grid_for(drones)
-    rows, cols = rows or default_rows, cols or default_cols
+    rows, cols = grid[0] or default_rows, grid[1] or default_cols
     if not (1 <= rows <= 64 and 1 <= cols <= 64):
         raise ValueError(f"--grid: {rows} x {cols} is outside 1..64 x 1..64")
     width, height = CELL_CM[0] * cols, CELL_CM[1] * rows
