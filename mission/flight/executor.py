@@ -60,8 +60,8 @@ the round that is being re-planned (the next round's schedule places it where it
 
 LANDS_AT_ONCE_IN: frozenset[FlightState] = frozenset({"flying", "sensing", "holding"})
 """The states in which ``land_now`` sends its landing at once. A drone waiting for the airspace is
-in none of them: its wait sees ``stop_reason`` within ``AIRSPACE_POLL_S`` and lands from there
-(a command sent into the wait's hover would race the wait's own landing)."""
+in none of them: its wait looks at ``stop_reason`` at least every ``AIRSPACE_POLL_S`` and ends in
+``_stop``, which sends the landing then (tested: tests/test_trip_policy.py)."""
 
 AIRSPACE_POLL_S = 0.2
 """Real seconds between two looks at the battery (and a frozen drone's end) while waiting for airspace."""
