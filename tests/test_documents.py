@@ -44,15 +44,14 @@ def test_the_codemap_names_every_module_of_each_folder():
 def test_no_file_points_outside_the_repository():
     """A clone has no ``../shared``: what the code relies on from there lives in ``docs/``."""
     found = []
-    for path in ROOT.rglob("*"):
-        if ".git" in path.parts or ".venv" in path.parts or not path.is_file():
-            continue
+    top = [p for p in ROOT.iterdir() if p.name not in {".git", ".venv", "runs", "output", "build", "dist"}]
+    for path in (f for t in top for f in ([t] if t.is_file() else t.rglob("*"))):
         if path.suffix not in {".py", ".md", ".toml", ".sh", ".txt", ".html", ".service", ".json5"}:
             continue
-        text = path.read_text(encoding="utf-8", errors="replace")
-        if "../shared" in text.replace("'../shared'", ""):
+        if path.resolve() == Path(__file__).resolve() or not path.is_file():
+            continue  # (this file names what it looks for)
+        if "../shared" in path.read_text(encoding="utf-8", errors="replace"):
             found.append(str(path.relative_to(ROOT)))
-    found = [f for f in found if f != "tests/test_documents.py"]
     assert not found, found
 
 

@@ -174,10 +174,10 @@ def _launch_options(args: argparse.Namespace, mission, out: Path, **overrides) -
 def run_launch(mission, options, console: Console, title: str) -> tuple[int, dict | None]:
     """Launch with progress bars and print the tables; (exit code, results document)."""
     from swarmsense.mission.live.web import WebError
-    from swarmsense.mission.swarm.launcher import LaunchFailed, LaunchStopped
+    from swarmsense.mission.swarm.launcher import LaunchFailed, LaunchStopped, flies
     from swarmsense.transport.bridge import MeshError
 
-    flying = not options.plan_only and mission.fleet.driver != "none"
+    flying = flies(mission, options)
     _print_layout(mission, options, console, title)
     screen = _LaunchScreen(mission, options, console, title, flying)
     errors = Console(stderr=True)

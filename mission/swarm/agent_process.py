@@ -212,7 +212,7 @@ class AgentProcess:
         follower = asyncio.create_task(self.monitor.follow(trips)) if trips is not None else None
         self._take_stop_requests()
         try:
-            await self._rounds_and_home(flying=trips is not None)
+            await self._rounds_and_home()
         finally:
             if follower is not None:
                 follower.cancel()
@@ -249,9 +249,9 @@ class AgentProcess:
         """Hosted drones hovering in the air between rounds; they continue with the next round's plans."""
         return self.hangar.held
 
-    async def _rounds_and_home(self, flying: bool) -> None:
+    async def _rounds_and_home(self) -> None:
         try:
-            while await self._round(flying):
+            while await self._round():
                 pass
             await _cancel(self.between)
             await self._bring_home()
@@ -285,7 +285,7 @@ class AgentProcess:
             )
 
     # ------------------------------------------------------------------ one round
-    async def _round(self, flying: bool) -> bool:
+    async def _round(self) -> bool:
         """Plan (EPOS among the members), then fly; True if another round follows."""
         run = self.run_id
         self.progress.update(run=run, iteration=-1, members=self.members)
@@ -298,7 +298,7 @@ class AgentProcess:
         agents = await self._plan()
         if agents is None:
             return True  # a member was lost while planning: the survivors start the next round
-        if not self.fly or not flying:
+        if not self.fly:
             return False
         chosen = {a.agent: self.plans[a.agent][a.selected] for a in agents}
         flights = await self.hangar.fly(run, chosen, self.monitor.trip_order(self.members))

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from swarmsense.drivers.base import DroneError
+from swarmsense.drivers.base import Drone, DroneError
 from swarmsense.drivers.frame import Frame
 from swarmsense.drivers.tello import TelloDrone, TelloLink
 from swarmsense.mission.flight.deconflict import trip_spans
@@ -57,7 +57,7 @@ class Trip:
 
     run: int
     drone_id: int
-    drone: TelloDrone
+    drone: Drone
     plan: Plan
     gate: TripGate
     capture: bool
@@ -105,11 +105,11 @@ class Hangar:
         capture = execution.capture_frames if execution.capture_frames is not None else mission.fleet.driver != "none"
         results: dict[int, FlightResult] = {}
         link = TelloLink.shared(command_port, state_port)
-        drones: dict[int, TelloDrone] = {}
+        drones: dict[int, Drone] = {}
         try:
             for drone_id in hosted:
                 held = self.held.get(drone_id)
-                drones[drone_id] = held.drone if held is not None else self._connect(drone_id, link)  # type: ignore[assignment]
+                drones[drone_id] = held.drone if held is not None else self._connect(drone_id, link)
             trips = [
                 Trip(run, d, drones[d], selections[d], gate, capture, lambda: monitor.trigger is not None,
                      self.held.pop(d, None), monitor.airspace)
@@ -158,7 +158,7 @@ class Hangar:
         for d in hosted:
             flight = self.held[d]
             home = home_plan(self.mission, flight.cell, d)
-            trips.append(self._fly_one(Trip(run, d, flight.drone, home, gate, False, None, flight, board)))  # type: ignore[arg-type]
+            trips.append(self._fly_one(Trip(run, d, flight.drone, home, gate, False, None, flight, board)))
         outcomes = await asyncio.gather(*trips)
         link = TelloLink.shared(*self.mission.fleet.ports(hosted[0])[:2])  # the one this process's drones use
         for d in hosted:

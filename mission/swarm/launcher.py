@@ -195,6 +195,11 @@ class Progress:
     """Where a ``swarmsense watch`` can connect to follow the mission."""
 
 
+def flies(mission: Mission, options: LaunchOptions) -> bool:
+    """Whether the launch flies the drones (not ``--plan-only``, and a fleet with a driver)."""
+    return not options.plan_only and mission.fleet.driver != "none"
+
+
 def process_groups(members: list[int], per_process: int) -> list[list[int]]:
     """Drones per process: consecutive ids, ``per_process`` at a time."""
     if per_process < 1:
@@ -284,7 +289,7 @@ async def launch(
 
 async def _launch(mission: Mission, options: LaunchOptions, stop: Stop, watchers: Watchers) -> dict[str, Any]:
     run = options.round.run
-    flying = not options.plan_only and mission.fleet.driver != "none"
+    flying = flies(mission, options)
     observer_config = MeshConfig(
         mode="client" if options.mode == "client" else "peer",
         listen=options.listen or ((LOOPBACK_ANY_PORT,) if options.mode == "peer" and not options.connect else ()),
@@ -370,7 +375,7 @@ class LaunchObserver:
         self.mission, self.options, self.mesh, self.stop, self.watchers = mission, options, mesh, stop, watchers
         self.keys = keys = KeySpace(mission.mission.id)
         self.run = run = options.round.run
-        self.flying = not options.plan_only and mission.fleet.driver != "none"
+        self.flying = flies(mission, options)
         self.alive = Membership.of(mission.fleet.ids)
         self.done = Membership.of(mission.fleet.ids)
         self.agent_faults = [i for i in options.inject if i.kind in AGENT_FAULTS]
