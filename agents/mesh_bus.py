@@ -96,6 +96,14 @@ class BusReport:
         return self.finished_s - self.joined_s
 
 
+@dataclass(frozen=True)
+class BusHooks:
+    """What the bus's host hears: each agent's iteration as it ends, and the moment every member joined."""
+
+    on_iteration: IterationHook | None = None
+    on_joined: Callable[[], None] | None = None
+
+
 class MeshBus:
     """Hosts ``agents`` (all of one run) on ``mesh``; ``members`` are every agent of the round."""
 
@@ -108,8 +116,7 @@ class MeshBus:
         agents: Sequence[EposAgent],
         members: Sequence[int],
         config: RoundConfig = RoundConfig(),
-        on_iteration: IterationHook | None = None,
-        on_joined: Callable[[], None] | None = None,
+        hooks: BusHooks | None = None,
     ) -> None:
         self.mesh = mesh
         self.keys = keys
@@ -119,8 +126,9 @@ class MeshBus:
         if missing:
             raise ValueError(f"hosted agents {missing} are not members of the round")
         self.config = config
-        self.on_iteration = on_iteration
-        self.on_joined = on_joined
+        hooks = hooks or BusHooks()
+        self.on_iteration = hooks.on_iteration
+        self.on_joined = hooks.on_joined
         self.report = BusReport(config.run, sorted(self.agents))
         self.alive = Membership.of(self.members)
         self.done = Membership.of(self.members)

@@ -37,6 +37,7 @@ import threading
 import time
 from collections.abc import AsyncIterator, Callable
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 from typing import Any
 
 import djitellopy
@@ -164,28 +165,33 @@ def _bind(host: str, port: int, what: str) -> socket.socket:
     return sock
 
 
+@dataclass(frozen=True)
+class TelloTiming:
+    """A driver's clocks: the time factor of an emulated drone, how long a reply is waited for (real
+    s), how old a state packet may be before the drone counts as silent (real s), and the drone
+    seconds without a command before a ``keepalive`` (None: no keeper)."""
+
+    time_factor: float = 1.0
+    response_timeout: float = 3.0
+    stale_after_s: float = 1.5
+    keepalive_s: float | None = 5.0
+
+
 class TelloDrone:
     """One Tello (or emulated Tello) at ``host``, driven through djitellopy."""
 
     def __init__(
-        self,
-        name: str,
-        host: str,
-        link: TelloLink,
-        video_port: int = 11111,
-        time_factor: float = 1.0,
-        response_timeout: float = 3.0,
-        stale_after_s: float = 1.5,
-        keepalive_s: float | None = 5.0,
+        self, name: str, host: str, link: TelloLink, video_port: int = 11111, timing: TelloTiming | None = None
     ) -> None:
+        timing = timing or TelloTiming()
         self.name = name
         self.host = host
         self.link = link
         self.video_port = video_port
-        self.time_factor = time_factor
-        self.response_timeout = response_timeout
-        self.stale_after_s = stale_after_s
-        self.keepalive_s = keepalive_s
+        self.time_factor = timing.time_factor
+        self.response_timeout = timing.response_timeout
+        self.stale_after_s = timing.stale_after_s
+        self.keepalive_s = timing.keepalive_s
         self.tello = _SdkTello(host, retry_count=1)
         self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"tello-{name}")
         self._latest: DroneState | None = None

@@ -20,7 +20,7 @@ from swarmsense.agents.mesh_bus import BusReport, MeshBus, RoundConfig
 from swarmsense.agents.params import EposParams
 from swarmsense.agents.run import build_hosted_agents, collect
 from swarmsense.drivers.emulator import EmulatedFleet, EmulatedTello, EmulatorConfig, Faults, PowerFigures
-from swarmsense.drivers.tello import TelloDrone, TelloLink
+from swarmsense.drivers.tello import TelloDrone, TelloLink, TelloTiming
 from swarmsense.mission.model.grid import pad_cm
 from swarmsense.mission.model.mission_file import Mission
 from swarmsense.mission.model.power import power_model
@@ -166,7 +166,7 @@ async def emulated_drone(
         video_port = probe.getsockname()[1]
     async with EmulatedFleet([config]) as fleet:
         link = TelloLink(0, 0, bind_host="127.0.0.1")
-        drone = TelloDrone("d1", host, link, video_port=video_port, time_factor=speed)
+        drone = TelloDrone("d1", host, link, video_port=video_port, timing=TelloTiming(speed))
         try:
             await drone.connect()
             yield drone, fleet.drones[host]

@@ -22,6 +22,7 @@ from swarmsense.mission.flight.deconflict import (
     TAKEOFF_S,
     Span,
     Trip,
+    TripRoute,
     _Near,
     best_schedule,
     leg_points,
@@ -38,6 +39,12 @@ CLEARANCE = 28.0
 SPEED = 10.0
 
 
+def _spans(start, points, hovers, pad, speed, airborne, up=False, piece_cm=PIECE_CM) -> list[Span]:
+    """``trip_spans`` of a trip written out: the tests' routes read best as one line each."""
+    route = TripRoute(pad, list(points), list(hovers), start if airborne else None, up)
+    return trip_spans(route, speed, piece_cm)
+
+
 def _body(trip: Trip, progress: int, round_id: str | None = None) -> dict:
     return {"round": round_id or "1", "spans": [s.to_wire() for s in trip.spans], "airborne": trip.airborne,
             "progress": progress}  # fmt: skip
@@ -49,7 +56,7 @@ def _random_trips(rng: random.Random, drones: int) -> dict[int, Trip]:
     for d in range(1, drones + 1):
         cells = [(rng.uniform(10, 160), rng.uniform(10, 110)) for _ in range(rng.randint(2, 5))]
         pad = pads[d - 1]
-        trips[d] = Trip(trip_spans(pad, cells, [13.0] * len(cells), pad, SPEED, airborne=False))
+        trips[d] = Trip(_spans(pad, cells, [13.0] * len(cells), pad, SPEED, airborne=False))
     return trips
 
 
@@ -113,14 +120,14 @@ def test_segment_distance_is_zero_where_legs_cross_and_the_gap_where_they_run_si
 
 
 def test_a_ground_trip_starts_with_its_takeoff_and_ends_with_the_leg_home_and_the_landing():
-    spans = trip_spans((0, -20), [(10, 10), (40, 10)], [13.0, 5.0], (0, -20), SPEED, airborne=False)
+    spans = _spans((0, -20), [(10, 10), (40, 10)], [13.0, 5.0], (0, -20), SPEED, airborne=False)
     assert spans[0] == Span((0, -20), (0, -20), TAKEOFF_S, 0.0)
     assert spans[1].a == (0, -20) and spans[1].b == (10, 10)
     assert spans[1].travel_s == pytest.approx(math.dist((0, -20), (10, 10)) / SPEED)
     assert spans[-1].b == (0, -20) and spans[-1].hover_s == LAND_S
-    held = trip_spans((40, 10), [], [], (0, -20), SPEED, airborne=True)
+    held = _spans((40, 10), [], [], (0, -20), SPEED, airborne=True)
     assert held[0].travel_s == 0 and held[0].a == held[0].b == (40, 10) and held[-1].b == (0, -20)  # home
-    assert trip_spans((0, -20), [], [], (0, -20), SPEED, airborne=False) == []  # stays on the ground
+    assert _spans((0, -20), [], [], (0, -20), SPEED, airborne=False) == []  # stays on the ground
 
 
 def test_a_long_leg_is_claimed_in_pieces_each_one_a_go_a_tello_flies():
@@ -146,7 +153,7 @@ def test_a_long_leg_is_claimed_in_pieces_each_one_a_go_a_tello_flies():
         for end in ends:  # equal pieces along the line
             assert math.dist(here, end) == pytest.approx(math.dist(a, b) / len(ends))
             here = end
-    spans = trip_spans((0.0, 20.0), [(150.0, 20.0)], [13.0], (0.0, 20.0), SPEED, airborne=False, piece_cm=50.0)
+    spans = _spans((0.0, 20.0), [(150.0, 20.0)], [13.0], (0.0, 20.0), SPEED, airborne=False, piece_cm=50.0)
     assert [s.b for s in spans[1:4]] == pieces and [s.hover_s for s in spans[1:4]] == [0, 0, 13.0 + CELL_OVERHEAD_S]
     assert [s.b for s in spans[4:]] == [(100.0, 20.0), (50.0, 20.0), (0.0, 20.0)] and spans[-1].hover_s == LAND_S
     assert sum(s.travel_s for s in spans[1:]) == pytest.approx(300.0 / SPEED)  # the same line, the same time
@@ -175,9 +182,9 @@ def test_pieces_let_a_drone_waiting_for_a_long_leg_go_once_that_leg_has_passed_i
     # line's start. Claimed whole, drone 2 waits until drone 1 is at the far end; in pieces, only
     # until the first piece has passed.
     line = dict(points=[(200.0, 60.0)], hovers=[13.0], pad=(0.0, 40.0))
-    one = {piece: trip_spans(line["pad"], line["points"], line["hovers"], line["pad"], SPEED, False, piece_cm=piece)
+    one = {piece: _spans(line["pad"], line["points"], line["hovers"], line["pad"], SPEED, False, piece_cm=piece)
            for piece in (None, PIECE_CM)}  # fmt: skip
-    two = {piece: trip_spans((30.0, 0.0), [(30.0, 60.0)], [13.0], (30.0, 0.0), SPEED, False, piece_cm=piece)
+    two = {piece: _spans((30.0, 0.0), [(30.0, 60.0)], [13.0], (30.0, 0.0), SPEED, False, piece_cm=piece)
            for piece in (None, PIECE_CM)}  # fmt: skip
     whole = schedule([1, 2], {1: Trip(one[None]), 2: Trip(two[None])}, CLEARANCE)
     pieces = schedule([1, 2], {1: Trip(one[PIECE_CM]), 2: Trip(two[PIECE_CM])}, CLEARANCE)
@@ -189,8 +196,8 @@ def test_pieces_let_a_drone_waiting_for_a_long_leg_go_once_that_leg_has_passed_i
 def test_two_trips_that_cross_are_apart_in_time_in_the_schedule_and_the_later_one_waits():
     # Head-on on one line: drone 1 from the left to the right end and back, drone 2 the other way.
     left, right = (-20.0, 20.0), (140.0, 20.0)
-    one = Trip(trip_spans(left, [(30, 20), (90, 20)], [13, 13], left, SPEED, False))
-    two = Trip(trip_spans(right, [(90, 20), (30, 20)], [13, 13], right, SPEED, False))
+    one = Trip(_spans(left, [(30, 20), (90, 20)], [13, 13], left, SPEED, False))
+    two = Trip(_spans(right, [(90, 20), (30, 20)], [13, 13], right, SPEED, False))
     plan = schedule([1, 2], {1: one, 2: two}, CLEARANCE)
     assert plan.starts[1][0] == 0 and plan.starts[2][0] > 0  # id order: drone 2 is the one that waits
     assert plan.after[1] == [[] for _ in one.spans]  # drone 1 waits for nobody
@@ -233,7 +240,7 @@ def test_held_drones_and_ground_trips_of_a_replanning_round_keep_apart_and_all_f
     for d, spot in enumerate(spots, start=4):
         cells = [(rng.uniform(10, 160), rng.uniform(10, 110)) for _ in range(rng.randint(1, 3))]
         pad = (-15.0 + 30.0 * d, -15.0)
-        trips[d] = Trip(trip_spans(spot, cells, [13.0] * len(cells), pad, SPEED, airborne=True), airborne=True)
+        trips[d] = Trip(_spans(spot, cells, [13.0] * len(cells), pad, SPEED, airborne=True), airborne=True)
     order = [4, 5, 6, 7, 1, 2, 3]  # the trip order: the held drones first
     board = AirspaceBoard(CLEARANCE, max_airborne=7, time_factor=1.0)
     board.start_round("2", order)
@@ -255,8 +262,8 @@ def test_without_the_rule_the_same_flights_come_closer_than_the_separation():
 
 def test_held_drones_in_each_others_way_both_ways_park_one_above_the_other_ones_way():
     # Each held drone's way home passes over where the other hovers at once: no order lets both go.
-    one = Trip(trip_spans((30, 20), [], [], (90, 20), SPEED, airborne=True), airborne=True)
-    two = Trip(trip_spans((90, 20), [], [], (30, 20), SPEED, airborne=True), airborne=True)
+    one = Trip(_spans((30, 20), [], [], (90, 20), SPEED, airborne=True), airborne=True)
+    two = Trip(_spans((90, 20), [], [], (30, 20), SPEED, airborne=True), airborne=True)
     plan = schedule([1, 2], {1: one, 2: two}, CLEARANCE)
     assert plan.parked == [1] and plan.landed_in_place == []
     climb, descend = plan.trips[1].spans[1:3]
@@ -269,8 +276,8 @@ def test_held_drones_in_each_others_way_both_ways_park_one_above_the_other_ones_
 
 def test_held_drones_whose_routes_pass_each_others_spots_only_after_they_left_both_fly_on():
     # Drone 1 passes drone 2's spot ~7 s after leaving; drone 2 reaches drone 1's only ~30 s later.
-    one = Trip(trip_spans((10, 20), [(150, 20)], [3.0], (150, -20), SPEED, airborne=True), airborne=True)
-    two = Trip(trip_spans((80, 20), [(80, 100), (10, 100), (10, 20)], [3.0] * 3, (10, -20), SPEED, True), True)
+    one = Trip(_spans((10, 20), [(150, 20)], [3.0], (150, -20), SPEED, airborne=True), airborne=True)
+    two = Trip(_spans((80, 20), [(80, 100), (10, 100), (10, 20)], [3.0] * 3, (10, -20), SPEED, True), True)
     plan = schedule([1, 2], {1: one, 2: two}, CLEARANCE)
     assert plan.landed_in_place == []
     closest, _ = _fly_board_of({1: one, 2: two})
@@ -279,8 +286,8 @@ def test_held_drones_whose_routes_pass_each_others_spots_only_after_they_left_bo
 
 def test_a_drone_held_up_in_the_parking_layer_comes_down_only_once_the_one_below_has_left():
     # A hold caught drone 1 up in the parking layer, 10 cm beside where drone 2 hovers below.
-    one = Trip(trip_spans((60, 20), [(150, 20)], [3.0], (150, -20), SPEED, airborne=True, up=True), airborne=True)
-    two = Trip(trip_spans((60, 30), [(60, 100)], [3.0], (60, 140), SPEED, airborne=True), airborne=True)
+    one = Trip(_spans((60, 20), [(150, 20)], [3.0], (150, -20), SPEED, airborne=True, up=True), airborne=True)
+    two = Trip(_spans((60, 30), [(60, 100)], [3.0], (60, 140), SPEED, airborne=True), airborne=True)
     assert one.spans[0].up and not one.spans[1].up and one.spans[1].a == one.spans[1].b == (60, 20)
     plan = schedule([1, 2], {1: one, 2: two}, CLEARANCE)
     assert plan.parked == [] and plan.landed_in_place == []
@@ -297,8 +304,8 @@ def _fly_board_of(trips: dict[int, Trip]):
 
 def test_a_held_drone_whose_route_crosses_another_ones_spot_goes_after_it_has_left():
     # Drone 2 hovers on drone 1's way; drone 2's own way is clear: drone 2 goes first, then drone 1.
-    one = Trip(trip_spans((10, 20), [(150, 20)], [5.0], (10, -20), SPEED, airborne=True), airborne=True)
-    two = Trip(trip_spans((80, 20), [(80, 100)], [5.0], (80, 140), SPEED, airborne=True), airborne=True)
+    one = Trip(_spans((10, 20), [(150, 20)], [5.0], (10, -20), SPEED, airborne=True), airborne=True)
+    two = Trip(_spans((80, 20), [(80, 100)], [5.0], (80, 140), SPEED, airborne=True), airborne=True)
     plan = schedule([1, 2], {1: one, 2: two}, CLEARANCE)
     assert plan.landed_in_place == []
     assert plan.starts[1][1] > plan.starts[2][1]  # drone 1 leaves its spot after drone 2 left its own
@@ -307,7 +314,7 @@ def test_a_held_drone_whose_route_crosses_another_ones_spot_goes_after_it_has_le
 
 
 def test_max_airborne_in_the_schedule_is_the_trip_gates_rule():
-    far = [Trip(trip_spans((x, -15.0), [(x, 60.0)], [13.0], (x, -15.0), SPEED, False)) for x in (0.0, 200.0, 400.0)]
+    far = [Trip(_spans((x, -15.0), [(x, 60.0)], [13.0], (x, -15.0), SPEED, False)) for x in (0.0, 200.0, 400.0)]
     plan = schedule([1, 2, 3], dict(zip((1, 2, 3), far, strict=True)), CLEARANCE, max_airborne=2)
     landed_1 = plan.starts[1][-1] + far[0].spans[-1].duration_s
     assert plan.starts[2][0] == 0 and plan.starts[3][0] >= landed_1  # 3 takes off once 1 has landed
@@ -333,8 +340,8 @@ def test_the_board_drops_and_counts_malformed_claims_and_ignores_older_progress(
 
 def test_a_frozen_drone_keeps_its_space_until_it_has_surely_landed_by_itself():
     # Drone 1 failed while flying its first leg; drone 2's first leg crosses it.
-    one = Trip(trip_spans((-20.0, 20.0), [(140.0, 20.0)], [13.0], (-20.0, 20.0), SPEED, False))
-    two = Trip(trip_spans((60.0, -20.0), [(60.0, 100.0)], [13.0], (60.0, -20.0), SPEED, False))
+    one = Trip(_spans((-20.0, 20.0), [(140.0, 20.0)], [13.0], (-20.0, 20.0), SPEED, False))
+    two = Trip(_spans((60.0, -20.0), [(60.0, 100.0)], [13.0], (60.0, -20.0), SPEED, False))
     board = AirspaceBoard(CLEARANCE, max_airborne=2, time_factor=1e6)  # FROZEN_S passes in ~30 us
     board.start_round("1", [1, 2])
     board.feed(1, _body(one, 2))
@@ -364,7 +371,7 @@ def test_a_large_fleet_worked_out_pair_by_pair_gets_the_schedule_of_the_table(tm
         pad = pad_cm(mission, d)
         points = [grid.centre_cm(c) for c in plan.route]
         hovers = [float(plan.hover[c]) for c in plan.route]
-        trips[d] = Trip(trip_spans(pad, points, hovers, pad, 10.0, False))
+        trips[d] = Trip(_spans(pad, points, hovers, pad, 10.0, False))
     made = {}
     for dense_max in (10**9, 0):
         close = deconflict._Near(mission.execution.clearance_cm, dense_max=dense_max)

@@ -15,7 +15,7 @@ import pytest
 from swarmsense.drivers.base import DroneError, DroneUnresponsive
 from swarmsense.drivers.emulator import EmulatedFleet, EmulatorConfig, Faults, PowerFigures
 from swarmsense.drivers.state import StateError, StatePacket, parse_state
-from swarmsense.drivers.tello import TelloDrone, TelloLink
+from swarmsense.drivers.tello import TelloDrone, TelloLink, TelloTiming
 
 POWER = PowerFigures(hover_w=31.8, maneuver_w=31.92, battery_j=15048.0, deviation=0.05)
 HOST = "127.0.77.1"
@@ -38,7 +38,7 @@ class _Rig:
         await self.fleet.__aenter__()
         self.emulator = self.fleet.drones[self.config.host]
         self.link = TelloLink(0, 0, bind_host="127.0.0.1")
-        self.drone = TelloDrone("test", self.config.host, self.link, time_factor=self.config.time_factor)
+        self.drone = TelloDrone("test", self.config.host, self.link, timing=TelloTiming(self.config.time_factor))
         return self
 
     async def __aexit__(self, *exc):
@@ -86,7 +86,7 @@ async def test_a_closed_drone_collected_later_does_not_unregister_the_next_drone
     async with _Rig() as rig:
         await rig.drone.connect()
         await rig.drone.close()
-        rig.drone = TelloDrone("round 2", HOST, rig.link, time_factor=rig.config.time_factor)
+        rig.drone = TelloDrone("round 2", HOST, rig.link, timing=TelloTiming(rig.config.time_factor))
         gc.collect()
         await rig.drone.connect()
         assert await rig.drone.query("sdk?") == "30"
@@ -270,7 +270,7 @@ async def test_a_busy_event_loop_does_not_silence_the_drone():
     fleet = EmulatedFleet([config])
     asyncio.run_coroutine_threadsafe(fleet.__aenter__(), loop).result(5.0)
     link = TelloLink(0, 0, bind_host="127.0.0.1")
-    drone = TelloDrone("test", config.host, link, time_factor=50.0)
+    drone = TelloDrone("test", config.host, link, timing=TelloTiming(50.0))
     try:
         emulator = fleet.drones[config.host]
         await drone.connect()

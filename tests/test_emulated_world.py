@@ -26,8 +26,9 @@ from PIL import Image
 
 from swarmsense.drivers.airspace import AirspaceLimits
 from swarmsense.drivers.camera import DATAGRAM, datagrams
-from swarmsense.drivers.emulator import EmulatedFleet, EmulatorConfig, Faults, PowerFigures, _arc
+from swarmsense.drivers.emulator import EmulatedFleet, EmulatorConfig, Faults, PowerFigures
 from swarmsense.drivers.state import parse_state
+from swarmsense.drivers.tello_sdk import arc_through
 from swarmsense.mission.model.mission_file import load_mission
 from swarmsense.mission.model.sensing_image import cell_crop, sensing_image
 from swarmsense.mission.swarm.emulated_fleet import emulator_configs
@@ -142,10 +143,10 @@ def test_a_frame_is_cut_into_1460_byte_datagrams_and_a_short_one_always_ends_it(
 
 
 def test_a_curve_through_three_points_is_the_circle_through_them():
-    radius, angle, point_at = _arc([100, 100, 0], [200, 0, 0])
+    radius, angle, point_at = arc_through([100, 100, 0], [200, 0, 0])
     assert radius == pytest.approx(100) and angle == pytest.approx(np.pi)
     assert point_at(0.5) == pytest.approx((100, 100, 0)) and point_at(1.0) == pytest.approx((200, 0, 0), abs=1e-9)
-    assert _arc([50, 0, 0], [100, 0, 0]) is None  # on a line: no circle
+    assert arc_through([50, 0, 0], [100, 0, 0]) is None  # on a line: no circle
 
 
 def test_every_cell_of_the_generated_map_looks_different(tmp_path):

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 from meshkit import LOOPBACK, open_hub, write_mission
 
-from swarmsense.mission.flight.executor import split_move
+from swarmsense.mission.flight.trip_rules import split_move
 from swarmsense.mission.model.grid import Grid
 from swarmsense.mission.model.mission_file import load_mission
 from swarmsense.transport.envelope import decode

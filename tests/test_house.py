@@ -19,21 +19,7 @@ MAX_PARAMS = 6
 STILL_LONG: dict[str, int] = {}
 """Functions still over ``MAX_LINES`` (lines, nested definitions included): the debt left."""
 
-STILL_WIDE = {
-    "drivers/emulator.py:EmulatedTello._run": 8,
-    "drivers/tello.py:TelloDrone.__init__": 8,
-    "mission/flight/deconflict.py:trip_spans": 8,
-    "mission/flight/executor.py:Flight.__init__": 8,
-    "mission/model/plans.py:generate_plans": 8,
-    "agents/mesh_bus.py:MeshBus.__init__": 7,
-    "transport/security.py:write_profile": 7,
-    "mission/flight/deconflict.py:_earliest": 7,
-    "mission/flight/deconflict.py:_place_held": 7,
-    "mission/model/plans.py:make_plan": 7,
-    "mission/model/plans.py:replan_plans": 7,
-    "mission/results/assemble.py:assemble": 7,
-    "mission/swarm/claims.py:DroneClaim.__init__": 7,
-}
+STILL_WIDE: dict[str, int] = {}
 """Functions still taking more than ``MAX_PARAMS`` parameters (``self`` and ``cls`` not counted)."""
 
 

@@ -12,10 +12,10 @@ import pytest
 from meshkit import emulated_drone, write_mission
 from test_flight import Mission
 
-from swarmsense.mission.flight.executor import Flight
+from swarmsense.mission.flight.executor import Flight, FlightIO
 from swarmsense.mission.model.grid import Grid
 from swarmsense.mission.model.mission_file import load_mission
-from swarmsense.mission.model.plans import generate_plans, home_plan, make_plan, replan_plans
+from swarmsense.mission.model.plans import Leftover, generate_plans, home_plan, make_plan, replan_plans
 from swarmsense.mission.model.power import power_model
 from swarmsense.mission.model.tour import shortest_tour
 from swarmsense.mission.results.records import read_records
@@ -48,7 +48,7 @@ def test_a_held_drone_plans_paths_from_its_cell_and_falls_back_to_flying_home(tm
     remaining = [0.0] * 16
     for cell in (4, 7, 13, 14):
         remaining[cell] = 30.0
-    plans = replan_plans(mission, 1, 9, 13.0, remaining, 5000.0, start=15)
+    plans = replan_plans(mission, 1, 9, 13.0, Leftover(remaining, 5000.0, start=15))
     home = plans[0]
     assert home.route == () and home.distance_m == pytest.approx(grid.distance_m(15, 0))
     assert home.energy_j == pytest.approx(power.energy_j(grid.distance_m(15, 0), 0.0)) and home.energy_j > 0
@@ -57,7 +57,7 @@ def test_a_held_drone_plans_paths_from_its_cell_and_falls_back_to_flying_home(tm
         assert set(plan.route) <= {4, 7, 13, 14} and plan.energy_j <= 5000.0
         _, expected = shortest_tour(0, list(plan.route), grid.distance_m, 15)
         assert plan.distance_m == pytest.approx(expected)
-    only = replan_plans(mission, 1, 9, 13.0, remaining, 0.0, start=15)  # no battery left: home only
+    only = replan_plans(mission, 1, 9, 13.0, Leftover(remaining, 0.0, start=15))  # no battery left: home only
     assert len(only) == 1 and only[0].route == () and only[0].energy_j == home.energy_j
 
 
@@ -74,7 +74,7 @@ async def _held_flight(tmp_path, then):
 
     async with emulated_drone(mission, HOST, speed) as (drone, emulator):
         plan = generate_plans(mission, 1)[0]
-        flight = Flight(1, drone, mission, plan, speed, on_event)
+        flight = Flight(1, drone, mission, plan, speed, FlightIO(on_event))
         held = await flight.fly()
         await asyncio.sleep(1.0)  # 50 virtual seconds of holding: keepalives keep it up
         airborne_while_held = emulator.flying
@@ -85,8 +85,8 @@ async def _held_flight(tmp_path, then):
 @pytest.mark.slow
 async def test_a_held_flight_hovers_in_place_then_flies_its_new_plan_without_landing(tmp_path):
     async def resume(flight, mission, plan, emulator):
-        grid, power = Grid.of(mission.map), power_model(mission.drone)
-        return await flight.resume(make_plan([15, 12], mission, grid, power, 13.0, start=flight.cell))
+        power = power_model(mission.drone)
+        return await flight.resume(make_plan([15, 12], mission, power, 13.0, start=flight.cell))
 
     held, second, events, emulator, plan, airborne = await _held_flight(tmp_path, resume)
     kinds = [k for k, _ in events]
@@ -126,8 +126,8 @@ async def test_a_battery_at_the_reserve_while_holding_flies_home_without_waiting
                 break
             await asyncio.sleep(0.05)
         landed_before_resume = not emulator.flying
-        grid, power = Grid.of(mission.map), power_model(mission.drone)
-        result = await flight.resume(make_plan([15, 12], mission, grid, power, 13.0, start=flight.cell))
+        power = power_model(mission.drone)
+        result = await flight.resume(make_plan([15, 12], mission, power, 13.0, start=flight.cell))
         return result, landed_before_resume
 
     held, (second, landed_before_resume), events, emulator, _, _ = await _held_flight(tmp_path, sag_then_resume)

@@ -62,8 +62,8 @@ def test_a_plan_from_a_pad_counts_the_legs_to_and_from_it(tmp_path):
     mission = parse_mission(_mission(tmp_path, drones=2, max_airborne=2))
     grid, power = Grid.of(mission.map), power_model(mission.drone)
     pad = own_pad(mission, 2)
-    from_base = make_plan([6, 9], mission, grid, power, 13.0)
-    from_pad = make_plan([6, 9], mission, grid, power, 13.0, pad=pad)
+    from_base = make_plan([6, 9], mission, power, 13.0)
+    from_pad = make_plan([6, 9], mission, power, 13.0, pad=pad)
     route, length = shortest_tour(PAD, [6, 9], grid.distances_with(pad))
     assert from_pad.route == tuple(route) and from_pad.distance_m == pytest.approx(length)
     first, last = grid.centre_cm(route[0]), grid.centre_cm(route[-1])
@@ -81,8 +81,8 @@ async def test_a_trip_takes_off_from_its_pad_and_lands_back_on_it(tmp_path):
     document["fleet"]["drones"][0]["host"] = "127.0.89.1"
     mission = parse_mission(document)
     pad = own_pad(mission, 1)
-    grid, power = Grid.of(mission.map), power_model(mission.drone)
-    plan = make_plan([4, 5], mission, grid, power, 13.0, pad=pad)
+    power = power_model(mission.drone)
+    plan = make_plan([4, 5], mission, power, 13.0, pad=pad)
     async with emulated_drone(mission, "127.0.89.1", 50.0) as (drone, emulator):
         assert (emulator.pose.x, emulator.pose.y) == pytest.approx(pad)
         trip = await Flight(1, drone, mission, plan, 50.0).fly()

@@ -13,8 +13,8 @@ from meshkit import emulated_drone, write_mission
 from PIL import Image
 
 from swarmsense.drivers.base import AUTOLAND_S
-from swarmsense.mission.flight.executor import Flight, split_move
-from swarmsense.mission.model.grid import Grid
+from swarmsense.mission.flight.executor import Flight, FlightIO
+from swarmsense.mission.flight.trip_rules import split_move
 from swarmsense.mission.model.mission_file import MissionError, load_mission, parse_mission
 from swarmsense.mission.model.plans import make_plan
 from swarmsense.mission.model.power import power_model
@@ -60,8 +60,8 @@ async def _fly(
     first cell; with ``capture``, the downward camera's frame of each cell goes to ``tmp_path``."""
     prefix = host.rsplit(".", 1)[0] + "."
     mission = load_mission(write_mission(tmp_path, drones=1, driver="emulator", host_prefix=prefix))
-    grid, power = Grid.of(mission.map), power_model(mission.drone)
-    plan = make_plan(cells, mission, grid, power, 13.0)
+    power = power_model(mission.drone)
+    plan = make_plan(cells, mission, power, 13.0)
     events: list[tuple[str, dict]] = []
 
     def on_event(kind: str, fields: dict) -> None:
@@ -72,11 +72,11 @@ async def _fly(
     async with emulated_drone(mission, host, speed, **emulator) as (drone, emulator_drone):
         if not keepalive:
             drone.keepalive_s = None
-        flight = Flight(1, drone, mission, plan, speed, on_event, capture, save_frame_in(tmp_path))
+        flight = Flight(1, drone, mission, plan, speed, FlightIO(on_event, capture, save_frame_in(tmp_path)))
         results = [await flight.fly()]
         if hold_s:
             await asyncio.sleep(hold_s / speed)  # the swarm "re-plans" for that long
-            results.append(await flight.resume(make_plan(cells[1:], mission, grid, power, 13.0, start=flight.cell)))
+            results.append(await flight.resume(make_plan(cells[1:], mission, power, 13.0, start=flight.cell)))
         return results, events, emulator_drone, drone, plan
 
 

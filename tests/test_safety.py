@@ -13,7 +13,7 @@ from test_flight import Mission
 
 from swarmsense.drivers.base import DroneError
 from swarmsense.drivers.emulator import Faults
-from swarmsense.mission.flight.executor import Flight
+from swarmsense.mission.flight.executor import Flight, FlightIO
 from swarmsense.mission.flight.safety import Geofence
 from swarmsense.mission.model.mission_file import load_mission
 from swarmsense.mission.model.plans import generate_plans
@@ -35,7 +35,7 @@ async def _fly_one_drone(tmp_path, battery_start=100, faults: Faults | None = No
     events = []
     async with emulated_drone(mission, HOST, speed, battery_start, faults) as (drone, emulator):
         plan = generate_plans(mission, 1)[0]
-        flight = Flight(1, drone, mission, plan, speed, lambda kind, fields: events.append((kind, fields)))
+        flight = Flight(1, drone, mission, plan, speed, FlightIO(lambda kind, fields: events.append((kind, fields))))
         result = await flight.fly()
         return result, events, emulator, plan
 

@@ -20,7 +20,7 @@ from swarmsense.transport.bridge import Mesh, MeshError
 from swarmsense.transport.config import MeshConfig
 from swarmsense.transport.envelope import decode, pack
 from swarmsense.transport.keys import KeySpace
-from swarmsense.transport.security import write_profile
+from swarmsense.transport.security import Reach, write_profile
 
 KEYS = KeySpace("secure")
 
@@ -29,7 +29,7 @@ KEYS = KeySpace("secure")
 async def secured(tmp_path: Path):
     """The profile for agents 1-3, and a router from it; yields (profile, router endpoint)."""
     profile = write_profile(
-        tmp_path / "profile", KEYS, [1, 2, 3], ["127.0.0.1"], ["tls/127.0.0.1:7447"], ["tls/127.0.0.1:0"]
+        tmp_path / "profile", KEYS, [1, 2, 3], Reach(["127.0.0.1"], ["tls/127.0.0.1:7447"], ["tls/127.0.0.1:0"])
     )
     router = await Mesh.open(MeshConfig(mode="router", config_file=profile.config("router"), admin_space=True))
     endpoint = (await router.locators())[0]
@@ -60,7 +60,8 @@ async def _received(inbox, seconds: float = 1.0) -> list[tuple[str, dict]]:
 
 
 def test_the_profile_has_every_file_and_keeps_secrets_private(tmp_path):
-    profile = write_profile(tmp_path / "p", KEYS, [1, 2], ["10.0.0.1", "site-a.lab"], ["tls/site-a.lab:7447"], [])
+    reach = Reach(["10.0.0.1", "site-a.lab"], ["tls/site-a.lab:7447"], [])
+    profile = write_profile(tmp_path / "p", KEYS, [1, 2], reach)
     names = {p.name for p in profile.folder.iterdir()}
     assert {"ca.pem", "router.json5", "operator.json5", "agent-1.json5", "agent-2.json5", "users.txt"} <= names
     for secret in ("router-key.pem", "agent-1-key.pem", "users.txt", "agent-2.json5", "router.json5"):
@@ -191,7 +192,7 @@ def test_a_config_file_s_mode_holds_unless_mode_is_given(tmp_path):
     from swarmsense.mission.cli import build_parser
     from swarmsense.mission.cli.common import mesh_config_from
 
-    profile = write_profile(tmp_path / "p", KEYS, [1], ["127.0.0.1"], ["tls/127.0.0.1:7447"], [])
+    profile = write_profile(tmp_path / "p", KEYS, [1], Reach(["127.0.0.1"], ["tls/127.0.0.1:7447"], []))
     parser = build_parser()
     agent = ["agent", "m.toml", "--drone", "1", "--config", str(profile.config("agent-1"))]
     assert mesh_config_from(parser.parse_args(agent)).mode == "client"  # the file says client

@@ -14,8 +14,7 @@ import pytest
 from meshkit import best_cells, emulated_drone, write_mission
 
 from swarmsense.drivers.emulator import Faults
-from swarmsense.mission.flight.executor import Flight
-from swarmsense.mission.model.grid import Grid
+from swarmsense.mission.flight.executor import Flight, FlightIO
 from swarmsense.mission.model.mission_file import load_mission
 from swarmsense.mission.model.plans import make_plan
 from swarmsense.mission.model.power import power_model
@@ -26,8 +25,8 @@ pytestmark = pytest.mark.slow  # flights
 
 async def test_a_lost_stream_leaves_the_later_cells_without_a_picture_and_the_trip_goes_on(tmp_path):
     mission = load_mission(write_mission(tmp_path, drones=1, driver="emulator", host_prefix="127.0.87."))
-    grid, power = Grid.of(mission.map), power_model(mission.drone)
-    plan = make_plan([4, 8, 12], mission, grid, power, 13.0)  # the first column, 3 s apart: 0 -> 12 -> 8 -> 4
+    power = power_model(mission.drone)
+    plan = make_plan([4, 8, 12], mission, power, 13.0)  # the first column, 3 s apart: 0 -> 12 -> 8 -> 4
     saved: list[int] = []
 
     def save(cell: int, frame):
@@ -41,7 +40,7 @@ async def test_a_lost_stream_leaves_the_later_cells_without_a_picture_and_the_tr
 
     # The stream dies 18 s into the flight: after cell 12's picture (~14 s), before cell 8 (~29 s).
     async with emulated_drone(mission, "127.0.87.1", 50.0, faults=Faults(video_loss_after_s=18.0)) as (drone, _):
-        flight = Flight(1, drone, mission, plan, 50.0, None, True, save)
+        flight = Flight(1, drone, mission, plan, 50.0, FlightIO(None, True, save))
         trip = await flight.fly()
     assert trip.status == "landed", trip.error
     first, second, third = trip.visits
@@ -98,13 +97,14 @@ def test_launch_with_video_loss_says_which_cells_lack_a_picture(tmp_path):
 
 async def test_a_camera_that_cannot_start_costs_the_pictures_not_the_trip(tmp_path):
     mission = load_mission(write_mission(tmp_path, drones=1, driver="emulator", host_prefix="127.0.90."))
-    grid, power = Grid.of(mission.map), power_model(mission.drone)
-    plan = make_plan([4, 8], mission, grid, power, 13.0)
+    power = power_model(mission.drone)
+    plan = make_plan([4, 8], mission, power, 13.0)
     events: list[tuple[str, dict]] = []
     async with emulated_drone(mission, "127.0.90.1", 50.0) as (drone, _):
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
             taken.bind(("", drone.video_port))  # another program holds the video port
-            flight = Flight(1, drone, mission, plan, 50.0, lambda kind, fields: events.append((kind, fields)), True)
+            io = FlightIO(lambda kind, fields: events.append((kind, fields)), True)
+            flight = Flight(1, drone, mission, plan, 50.0, io)
             trip = await flight.fly()
     assert trip.status == "landed", trip.error
     assert [kind for kind, _ in events].count("video-failed") == 1

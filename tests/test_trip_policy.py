@@ -16,7 +16,7 @@ from meshkit import write_mission
 
 from swarmsense.drivers.base import LONGEST_SILENCE_S, Drone
 from swarmsense.drivers.fake import FakeDrone, FakePower
-from swarmsense.mission.flight.executor import AIRSPACE_POLL_S, Flight
+from swarmsense.mission.flight.executor import AIRSPACE_POLL_S, Flight, FlightIO
 from swarmsense.mission.model.mission_file import Mission, load_mission
 from swarmsense.mission.model.plans import generate_plans
 
@@ -36,7 +36,7 @@ def _fake(mission: Mission, **kwargs) -> FakeDrone:
 
 def _flight(mission: Mission, drone: Drone, events: list, plan_index: int = 0) -> Flight:
     plan = generate_plans(mission, 1)[plan_index]
-    return Flight(1, drone, mission, plan, FACTOR, lambda kind, fields: events.append((kind, fields)))
+    return Flight(1, drone, mission, plan, FACTOR, FlightIO(lambda kind, fields: events.append((kind, fields))))
 
 
 def _at_pad(drone: FakeDrone) -> bool:

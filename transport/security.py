@@ -268,17 +268,21 @@ def _write_json5(path: Path, header: str, document: dict[str, Any], secret: bool
         path.write_text(text, encoding="utf-8")
 
 
+@dataclass(frozen=True)
+class Reach:
+    """How a profile's sessions find each other: the names the router's certificate holds, where the
+    agents and the operator connect to their router, and where a router listens."""
+
+    router_hosts: list[str]
+    connect: list[str]
+    listen: list[str]
+
+
 def write_profile(
-    out: Path,
-    keys: KeySpace,
-    agents: list[int],
-    router_hosts: list[str],
-    connect: list[str],
-    listen: list[str],
-    install_dir: Path | None = None,
+    out: Path, keys: KeySpace, agents: list[int], reach: Reach, install_dir: Path | None = None
 ) -> Profile:
-    """Write the profile into ``out``; see the module docstring. ``connect`` is where agents
-    and the operator reach their router; ``listen`` where a router listens."""
+    """Write the profile into ``out``; see the module docstring."""
+    router_hosts, connect, listen = reach.router_hosts, reach.connect, reach.listen
     out.mkdir(parents=True, exist_ok=True)
     installed = (install_dir or out).resolve()
     ca_key, ca = make_ca(f"swarmsense {keys.mission} CA")

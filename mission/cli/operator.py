@@ -141,7 +141,7 @@ def cmd_land_all(args: argparse.Namespace, console: Console) -> int:
 
 def cmd_deploy_secure(args: argparse.Namespace, console: Console) -> int:
     from swarmsense.transport.keys import KeySpace
-    from swarmsense.transport.security import write_profile
+    from swarmsense.transport.security import Reach, write_profile
 
     mission = load_mission(args.mission)
     for endpoint in [*args.connect, *args.listen]:
@@ -151,9 +151,11 @@ def cmd_deploy_secure(args: argparse.Namespace, console: Console) -> int:
         Path(args.out),
         KeySpace(mission.mission.id),
         mission.fleet.ids,
-        args.router_host or ["127.0.0.1", "localhost"],
-        args.connect or ["tls/127.0.0.1:7447"],
-        args.listen or ["tls/[::]:7447"],
+        Reach(
+            args.router_host or ["127.0.0.1", "localhost"],
+            args.connect or ["tls/127.0.0.1:7447"],
+            args.listen or ["tls/[::]:7447"],
+        ),
         Path(args.install_dir) if args.install_dir else None,
     )
     table = Table(title=f"security profile of mission {mission.mission.id} in {profile.folder}")

@@ -328,17 +328,25 @@ def leg_points(a: Point, b: Point, piece_cm: float | None = PIECE_CM) -> list[Po
     return [(a[0] + dx * k / pieces, a[1] + dy * k / pieces) for k in range(1, pieces)] + [b]
 
 
-def trip_spans(
-    start: Point,
-    points: list[Point],
-    hovers: list[float],
-    pad: Point,
-    speed_cm_s: float,
-    airborne: bool,
-    up: bool = False,
-    piece_cm: float | None = PIECE_CM,
-) -> list[Span]:
-    """The spans of a trip from ``start`` through ``points`` (hovering ``hovers``) to ``pad``.
+@dataclass(frozen=True)
+class TripRoute:
+    """Where a trip goes: from ``start`` (a held drone's spot; None: on the ground at ``pad``) through
+    ``points`` (hovering ``hovers`` drone seconds at each) back to ``pad``. ``up``: the held drone
+    still hovers in the parking layer."""
+
+    pad: Point
+    points: list[Point] = field(default_factory=list)
+    hovers: list[float] = field(default_factory=list)
+    start: Point | None = None
+    up: bool = False
+
+    @property
+    def airborne(self) -> bool:
+        return self.start is not None
+
+
+def trip_spans(route: TripRoute, speed_cm_s: float, piece_cm: float | None = PIECE_CM) -> list[Span]:
+    """The spans of a trip along ``route`` at ``speed_cm_s``, its legs cut every ``piece_cm``.
 
     A drone on the ground starts with the takeoff span at its pad (no leg, the takeoff as its
     travel); one in the air (held for a new plan) with a span of no length where it hovers. Each
@@ -349,16 +357,18 @@ def trip_spans(
     hold came while it waited there) hovers up there first, out of everybody's way, and its
     second span is its descent.
     """
-    if not points and not airborne:
-        return []
-    if not airborne:
+    start, pad = route.start, route.pad
+    if start is None:
+        if not route.points:
+            return []
         spans = [Span(pad, pad, TAKEOFF_S, 0.0)]
-    elif up:
+    elif route.up:
         spans = [Span(start, start, 0.0, 0.0, up=True), Span(start, start, PARK_CLIMB_S, 0.0)]
     else:
         spans = [Span(start, start, 0.0, 0.0)]
-    here = pad if not airborne else start
-    for point, stay in [*((p, h + CELL_OVERHEAD_S) for p, h in zip(points, hovers, strict=True)), (pad, LAND_S)]:
+    here = pad if start is None else start
+    stays = [*((p, h + CELL_OVERHEAD_S) for p, h in zip(route.points, route.hovers, strict=True)), (pad, LAND_S)]
+    for point, stay in stays:
         ends = leg_points(here, point, piece_cm)
         for k, end in enumerate(ends):
             spans.append(Span(here, end, math.dist(here, end) / speed_cm_s, stay if k == len(ends) - 1 else 0.0))
@@ -452,14 +462,16 @@ def _overlap(p: Part, q: Part, gap_s: float) -> bool:
     return (p.end_s > p.start_s or q.end_s > q.start_s) and q.start_s - gap_s < p.end_s and p.start_s < q.end_s + gap_s
 
 
+@dataclass(frozen=True)
+class _Room:
+    """What every placement is judged by: which parts come too close, and the time gap between them."""
+
+    close: _Near
+    gap_s: float
+
+
 def _earliest(
-    drone: int,
-    trip: Trip,
-    placed: list[Part],
-    blocked: list[Point],
-    close: _Near,
-    gap_s: float,
-    not_before: float,
+    room: _Room, drone: int, trip: Trip, placed: list[Part], blocked: list[Point], not_before: float
 ) -> float | None:
     """The least delay >= ``not_before`` at which ``trip`` keeps clear of every placed part (or None).
 
@@ -469,6 +481,7 @@ def _earliest(
     shifted. ``blocked`` are points held for good (where held drones not placed yet hover).
     (Vectorised over the placed parts: this is where a schedule spends its time.)
     """
+    close, gap_s = room.close, room.gap_s
     mine = parts(drone, trip, 0.0)
     for part in mine:
         if not part.up and any(close(part.a, part.b, p, p) for p in blocked):
@@ -514,7 +527,7 @@ def _earliest(
     return delay if delay <= upper else None
 
 
-def _held_together(held: list[int], trips: dict[int, Trip], close: _Near, gap_s: float) -> dict[int, float] | None:
+def _held_together(room: _Room, held: list[int], trips: dict[int, Trip]) -> dict[int, float] | None:
     """Delays for the held drones that let them all leave without one landing, or None.
 
     Each is placed, in order, against the ones placed and the others' trips as if they left at
@@ -525,9 +538,10 @@ def _held_together(held: list[int], trips: dict[int, Trip], close: _Near, gap_s:
     """
     delays: dict[int, float] = {}
     placed: list[Part] = []
+    close, gap_s = room.close, room.gap_s
     for drone in held:
         others = [p for o in held if o != drone and o not in delays for p in parts(o, trips[o], 0.0)]
-        delay = _earliest(drone, trips[drone], placed + others, [], close, gap_s, 0.0)
+        delay = _earliest(room, drone, trips[drone], placed + others, [], 0.0)
         if delay is None:
             return None
         delays[drone] = delay
@@ -560,10 +574,9 @@ def _park(trip: Trip) -> Trip:
 
 
 def _place_held(
+    room: _Room,
     held: list[int],
     trips: dict[int, Trip],
-    close: _Near,
-    gap_s: float,
     lookahead: bool,
     first_parked: int | None = None,
     base: tuple[Part, ...] = (),
@@ -586,21 +599,21 @@ def _place_held(
     while waiting:
         for drone in waiting:
             blocked = [trips[o].spans[0].a for o in waiting if o != drone and not trips[o].spans[0].up]
-            delay = _earliest(drone, trips[drone], out.placed, blocked, close, gap_s, 0.0)
+            delay = _earliest(room, drone, trips[drone], out.placed, blocked, 0.0)
             if delay is not None:
                 break
         else:
             candidates = [d for d in waiting if not trips[d].spans[0].up]
             if not candidates:  # already up there, all of them: they wait there, in order
                 drone = waiting[0]
-                delay = _earliest(drone, trips[drone], out.placed, [], close, gap_s, 0.0)
+                delay = _earliest(room, drone, trips[drone], out.placed, [], 0.0)
                 assert delay is not None  # nothing else up there comes near it: it can always wait
             else:
                 drone = candidates[0]
                 if lookahead and len(candidates) > 1:
 
                     def cost(c: int) -> float:
-                        rest = _place_held(waiting, trips, close, gap_s, False, c, tuple(out.placed))
+                        rest = _place_held(room, waiting, trips, False, c, tuple(out.placed))
                         return rest.parked_wait_s
 
                     drone = min(candidates, key=cost)
@@ -616,7 +629,7 @@ def _place_held(
         out.placed.extend(parts(drone, trips[drone], delay))
     for drone in out.parked:  # up there, out of everybody's way: down once its spot and route are clear
         out.placed = [p for p in out.placed if p.drone != drone]
-        delay = _earliest(drone, trips[drone], out.placed, [], close, gap_s, 0.0)
+        delay = _earliest(room, drone, trips[drone], out.placed, [], 0.0)
         if delay is None:  # (not expected: nothing placed comes near the parking layer) land instead
             here = trips[drone].spans[0].a
             trips[drone] = Trip([Span(here, here, 0.0, 0.0), Span(here, here, 0.0, LAND_S)], airborne=True)
@@ -646,7 +659,7 @@ def schedule(
     if close is None:
         close = _Near(clearance_cm)
         close.prime(trips)
-    return _finish(_place(order, trips, gap_s, max_airborne, close), close)
+    return _finish(_place(_Room(close, gap_s), order, trips, max_airborne), close)
 
 
 @dataclass
@@ -661,20 +674,20 @@ class _Placed:
     end_s: float
 
 
-def _place(order: list[int], trips: dict[int, Trip], gap_s: float, max_airborne: int | None, close: _Near) -> _Placed:
+def _place(room: _Room, order: list[int], trips: dict[int, Trip], max_airborne: int | None) -> _Placed:
     placed: list[Part] = []
     delays: dict[int, float] = {}
     trips = dict(trips)
     parked: list[int] = []
     landed: list[int] = []
     held = [d for d in order if d in trips and trips[d].airborne and trips[d].spans]
-    hopeful = _held_together(held, trips, close, gap_s)
+    hopeful = _held_together(room, held, trips)
     if hopeful is not None:
         for drone in held:
             delays[drone] = hopeful[drone]
             placed.extend(parts(drone, trips[drone], hopeful[drone]))
     else:
-        placement = _place_held(held, trips, close, gap_s, lookahead=True)
+        placement = _place_held(room, held, trips, lookahead=True)
         delays.update(placement.delays)
         placed.extend(placement.placed)
         trips.update(placement.trips)
@@ -683,8 +696,8 @@ def _place(order: list[int], trips: dict[int, Trip], gap_s: float, max_airborne:
     for drone in [d for d in order if d in trips and not trips[d].airborne and trips[d].spans]:
         index = order.index(drone)
         ahead = order[: max(0, index - max_airborne + 1)] if max_airborne is not None else []
-        not_before = max((ends.get(d, 0.0) + gap_s for d in ahead), default=0.0)
-        delay = _earliest(drone, trips[drone], placed, [], close, gap_s, not_before)
+        not_before = max((ends.get(d, 0.0) + room.gap_s for d in ahead), default=0.0)
+        delay = _earliest(room, drone, trips[drone], placed, [], not_before)
         assert delay is not None  # a ground trip can always wait for the others to land
         delays[drone] = delay
         mine = parts(drone, trips[drone], delay)
@@ -736,7 +749,8 @@ def best_schedule(
     """
     close = _Near(clearance_cm)
     close.prime(trips)
-    best = _place(order, trips, gap_s, max_airborne, close)
+    room = _Room(close, gap_s)
+    best = _place(room, order, trips, max_airborne)
     flying = [d for d in order if d in trips and trips[d].spans]
     if max_airborne is None or max_airborne >= len(flying):
         held = [d for d in order if d in trips and trips[d].airborne]
@@ -744,7 +758,7 @@ def best_schedule(
         rng = random.Random(len(order))
         for _ in range(tries - 1):
             rng.shuffle(ground)
-            candidate = _place(held + ground, trips, gap_s, max_airborne, close)
+            candidate = _place(room, held + ground, trips, max_airborne)
             if candidate.end_s < best.end_s:
                 best = candidate
     return _finish(best, close)

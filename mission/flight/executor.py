@@ -22,17 +22,17 @@ import math
 import time
 from collections.abc import Awaitable, Callable
 from dataclasses import asdict, dataclass, field
-from typing import Any, Literal, Protocol
+from typing import Any, Protocol
 
-from swarmsense.drivers.base import LONGEST_SILENCE_S, MIN_GO_CM, Drone, DroneError
+from swarmsense.drivers.base import Drone, DroneError
 from swarmsense.drivers.frame import Frame
 from swarmsense.mission.flight.deconflict import PARK_CLIMB_CM, leg_points
 from swarmsense.mission.flight.safety import Geofence, PreflightFailed, SafetyStop
+from swarmsense.mission.flight.trip_rules import FlightState, Pack, StopManner, TripRules, descent_to, go_steps
 from swarmsense.mission.model.grid import Grid, pad_cm
 from swarmsense.mission.model.mission_file import Mission
 from swarmsense.mission.model.plans import Plan, home_plan
 
-MAX_GO_CM = 500
 VERTICAL_SPEED_CM_S = 40
 """Speed of the climb or descent to the sensing height (the ``speed`` setting; ``go`` moves carry their own)."""
 
@@ -40,28 +40,10 @@ EventSink = Callable[[str, dict[str, Any]], None]
 FrameSink = Callable[[int, Frame], tuple[str, Awaitable[None]]]
 """Keeps a cell's frame: returns its path relative to the run folder at once, and the work that
 writes it (and publishes it), which the flight runs meanwhile: the drone does not wait for it."""
-UNPLANNED_PERCENT = 3.0
-"""Percent of the pack a trip uses that no plan holds: the takeoff and climb, and the 1 % steps of
-the battery reading. Measured energy beyond the plan by less than this is not drift."""
 MIN_FRAME_WAIT_S = 0.05
 """Real seconds a missing frame is waited for at least (1.5 frame intervals at 30 fps), past the
 hover: a hover cut short by a re-plan still gives the camera a frame's time."""
 
-
-FlightState = Literal["waiting", "flying", "sensing", "holding", "waiting-airspace", "landed", "failed"]
-"""What a flight is doing, as telemetry shows it: on the ground before its trip ("waiting"), in the
-air on a leg ("flying"), hovering at a cell ("sensing"), hovering between two rounds ("holding"),
-hovering until the shared airspace lets it go on ("waiting-airspace"), and its two ends."""
-
-HOLDS_IN: frozenset[FlightState] = frozenset({"flying", "sensing", "holding", "waiting-airspace"})
-"""The states in which a re-plan's hold request is taken: every airborne one. A drone waiting for
-the airspace holds too: it is already hovering in place, and the schedule it waits on belongs to
-the round that is being re-planned (the next round's schedule places it where it hovers)."""
-
-LANDS_AT_ONCE_IN: frozenset[FlightState] = frozenset({"flying", "sensing", "holding"})
-"""The states in which ``land_now`` sends its landing at once. A drone waiting for the airspace is
-in none of them: its wait looks at ``stop_reason`` at least every ``AIRSPACE_POLL_S`` and ends in
-``_stop``, which sends the landing then (tested: tests/test_trip_policy.py)."""
 
 AIRSPACE_POLL_S = 0.2
 """Real seconds between two looks at the battery (and a frozen drone's end) while waiting for airspace."""
@@ -129,25 +111,6 @@ class FlightResult:
         return asdict(self)
 
 
-def split_move(dx: float, dy: float, speed_cm_s: float | None = None) -> list[tuple[int, int]]:
-    """A map displacement (cm) as ``go`` steps of at most 500 cm per axis, in whole cm.
-
-    With ``speed_cm_s``, also steps of at most ``LONGEST_SILENCE_S`` each (a Tello that hears no
-    command for 15 s lands, and whether a motion's own time counts is not documented): at the
-    paper's 10 cm/s, at most 1 m per ``go``. The route, its length and its energy stay the same.
-    """
-    steps = max(1, math.ceil(max(abs(dx), abs(dy)) / MAX_GO_CM))
-    if speed_cm_s is not None:
-        steps = max(steps, math.ceil(math.hypot(dx, dy) / (speed_cm_s * LONGEST_SILENCE_S)))
-    parts = []
-    done_x = done_y = 0
-    for k in range(1, steps + 1):
-        x, y = round(dx * k / steps), round(dy * k / steps)
-        parts.append((x - done_x, y - done_y))
-        done_x, done_y = x, y
-    return parts
-
-
 def map_summary(mission: Mission) -> dict[str, Any]:
     """The map's shape, size and requirements, in every telemetry sample (``watch`` needs nothing else)."""
     return {"rows": mission.map.rows, "cols": mission.map.cols, "required": mission.requirements(),
@@ -155,28 +118,31 @@ def map_summary(mission: Mission) -> dict[str, Any]:
             "reserve_percent": mission.execution.battery_reserve_percent}  # fmt: skip
 
 
+@dataclass
+class FlightIO:
+    """Where a flight's news goes: its events, and (with ``capture_frames``) each sensed cell's frame."""
+
+    on_event: EventSink | None = None
+    capture_frames: bool = False
+    save_frame: FrameSink | None = None
+
+
 class Flight:
     """Flies ``plan`` on ``drone``; ``snapshot()`` is what telemetry publishes meanwhile."""
 
     def __init__(
-        self,
-        drone_id: int,
-        drone: Drone,
-        mission: Mission,
-        plan: Plan,
-        time_factor: float = 1.0,
-        on_event: EventSink | None = None,
-        capture_frames: bool = False,
-        save_frame: FrameSink | None = None,
-    ) -> None:
+        self, drone_id: int, drone: Drone, mission: Mission, plan: Plan, time_factor: float = 1.0,
+        io: FlightIO | None = None,
+    ) -> None:  # fmt: skip
+        io = io or FlightIO()
         self.drone_id = drone_id
         self.drone = drone
         self.mission = mission
         self.plan = plan
         self.time_factor = time_factor
-        self.on_event = on_event or (lambda kind, fields: None)
-        self.capture_frames = capture_frames
-        self.save_frame = save_frame
+        self.on_event: EventSink = io.on_event or (lambda kind, fields: None)
+        self.capture_frames = io.capture_frames
+        self.save_frame = io.save_frame
         self.video_error: str | None = None
         """Why the camera could not be started (then every cell's picture is missing, and says so)."""
         self.frames_saved = 0
@@ -184,7 +150,12 @@ class Flight:
         self.grid = Grid.of(mission.map)
         self.power = mission.power_of(drone_id)
         self.speed_cm_s = max(10, min(100, round(mission.drone.ground_speed_mps * 100)))
-        self.state: FlightState = "waiting"
+        execution = mission.execution
+        self.rules = TripRules(
+            Pack(mission.drone.battery_energy_j, execution.battery_reserve_percent, execution.energy_drift_percent,
+                 self.power.hover_w, self.power.maneuver_w, self.power.ground_speed_mps)
+        )  # fmt: skip
+        """The trip's state and energy book, and every decision on them (pure: ``trip_rules``)."""
         self.cell: int = mission.map.base_cell
         """Where the drone is: the base, or the cell its last complete move reached."""
         self.pad = pad_cm(mission, drone_id)
@@ -196,40 +167,69 @@ class Flight:
         """Where the ``go`` steps really took it: whole cm each, so within 0.5 cm per axis of
         ``position`` (each move starts from here, so the roundings never add up)."""
         self.sensed: dict[int, float] = {}
-        self.energy_planned_j = 0.0
-        self.battery_start: int | None = None
         self._started: float | None = None
-        execution = mission.execution
         self.geofence = Geofence(mission.map.width_cm, mission.map.height_cm, execution.geofence_margin_cm)
         self.reserve_percent = execution.battery_reserve_percent
-        self.stop_reason: str | None = None
-        """Set by ``land_now``: "land-all", "emergency" or "battery reserve"."""
         self._landing: asyncio.Future | None = None
-        self._drift_reported = False
-        self._hold_requested = False
         self._held_battery: int | None = None
         self._holder: asyncio.Future | None = None
-        self._held = False
-        self._returning = False
         self._hold_end: FlightResult | None = None
         self._held_since: float | None = None
-        self.holding_j = 0.0
-        """Model energy of the hovering in place while the swarm re-planned (in no plan)."""
         self.known_serials: dict[str, int] = {}
         """Serial numbers seen in other drones' preflight events (serial -> drone)."""
         self.airspace: AirspaceClaim | None = None
         """This leg's claim on the shared airspace (None: the drone has the air to itself)."""
         self._leg_waiting_s = 0.0
         """Drone seconds this leg hovered waiting for the airspace (the leg's ``waiting_airspace_s``)."""
-        self._parked_up = False
-        """Up in the parking layer (a hold came while it waited there): it comes down first on resuming."""
         self.takeoff_wait_s = 0.0
         """Drone seconds it waited on the ground for its takeoff (the schedule's delay, or later)."""
+
+    # ------------------------------------------------------------------ the trip's state (``rules``)
+    @property
+    def state(self) -> FlightState:
+        return self.rules.state.phase
+
+    @state.setter
+    def state(self, phase: FlightState) -> None:
+        self.rules.state.phase = phase
+
+    @property
+    def stop_reason(self) -> str | None:
+        """Set by ``land_now``: "land-all" or "emergency" (an operator's stop)."""
+        return self.rules.state.stop_reason
 
     @property
     def parked_up(self) -> bool:
         """Up in the parking layer, holding: the next round's spans start up there."""
-        return self._parked_up
+        return self.rules.state.parked_up
+
+    @property
+    def energy_planned_j(self) -> float:
+        return self.rules.energy_planned_j
+
+    @energy_planned_j.setter
+    def energy_planned_j(self, joules: float) -> None:
+        self.rules.energy_planned_j = joules
+
+    @property
+    def holding_j(self) -> float:
+        """Model energy of hovering in no plan (held, waiting for the airspace or a late frame)."""
+        return self.rules.holding_j
+
+    @holding_j.setter
+    def holding_j(self, joules: float) -> None:
+        self.rules.holding_j = joules
+
+    @property
+    def battery_start(self) -> int | None:
+        return self.rules.battery_start
+
+    @battery_start.setter
+    def battery_start(self, percent: int | None) -> None:
+        self.rules.battery_start = percent
+
+    def _home_m(self) -> float:
+        return math.dist(self.position, self.pad) / 100.0
 
     # ------------------------------------------------------------------ clock
     def mission_s(self) -> float:
@@ -271,8 +271,7 @@ class Flight:
         return None if age is None else round(age, 3)
 
     def _measured_j(self, battery_start: int, battery_end: int) -> float:
-        """Measured energy: the battery's drop in whole percent x the pack's energy."""
-        return (battery_start - battery_end) * self.mission.drone.battery_energy_j / 100.0
+        return self.rules.measured_j(battery_start, battery_end)
 
     def _event(self, kind: str, **fields: Any) -> None:
         self.on_event(kind, {"time_s": self.mission_s(), **fields})
@@ -317,20 +316,13 @@ class Flight:
         # The steps go from where the drone really is: from the planned point instead, each leg's
         # rounding to whole cm would add to the last one's, and after a trip of short pieces the
         # drone would be centimetres from where its claims say (that much of the clearance gone).
-        x, y = self._flown
-        dx, dy = target[0] - x, target[1] - y
-        for step_x, step_y in split_move(dx, dy, self.speed_cm_s):
-            forward, left = step_y, -step_x
-            if max(abs(forward), abs(left)) <= MIN_GO_CM:
-                continue  # the same cell (or a rounding remainder): nothing a Tello can fly
+        for step in go_steps(self._flown, target, self.speed_cm_s):
             if check_reserve:
                 self._check_reserve()
-            self.geofence.check(x + step_x, y + step_y)
-            await self.drone.move(forward, left, 0, self.speed_cm_s)
-            x, y = x + step_x, y + step_y
-            self.position = self._flown = (x, y)
-            metres = math.hypot(step_x, step_y) / 100.0
-            self.energy_planned_j += self.power.maneuver_w * metres / self.power.ground_speed_mps
+            self.geofence.check(*step.end)
+            await self.drone.move(step.forward, step.left, 0, self.speed_cm_s)
+            self.position = self._flown = step.end
+            self.energy_planned_j += self.rules.leg_j(step.metres)
         self.position = target
         self.energy_planned_j = counted
 
@@ -351,20 +343,19 @@ class Flight:
             while True:
                 version = claim.version
                 allowed, waiting_for = claim.may_start(span)
-                if claim.lands_in_place():  # known once the schedule is made: its route has no way through
+                no_way = claim.lands_in_place()
+                verdict = self.rules.airspace(allowed, not no_way and not allowed and claim.overdue(), no_way)
+                if verdict == "no way through":
                     raise SafetyStop("airspace: no way through for its route")
-                if allowed:
+                if verdict == "go":
                     return True
-                if claim.overdue():
+                if verdict == "overdue":
                     raise SafetyStop(f"airspace: no word from {waiting_for}")
-                if self._hold_requested:
+                if verdict == "hold":
                     return False
-                if self._parked_up:
-                    # Up in the parking layer a drone may be above another one: even at the
-                    # reserve it waits for its descent's turn (then lands at its own spot).
-                    if self.stop_reason is not None:
-                        raise SafetyStop(self.stop_reason)
-                else:
+                if verdict == "stop":
+                    raise SafetyStop(str(self.stop_reason))
+                if verdict == "check reserve":
                     self._check_reserve()
                 if began is None:
                     began = self.mission_s()
@@ -395,18 +386,17 @@ class Flight:
             version = claim.version
             if claim.overdue():
                 raise SafetyStop("airspace: no schedule (the spans of the round did not all come)")
-            if not self._parked_up:  # (up there it must not come down blindly, even at the reserve)
+            if not self.parked_up:  # (up there it must not come down blindly, even at the reserve)
                 self._check_reserve()
             await claim.changed(version, AIRSPACE_POLL_S)
         if claim.lands_in_place():
             raise SafetyStop("airspace: no way through for its route")
-        if self._parked_up:  # still up from the last round: its second span is the descent
-            return 2 if await self._vertical_span(1, climb=False) else None
-        if not claim.parked():
-            return 1
-        if not await self._vertical_span(1, climb=True):
-            return None
-        return 3 if await self._vertical_span(2, climb=False) else None
+        span = 1
+        for climb in self.rules.parking(not self.parked_up and claim.parked()):
+            if not await self._vertical_span(span, climb):
+                return None
+            span += 1
+        return span
 
     async def _vertical_span(self, span: int, climb: bool) -> bool:
         """A parked drone's climb into the parking layer, or its descent from it, once the span is
@@ -421,7 +411,7 @@ class Flight:
             await self.drone.up(PARK_CLIMB_CM, VERTICAL_SPEED_CM_S)
         else:
             await self.drone.down(PARK_CLIMB_CM, VERTICAL_SPEED_CM_S)
-        self._parked_up = climb
+        self.rules.state.parked_up = climb
         claim.arrived(span)
         return True
 
@@ -458,9 +448,8 @@ class Flight:
 
     def land_now(self, reason: str, emergency: bool = False) -> None:
         """Stop the trip at once (operator's land-all, or emergency); the flight coroutine ends it."""
-        self.stop_reason = "emergency" if emergency else reason
-        if self.state in LANDS_AT_ONCE_IN:
-            if not self._returning:
+        if self.rules.land_now(reason, emergency):
+            if not self.rules.state.returning:
                 self._end_hold_now()
             command = self.drone.emergency() if emergency else self.drone.land_now()
             self._landing = asyncio.ensure_future(command)
@@ -471,7 +460,7 @@ class Flight:
     @property
     def holding(self) -> bool:
         """Held since its last leg and not yet resumed (it may have landed meanwhile: ``resume`` says so)."""
-        return self._held
+        return self.rules.state.held
 
     def request_hold(self) -> None:
         """The swarm re-plans: stop at the next cell boundary (or cut the hover short) and hover there.
@@ -479,8 +468,7 @@ class Flight:
         Only an airborne drone holds (``HOLDS_IN``); one still on the ground re-plans without taking
         off. A drone waiting for the airspace ends its wait where it hovers and holds there.
         """
-        if self._started is not None and self.state in HOLDS_IN:
-            self._hold_requested = True
+        self.rules.request_hold()
 
     async def _hold_position(self) -> None:
         """Hover in place, with keepalives, until the next plan (or ``go_home``) takes over.
@@ -494,13 +482,11 @@ class Flight:
             while True:
                 await self.drone.hover(2.0)
                 state = self.drone.latest()
-                # Up in the parking layer it cannot come down blindly: the next round's schedule
-                # brings it down (a Tello's own low-battery landing is the last resort).
-                if state is not None and self._below_reserve(state.battery) and not self._parked_up:
+                if self.rules.hold_failsafe(state.battery if state is not None else None, self._home_m()):
                     break
         except DroneError as exc:
             trouble = str(exc)  # the leg below fails at once and says why
-        self._returning = True
+        self.rules.state.returning = True
         self._account_hold()
         self.plan = home_plan(self.mission, self.cell, self.drone_id)
         if self.airspace is not None:
@@ -544,14 +530,14 @@ class Flight:
         had to come down while it held (battery reserve, no answer), that leg is the result,
         and its final event is published again for the round that asked.
         """
-        if not self._held:
+        if not self.rules.state.held:
             raise RuntimeError(f"drone {self.drone_id} is not holding in the air")
-        self._held = False
-        if self._returning and self._holder is not None:
+        self.rules.state.held = False
+        if self.rules.state.returning and self._holder is not None:
             await self._holder  # the failsafe is flying it home: let it finish
         self._end_hold_now()
         if self._hold_end is not None:
-            ended, self._hold_end, self._returning = self._hold_end, None, False
+            ended, self._hold_end, self.rules.state.returning = self._hold_end, None, False
             if ended.status == "failed":
                 self._event("failure", reason=ended.error or "failed while holding")
             else:
@@ -640,74 +626,29 @@ class Flight:
         """
         # The pieces count down to one end time, so the wake-ups' lateness does not add up.
         end = time.monotonic() + seconds / self.time_factor
-        while (remaining := (end - time.monotonic()) * self.time_factor) > 0 and not self._hold_requested:
+        while (remaining := (end - time.monotonic()) * self.time_factor) > 0 and not self.rules.state.hold_requested:
             await self.drone.hover(min(remaining, 2.0))
             self._check_reserve()
         return seconds - max(0.0, remaining)
 
     def _check_drift(self, battery: int) -> None:
         """Once per trip: measured energy well above the plan so far is worth a re-plan (an event)."""
-        if self._drift_reported or self.battery_start is None or len(self.sensed) < 2:
-            return
-        capacity = self.mission.drone.battery_energy_j
-        measured = self._measured_j(self.battery_start, battery)
-        # Hovering in place while the swarm re-planned is in no plan, but expected: it counts as planned.
-        # So is a trip that only takes longer than its plan (the moments between two commands, a
-        # host short of CPU at x50: ~2 drone s per command with a hundred drones on 2 cores): at
-        # the model's least power for the time flown, it is the power that drifted, not the time.
-        power = self.power
-        expected = max(self.energy_planned_j + self.holding_j, min(power.hover_w, power.maneuver_w) * self.mission_s())
-        allowance = UNPLANNED_PERCENT * capacity / 100
-        allowed = expected * (1 + self.mission.execution.energy_drift_percent / 100) + allowance
-        if self.energy_planned_j > 0 and measured > allowed:
-            self._drift_reported = True
+        if self.rules.drifted(battery, self.mission_s(), len(self.sensed)):
+            assert self.battery_start is not None
+            measured = self._measured_j(self.battery_start, battery)
             self._event("energy-drift", energy_measured_j=measured, energy_planned_j=self.energy_planned_j)
 
     def _check_affordable(self, battery: int | None) -> None:
-        """In the air, before a new plan: the battery now must cover it and the reserve, as at preflight.
-
-        The plan was drawn from the battery when the round began; a drone draining faster than
-        the model (the reason it re-planned, often) may have spent that margin while it held.
-        Then it flies home instead of starting cells it cannot finish.
-        """
-        if battery is None or not self.plan.route:
-            return
-        capacity = self.mission.drone.battery_energy_j
-        needed = self.plan.energy_j * self._drain_factor(battery) + self.reserve_percent / 100 * capacity
-        if battery / 100 * capacity < needed:
+        """In the air, before a new plan: a battery that no longer covers it and the reserve flies home
+        instead of starting cells it cannot finish."""
+        if battery is not None and self.plan.route and not self.rules.affordable(self.plan.energy_j, battery):
             raise SafetyStop("battery reserve")
-
-    def _drain_factor(self, battery: int) -> float:
-        """How many times faster than the model the battery has drained on this flight (at least 1).
-
-        Measured energy less the allowance for what no plan holds (takeoff, the 1 % steps of the
-        reading), over the energy expected so far; 1 until the drone has used more than that.
-        """
-        expected = self.energy_planned_j + self.holding_j
-        if self.battery_start is None or expected <= 0:
-            return 1.0
-        allowance = UNPLANNED_PERCENT * self.mission.drone.battery_energy_j / 100
-        return max(1.0, (self._measured_j(self.battery_start, battery) - allowance) / expected)
-
-    def _below_reserve(self, battery: int) -> bool:
-        """At or below the reserve, raised by the extra a home flight from here costs at the measured drain.
-
-        The reserve is sized for flying home as the model says; a battery draining k times faster
-        also needs (k - 1) x the model's home leg on top, or it empties on the way (seen at 4x).
-        With the model holding (k = 1) this is the plain reserve.
-        """
-        capacity = self.mission.drone.battery_energy_j
-        home_m = math.dist(self.position, self.pad) / 100.0
-        home_j = self.power.maneuver_w * home_m / self.power.ground_speed_mps
-        extra = (self._drain_factor(battery) - 1.0) * home_j
-        return battery <= self.reserve_percent + 100 * extra / capacity
 
     def _check_reserve(self) -> None:
-        if self.stop_reason is not None:
-            raise SafetyStop(self.stop_reason)
         state = self.drone.latest()
-        if state is not None and self._below_reserve(state.battery):
-            raise SafetyStop("battery reserve")
+        reason = self.rules.stop_reason_now(state.battery if state is not None else None, self._home_m())
+        if reason is not None:
+            raise SafetyStop(reason)
 
     async def fly(self) -> FlightResult:
         """Fly the plan once. Never raises for drone trouble: a failure is in the result.
@@ -725,16 +666,17 @@ class Flight:
         await self._start_camera()
         self.state = "flying"
         self._started = time.monotonic()
+        self.rules.state.started = True
         result.started_at = time.time()
         self._event("takeoff", battery=self.battery_start)
         if self.airspace is not None:
             self.airspace.begin(0)
         await self.drone.takeoff()
         height = await self.drone.height_cm()
-        descend = height - int(self.mission.map.sensing_height_cm)
-        if descend >= MIN_GO_CM:
+        descend = descent_to(height, self.mission.map.sensing_height_cm)
+        if descend > 0:
             await self.drone.down(descend, VERTICAL_SPEED_CM_S)
-        elif descend <= -MIN_GO_CM:
+        elif descend < 0:
             await self.drone.up(-descend, VERTICAL_SPEED_CM_S)
         if self.airspace is not None:
             self.airspace.arrived(0)
@@ -757,7 +699,7 @@ class Flight:
                 first = await self._park_if_told()
             span = None if first is None else await self._visit_cells(result, first, takeoff)
             # (A leg that did not end is a hold: its wait saw the request.)
-            if span is None or self._hold_requested or not await self._land_home(result, span, leg_began):
+            if span is None or self.rules.state.hold_requested or not await self._land_home(result, span, leg_began):
                 await self._hold(result, leg_began)
         except SafetyStop as exc:
             await self._stop(result, str(exc), leg_began)
@@ -789,7 +731,7 @@ class Flight:
         if self.airspace is not None:  # its first span is where it hovers
             self.airspace.begin(0)
             self.airspace.arrived(0)
-        if not self._parked_up:  # (up in the parking layer: checked once it is down)
+        if not self.parked_up:  # (up in the parking layer: checked once it is down)
             self._check_reserve()  # it may have reached the reserve while it held
             self._check_affordable(battery)
 
@@ -798,7 +740,7 @@ class Flight:
         hold came while a piece of a leg waited for the airspace (the drone holds where it is)."""
         for cell in self.plan.route:
             self._check_reserve()
-            if self._hold_requested:
+            if self.rules.state.hold_requested:
                 break
             after = await self._leg(span, self.grid.centre_cm(cell))
             if after is None:
@@ -880,7 +822,7 @@ class Flight:
 
     async def _hold(self, result: FlightResult, leg_began: float) -> None:
         """End this leg in the air: hover at the current cell until ``resume`` brings the next plan."""
-        self._hold_requested = False
+        self.rules.state.hold_requested = False
         battery = await self.drone.battery()
         self._held_battery = battery
         result.status = "holding"
@@ -889,7 +831,7 @@ class Flight:
         if result.battery_start >= 0:
             result.energy_measured_j = self._measured_j(result.battery_start, battery)
         self.state = "holding"
-        self._held = True
+        self.rules.state.held = True
         self._held_since = self.mission_s()
         self._event("holding", cell=self.cell, battery=battery)
         self._holder = asyncio.ensure_future(self._hold_position())
@@ -898,28 +840,15 @@ class Flight:
         """End the trip on purpose: at the battery reserve fly home first; on land-all land where it is."""
         result.status = "stopped"
         result.error = reason
-        if self._started is None:
+        state = self.drone.latest()
+        manner = self.rules.stop_manner(reason, self.airspace is not None, state is not None)
+        if manner == "on the ground":
             self.state = "landed"
             self._event("landed", reason=reason, battery=self.battery_start)
             result.time_s = 0.0
             return
         try:
-            state = self.drone.latest()
-            if self.stop_reason is None and state is not None and self.airspace is not None:
-                # Battery reserve, or an airspace that cannot be flown: another drone may be on the
-                # way home, or waiting for this one's space; a vertical landing stays in its own.
-                self._event("battery-reserve" if reason == "battery reserve" else "airspace-landing",
-                            battery=state.battery, where="in place")  # fmt: skip
-                await self._land_here()
-            elif reason == "battery reserve":
-                self._event("battery-reserve", battery=state.battery if state is not None else None)
-                await self._go_home()
-                await self.drone.land()
-            else:
-                if self._landing is None:  # stopped before ``land_now`` could act (during the takeoff)
-                    self._landing = asyncio.ensure_future(self.drone.land_now())
-                    await self._landing
-                await self.drone.wait_landed(max(5.0, 10.0 / self.time_factor))
+            await self._come_down(manner, reason, None if state is None else state.battery)
         except DroneError as exc:
             result.error = f"{reason}; then: {exc}"
         result.time_s = self.mission_s() - leg_began
@@ -929,6 +858,24 @@ class Flight:
             result.energy_measured_j = self._measured_j(result.battery_start, battery)
         self.state = "landed"
         self._event("landed", reason=reason, battery=battery)
+
+    async def _come_down(self, manner: StopManner, reason: str, battery: int | None) -> None:
+        """Land the way ``stop_manner`` chose (see ``trip_rules.StopManner``)."""
+        if manner == "land here":
+            # Battery reserve, or an airspace that cannot be flown: another drone may be on the
+            # way home, or waiting for this one's space; a vertical landing stays in its own.
+            self._event("battery-reserve" if reason == "battery reserve" else "airspace-landing",
+                        battery=battery, where="in place")  # fmt: skip
+            await self._land_here()
+        elif manner == "fly home and land":
+            self._event("battery-reserve", battery=battery)
+            await self._go_home()
+            await self.drone.land()
+        else:
+            if self._landing is None:  # stopped before ``land_now`` could act (during the takeoff)
+                self._landing = asyncio.ensure_future(self.drone.land_now())
+                await self._landing
+            await self.drone.wait_landed(max(5.0, 10.0 / self.time_factor))
 
     async def _safe_landing(self) -> None:
         """After a failure: ask for a landing once; a drone that does not answer lands by itself (15 s)."""

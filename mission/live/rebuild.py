@@ -28,7 +28,7 @@ from PIL import Image
 
 from swarmsense.mission.live.mcap_recording import recorded_messages
 from swarmsense.mission.model.mission_file import Mission
-from swarmsense.mission.results.assemble import assemble
+from swarmsense.mission.results.assemble import Overrides, assemble
 from swarmsense.mission.results.records import agent_dir, read_records
 
 _TOPIC = re.compile(r"^swarmsense/([A-Za-z0-9_\-]+)/drone/(\d+)/(records|frame)$")
@@ -122,7 +122,7 @@ def rebuild_run(recording: Path, out: Path, mission: Mission) -> Rebuilt:
         seed = next((r["seed"] for r in planned if "seed" in r), None)
         flying = any(r["event"] == "flight" for recs in records.values() for r in recs)
         # (the EPOS time from the agents' own clocks, as for a re-planned round)
-        assemble(mission, out, float("nan"), layout, beta, seed, flying)
+        assemble(mission, out, float("nan"), layout, Overrides(beta, seed), flying)
         done.results = True
     return done
 

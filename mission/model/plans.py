@@ -49,7 +49,6 @@ def agent_rng(seed: int, agent_id: int) -> np.random.Generator:
 def make_plan(
     cells: list[int],
     mission: Mission,
-    grid: Grid,
     power: PowerModel,
     hover_seconds: float,
     start: int | None = None,
@@ -57,6 +56,7 @@ def make_plan(
 ) -> Plan:
     """The shortest tour over ``cells`` from the base cell (or from ``pad``, a drone's own pad, when
     it has one: the legs to and from the pad count) and back; from ``start`` when in the air."""
+    grid = Grid.of(mission.map)
     base, distance = grid.tour_ends(mission.map.base_cell, pad)
     route, length = shortest_tour(base, cells, distance, start)
     hover = np.zeros(grid.cells)
@@ -79,27 +79,30 @@ def stay_plan(cells: int) -> Plan:
 def home_plan(mission: Mission, start: int, drone: int | None = None) -> Plan:
     """Drone ``drone`` in the air at ``start``, sensing nothing more: straight back to its pad (or the base)."""
     pad = None if drone is None else own_pad(mission, drone)
-    return make_plan([], mission, Grid.of(mission.map), mission.power_of(drone), 0.0, start, pad)
+    return make_plan([], mission, mission.power_of(drone), 0.0, start, pad)
 
 
-def replan_plans(
-    mission: Mission,
-    agent_id: int,
-    seed: int,
-    hover_seconds: float,
-    remaining: list[float],
-    usable_j: float,
-    start: int | None = None,
-) -> list[Plan]:
+@dataclass(frozen=True)
+class Leftover:
+    """What a re-planning round plans over for one drone: the seconds each cell still needs, the
+    energy its battery still has to spend, and the cell where it hovers (None: on the ground)."""
+
+    remaining: list[float]
+    usable_j: float
+    start: int | None = None
+
+    @property
+    def candidates(self) -> list[int]:
+        return [c for c, need in enumerate(self.remaining) if need > 1e-9]
+
+
+def replan_plans(mission: Mission, agent_id: int, seed: int, hover_seconds: float, left: Leftover) -> list[Plan]:
     """A re-planning round's plans: over the cells still to sense, within the battery left, plus
-    "stay" (on the ground), or "fly home" for a drone hovering in the air at cell ``start``."""
-    cells = len(remaining)
-    candidates = [c for c, need in enumerate(remaining) if need > 1e-9]
-    plans = [stay_plan(cells) if start is None else home_plan(mission, start, agent_id)]
-    if candidates and usable_j > 0:
-        plans += generate_plans(
-            mission, agent_id, seed, hover_seconds, candidates=candidates, usable_j=usable_j, strict=False, start=start
-        )
+    "stay" (on the ground), or "fly home" for a drone hovering in the air at cell ``left.start``."""
+    start = left.start
+    plans = [stay_plan(len(left.remaining)) if start is None else home_plan(mission, start, agent_id)]
+    if left.candidates and left.usable_j > 0:
+        plans += generate_plans(mission, agent_id, seed, hover_seconds, left)
     return plans
 
 
@@ -108,27 +111,26 @@ def generate_plans(
     agent_id: int,
     seed: int | None = None,
     hover_seconds: float | None = None,
-    candidates: list[int] | None = None,
-    usable_j: float | None = None,
-    strict: bool = True,
-    start: int | None = None,
+    left: Leftover | None = None,
 ) -> list[Plan]:
     """``plans.count`` plans of agent ``agent_id``; raises ``MissionError`` if the battery forbids it.
 
     ``hover_seconds`` overrides ``plans.hover_seconds`` (a re-planning round stretches it so that
-    fewer drones keep the swarm's sensing capacity); ``candidates`` and ``usable_j`` restrict the
-    cells and the energy (the cells still to sense, the battery left). With ``strict=False``
-    fewer cells than ``plans.min_cells`` are allowed, and fewer plans if the battery allows few.
-    ``start`` is the cell of a drone hovering in the air: its plans are paths from there to the base.
+    fewer drones keep the swarm's sensing capacity). ``left`` restricts the cells and the energy to
+    what a re-planning round has (the cells still to sense, the battery left); then fewer cells than
+    ``plans.min_cells`` are allowed, and fewer plans if the battery allows few, and the plans of a
+    drone hovering in the air are paths from its cell to the base.
     """
     spec = mission.plans
     hover = spec.hover_seconds if hover_seconds is None else hover_seconds
-    grid = Grid.of(mission.map)
     power = mission.power_of(agent_id)
     pad = own_pad(mission, agent_id)
-    if candidates is None:
+    strict, start = left is None, None if left is None else left.start
+    if left is None:
         requirements = mission.requirements()
         candidates = [cell for cell, need in enumerate(requirements) if need > 0]
+    else:
+        candidates = left.candidates
     if spec.min_cells > len(candidates) and strict:
         raise MissionError(
             f"plans.min_cells: {spec.min_cells} cells per plan, but only {len(candidates)} cells require sensing"
@@ -136,7 +138,7 @@ def generate_plans(
     high = min(spec.max_cells, len(candidates))
     low = min(spec.min_cells, high)
     rng = agent_rng(spec.seed if seed is None else seed, agent_id)
-    usable = mission.drone.usable_energy_j if usable_j is None else usable_j
+    usable = mission.drone.usable_energy_j if left is None else left.usable_j
     plans: list[Plan] = []
     draws = 0
     while len(plans) < spec.count:
@@ -150,7 +152,7 @@ def generate_plans(
             )
         k = int(rng.integers(low, high + 1))
         cells = sorted(int(c) for c in rng.choice(candidates, size=k, replace=False))
-        plan = make_plan(cells, mission, grid, power, hover, start, pad)
+        plan = make_plan(cells, mission, power, hover, start, pad)
         if plan.energy_j <= usable:
             plans.append(plan)
     return plans

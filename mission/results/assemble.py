@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -41,13 +42,20 @@ def read_agent_records(agents_out: Path, drones: list[int]) -> dict[int, list[di
     }
 
 
+@dataclass(frozen=True)
+class Overrides:
+    """What the command line changed from the mission file (None: the file's value)."""
+
+    beta: float | None = None
+    seed: int | None = None
+
+
 def assemble(
     mission: Mission,
     out: Path,
     epos_seconds: float,
     mesh: dict[str, Any],
-    beta: float | None = None,
-    seed: int | None = None,
+    overrides: Overrides = Overrides(),
     flying: bool = False,
 ) -> dict[str, Any]:
     """Build the ``plan`` run folder in ``out`` from the agents' own records (plans, iterations, flights).
@@ -55,6 +63,7 @@ def assemble(
     ``mesh`` describes how the processes were laid out (``processes``, ``agents_per_process``,
     ``mode``); it goes into ``results.json: epos.mesh`` with the traffic the agents counted.
     """
+    beta, seed = overrides.beta, overrides.seed
     params = epos_params(mission, beta)
     required = np.asarray(mission.requirements(), dtype=np.float64)
     agents_out = out / "agents"

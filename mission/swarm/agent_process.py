@@ -28,16 +28,16 @@ import numpy as np
 
 from swarmsense.agents.agent import EposAgent, IterationRecord
 from swarmsense.agents.costs import GlobalCost
-from swarmsense.agents.mesh_bus import BusReport, MeshBus, RoundConfig, RoundFailed
+from swarmsense.agents.mesh_bus import BusHooks, BusReport, MeshBus, RoundConfig, RoundFailed
 from swarmsense.agents.params import EposParams
 from swarmsense.agents.run import build_hosted_agents
 from swarmsense.mission.flight.executor import Flight, FlightResult, map_summary
 from swarmsense.mission.model.mission_file import Mission, MissionError
-from swarmsense.mission.model.plans import Plan, epos_inputs, epos_params, generate_plans, replan_plans
+from swarmsense.mission.model.plans import Leftover, Plan, epos_inputs, epos_params, generate_plans, replan_plans
 from swarmsense.mission.model.power import power_model
 from swarmsense.mission.results.records import RecordWriter, agent_dir, plan_to_json, write_plans_json
 from swarmsense.mission.swarm.airspace_board import AirspaceBoard
-from swarmsense.mission.swarm.flying_phase import Hangar, listen_for_trips
+from swarmsense.mission.swarm.flying_phase import Hangar, Outlet, listen_for_trips, send_telemetry
 from swarmsense.mission.swarm.monitor import GRACE_S, MissionMonitor
 from swarmsense.mission.swarm.records_feed import RecordsFeed
 from swarmsense.mission.swarm.stopping import Stop, handle_stop_signals
@@ -329,12 +329,11 @@ class AgentProcess:
                 # Off the event loop: drawing plans for a nearly spent battery takes ~0.4 s
                 # (most draws rejected), and the keeper must keep this drone in the air.
                 # (Drones on the ground plan on the loop, as before: nothing to keep up.)
-                self.plans[d] = await asyncio.to_thread(
-                    replan_plans, mission, d, seed + run, hover, list(target), usable, held.cell
-                )
+                left = Leftover(list(target), usable, held.cell)
+                self.plans[d] = await asyncio.to_thread(replan_plans, mission, d, seed + run, hover, left)
             elif d in self.battery_left:
                 usable = _budget(mission, self.battery_left[d], 0.0)
-                self.plans[d] = replan_plans(mission, d, seed + run, hover, list(target), usable)
+                self.plans[d] = replan_plans(mission, d, seed + run, hover, Leftover(list(target), usable))
             else:
                 self.plans[d] = generate_plans(mission, d, seed + run, hover)
             write_plans_json(agent_dir(self.out, d) / "plans.json", self.plans[d])
@@ -351,8 +350,8 @@ class AgentProcess:
             self.members, self.hosted, round_params(self.params, run != first), target
         )
         self.root = max(self.members)
-        self.bus = bus = MeshBus(self.mesh, self.keys, agents, self.members, this_round,
-                                 on_iteration=self._on_iteration, on_joined=self._on_joined)  # fmt: skip
+        hooks = BusHooks(self._on_iteration, self._on_joined)
+        self.bus = bus = MeshBus(self.mesh, self.keys, agents, self.members, this_round, hooks)
         await _cancel(self.between)
         planning = asyncio.create_task(self._planning_telemetry(self.drones))
         planning_began = asyncio.get_running_loop().time()
@@ -447,8 +446,7 @@ class AgentProcess:
                 body = {**flight.snapshot(), "epos": dict(self.progress)}
             else:
                 body = {"state": state, "epos": dict(self.progress), "map": map_summary(self.mission)}
-            self.writers[drone].write("telemetry", run=run, drone=drone, **body)
-            self.mesh.put(self.keys.telemetry(drone), pack(self.keys.mission, run, 0, drone, body))
+            send_telemetry(Outlet(self.mesh, self.keys, self.writers[drone]), run, drone, body)
 
 
 def _budget(mission: Mission, battery_percent: int, hover_s: float) -> float:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from swarmsense.mission.flight.deconflict import Span
+from swarmsense.mission.flight.deconflict import Trip
 from swarmsense.mission.swarm.airspace_board import AirspaceBoard
 from swarmsense.transport.bridge import Mesh
 from swarmsense.transport.envelope import pack
@@ -18,17 +18,15 @@ from swarmsense.transport.keys import KeySpace
 
 
 class DroneClaim:
-    def __init__(
-        self, board: AirspaceBoard, mesh: Mesh, keys: KeySpace, run: int, drone: int, spans: list[Span], airborne: bool
-    ) -> None:
+    def __init__(self, board: AirspaceBoard, mesh: Mesh, keys: KeySpace, run: int, drone: int, trip: Trip) -> None:
         self.board = board
         self.mesh = mesh
         self.keys = keys
         self.run = run
         self.drone = drone
         self.round = board.round
-        self.spans = spans
-        self.airborne = airborne
+        self.spans = trip.spans
+        self.airborne = trip.airborne
         self.progress = -1
         self.messages = 0
         """Airspace messages this drone put on the mesh (republications included)."""

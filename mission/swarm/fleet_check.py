@@ -25,7 +25,7 @@ from typing import Any
 
 from swarmsense.drivers.base import DroneError
 from swarmsense.drivers.probe import read_reply
-from swarmsense.drivers.tello import TelloDrone, TelloLink
+from swarmsense.drivers.tello import TelloDrone, TelloLink, TelloTiming
 from swarmsense.mission.model.grid import pad_cm
 from swarmsense.mission.model.mission_file import Mission, MissionError
 from swarmsense.mission.model.plans import generate_plans
@@ -112,9 +112,8 @@ async def _check_drone(
 ) -> DroneReport:
     entry = mission.fleet.entry(drone)
     report = DroneReport(drone, entry.host)
-    driver = TelloDrone(
-        f"drone {drone}", entry.host, link, video_port=mission.fleet.ports(drone)[2], response_timeout=timeout_s
-    )
+    timing = TelloTiming(response_timeout=timeout_s)
+    driver = TelloDrone(f"drone {drone}", entry.host, link, video_port=mission.fleet.ports(drone)[2], timing=timing)
     try:
         try:
             await driver.connect()

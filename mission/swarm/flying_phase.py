@@ -20,15 +20,17 @@ from typing import Any
 
 from swarmsense.drivers.base import Drone, DroneError
 from swarmsense.drivers.frame import Frame
-from swarmsense.drivers.tello import TelloDrone, TelloLink
-from swarmsense.mission.flight.deconflict import trip_spans
+from swarmsense.drivers.tello import TelloDrone, TelloLink, TelloTiming
+from swarmsense.mission.flight.deconflict import Trip as Claimed
+from swarmsense.mission.flight.deconflict import TripRoute, trip_spans
 from swarmsense.mission.flight.executor import (
     AIRSPACE_POLL_S,
     VERTICAL_SPEED_CM_S,
     Flight,
+    FlightIO,
     FlightResult,
-    FlightState,
 )
+from swarmsense.mission.flight.trip_rules import FlightState
 from swarmsense.mission.flight.turns import TripGate
 from swarmsense.mission.model.mission_file import Mission
 from swarmsense.mission.model.plans import Plan, home_plan
@@ -121,12 +123,17 @@ class Hangar:
                 if monitor.flights[d].holding:
                     self.held[d] = monitor.flights[d]
         finally:
-            for drone_id, drone in drones.items():
-                if drone_id not in self.held:
-                    await drone.close()
-            if not self.held:
-                link.close()
+            await self._let_go(drones, link)
         return results
+
+    async def _let_go(self, drones: dict[int, Drone], link: TelloLink) -> None:
+        """Close the connections of the drones that are not held in the air, and the shared link
+        once no drone of this process is held."""
+        for drone_id, drone in drones.items():
+            if drone_id not in self.held:
+                await drone.close()
+        if not self.held:
+            link.close()
 
     def _connect(self, drone_id: int, link: TelloLink) -> TelloDrone:
         entry = self.mission.fleet.entry(drone_id)
@@ -135,8 +142,7 @@ class Hangar:
             entry.host,
             link,
             video_port=self.mission.fleet.ports(drone_id)[2],
-            time_factor=self.time_factor,
-            keepalive_s=self.mission.execution.keepalive_s,
+            timing=TelloTiming(self.time_factor, keepalive_s=self.mission.execution.keepalive_s),
         )
 
     async def bring_home(self, run: int) -> dict[int, FlightResult]:
@@ -161,9 +167,7 @@ class Hangar:
             trips.append(self._fly_one(Trip(run, d, flight.drone, home, gate, False, None, flight, board)))
         outcomes = await asyncio.gather(*trips)
         link = TelloLink.shared(*self.mission.fleet.ports(hosted[0])[:2])  # the one this process's drones use
-        for d in hosted:
-            await self.held.pop(d).drone.close()
-        link.close()
+        await self._let_go({d: self.held.pop(d).drone for d in hosted}, link)
         return dict(zip(hosted, outcomes, strict=True))
 
     async def _fly_one(self, trip: Trip) -> FlightResult:
@@ -193,8 +197,8 @@ class Hangar:
         publish_event = self._event_sink(trip)
         flight = trip.flight
         if flight is None:
-            flight = Flight(trip.drone_id, trip.drone, self.mission, trip.plan, self.time_factor, publish_event,
-                            trip.capture)  # fmt: skip
+            io = FlightIO(publish_event, trip.capture)
+            flight = Flight(trip.drone_id, trip.drone, self.mission, trip.plan, self.time_factor, io)
         else:
             flight.on_event = publish_event
         flight.save_frame = self._frame_sink(trip, flight)
@@ -204,10 +208,10 @@ class Hangar:
             plan, airborne = trip.plan, flight.holding
             points = [flight.grid.centre_cm(c) for c in plan.route]
             hovers = [float(plan.hover[c]) for c in plan.route]
-            spans = trip_spans(
-                flight.position, points, hovers, flight.pad, flight.speed_cm_s, airborne, flight.parked_up
-            )
-            claim = DroneClaim(trip.board, self.mesh, self.keys, trip.run, trip.drone_id, spans, airborne)
+            start = flight.position if airborne else None
+            route = TripRoute(flight.pad, points, hovers, start, up=flight.parked_up)
+            claimed = Claimed(trip_spans(route, flight.speed_cm_s), airborne)
+            claim = DroneClaim(trip.board, self.mesh, self.keys, trip.run, trip.drone_id, claimed)
             claim.publish()
             flight.airspace = claim
         return flight
@@ -242,10 +246,7 @@ class Hangar:
         return save_frame
 
     def _sample(self, run: int, flight: Flight, writer: RecordWriter) -> None:
-        snapshot = flight.snapshot()
-        drone_id = flight.drone_id
-        writer.write("telemetry", run=run, drone=drone_id, **snapshot)
-        self.mesh.put(self.keys.telemetry(drone_id), pack(self.keys.mission, run, 0, drone_id, snapshot))
+        send_telemetry(Outlet(self.mesh, self.keys, writer), run, flight.drone_id, flight.snapshot())
 
     async def _telemetry(self, run: int, flight: Flight, writer: RecordWriter) -> None:
         while True:
@@ -253,6 +254,21 @@ class Hangar:
             if isinstance(flight.airspace, DroneClaim):
                 flight.airspace.publish()  # again: a lost claim message is replaced within a sample
             await asyncio.sleep(1.0 / self.mission.execution.telemetry_hz)
+
+
+@dataclass(frozen=True)
+class Outlet:
+    """Where a drone's telemetry goes: the mesh (its key-space) and the drone's own records."""
+
+    mesh: Mesh
+    keys: KeySpace
+    writer: RecordWriter
+
+
+def send_telemetry(outlet: Outlet, run: int, drone: int, body: dict[str, Any]) -> None:
+    """One telemetry sample of ``drone``: into its records, and onto the mesh for watchers."""
+    outlet.writer.write("telemetry", run=run, drone=drone, **body)
+    outlet.mesh.put(outlet.keys.telemetry(drone), pack(outlet.keys.mission, run, 0, drone, body))
 
 
 async def _trip(trip: Trip, flight: Flight, wait_timeout: float) -> FlightResult:

@@ -27,7 +27,7 @@ from typing import Any, Protocol
 
 from swarmsense.agents.mesh_bus import RoundConfig
 from swarmsense.mission.model.mission_file import Mission
-from swarmsense.mission.results.assemble import IncompleteRun, assemble
+from swarmsense.mission.results.assemble import IncompleteRun, Overrides, assemble
 from swarmsense.mission.results.records import RecordWriter
 from swarmsense.mission.swarm.children import child_options
 from swarmsense.mission.swarm.stopping import Stop, handle_stop_signals
@@ -327,7 +327,7 @@ async def _launch(mission: Mission, options: LaunchOptions, stop: Stop, watchers
         raise LaunchFailed("\n".join(lines))
     layout = {"processes": len(processes), "agents_per_process": options.agents_per_process, "mode": options.mode}
     try:
-        return assemble(mission, options.out, epos_seconds, layout, options.beta, options.seed, flying)
+        return assemble(mission, options.out, epos_seconds, layout, Overrides(options.beta, options.seed), flying)
     except IncompleteRun as exc:
         raise LaunchFailed(str(exc)) from None
 
@@ -338,7 +338,7 @@ def _stopped(mission, options, processes, epos_seconds, flying, signum: int) -> 
     killed = [drones for drones, proc, _ in processes if proc.returncode in (-signal.SIGKILL, None)]
     layout = {"processes": len(processes), "agents_per_process": options.agents_per_process, "mode": options.mode}
     try:
-        document = assemble(mission, options.out, epos_seconds, layout, options.beta, options.seed, flying)
+        document = assemble(mission, options.out, epos_seconds, layout, Overrides(options.beta, options.seed), flying)
     except IncompleteRun:
         document = None  # stopped while planning: the agents' records are all there is
     line = f"stopped by {name}: every agent landed its drones and ended"
