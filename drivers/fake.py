@@ -86,6 +86,10 @@ class FakeDrone:
         await asyncio.sleep(max(0.0, drone_s) / self.time_factor)
         self._energy_j = max(0.0, self._energy_j - watts * self.drain * drone_s)
 
+    def sag_to(self, percent: float) -> None:
+        """The pack's charge drops to ``percent`` at once (a cell that gave up)."""
+        self._energy_j = self.power.battery_j * percent / 100.0
+
     def sent(self, prefix: str) -> list[str]:
         """The commands sent that start with ``prefix``."""
         return [c for _, c in self.commands if c.startswith(prefix)]
@@ -153,7 +157,13 @@ class FakeDrone:
         await self.land()
 
     async def wait_landed(self, timeout: float) -> None:
-        return None  # (``land`` returns once down)
+        """Until the drone is down (a landing under way takes its time), as the Tello driver waits for
+        its state to say so; a drone still up after ``timeout`` real seconds raises."""
+        deadline = time.monotonic() + timeout
+        while self.flying:
+            if time.monotonic() > deadline:
+                raise DroneUnresponsive(f"{self.name}: still not down after {timeout:g} s")
+            await asyncio.sleep(0.001)
 
     async def query(self, command: str) -> str:
         self._answer(command)

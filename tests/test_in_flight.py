@@ -4,18 +4,16 @@ its new plan without landing."""
 
 from __future__ import annotations
 
-import asyncio
 import itertools
 import json
 
 import pytest
-from meshkit import emulated_drone, write_mission
+from meshkit import write_mission
 from test_flight import Mission
 
-from swarmsense.mission.flight.executor import Flight, FlightIO
 from swarmsense.mission.model.grid import Grid
 from swarmsense.mission.model.mission_file import load_mission
-from swarmsense.mission.model.plans import Leftover, generate_plans, home_plan, make_plan, replan_plans
+from swarmsense.mission.model.plans import Leftover, home_plan, replan_plans
 from swarmsense.mission.model.power import power_model
 from swarmsense.mission.model.tour import shortest_tour
 from swarmsense.mission.results.records import read_records
@@ -59,85 +57,6 @@ def test_a_held_drone_plans_paths_from_its_cell_and_falls_back_to_flying_home(tm
         assert plan.distance_m == pytest.approx(expected)
     only = replan_plans(mission, 1, 9, 13.0, Leftover(remaining, 0.0, start=15))  # no battery left: home only
     assert len(only) == 1 and only[0].route == () and only[0].energy_j == home.energy_j
-
-
-async def _held_flight(tmp_path, then):
-    """Fly drone 1's first plan on an emulated Tello, ask it to hold at its second cell, then ``then(flight)``."""
-    speed = 50.0
-    mission = load_mission(write_mission(tmp_path, drones=1, driver="emulator", host_prefix="127.0.80."))
-    events: list[tuple[str, dict]] = []
-
-    def on_event(kind: str, fields: dict) -> None:
-        events.append((kind, fields))
-        if kind == "cell-reached" and sum(k == "cell-reached" for k, _ in events) == 2:
-            flight.request_hold()  # mid-hover at the second cell: the hover is cut short
-
-    async with emulated_drone(mission, HOST, speed) as (drone, emulator):
-        plan = generate_plans(mission, 1)[0]
-        flight = Flight(1, drone, mission, plan, speed, FlightIO(on_event))
-        held = await flight.fly()
-        await asyncio.sleep(1.0)  # 50 virtual seconds of holding: keepalives keep it up
-        airborne_while_held = emulator.flying
-        second = await then(flight, mission, plan, emulator)
-        return held, second, events, emulator, plan, airborne_while_held
-
-
-@pytest.mark.slow
-async def test_a_held_flight_hovers_in_place_then_flies_its_new_plan_without_landing(tmp_path):
-    async def resume(flight, mission, plan, emulator):
-        power = power_model(mission.drone)
-        return await flight.resume(make_plan([15, 12], mission, power, 13.0, start=flight.cell))
-
-    held, second, events, emulator, plan, airborne = await _held_flight(tmp_path, resume)
-    kinds = [k for k, _ in events]
-    assert held.status == "holding" and airborne
-    assert [v.cell for v in held.visits] == list(plan.route[:2])
-    assert held.visits[1].sensed_s < plan.hover[plan.route[1]]  # the hover was cut short for the re-plan
-    hold = next(f for k, f in events if k == "holding")
-    assert hold["cell"] == plan.route[1] and held.battery_end == hold["battery"]
-    assert kinds.index("holding") < kinds.index("continued") and kinds.count("takeoff") == 1
-    assert second.status == "landed" and sorted(v.cell for v in second.visits) == [12, 15]
-    # The hovering while it waited counts in the continued leg's measured energy.
-    assert second.battery_start == held.battery_end > second.battery_end
-    assert "energy-drift" not in kinds  # the hovering in place is expected energy, not a drift
-    assert len(emulator.executed("takeoff")) == 1 and len(emulator.executed("land")) == 1
-    assert not emulator.flying and emulator.position_cm[:2] == pytest.approx([0, 0], abs=1)
-
-
-@pytest.mark.slow
-async def test_a_land_all_while_holding_lands_the_drone_where_it_hovers(tmp_path):
-    async def land_all(flight, mission, plan, emulator):
-        flight.land_now("land-all")
-        return await flight.go_home()
-
-    held, second, events, emulator, _, _ = await _held_flight(tmp_path, land_all)
-    assert held.status == "holding"
-    assert second.status == "stopped" and second.error == "land-all"
-    assert events[-1][0] == "landed" and not emulator.flying
-    assert emulator.position_cm[:2] != pytest.approx([0, 0], abs=1)  # where it hovered, not at the base
-
-
-@pytest.mark.slow
-async def test_a_battery_at_the_reserve_while_holding_flies_home_without_waiting_for_a_plan(tmp_path):
-    async def sag_then_resume(flight, mission, plan, emulator):
-        emulator.energy_left_j = emulator.config.power.battery_j * 0.14  # the pack sags to 14 %
-        for _ in range(100):  # bounded: the failsafe lands it within seconds
-            if not emulator.flying:
-                break
-            await asyncio.sleep(0.05)
-        landed_before_resume = not emulator.flying
-        power = power_model(mission.drone)
-        result = await flight.resume(make_plan([15, 12], mission, power, 13.0, start=flight.cell))
-        return result, landed_before_resume
-
-    held, (second, landed_before_resume), events, emulator, _, _ = await _held_flight(tmp_path, sag_then_resume)
-    kinds = [k for k, _ in events]
-    assert held.status == "holding" and landed_before_resume
-    assert second.status == "stopped" and second.error == "battery reserve" and not second.visits
-    assert "battery-reserve" in kinds[kinds.index("holding") :]
-    assert events[-1] == ("landed", events[-1][1]) and events[-1][1]["reason"] == "battery reserve"
-    assert emulator.position_cm[:2] == pytest.approx([0, 0], abs=1)  # it flew home first
-    assert len(emulator.executed("takeoff")) == 1
 
 
 @pytest.mark.slow

@@ -18,7 +18,7 @@ from swarmsense.drivers.base import LONGEST_SILENCE_S, Drone
 from swarmsense.drivers.fake import FakeDrone, FakePower
 from swarmsense.mission.flight.executor import AIRSPACE_POLL_S, Flight, FlightIO
 from swarmsense.mission.model.mission_file import Mission, load_mission
-from swarmsense.mission.model.plans import generate_plans
+from swarmsense.mission.model.plans import Plan, generate_plans, make_plan
 
 FACTOR = 1000.0
 
@@ -181,3 +181,76 @@ async def test_a_land_all_while_waiting_for_the_airspace_lands_where_it_hovers(m
     assert result.status == "stopped" and result.error == "land-all"
     assert not drone.flying and not _at_pad(drone)  # where it waited, not at its pad
     assert drone.sent("stop") and len(drone.sent("land")) == 1
+
+
+async def _held_flight(mission: Mission, then):
+    """Fly drone 1's first plan on the fake, ask it to hold at its second cell, then ``then(flight, drone)``."""
+    drone, events = _fake(mission), []
+    flight = _flight(mission, drone, events)
+
+    def on_event(kind: str, fields: dict) -> None:
+        events.append((kind, fields))
+        if kind == "cell-reached" and sum(k == "cell-reached" for k, _ in events) == 2:
+            flight.request_hold()  # mid-hover at the second cell: the hover is cut short
+
+    flight.on_event = on_event
+    held = await asyncio.wait_for(flight.fly(), 5.0)
+    await asyncio.sleep(0.05)  # 50 drone seconds of holding
+    second = await asyncio.wait_for(then(flight, drone), 5.0)
+    return held, second, events, drone
+
+
+def _next_plan(mission: Mission, flight: Flight) -> Plan:
+    return make_plan([15, 12], mission, mission.power_of(1), 13.0, start=flight.cell)
+
+
+async def test_a_held_flight_hovers_in_place_then_flies_its_new_plan_without_landing(mission):
+    async def resume(flight, drone):
+        return await flight.resume(_next_plan(mission, flight))
+
+    held, second, events, drone = await _held_flight(mission, resume)
+    kinds = [k for k, _ in events]
+    plan = generate_plans(mission, 1)[0]
+    assert held.status == "holding" and [v.cell for v in held.visits] == list(plan.route[:2])
+    assert held.visits[1].sensed_s < plan.hover[plan.route[1]]  # the hover was cut short for the re-plan
+    hold = next(f for k, f in events if k == "holding")
+    assert hold["cell"] == plan.route[1] and held.battery_end == hold["battery"]
+    assert kinds.index("holding") < kinds.index("continued") and kinds.count("takeoff") == 1
+    assert second.status == "landed" and sorted(v.cell for v in second.visits) == [12, 15]
+    # The hovering while it waited counts in the continued leg's measured energy.
+    assert second.battery_start == held.battery_end > second.battery_end
+    assert "energy-drift" not in kinds  # the hovering in place is expected energy, not a drift
+    assert len(drone.sent("takeoff")) == 1 and len(drone.sent("land")) == 1
+    assert not drone.flying and _at_pad(drone)
+
+
+async def test_a_land_all_while_holding_lands_the_drone_where_it_hovers(mission):
+    async def land_all(flight, drone):
+        flight.land_now("land-all")
+        return await flight.go_home()
+
+    held, second, events, drone = await _held_flight(mission, land_all)
+    assert held.status == "holding"
+    assert second.status == "stopped" and second.error == "land-all"
+    assert events[-1][0] == "landed" and not drone.flying
+    assert not _at_pad(drone)  # where it hovered, not at the base
+    assert len(drone.sent("land")) == 1
+
+
+async def test_a_battery_at_the_reserve_while_holding_flies_home_without_waiting_for_a_plan(mission):
+    async def sag_then_resume(flight, drone):
+        drone.sag_to(14.0)  # the pack sags below the reserve while the swarm re-plans
+        for _ in range(100):  # bounded: the failsafe lands it within drone seconds
+            if not drone.flying:
+                break
+            await asyncio.sleep(0.01)
+        landed_before_resume = not drone.flying
+        return await flight.resume(_next_plan(mission, flight)), landed_before_resume
+
+    held, (second, landed_before_resume), events, drone = await _held_flight(mission, sag_then_resume)
+    kinds = [k for k, _ in events]
+    assert held.status == "holding" and landed_before_resume
+    assert second.status == "stopped" and second.error == "battery reserve" and not second.visits
+    assert "battery-reserve" in kinds[kinds.index("holding") :]
+    assert events[-1][0] == "landed" and events[-1][1]["reason"] == "battery reserve"
+    assert _at_pad(drone) and len(drone.sent("takeoff")) == 1  # it flew home first, then down
