@@ -21,7 +21,7 @@ import contextlib
 import ipaddress
 import time
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import Any, cast
 
 TELLO_PORT = 8889
 MAX_TARGET = 256
@@ -104,7 +104,8 @@ class _Replies(asyncio.DatagramProtocol):
         """Datagrams from a host not being asked (or not text): dropped."""
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
-        self.transport = transport  # type: ignore[assignment]
+        # A datagram endpoint's transport (asyncio's class for it does not derive from DatagramTransport).
+        self.transport = cast(asyncio.DatagramTransport, transport)
 
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
         queue = self.queues.get(addr[0])

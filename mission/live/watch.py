@@ -258,5 +258,9 @@ async def replay_recording(path: Path, mesh: Mesh, speed: float = 1.0) -> int:
     Membership cannot be put back (it is the agents' own liveliness): it is left out, and so are
     the agents' folders (``records``: what ``report --recording`` reads, not the live view).
     """
-    messages = [m for m in recording_messages(path) if not isinstance(m[2], bool) and not m[1].endswith("/records")]
-    return await _put_paced(mesh, messages, speed)  # type: ignore[arg-type]
+    messages = [
+        (t, key, payload)
+        for t, key, payload in recording_messages(path)
+        if isinstance(payload, bytes) and not key.endswith("/records")
+    ]
+    return await _put_paced(mesh, messages, speed)

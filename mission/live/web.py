@@ -92,7 +92,7 @@ class WebView:
             await self._runner.cleanup()
             raise WebError(f"--web {self.host}:{self.port}: {exc.strerror or exc}") from None
         if self.port == 0:  # (tests: any free port)
-            self.port = site._server.sockets[0].getsockname()[1]  # type: ignore[union-attr]
+            self.port = self._runner.addresses[0][1]
         self._ticker = asyncio.create_task(self._tick())
 
     async def stop(self) -> None:
