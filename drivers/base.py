@@ -13,6 +13,9 @@ from typing import Any, Protocol
 from swarmsense.drivers.frame import Frame
 from swarmsense.drivers.state import DroneState
 
+ACCESS_POINT = "192.168.10.1"
+"""Where a Tello EDU is, out of the box: its own access point (the computer joins the drone's Wi-Fi)."""
+
 MIN_GO_CM = 20
 """A ``go`` must exceed this on at least one axis (SDK: x, y, z in -500..500, not all of them in -20..20)."""
 

@@ -99,6 +99,8 @@ class EmulatedTello(asyncio.DatagramProtocol):
         self.station: tuple[str, str] | None = None
         self._epoch = time.monotonic() if epoch is None else epoch
         self.replies_sent = 0
+        self.replies_lost = 0
+        """Replies the link lost (``Profile.reply_loss``)."""
         self.log: list[LogEntry] = []
         self.stream: VideoStream | None = None
         self.streams_started = 0
@@ -224,6 +226,10 @@ class EmulatedTello(asyncio.DatagramProtocol):
         if self.replies_sent in self.config.faults.drop_replies or self.silent:
             entry.reply = "(dropped)"
             return
+        if self.body.reply_rng.random() < self.config.profile.reply_loss:
+            entry.reply = "(lost)"  # the link's loss, not a fault: the command itself ran
+            self.replies_lost += 1
+            return
         entry.reply = text
         if self.transport is not None:
             self.transport.sendto(text.encode("ascii"), addr)
@@ -245,7 +251,7 @@ class EmulatedTello(asyncio.DatagramProtocol):
         if verb == "rc":
             values = rc_values(args)  # Chosen: a malformed or out-of-range `rc` is ignored (a Tello answers nothing)
             if values is not None:
-                self.body.sticks(values)
+                self.body.sticks(values, self.virtual_s)
             return None  # `rc` is never answered
         if verb in QUERIES:
             return QUERIES[verb](self)
@@ -256,7 +262,11 @@ class EmulatedTello(asyncio.DatagramProtocol):
         motion = motion_of(self.body, verb, args)
         if isinstance(motion, str):
             return motion
-        self.body.begin(motion, self.virtual_s, token)
+        now = self.virtual_s
+        self.body.begin(motion, now, token)
+        # A tick at the motion's very end: the clock's own may be up to a tick away (a whole drone
+        # second at x50), and a short motion's ``ok`` must not wait for it.
+        asyncio.get_running_loop().call_later(self.body.until_motion_ends(now) / self.config.time_factor, self._tick)
         return None
 
     def reboot(self) -> None:
@@ -265,13 +275,14 @@ class EmulatedTello(asyncio.DatagramProtocol):
 
     # ------------------------------------------------------------------ the camera
     def start_stream(self) -> None:
-        if self.stream is not None and self.stream.running:
-            return
+        if not self.config.video or (self.stream is not None and self.stream.running):
+            return  # (in station mode: ``ok``, and no datagram ever comes)
         source = StreamSource(
             destination=lambda: None if self.client is None or self.silent else (self.client[0], self.video_port),
             fps=lambda: self.fps,
             downward=lambda: self.downvision,
-            pose=lambda: (self.pose.x, self.pose.y, self.pose.z, self.pose.yaw),
+            # the picture of where the drone was a moment ago: a Tello's video arrives late
+            pose=lambda: self.body.pose_at(self.virtual_s - self.body.video_latency_s, self.virtual_s),
             sending=self.body.video_alive,
         )
         self.stream = VideoStream(self.config.host, source, self.config.scene)
@@ -290,14 +301,18 @@ class EmulatedTello(asyncio.DatagramProtocol):
         while True:
             until_end = self.body.until_motion_ends(self.virtual_s) / self.config.time_factor
             await asyncio.sleep(min(self.TICK_S, until_end))
-            now = self.virtual_s
-            tick = self.body.advance(now)
-            if tick.fell is not None:
-                self._came_down(tick.fell)
-            self._land_if_quiet(now)
-            if tick.finished is not None:
-                addr, entry = cast(Reply, tick.finished)  # the token ``_handle`` gave the body
-                self._reply(addr, "ok", entry)
+            self._tick()
+
+    def _tick(self) -> None:
+        """The body to now; what that brought: a motion's ``ok``, a drone that came down by itself."""
+        now = self.virtual_s
+        tick = self.body.advance(now)
+        if tick.fell is not None:
+            self._came_down(tick.fell)
+        self._land_if_quiet(now)
+        if tick.finished is not None:
+            addr, entry = cast(Reply, tick.finished)  # the token ``_handle`` gave the body
+            self._reply(addr, "ok", entry)
 
     def _land_if_quiet(self, now: float) -> None:
         """The auto-land: no command heard for ``autoland_s`` (virtual).

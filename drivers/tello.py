@@ -404,9 +404,23 @@ class TelloDrone:
             return self.response_timeout
         return min(self.response_timeout, REPLY_BUDGET_S / self.time_factor)
 
+    async def _asked(self, command: str, timeout: float) -> str:
+        """A query's or a setting's reply, asked once more if the first one was lost.
+
+        A Tello's link loses replies now and then (DJI support: "a high probability of packet loss
+        ... some commands do not return", dji-sdk/Tello-Python #85). Reading or setting again does
+        nothing twice, so one lost reply is not a silent drone; a motion is never resent (``_motion``).
+        The second ask only while the drone's state is fresh (or before the first state packet).
+        """
+        reply = await self._command(command, timeout)
+        if reply.startswith(ABORTED) and not self._abandon.is_set() and (self._latest is None or self.latest()):
+            self.lost_replies.append(command)
+            reply = await self._command(command, timeout)
+        return reply
+
     async def _control(self, command: str, timeout: float | None = None) -> None:
         timeout = timeout or self._reply_timeout()
-        reply = await self._command(command, timeout)
+        reply = await self._asked(command, timeout)
         if reply.startswith(ABORTED):
             raise DroneUnresponsive(f"{self.name}: no reply to {command!r} within {timeout:g} s")
         if reply.strip().lower() != "ok":
@@ -415,8 +429,8 @@ class TelloDrone:
     async def _query(self, command: str, parse: Callable[[str], Any]) -> Any:
         """A read command; a reply that does not parse (a late ``ok`` of an earlier motion) is skipped."""
         timeout = self._reply_timeout()
+        reply = await self._asked(command, timeout)
         deadline = time.monotonic() + timeout
-        reply = await self._command(command, timeout)
         while True:
             if reply.startswith(ABORTED):
                 raise DroneUnresponsive(f"{self.name}: no reply to {command!r}")

@@ -10,9 +10,11 @@ and made as imperfect as a Tello's, without a socket.
 
 from __future__ import annotations
 
+import bisect
 import math
+import random
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Literal
 
 from swarmsense.drivers.base import AUTOLAND_S
@@ -56,6 +58,56 @@ class Faults:
 
 
 @dataclass(frozen=True)
+class Profile:
+    """How far the emulated body is from exact, and where each figure comes from.
+
+    ``EXACT`` is the old world (every motion ends where it was told, no drift, no delay); ``TELLO``
+    is as imperfect as a Tello EDU, by the sources in docs/tello-facts.md ("Source:" a measurement
+    or a claim; "Assumed:" no source was found, chosen on the harsh side: never more forgiving).
+    Random draws come from the drone's own seeded stream, in the order of its commands.
+    """
+
+    name: str = "exact"
+    move_sd: float = 0.0
+    """Standard deviation of a move's length, as a share of it (drawn per move, cut at 2 sd).
+    Source: "told 90 cm, could move 95 or 85", about +-5 % (a DJITelloPy maintainer, issue #200)."""
+    lateral_sd: float = 0.0
+    """Sideways error of a move, as a share of its length. Assumed (no source found)."""
+    turn_sd_deg: float = 0.0
+    """Error of a turn (degrees, sd). Assumed (no source found)."""
+    drift_sd_cm_s: float = 0.0
+    """A hover's wander: a speed per axis drawn at each hover's start (cm/s, sd). Assumed (no
+    source for a Tello over a textured floor; over a plain one, or in low light, it is far larger)."""
+    takeoff_s: float | None = None
+    """Seconds from ``takeoff`` to its ``ok`` (None: the config's). Source: 3.9 s, dji-sdk/Tello-Python #88."""
+    takeoff_height_cm: tuple[float, float] | None = None
+    """The height a takeoff ends at, drawn per drone (None: the config's). Source: 74 cm measured
+    over a pad (dji-sdk/Tello-Python #88); 50-100 cm claimed elsewhere (robagar/tello-asyncio #4)."""
+    land_cm_s: float | None = None
+    """Descent speed of a landing, its own or the auto-land's (None: the config's vertical speed, and an
+    auto-land that is on the floor at once). Source: 1.66 s from a hover (dji-sdk/Tello-Python #88),
+    taken at an 80 cm hover: 48 cm/s."""
+    video_latency_s: tuple[float, float] = (0.0, 0.0)
+    """How late a frame shows its picture (drone s, drawn per stream): the frame sent now shows where
+    the drone was this long ago. Source: 0.3-0.8 s (DJITelloPy #77, #87, #166)."""
+    reply_loss: float = 0.0
+    """Share of replies that never arrive (the command still runs). Source: "a high probability of
+    packet loss ... some commands do not return" (DJI support, Tello-Python #85); the rate is assumed."""
+    ground_temp_c: tuple[int, int] | None = None
+    """The lower reading on the ground, drawn per drone (None: 55 C). Source: ``templ`` 88-93 C, ``temph``
+    90-96 C on healthy drones (state strings in several public repositories)."""
+
+
+EXACT = Profile()
+TELLO = Profile(
+    name="tello", move_sd=0.025, lateral_sd=0.01, turn_sd_deg=1.0, drift_sd_cm_s=0.3, takeoff_s=3.9,
+    takeoff_height_cm=(70.0, 100.0), land_cm_s=48.0, video_latency_s=(0.3, 0.8), reply_loss=0.003,
+    ground_temp_c=(88, 93),
+)  # fmt: skip
+PROFILES = {"exact": EXACT, "tello": TELLO}
+
+
+@dataclass(frozen=True)
 class EmulatorConfig:
     host: str
     power: PowerFigures
@@ -78,6 +130,12 @@ class EmulatorConfig:
     """Where it stands before takeoff, in the map frame (cm)."""
     scene: CameraScene | None = None
     """The sensing map the downward camera sees (None: a plain grey floor)."""
+    profile: Profile = EXACT
+    seed: int = 0
+    """The drone's random stream is seeded by this and its name: a run is repeated by its seed."""
+    video: bool = True
+    """False: the drone is in station mode, and like a Tello EDU joined to a router it answers
+    ``streamon`` with ``ok`` and sends nothing (DJI's FAQ; users in Tello-Python #25, #64)."""
 
 
 @dataclass
@@ -132,6 +190,33 @@ class Motion:
         return s.x + d[0] * share, s.y + d[1] * share, s.z + d[2] * share
 
 
+def _cut(rng: random.Random, sd: float) -> float:
+    """A normal draw of standard deviation ``sd``, cut at 2 sd (0 when ``sd`` is 0, with no draw)."""
+    return 0.0 if sd <= 0 else max(-2 * sd, min(2 * sd, rng.gauss(0.0, sd)))
+
+
+def imperfect(motion: Motion, profile: Profile, rng: random.Random) -> Motion:
+    """``motion`` as the drone really flies it: its length off by a few per cent, a little sideways,
+    its turn off by a degree or so (``Profile``). Takeoffs and landings end where they must."""
+    if motion.takeoff or motion.land:
+        return motion
+    turn = motion.turn + _cut(rng, profile.turn_sd_deg) if motion.turn else 0.0
+    scale, side = 1.0 + _cut(rng, profile.move_sd), _cut(rng, profile.lateral_sd)
+    if motion.path is not None:
+        start, path = motion.start, motion.path
+
+        def scaled(share: float) -> Point3:
+            x, y, z = path(share)
+            return start.x + (x - start.x) * scale, start.y + (y - start.y) * scale, start.z + (z - start.z) * scale
+
+        return replace(motion, path=scaled, turn=turn)
+    dx, dy, dz = motion.delta
+    across = math.hypot(dx, dy)
+    if across > 0:  # sideways: perpendicular to the horizontal path, a share of its length
+        dx, dy = dx * scale - dy * side, dy * scale + dx * side
+    return replace(motion, delta=(dx, dy, dz * scale), turn=turn)
+
+
 @dataclass
 class _Running:
     motion: Motion
@@ -179,6 +264,25 @@ class TelloBody:
         self._running: _Running | None = None
         self._sagged = False
         self._physics_s: float | None = None
+        profile = config.profile
+        name = config.drone_id if config.drone_id is not None else config.host
+        self.rng = random.Random(f"{config.seed}:{name}")
+        """The drone's own random stream: its imperfections, in the order of its commands."""
+        self.reply_rng = random.Random(f"{config.seed}:{name}:replies")
+        low, high = profile.takeoff_height_cm or (config.takeoff_height_cm, config.takeoff_height_cm)
+        self.takeoff_height_cm = self.rng.uniform(low, high)
+        self.takeoff_s = profile.takeoff_s if profile.takeoff_s is not None else config.takeoff_s
+        self.land_cm_s = profile.land_cm_s if profile.land_cm_s is not None else config.vertical_speed_cm_s
+        self.ground_temp_c = self.rng.randint(*profile.ground_temp_c) if profile.ground_temp_c else 55
+        self.video_latency_s = self.rng.uniform(*profile.video_latency_s)
+        self._drift = (0.0, 0.0)
+        """The hover's wander now (cm/s, map frame), drawn when a hover begins."""
+        self._falling = False
+        """Coming down by itself (the auto-land, an empty battery): a descent no command ends."""
+        self.keyframes: list[tuple[float, float, float, float, float]] = []
+        """(t, x, y, z, yaw) wherever the pose's course changes: between two, it is linear."""
+        self.airborne: list[list[float]] = []
+        """[takeoff s, touchdown s] of each flight (the last one open while it flies: one element)."""
 
     # ------------------------------------------------------------------ what it is
     @property
@@ -188,6 +292,10 @@ class TelloBody:
     def set_flying(self, value: bool, now_s: float) -> None:
         if value != self._flying:
             self.flight_changed_s = now_s
+            if value:
+                self.airborne.append([now_s])
+            elif self.airborne:
+                self.airborne[-1].append(now_s)
         self._flying = value
 
     @property
@@ -202,8 +310,10 @@ class TelloBody:
 
     @property
     def temperatures(self) -> tuple[int, int]:
-        """Chosen: 55/58 C cold, rising towards 85/88 C with motor time (time constant 4 min)."""
-        low = 55 + 30 * (1 - math.exp(-self.motor_time_s / 240.0))
+        """(templ, temph): the ground reading (``Profile.ground_temp_c``; exact: 55 C), rising with motor
+        time (time constant 4 min) to 85 C or 3 C more, whichever is higher. Chosen; temph is 3 C more."""
+        ground = self.ground_temp_c
+        low = ground + max(3, 85 - ground) * (1 - math.exp(-self.motor_time_s / 240.0))
         return int(low), int(low) + 3
 
     def tilt(self) -> tuple[int, int]:
@@ -230,27 +340,45 @@ class TelloBody:
         if motion.takeoff:
             self.takeoff_at_s = now_s
             self.set_flying(True, now_s)
-        self.moving = True
+        motion = imperfect(motion, self.config.profile, self.rng)
+        self._keyframe(now_s)
+        self.moving, self._drift = True, (0.0, 0.0)
         self._running = _Running(motion, now_s, token, motion.at(0.0), now_s)
 
-    def stop(self) -> None:
+    def stop(self, now_s: float | None = None) -> None:
         """``stop``: the motion under way ends where the drone is (unanswered); it hovers."""
+        if self._falling:
+            return  # (a drone coming down by itself goes on down)
         self._running = None
         self.moving, self.rc, self.velocity = False, (0, 0, 0, 0), (0.0, 0.0, 0.0)
+        if now_s is not None:
+            self._keyframe(now_s)
 
     def cut_motors(self, now_s: float) -> None:
         """``emergency``: motors off at once, the drone drops to the floor where it is."""
+        self._falling = False
         self.stop()
         self.set_flying(False, now_s)
         self.pose.z = 0.0
+        self._keyframe(now_s)
 
     def fall_quiet(self, now_s: float) -> None:
-        """It lands by itself (a Tello descends slowly; this one at once); a motion under way ends unanswered."""
-        self.cut_motors(now_s)
+        """It lands by itself; a motion under way ends unanswered. A Tello descends (``Profile.land_cm_s``);
+        the exact profile is on the floor at once."""
+        if self.config.profile.land_cm_s is None:
+            self.cut_motors(now_s)
+            return
+        if self._falling:
+            return
+        self.stop(now_s)
+        z = self.pose.z
+        self.begin(Motion(self.pose.copy(), z / self.land_cm_s, (0.0, 0.0, -z), land=True), now_s, None)
+        self._falling = True
 
-    def sticks(self, values: tuple[int, int, int, int]) -> None:
+    def sticks(self, values: tuple[int, int, int, int], now_s: float) -> None:
         """``rc``: taken only in the air and between motions."""
         if self.flying and self._running is None:
+            self._keyframe(now_s)
             self.rc = values
 
     # ------------------------------------------------------------------ the clock
@@ -269,12 +397,13 @@ class TelloBody:
         dt = now_s - last
         if self.flying:
             self._follow_sticks(dt)
+            self._wander(dt)
             self._drain(dt)
         sag = self.config.faults.battery_sag
         if sag is not None and not self._sagged and now_s >= sag[0]:
             self._sagged = True
             self.energy_left_j = max(0.0, self.energy_left_j - self.config.power.battery_j * sag[1] / 100.0)
-        if self.flying and self.energy_left_j <= 0:
+        if self.flying and self.energy_left_j <= 0 and not self._falling:
             self.fall_quiet(now_s)
             tick.fell = "(battery empty: landing)"
         return tick
@@ -304,12 +433,66 @@ class TelloBody:
         self.pose.yaw = signed(motion.start.yaw + motion.turn)
         if motion.land:
             self.set_flying(False, now_s)
-            self.pose.z = 0.0
+            self.pose.z, self._falling = 0.0, False
         self._running = None
         self.moving, self.velocity = False, (0.0, 0.0, 0.0)
+        self._keyframe(now_s)
+        if self.flying:  # a hover begins: it wanders at a speed of its own
+            sd = self.config.profile.drift_sd_cm_s
+            self._drift = (_cut(self.rng, sd), _cut(self.rng, sd))
         if self.config.autoland_from == "finished":
             self.quiet_since_s = max(self.quiet_since_s, now_s)
         return running.token
+
+    def _wander(self, dt: float) -> None:
+        """A hover's drift (none while a motion or the sticks move it)."""
+        if self._running is None and not any(self.rc) and self._drift != (0.0, 0.0):
+            self.pose.x += self._drift[0] * dt
+            self.pose.y += self._drift[1] * dt
+
+    # ------------------------------------------------------------------ the true track
+    def _keyframe(self, now_s: float) -> None:
+        pose = self.pose
+        if self.keyframes and self.keyframes[-1][0] > now_s:
+            return  # (never back in time)
+        self.keyframes.append((now_s, pose.x, pose.y, pose.z, pose.yaw))
+
+    def pose_at(self, t_s: float, now_s: float) -> tuple[float, float, float, float]:
+        """Where the drone truly was at drone time ``t_s`` (<= ``now_s``): (x, y, z, yaw), map frame."""
+        last = self.keyframes[-1] if self.keyframes else None
+        if last is None or t_s >= last[0]:
+            return self._now_at(t_s, now_s)
+        times = [k[0] for k in self.keyframes]
+        i = bisect.bisect_right(times, t_s)
+        if i == 0:
+            return self.keyframes[0][1:]
+        a, b = self.keyframes[i - 1], self.keyframes[i]
+        share = 0.0 if b[0] <= a[0] else (t_s - a[0]) / (b[0] - a[0])
+        x, y, z, yaw = (a[k] + (b[k] - a[k]) * share for k in range(1, 5))
+        return x, y, z, yaw
+
+    def _now_at(self, t_s: float, now_s: float) -> tuple[float, float, float, float]:
+        """Since the last keyframe: the motion under way at ``t_s``, or the pose now less the wander since."""
+        running, pose = self._running, self.pose
+        if running is not None:
+            motion = running.motion
+            share = min(1.0, max(0.0, (t_s - running.began_s) / motion.duration_s)) if motion.duration_s else 1.0
+            x, y, z = motion.at(share)
+            return x, y, z, motion.start.yaw + motion.turn * share
+        back = max(0.0, now_s - t_s)
+        return pose.x - self._drift[0] * back, pose.y - self._drift[1] * back, pose.z, pose.yaw
+
+    def track(self, now_s: float, step_s: float = 0.2) -> list[list[float]]:
+        """The true pose while airborne, every ``step_s`` drone seconds and at every keyframe in between."""
+        out: list[list[float]] = []
+        for flight in self.airborne:
+            begin, end = flight[0], flight[1] if len(flight) > 1 else now_s
+            times = {begin + k * step_s for k in range(int((end - begin) / step_s) + 1)}
+            times |= {k[0] for k in self.keyframes if begin <= k[0] <= end} | {end}
+            for t in sorted(times):
+                x, y, z, yaw = self.pose_at(t, now_s)
+                out.append([round(t, 3), round(x, 2), round(y, 2), round(z, 2), round(signed(yaw), 2)])
+        return out
 
     def _drain(self, dt: float) -> None:
         power = self.config.power

@@ -49,6 +49,8 @@ class DroneView(Protocol):
     station: tuple[str, str] | None
 
     @property
+    def virtual_s(self) -> float: ...
+    @property
     def pose(self) -> Pose: ...
     @property
     def height_cm(self) -> float: ...
@@ -155,7 +157,7 @@ SETTINGS: dict[str, Setting] = {
     "downvision": _set_downvision,
     "port": _set_ports,
     "speed": _set_speed,
-    "stop": lambda t, args: _ok(t.body.stop),
+    "stop": lambda t, args: _ok(lambda: t.body.stop(t.virtual_s)),
     "setfps": _set_fps,
     # Accepted; x264 keeps its rate and the picture its size.
     "setbitrate": lambda t, args: "ok" if (v := ints(args, 1)) is not None and 0 <= v[0] <= 5 else "error",
@@ -179,12 +181,12 @@ SETTINGS: dict[str, Setting] = {
 def _takeoff(body: TelloBody, args: list[str]) -> Motion | str:
     if body.flying or body.battery < MIN_TAKEOFF_BATTERY:
         return "error"
-    rise = body.config.takeoff_height_cm - body.pose.z
-    return Motion(body.pose.copy(), body.config.takeoff_s, (0.0, 0.0, rise), takeoff=True)
+    rise = body.takeoff_height_cm - body.pose.z
+    return Motion(body.pose.copy(), body.takeoff_s, (0.0, 0.0, rise), takeoff=True)
 
 
 def _land(body: TelloBody, args: list[str]) -> Motion | str:
-    return Motion(body.pose.copy(), body.pose.z / body.config.vertical_speed_cm_s, (0.0, 0.0, -body.pose.z), land=True)
+    return Motion(body.pose.copy(), body.pose.z / body.land_cm_s, (0.0, 0.0, -body.pose.z), land=True)
 
 
 def _turn(sign: int) -> MotionOf:

@@ -202,7 +202,8 @@ def test_swarmsense_report_regenerates_everything_from_the_records_alone(demo, t
             del drone[key]
     (run / "results.json").write_text(json.dumps(document))
     assert main(["report", str(run)]) == 0
-    assert len(_figures(run / "report")) == 5 and (run / "report" / "index.html").is_file()
+    # (five figures, and the truth beside the belief: the emulator's log is in the folder)
+    assert len(_figures(run / "report")) == 6 and (run / "report" / "index.html").is_file()
     assert (run / "report" / "mosaic.png").read_bytes() == (out / "coordinated" / "report" / "mosaic.png").read_bytes()
     rebuilt = json.loads((run / "results.json").read_text())
     assert rebuilt["drones"] == _results(out, "coordinated")["drones"]
@@ -421,3 +422,20 @@ def test_the_demo_records_each_case_in_mcap_with_its_pictures(demo):
         images = [m for m in messages if m[1] == "foxglove.CompressedImage"]
         assert images and all(base64.b64decode(m[4]["data"]).startswith(b"\xff\xd8") for m in images)
         assert topics["swarmsense/paper/membership"] >= 10
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", ["coordinated", "greedy"])
+def test_the_true_track_is_kept_beside_the_belief_and_the_exact_world_keeps_them_together(demo, case):
+    """``emulator.json`` holds each drone's true track; ``results.json: position_error`` compares it with
+    where the agent believed its drone was at each sensed cell. The demo's world is exact: whole-cm
+    ``go`` steps keep belief and truth within a centimetre."""
+    out, _ = demo
+    log = json.loads((out / case / "emulator.json").read_text())
+    tracks = {d["drone"]: d["track"] for host, d in log.items() if host != "airspace"}
+    flown = [t for t in tracks.values() if t]
+    assert flown and all(len(t) >= 5 * (t[-1][0] - t[0][0]) for t in flown)  # 5 samples a drone second
+    errors = _results(out, case)["position_error"]
+    with (out / case / "data" / "visits.csv").open() as handle:
+        visits = [r for r in csv.DictReader(handle) if float(r["sensed_s"]) > 0]
+    assert errors["cells"] == len(visits) and errors["max_cm"] < 1.0

@@ -128,6 +128,42 @@ async def test_fleet_check_names_a_drone_whose_serial_is_not_the_missions(tmp_pa
     assert lines == ["drone 2: serial: the drone at 127.0.0.2 is 0TQZEMU00002, the mission says X1"]
 
 
+def test_a_drone_found_on_a_router_is_in_station_mode_and_one_at_its_own_access_point_is_not(tmp_path):
+    """``fleet scan --write``: a Tello found on the lab's network was put there by ``fleet station``
+    (no video then); the one at 192.168.10.1 is on its own Wi-Fi; an emulator on loopback keeps its mode."""
+    from swarmsense.mission.model.fleet_toml import write_fleet
+
+    path = tmp_path / "lab.toml"
+    path.write_text(EXAMPLE.read_text())
+    found = [("192.168.1.23", "SER01"), ("192.168.10.1", "SER02"), ("127.0.0.3", "SER03")]
+    write_fleet(path, found)
+    written = {e.serial: e for e in load_mission(path).fleet.drones}
+    assert written["SER01"].network == "station" and written["SER02"].network == "ap"
+    assert written["SER03"].network == "ap"
+    assert 'network = "station"' in path.read_text()
+
+
+@pytest.mark.slow
+async def test_fleet_check_asks_video_in_ap_mode_only_and_refuses_a_stream_that_does_not_start(tmp_path):
+    """In station mode a Tello sends no video: the check does not ask it. In access-point mode a drone
+    whose stream does not start (here: one that answers ``streamon`` and sends nothing) fails it."""
+    text = EXAMPLE.read_text().replace(
+        '{ id = 2, host = "127.0.0.2" }', '{ id = 2, host = "127.0.0.2", network = "station" }'
+    )
+    path = tmp_path / "m.toml"
+    path.write_text(text)
+    mission = load_mission(path)
+    configs = emulator_configs(mission, 1.0)
+    assert not configs[1].video and configs[0].video  # the emulated drone 2 sends no video, as a Tello would not
+    configs[2] = dataclasses.replace(configs[2], video=False)  # drone 3: said to be "ap", yet no stream
+    async with EmulatedFleet(configs):
+        reports = await check_fleet(mission, timeout_s=0.5, bind_host="127.0.0.1")
+    lines = [f.line() for r in reports for f in r.failures]
+    assert lines == [f"drone 3: video: no frame on port {mission.fleet.ports(3)[2]} within 3 s"]
+    two = next(r for r in reports if r.drone == 2)
+    assert two.network == "station" and two.frame_s is None and not two.failures
+
+
 async def test_station_mode_is_asked_of_an_access_point_only_unless_told(capsys):
     mission = load_mission(EXAMPLE)
     assert main(["fleet", "station", "lab-wifi", "secret", "--host", "127.0.0.1"]) == 2  # not 192.168.10.1

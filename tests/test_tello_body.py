@@ -3,11 +3,12 @@ refusals, advanced by a clock the test holds (drone seconds), in milliseconds.""
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import pytest
 
-from swarmsense.drivers.tello_body import EmulatorConfig, Faults, Motion, PowerFigures, TelloBody
+from swarmsense.drivers.tello_body import TELLO, EmulatorConfig, Faults, Motion, PowerFigures, TelloBody
 from swarmsense.drivers.tello_sdk import motion_of
 
 POWER = PowerFigures(hover_w=30.0, maneuver_w=40.0, battery_j=15000.0, deviation=0.0)
@@ -107,7 +108,7 @@ def test_sticks_move_the_drone_between_motions_and_a_command_takes_them_over():
     body = _body()
     body.advance(0.0)
     _fly(body, motion_of(body, "takeoff", []), 0.0)
-    body.sticks((0, 50, 0, 0))  # forward at 50 cm/s
+    body.sticks((0, 50, 0, 0), 3.0)  # forward at 50 cm/s
     body.advance(3.0)
     body.advance(5.0)
     assert body.pose.y == pytest.approx(150.0)  # 2 s x 50 cm/s from the pad's y = 50
@@ -129,3 +130,79 @@ def test_emergency_drops_the_drone_and_ends_its_motion_unanswered():
     body.cut_motors(3.5)
     assert not body.flying and body.pose.z == 0.0 and not body.busy
     assert body.advance(10.0).finished is None and body.flight_changed_s == 3.5
+
+
+def _tello(seed: int = 0, **config) -> TelloBody:
+    return _body(profile=TELLO, seed=seed, **config)
+
+
+def _square(body: TelloBody) -> float:
+    """Take off, then four ``forward 100`` + ``cw 90``; the end time."""
+    body.advance(0.0)
+    now = _fly(body, motion_of(body, "takeoff", []), 0.0)
+    for _ in range(4):
+        now = _fly(body, motion_of(body, "forward", ["100"]), now)
+        now = _fly(body, motion_of(body, "cw", ["90"]), now)
+    return now
+
+
+def test_a_square_ends_exactly_on_the_pad_with_the_exact_profile_and_a_few_cm_off_as_a_tello():
+    exact = _body()
+    _square(exact)
+    assert (exact.pose.x, exact.pose.y) == pytest.approx((100.0, 50.0), abs=1e-9)
+    misses = []
+    for seed in range(5):
+        body = _tello(seed)
+        _square(body)
+        misses.append(math.dist((body.pose.x, body.pose.y), (100.0, 50.0)))
+    assert all(0.1 < miss < 20.0 for miss in misses), misses  # off, by a plausible few cm
+    assert len({round(m, 6) for m in misses}) == 5  # each seed its own
+    again = _tello(3)
+    _square(again)
+    assert math.dist((again.pose.x, again.pose.y), (100.0, 50.0)) == pytest.approx(misses[3])  # repeatable
+
+
+def test_a_tello_move_is_within_its_stated_error_and_a_hover_wanders():
+    body = _tello(7)
+    body.advance(0.0)
+    now = _fly(body, motion_of(body, "takeoff", []), 0.0)
+    assert now == pytest.approx(3.9) and 70.0 <= body.pose.z <= 100.0  # its takeoff, time and height
+    y0 = body.pose.y
+    now = _fly(body, motion_of(body, "forward", ["100"]), now)
+    assert 90.0 <= body.pose.y - y0 <= 110.0 and body.pose.y - y0 != 100.0  # +-2 sd of 2.5 %
+    here = (body.pose.x, body.pose.y)
+    body.advance(now + 20.0)
+    assert 0.0 < math.dist(here, (body.pose.x, body.pose.y)) <= 20.0 * 0.6 * math.sqrt(2) + 1e-9
+
+
+def test_a_tello_that_lands_by_itself_descends_and_is_in_the_air_meanwhile():
+    body = _tello()
+    body.advance(0.0)
+    now = _fly(body, motion_of(body, "takeoff", []), 0.0)
+    z = body.pose.z
+    body.fall_quiet(now)
+    assert body.flying and body.busy and motion_of(body, "up", ["50"]) == "error busy"
+    body.advance(now + 0.5)
+    assert body.flying and 0 < body.pose.z < z
+    tick = body.advance(now + z / 48.0 + 0.01)
+    assert not body.flying and body.pose.z == 0.0 and tick.finished is None  # no reply: nobody asked
+
+
+def test_the_true_track_is_sampled_while_airborne_and_the_past_pose_is_interpolated():
+    body = _tello(2)
+    end = _square(body)
+    body.advance(end + 2.0)
+    track = body.track(end + 2.0)
+    times = [t for t, *_ in track]
+    assert times[0] == pytest.approx(0.0) and times[-1] == pytest.approx(end + 2.0)
+    assert len(track) >= 5 * (end + 2.0)  # at least 5 samples per drone second
+    assert all(b > a for a, b in itertools.pairwise(times))
+    x, y, _, yaw = body.pose_at(3.9 + 0.5, end + 2.0)  # half way through the first forward move (1 s)
+    assert 45.0 < y - 50.0 < 55.0 and abs(x - 100.0) < 2.0 and yaw == pytest.approx(0.0)
+    assert body.pose_at(end + 2.0, end + 2.0)[:3] == pytest.approx(track[-1][1:4], abs=0.01)
+
+
+def test_a_tello_reads_near_90_c_on_the_ground():
+    temps = [_tello(seed).temperatures for seed in range(10)]
+    assert all(88 <= low <= 93 and 91 <= high <= 96 for low, high in temps)
+    assert _body().temperatures == (55, 58)

@@ -254,3 +254,17 @@ async def test_a_battery_at_the_reserve_while_holding_flies_home_without_waiting
     assert "battery-reserve" in kinds[kinds.index("holding") :]
     assert events[-1][0] == "landed" and events[-1][1]["reason"] == "battery reserve"
     assert _at_pad(drone) and len(drone.sent("takeoff")) == 1  # it flew home first, then down
+
+
+async def test_a_drone_in_station_mode_is_not_asked_for_video_and_every_visit_says_why(tmp_path):
+    path = write_mission(tmp_path, drones=1, driver="emulator")
+    path.write_text(path.read_text().replace('host = "127.0.0.1"', 'host = "127.0.0.1", network = "station"'))
+    mission = load_mission(path)
+    assert mission.fleet.entry(1).network == "station"
+    drone, events = _fake(mission), []
+    flight = _flight(mission, drone, events)
+    flight.capture_frames = True
+    result = await asyncio.wait_for(flight.fly(), 5.0)
+    assert result.status == "landed" and not drone.sent("streamon")
+    assert result.visits and all("station mode" in (v.frame_missing or "") for v in result.visits)
+    assert ("video-failed", {"time_s": 0.0, "reason": flight.video_error}) in events

@@ -11,11 +11,9 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
+from swarmsense.drivers.base import ACCESS_POINT
 from swarmsense.mission.cli.common import UsageError
 from swarmsense.mission.model.mission_file import MissionError, load_mission
-
-ACCESS_POINT = "192.168.10.1"
-"""Where a Tello EDU is, out of the box: its own access point."""
 
 
 def cmd_station(args: argparse.Namespace, console: Console) -> int:
@@ -111,11 +109,12 @@ def cmd_check(args: argparse.Namespace, console: Console) -> int:
         for report in reports:
             mark = "ok  " if not report.failures else "FAIL"
             temp = "?" if report.temperature_c is None else f"{report.temperature_c[1]} C"
+            frame = "?" if report.frame_s is None else f"{report.frame_s:.2f} s"
+            video = "no video (station mode)" if report.network == "station" else f"first frame {frame}"
             console.print(
                 f"{mark} drone {report.drone} at {report.host}: {report.serial or '?'}, SDK {report.sdk or '?'}, "
                 f"battery {report.battery if report.battery is not None else '?'} % (needs {report.needed_percent} %),"
-                f" {temp}, Wi-Fi SNR {report.wifi_snr if report.wifi_snr is not None else '?'}, first frame "
-                f"{'?' if report.frame_s is None else f'{report.frame_s:.2f} s'}",
+                f" {temp}, Wi-Fi SNR {report.wifi_snr if report.wifi_snr is not None else '?'}, {video}",
                 markup=False,
                 highlight=False,
             )

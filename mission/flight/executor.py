@@ -45,6 +45,9 @@ MIN_FRAME_WAIT_S = 0.05
 hover: a hover cut short by a re-plan still gives the camera a frame's time."""
 
 
+NO_VIDEO_IN_STATION_MODE = "station mode: a Tello EDU joined to a router sends no video (DJI's Tello FAQ)"
+"""Why a drone of ``network = "station"`` has no pictures: its camera is not even asked for."""
+
 AIRSPACE_POLL_S = 0.2
 """Real seconds between two looks at the battery (and a frozen drone's end) while waiting for airspace."""
 
@@ -556,11 +559,19 @@ class Flight:
         """Before takeoff: the downward camera and its stream. A failure costs the pictures, not the trip."""
         if not self.capture_frames:
             return
+        if self._network() == "station":
+            self.video_error = NO_VIDEO_IN_STATION_MODE
+            self._event("video-failed", reason=self.video_error)
+            return
         try:
             await self.drone.start_video(downward=True)
         except DroneError as exc:
             self.video_error = str(exc)
             self._event("video-failed", reason=str(exc))
+
+    def _network(self) -> str:
+        entry = next((e for e in self.mission.fleet.drones if e.id == self.drone_id), None)
+        return "ap" if entry is None else entry.network
 
     async def _stop_camera(self) -> None:
         if self.capture_frames:
@@ -760,9 +771,11 @@ class Flight:
         self.state = "sensing"
         hover = float(self.plan.hover[cell])
         began = time.monotonic()
-        # Settled once the move's reply is in and the settle time passed: the cell's frame is
-        # the first one to arrive after that, grabbed while the drone hovers (not after it).
-        settled = began + self.mission.execution.frame_settle_s / self.time_factor
+        # Settled once the move's reply is in and the settle time passed; the cell's frame is the
+        # first one to arrive a video latency after that (a frame shows where the drone was that
+        # long before it arrives), grabbed while the drone hovers (not after it).
+        execution = self.mission.execution
+        settled = began + (execution.frame_settle_s + execution.video_latency_s) / self.time_factor
         grab = self._grab(settled, hover) if self.capture_frames else None
         try:
             hovered = await self._hover(hover)

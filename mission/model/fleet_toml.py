@@ -15,7 +15,16 @@ from pathlib import Path
 import tomlkit
 import tomlkit.items
 
-from swarmsense.mission.model.mission_file import DroneEntry, Mission, load_mission
+from swarmsense.drivers.base import ACCESS_POINT
+from swarmsense.mission.model.mission_file import DroneEntry, Mission, Network, load_mission
+
+
+def network_of(host: str, known: Network) -> Network:
+    """The network mode of a drone found at ``host``: at its own access point's address "ap", on
+    another network "station" (``fleet station`` put it there); an emulator on loopback keeps ``known``."""
+    if host == ACCESS_POINT:
+        return "ap"
+    return known if host.startswith("127.") else "station"
 
 
 def merged_fleet(mission: Mission, found: list[tuple[str, str]]) -> list[DroneEntry]:
@@ -30,11 +39,11 @@ def merged_fleet(mission: Mission, found: list[tuple[str, str]]) -> list[DroneEn
             known = by_host.pop(host)
             known.serial = serial
         if known is not None:
-            known.host = host
+            known.host, known.network = host, network_of(host, known.network)
             continue
         new_id = next(k for k in range(1, 65536) if k not in used)
         used.add(new_id)
-        entries.append(DroneEntry(id=new_id, host=host, serial=serial))
+        entries.append(DroneEntry(id=new_id, host=host, serial=serial, network=network_of(host, "ap")))
     return sorted(entries, key=lambda e: (e.serial is None, e.serial or "", e.id))
 
 
@@ -46,6 +55,8 @@ def _table(entry: DroneEntry) -> tomlkit.items.Table:
         table["serial"] = entry.serial
     if entry.pad_cm is not None:
         table["pad_cm"] = [_number(v) for v in entry.pad_cm]
+    if entry.network != "ap":
+        table["network"] = entry.network
     if entry.airspace != "shared":
         table["airspace"] = entry.airspace
     for name in ("command_port", "state_port", "video_port"):

@@ -172,6 +172,10 @@ class DronePower(_Section):
     """Energy a trip takes besides its hovers and legs (takeoff, climb and descent, landing)."""
 
 
+Network = Literal["ap", "station"]
+"""A drone's Wi-Fi: its own access point, or joined to a router (see ``DroneEntry.network``)."""
+
+
 class DroneEntry(_Section):
     id: int = Field(ge=0, le=65535)
     host: str = "127.0.0.1"
@@ -182,6 +186,11 @@ class DroneEntry(_Section):
     serial: str | None = Field(default=None, min_length=1, max_length=32, pattern=r"^[A-Za-z0-9]+$")
     """The drone's serial number (``sn?``; ``fleet scan --write`` fills it in): ``fleet check`` and
     the preflight refuse a drone that answers with another one (the wrong drone at this address)."""
+    network: Network = "ap"
+    """How the drone is on Wi-Fi: ``"ap"``, its own access point (one computer per drone, video
+    available), or ``"station"``, joined to a router by ``fleet station``: then it sends no video
+    (DJI's Tello FAQ, Q8 of dji-sdk/Tello-Python's ``TelloPython_FAQ.txt``: video in station mode
+    is "currently not supported"), and every sensed cell's picture is missing, saying why."""
     airspace: str = Field(default="shared", min_length=1, max_length=64)
     """The room the drone flies in: deconfliction keeps apart the drones of one airspace only
     (the sites of an edge deployment fly in different rooms; a cut between them then does not
@@ -201,6 +210,15 @@ class EmulatorSpec(_Section):
     power_deviation: float = Field(default=0.05, ge=-0.5, le=0.5)
     """The emulated drone draws the model's power x (1 + this): measured and planned energy differ."""
     takeoff_height_cm: int = Field(default=80, ge=50, le=200)
+    """Where a takeoff ends with the exact profile (the Tello profile draws it per drone: 70-100 cm)."""
+    profile: Literal["tello", "exact"] = "exact"
+    """How imperfect the emulated drones are: ``"tello"`` as a Tello EDU (moves off by a few per cent,
+    hovers that wander, a 3.9 s takeoff, landings that descend, late video, a few lost replies:
+    ``drivers.tello_body.TELLO`` and its sources), ``"exact"`` the ideal drone. The default stays
+    ``"exact"`` until flights correct their position from the camera: with a Tello's errors, drones
+    flying at once come closer than the separation (see the README's safety notes)."""
+    seed: int = Field(default=0, ge=0)
+    """Seeds every emulated drone's imperfections (each drone its own stream): a run is repeated by it."""
 
 
 class FleetSpec(_Section):
@@ -249,8 +267,11 @@ class ExecutionSpec(_Section):
     capture_frames: bool | None = None
     """Save the downward camera's frame of each sensed cell (default: on for real and emulated Tellos)."""
     frame_settle_s: float = Field(default=0.5, ge=0, le=5)
-    """Drone seconds after a move's reply before the drone counts as settled: only a frame that
-    arrived later is the cell's (a real Tello's video lags its motion by ~0.1-0.3 s)."""
+    """Drone seconds after a move's reply before the drone counts as settled (it may still sway)."""
+    video_latency_s: float = Field(default=0.8, ge=0, le=5)
+    """Drone seconds a frame's picture is older than its arrival: only a frame arriving this long
+    after the drone settled shows it settled. A Tello's video is 0.3-0.8 s late (DJITelloPy #77,
+    #87, #166); the default is the top of that range."""
     frame_wait_s: float = Field(default=1.0, gt=0, le=10)
     """Drone seconds (and at least 0.05 real s) to wait after a cell's hover for a frame that has not
     come yet; then the cell's picture is missing ("no frame") and the flight goes on."""

@@ -27,6 +27,7 @@ from swarmsense.mission.results.opendata import write_open_data
 from swarmsense.mission.results.records import agent_dir, read_plans_json, read_records
 from swarmsense.mission.results.run_folder import write_run_folder
 from swarmsense.mission.results.timeline import timeline
+from swarmsense.mission.results.truth import error_summary, position_errors
 
 
 class IncompleteRun(RuntimeError):
@@ -124,6 +125,8 @@ def assemble(
         add_flights(document, records, required)
         account_energy(document, mission)
         document["final_inefficiency"] = inefficiency(np.asarray(document["sensed_s"]), required)
+        # Emulated drones: where each truly was at its sensed cells (the track) beside the belief.
+        document["position_error"] = error_summary(position_errors(mission, out))
         write_open_data(out, records, run)
         (out / "results.json").write_text(json.dumps(document, indent=2) + "\n", encoding="utf-8")
     return document
@@ -255,6 +258,7 @@ def refresh_from_records(run_dir: Path, mission: Mission, document: dict[str, An
         records.setdefault(drone, [])
     add_flights(document, records, np.asarray(document["required_s"]))
     account_energy(document, mission)
+    document["position_error"] = error_summary(position_errors(mission, run_dir))
     write_open_data(run_dir, records, run)
     (run_dir / "results.json").write_text(json.dumps(document, indent=2) + "\n", encoding="utf-8")
     return document

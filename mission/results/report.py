@@ -28,6 +28,7 @@ from swarmsense.mission.model.mission_file import Mission, load_mission
 from swarmsense.mission.results.assemble import refresh_from_records
 from swarmsense.mission.results.mosaic import has_frames, mosaic_figure
 from swarmsense.mission.results.timeline import timeline_figure
+from swarmsense.mission.results.truth_figure import truth_figure, truth_rows
 
 DPI = 110
 COVERAGE = LinearSegmentedColormap.from_list("coverage", ["#f7fbff", "#6baed6", "#08519c"])
@@ -277,6 +278,9 @@ def write_report(run_dir: Path) -> Path:
     if has_frames(document):
         mosaic_figure(folder / "mosaic.png", run_dir, mission, document)
         figures["the sensing map from the swarm's frames"] = folder / "mosaic.png"
+    truth = truth_figure(folder / "truth.png", run_dir, mission, document)
+    if truth is not None:
+        figures["where the drones believed they were, and where they were (emulated)"] = truth
     header, rows = drone_rows(document)
     summary = totals(document)
     title = f"{document['mission']}: beta {document['beta']:g}, seed {document['seed']}"
@@ -293,6 +297,9 @@ def write_report(run_dir: Path) -> Path:
     if gaps:
         items = "".join(f"<li>{html.escape(g)}</li>" for g in gaps)
         sections.append(f"<h2>cells without a picture</h2><ul>{items}</ul>")
+    truth_header, truth_table = truth_rows(document)
+    if truth_table:
+        sections.append(f"<h2>position error at each sensed cell</h2>{_html_table(truth_header, truth_table)}")
     data = [p for p in ("data/visits.csv", "data/telemetry.csv") if (run_dir / p).is_file()]
     if data:
         sections.append(

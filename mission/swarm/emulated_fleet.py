@@ -17,6 +17,7 @@ from swarmsense.drivers.airspace import AirspaceLimits
 from swarmsense.drivers.base import AUTOLAND_S
 from swarmsense.drivers.camera import CameraScene
 from swarmsense.drivers.emulator import EmulatedFleet, EmulatorConfig, Faults, PowerFigures
+from swarmsense.drivers.tello_body import PROFILES
 from swarmsense.mission.model.grid import pad_cm
 from swarmsense.mission.model.mission_file import Mission
 from swarmsense.mission.model.power import power_model
@@ -125,6 +126,9 @@ def emulator_configs(
             drone_id=entry.id,
             pad_cm=pad_cm(mission, entry.id),
             scene=scene,
+            video=entry.network == "ap",
+            profile=PROFILES[spec.profile],
+            seed=spec.seed,
         )
         for entry in sorted(mission.fleet.drones, key=lambda e: e.id)
         if drones is None or entry.id in drones
@@ -177,6 +181,11 @@ def fleet_log(fleet: EmulatedFleet) -> dict:
             "virtual_s": drone.virtual_s,
             "pose_cm": [round(drone.pose.x, 2), round(drone.pose.y, 2), round(drone.pose.z, 2)],
             "flying": drone.flying,
+            "profile": drone.config.profile.name,
+            "seed": drone.config.seed,
+            "replies_lost": drone.replies_lost,
+            # the truth beside the agents' belief: where the drone really was while airborne
+            "track": drone.body.track(drone.virtual_s),
             "bad_datagrams": drone.bad_datagrams,
             "video": None
             if drone.stream is None and drone.streams_started == 0

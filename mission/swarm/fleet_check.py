@@ -33,9 +33,11 @@ from swarmsense.mission.model.plans import generate_plans
 CHECKS = ("reachable", "state", "sdk", "serial", "battery", "temperature", "wifi", "video", "pad")
 QUERIES = {"sdk?": "sdk", "sn?": "serial", "temp?": "temperature", "wifi?": "wifi"}
 """The read queries asked of each drone, and the check each one answers."""
-MAX_TEMP_C = 90
-"""Chosen: the hotter of ``temp?``'s two readings at most this (a Tello idling on a desk reads
-~60-70 C; it warns and shuts down when it overheats, in the mid 90s)."""
+MAX_TEMP_C = 100
+"""The hotter of ``temp?``'s two readings at most this. Source: healthy Tellos on the ground read
+``templ`` 88-93 C and ``temph`` 90-96 C (state strings in several public repositories); the limit
+above them is assumed (no published shutdown temperature; an idle Tello shuts itself down after
+~4 min, dji-sdk/Tello-Python #30)."""
 MIN_WIFI_SNR = 25
 """Chosen: ``wifi?`` (the link's SNR) at least this; a drone a few metres from its access
 point reads 80-90, one in another room 20-40."""
@@ -65,6 +67,8 @@ class DroneReport:
     wifi_snr: int | None = None
     frame_s: float | None = None
     """Seconds from ``streamon`` to the first frame."""
+    network: str = "ap"
+    """The drone's network mode (the mission's): in station mode there is no video to check."""
     failures: list[Failure] = field(default_factory=list)
 
     def fail(self, check: str, detail: str) -> None:
@@ -74,7 +78,7 @@ class DroneReport:
         return {
             "drone": self.drone, "host": self.host, "serial": self.serial, "sdk": self.sdk, "battery": self.battery,
             "needed_percent": self.needed_percent, "temperature_c": self.temperature_c, "wifi_snr": self.wifi_snr,
-            "frame_s": self.frame_s, "failures": [f.line() for f in self.failures],
+            "frame_s": self.frame_s, "network": self.network, "failures": [f.line() for f in self.failures],
         }  # fmt: skip
 
 
@@ -111,7 +115,7 @@ async def _check_drone(
     mission: Mission, drone: int, link: TelloLink, skip: Collection[str], timeout_s: float
 ) -> DroneReport:
     entry = mission.fleet.entry(drone)
-    report = DroneReport(drone, entry.host)
+    report = DroneReport(drone, entry.host, network=entry.network)
     timing = TelloTiming(response_timeout=timeout_s)
     driver = TelloDrone(f"drone {drone}", entry.host, link, video_port=mission.fleet.ports(drone)[2], timing=timing)
     try:
@@ -134,23 +138,28 @@ async def _check_drone(
                 read_reply(report, query, answer)
             except ValueError:
                 report.fail(check, f"{query} answered {answer!r}")
-        if "video" not in skip:
-            began = time.monotonic()
-            try:
-                await driver.start_video(downward=True)
-                frame = await driver.frame_after(began, VIDEO_WAIT_S)
-                if frame is None:
-                    report.fail("video", f"no frame on port {mission.fleet.ports(drone)[2]} within {VIDEO_WAIT_S:g} s")
-                else:
-                    report.frame_s = round(frame.arrived - began, 3)
-            except DroneError as exc:
-                report.fail("video", str(exc))
-            finally:
-                with contextlib.suppress(DroneError):
-                    await driver.stop_video()
+        if "video" not in skip and entry.network == "ap":  # (in station mode a Tello has none to check)
+            await _check_video(driver, report, mission.fleet.ports(drone)[2])
     finally:
         await driver.close()
     return report
+
+
+async def _check_video(driver: TelloDrone, report: DroneReport, port: int) -> None:
+    """A first frame from the downward camera within ``VIDEO_WAIT_S`` of ``streamon``."""
+    began = time.monotonic()
+    try:
+        await driver.start_video(downward=True)
+        frame = await driver.frame_after(began, VIDEO_WAIT_S)
+        if frame is None:
+            report.fail("video", f"no frame on port {port} within {VIDEO_WAIT_S:g} s")
+        else:
+            report.frame_s = round(frame.arrived - began, 3)
+    except DroneError as exc:
+        report.fail("video", str(exc))
+    finally:
+        with contextlib.suppress(DroneError):
+            await driver.stop_video()
 
 
 def _judge(mission: Mission, report: DroneReport, needed: float) -> None:
