@@ -472,7 +472,8 @@ class TelloBody:
         return x, y, z, yaw
 
     def _now_at(self, t_s: float, now_s: float) -> tuple[float, float, float, float]:
-        """Since the last keyframe: the motion under way at ``t_s``, or the pose now less the wander since."""
+        """Since the last keyframe: the motion under way at ``t_s``, or the pose now less the way since
+        (the sticks' velocity, or the hover's wander; a yaw turned by the sticks is taken as it is now)."""
         running, pose = self._running, self.pose
         if running is not None:
             motion = running.motion
@@ -480,7 +481,8 @@ class TelloBody:
             x, y, z = motion.at(share)
             return x, y, z, motion.start.yaw + motion.turn * share
         back = max(0.0, now_s - t_s)
-        return pose.x - self._drift[0] * back, pose.y - self._drift[1] * back, pose.z, pose.yaw
+        vx, vy, vz = self.velocity if any(self.rc) else (*self._drift, 0.0)  # the sticks, or the wander
+        return pose.x - vx * back, pose.y - vy * back, pose.z - vz * back, pose.yaw
 
     def track(self, now_s: float, step_s: float = 0.2) -> list[list[float]]:
         """The true pose while airborne, every ``step_s`` drone seconds and at every keyframe in between."""
