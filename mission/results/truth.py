@@ -53,11 +53,14 @@ def position_errors(mission: Mission, out: Path) -> list[PositionError]:
     path = out / "emulator.json"
     if not path.exists():
         return []
-    fleet = json.loads(path.read_text(encoding="utf-8"))
-    errors: list[PositionError] = []
-    for entry in fleet.values():
-        if isinstance(entry, dict) and entry.get("drone") is not None and entry.get("track"):
-            errors += _drone_errors(mission, out, entry)
+    try:
+        fleet = json.loads(path.read_text(encoding="utf-8"))
+        errors: list[PositionError] = []
+        for entry in fleet.values():
+            if isinstance(entry, dict) and entry.get("drone") is not None and entry.get("track"):
+                errors += _drone_errors(mission, out, entry)
+    except (ValueError, KeyError, TypeError, IndexError, OSError):
+        return []  # an emulator log cut short (its process killed while writing): no truth, the rest stands
     return errors
 
 
