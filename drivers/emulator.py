@@ -305,6 +305,8 @@ class EmulatedTello(asyncio.DatagramProtocol):
 
     def _tick(self) -> None:
         """The body to now; what that brought: a motion's ``ok``, a drone that came down by itself."""
+        if self.transport is None or self.transport.is_closing():
+            return  # (a motion's end tick due after ``close``: nobody to answer)
         now = self.virtual_s
         tick = self.body.advance(now)
         if tick.fell is not None:
