@@ -164,28 +164,8 @@ class EmulatedTello(asyncio.DatagramProtocol):
         return self.body.battery
 
     @property
-    def energy_left_j(self) -> float:
-        return self.body.energy_left_j
-
-    @energy_left_j.setter
-    def energy_left_j(self, value: float) -> None:
-        self.body.energy_left_j = value
-
-    @property
     def energy_used_j(self) -> float:
         return self.body.energy_used_j
-
-    @property
-    def temperatures(self) -> tuple[int, int]:
-        return self.body.temperatures
-
-    @property
-    def first_command_s(self) -> float | None:
-        return self.body.first_command_s
-
-    @property
-    def quiet_since_s(self) -> float:
-        return self.body.quiet_since_s
 
     @property
     def silent(self) -> bool:

@@ -462,8 +462,7 @@ class TelloBody:
         last = self.keyframes[-1] if self.keyframes else None
         if last is None or t_s >= last[0]:
             return self._now_at(t_s, now_s)
-        times = [k[0] for k in self.keyframes]
-        i = bisect.bisect_right(times, t_s)
+        i = bisect.bisect_right(self.keyframes, t_s, key=lambda k: k[0])
         if i == 0:
             return self.keyframes[0][1:]
         a, b = self.keyframes[i - 1], self.keyframes[i]

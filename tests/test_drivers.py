@@ -115,7 +115,7 @@ async def test_a_drone_that_stops_answering_is_reported_within_seconds():
         started = time.monotonic()
         with pytest.raises(DroneUnresponsive, match="no state"):
             await rig.drone.hover(60)
-        silent_since = rig.emulator._epoch + rig.emulator.first_command_s + 2.0  # x1: virtual = real seconds
+        silent_since = rig.emulator._epoch + rig.emulator.body.first_command_s + 2.0  # x1: virtual = real seconds
         silent_for = time.monotonic() - silent_since
         assert silent_for < 2.5 and time.monotonic() - started < 5.0
 
@@ -226,7 +226,7 @@ async def test_the_auto_land_counts_drone_seconds_from_the_end_or_the_arrival_of
         await rig.drone.set_speed(10)
         await rig.drone.takeoff()
         await rig.drone._motion("forward 100", 100, 10)
-        start = rig.emulator.quiet_since_s  # where the emulator's count starts
+        start = rig.emulator.body.quiet_since_s  # where the emulator's count starts
         sent = next(e for e in rig.emulator.log if e.command == "forward 100").virtual_s
         if reading == "finished":
             assert start >= sent + 10.0  # the motion's end

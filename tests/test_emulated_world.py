@@ -218,7 +218,7 @@ async def test_flip_curve_and_the_read_and_set_commands_answer_as_the_guides_say
         state = await client.latest_state()
         assert (state["mid"], state["x"]) == (-1, -100)  # pads on, none in sight
         assert await client.ask("land") == "ok"
-        assert drone.temperatures[0] > 55  # warmer after a flight
+        assert drone.body.temperatures[0] > 55  # warmer after a flight
 
 
 @pytest.mark.slow

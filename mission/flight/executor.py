@@ -215,15 +215,6 @@ class Flight:
         self.rules.energy_planned_j = joules
 
     @property
-    def holding_j(self) -> float:
-        """Model energy of hovering in no plan (held, waiting for the airspace or a late frame)."""
-        return self.rules.holding_j
-
-    @holding_j.setter
-    def holding_j(self, joules: float) -> None:
-        self.rules.holding_j = joules
-
-    @property
     def battery_start(self) -> int | None:
         return self.rules.battery_start
 
@@ -369,7 +360,7 @@ class Flight:
             if began is not None:
                 waited = self.mission_s() - began
                 self._leg_waiting_s += waited
-                self.holding_j += self.power.hover_w * waited
+                self.rules.hovered(waited, planned=False)
                 self.state = "flying"
                 self._event("airspace-clear", span=span, waited_s=waited)
 
@@ -433,7 +424,8 @@ class Flight:
         if not sdk.isdigit() or int(sdk) < 30:
             raise PreflightFailed("sdk", f"SDK {sdk!r}: 3.0 or later is needed (per-drone ports)")
         serial = await self.drone.query("sn?")
-        recorded = next((e.serial for e in self.mission.fleet.drones if e.id == self.drone_id), None)
+        entry = self.mission.fleet.find(self.drone_id)
+        recorded = None if entry is None else entry.serial
         if recorded is not None and serial != recorded:
             raise PreflightFailed("serial", f"the drone at this address is {serial}, the mission says {recorded}")
         if serial in self.known_serials and self.known_serials[serial] != self.drone_id:
@@ -523,7 +515,7 @@ class Flight:
 
     def _account_hold(self) -> None:
         if self._held_since is not None:
-            self.holding_j += self.power.hover_w * (self.mission_s() - self._held_since)
+            self.rules.hovered(self.mission_s() - self._held_since, planned=False)
             self._held_since = None
 
     async def resume(self, plan: Plan) -> FlightResult:
@@ -570,7 +562,7 @@ class Flight:
             self._event("video-failed", reason=str(exc))
 
     def _network(self) -> str:
-        entry = next((e for e in self.mission.fleet.drones if e.id == self.drone_id), None)
+        entry = self.mission.fleet.find(self.drone_id)
         return "ap" if entry is None else entry.network
 
     async def _stop_camera(self) -> None:
@@ -601,7 +593,7 @@ class Flight:
             frame = await asyncio.wait_for(grab, self._frame_wait())
         except (TimeoutError, DroneError):
             frame = None
-        self.holding_j += self.power.hover_w * max(0.0, self.mission_s() - waited_from)
+        self.rules.hovered(max(0.0, self.mission_s() - waited_from), planned=False)
         if frame is None:  # (the driver never returns a frame that arrived before the drone settled)
             video = self.drone.video()
             never = video is not None and video.get("frames") == 0
@@ -785,7 +777,7 @@ class Flight:
             raise
         sensed = (time.monotonic() - began) * self.time_factor
         self.sensed[cell] = self.sensed.get(cell, 0.0) + sensed
-        self.energy_planned_j += self.power.hover_w * hovered
+        self.rules.hovered(hovered, planned=True)
         visit = Visit(cell, arrive, 0.0, battery_in, 0, sensed)
         if self.capture_frames:
             await self._keep_frame(visit, grab, settled)

@@ -245,6 +245,10 @@ class FleetSpec(_Section):
     def ids(self) -> list[int]:
         return sorted(d.id for d in self.drones)
 
+    def find(self, drone: int | None) -> DroneEntry | None:
+        """Drone ``drone``'s table, or None when the fleet has no such drone."""
+        return next((d for d in self.drones if d.id == drone), None)
+
     def entry(self, drone: int) -> DroneEntry:
         return next(d for d in self.drones if d.id == drone)
 
@@ -398,7 +402,7 @@ class Mission(_Section):
     def power_of(self, drone: int | None) -> PowerModel:
         """Drone ``drone``'s power figures: its calibrated ``power`` where it has one, else the model's."""
         model = power_model(self.drone)
-        entry = next((e for e in self.fleet.drones if e.id == drone), None)
+        entry = self.fleet.find(drone)
         if entry is None or entry.power is None:
             return model
         own = entry.power

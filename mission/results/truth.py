@@ -37,11 +37,10 @@ class PositionError:
 
 def _track_at(track: list[list[float]], t_s: float) -> tuple[float, float] | None:
     """The true (x, y) at drone time ``t_s``, linear between the track's samples (None outside it)."""
-    times = [row[0] for row in track]
-    i = bisect.bisect_left(times, t_s)
-    if not track or i == len(track) or (i == 0 and times[0] > t_s):
+    i = bisect.bisect_left(track, t_s, key=lambda row: row[0])
+    if i == len(track) or (i == 0 and track[0][0] > t_s):
         return None
-    if times[i] == t_s or i == 0:
+    if track[i][0] == t_s or i == 0:
         return track[i][1], track[i][2]
     a, b = track[i - 1], track[i]
     share = (t_s - a[0]) / (b[0] - a[0])
