@@ -25,7 +25,7 @@ import time
 from swarmsense.drivers.camera import StreamSource, VideoStream
 from swarmsense.drivers.frames import FrameGrabber
 from swarmsense.mission.model.mission_file import load_mission
-from swarmsense.mission.swarm.emulated_fleet import camera_scene
+from swarmsense.mission.model.sensing_image import camera_scene
 
 EXAMPLE = __file__.rsplit("/", 2)[0] + "/examples/paper.toml"
 

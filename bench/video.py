@@ -14,7 +14,7 @@ import time
 
 from swarmsense.drivers.emulator import EmulatedFleet, EmulatorConfig, PowerFigures
 from swarmsense.mission.model.mission_file import load_mission
-from swarmsense.mission.swarm.emulated_fleet import camera_scene
+from swarmsense.mission.model.sensing_image import camera_scene
 
 POWER = PowerFigures(hover_w=31.8, maneuver_w=31.92, battery_j=15048.0)
 EXAMPLE = __file__.rsplit("/", 2)[0] + "/examples/paper.toml"

@@ -8,9 +8,8 @@ receiver that joins late decodes from the next one, and an access unit delimiter
 frame so that a parser emits it at once.
 
 The forward camera (default) is 960x720; the downward one (``downvision 1``) is grey 320x240 and
-shows the part of the sensing-map image under the drone: its footprint is centred on the drone,
-turns with its heading and grows with its height; at the reference height (the mission's
-sensing height) it is exactly one cell.
+shows the part of the sensing-map image under the drone (``drivers.downward``: the geometry,
+which the flight's localisation shares).
 
 A stream runs in its own thread, in real time (it is the link's), off the event loop. It reads
 the drone's pose as the emulator updates it; it never writes to the drone.
@@ -18,7 +17,6 @@ the drone's pose as the emulator updates it; it never writes to the drone.
 
 from __future__ import annotations
 
-import math
 import socket
 import threading
 import time
@@ -29,13 +27,15 @@ from fractions import Fraction
 import av
 import numpy as np
 from av.video.codeccontext import VideoCodecContext
-from PIL import Image
+
+from swarmsense.drivers.downward import DOWNWARD_SIZE, FLOOR_GREY, CameraScene, render_downward
+
+__all__ = ["CameraScene", "StreamSource", "VideoStream", "render_downward", "render_forward"]
 
 DATAGRAM = 1460
 AUD = b"\x00\x00\x00\x01\x09\xf0"
 """Access unit delimiter: appended after each frame so that a receiver's parser emits it at once."""
 FORWARD_SIZE = (960, 720)
-DOWNWARD_SIZE = (320, 240)
 GOP = 30
 X264_OPTIONS = {
     "preset": "ultrafast",
@@ -43,28 +43,6 @@ X264_OPTIONS = {
     "crf": "28",
     "x264-params": f"keyint={GOP}:min-keyint={GOP}:scenecut=0:repeat-headers=1:bframes=0",
 }
-
-
-@dataclass(frozen=True)
-class CameraScene:
-    """The sensing map as the downward camera sees it.
-
-    ``image`` is grey (uint8, rows x columns) seen from above and covers exactly
-    ``width_cm`` x ``height_cm``: its top-left pixel is the map's corner at (0, ``height_cm``),
-    so cell 0's outer corner (0, 0) is its **bottom-left** corner (x to the right, y up).
-    ``footprint_cm`` is what the downward camera sees from ``reference_height_cm``.
-    """
-
-    image: np.ndarray
-    width_cm: float
-    height_cm: float
-    footprint_cm: tuple[float, float]
-    reference_height_cm: float
-    picture: Image.Image = field(init=False, repr=False, compare=False)
-    """``image`` as a PIL image, made once: every frame is an affine crop of it."""
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "picture", Image.fromarray(self.image, mode="L"))
 
 
 @dataclass
@@ -80,33 +58,6 @@ class StreamStats:
     @property
     def ms_per_frame(self) -> float:
         return 1000 * self.busy_s / self.frames if self.frames else 0.0
-
-
-def render_downward(scene: CameraScene, x_cm: float, y_cm: float, height_cm: float, yaw_deg: float) -> np.ndarray:
-    """The 320x240 grey picture under a drone at (x, y) and ``height_cm``, heading ``yaw_deg``.
-
-    The top of the picture is the drone's forward direction. Beyond the map the floor is mid-grey.
-    """
-    width, height = DOWNWARD_SIZE
-    scale = max(height_cm, 1.0) / scene.reference_height_cm
-    span_x = scene.footprint_cm[0] * scale / width  # cm per output pixel, across
-    span_y = scene.footprint_cm[1] * scale / height  # and along
-    rows, cols = scene.image.shape
-    px_per_cm_x, px_per_cm_y = cols / scene.width_cm, rows / scene.height_cm
-    yaw = math.radians(yaw_deg)
-    forward = (math.sin(yaw), math.cos(yaw))
-    right = (math.cos(yaw), -math.sin(yaw))
-    # Output pixel (u, v) -> map point -> image pixel, as PIL's affine map (input = A (u, v) + c).
-    du_x, du_y = right[0] * span_x, right[1] * span_x  # map cm per +u
-    dv_x, dv_y = -forward[0] * span_y, -forward[1] * span_y  # map cm per +v (v grows downwards)
-    origin_x = x_cm - du_x * width / 2 - dv_x * height / 2
-    origin_y = y_cm - du_y * width / 2 - dv_y * height / 2
-    a, b, c = du_x * px_per_cm_x, dv_x * px_per_cm_x, origin_x * px_per_cm_x
-    d, e, f = -du_y * px_per_cm_y, -dv_y * px_per_cm_y, (scene.height_cm - origin_y) * px_per_cm_y
-    picture = scene.picture.transform(
-        (width, height), Image.Transform.AFFINE, (a, b, c, d, e, f), resample=Image.Resampling.BILINEAR, fillcolor=128
-    )
-    return np.asarray(picture, dtype=np.uint8)
 
 
 def render_forward(yaw_deg: float, height_cm: float) -> np.ndarray:
@@ -194,7 +145,7 @@ class VideoStream:
             if downward and self.scene is not None:
                 picture = render_downward(self.scene, x, y, height, yaw)
             elif downward:
-                picture = np.full(DOWNWARD_SIZE[::-1], 128, dtype=np.uint8)
+                picture = np.full(DOWNWARD_SIZE[::-1], FLOOR_GREY, dtype=np.uint8)
             else:
                 picture = render_forward(yaw, height)
             self._last_frame, self._last_key = _yuv420(picture), key

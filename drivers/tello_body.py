@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Literal
 from swarmsense.drivers.base import AUTOLAND_S
 
 if TYPE_CHECKING:
-    from swarmsense.drivers.camera import CameraScene
+    from swarmsense.drivers.downward import CameraScene
 
 SDK_PORT = 8889
 RC_CM_S_PER_UNIT = 1.0

@@ -21,11 +21,11 @@ from swarmsense.agents.params import EposParams
 from swarmsense.agents.run import build_hosted_agents, collect
 from swarmsense.drivers.emulator import EmulatedFleet, EmulatedTello, EmulatorConfig, Faults, PowerFigures
 from swarmsense.drivers.tello import TelloDrone, TelloLink, TelloTiming
+from swarmsense.drivers.tello_body import EXACT, Profile
 from swarmsense.mission.model.grid import pad_cm
 from swarmsense.mission.model.mission_file import Mission
 from swarmsense.mission.model.power import power_model
-from swarmsense.mission.model.sensing_image import cell_crop
-from swarmsense.mission.swarm.emulated_fleet import camera_scene
+from swarmsense.mission.model.sensing_image import camera_scene, cell_crop
 from swarmsense.transport.bridge import Mesh
 from swarmsense.transport.config import MeshConfig
 
@@ -100,8 +100,12 @@ def write_mission(
     host_prefix: str = "127.0.0.",
     port_base: int | None = None,
     replan: bool = False,
+    execution: str = "",
+    profile: str | None = None,
 ) -> Path:
-    """A small mission (4 x 4 map, 8 plans per drone) with ``drones`` drones on loopback hosts."""
+    """A small mission (4 x 4 map, 8 plans per drone) with ``drones`` drones on loopback hosts;
+    ``execution``: more lines of its ``[execution]`` table; ``profile``: the emulated drones' (the
+    mission's default, ``"tello"``, when None)."""
     entries = []
     for k in range(1, drones + 1):
         ports = ""
@@ -132,6 +136,7 @@ def write_mission(
         [execution]
         max_airborne = {max_airborne}
         replan = {"true" if replan else "false"}
+        {execution}
 
         [fleet]
         driver = "{driver}"
@@ -139,7 +144,8 @@ def write_mission(
         """
     )
     path = folder / "mission.toml"
-    path.write_text(text + fleet + "\n]\n", encoding="utf-8")
+    emulator = "" if profile is None else f'\n[fleet.emulator]\nprofile = "{profile}"\n'
+    path.write_text(text + fleet + "\n]\n" + emulator, encoding="utf-8")
     return path
 
 
@@ -151,6 +157,8 @@ async def emulated_drone(
     battery_start: int = 100,
     faults: Faults | None = None,
     autoland_from: str = "finished",
+    profile: Profile = EXACT,
+    seed: int = 0,
 ) -> AsyncIterator[tuple[TelloDrone, EmulatedTello]]:
     """One emulated Tello at ``host`` on the first drone's pad, with the mission's power figures (5 %
     deviation) and its camera over the mission's map, and the real driver connected to it over UDP (its video on a
@@ -159,7 +167,7 @@ async def emulated_drone(
     config = EmulatorConfig(
         host, PowerFigures(power.hover_w, power.maneuver_w, mission.drone.battery_energy_j, 0.05),
         battery_start=battery_start, time_factor=speed, faults=faults or Faults(), autoland_from=autoland_from,
-        scene=camera_scene(mission), pad_cm=pad_cm(mission, mission.fleet.ids[0]),
+        scene=camera_scene(mission), pad_cm=pad_cm(mission, mission.fleet.ids[0]), profile=profile, seed=seed,
     )  # fmt: skip
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
         probe.bind(("127.0.0.1", 0))

@@ -389,8 +389,9 @@ def test_the_table_worked_out_in_blocks_equals_the_scalar_near(monkeypatch):
     monkeypatch.setattr(deconflict, "ROWS_PER_BLOCK", 3)
     rng = np.random.default_rng(5)
     ends = [((float(x0), float(y0)), (float(x1), float(y1))) for x0, y0, x1, y1 in rng.uniform(0, 200, (20, 4))]
+    slacks = [float(v) for v in rng.choice([0.0, 0.0, 4.5, 12.0], 20)]  # each part's own uncertainty, or none
     close = deconflict._Near(28.0)
-    close._add([(deconflict.shape_of(a, b, False), a, b, False) for a, b in ends])
+    close._add([(deconflict.shape_of(a, b, False, s), a, b, False, s) for (a, b), s in zip(ends, slacks, strict=True)])
     for i, (a, b) in enumerate(ends):
         for j, (c, d) in enumerate(ends):
-            assert close.matrix[i, j] == deconflict.near(a, b, c, d, 28.0)
+            assert close.matrix[i, j] == deconflict.near(a, b, c, d, 28.0 + slacks[i] + slacks[j])

@@ -19,7 +19,7 @@ from pathlib import Path
 import aiohttp
 import numpy as np
 import pytest
-from meshkit import best_cells, open_hub
+from meshkit import open_hub
 from PIL import Image
 
 from swarmsense.mission.cli import main
@@ -27,6 +27,7 @@ from swarmsense.mission.live.dashboard import Dashboard
 from swarmsense.mission.live.mcap_recording import read_recording
 from swarmsense.mission.live.watch import recorded_samples, replay
 from swarmsense.mission.model.mission_file import load_mission
+from swarmsense.mission.results.centring import frame_offsets
 from swarmsense.mission.results.opendata import VISIT_COLUMNS
 from swarmsense.transport.envelope import pack
 
@@ -64,7 +65,10 @@ def test_every_drone_flew_its_plan_and_measured_energy_is_within_20_percent(demo
     for drone in document["drones"]:
         assert drone["flight"] == "landed"
         assert drone["battery_start"] > drone["battery_end"]
-        assert abs(drone["energy_measured_j"] / drone["energy_planned_j"] - 1) <= 0.20, drone["id"]
+        # Against what the flight expected: its plan, and what no plan holds (localising, waiting).
+        expected = drone["energy_planned_j"] + drone["energy_unplanned_j"]
+        assert 0 < drone["energy_unplanned_j"] < 0.5 * drone["energy_planned_j"], drone["id"]
+        assert abs(drone["energy_measured_j"] / expected - 1) <= 0.20, drone["id"]
         assert [v["cell"] for v in drone["visits"]] == drone["cells"]
     assert document["energy_measured_j"] == pytest.approx(sum(d["energy_measured_j"] for d in document["drones"]))
     # One trip at a time: the mission lasts at least the trips together, on the drones' clock.
@@ -166,9 +170,14 @@ def test_every_sensed_visit_has_a_picture_that_shows_its_own_cell_best(demo, cas
         visits = [{**r, "cell": int(r["cell"])} for r in csv.DictReader(handle) if float(r["sensed_s"]) > 0]
     assert visits and all(v["frame"] for v in visits)
     assert all((run / v["frame"]).is_file() for v in visits)
-    matches = best_cells(run, mission, visits)  # each decodes, is not blank, and is compared with every crop
-    assert [best for _, best, _ in matches] == [v["cell"] for v in visits]
-    assert min(margin for _, _, margin in matches) > 0.1
+    # Each decodes and is not blank; registered against map.png from its cell's centre, it was taken
+    # within 5 cm of it (a Tello's drone sees where it is and corrects: see test_localise_flight).
+    for visit in visits:
+        with Image.open(run / visit["frame"]) as frame:
+            image = np.asarray(frame.convert("L"), dtype=float)
+        assert image.shape == (240, 320) and image.std() > 10, visit["frame"]
+    offsets = frame_offsets(run, mission, visits)
+    assert max(offsets) < 5.0 and float(np.median(offsets)) < 2.0, offsets
     document = _results(out, case)
     assert document["frames"]["saved"] == len(visits) and document["frames"]["without_picture"] == []
     assert (run / "report" / "mosaic.png").is_file() and (out / "report" / f"mosaic_{case}.png").is_file()
@@ -426,10 +435,11 @@ def test_the_demo_records_each_case_in_mcap_with_its_pictures(demo):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("case", ["coordinated", "greedy"])
-def test_the_true_track_is_kept_beside_the_belief_and_the_exact_world_keeps_them_together(demo, case):
+def test_the_true_track_is_kept_beside_the_belief_and_localising_keeps_them_within_5_cm(demo, case):
     """``emulator.json`` holds each drone's true track; ``results.json: position_error`` compares it with
-    where the agent believed its drone was at each sensed cell. The demo's world is exact: whole-cm
-    ``go`` steps keep belief and truth within a centimetre."""
+    where the agent believed its drone was at each sensed cell. The demo's world errs as a Tello does;
+    each drone localises at each cell, so belief and truth stay within 5 cm (median 2) when the
+    picture is taken."""
     out, _ = demo
     log = json.loads((out / case / "emulator.json").read_text())
     tracks = {d["drone"]: d["track"] for host, d in log.items() if host != "airspace"}
@@ -438,4 +448,4 @@ def test_the_true_track_is_kept_beside_the_belief_and_the_exact_world_keeps_them
     errors = _results(out, case)["position_error"]
     with (out / case / "data" / "visits.csv").open() as handle:
         visits = [r for r in csv.DictReader(handle) if float(r["sensed_s"]) > 0]
-    assert errors["cells"] == len(visits) and errors["max_cm"] < 1.0
+    assert errors["cells"] == len(visits) and errors["max_cm"] < 5.0 and errors["median_cm"] < 2.0, errors

@@ -268,7 +268,9 @@ async def test_the_stream_is_h264_in_1460_byte_datagrams_that_a_late_receiver_de
 
 @pytest.mark.slow
 async def test_the_downward_camera_at_the_sensing_height_shows_the_drones_cell_of_the_map(tmp_path):
-    mission = load_mission(write_mission(tmp_path, drones=1, driver="emulator", host_prefix="127.0.93."))
+    # The camera's geometry, exactly: an exact drone (a Tello's takeoff ends anywhere in 70-100 cm).
+    mission = load_mission(write_mission(tmp_path, drones=1, driver="emulator", host_prefix="127.0.93.",
+                                         profile="exact"))  # fmt: skip
     (config,) = emulator_configs(mission, 10.0)
     picture = sensing_image(mission)
     crops = [np.asarray(Image.fromarray(cell_crop(picture, mission, c)).resize((320, 240)), float) for c in range(16)]

@@ -35,10 +35,14 @@ class Mission:
         max_airborne: int = 1,
         emulator_flags: tuple[str, ...] = (),
         replan: bool = False,
+        profile: str | None = None,
     ):
+        # An exact world needs no room for a drone's errors between fixes: the clearances stay as in it.
+        exact = "move_error_percent = 0\nhover_drift_cm_s = 0" if profile == "exact" else ""
         self.path = write_mission(
             tmp_path, drones=drones, iterations=10, driver="emulator", max_airborne=max_airborne,
-            host_prefix="127.0.78.", port_base=23000 + 30 * max_airborne, replan=replan,
+            host_prefix="127.0.78.", port_base=23000 + 30 * max_airborne, replan=replan, profile=profile,
+            execution=exact,
         )  # fmt: skip
         self.mission = load_mission(self.path)
         self.out = tmp_path / "agents"
@@ -123,7 +127,9 @@ async def test_two_agent_processes_fly_their_own_drones_one_trip_at_a_time_with_
         assert [v["cell"] for v in flight["visits"]] == plan["route"]
         for visit in flight["visits"]:
             assert visit["sensed_s"] == pytest.approx(plan["hover"][visit["cell"]], rel=0.05)
-        assert abs(flight["energy_measured_j"] / plan["energy_j"] - 1) <= 0.20
+        # Measured against what the flight expected: the plan's, and its localisations' (no plan's).
+        assert 0 < flight["energy_unplanned_j"] < 0.5 * plan["energy_j"]
+        assert abs(flight["energy_measured_j"] / (plan["energy_j"] + flight["energy_unplanned_j"]) - 1) <= 0.20
         # Live telemetry reached this (other) process at >= 2 Hz during the flight.
         start, end = run.event_time(drone, "takeoff"), run.event_time(drone, "landed")
         samples = [b for t, b in run.telemetry[drone] if start <= t <= end]
@@ -140,7 +146,8 @@ async def test_two_agent_processes_fly_their_own_drones_one_trip_at_a_time_with_
         for a, b in itertools.pairwise(stops):
             (ax, ay), (bx, by) = grid.centre_cm(a), grid.centre_cm(b)
             pieces += len(split_move(bx - ax, by - ay, 10)) if a != b else 0
-        assert sum(c.startswith("go ") for c in commands) == pieces
+        corrections = sum(1 for v in flight["visits"] if v["fix"]["correction_cm"])  # a go each, in the cell
+        assert sum(c.startswith("go ") for c in commands) == pieces + corrections
         records = [json.loads(line) for line in (run.out / f"agent-{drone}" / "records.jsonl").read_text().splitlines()]
         assert sum(r["event"] == "telemetry" for r in records) >= 2 * (end - start)
 
@@ -154,8 +161,11 @@ async def test_with_max_airborne_two_the_trips_overlap(tmp_path):
 
 async def test_a_lost_reply_and_a_silent_drone_are_handled_without_a_hang(tmp_path):
     # Drone 1 loses the reply to one of its first motions (reply 8, counting the camera's `downvision`
-    # and `streamon`); drone 2 stops answering 1.5 s into the mission (75 s of its own time at x50).
-    run = Mission(tmp_path, drones=2, max_airborne=2, emulator_flags=("--drop-reply", "1:8", "--silent", "2:75"))
+    # and `streamon`); drone 2 stops answering 2.4 s into the mission (120 s of its own time at x50),
+    # in the air: its takeoff waits ~70 s for drone 1's first legs (their clearances overlap).
+    # An exact world: the one reply lost is the one dropped (a Tello-like one loses 0.3 % more).
+    run = Mission(tmp_path, drones=2, max_airborne=2, emulator_flags=("--drop-reply", "1:8", "--silent", "2:120"),
+                  profile="exact")  # fmt: skip
     started = time.monotonic()
     ended = await run.run()
     assert ended[1][0] == 0, ended[1]

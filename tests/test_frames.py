@@ -23,10 +23,9 @@ from swarmsense.mission.live.dashboard import Dashboard
 from swarmsense.mission.live.watch import Recorder
 from swarmsense.mission.model.grid import Grid
 from swarmsense.mission.model.mission_file import load_mission
-from swarmsense.mission.model.sensing_image import cell_crop, sensing_image, write_map_png
+from swarmsense.mission.model.sensing_image import camera_scene, cell_crop, sensing_image, write_map_png
 from swarmsense.mission.results.mosaic import build_mosaic
 from swarmsense.mission.results.records import read_records
-from swarmsense.mission.swarm.emulated_fleet import camera_scene
 from swarmsense.transport.envelope import MAX_BINARY, EnvelopeError, decode, pack
 from swarmsense.transport.keys import KeySpace
 

@@ -61,7 +61,8 @@ def test_a_held_drone_plans_paths_from_its_cell_and_falls_back_to_flying_home(tm
 
 @pytest.mark.slow
 async def test_every_drone_in_the_air_switches_to_its_new_plan_without_landing(tmp_path):
-    run = Mission(tmp_path, drones=3, max_airborne=3, replan=True)
+    # An exact world keeps all three in the air together (see test_land_all_... in test_safety.py).
+    run = Mission(tmp_path, drones=3, max_airborne=3, replan=True, profile="exact")
     keys = KeySpace(run.mission.mission.id)
     new = [60, 60, 60, 60, 60, 0, 60, 60, 0, 0, 0, 0, 60, 60, 60, 60]  # cells 1-3 now, 8-11 no more
     sent: list[bool] = []

@@ -42,6 +42,7 @@ ALLOWED = {
     ("swarmsense.mission.model", "swarmsense.drivers.base"),  # the Tello's constants (15 s, 20 cm)
     ("swarmsense.mission.model", "swarmsense.drivers.frame"),  # (through drivers.base: no heavy import)
     ("swarmsense.mission.model", "swarmsense.drivers.state"),  # (through drivers.base: no heavy import)
+    ("swarmsense.mission.model", "swarmsense.drivers.downward"),  # the camera's geometry (numpy, Pillow)
 }
 HEAVY = ("av", "matplotlib", "aiohttp", "zenoh", "mcap", "djitellopy", "rich")
 """Third-party packages the pure model (and what it imports) must not import at module level."""

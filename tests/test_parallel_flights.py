@@ -112,7 +112,9 @@ def test_two_drones_meeting_head_on_one_waits_and_they_never_conflict(tmp_path):
         records = read_records(out / "agents" / f"agent-{drone}" / "records.jsonl")
         (claim,) = [r for r in records if r["event"] == "airspace"]
         gos = [c["command"] for c in log[host]["commands"] if c["command"].startswith("go ")]
-        assert claim["spans"] > 4 and len(gos) == claim["spans"] - 1, gos
+        fixes = [r for r in records if r["event"] == "flight-event" and r["kind"] == "localised"]
+        corrections = sum(1 for r in fixes if r["correction_cm"])  # (a go each, within the cell)
+        assert claim["spans"] > 4 and len(gos) == claim["spans"] - 1 + corrections, gos
 
 
 def test_the_same_drones_without_deconfliction_conflict(tmp_path):
@@ -146,20 +148,23 @@ def test_the_papers_ten_drones_fly_at_once_without_a_conflict(tmp_path, paper_al
     document = json.loads((out / "results.json").read_text())
     assert all(d["flight"] == "landed" for d in document["drones"]) and len(document["drones"]) == 10
     assert document["final_inefficiency"] <= 0.05
-    assert _airborne_at_once(document) >= 5
+    # Each drone's clearance grows by what it may have erred since its last fix (a Tello-like world):
+    # fewer fly at once than in an exact one (5-6), but they do overlap.
+    assert _airborne_at_once(document) >= 3
     flown = sum(d["time_s"] for d in document["drones"])
-    assert document["mission_s"] < 0.7 * flown  # the trips overlapped in time
+    assert document["mission_s"] < 0.8 * flown  # the trips overlapped in time
     assert all("waiting_airspace_s" in d and "takeoff_wait_s" in d for d in document["drones"])
     records = read_records(out / "agents" / "agent-1" / "records.jsonl")
     (claim,) = [r for r in records if r["event"] == "airspace"]
     assert claim["dropped"] == 0 and claim["nominal_end_s"] > 0 and claim["order"] == list(range(1, 11))
-    # After some 15 pieces of legs each, every drone is down on its pad to the rounding of one go
-    # (0.5 cm per axis): the go steps' roundings to whole cm never added up.
+    # Every drone is down near its pad: a fix at its last cell, then a Tello's leg home (5 % off at
+    # most, and its hover's wander). (Exactly on it, to the rounding of one go, in the exact world:
+    # tests/test_trip_rules.py.)
     mission = load_mission(out / "mission.toml")
     log = json.loads((out / "emulator.json").read_text())
     for entry in mission.fleet.drones:
         x, y, z = log[entry.host]["pose_cm"]
-        assert z == 0 and math.dist((x, y), pad_cm(mission, entry.id)) <= 0.71, (entry.id, x, y)
+        assert z == 0 and math.dist((x, y), pad_cm(mission, entry.id)) <= 15.0, (entry.id, x, y)
 
 
 def test_a_drone_gone_silent_keeps_its_space_and_the_others_finish(tmp_path, paper_all_at_once):

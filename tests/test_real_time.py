@@ -54,12 +54,14 @@ async def _fly(
     keepalive: bool = True,
     host: str = HOST,
     capture: bool = False,
+    execution: str = "",
     **emulator,
 ):
     """Fly ``cells`` (13 s each) on one emulated drone; with ``hold_s``, hold that long (drone s) at the
     first cell; with ``capture``, the downward camera's frame of each cell goes to ``tmp_path``."""
     prefix = host.rsplit(".", 1)[0] + "."
-    mission = load_mission(write_mission(tmp_path, drones=1, driver="emulator", host_prefix=prefix))
+    written = write_mission(tmp_path, drones=1, driver="emulator", host_prefix=prefix, execution=execution)
+    mission = load_mission(written)
     power = power_model(mission.drone)
     plan = make_plan(cells, mission, power, 13.0)
     events: list[tuple[str, dict]] = []
@@ -132,7 +134,11 @@ def assert_frames_show_their_cells(trip, mission) -> None:
 
 async def _trip(tmp_path, speed: float):
     host = "127.0.82.1" if speed == 1.0 else "127.0.83.1"  # two drones: a socket is not free at once after close
-    results, _, emulator, drone, plan = await _fly(tmp_path / f"x{speed:g}", speed, [15, 12], host=host, capture=True)
+    # Without the localisation: its registrations' CPU (~30 ms a cell) is 1.5 drone s of hover at x50
+    # and 0.03 s at x1, a difference no clock that follows the host yet removes (issue "A time
+    # factor the machine can keep"); its own real-time case is in test_localise_flight.py.
+    results, _, emulator, drone, plan = await _fly(tmp_path / f"x{speed:g}", speed, [15, 12], host=host, capture=True,
+                                                   execution="localise = false")  # fmt: skip
     (trip,) = results
     return trip, emulator, drone, plan
 

@@ -65,7 +65,9 @@ async def test_a_battery_draining_fast_makes_the_drone_fly_home_and_land_at_the_
 
 @pytest.mark.slow
 async def test_land_all_brings_every_airborne_drone_down_within_1_s(tmp_path):
-    run = Mission(tmp_path, drones=3, max_airborne=3)
+    # An exact world keeps all three in the air together long enough (in a Tello-like one the
+    # clearances for their errors stagger them: the first is nearly home when the third takes off).
+    run = Mission(tmp_path, drones=3, max_airborne=3, profile="exact")
     sent: list[float] = []
 
     async def when_all_flying(mission: Mission, endpoints) -> None:

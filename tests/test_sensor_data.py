@@ -38,7 +38,8 @@ async def test_a_lost_stream_leaves_the_later_cells_without_a_picture_and_the_tr
 
         return str(path), write()
 
-    # The stream dies 18 s into the flight: after cell 12's picture (~14 s), before cell 8 (~29 s).
+    # The stream dies 18 s into the flight: after cell 12's picture (~16 s, after its localisation),
+    # before cell 8 (~31 s).
     async with emulated_drone(mission, "127.0.87.1", 50.0, faults=Faults(video_loss_after_s=18.0)) as (drone, _):
         flight = Flight(1, drone, mission, plan, 50.0, FlightIO(None, True, save))
         trip = await flight.fly()
@@ -55,10 +56,13 @@ async def test_a_lost_stream_leaves_the_later_cells_without_a_picture_and_the_tr
     assert second.frame_missing == third.frame_missing == "no frame"
     assert len(saved) == 1
     # The wait for a missing picture is bounded: 1 drone second past the 13 s hover, at least 0.05
-    # real s (2.5 drone s at x50); the sensing itself is what was planned.
+    # real s (2.5 drone s at x50); the sensing itself is what was planned. So is the localisation's
+    # wait for a frame to register (the settle and the latency, 1.3 s, and the same 2.5 s).
     for visit in (second, third):
         assert visit.sensed_s == pytest.approx(13.0, abs=0.5)
-        assert visit.leave_s - visit.arrive_s < 13.0 + 2.5 + 1.5
+        assert visit.fix is not None and visit.fix["fix"]["reason"] == "no frame"
+        assert visit.sensing_from_s - visit.arrive_s < 1.3 + 2.5 + 1.0
+        assert visit.leave_s - visit.sensing_from_s < 13.0 + 2.5 + 1.5
 
 
 def test_launch_with_video_loss_says_which_cells_lack_a_picture(tmp_path):
@@ -66,7 +70,7 @@ def test_launch_with_video_loss_says_which_cells_lack_a_picture(tmp_path):
     out = tmp_path / "run"
     done = subprocess.run(
         [sys.executable, "-m", "swarmsense", "launch", str(mission_path), "--speed", "50", "--out", str(out),
-         "--inject", "video-loss:2:15"],
+         "--inject", "video-loss:2:25"],
         capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert done.returncode == 0, done.stderr[-3000:]

@@ -33,3 +33,13 @@ def test_two_overlapping_trips_at_x50_make_one_mission_clock_and_a_gantt(tmp_pat
 
 def test_a_run_that_never_took_off_has_no_mission_time():
     assert timeline({1: [{"event": "mesh-open", "time": 1.0}]}) == {"mission_s": None, "drones": {}}
+
+
+def test_news_within_a_state_keeps_the_lane_and_the_landing():
+    """A localisation, an energy drift or a parking climb happens within a state: before, any such
+    event ended the lane there, and a mission whose drones localised had no mission time at all."""
+    trip = [(0.0, "takeoff"), (0.2, "cell-reached"), (0.25, "localised"), (0.46, "sensed"), (0.5, "energy-drift"),
+            (0.6, "landed")]  # fmt: skip
+    when = timeline({1: [{"event": "mesh-open", "time": 999.0, "time_factor": 10.0}, *_events(1, 1000.0, trip)]})
+    assert when["mission_s"] == pytest.approx(6.0)
+    assert [p["state"] for p in when["drones"]["1"]] == ["flying", "sensing", "flying"]

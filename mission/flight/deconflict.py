@@ -44,11 +44,19 @@ TAKEOFF_S = 6.0
 """Nominal drone seconds from the takeoff command to leaving the pad: takeoff, descent, checks."""
 CELL_OVERHEAD_S = 1.5
 """Nominal drone seconds a cell costs beyond its leg and hover: the battery readings, the frame."""
+LOCALISE_S = 3.5
+"""Nominal drone seconds more a cell costs when the drone localises (``execution.localise``): the
+settle and the video's latency before the frame it registers (1.3 s), and a correction's bump
+(about 1.4 s up and across at 20 cm/s, 0.5 s down, the replies)."""
+FIX_CM = 1.0
+"""What a fix leaves of a drone's position uncertainty: the registration's error (well under a
+millimetre against the emulator's picture) and the correction's own error (5 % of a few cm)."""
 LAND_S = 5.0
 """Nominal drone seconds from reaching the pad to landed (the ``land`` and its reading)."""
-PARK_CLIMB_CM = 70
+PARK_CLIMB_CM = 85
 """How far a held drone climbs out of the others' way: above ``separation_vertical_cm`` (60) of
-the drones at the sensing height, with 10 cm to spare."""
+the drones at the sensing height, even of one 21 cm up in a correction's bump
+(``localise.BUMP_CM``), with 4 cm to spare."""
 PARK_CLIMB_S = PARK_CLIMB_CM / 40.0 + 1.0
 """Nominal drone seconds of that climb (or the descent): at 40 cm/s, and the reply."""
 PIECE_CM = 40.0
@@ -80,22 +88,26 @@ class Span:
     """The stay is up in the parking layer (a held drone climbed out of the others' way); the
     leg, a climb or a descent at one point, passes through the sensing height. Only made by
     ``schedule``, never sent."""
+    slack_cm: float = 0.0
+    """How far the drone may really be from this span while it lasts (its position uncertainty,
+    ``Drift``): the clearance to any other drone's part grows by both parts' slack."""
 
     @property
     def duration_s(self) -> float:
         return self.travel_s + self.hover_s
 
     def to_wire(self) -> list[float]:
-        return [self.a[0], self.a[1], self.b[0], self.b[1], self.travel_s, self.hover_s, 1.0 if self.up else 0.0]
+        return [self.a[0], self.a[1], self.b[0], self.b[1], self.travel_s, self.hover_s, 1.0 if self.up else 0.0,
+                self.slack_cm]  # fmt: skip
 
     @classmethod
     def from_wire(cls, values: list[float]) -> Span:
-        if len(values) != 7:
-            raise ValueError("a span is seven numbers")
-        ax, ay, bx, by, travel, hover, up = (float(v) for v in values)
-        if not all(math.isfinite(v) for v in (ax, ay, bx, by, travel, hover)) or travel < 0 or hover < 0:
-            raise ValueError("a span needs finite numbers, its times >= 0")
-        return cls((ax, ay), (bx, by), travel, hover, up == 1.0)
+        if len(values) != 8:
+            raise ValueError("a span is eight numbers")
+        ax, ay, bx, by, travel, hover, up, slack = (float(v) for v in values)
+        if not all(math.isfinite(v) for v in (ax, ay, bx, by, travel, hover, slack)) or min(travel, hover, slack) < 0:
+            raise ValueError("a span needs finite numbers, its times and slack >= 0")
+        return cls((ax, ay), (bx, by), travel, hover, up == 1.0, slack)
 
 
 def _point_segment2(px, py, ax, ay, bx, by):
@@ -121,11 +133,11 @@ def _cross(px, py, qx, qy, rx, ry):
     return (qx - px) * (ry - py) - (qy - py) * (rx - px)
 
 
-def _segments_near(ab: tuple[Any, Any, Any, Any], cd: tuple[Any, Any, Any, Any], clearance_cm: float) -> Any:
+def _segments_near(ab: tuple[Any, Any, Any, Any], cd: tuple[Any, Any, Any, Any], clearance_cm: Any) -> Any:
     """Whether segments ab and cd come closer than the clearance (crossing counts), floats or arrays.
 
     Each segment is ``(x0, y0, x1, y1)``, every coordinate a float or an array (the numpy table's
-    blocks pass columns, and the answer is then an array).
+    blocks pass columns, and the answer is then an array); so may the clearance be (one per pair).
     """
     ax, ay, bx, by = ab
     cx, cy, dx, dy = cd
@@ -162,18 +174,20 @@ class Part:
     up: bool = False
     """In the parking layer: clear of every part at the sensing height."""
     shape: int = -1
-    """``shape_of(a, b, up)``: what ``_Near`` looks pairs up by (a number hashes faster than points)."""
+    """``shape_of(a, b, up, slack_cm)``: what ``_Near`` looks pairs up by (a number hashes faster than points)."""
+    slack_cm: float = 0.0
+    """Its span's position uncertainty (``Span.slack_cm``)."""
 
 
-_SHAPES: dict[tuple[Point, Point, bool], int] = {}
+_SHAPES: dict[tuple[Point, Point, bool, float], int] = {}
 
 
-def shape_of(a: Point, b: Point, up: bool) -> int:
-    """A number for a part's geometry, the same for the same geometry for as long as the process runs.
+def shape_of(a: Point, b: Point, up: bool, slack_cm: float = 0.0) -> int:
+    """A number for a part's geometry (and slack), the same for the same one for as long as the process runs.
 
     (The table grows by the new geometries of each round: a few hundred numbers a round.)
     """
-    key = (a, b, up)
+    key = (a, b, up, slack_cm)
     found = _SHAPES.get(key)
     if found is None:
         found = _SHAPES.setdefault(key, len(_SHAPES))
@@ -183,6 +197,17 @@ def shape_of(a: Point, b: Point, up: bool) -> int:
 def near(a: Point, b: Point, c: Point, d: Point, clearance_cm: float) -> bool:
     """Whether segments ab and cd come closer than ``clearance_cm`` (a point is a segment of no length)."""
     return bool(_segments_near((a[0], a[1], b[0], b[1]), (c[0], c[1], d[0], d[1]), clearance_cm))
+
+
+def _shapes(trips: dict[int, Trip]) -> set[tuple[Point, Point, bool, float]]:
+    """Every part geometry the trips can have (also up in the parking layer)."""
+    return {
+        shape
+        for t in trips.values()
+        for s in t.spans
+        for up in (False, True)
+        for shape in ((s.a, s.b, up, s.slack_cm), (s.b, s.b, up, s.slack_cm))
+    }
 
 
 DENSE_MAX = 3000
@@ -220,30 +245,27 @@ class _Near:
         self.dense_max = dense_max
         self.dense = True
         self._index: dict[int, int] = {}
-        self._ends = np.zeros((0, 4))
+        self._ends = np.zeros((0, 5))
         self._up = np.zeros(0, dtype=bool)
         self.matrix = np.zeros((0, 0), dtype=bool)
 
     def prime(self, trips: dict[int, Trip]) -> None:
         """Add the geometries of every part the trips can have (also up in the parking layer) at once."""
-        shapes = sorted(
-            {(s.a, s.b, up) for t in trips.values() for s in t.spans for up in (False, True)}
-            | {(s.b, s.b, up) for t in trips.values() for s in t.spans for up in (False, True)}
-        )
+        shapes = sorted(_shapes(trips))
         if len(shapes) + len(self._index) > self.dense_max:
             self.dense = False  # too many for a table: ``hits`` answers each question as it comes
             return
-        self._add([(shape_of(a, b, up), a, b, up) for a, b, up in shapes])
+        self._add([(shape_of(a, b, up, slack), a, b, up, slack) for a, b, up, slack in shapes])
 
-    def _add(self, new: list[tuple[int, Point, Point, bool]]) -> None:
+    def _add(self, new: list[tuple[int, Point, Point, bool, float]]) -> None:
         new = [n for n in new if n[0] not in self._index]
         if not new:
             return
         first = len(self._index)
         for k, (shape, *_) in enumerate(new):
             self._index[shape] = first + k
-        ends = np.vstack([self._ends, np.array([[a[0], a[1], b[0], b[1]] for _, a, b, _ in new])])
-        up = np.concatenate([self._up, np.array([u for *_, u in new], dtype=bool)])
+        ends = np.vstack([self._ends, np.array([[a[0], a[1], b[0], b[1], slack] for _, a, b, _, slack in new])])
+        up = np.concatenate([self._up, np.array([n[3] for n in new], dtype=bool)])
         block = np.empty((len(new), len(ends)), dtype=bool)
         for lo in range(0, len(new), ROWS_PER_BLOCK):  # the new ones against all (the old block is known),
             block[lo : lo + ROWS_PER_BLOCK] = self._block(  # a few rows at a time: bounded memory
@@ -258,13 +280,14 @@ class _Near:
     def _block(self, rows: np.ndarray, rows_up: np.ndarray, cols: np.ndarray, cols_up: np.ndarray) -> np.ndarray:
         """(len(rows), len(cols)): which row geometry comes near which column geometry.
 
-        Only pairs whose bounding boxes come within the clearance (and 1 cm, for the rounding)
-        can be near: the exact expression is worked out for those alone (on a map of a hundred
-        trips, a few in a hundred), element for element as for all of them.
+        Rows are ``(x0, y0, x1, y1, slack)``: a pair is near within the clearance plus both slacks.
+        Only pairs whose bounding boxes come within that (and 1 cm, for the rounding) can be near:
+        the exact expression is worked out for those alone (on a map of a hundred trips, a few in
+        a hundred), element for element as for all of them.
         """
-        reach = self.clearance_cm + 1.0
-        box_r = np.minimum(rows[:, :2], rows[:, 2:]), np.maximum(rows[:, :2], rows[:, 2:])
-        box_c = np.minimum(cols[:, :2], cols[:, 2:]), np.maximum(cols[:, :2], cols[:, 2:])
+        reach = self.clearance_cm + 1.0 + rows[:, None, 4] + cols[None, :, 4]
+        box_r = np.minimum(rows[:, :2], rows[:, 2:4]), np.maximum(rows[:, :2], rows[:, 2:4])
+        box_c = np.minimum(cols[:, :2], cols[:, 2:4]), np.maximum(cols[:, :2], cols[:, 2:4])
         candidate = rows_up[:, None] == cols_up[None, :]
         for axis in (0, 1):
             candidate &= box_r[0][:, None, axis] - reach <= box_c[1][None, :, axis]
@@ -273,14 +296,15 @@ class _Near:
         block = np.zeros(candidate.shape, dtype=bool)
         if len(i):
             r, c = [rows[i, k] for k in range(4)], [cols[j, k] for k in range(4)]
-            block[i, j] = _segments_near((r[0], r[1], r[2], r[3]), (c[0], c[1], c[2], c[3]), self.clearance_cm)
+            clearance = self.clearance_cm + rows[i, 4] + cols[j, 4]
+            block[i, j] = _segments_near((r[0], r[1], r[2], r[3]), (c[0], c[1], c[2], c[3]), clearance)
         return block
 
     def local(self, part: Part) -> int:
         """The row of ``part``'s geometry."""
         found = self._index.get(part.shape)
         if found is None:
-            self._add([(part.shape, part.a, part.b, part.up)])
+            self._add([(part.shape, part.a, part.b, part.up, part.slack_cm)])
             found = self._index[part.shape]
         return found
 
@@ -288,7 +312,7 @@ class _Near:
         """What ``hits`` needs of ``items``: their rows in the table, or (without one) their ends."""
         if self.dense:
             return _Geometry(None, None, np.array([self.local(p) for p in items], dtype=int))
-        ends = np.array([[p.a[0], p.a[1], p.b[0], p.b[1]] for p in items], dtype=float).reshape(-1, 4)
+        ends = np.array([[p.a[0], p.a[1], p.b[0], p.b[1], p.slack_cm] for p in items], dtype=float).reshape(-1, 5)
         return _Geometry(ends, np.array([p.up for p in items], dtype=bool), None)
 
     def hits(self, mine: list[Part], theirs: _Geometry) -> np.ndarray:
@@ -305,10 +329,10 @@ class _Near:
     def parts(self, p: Part, q: Part) -> bool:
         if self.dense:
             return bool(self.matrix[self.local(p), self.local(q)])
-        return p.up == q.up and near(p.a, p.b, q.a, q.b, self.clearance_cm)
+        return p.up == q.up and near(p.a, p.b, q.a, q.b, self.clearance_cm + p.slack_cm + q.slack_cm)
 
-    def __call__(self, a: Point, b: Point, c: Point, d: Point) -> bool:
-        return near(a, b, c, d, self.clearance_cm)
+    def __call__(self, a: Point, b: Point, c: Point, d: Point, slack_cm: float = 0.0) -> bool:
+        return near(a, b, c, d, self.clearance_cm + slack_cm)
 
 
 def leg_points(a: Point, b: Point, piece_cm: float | None = PIECE_CM) -> list[Point]:
@@ -329,6 +353,26 @@ def leg_points(a: Point, b: Point, piece_cm: float | None = PIECE_CM) -> list[Po
 
 
 @dataclass(frozen=True)
+class Drift:
+    """How a drone's position uncertainty grows between fixes: the ``slack_cm`` of its spans.
+
+    Bounds, added up (not root-summed: a drift that keeps its direction over a hover adds up):
+    each leg may end ``move_share`` of its length off, each second of hovering may wander
+    ``hover_cm_s``. A drone that ``fixes`` its position at every cell (it localises and has
+    video) starts each cell's hover ``FIX_CM`` off; one that does not, carries it all.
+    """
+
+    move_share: float
+    hover_cm_s: float
+    fixes: bool
+    start_cm: float = 0.0
+    """The uncertainty where the trip starts (a held drone's: what it gathered since its last fix)."""
+
+
+NO_DRIFT = Drift(0.0, 0.0, False)
+
+
+@dataclass(frozen=True)
 class TripRoute:
     """Where a trip goes: from ``start`` (a held drone's spot; None: on the ground at ``pad``) through
     ``points`` (hovering ``hovers`` drone seconds at each) back to ``pad``. ``up``: the held drone
@@ -345,8 +389,12 @@ class TripRoute:
         return self.start is not None
 
 
-def trip_spans(route: TripRoute, speed_cm_s: float, piece_cm: float | None = PIECE_CM) -> list[Span]:
-    """The spans of a trip along ``route`` at ``speed_cm_s``, its legs cut every ``piece_cm``.
+def trip_spans(
+    route: TripRoute, speed_cm_s: float, piece_cm: float | None = PIECE_CM, overhead_s: float = CELL_OVERHEAD_S,
+    drift: Drift = NO_DRIFT,
+) -> list[Span]:  # fmt: skip
+    """The spans of a trip along ``route`` at ``speed_cm_s``, its legs cut every ``piece_cm``, each
+    cell costing ``overhead_s`` beyond its hover, each span's slack grown by ``drift``.
 
     A drone on the ground starts with the takeoff span at its pad (no leg, the takeoff as its
     travel); one in the air (held for a new plan) with a span of no length where it hovers. Each
@@ -358,22 +406,37 @@ def trip_spans(route: TripRoute, speed_cm_s: float, piece_cm: float | None = PIE
     second span is its descent.
     """
     start, pad = route.start, route.pad
+    slack = _half_up(drift.start_cm)
     if start is None:
         if not route.points:
             return []
-        spans = [Span(pad, pad, TAKEOFF_S, 0.0)]
+        slack += drift.hover_cm_s * TAKEOFF_S
+        spans = [Span(pad, pad, TAKEOFF_S, 0.0, slack_cm=_half_up(slack))]
     elif route.up:
-        spans = [Span(start, start, 0.0, 0.0, up=True), Span(start, start, PARK_CLIMB_S, 0.0)]
+        spans = [Span(start, start, 0.0, 0.0, up=True, slack_cm=slack), Span(start, start, PARK_CLIMB_S, 0.0,
+                 slack_cm=slack)]  # fmt: skip
     else:
-        spans = [Span(start, start, 0.0, 0.0)]
+        spans = [Span(start, start, 0.0, 0.0, slack_cm=slack)]
     here = pad if start is None else start
-    stays = [*((p, h + CELL_OVERHEAD_S) for p, h in zip(route.points, route.hovers, strict=True)), (pad, LAND_S)]
-    for point, stay in stays:
+    cells = [(p, h + overhead_s, True) for p, h in zip(route.points, route.hovers, strict=True)]
+    for point, stay, cell in [*cells, (pad, LAND_S, False)]:
         ends = leg_points(here, point, piece_cm)
         for k, end in enumerate(ends):
-            spans.append(Span(here, end, math.dist(here, end) / speed_cm_s, stay if k == len(ends) - 1 else 0.0))
+            last = k == len(ends) - 1
+            slack += drift.move_share * math.dist(here, end)
+            widest = slack
+            if last:  # the stay: a fix on arrival starts it FIX_CM off; without one the leg's error stays
+                after = (FIX_CM if cell and drift.fixes else slack) + drift.hover_cm_s * stay
+                widest, slack = max(slack, after), after
+            spans.append(Span(here, end, math.dist(here, end) / speed_cm_s, stay if last else 0.0,
+                              slack_cm=_half_up(widest)))  # fmt: skip
             here = end
     return spans
+
+
+def _half_up(cm: float) -> float:
+    """A slack rounded up to the half centimetre: spans of one geometry share a row of ``_Near``'s table."""
+    return math.ceil(cm * 2.0) / 2.0
 
 
 @dataclass
@@ -450,9 +513,12 @@ def parts(drone: int, trip: Trip, delay: float) -> list[Part]:
         # A leg is at the sensing height (a climb or a descent passes through it), but for the
         # first span of a drone held up in the parking layer: it has no leg, it is up there.
         leg_up = span.up and k == 0
-        out.append(Part(drone, 2 * k, span.a, span.b, t, t + span.travel_s, leg_up, shape_of(span.a, span.b, leg_up)))
+        slack = span.slack_cm
+        leg = shape_of(span.a, span.b, leg_up, slack)
+        out.append(Part(drone, 2 * k, span.a, span.b, t, t + span.travel_s, leg_up, leg, slack))
         end = t + span.duration_s + (delay if k == stretch else 0.0)
-        out.append(Part(drone, 2 * k + 1, span.b, span.b, t, end, span.up, shape_of(span.b, span.b, span.up)))
+        stay = shape_of(span.b, span.b, span.up, slack)
+        out.append(Part(drone, 2 * k + 1, span.b, span.b, t, end, span.up, stay, slack))
         t = end
     return out
 
@@ -471,20 +537,21 @@ class _Room:
 
 
 def _earliest(
-    room: _Room, drone: int, trip: Trip, placed: list[Part], blocked: list[Point], not_before: float
+    room: _Room, drone: int, trip: Trip, placed: list[Part], blocked: list[tuple[Point, float]], not_before: float
 ) -> float | None:
     """The least delay >= ``not_before`` at which ``trip`` keeps clear of every placed part (or None).
 
     A ground trip is shifted whole. An airborne one's parts up to its stretching stay are fixed
     in time (they must be clear as they are), the stay stretches by the delay (a placed part near
     it bounds the delay from above: it must have left before the other comes), and the rest is
-    shifted. ``blocked`` are points held for good (where held drones not placed yet hover).
+    shifted. ``blocked`` are points held for good (where held drones not placed yet hover), each
+    with its drone's slack.
     (Vectorised over the placed parts: this is where a schedule spends its time.)
     """
     close, gap_s = room.close, room.gap_s
     mine = parts(drone, trip, 0.0)
     for part in mine:
-        if not part.up and any(close(part.a, part.b, p, p) for p in blocked):
+        if not part.up and any(close(part.a, part.b, p, p, part.slack_cm + slack) for p, slack in blocked):
             return None
     stretch = trip.stretch
     others = [q for q in placed if q.drone != drone]
@@ -567,9 +634,9 @@ class _Placement:
 
 
 def _park(trip: Trip) -> Trip:
-    here = trip.spans[0].a
-    climb = Span(here, here, PARK_CLIMB_S, 0.0, up=True)
-    descend = Span(here, here, PARK_CLIMB_S, 0.0)
+    here, slack = trip.spans[0].a, trip.spans[0].slack_cm
+    climb = Span(here, here, PARK_CLIMB_S, 0.0, up=True, slack_cm=slack)
+    descend = Span(here, here, PARK_CLIMB_S, 0.0, slack_cm=slack)
     return Trip([trip.spans[0], climb, descend, *trip.spans[1:]], airborne=True)
 
 
@@ -598,7 +665,8 @@ def _place_held(
         out.placed.extend(parts(first_parked, trips[first_parked], 0.0)[:3])
     while waiting:
         for drone in waiting:
-            blocked = [trips[o].spans[0].a for o in waiting if o != drone and not trips[o].spans[0].up]
+            blocked = [(trips[o].spans[0].a, trips[o].spans[0].slack_cm) for o in waiting
+                       if o != drone and not trips[o].spans[0].up]  # fmt: skip
             delay = _earliest(room, drone, trips[drone], out.placed, blocked, 0.0)
             if delay is not None:
                 break
@@ -631,8 +699,9 @@ def _place_held(
         out.placed = [p for p in out.placed if p.drone != drone]
         delay = _earliest(room, drone, trips[drone], out.placed, [], 0.0)
         if delay is None:  # (not expected: nothing placed comes near the parking layer) land instead
-            here = trips[drone].spans[0].a
-            trips[drone] = Trip([Span(here, here, 0.0, 0.0), Span(here, here, 0.0, LAND_S)], airborne=True)
+            here, slack = trips[drone].spans[0].a, trips[drone].spans[0].slack_cm
+            spans = [Span(here, here, 0.0, 0.0, slack_cm=slack), Span(here, here, 0.0, LAND_S, slack_cm=slack)]
+            trips[drone] = Trip(spans, airborne=True)
             out.landed.append(drone)
             delay = 0.0
         out.delays[drone] = delay

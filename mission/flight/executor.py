@@ -25,8 +25,11 @@ from dataclasses import asdict, dataclass, field
 from typing import Any, Protocol
 
 from swarmsense.drivers.base import Drone, DroneError
+from swarmsense.drivers.downward import axes
 from swarmsense.drivers.frame import Frame
-from swarmsense.mission.flight.deconflict import PARK_CLIMB_CM, leg_points
+from swarmsense.mission.flight.deconflict import CELL_OVERHEAD_S, FIX_CM, LOCALISE_S, PARK_CLIMB_CM, Drift, leg_points
+from swarmsense.mission.flight.localise import CORRECTION_SPEED_CM_S, Correction, Fix, correction, missing
+from swarmsense.mission.flight.localiser import Localiser
 from swarmsense.mission.flight.safety import Geofence, PreflightFailed, SafetyStop
 from swarmsense.mission.flight.trip_rules import FlightState, Pack, StopManner, TripRules, descent_to, go_steps
 from swarmsense.mission.model.grid import Grid, pad_cm
@@ -85,6 +88,12 @@ class Visit:
     """Drone seconds from the moment the drone settled at the cell to the frame's arrival (> 0)."""
     frame_time: float | None = None
     """Wall-clock time (epoch s) the frame arrived: orders the pictures of different drones."""
+    sensing_from_s: float | None = None
+    """When its hover (the sensing) began: after the localisation, if any (else at ``arrive_s``)."""
+    fix: dict[str, Any] | None = None
+    """With ``execution.localise``: what the frame before sensing said (``fix``: a ``localise.Fix``),
+    the correction flown (``correction_cm``: the ``go``'s forward, left, up; None: none needed) and
+    what the cell's own frame said after it (``frame_fix``)."""
 
 
 @dataclass
@@ -97,6 +106,9 @@ class FlightResult:
     battery_end: int | None = None
     time_s: float = 0.0
     energy_planned_j: float = 0.0
+    energy_unplanned_j: float = 0.0
+    """Model energy of what no plan holds but the flight expected: localising and correcting at each
+    cell, waiting for the airspace or a late frame, holding while the swarm re-planned."""
     energy_measured_j: float | None = None
     visits: list[Visit] = field(default_factory=list)
     takeoff_to_first_cell_s: float | None = None
@@ -156,7 +168,8 @@ class Flight:
         execution = mission.execution
         self.rules = TripRules(
             Pack(mission.drone.battery_energy_j, execution.battery_reserve_percent, execution.energy_drift_percent,
-                 self.power.hover_w, self.power.maneuver_w, self.power.ground_speed_mps)
+                 self.power.hover_w, self.power.maneuver_w, self.power.ground_speed_mps,
+                 execution.move_error_percent / 100.0, execution.hover_drift_cm_s)
         )  # fmt: skip
         """The trip's state and energy book, and every decision on them (pure: ``trip_rules``)."""
         self.cell: int = mission.map.base_cell
@@ -186,6 +199,8 @@ class Flight:
         """Drone seconds this leg hovered waiting for the airspace (the leg's ``waiting_airspace_s``)."""
         self.takeoff_wait_s = 0.0
         """Drone seconds it waited on the ground for its takeoff (the schedule's delay, or later)."""
+        self.localiser = Localiser(mission) if execution.localise and self.capture_frames else None
+        """Registers frames against the map (``execution.localise``, with the camera on)."""
 
     # ------------------------------------------------------------------ the trip's state (``rules``)
     @property
@@ -221,6 +236,18 @@ class Flight:
     @battery_start.setter
     def battery_start(self, percent: int | None) -> None:
         self.rules.battery_start = percent
+
+    @property
+    def fixes(self) -> bool:
+        """Whether this flight fixes its position at each cell: it localises, and its network has video."""
+        return self.localiser is not None and self._network() == "ap" and self.video_error is None
+
+    def claim_terms(self) -> tuple[float, Drift]:
+        """What its airspace claims count per cell beyond the hover, and how its uncertainty grows."""
+        execution = self.mission.execution
+        drift = Drift(execution.move_error_percent / 100.0, execution.hover_drift_cm_s, self.fixes,
+                      self.rules.uncertainty_cm if self.holding else 0.0)  # fmt: skip
+        return CELL_OVERHEAD_S + (LOCALISE_S if self.fixes else 0.0), drift
 
     def _home_m(self) -> float:
         return math.dist(self.position, self.pad) / 100.0
@@ -317,6 +344,7 @@ class Flight:
             await self.drone.move(step.forward, step.left, 0, self.speed_cm_s)
             self.position = self._flown = step.end
             self.energy_planned_j += self.rules.leg_j(step.metres)
+            self.rules.moved(step.metres * 100.0)
         self.position = target
         self.energy_planned_j = counted
 
@@ -602,6 +630,11 @@ class Flight:
             return
         visit.frame_delay_s = (frame.arrived - settled) * self.time_factor
         visit.frame_time = time.time() - (time.monotonic() - frame.arrived)
+        if self.localiser is not None and visit.fix is not None:  # where the cell's own picture was taken
+            after = await self.localiser.frame(frame, self._flown)
+            visit.fix["frame_fix"] = after.to_json()
+            if after.position is not None and after.registered:
+                self._flown = after.position
         if self.save_frame is not None:
             visit.frame, work = self.save_frame(visit.cell, frame)
             saving = asyncio.ensure_future(self._save(visit, work))
@@ -620,6 +653,50 @@ class Flight:
         """Wait for the pictures still being written (the trip's record must name only files that exist)."""
         if self._saving:
             await asyncio.gather(*self._saving)
+
+    # ------------------------------------------------------------------ where the drone really is
+    async def _localise(self, cell: int) -> dict[str, Any] | None:
+        """Before sensing ``cell``: register a frame, take it as the position, and fly back to the
+        cell's centre if off by more than the tolerance (``flight.localise``). None without it.
+
+        The wait for the frame and the correction are in no plan: their energy counts as expected
+        (like a hold). A frame that gives no fix leaves the flight on dead reckoning.
+        """
+        if self.localiser is None:
+            return None
+        if self.video_error is not None:
+            return {"fix": missing(f"no video: {self.video_error}").to_json(), "correction_cm": None}
+        execution = self.mission.execution
+        began = self.mission_s()
+        settle_s = (execution.frame_settle_s + execution.video_latency_s) / self.time_factor
+        fix = await self.localiser.look(self.drone, self._flown, time.monotonic() + settle_s,
+                                        settle_s + self._frame_wait())  # fmt: skip
+        record: dict[str, Any] = {"fix": fix.to_json(), "correction_cm": None}
+        target = self.grid.centre_cm(cell)
+        move = correction(fix, target, execution.localise_tolerance_cm)
+        if fix.position is not None and fix.registered:
+            self._flown = fix.position
+            if move.moves:
+                record["correction_cm"] = [move.forward, move.left, move.up]
+                await self._correct(fix, move)
+        if fix.registered:
+            self.rules.corrected(self.mission_s() - began, FIX_CM)
+        else:
+            self.rules.hovered(self.mission_s() - began, planned=False)
+        self._event("localised", cell=cell, **record)
+        return record
+
+    async def _correct(self, fix: Fix, move: Correction) -> None:
+        """Fly ``move`` (a ``go``, and the bump's way back down): the drone is then where it was sent."""
+        assert fix.position is not None and fix.yaw_deg is not None
+        forward_axis, right_axis = axes(fix.yaw_deg)
+        end = (fix.position[0] + move.forward * forward_axis[0] - move.left * right_axis[0],
+               fix.position[1] + move.forward * forward_axis[1] - move.left * right_axis[1])  # fmt: skip
+        self.geofence.check(*end)
+        await self.drone.move(move.forward, move.left, move.up, CORRECTION_SPEED_CM_S)
+        if move.up:
+            await self.drone.down(move.up, VERTICAL_SPEED_CM_S)
+        self._flown = end
 
     # ------------------------------------------------------------------ the trip
     async def _hover(self, seconds: float) -> float:
@@ -667,6 +744,11 @@ class Flight:
         self.battery_start = await self.drone.battery()
         result.battery_start = self.battery_start
         await self._start_camera()
+        if self.localiser is not None and self.video_error is None:
+            await self.localiser.prepare()
+        if self.airspace is not None and self.localiser is not None and self._network() == "ap" and self.video_error:
+            # Its claims counted on a fix at every cell: blind, it would need wider ones than it holds.
+            raise PreflightFailed("video", f"no video to localise by in a shared airspace ({self.video_error})")
         self.state = "flying"
         self._started = time.monotonic()
         self.rules.state.started = True
@@ -688,7 +770,7 @@ class Flight:
         """One leg: take off (or continue from the hold), visit the plan's cells, fly home and land;
         or end in a hold, a stop or a failure. Never raises for drone trouble."""
         result = FlightResult(self.drone_id, "failed", battery_start=-1)
-        energy_before = self.energy_planned_j
+        energy_before, unplanned_before = self.energy_planned_j, self.rules.holding_j
         leg_began = self.mission_s()
         try:
             if self.stop_reason is not None:
@@ -716,6 +798,7 @@ class Flight:
             if takeoff:
                 result.takeoff_wait_s = self.takeoff_wait_s
             result.energy_planned_j = self.energy_planned_j - energy_before
+            result.energy_unplanned_j = self.rules.holding_j - unplanned_before
             result.lost_replies = list(self.drone.lost_replies)
             if result.status != "holding":
                 await self._stop_camera()  # landed, stopped or failed: the stream is of no more use
@@ -760,9 +843,10 @@ class Flight:
         """Hover the cell's seconds (fewer if the swarm re-plans) while its frame is grabbed."""
         battery_in = await self.drone.battery()
         self._event("cell-reached", cell=cell, battery=battery_in)
+        fix = await self._localise(cell)
         self.state = "sensing"
         hover = float(self.plan.hover[cell])
-        began = time.monotonic()
+        began, sensing_from = time.monotonic(), self.mission_s()
         # Settled once the move's reply is in and the settle time passed; the cell's frame is the
         # first one to arrive a video latency after that (a frame shows where the drone was that
         # long before it arrives), grabbed while the drone hovers (not after it).
@@ -778,7 +862,7 @@ class Flight:
         sensed = (time.monotonic() - began) * self.time_factor
         self.sensed[cell] = self.sensed.get(cell, 0.0) + sensed
         self.rules.hovered(hovered, planned=True)
-        visit = Visit(cell, arrive, 0.0, battery_in, 0, sensed)
+        visit = Visit(cell, arrive, 0.0, battery_in, 0, sensed, sensing_from_s=sensing_from, fix=fix)
         if self.capture_frames:
             await self._keep_frame(visit, grab, settled)
         battery_out = await self.drone.battery()
@@ -786,7 +870,7 @@ class Flight:
         visit.leave_s, visit.battery_at_leave = self.mission_s(), battery_out
         self._event(
             "sensed", cell=cell, seconds=sensed, battery=battery_out, frame=visit.frame,
-            frame_missing=visit.frame_missing,
+            frame_missing=visit.frame_missing, fix=visit.fix,
         )  # fmt: skip
         self.state = "flying"
         return visit

@@ -135,6 +135,10 @@ class Pack:
     hover_w: float
     maneuver_w: float
     ground_speed_mps: float
+    move_share: float = 0.0
+    """How far a move may end off, as a share of its length (``execution.move_error_percent``)."""
+    hover_cm_s: float = 0.0
+    """How fast a hover may wander (``execution.hover_drift_cm_s``)."""
 
 
 class TripRules:
@@ -149,6 +153,9 @@ class TripRules:
         """Model energy of hovering in no plan: held while the swarm re-planned, waiting for the
         airspace, waiting for a late frame. Expected, so it is not drift."""
         self.battery_start: int | None = None
+        self.uncertainty_cm = 0.0
+        """How far the drone may be from where it believes (bounds added up since its last fix, as
+        the schedule's ``Drift`` counts them): what a held drone's next spans start with."""
 
     # ------------------------------------------------------------------ the energy book
     def measured_j(self, battery_start: int, battery_end: int) -> float:
@@ -164,6 +171,16 @@ class TripRules:
             self.energy_planned_j += self.pack.hover_w * seconds
         else:
             self.holding_j += self.pack.hover_w * seconds
+        self.uncertainty_cm += self.pack.hover_cm_s * seconds
+
+    def moved(self, cm: float) -> None:
+        """A move of ``cm`` was flown: the position may be that much more off."""
+        self.uncertainty_cm += self.pack.move_share * cm
+
+    def corrected(self, seconds: float, residual_cm: float) -> None:
+        """A fix (and its correction, ``seconds`` in no plan): the drone is within ``residual_cm``."""
+        self.holding_j += self.pack.maneuver_w * seconds
+        self.uncertainty_cm = residual_cm
 
     def drain_factor(self, battery: int) -> float:
         """How many times faster than the model the battery has drained on this flight (at least 1).

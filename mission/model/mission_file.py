@@ -170,6 +170,8 @@ class DronePower(_Section):
     maneuver_w: float = Field(gt=0, le=1000)
     takeoff_landing_j: float = Field(default=0.0, ge=0, le=100000)
     """Energy a trip takes besides its hovers and legs (takeoff, climb and descent, landing)."""
+    cell_j: float = Field(default=0.0, ge=0, le=100000)
+    """Energy each cell takes besides its hover (the localisation and its correction, the readings)."""
 
 
 Network = Literal["ap", "station"]
@@ -211,12 +213,12 @@ class EmulatorSpec(_Section):
     """The emulated drone draws the model's power x (1 + this): measured and planned energy differ."""
     takeoff_height_cm: int = Field(default=80, ge=50, le=200)
     """Where a takeoff ends with the exact profile (the Tello profile draws it per drone: 70-100 cm)."""
-    profile: Literal["tello", "exact"] = "exact"
-    """How imperfect the emulated drones are: ``"tello"`` as a Tello EDU (moves off by a few per cent,
-    hovers that wander, a 3.9 s takeoff, landings that descend, late video, a few lost replies:
-    ``drivers.tello_body.TELLO`` and its sources), ``"exact"`` the ideal drone. The default stays
-    ``"exact"`` until flights correct their position from the camera: with a Tello's errors, drones
-    flying at once come closer than the separation (see the README's safety notes)."""
+    profile: Literal["tello", "exact"] = "tello"
+    """How imperfect the emulated drones are: ``"tello"`` (the default) as a Tello EDU (moves off by a
+    few per cent, hovers that wander, a 3.9 s takeoff, landings that descend, late video, a few lost
+    replies: ``drivers.tello_body.TELLO`` and its sources), ``"exact"`` the ideal drone, for the tests
+    and benchmarks that compare with exact figures. The world every run trusts is never more
+    forgiving than a Tello."""
     seed: int = Field(default=0, ge=0)
     """Seeds every emulated drone's imperfections (each drone its own stream): a run is repeated by it."""
 
@@ -289,6 +291,18 @@ class ExecutionSpec(_Section):
     """Measured energy this much above the plan so far (and 1 % of the pack) asks the swarm to re-plan.
     A trip that only takes longer than planned is expected to use the model's power for that time:
     it is drift only beyond that as well (the power drifted, not the time)."""
+    localise: bool = True
+    """Before sensing a cell, register a downward frame against the map's picture and fly back to the
+    cell when off by more than ``localise_tolerance_cm`` (``flight.localise``); with video only."""
+    localise_tolerance_cm: float = Field(default=2.0, ge=0.5, le=20)
+    """Off by more than this (cm) from the cell's centre, the drone corrects before it senses."""
+    move_error_percent: float = Field(default=5.0, ge=0, le=50)
+    """How far a ``go`` may end from where it was told, as a share of its length: a Tello's is about
+    +-5 % (a DJITelloPy maintainer, issue #200). The deconfliction widens each drone's clearance
+    by what it may have erred since its last fix."""
+    hover_drift_cm_s: float = Field(default=0.5, ge=0, le=20)
+    """How fast a hovering drone may wander (cm/s): assumed (no source for a Tello over a textured
+    floor; the emulator's Tello profile draws 0.3 cm/s sd per axis). Widens the clearance likewise."""
     replan: bool = True
     """When a member is lost mid-round, the survivors start a new round among themselves."""
     max_rounds: int = Field(default=5, ge=0, le=100)
@@ -406,7 +420,7 @@ class Mission(_Section):
         if entry is None or entry.power is None:
             return model
         own = entry.power
-        return PowerModel(own.hover_w, own.maneuver_w, model.ground_speed_mps, own.takeoff_landing_j)
+        return PowerModel(own.hover_w, own.maneuver_w, model.ground_speed_mps, own.takeoff_landing_j, own.cell_j)
 
     def requirements(self) -> list[float]:
         """Hover seconds required per cell: the list, or equation (1) over the density grid."""

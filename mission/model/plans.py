@@ -63,7 +63,7 @@ def make_plan(
     hover[list(route)] = hover_seconds
     hover_s = hover_seconds * len(route)
     travel_s = length / power.ground_speed_mps
-    return Plan(tuple(route), hover, length, travel_s, hover_s, power.energy_j(length, hover_s))
+    return Plan(tuple(route), hover, length, travel_s, hover_s, power.energy_j(length, hover_s, len(route)))
 
 
 def epos_inputs(plans: list[Plan]) -> tuple[np.ndarray, np.ndarray]:

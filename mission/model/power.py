@@ -50,10 +50,15 @@ class PowerModel:
     takeoff_landing_j: float = 0.0
     """A trip's energy besides hovers and legs (takeoff, climb/descent, landing): 0 in the model,
     fitted per drone by ``swarmsense calibrate``."""
+    cell_j: float = 0.0
+    """Each cell's energy besides its hover (the localisation, its correction, the readings): 0 in
+    the model, fitted per drone by ``swarmsense calibrate``."""
 
-    def energy_j(self, distance_m: float, hover_s: float) -> float:
-        """Planned energy of a route: ``P_f * L / v + P_h * t_hover`` (+ the takeoff and landing, if calibrated)."""
-        return self.maneuver_w * distance_m / self.ground_speed_mps + self.hover_w * hover_s + self.takeoff_landing_j
+    def energy_j(self, distance_m: float, hover_s: float, cells: int = 0) -> float:
+        """Planned energy of a route: ``P_f * L / v + P_h * t_hover`` (+ the takeoff and landing and
+        each of its ``cells``' overhead, if calibrated)."""
+        legs_and_hovers = self.maneuver_w * distance_m / self.ground_speed_mps + self.hover_w * hover_s
+        return legs_and_hovers + self.takeoff_landing_j + self.cell_j * cells
 
 
 def induced_velocity(thrust: float, speed: float, pitch: float, c: float) -> float:

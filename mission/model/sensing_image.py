@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw, ImageFilter
 
+from swarmsense.drivers.downward import CameraScene
 from swarmsense.mission.model.mission_file import Mission, MissionError
 
 PX_PER_CM = 5.0
@@ -109,3 +110,18 @@ def cell_crop(picture: np.ndarray, mission: Mission, cell: int) -> np.ndarray:
 def write_map_png(mission: Mission, path: Path) -> Path:
     Image.fromarray(sensing_image(mission), mode="L").save(path)
     return path
+
+
+def camera_scene(mission: Mission, picture: np.ndarray | None = None) -> CameraScene:
+    """The sensing map as the downward cameras see it: at the sensing height, exactly one cell.
+
+    The emulator's cameras render it; a flight registers its frames against it. ``picture``: the
+    map's picture as a run folder keeps it (``map.png``); by default the mission's own."""
+    spec = mission.map
+    return CameraScene(
+        sensing_image(mission) if picture is None else picture,
+        spec.width_cm,
+        spec.height_cm,
+        (spec.width_cm / spec.cols, spec.height_cm / spec.rows),
+        spec.sensing_height_cm,
+    )

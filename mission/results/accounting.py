@@ -43,7 +43,7 @@ def account_energy(document: dict[str, Any], mission: Mission) -> None:
     for drone in document["drones"]:
         own = mission.power_of(drone["id"])
         drone["power"] = {"hover_w": own.hover_w, "maneuver_w": own.maneuver_w,
-                          "takeoff_landing_j": own.takeoff_landing_j}  # fmt: skip
+                          "takeoff_landing_j": own.takeoff_landing_j, "cell_j": own.cell_j}  # fmt: skip
         if "distance_m" in drone and "flight_s" in drone:
             # What the uncalibrated model says the plan costs (the same as planned, unless calibrated).
             travel_s = drone["distance_m"] / power.ground_speed_mps

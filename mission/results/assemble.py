@@ -178,6 +178,7 @@ def add_flights(document: dict[str, Any], records: dict[int, list[dict[str, Any]
         drone["battery_end"] = last["battery_end"] if last.get("battery_end") is not None else last["battery_start"]
         drone["time_s"] = sum(t["time_s"] for t in flown)
         drone["energy_measured_j"] = sum(t["energy_measured_j"] or 0.0 for t in flown)
+        drone["energy_unplanned_j"] = sum(t.get("energy_unplanned_j", 0.0) for t in flown)
         drone["takeoff_to_first_cell_s"] = flown[0]["takeoff_to_first_cell_s"] if flown else None
         drone["last_cell_to_landed_s"] = last.get("last_cell_to_landed_s")
         drone["visits"] = [{**v, "run": t.get("run")} for t in flown for v in t["visits"]]

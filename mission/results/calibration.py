@@ -17,7 +17,9 @@ of two readings, and the uncertainty of each figure is ``sigma * sqrt(diag((A^T 
 
 Plans count legs only; the seconds of takeoff, climb/descent and landing (``unplanned_s``)
 and c are folded into ``takeoff_landing_j = c + P_m x (mean unplanned seconds per trip)``,
-which every plan of the calibrated mission adds once. A drone with fewer than ``MIN_POINTS``
+which every plan of the calibrated mission adds once. A cell's time beyond its hover (the
+localisation and its correction, the readings) is in H; ``cell_j = P_h x (its mean per cell)``
+is what every cell of a calibrated plan adds. A drone with fewer than ``MIN_POINTS``
 readings gets the fit of the whole fleet's readings.
 """
 
@@ -58,6 +60,8 @@ class Fit:
     residual_rms_j: float
     unplanned_s: float = 0.0
     """Mean seconds per trip its plans have no leg for (takeoff, climb/descent, landing)."""
+    cell_overhead_s: float = 0.0
+    """Mean seconds a cell took beyond its hover (the localisation, the readings)."""
     pooled: bool = False
     """True: too few readings of its own; these are the fleet's figures."""
 
@@ -66,6 +70,7 @@ class Fit:
             hover_w=round(self.hover_w, 4),
             maneuver_w=round(self.maneuver_w, 4),
             takeoff_landing_j=round(max(0.0, self.takeoff_landing_j), 2),
+            cell_j=round(max(0.0, self.hover_w * self.cell_overhead_s), 2),
         )
 
     def to_json(self) -> dict[str, Any]:
@@ -78,6 +83,8 @@ class _Trip:
     """(H, M) seconds at each reading."""
     energy_j: list[float]
     unplanned_s: float
+    cell_overhead_s: list[float]
+    """Each visit's seconds beyond its sensing."""
 
 
 def _trip(mission: Mission, drone: int, flight: dict[str, Any], waits: list[tuple[float, float]]) -> _Trip | None:
@@ -113,7 +120,8 @@ def _trip(mission: Mission, drone: int, flight: dict[str, Any], waits: list[tupl
     cells = [v["cell"] for v in visits]
     to_first, from_last = flight.get("takeoff_to_first_cell_s"), flight.get("last_cell_to_landed_s")
     extra = unplanned_s(mission, drone, cells, to_first, from_last)
-    return _Trip(rows, energy, extra)
+    overheads = [max(0.0, v["leave_s"] - v["arrive_s"] - v.get("sensed_s", 0.0)) for v in visits]
+    return _Trip(rows, energy, extra, overheads)
 
 
 def _waits(records: list[dict[str, Any]], run: int) -> list[tuple[float, float]]:
@@ -138,12 +146,13 @@ def _solve(drone: int, trips: list[_Trip], sigma: float, pooled: bool = False) -
     hover, maneuver, constant = (float(v) for v in solution)
     sig_h, sig_m = (float(math.sqrt(max(0.0, v))) for v in np.diag(covariance)[:2])
     mean_unplanned = float(np.mean([t.unplanned_s for t in trips]))
+    mean_overhead = float(np.mean([s for t in trips for s in t.cell_overhead_s] or [0.0]))
     # takeoff_landing_j = c + P_m x u: its variance from the covariance of (P_m, c).
     tl_var = covariance[2, 2] + mean_unplanned**2 * covariance[1, 1] + 2 * mean_unplanned * covariance[1, 2]
     residual = y - a @ solution
     return Fit(
         drone, hover, maneuver, constant + maneuver * mean_unplanned, sig_h, sig_m, float(math.sqrt(max(0.0, tl_var))),
-        len(y), len(trips), float(math.sqrt(np.mean(residual**2))), mean_unplanned, pooled,
+        len(y), len(trips), float(math.sqrt(np.mean(residual**2))), mean_unplanned, mean_overhead, pooled,
     )  # fmt: skip
 
 
@@ -181,7 +190,8 @@ def calibrated_mission(mission: Mission, fits: dict[int, Fit], sources: list[Pat
     header = [
         "# Calibrated by `swarmsense calibrate` from the flown runs:",
         *(f"#   {s}" for s in sources),
-        "# fleet.drones[].power: each drone's hover and manoeuvre power and its takeoff/landing energy,",
+        "# fleet.drones[].power: each drone's hover and manoeuvre power, its takeoff/landing energy and",
+        "# each cell's energy beyond its hover,",
         "# fitted to its battery readings (plans and expected energy use them).",
         "",
     ]

@@ -51,6 +51,8 @@ def timeline(records: dict[int, list[dict[str, Any]]]) -> dict[str, Any]:
         state, since = None, 0.0
         for rec in evs:
             kind, at = str(rec.get("kind")), (rec["time"] - first) * factor
+            if kind not in _NEXT_STATE and kind not in _ENDS:
+                continue  # (news within a state: a localisation, an energy drift, a parking climb)
             if state is None and kind != "takeoff":
                 continue  # on the ground: only a takeoff starts a lane's next part
             if state is not None and (kind in _NEXT_STATE or kind in _ENDS):

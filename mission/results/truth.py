@@ -25,7 +25,8 @@ from swarmsense.mission.results.records import agent_dir, read_records
 @dataclass(frozen=True)
 class PositionError:
     """One sensed cell: where the agent believed the drone was (the cell's centre), where it truly
-    was when its picture was due (``frame_settle_s`` into the hover), and the distance between."""
+    was when its picture was due (``frame_settle_s`` into the hover, which begins after the
+    localisation and its correction), and the distance between."""
 
     drone: int
     run: int
@@ -75,7 +76,8 @@ def _drone_errors(mission: Mission, out: Path, entry: dict[str, Any]) -> list[Po
         if not 0 <= k < len(takeoffs):
             continue
         for visit in trip["visits"]:
-            true = _track_at(entry["track"], takeoffs[k] + visit["arrive_s"] + settle)
+            sensing_from = visit.get("sensing_from_s") or visit["arrive_s"]  # (after a localisation, if any)
+            true = _track_at(entry["track"], takeoffs[k] + sensing_from + settle)
             if true is not None:
                 believed = grid.centre_cm(visit["cell"])
                 error = math.dist(believed, true)

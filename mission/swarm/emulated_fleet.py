@@ -15,13 +15,12 @@ from pathlib import Path
 
 from swarmsense.drivers.airspace import AirspaceLimits
 from swarmsense.drivers.base import AUTOLAND_S
-from swarmsense.drivers.camera import CameraScene
 from swarmsense.drivers.emulator import EmulatedFleet, EmulatorConfig, Faults, PowerFigures
 from swarmsense.drivers.tello_body import PROFILES
 from swarmsense.mission.model.grid import pad_cm
 from swarmsense.mission.model.mission_file import Mission
 from swarmsense.mission.model.power import power_model
-from swarmsense.mission.model.sensing_image import sensing_image
+from swarmsense.mission.model.sensing_image import camera_scene
 
 
 class FaultSpecError(ValueError):
@@ -81,18 +80,6 @@ def parse_faults(
         )
         for d in drones
     }
-
-
-def camera_scene(mission: Mission) -> CameraScene:
-    """The sensing map as the downward cameras see it: at the sensing height, exactly one cell."""
-    spec = mission.map
-    return CameraScene(
-        sensing_image(mission),
-        spec.width_cm,
-        spec.height_cm,
-        (spec.width_cm / spec.cols, spec.height_cm / spec.rows),
-        spec.sensing_height_cm,
-    )
 
 
 def airspace_limits(mission: Mission) -> AirspaceLimits:

@@ -210,7 +210,8 @@ class Hangar:
             hovers = [float(plan.hover[c]) for c in plan.route]
             start = flight.position if airborne else None
             route = TripRoute(flight.pad, points, hovers, start, up=flight.parked_up)
-            claimed = Claimed(trip_spans(route, flight.speed_cm_s), airborne)
+            overhead, drift = flight.claim_terms()
+            claimed = Claimed(trip_spans(route, flight.speed_cm_s, overhead_s=overhead, drift=drift), airborne)
             claim = DroneClaim(trip.board, self.mesh, self.keys, trip.run, trip.drone_id, claimed)
             claim.publish()
             flight.airspace = claim

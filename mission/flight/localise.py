@@ -1,0 +1,162 @@
+"""Where a drone really is, from its downward frame and the known sensing map; and how to get back.
+
+A Tello ends a ``go`` a few per cent off, and hovers that wander (``docs/tello-facts.md``,
+"Imperfections"). Dead reckoning adds those up leg after leg, until a frame shows the
+neighbouring cell. Before it senses a cell the flight therefore registers one frame against the
+picture the map should look like from where the drone believes it is (``register``): the offset
+and turn that make them match are the drone's error, the estimate is its position and heading.
+
+The method, and why (OpenCV, which djitellopy already brings; imported only when a frame is
+registered):
+
+1. The expected view is rendered ``SEARCH_CM`` wider on every side, at the frame's scale (from the
+   measured height: a Tello's time-of-flight sensor), by the same geometry the emulator's camera
+   uses (``drivers.downward``).
+2. **Template matching** (normalised cross-correlation, at half resolution) finds the frame in it:
+   a global search over the whole window, which a local method would miss from 10 cm off.
+3. **ECC** (Evangelidis and Psarakis' enhanced correlation coefficient, a Euclidean warp: turn
+   and shift) refines it from there to a fraction of a pixel, and its correlation coefficient is
+   the registration's quality. Feature matching (ORB) was the alternative: it needs corners that
+   a blurred 320x240 frame of a printed map has few of, and gives no sub-pixel shift.
+
+A frame that cannot be registered (plain floor, a blur, a poor match) says why; the flight then
+goes on by dead reckoning. The decisions around it (``Correction``) are pure: what to fly, when.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from swarmsense.drivers.base import MIN_GO_CM
+from swarmsense.drivers.downward import DOWNWARD_SIZE, CameraScene, axes, render_downward
+
+SEARCH_CM = 20.0
+"""How far from the believed position a frame is looked for: the Tello profile's worst dead
+reckoning after a trip without fixes was 30 cm over the paper's mission, but with a fix at every
+cell the drone is never more than one leg (at most 5 % of ~60 cm, and the hover's drift) off."""
+MIN_QUALITY = 0.6
+"""The least ECC correlation coefficient taken as a fix (1 is a perfect match; over the paper's
+map a right match scores 0.8-0.99, a wrong one rarely 0.5)."""
+MIN_CONTRAST = 4.0
+"""Frames whose grey levels vary less than this (sd) show plain floor: nothing to register."""
+BUMP_CM = MIN_GO_CM + 1
+"""A correction smaller than a Tello can fly (every axis of a ``go`` within 20 cm) goes up this
+much while it shifts, then comes down: the only motion that stays in the drone's own cell."""
+CORRECTION_SPEED_CM_S = 20
+"""The correction's ``go`` speed: twice the paper's 10 cm/s (a short hop, seconds saved per cell)."""
+
+
+@dataclass(frozen=True)
+class Fix:
+    """What one frame said of the drone's pose (map frame), or why it said nothing."""
+
+    registered: bool
+    x_cm: float | None = None
+    y_cm: float | None = None
+    yaw_deg: float | None = None
+    quality: float = 0.0
+    """ECC correlation coefficient of the final match (0 when none was found)."""
+    offset_cm: float | None = None
+    """Distance from where the drone believed it was."""
+    reason: str | None = None
+    """Why the frame gave no fix: "plain", "no match", "no frame", "no video: ..."."""
+    ms: float = 0.0
+    """Milliseconds the registration took (this host's CPU)."""
+
+    @property
+    def position(self) -> tuple[float, float] | None:
+        return None if self.x_cm is None or self.y_cm is None else (self.x_cm, self.y_cm)
+
+    def to_json(self) -> dict[str, Any]:
+        record = asdict(self)
+        for key in ("x_cm", "y_cm", "yaw_deg", "offset_cm"):
+            if record[key] is not None:
+                record[key] = round(record[key], 2)
+        record["quality"], record["ms"] = round(self.quality, 4), round(self.ms, 1)
+        return record
+
+
+def missing(reason: str) -> Fix:
+    return Fix(False, reason=reason)
+
+
+def register(
+    frame: np.ndarray, scene: CameraScene, belief: tuple[float, float], yaw_deg: float, height_cm: float
+) -> Fix:
+    """Where the drone that took ``frame`` (grey 320x240, from ``height_cm``) is, believing itself at
+    ``belief`` heading ``yaw_deg``: a ``Fix``. Pure but for the clock; never raises for a bad frame."""
+    import cv2  # (only a flight that localises pays for OpenCV)
+
+    began = time.perf_counter()
+    if frame.shape != DOWNWARD_SIZE[::-1]:
+        return missing(f"not a downward frame ({frame.shape[1]}x{frame.shape[0]})")
+    if float(frame.std()) < MIN_CONTRAST:
+        return missing("plain")
+    span_x, span_y = scene.cm_per_px(height_cm)
+    pad = math.ceil(SEARCH_CM / min(span_x, span_y))
+    expected = render_downward(scene, belief[0], belief[1], height_cm, yaw_deg, pad)
+    scores = cv2.matchTemplate(cv2.pyrDown(expected), cv2.pyrDown(frame), cv2.TM_CCOEFF_NORMED)
+    _, _, _, (col, row) = cv2.minMaxLoc(scores)
+    warp = np.array([[1, 0, 2 * col], [0, 1, 2 * row]], dtype=np.float32)
+    criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 60, 1e-5)
+    try:
+        everywhere = np.ones(expected.shape, dtype=np.uint8)  # (the mask is over the expected view: all of it)
+        quality, found = cv2.findTransformECC(
+            frame.astype(np.float32), expected.astype(np.float32), warp, cv2.MOTION_EUCLIDEAN, criteria, everywhere, 3
+        )
+    except cv2.error:  # no convergence: a frame that matches nothing well
+        return Fix(False, reason="no match", ms=1000 * (time.perf_counter() - began))
+    centre = np.array([(DOWNWARD_SIZE[0] - 1) / 2, (DOWNWARD_SIZE[1] - 1) / 2, 1.0])
+    seen_warp = np.asarray(found, dtype=np.float64)
+    seen = seen_warp @ centre  # the frame's centre, in the expected view's pixels
+    du, dv = seen[0] - (centre[0] + pad), seen[1] - (centre[1] + pad)
+    forward, right = axes(yaw_deg)
+    x = belief[0] + du * span_x * right[0] - dv * span_y * forward[0]
+    y = belief[1] + du * span_x * right[1] - dv * span_y * forward[1]
+    turn = math.degrees(math.atan2(float(seen_warp[1, 0]), float(seen_warp[0, 0])))
+    offset = math.hypot(x - belief[0], y - belief[1])
+    ms = 1000 * (time.perf_counter() - began)
+    if quality < MIN_QUALITY or offset > SEARCH_CM:
+        return Fix(False, x, y, yaw_deg + turn, float(quality), offset, "no match", ms)
+    return Fix(True, x, y, yaw_deg + turn, float(quality), offset, None, ms)
+
+
+@dataclass(frozen=True)
+class Correction:
+    """The small motion back to the cell: a ``go`` (forward, left, up) in the drone's own frame,
+    then ``down`` by the same height (0: none needed)."""
+
+    forward: int
+    left: int
+    up: int
+
+    @property
+    def moves(self) -> bool:
+        return bool(self.forward or self.left)
+
+
+def correction(fix: Fix, target: tuple[float, float], tolerance_cm: float) -> Correction:
+    """What takes the drone from the fix to ``target`` when it is off by more than ``tolerance_cm``.
+
+    The displacement is turned into the drone's own frame by the heading the fix measured (a
+    ``go`` is flown in it). A displacement a Tello can fly on its own (an axis beyond 20 cm) goes
+    without the bump; a smaller one goes ``BUMP_CM`` up while it shifts.
+    """
+    position = fix.position
+    if not fix.registered or position is None or fix.yaw_deg is None:
+        return Correction(0, 0, 0)
+    dx, dy = target[0] - position[0], target[1] - position[1]
+    if math.hypot(dx, dy) <= tolerance_cm:
+        return Correction(0, 0, 0)
+    forward_axis, right_axis = axes(fix.yaw_deg)
+    forward = round(dx * forward_axis[0] + dy * forward_axis[1])
+    left = -round(dx * right_axis[0] + dy * right_axis[1])
+    if forward == 0 and left == 0:
+        return Correction(0, 0, 0)
+    up = 0 if max(abs(forward), abs(left)) > MIN_GO_CM else BUMP_CM
+    return Correction(forward, left, up)

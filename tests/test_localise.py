@@ -1,0 +1,64 @@
+"""Where a drone really is, from one downward frame and the map (``mission.flight.localise``)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from meshkit import write_mission
+
+from swarmsense.drivers.downward import render_downward
+from swarmsense.mission.flight.localise import BUMP_CM, SEARCH_CM, Correction, Fix, correction, register
+from swarmsense.mission.model.grid import Grid
+from swarmsense.mission.model.mission_file import load_mission
+from swarmsense.mission.model.sensing_image import camera_scene
+
+
+@pytest.fixture(scope="module")
+def scene_and_grid(tmp_path_factory):
+    mission = load_mission(write_mission(tmp_path_factory.mktemp("map"), drones=1, driver="emulator"))
+    return camera_scene(mission), Grid.of(mission.map)
+
+
+def _noisy(frame: np.ndarray, seed: int) -> np.ndarray:
+    """A frame as the video gives it: softer, and grainy."""
+    rng = np.random.default_rng(seed)
+    blurred = (frame[:-2, :].astype(float) + frame[1:-1, :] + frame[2:, :]) / 3.0
+    out = np.vstack([frame[:1], blurred, frame[-1:]]) + rng.normal(0.0, 3.0, frame.shape)
+    return np.clip(out, 0, 255).astype(np.uint8)
+
+
+@pytest.mark.parametrize(("dx", "dy", "turn", "height"), [(6.0, -4.0, 0.0, 40.0), (-11.0, 9.5, 2.5, 41.0),
+                                                          (0.3, 0.2, -1.0, 39.0), (15.0, 3.0, 0.0, 40.0)])  # fmt: skip
+def test_a_frame_taken_off_the_cell_says_how_far_off_and_how_turned(scene_and_grid, dx, dy, turn, height):
+    scene, grid = scene_and_grid
+    for seed, cell in enumerate((5, 10, 3)):
+        x, y = grid.centre_cm(cell)
+        frame = _noisy(render_downward(scene, x + dx, y + dy, height, turn), seed)
+        fix = register(frame, scene, (x, y), 0.0, height)
+        assert fix.registered and fix.quality > 0.8, fix
+        assert fix.x_cm == pytest.approx(x + dx, abs=0.5) and fix.y_cm == pytest.approx(y + dy, abs=0.5)
+        assert fix.yaw_deg == pytest.approx(turn, abs=0.3)
+        assert fix.offset_cm == pytest.approx(np.hypot(dx, dy), abs=0.5)
+
+
+def test_a_plain_floor_or_a_place_beyond_the_search_gives_no_fix(scene_and_grid):
+    scene, grid = scene_and_grid
+    x, y = grid.centre_cm(5)
+    plain = register(np.full((240, 320), 128, dtype=np.uint8), scene, (x, y), 0.0, 40.0)
+    assert not plain.registered and plain.reason == "plain" and plain.position is None
+    far = register(_noisy(render_downward(scene, x + 60.0, y + 40.0, 40.0, 0.0), 1), scene, (x, y), 0.0, 40.0)
+    assert not far.registered and far.reason == "no match"
+    wrong = register(np.zeros((100, 100), dtype=np.uint8), scene, (x, y), 0.0, 40.0)
+    assert not wrong.registered and "not a downward frame" in (wrong.reason or "")
+    assert SEARCH_CM < 60.0
+
+
+def test_the_correction_flies_back_in_the_drones_own_frame_with_a_bump_when_too_small_for_a_go():
+    # 5 cm right of the target (+x) and 3 cm short of it (-y), heading 0: left 5, forward 3, a bump up.
+    fix = Fix(True, 105.0, 97.0, 0.0, 0.95, 5.8)
+    assert correction(fix, (100.0, 100.0), 2.0) == Correction(3, 5, BUMP_CM)
+    assert correction(fix, (100.0, 100.0), 6.0) == Correction(0, 0, 0)  # within the tolerance
+    assert not correction(Fix(False, reason="plain"), (100.0, 100.0), 2.0).moves
+    # Heading 90 (facing +x): the map's -x is the drone's back, its +y the drone's left.
+    turned = Fix(True, 105.0, 97.0, 90.0, 0.95, 5.8)
+    assert correction(turned, (100.0, 100.0), 2.0) == Correction(-5, 3, BUMP_CM)
