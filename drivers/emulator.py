@@ -93,7 +93,6 @@ class EmulatedTello(asyncio.DatagramProtocol):
         self.state_port = DEFAULT_STATE_PORT
         self.video_port = DEFAULT_VIDEO_PORT
         self.sdk_mode = False
-        self.pads = False
         self.downvision = False
         self.fps = FPS["high"]
         self.station: tuple[str, str] | None = None
@@ -348,7 +347,8 @@ class EmulatedTello(asyncio.DatagramProtocol):
             body.battery,
             int(body.motor_time_s),
             round(signed(body.pose.yaw)),
-            pads=self.pads,
+            pads=body.pads_on,
+            pad=body.pad_reading(),
             pitch=pitch,
             roll=roll,
             velocity_dm_s=(round(forward / 10), round(right / 10), round(-body.velocity[2] / 10)),

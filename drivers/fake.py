@@ -115,6 +115,13 @@ class FakeDrone:
         await self._spend(math.dist((0, 0, 0), (x_cm, y_cm, z_cm)) / speed_cm_s, self.power.maneuver_w)
         self.position_cm = [self.position_cm[0] + x_cm, self.position_cm[1] + y_cm, self.position_cm[2] + z_cm]
 
+    async def move_by_pad(self, x_cm: int, y_cm: int, z_cm: int, speed_cm_s: int, pad: int) -> None:
+        self._answer(f"go {x_cm} {y_cm} {z_cm} {speed_cm_s} m{pad}")
+        raise DroneError(f"{self.name}: no mission pad in sight (an in-process fake sees no floor)")
+
+    async def mission_pads(self, on: bool) -> None:
+        self._answer("mon" if on else "moff")
+
     async def up(self, cm: int, speed_cm_s: float = 40.0) -> None:
         self._answer(f"up {cm}")
         await self._spend(cm / speed_cm_s, self.power.maneuver_w)

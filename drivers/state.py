@@ -34,6 +34,13 @@ class DroneState:
     def age(self, now: float | None = None) -> float:
         return (time.monotonic() if now is None else now) - self.received
 
+    def pad(self) -> tuple[int, float, float, float] | None:
+        """(pad, x, y, z): the mission pad in sight and the drone's position in its frame (cm), or None."""
+        mid = int(self.values.get("mid", -2))
+        if mid < 1:
+            return None
+        return mid, self.values.get("x", 0.0), self.values.get("y", 0.0), self.values.get("z", 0.0)
+
 
 def parse_state(datagram: bytes | str, received: float | None = None) -> DroneState:
     """``mid:-1;x:0;...;bat:87;...\\r\\n`` -> ``DroneState``; ``StateError`` if it is not one."""
@@ -73,7 +80,9 @@ class StatePacket:
     """A state packet to send, in the Tello SDK's format (``text``): what the emulator reports.
 
     Without mission pads (``mon``) a Tello reports ``mid:-2`` and ``x/y/z -200``; with pads on
-    and none in sight, ``mid:-1`` and ``-100``. ``baro`` is absolute (metres above sea level).
+    and none in sight, ``mid:-1`` and ``-100``; with one in sight (``pad``: its number and the
+    drone's x, y, z in its frame) those, and ``mpry`` the yaw to it. ``baro`` is absolute (metres
+    above sea level).
     """
 
     height_cm: int
@@ -82,6 +91,7 @@ class StatePacket:
     yaw: int = 0
     tof_cm: int | None = None
     pads: bool = False
+    pad: tuple[int, int, int, int] | None = None
     pitch: int = 0
     roll: int = 0
     velocity_dm_s: tuple[int, int, int] = (0, 0, 0)
@@ -93,12 +103,17 @@ class StatePacket:
         height_cm = self.height_cm
         tof = self.tof_cm if self.tof_cm is not None else max(10, height_cm)
         mid, pad = (-1, -100) if self.pads else (-2, -200)
+        x = y = z = pad
+        mpry = "0,0,0"
+        if self.pads and self.pad is not None:
+            mid, x, y, z = self.pad
+            mpry = f"0,0,{self.yaw}"
         vgx, vgy, vgz = self.velocity_dm_s
         agx, agy, agz = self.acceleration_mg
         baro = self.baro_m if self.baro_m is not None else height_cm / 100
         templ, temph = self.temperature_c
         return (
-            f"mid:{mid};x:{pad};y:{pad};z:{pad};mpry:0,0,0;pitch:{self.pitch};roll:{self.roll};yaw:{self.yaw};"
+            f"mid:{mid};x:{x};y:{y};z:{z};mpry:{mpry};pitch:{self.pitch};roll:{self.roll};yaw:{self.yaw};"
             f"vgx:{vgx};vgy:{vgy};vgz:{vgz};templ:{templ};temph:{temph};"
             f"tof:{tof};h:{height_cm};bat:{self.battery};baro:{baro:.2f};time:{self.motor_time_s};"
             f"agx:{agx:.2f};agy:{agy:.2f};agz:{agz:.2f};\r\n"

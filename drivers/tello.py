@@ -46,6 +46,7 @@ import djitellopy.tello as tello_module
 from swarmsense.drivers.base import AUTOLAND_S, LONGEST_SILENCE_S, DroneError, DroneUnresponsive
 from swarmsense.drivers.frame import Frame
 from swarmsense.drivers.frames import FrameGrabber
+from swarmsense.drivers.mission_pads import PAD_REACH_CM
 from swarmsense.drivers.state import DroneState, StateError, parse_state
 
 log = logging.getLogger(__name__)
@@ -507,6 +508,27 @@ class TelloDrone:
         if all(abs(v) <= 20 for v in (x, y, z)):
             raise DroneError(f"{self.name}: go {x} {y} {z}: at least one of |x|, |y|, |z| must exceed 20 cm")
         await self._motion(f"go {x} {y} {z} {speed}", math.sqrt(x * x + y * y + z * z), speed)
+
+    async def move_by_pad(self, x_cm: int, y_cm: int, z_cm: int, speed_cm_s: int, pad: int) -> None:
+        """``go x y z speed m<pad>``: to (x, y, z) in the frame of mission pad ``pad``, which must be in sight.
+
+        Its length is not known here (the drone measures it from the pad): the reply's bound is
+        that of a way from anywhere a pad is recognised (``PAD_REACH_CM``) to the point.
+        """
+        x, y, z = (_in_range(axis, v, -500, 500) for axis, v in (("x", x_cm), ("y", y_cm), ("z", z_cm)))
+        speed = _in_range("speed", speed_cm_s, 10, 100)
+        if all(abs(v) <= 20 for v in (x, y, z)):
+            raise DroneError(f"{self.name}: go {x} {y} {z} m{pad}: at least one of |x|, |y|, |z| must exceed 20 cm")
+        await self._motion(f"go {x} {y} {z} {speed} m{_in_range('pad', pad, 1, 8)}",
+                           math.sqrt(x * x + y * y + z * z) + PAD_REACH_CM, speed)  # fmt: skip
+
+    async def mission_pads(self, on: bool) -> None:
+        """``mon`` and ``mdirection 0`` (the downward camera looks for pads), or ``moff``."""
+        if on:
+            await self._control("mon")
+            await self._control("mdirection 0")
+        else:
+            await self._control("moff")
 
     async def up(self, cm: int, speed_cm_s: float = 10.0) -> None:
         await self._motion(f"up {_in_range('up', cm, 20, 500)}", cm, speed_cm_s)

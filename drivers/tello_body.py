@@ -18,6 +18,7 @@ from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Literal
 
 from swarmsense.drivers.base import AUTOLAND_S
+from swarmsense.drivers.mission_pads import MissionPad, seen, to_pad
 
 if TYPE_CHECKING:
     from swarmsense.drivers.downward import CameraScene
@@ -96,13 +97,16 @@ class Profile:
     ground_temp_c: tuple[int, int] | None = None
     """The lower reading on the ground, drawn per drone (None: 55 C). Source: ``templ`` 88-93 C, ``temph``
     90-96 C on healthy drones (state strings in several public repositories)."""
+    anchored_sd_cm: float = 0.0
+    """How far a ``go ... m<id>`` ends from its point (cm sd per axis, cut at 2 sd): flown by the
+    pad in sight, its error does not grow with the way. Assumed (no measurement was found)."""
 
 
 EXACT = Profile()
 TELLO = Profile(
     name="tello", move_sd=0.025, lateral_sd=0.01, turn_sd_deg=1.0, drift_sd_cm_s=0.3, takeoff_s=3.9,
     takeoff_height_cm=(70.0, 100.0), land_cm_s=48.0, video_latency_s=(0.3, 0.8), reply_loss=0.003,
-    ground_temp_c=(88, 93),
+    ground_temp_c=(88, 93), anchored_sd_cm=1.0,
 )  # fmt: skip
 PROFILES = {"exact": EXACT, "tello": TELLO}
 
@@ -133,6 +137,8 @@ class EmulatorConfig:
     profile: Profile = EXACT
     seed: int = 0
     """The drone's random stream is seeded by this and its name: a run is repeated by its seed."""
+    pads: tuple[MissionPad, ...] = ()
+    """The mission pads on its floor (``[[map.pads]]``): what its downward camera recognises after ``mon``."""
     video: bool = True
     """False: the drone is in station mode, and like a Tello EDU joined to a router it answers
     ``streamon`` with ``ok`` and sends nothing (DJI's FAQ; users in Tello-Python #25, #64)."""
@@ -182,6 +188,8 @@ class Motion:
     turn: float = 0.0
     takeoff: bool = False
     land: bool = False
+    anchored: bool = False
+    """Flown by a mission pad in sight (``go ... m<id>``): its error is the pad's, not the way's."""
 
     def at(self, share: float) -> Point3:
         if self.path is not None:
@@ -200,6 +208,10 @@ def imperfect(motion: Motion, profile: Profile, rng: random.Random) -> Motion:
     its turn off by a degree or so (``Profile``). Takeoffs and landings end where they must."""
     if motion.takeoff or motion.land:
         return motion
+    if motion.anchored:
+        dx, dy, dz = motion.delta
+        off = [_cut(rng, profile.anchored_sd_cm) for _ in range(3)]
+        return replace(motion, delta=(dx + off[0], dy + off[1], dz + off[2]))
     turn = motion.turn + _cut(rng, profile.turn_sd_deg) if motion.turn else 0.0
     scale, side = 1.0 + _cut(rng, profile.move_sd), _cut(rng, profile.lateral_sd)
     if motion.path is not None:
@@ -246,6 +258,10 @@ class TelloBody:
         """Map-frame velocity (cm/s of drone time) of the motion in progress."""
         self.rc = (0, 0, 0, 0)
         self.speed_cm_s = 100.0  # what real drones report for `speed?` before any `speed x`
+        self.pads_on = False
+        """``mon``: the downward camera looks for mission pads (``moff`` stops it)."""
+        self.pad_direction = 0
+        """``mdirection``: 0 the downward camera, 1 the forward one, 2 both (pads lie on the floor: 0 or 2)."""
         self.moving = False
         self._flying = False
         self.flight_changed_s: float | None = None
@@ -482,6 +498,21 @@ class TelloBody:
         back = max(0.0, now_s - t_s)
         vx, vy, vz = self.velocity if any(self.rc) else (*self._drift, 0.0)  # the sticks, or the wander
         return pose.x - vx * back, pose.y - vy * back, pose.z - vz * back, pose.yaw
+
+    # ------------------------------------------------------------------ mission pads
+    def pad_in_view(self) -> MissionPad | None:
+        """The pad its downward camera recognises now (with ``mon``, 30-120 cm above it), or None."""
+        if not self.pads_on or self.pad_direction == 1:
+            return None
+        return seen(self.config.pads, self.pose.x, self.pose.y, self.pose.z)
+
+    def pad_reading(self) -> tuple[int, int, int, int] | None:
+        """(pad, x, y, z) for the state packet: the drone's position in the pad's frame (cm), or None."""
+        pad = self.pad_in_view()
+        if pad is None:
+            return None
+        x, y = to_pad(pad, self.pose.x, self.pose.y)
+        return pad.id, round(x), round(y), round(self.pose.z)
 
     def track(self, now_s: float, step_s: float = 0.2) -> list[list[float]]:
         """The true pose while airborne, every ``step_s`` drone seconds and at every keyframe in between."""

@@ -13,6 +13,7 @@ import math
 from collections.abc import Callable
 from typing import Protocol
 
+from swarmsense.drivers.mission_pads import NO_MARKER, from_pad
 from swarmsense.drivers.tello_body import EmulatorConfig, Motion, Point3, Pose, TelloBody, signed
 
 MIN_TAKEOFF_BATTERY = 10
@@ -44,7 +45,6 @@ class DroneView(Protocol):
     state_port: int
     video_port: int
     downvision: bool
-    pads: bool
     fps: float
     station: tuple[str, str] | None
 
@@ -125,7 +125,14 @@ def _set_speed(tello: DroneView, args: list[str]) -> str:
 
 
 def _set_pads(tello: DroneView, on: bool) -> str:
-    tello.pads = on
+    tello.body.pads_on = on
+    return "ok"
+
+
+def _set_pad_direction(tello: DroneView, args: list[str]) -> str:
+    if args not in (["0"], ["1"], ["2"]):
+        return "error"
+    tello.body.pad_direction = int(args[0])
     return "ok"
 
 
@@ -162,8 +169,8 @@ SETTINGS: dict[str, Setting] = {
     "setresolution": lambda t, args: "ok" if args in (["high"], ["low"]) else "error",
     "mon": lambda t, args: _set_pads(t, True),
     "moff": lambda t, args: _set_pads(t, False),
-    "mdirection": lambda t, args: "ok" if args in (["0"], ["1"], ["2"]) else "error",
-    "jump": lambda t, args: "error",  # needs two mission pads in sight; the emulated floor has none
+    "mdirection": _set_pad_direction,
+    "jump": lambda t, args: NO_MARKER,  # (pad to pad: not emulated; ``go ... m<id>`` is)
     "wifi": lambda t, args: "ok" if len(args) == 2 else "error",
     "ap": _set_station,
     "motoron": lambda t, args: _on_ground(t),
@@ -205,7 +212,7 @@ def _flip(body: TelloBody, args: list[str]) -> Motion | str:
 
 def _go(body: TelloBody, args: list[str]) -> Motion | str:
     if len(args) == 5:
-        return "error"  # `go x y z speed mid`: no mission pad in sight
+        return _go_by_pad(body, args)
     values = ints(args, 4)
     if values is None:
         return "error"
@@ -218,6 +225,23 @@ def _go(body: TelloBody, args: list[str]) -> Motion | str:
         return "error"
     dx, dy = body.pose.body_to_map(x, y)
     return Motion(body.pose.copy(), math.sqrt(x * x + y * y + z * z) / speed, (dx, dy, float(z)))
+
+
+def _go_by_pad(body: TelloBody, args: list[str]) -> Motion | str:
+    """``go x y z speed m<id>``: to (x, y, z) of the frame of pad ``id``, which must be in sight."""
+    values, mark = ints(args[:4], 4), args[4]
+    if values is None or not (mark.startswith("m") and mark[1:].isdigit()):
+        return "error"
+    x, y, z, speed = values
+    if not (all(-500 <= v <= 500 for v in (x, y, z)) and 10 <= speed <= 100) or all(abs(v) <= 20 for v in (x, y, z)):
+        return "out of range"
+    pad = body.pad_in_view()
+    if pad is None or pad.id != int(mark[1:]):
+        return NO_MARKER
+    tx, ty = from_pad(pad, x, y)
+    delta = (tx - body.pose.x, ty - body.pose.y, z - body.pose.z)
+    length = math.sqrt(sum(d * d for d in delta))
+    return Motion(body.pose.copy(), length / speed, delta, anchored=True)
 
 
 def _move(verb: str) -> MotionOf:

@@ -20,6 +20,7 @@ from swarmsense.agents.mesh_bus import BusReport, MeshBus, RoundConfig
 from swarmsense.agents.params import EposParams
 from swarmsense.agents.run import build_hosted_agents, collect
 from swarmsense.drivers.emulator import EmulatedFleet, EmulatedTello, EmulatorConfig, Faults, PowerFigures
+from swarmsense.drivers.mission_pads import MissionPad
 from swarmsense.drivers.tello import TelloDrone, TelloLink, TelloTiming
 from swarmsense.drivers.tello_body import EXACT, Profile
 from swarmsense.mission.model.grid import pad_cm
@@ -168,6 +169,8 @@ async def emulated_drone(
         host, PowerFigures(power.hover_w, power.maneuver_w, mission.drone.battery_energy_j, 0.05),
         battery_start=battery_start, time_factor=speed, faults=faults or Faults(), autoland_from=autoland_from,
         scene=camera_scene(mission), pad_cm=pad_cm(mission, mission.fleet.ids[0]), profile=profile, seed=seed,
+        pads=tuple(MissionPad(p.id, p.x_cm, p.y_cm) for p in mission.map.pads),
+        video=mission.fleet.drones[0].network == "ap",
     )  # fmt: skip
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
         probe.bind(("127.0.0.1", 0))

@@ -367,6 +367,14 @@ class Drift:
     fixes: bool
     start_cm: float = 0.0
     """The uncertainty where the trip starts (a held drone's: what it gathered since its last fix)."""
+    fix_at: frozenset[Point] | None = None
+    """Where it ``fixes``: at these cells only (those with a mission pad in sight), or at every one (None)."""
+    fix_cm: float = FIX_CM
+    """How far from its point a fixed drone may be: ``FIX_CM`` and the tolerance within which it is
+    not corrected."""
+    hold_s: float | None = None
+    """A fixed drone that hovers re-fixes at least this often (``localise.REFIX_S`` and a fix's
+    time), so its wander over a stay is bounded by this many seconds of it (None: the whole stay)."""
 
 
 NO_DRIFT = Drift(0.0, 0.0, False)
@@ -426,7 +434,9 @@ def trip_spans(
             slack += drift.move_share * math.dist(here, end)
             widest = slack
             if last:  # the stay: a fix on arrival starts it FIX_CM off; without one the leg's error stays
-                after = (FIX_CM if cell and drift.fixes else slack) + drift.hover_cm_s * stay
+                fixed = cell and drift.fixes and (drift.fix_at is None or point in drift.fix_at)
+                wander = drift.hover_cm_s * (stay if drift.hold_s is None or not fixed else min(stay, drift.hold_s))
+                after = (drift.fix_cm if fixed else slack) + wander
                 widest, slack = max(slack, after), after
             spans.append(Span(here, end, math.dist(here, end) / speed_cm_s, stay if last else 0.0,
                               slack_cm=_half_up(widest)))  # fmt: skip

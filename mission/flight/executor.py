@@ -28,8 +28,8 @@ from swarmsense.drivers.base import Drone, DroneError
 from swarmsense.drivers.downward import axes
 from swarmsense.drivers.frame import Frame
 from swarmsense.mission.flight.deconflict import CELL_OVERHEAD_S, FIX_CM, LOCALISE_S, PARK_CLIMB_CM, Drift, leg_points
-from swarmsense.mission.flight.localise import CORRECTION_SPEED_CM_S, Correction, Fix, correction, missing
-from swarmsense.mission.flight.localiser import Localiser
+from swarmsense.mission.flight.localise import CORRECTION_SPEED_CM_S, REFIX_S, Correction, Fix, correction, missing
+from swarmsense.mission.flight.localiser import Localiser, PadLocaliser
 from swarmsense.mission.flight.safety import Geofence, PreflightFailed, SafetyStop
 from swarmsense.mission.flight.trip_rules import FlightState, Pack, StopManner, TripRules, descent_to, go_steps
 from swarmsense.mission.model.grid import Grid, pad_cm
@@ -201,6 +201,13 @@ class Flight:
         """Drone seconds it waited on the ground for its takeoff (the schedule's delay, or later)."""
         self.localiser = Localiser(mission) if execution.localise and self.capture_frames else None
         """Registers frames against the map (``execution.localise``, with the camera on)."""
+        by_pads = execution.localise and self._network() == "station" and bool(mission.map.pads)
+        self.pad_localiser = PadLocaliser(mission) if by_pads else None
+        """Without video (station mode): the mission pads fix the drone, where it sees one."""
+        self._looked_at_s: float | None = None
+        """Mission seconds of the last look for a fix (a long hover looks again ``REFIX_S`` later)."""
+        self.refixes = 0
+        """Fixes taken while hovering (sensing, waiting): ``_keep_position``."""
 
     # ------------------------------------------------------------------ the trip's state (``rules``)
     @property
@@ -239,14 +246,20 @@ class Flight:
 
     @property
     def fixes(self) -> bool:
-        """Whether this flight fixes its position at each cell: it localises, and its network has video."""
-        return self.localiser is not None and self._network() == "ap" and self.video_error is None
+        """Whether this flight fixes its position at cells: by its frames (it localises, and its
+        network has video) or by the mission pads in sight (station mode)."""
+        by_frames = self.localiser is not None and self._network() == "ap" and self.video_error is None
+        return by_frames or self.pad_localiser is not None
 
     def claim_terms(self) -> tuple[float, Drift]:
         """What its airspace claims count per cell beyond the hover, and how its uncertainty grows."""
         execution = self.mission.execution
+        fix_at = None
+        if self.pad_localiser is not None:  # only where a pad is in sight
+            fix_at = self.pad_localiser.cells_with_pads([self.grid.centre_cm(c) for c in range(self.grid.cells)])
         drift = Drift(execution.move_error_percent / 100.0, execution.hover_drift_cm_s, self.fixes,
-                      self.rules.uncertainty_cm if self.holding else 0.0)  # fmt: skip
+                      self.rules.uncertainty_cm if self.holding else 0.0, fix_at,
+                      FIX_CM + execution.localise_tolerance_cm, REFIX_S + LOCALISE_S)  # fmt: skip
         return CELL_OVERHEAD_S + (LOCALISE_S if self.fixes else 0.0), drift
 
     def _home_m(self) -> float:
@@ -384,6 +397,7 @@ class Flight:
                     self.state = "waiting-airspace"
                     self._event("waiting-airspace", span=span, waiting_for=waiting_for)
                 await claim.changed(version, AIRSPACE_POLL_S)
+                await self._keep_position(math.inf)
         finally:
             if began is not None:
                 waited = self.mission_s() - began
@@ -656,35 +670,76 @@ class Flight:
 
     # ------------------------------------------------------------------ where the drone really is
     async def _localise(self, cell: int) -> dict[str, Any] | None:
-        """Before sensing ``cell``: register a frame, take it as the position, and fly back to the
-        cell's centre if off by more than the tolerance (``flight.localise``). None without it.
+        """Before sensing ``cell``: register a frame (or read the pad in sight), take it as the
+        position, and fly back to the cell's centre if off by more than the tolerance
+        (``flight.localise``). None without it. The wait and the correction are in no plan: their
+        energy counts as expected (like a hold). No fix leaves the flight on dead reckoning."""
+        execution = self.mission.execution
+        record = await self._fix(self.grid.centre_cm(cell), execution.frame_settle_s + execution.video_latency_s)
+        if record is not None:
+            self._event("localised", cell=cell, **record)
+        return record
 
-        The wait for the frame and the correction are in no plan: their energy counts as expected
-        (like a hold). A frame that gives no fix leaves the flight on dead reckoning.
-        """
+    async def _keep_position(self, remaining_s: float) -> None:
+        """In a long hover (sensing, waiting for the airspace): a new fix every ``REFIX_S`` drone
+        seconds, and back to where the drone should be if it drifted off: its claims' slack counts on
+        it (a drone that waited 2 minutes unfixed drifted 70 cm, its next fix out of reach). Not
+        when less than a fix's time of the hover is left. Its time is the hover's or the wait's."""
+        looked = self._looked_at_s
+        if not self.fixes or looked is None or self.mission_s() - looked < REFIX_S or remaining_s < LOCALISE_S:
+            return
+        record = await self._fix(self.position, 0.0, account=False)
+        if record is not None:
+            self.refixes += 1
+            self._event("localised", cell=self.cell, hold=True, **record)
+
+    async def _fix(self, target: tuple[float, float], settle_s: float, account: bool = True) -> dict[str, Any] | None:
+        """A fix after ``settle_s`` drone seconds, and the correction to ``target``: the record."""
+        if self.pad_localiser is not None:
+            return await self._fix_by_pad(target, settle_s, account)
         if self.localiser is None:
             return None
         if self.video_error is not None:
             return {"fix": missing(f"no video: {self.video_error}").to_json(), "correction_cm": None}
-        execution = self.mission.execution
-        began = self.mission_s()
-        settle_s = (execution.frame_settle_s + execution.video_latency_s) / self.time_factor
-        fix = await self.localiser.look(self.drone, self._flown, time.monotonic() + settle_s,
-                                        settle_s + self._frame_wait())  # fmt: skip
+        began = self._looked_at_s = self.mission_s()
+        wait = settle_s / self.time_factor
+        fix = await self.localiser.look(self.drone, self._flown, time.monotonic() + wait, wait + self._frame_wait())
         record: dict[str, Any] = {"fix": fix.to_json(), "correction_cm": None}
-        target = self.grid.centre_cm(cell)
-        move = correction(fix, target, execution.localise_tolerance_cm)
+        move = correction(fix, target, self.mission.execution.localise_tolerance_cm)
         if fix.position is not None and fix.registered:
             self._flown = fix.position
             if move.moves:
                 record["correction_cm"] = [move.forward, move.left, move.up]
                 await self._correct(fix, move)
-        if fix.registered:
-            self.rules.corrected(self.mission_s() - began, FIX_CM)
-        else:
-            self.rules.hovered(self.mission_s() - began, planned=False)
-        self._event("localised", cell=cell, **record)
+        self._account_fix(fix.registered, began, account)
         return record
+
+    async def _fix_by_pad(self, target: tuple[float, float], settle_s: float, account: bool) -> dict[str, Any]:
+        """Station mode: the pad in sight gives the fix, and ``go ... m<id>`` the correction."""
+        assert self.pad_localiser is not None
+        began = self._looked_at_s = self.mission_s()
+        settled = time.monotonic() + settle_s / self.time_factor
+        fix, pad = await self.pad_localiser.look(self.drone, self._flown, settled)
+        record: dict[str, Any] = {"fix": fix.to_json(), "correction_cm": None}
+        if fix.position is not None and pad is not None:
+            self._flown = fix.position
+            if math.dist(fix.position, target) > self.mission.execution.localise_tolerance_cm:
+                self.geofence.check(*target)
+                flown_to = await self.pad_localiser.correct(self.drone, pad, target)
+                if flown_to is not None:
+                    record["correction_cm"] = flown_to
+                    self._flown = target
+        self._account_fix(fix.registered, began, account)
+        return record
+
+    def _account_fix(self, registered: bool, began: float, account: bool) -> None:
+        """A fix's seconds as expected energy (``account``: not already a hover's or a wait's), and
+        the uncertainty it leaves."""
+        seconds = self.mission_s() - began if account else 0.0
+        if registered:
+            self.rules.corrected(seconds, FIX_CM + self.mission.execution.localise_tolerance_cm)
+        else:
+            self.rules.hovered(seconds, planned=False)
 
     async def _correct(self, fix: Fix, move: Correction) -> None:
         """Fly ``move`` (a ``go``, and the bump's way back down): the drone is then where it was sent."""
@@ -709,6 +764,7 @@ class Flight:
         while (remaining := (end - time.monotonic()) * self.time_factor) > 0 and not self.rules.state.hold_requested:
             await self.drone.hover(min(remaining, 2.0))
             self._check_reserve()
+            await self._keep_position((end - time.monotonic()) * self.time_factor)
         return seconds - max(0.0, remaining)
 
     def _check_drift(self, battery: int) -> None:
@@ -746,6 +802,8 @@ class Flight:
         await self._start_camera()
         if self.localiser is not None and self.video_error is None:
             await self.localiser.prepare()
+        if self.pad_localiser is not None:
+            await self.drone.mission_pads(True)
         if self.airspace is not None and self.localiser is not None and self._network() == "ap" and self.video_error:
             # Its claims counted on a fix at every cell: blind, it would need wider ones than it holds.
             raise PreflightFailed("video", f"no video to localise by in a shared airspace ({self.video_error})")

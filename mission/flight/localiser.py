@@ -1,4 +1,5 @@
-"""The flight's eyes: a frame from the drone, registered off the event loop (``flight.localise``).
+"""The flight's eyes: a frame from the drone, registered off the event loop (``flight.localise``),
+or, without video, the mission pad it sees (``PadLocaliser``).
 
 A thin shell: it waits for the frame the flight asks for, reads the drone's height (the scale of
 the picture), and runs ``register`` in a worker thread, so that ten drones' registrations (15 ms
@@ -9,12 +10,20 @@ before the takeoff (``prepare``), in that thread too, with OpenCV's import (0.2 
 from __future__ import annotations
 
 import asyncio
+import math
+import time
 
-from swarmsense.drivers.base import Drone, DroneError
+from swarmsense.drivers.base import Drone, DroneError, DroneUnresponsive
 from swarmsense.drivers.downward import CameraScene
 from swarmsense.drivers.frame import Frame
-from swarmsense.mission.flight.localise import Fix, missing, register
+from swarmsense.drivers.mission_pads import MissionPad, from_pad, seen, to_pad
+from swarmsense.drivers.state import DroneState
+from swarmsense.mission.flight.localise import CORRECTION_SPEED_CM_S, Fix, missing, register
 from swarmsense.mission.model.mission_file import Mission
+
+STATE_WAIT_S = 0.3
+"""Real seconds (past the settle) a pad reading waits for a state packet at most: three of a
+Tello's 10 a second."""
 
 
 def _scene_and_opencv(mission: Mission) -> CameraScene:
@@ -69,3 +78,57 @@ class Localiser:
         else:
             self.failed += 1
         return fix
+
+
+class PadLocaliser:
+    """Station mode: the mission pads on the map fix a drone that has no video (``[[map.pads]]``).
+
+    After ``mon`` the state packets say which pad is in sight and where the drone is in its frame;
+    ``go x y z speed m<id>`` flies to a point of that frame, whatever the way's error, and being a
+    point 40 cm above the pad, it is a ``go`` a Tello flies however small the shift.
+    """
+
+    def __init__(self, mission: Mission) -> None:
+        self.mission = mission
+        self.pads = {p.id: MissionPad(p.id, p.x_cm, p.y_cm) for p in mission.map.pads}
+
+    def cells_with_pads(self, centres: list[tuple[float, float]]) -> frozenset[tuple[float, float]]:
+        """The cell centres from which (at the sensing height) a pad is in sight: where fixes happen."""
+        height, pads = self.mission.map.sensing_height_cm, tuple(self.pads.values())
+        return frozenset(c for c in centres if seen(pads, c[0], c[1], height) is not None)
+
+    async def look(self, drone: Drone, believed: tuple[float, float], settled: float) -> tuple[Fix, MissionPad | None]:
+        """The fix the first state packet after ``settled`` gives, and its pad (no pad in sight: no fix)."""
+        state = await _state_after(drone, settled, settled - time.monotonic() + STATE_WAIT_S)
+        reading = None if state is None else state.pad()
+        pad = None if reading is None else self.pads.get(reading[0])
+        if state is None or reading is None or pad is None:
+            return missing("no pad in sight" if state is not None else "no state"), None
+        x, y = from_pad(pad, reading[1], reading[2])
+        offset = math.dist((x, y), believed)
+        return Fix(True, x, y, state.values.get("yaw", 0.0), 1.0, offset, None, 0.0, f"pad {pad.id}"), pad
+
+    async def correct(self, drone: Drone, pad: MissionPad, target: tuple[float, float]) -> list[int] | None:
+        """``go`` to ``target`` by ``pad``: the point flown to (x, y, z in its frame), or None when the
+        pad was lost from sight meanwhile (the flight goes on by dead reckoning)."""
+        tx, ty = (round(v) for v in to_pad(pad, *target))
+        z = round(self.mission.map.sensing_height_cm)
+        try:
+            await drone.move_by_pad(tx, ty, z, CORRECTION_SPEED_CM_S, pad.id)
+        except DroneUnresponsive:
+            raise
+        except DroneError:
+            return None
+        return [tx, ty, z]
+
+
+async def _state_after(drone: Drone, since: float, timeout: float) -> DroneState | None:
+    """The drone's first state packet received after ``since`` (monotonic), within ``timeout`` real s."""
+    deadline = time.monotonic() + max(0.0, timeout)
+    while True:
+        state = drone.latest()
+        if state is not None and state.received > since:
+            return state
+        if time.monotonic() >= deadline:
+            return None
+        await asyncio.sleep(0.01)

@@ -39,6 +39,14 @@ class MissionInfo(_Section):
     """Also the mesh key-space prefix (``swarmsense/<id>``), hence the restricted alphabet."""
 
 
+class MapPad(_Section):
+    """A Tello EDU mission pad on the map (its rocket along the map's +y): ``[[map.pads]]``."""
+
+    id: int = Field(ge=1, le=8)
+    x_cm: float
+    y_cm: float
+
+
 class MapSpec(_Section):
     width_cm: float = Field(gt=0)
     height_cm: float = Field(gt=0)
@@ -52,6 +60,8 @@ class MapSpec(_Section):
     image: str | None = None
     """A picture of the map (PNG, JPEG; any size, stretched over it), relative to the mission file;
     default: a generated city map. Its bottom-left corner is cell 0's outer corner."""
+    pads: list[MapPad] = Field(default_factory=list)
+    """Mission pads on the map: where a drone without video (station mode) fixes its position."""
 
     @field_validator("requirements")
     @classmethod
@@ -83,6 +93,15 @@ class MapSpec(_Section):
                 raise ValueError("requirements: at least one cell must require sensing")
         elif self.total_seconds is None:
             raise ValueError("total_seconds: required with density_file (equation 1: t(n) = f(n) / sum f * T)")
+        ids = [p.id for p in self.pads]
+        if len(set(ids)) != len(ids):
+            raise ValueError(
+                f"pads: pad {next(i for i in ids if ids.count(i) > 1)} is on the map twice (ids 1-8, each once)"
+            )
+        for pad in self.pads:
+            if not (0 <= pad.x_cm <= self.width_cm and 0 <= pad.y_cm <= self.height_cm):
+                raise ValueError(f"pads: pad {pad.id} at ({pad.x_cm:g}, {pad.y_cm:g}) is off the "
+                                 f"{self.width_cm:g} x {self.height_cm:g} cm map")  # fmt: skip
         return self
 
     @property

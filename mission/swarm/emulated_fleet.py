@@ -16,6 +16,7 @@ from pathlib import Path
 from swarmsense.drivers.airspace import AirspaceLimits
 from swarmsense.drivers.base import AUTOLAND_S
 from swarmsense.drivers.emulator import EmulatedFleet, EmulatorConfig, Faults, PowerFigures
+from swarmsense.drivers.mission_pads import MissionPad
 from swarmsense.drivers.tello_body import PROFILES
 from swarmsense.mission.model.grid import pad_cm
 from swarmsense.mission.model.mission_file import Mission
@@ -114,6 +115,7 @@ def emulator_configs(
             pad_cm=pad_cm(mission, entry.id),
             scene=scene,
             video=entry.network == "ap",
+            pads=tuple(MissionPad(p.id, p.x_cm, p.y_cm) for p in mission.map.pads),
             profile=PROFILES[spec.profile],
             seed=spec.seed,
         )
