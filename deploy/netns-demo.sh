@@ -4,6 +4,10 @@
 #   cloud  (10.201.1.1, 10.201.2.1): the cloud router, and the operator recording the mission (MCAP)
 #   site-a (10.201.1.2): its router (connected to the cloud), drones 1-3 (emulated) and agents 1-3
 #   site-b (10.201.2.2): its router (connected to the cloud), drones 4-5 (emulated) and agents 4-5
+#   edge-6 (10.201.3.2), edge-7 (10.201.4.2): an edge device each, holding its drone (emulated) at
+#          the Tello's own access-point address, 192.168.10.1 (local to the device's namespace: like
+#          a drone's Wi-Fi, it reaches nowhere else), and its agent, which
+#          connects to the cloud's router directly; its pictures reach the cloud over the mesh
 #
 # Everything runs with the security profile of `swarmsense deploy secure` (mTLS, users and
 # passwords, access control; no plain TCP). The mission (deploy/netns-mission.toml) is planned
@@ -23,7 +27,8 @@ CUT_S="${CUT_S:-5}"
 WORK="${1:-$(mktemp -d /tmp/swarmsense-netns.XXXXXX)}"
 MISSION="$HERE/netns-mission.toml"
 TAG="ss$(( $$ % 100000 ))"
-CLOUD="${TAG}cloud"; SITE_A="${TAG}a"; SITE_B="${TAG}b"
+CLOUD="${TAG}cloud"; SITE_A="${TAG}a"; SITE_B="${TAG}b"; EDGE_6="${TAG}e6"; EDGE_7="${TAG}e7"
+HOSTS=("$CLOUD" "$SITE_A" "$SITE_B" "$EDGE_6" "$EDGE_7")
 PIDS=()
 
 say() { printf '[netns-demo %s] %s\n' "$(date +%T)" "$*"; }
@@ -32,7 +37,7 @@ in_ns() { local ns="$1"; shift; ip netns exec "$ns" "$@"; }
 
 # Every process inside the run's namespaces. The PIDs recorded below are those of the backgrounded
 # `ip netns exec` wrappers' shells; a wrapper's death does not end the Python process under it.
-ns_pids() { for ns in "$CLOUD" "$SITE_A" "$SITE_B"; do ip netns pids "$ns" 2>/dev/null || true; done; }
+ns_pids() { for ns in "${HOSTS[@]}"; do ip netns pids "$ns" 2>/dev/null || true; done; }
 
 cleanup() {
   local code=$?
@@ -44,7 +49,7 @@ cleanup() {
     sleep 0.1
   done
   for pid in "${PIDS[@]}" $(ns_pids); do kill -KILL "$pid" 2>/dev/null || true; done
-  for ns in "$CLOUD" "$SITE_A" "$SITE_B"; do ip netns del "$ns" 2>/dev/null || true; done
+  for ns in "${HOSTS[@]}"; do ip netns del "$ns" 2>/dev/null || true; done
   say "torn down (work folder: $WORK)"
   exit "$code"
 }
@@ -65,8 +70,8 @@ wait_for() {
 mkdir -p "$WORK/logs"
 LOGS="$WORK/logs"
 
-say "hosts: $CLOUD, $SITE_A, $SITE_B"
-for ns in "$CLOUD" "$SITE_A" "$SITE_B"; do
+say "hosts: ${HOSTS[*]}"
+for ns in "${HOSTS[@]}"; do
   ip netns add "$ns"
   ip -n "$ns" link set lo up
 done
@@ -76,19 +81,33 @@ ip -n "$CLOUD" addr add 10.201.1.1/24 dev "${TAG}ca"
 ip -n "$SITE_A" addr add 10.201.1.2/24 dev "${TAG}ac"
 ip -n "$CLOUD" addr add 10.201.2.1/24 dev "${TAG}cb"
 ip -n "$SITE_B" addr add 10.201.2.2/24 dev "${TAG}bc"
-for pair in "$CLOUD ${TAG}ca" "$SITE_A ${TAG}ac" "$CLOUD ${TAG}cb" "$SITE_B ${TAG}bc"; do
+ip link add "${TAG}c6" netns "$CLOUD" type veth peer name "${TAG}6c" netns "$EDGE_6"
+ip link add "${TAG}c7" netns "$CLOUD" type veth peer name "${TAG}7c" netns "$EDGE_7"
+ip -n "$CLOUD" addr add 10.201.3.1/24 dev "${TAG}c6"
+ip -n "$EDGE_6" addr add 10.201.3.2/24 dev "${TAG}6c"
+ip -n "$CLOUD" addr add 10.201.4.1/24 dev "${TAG}c7"
+ip -n "$EDGE_7" addr add 10.201.4.2/24 dev "${TAG}7c"
+for pair in "$CLOUD ${TAG}ca" "$SITE_A ${TAG}ac" "$CLOUD ${TAG}cb" "$SITE_B ${TAG}bc" \
+            "$CLOUD ${TAG}c6" "$EDGE_6 ${TAG}6c" "$CLOUD ${TAG}c7" "$EDGE_7 ${TAG}7c"; do
   set -- $pair
   ip -n "$1" link set "$2" up
+done
+# Each edge device's drone: the Tello's access point, 192.168.10.1, local to the device (its
+# loopback: no route leads there from anywhere else, as a drone's Wi-Fi reaches only its device).
+for ns in "$EDGE_6" "$EDGE_7"; do
+  ip -n "$ns" addr add 192.168.10.1/32 dev lo
 done
 
 say "security profile"
 ss deploy secure "$MISSION" --out "$WORK/secure" --router-host 10.201.1.1 --router-host 10.201.2.1 \
-  --router-host 127.0.0.1 --connect tls/127.0.0.1:7447 > "$LOGS/deploy-secure.log"
+  --router-host 10.201.3.1 --router-host 10.201.4.1 --router-host 127.0.0.1 --connect tls/127.0.0.1:7447 \
+  > "$LOGS/deploy-secure.log"
 SECURE="$WORK/secure"
 
 say "cloud: router and operator recording"
 in_ns "$CLOUD" "$PYTHON" -m swarmsense router --config "$SECURE/router.json5" \
-  --listen tls/10.201.1.1:7447 --listen tls/10.201.2.1:7447 > "$LOGS/router-cloud.log" 2>&1 &
+  --listen tls/10.201.1.1:7447 --listen tls/10.201.2.1:7447 --listen tls/10.201.3.1:7447 \
+  --listen tls/10.201.4.1:7447 > "$LOGS/router-cloud.log" 2>&1 &
 PIDS+=($!)
 wait_for "$LOGS/router-cloud.log" "listening on" 30
 in_ns "$CLOUD" "$PYTHON" -m swarmsense watch netns --config "$SECURE/operator.json5" \
@@ -122,8 +141,24 @@ start_site "$SITE_A" 10.201.1.1 1 2 3
 say "site B: router, drones 4-5, agents 4-5"
 start_site "$SITE_B" 10.201.2.1 4 5
 
+# An edge device: its drone at 192.168.10.1, its agent connected to the cloud's router.
+start_edge() {
+  local ns="$1" cloud="$2" k="$3"
+  in_ns "$ns" "$PYTHON" -m swarmsense emulate "$MISSION" --drone "$k" --speed "$SPEED" \
+    --log "$WORK/airspace-$ns.json" > "$LOGS/emulator-$ns.log" 2>&1 &
+  PIDS+=($!)
+  wait_for "$LOGS/emulator-$ns.log" "emulating" 30
+  in_ns "$ns" "$PYTHON" -m swarmsense agent "$MISSION" --drone "$k" --config "$SECURE/agent-$k.json5" \
+    --connect "tls/$cloud:7447" --speed "$SPEED" --out "$WORK/agents" > "$LOGS/agent-$k.log" 2>&1 &
+  PIDS+=($!)
+  AGENTS+=("$k:$!")
+}
+say "edge devices: drone 6 and its agent, drone 7 and its agent (each drone at 192.168.10.1)"
+start_edge "$EDGE_6" 10.201.3.1 6
+start_edge "$EDGE_7" 10.201.4.1 7
+
 say "planning across the three hosts, then flying"
-for k in 1 2 3 4 5; do
+for k in 1 2 3 4 5 6 7; do
   wait_for "$WORK/agents/agent-$k/records.jsonl" '"kind": "takeoff"' 120
 done
 sleep 1
@@ -164,7 +199,7 @@ sleep 1  # the agents' last records and telemetry reach the cloud recording
 kill -TERM "$WATCH" 2>/dev/null || true
 stop_in_ns "$CLOUD" "swarmsense watch"  # (its recording is whole once it has stopped)
 # Each site's emulator writes its command and airspace log as it stops.
-for ns in "$SITE_A" "$SITE_B"; do stop_in_ns "$ns" "swarmsense emulate"; done
+for ns in "$SITE_A" "$SITE_B" "$EDGE_6" "$EDGE_7"; do stop_in_ns "$ns" "swarmsense emulate"; done
 
 say "the cloud's report, from its recording alone (the agents' records stay at the sites)"
 ss report "$WORK/cloud" --recording "$WORK/cloud-recording.mcap" --mission "$MISSION" \
@@ -175,6 +210,6 @@ ss launch "$MISSION" --plan-only --out "$WORK/one-host" > "$LOGS/one-host.log" 2
 
 say "checking"
 "$PYTHON" "$HERE/netns_check.py" "$WORK" --cut "$CUT_AT" --restore "$RESTORED_AT" --site-a 1,2,3 --site-b 4,5 \
-  --airspaces "$SITE_A,$SITE_B" || FAILED=1
+  --edge 6,7 --airspaces "$SITE_A,$SITE_B" --edge-airspaces "$EDGE_6,$EDGE_7" || FAILED=1
 [ "$FAILED" = 0 ] && say "PASS" || say "FAIL (logs in $LOGS)"
 exit "$FAILED"

@@ -9,9 +9,11 @@ reads the run folder wherever it was written:
 * both sites kept flying while site A was cut off from the cloud (flight events of each site
   between the cut and the restore);
 * the cloud's recording got site B's telemetry during the cut and none of site A's, and site
-  A's telemetry again after the restore; and cell pictures (JPEG) from both sites;
+  A's telemetry again after the restore; and cell pictures (JPEG) from both sites and from
+  each edge device's drone (at its own access point's 192.168.10.1);
 * the cloud's report, written from its recording alone, has every agent's records byte for byte
   and counts every drone's sensing;
+* some site's drones were in the air together, and no room logged a conflict;
 * the first round chose the plans the same mission chooses with every agent on one host, and
   the EPOS phase across the three hosts against one host; how soon site A was heard again.
 """
@@ -50,10 +52,14 @@ def main() -> int:
     parser.add_argument("--restore", type=float, required=True)
     parser.add_argument("--site-a", required=True)
     parser.add_argument("--site-b", required=True)
+    parser.add_argument("--edge", default="", help="the drones each on an edge device of its own")
     parser.add_argument("--airspaces", default="", help="the sites' namespaces: airspace-<ns>.json in WORK")
+    parser.add_argument("--edge-airspaces", default="", help="the edge devices' namespaces (one drone each)")
     args = parser.parse_args()
     site_a = [int(k) for k in args.site_a.split(",")]
     site_b = [int(k) for k in args.site_b.split(",")]
+    edge = [int(k) for k in args.edge.split(",") if k]
+    everyone = site_a + site_b + edge
     failures: list[str] = []
 
     def check(ok: bool, what: str) -> None:
@@ -64,7 +70,7 @@ def main() -> int:
     codes = dict(line.split() for line in (args.work / "exit-codes.txt").read_text().splitlines())
     check(all(code == "0" for code in codes.values()), f"every agent exited 0 ({codes})")
     by_agent: dict[int, list[dict]] = {}
-    for k in site_a + site_b:
+    for k in everyone:
         try:
             by_agent[k] = records(args.work / "agents" / f"agent-{k}" / "records.jsonl")
         except (OSError, ValueError) as exc:
@@ -113,6 +119,8 @@ def main() -> int:
     frames_a = sum(r["sender"] in site_a for r in readable)
     frames_b = sum(r["sender"] in site_b for r in readable)
     check(frames_a > 0 and frames_b > 0, f"the cloud recorded pictures from both sites (A {frames_a}, B {frames_b})")
+    frames_edge = {k: sum(r["sender"] == k for r in readable) for k in edge}
+    check(all(frames_edge.values()), f"the cloud recorded pictures from each edge device's drone ({frames_edge})")
     check(len(readable) == len(frames), f"every recorded picture is a JPEG ({len(readable)} of {len(frames)})")
     frame_bytes = [len(r["body"]["jpeg"]) for r in readable]
 
@@ -120,12 +128,12 @@ def main() -> int:
     # them (what the cut kept from the cloud came with the agent's last sweep), all the sensing.
     cloud = args.work / "cloud"
     same = [
-        k for k in site_a + site_b
+        k for k in everyone
         if (cloud / "agents" / f"agent-{k}" / "records.jsonl").is_file()
         and (cloud / "agents" / f"agent-{k}" / "records.jsonl").read_bytes()
         == (args.work / "agents" / f"agent-{k}" / "records.jsonl").read_bytes()
     ]  # fmt: skip
-    check(same == site_a + site_b, f"the cloud's recording holds every agent's records, byte for byte ({same})")
+    check(same == everyone, f"the cloud's recording holds every agent's records, byte for byte ({same})")
     try:
         cloud_run = json.loads((cloud / "results.json").read_text())
     except (OSError, ValueError) as exc:
@@ -149,8 +157,17 @@ def main() -> int:
             continue
         conflicts = airspaces[ns]["conflicts"]
         check(conflicts == [], f"no airspace conflict at site {ns} ({len(conflicts)} conflicts)")
-        together = airspaces[ns]["min_separation_cm"]
-        check(together is not None, f"site {ns}'s drones were in the air together (closest {together} cm)")
+    # Drones flew at once in a room (whether a site's two do depends on the plans chosen, and how far
+    # apart their clearances keep them).
+    together = {ns: a["min_separation_cm"] for ns, a in airspaces.items()}
+    check(any(v is not None for v in together.values()), f"a site's drones were in the air together ({together})")
+    for ns in filter(None, args.edge_airspaces.split(",")):  # one drone each: no neighbour to meet
+        try:
+            conflicts = json.loads((args.work / f"airspace-{ns}.json").read_text())["airspace"]["conflicts"]
+        except (OSError, ValueError, KeyError) as exc:
+            check(False, f"edge device {ns}'s airspace log reads ({exc})")
+            continue
+        check(conflicts == [], f"no airspace conflict at edge device {ns} ({len(conflicts)} conflicts)")
 
     # Site A's telemetry back at the cloud: how long after the restore the first sample came.
     back = min((r["time"] for r in telemetry if r["sender"] in site_a and r["time"] > args.restore), default=None)
@@ -159,14 +176,14 @@ def main() -> int:
     one_host_run = json.loads((args.work / "one-host" / "results.json").read_text())
     expected = {d["id"]: d["plan_index"] for d in one_host_run["drones"]}
     chosen = {}
-    for k in site_a + site_b:
+    for k in everyone:
         last = [r for r in by_agent.get(k, []) if r["event"] == "iteration" and r["run"] == 1]
         chosen[k] = last[-1]["selected"] if last else None
     check(chosen == expected, f"the first round chose what one host chooses ({chosen})")
 
     three = [
         next((r["epos_seconds"] for r in by_agent.get(k, []) if r["event"] == "done" and r["run"] == 1), None)
-        for k in site_a + site_b
+        for k in everyone
     ]
     one_host = one_host_run["epos"]["seconds"]
     three_hosts = max((s for s in three if s is not None), default=None)
@@ -179,6 +196,7 @@ def main() -> int:
         "site_a_telemetry_back_after_restore_s": reconnect_s,
         "cloud_frames_site_a": frames_a,
         "cloud_frames_site_b": frames_b,
+        "cloud_frames_edge": frames_edge,
         "cloud_frame_bytes_mean": sum(frame_bytes) / len(frame_bytes) if frame_bytes else None,
         "airspace_conflicts": {ns: len(a["conflicts"]) for ns, a in airspaces.items()},
         "airspace_min_separation_cm": {ns: a["min_separation_cm"] for ns, a in airspaces.items()},

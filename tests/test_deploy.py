@@ -51,10 +51,12 @@ def test_the_netns_demo_flies_across_three_secured_hosts_through_a_cut_and_a_res
     assert figures["cloud_samples_site_a_after_restore"] > 0 and figures["cloud_samples_site_b_during_cut"] > 0
     assert 0 < figures["site_a_telemetry_back_after_restore_s"] < 30
     assert figures["cloud_frames_site_a"] > 0 and figures["cloud_frames_site_b"] > 0  # pictures from both sites
+    # and from each edge device's drone, at the Tello's own 192.168.10.1 inside its device only
+    assert set(figures["cloud_frames_edge"]) == {"6", "7"} and all(figures["cloud_frames_edge"].values())
     assert 1_000 < figures["cloud_frame_bytes_mean"] < 20_000
     # Torn down: no namespace of the run is left.
     assert not [ns for ns in subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout.split()
-                if ns.startswith("ss") and ns.endswith(("cloud", "a", "b"))]  # fmt: skip
+                if ns.startswith("ss") and ns.endswith(("cloud", "a", "b", "e6", "e7"))]  # fmt: skip
     # And nothing it started is left running, in any namespace.
     assert not _demo_processes(work) - before
 
@@ -91,5 +93,5 @@ def test_the_netns_demo_killed_midway_leaves_nothing_running(tmp_path):
             script.wait(10)
     assert "torn down" in output, output[-3000:]
     assert not [ns for ns in subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout.split()
-                if ns.startswith("ss") and ns.endswith(("cloud", "a", "b"))]  # fmt: skip
+                if ns.startswith("ss") and ns.endswith(("cloud", "a", "b", "e6", "e7"))]  # fmt: skip
     assert not _demo_processes(work) - before

@@ -208,6 +208,8 @@ class Flight:
         """Mission seconds of the last look for a fix (a long hover looks again ``REFIX_S`` later)."""
         self.refixes = 0
         """Fixes taken while hovering (sensing, waiting): ``_keep_position``."""
+        self._cell_grab: asyncio.Future[Frame | None] | None = None
+        """The wait for the cell's picture under way (no re-fix until it has come)."""
 
     # ------------------------------------------------------------------ the trip's state (``rules``)
     @property
@@ -688,6 +690,10 @@ class Flight:
         looked = self._looked_at_s
         if not self.fixes or looked is None or self.mission_s() - looked < REFIX_S or remaining_s < LOCALISE_S:
             return
+        if self.rules.state.hold_requested or self.stop_reason is not None:
+            return  # (the hold or the stop comes first)
+        if self._cell_grab is not None and not self._cell_grab.done():
+            return  # the cell's picture first: a correction's bump would be in it
         record = await self._fix(self.position, 0.0, account=False)
         if record is not None:
             self.refixes += 1
@@ -911,6 +917,7 @@ class Flight:
         execution = self.mission.execution
         settled = began + (execution.frame_settle_s + execution.video_latency_s) / self.time_factor
         grab = self._grab(settled, hover) if self.capture_frames else None
+        self._cell_grab = grab
         try:
             hovered = await self._hover(hover)
         except BaseException:
