@@ -210,7 +210,7 @@ async def test_flip_curve_and_the_read_and_set_commands_answer_as_the_guides_say
         for good in ("setfps middle", "setbitrate 3", "setresolution low", "mon", "mdirection 2", "moff"):
             assert await client.ask(good) == "ok", good
         assert await client.ask("setfps fast") == "error" and await client.ask("setbitrate 9") == "error"
-        assert await client.ask("go 50 0 0 50 m1") == "error"  # no mission pad in sight
+        assert await client.ask("go 50 0 0 50 m1") == "error No valid marker"  # no mission pad in sight
         state = await client.latest_state()
         assert (state["mid"], state["x"]) == (-2, -200)  # pads off
         assert await client.ask("mon") == "ok"

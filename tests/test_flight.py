@@ -146,7 +146,9 @@ async def test_two_agent_processes_fly_their_own_drones_one_trip_at_a_time_with_
         for a, b in itertools.pairwise(stops):
             (ax, ay), (bx, by) = grid.centre_cm(a), grid.centre_cm(b)
             pieces += len(split_move(bx - ax, by - ay, 10)) if a != b else 0
-        corrections = sum(1 for v in flight["visits"] if v["fix"]["correction_cm"])  # a go each, in the cell
+        # ... and a go for each correction the localisation flew (on arrival, or re-fixing in a hover).
+        fixes = [b for _, d, kind, b in run.events if d == drone and kind == "localised"]
+        corrections = sum(1 for b in fixes if b["correction_cm"])
         assert sum(c.startswith("go ") for c in commands) == pieces + corrections
         records = [json.loads(line) for line in (run.out / f"agent-{drone}" / "records.jsonl").read_text().splitlines()]
         assert sum(r["event"] == "telemetry" for r in records) >= 2 * (end - start)

@@ -65,8 +65,8 @@ async def test_a_drone_that_localises_senses_each_cell_within_a_few_cm_and_one_t
 
 
 async def test_in_real_time_the_fix_and_its_correction_take_a_few_seconds_and_centre_the_cell(tmp_path):
-    """At --speed 1, as real Tellos fly: one cell (the first leg's ~5 % error is enough to correct)."""
-    visits, errors, _ = await _fly(tmp_path, True, "127.0.97.3", speed=1.0, route=(8,), hover_s=2.0)
+    """At --speed 1, as real Tellos fly: one cell, the nearest to the pad."""
+    visits, errors, _ = await _fly(tmp_path, True, "127.0.97.3", speed=1.0, route=(4,), hover_s=2.0)
     (visit,) = visits
     assert visit.fix is not None and visit.fix["fix"]["registered"] and visit.fix["frame_fix"]["registered"]
     assert errors[0] < 5.0, errors

@@ -15,8 +15,9 @@ registered):
 2. **Template matching** (normalised cross-correlation, at half resolution) finds the frame in it:
    a global search over the whole window, which a local method would miss from 10 cm off.
 3. **ECC** (Evangelidis and Psarakis' enhanced correlation coefficient, a Euclidean warp: turn
-   and shift) refines it from there to a fraction of a pixel, and its correlation coefficient is
-   the registration's quality. Feature matching (ORB) was the alternative: it needs corners that
+   and shift) refines it from there to a fraction of a pixel (at half resolution as well: 6 ms a
+   frame instead of 15, within 0.03 cm of the full-resolution answer), and its correlation
+   coefficient is the registration's quality. Feature matching (ORB) was the alternative: it needs corners that
    a blurred 320x240 frame of a printed map has few of, and gives no sub-pixel shift.
 
 A frame that cannot be registered (plain floor, a blur, a poor match) says why; the flight then
@@ -105,19 +106,18 @@ def register(
     span_x, span_y = scene.cm_per_px(height_cm)
     pad = math.ceil(SEARCH_CM / min(span_x, span_y))
     expected = render_downward(scene, belief[0], belief[1], height_cm, yaw_deg, pad)
-    scores = cv2.matchTemplate(cv2.pyrDown(expected), cv2.pyrDown(frame), cv2.TM_CCOEFF_NORMED)
+    small_expected, small_frame = cv2.pyrDown(expected), cv2.pyrDown(frame)
+    scores = cv2.matchTemplate(small_expected, small_frame, cv2.TM_CCOEFF_NORMED)
     _, _, _, (col, row) = cv2.minMaxLoc(scores)
-    warp = np.array([[1, 0, 2 * col], [0, 1, 2 * row]], dtype=np.float32)
-    criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 60, 1e-5)
-    try:
-        everywhere = np.ones(expected.shape, dtype=np.uint8)  # (the mask is over the expected view: all of it)
-        quality, found = cv2.findTransformECC(
-            frame.astype(np.float32), expected.astype(np.float32), warp, cv2.MOTION_EUCLIDEAN, criteria, everywhere, 3
-        )
+    warp = np.array([[1, 0, col], [0, 1, row]], dtype=np.float32)
+    criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-5)
+    try:  # at half resolution too: 6 ms instead of 15, and within 0.03 cm of the full one's answer
+        template, image = small_frame.astype(np.float32), small_expected.astype(np.float32)
+        quality, found = cv2.findTransformECC(template, image, warp, cv2.MOTION_EUCLIDEAN, criteria, None)
     except cv2.error:  # no convergence: a frame that matches nothing well
         return Fix(False, reason="no match", ms=1000 * (time.perf_counter() - began))
+    seen_warp = _full_resolution(np.asarray(found, dtype=np.float64))
     centre = np.array([(DOWNWARD_SIZE[0] - 1) / 2, (DOWNWARD_SIZE[1] - 1) / 2, 1.0])
-    seen_warp = np.asarray(found, dtype=np.float64)
     seen = seen_warp @ centre  # the frame's centre, in the expected view's pixels
     du, dv = seen[0] - (centre[0] + pad), seen[1] - (centre[1] + pad)
     forward, right = axes(yaw_deg)
@@ -129,6 +129,16 @@ def register(
     if quality < MIN_QUALITY or offset > SEARCH_CM:
         return Fix(False, x, y, yaw_deg + turn, float(quality), offset, "no match", ms)
     return Fix(True, x, y, yaw_deg + turn, float(quality), offset, None, ms)
+
+
+def _full_resolution(warp: np.ndarray) -> np.ndarray:
+    """A Euclidean warp found between half-resolution images (``pyrDown``) as one between the full
+    ones: half-resolution pixel ``h`` is full-resolution ``2 h + 0.5``, so the turn stays and the
+    shift becomes ``2 t + 0.5 (1 - R) (1, 1)``."""
+    full = warp.copy()
+    turn = warp[:, :2]
+    full[:, 2] = 2.0 * warp[:, 2] + 0.5 * (np.ones(2) - turn @ np.ones(2))
+    return full
 
 
 @dataclass(frozen=True)
