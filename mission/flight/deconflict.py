@@ -372,9 +372,6 @@ class Drift:
     fix_cm: float = FIX_CM
     """How far from its point a fixed drone may be: ``FIX_CM`` and the tolerance within which it is
     not corrected."""
-    hold_s: float | None = None
-    """A fixed drone that hovers re-fixes at least this often (``localise.REFIX_S`` and a fix's
-    time), so its wander over a stay is bounded by this many seconds of it (None: the whole stay)."""
 
 
 NO_DRIFT = Drift(0.0, 0.0, False)
@@ -435,8 +432,7 @@ def trip_spans(
             widest = slack
             if last:  # the stay: a fix on arrival starts it FIX_CM off; without one the leg's error stays
                 fixed = cell and drift.fixes and (drift.fix_at is None or point in drift.fix_at)
-                wander = drift.hover_cm_s * (stay if drift.hold_s is None or not fixed else min(stay, drift.hold_s))
-                after = (drift.fix_cm if fixed else slack) + wander
+                after = (drift.fix_cm if fixed else slack) + drift.hover_cm_s * stay
                 widest, slack = max(slack, after), after
             spans.append(Span(here, end, math.dist(here, end) / speed_cm_s, stay if last else 0.0,
                               slack_cm=_half_up(widest)))  # fmt: skip

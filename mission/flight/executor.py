@@ -205,11 +205,9 @@ class Flight:
         self.pad_localiser = PadLocaliser(mission) if by_pads else None
         """Without video (station mode): the mission pads fix the drone, where it sees one."""
         self._looked_at_s: float | None = None
-        """Mission seconds of the last look for a fix (a long hover looks again ``REFIX_S`` later)."""
+        """Mission seconds of the last look for a fix (a wait for the airspace looks again ``REFIX_S`` later)."""
         self.refixes = 0
-        """Fixes taken while hovering (sensing, waiting): ``_keep_position``."""
-        self._cell_grab: asyncio.Future[Frame | None] | None = None
-        """The wait for the cell's picture under way (no re-fix until it has come)."""
+        """Fixes taken while waiting for the airspace: ``_keep_position``."""
 
     # ------------------------------------------------------------------ the trip's state (``rules``)
     @property
@@ -261,7 +259,7 @@ class Flight:
             fix_at = self.pad_localiser.cells_with_pads([self.grid.centre_cm(c) for c in range(self.grid.cells)])
         drift = Drift(execution.move_error_percent / 100.0, execution.hover_drift_cm_s, self.fixes,
                       self.rules.uncertainty_cm if self.holding else 0.0, fix_at,
-                      FIX_CM + execution.localise_tolerance_cm, REFIX_S + LOCALISE_S)  # fmt: skip
+                      FIX_CM + execution.localise_tolerance_cm)  # fmt: skip
         return CELL_OVERHEAD_S + (LOCALISE_S if self.fixes else 0.0), drift
 
     def _home_m(self) -> float:
@@ -399,7 +397,7 @@ class Flight:
                     self.state = "waiting-airspace"
                     self._event("waiting-airspace", span=span, waiting_for=waiting_for)
                 await claim.changed(version, AIRSPACE_POLL_S)
-                await self._keep_position(math.inf)
+                await self._keep_position()
         finally:
             if began is not None:
                 waited = self.mission_s() - began
@@ -682,18 +680,17 @@ class Flight:
             self._event("localised", cell=cell, **record)
         return record
 
-    async def _keep_position(self, remaining_s: float) -> None:
-        """In a long hover (sensing, waiting for the airspace): a new fix every ``REFIX_S`` drone
-        seconds, and back to where the drone should be if it drifted off: its claims' slack counts on
-        it (a drone that waited 2 minutes unfixed drifted 70 cm, its next fix out of reach). Not
-        when less than a fix's time of the hover is left. Its time is the hover's or the wait's."""
+    async def _keep_position(self) -> None:
+        """Waiting for the airspace (a wait no schedule foresaw, of any length): a new fix every
+        ``REFIX_S`` drone seconds, and back to where the drone should be if it drifted off (a drone
+        that waited 2 minutes unfixed drifted 70 cm, its next fix out of reach). Its time is the
+        wait's. (Not while sensing: a correction near a hover's end would lengthen it; the
+        clearances count a whole stay's wander.)"""
         looked = self._looked_at_s
-        if not self.fixes or looked is None or self.mission_s() - looked < REFIX_S or remaining_s < LOCALISE_S:
+        if not self.fixes or looked is None or self.mission_s() - looked < REFIX_S:
             return
         if self.rules.state.hold_requested or self.stop_reason is not None:
             return  # (the hold or the stop comes first)
-        if self._cell_grab is not None and not self._cell_grab.done():
-            return  # the cell's picture first: a correction's bump would be in it
         record = await self._fix(self.position, 0.0, account=False)
         if record is not None:
             self.refixes += 1
@@ -770,7 +767,6 @@ class Flight:
         while (remaining := (end - time.monotonic()) * self.time_factor) > 0 and not self.rules.state.hold_requested:
             await self.drone.hover(min(remaining, 2.0))
             self._check_reserve()
-            await self._keep_position((end - time.monotonic()) * self.time_factor)
         return seconds - max(0.0, remaining)
 
     def _check_drift(self, battery: int) -> None:
@@ -917,7 +913,6 @@ class Flight:
         execution = self.mission.execution
         settled = began + (execution.frame_settle_s + execution.video_latency_s) / self.time_factor
         grab = self._grab(settled, hover) if self.capture_frames else None
-        self._cell_grab = grab
         try:
             hovered = await self._hover(hover)
         except BaseException:

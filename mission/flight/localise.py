@@ -49,8 +49,8 @@ BUMP_CM = MIN_GO_CM + 1
 """A correction smaller than a Tello can fly (every axis of a ``go`` within 20 cm) goes up this
 much while it shifts, then comes down: the only motion that stays in the drone's own cell."""
 REFIX_S = 5.0
-"""A hovering drone (sensing, waiting for the airspace) that localises looks again this many drone
-seconds after its last look, and flies back if it drifted: a hover's wander never adds up."""
+"""A drone that localises and waits for the airspace looks again this many drone seconds after its
+last look, and flies back if it drifted: a wait's wander never adds up."""
 CORRECTION_SPEED_CM_S = 20
 """The correction's ``go`` speed: twice the paper's 10 cm/s (a short hop, seconds saved per cell)."""
 
