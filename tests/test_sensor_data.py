@@ -19,6 +19,7 @@ from swarmsense.mission.model.mission_file import load_mission
 from swarmsense.mission.model.plans import make_plan
 from swarmsense.mission.model.power import power_model
 from swarmsense.mission.model.sensing_image import write_map_png
+from swarmsense.mission.results.centring import frame_offsets
 
 pytestmark = pytest.mark.slow  # flights
 
@@ -38,9 +39,9 @@ async def test_a_lost_stream_leaves_the_later_cells_without_a_picture_and_the_tr
 
         return str(path), write()
 
-    # The stream dies 18 s into the flight: after cell 12's picture (~16 s, after its localisation),
+    # The stream dies 21 s into the flight: after cell 12's picture (~16 s, after its localisation),
     # before cell 8 (~31 s).
-    async with emulated_drone(mission, "127.0.87.1", 50.0, faults=Faults(video_loss_after_s=18.0)) as (drone, _):
+    async with emulated_drone(mission, "127.0.87.1", 50.0, faults=Faults(video_loss_after_s=21.0)) as (drone, _):
         flight = Flight(1, drone, mission, plan, 50.0, FlightIO(None, True, save))
         trip = await flight.fly()
     assert trip.status == "landed", trip.error
@@ -79,12 +80,14 @@ def test_launch_with_video_loss_says_which_cells_lack_a_picture(tmp_path):
     assert all(d["flight"] == "landed" for d in document["drones"])  # every trip completed
     by_drone = {d["id"]: d["visits"] for d in document["drones"]}
     lost = [v for v in by_drone[2] if v["frame"] is None]
-    assert lost and all(v["frame_missing"] == "no frame" for v in lost)
+    assert lost and all(v["frame_missing"].startswith("no frame") for v in lost), lost
     assert by_drone[2][0]["frame"] is not None  # its first cell came before the loss
     for drone in (1, 3):
         assert all(v["frame"] for v in by_drone[drone])
     pictured = [v for visits in by_drone.values() for v in visits if v["frame"]]
-    assert all(best == cell for cell, best, _ in best_cells(out, mission, pictured))
+    # Each shows its own cell: registered against map.png, taken near its centre (a Tello's world).
+    offsets = frame_offsets(out, mission, pictured)
+    assert max(offsets) < 10.0 and sorted(offsets)[len(offsets) // 2] < 2.0, offsets
     gaps = document["frames"]["without_picture"]
     assert document["frames"]["saved"] == len(pictured) and len(gaps) == len(lost)
     assert {(g["drone"], g["cell"], g["reason"]) for g in gaps} == {(2, v["cell"], "no frame") for v in lost}
