@@ -75,23 +75,19 @@ for ns in "${HOSTS[@]}"; do
   ip netns add "$ns"
   ip -n "$ns" link set lo up
 done
-ip link add "${TAG}ca" netns "$CLOUD" type veth peer name "${TAG}ac" netns "$SITE_A"
-ip link add "${TAG}cb" netns "$CLOUD" type veth peer name "${TAG}bc" netns "$SITE_B"
-ip -n "$CLOUD" addr add 10.201.1.1/24 dev "${TAG}ca"
-ip -n "$SITE_A" addr add 10.201.1.2/24 dev "${TAG}ac"
-ip -n "$CLOUD" addr add 10.201.2.1/24 dev "${TAG}cb"
-ip -n "$SITE_B" addr add 10.201.2.2/24 dev "${TAG}bc"
-ip link add "${TAG}c6" netns "$CLOUD" type veth peer name "${TAG}6c" netns "$EDGE_6"
-ip link add "${TAG}c7" netns "$CLOUD" type veth peer name "${TAG}7c" netns "$EDGE_7"
-ip -n "$CLOUD" addr add 10.201.3.1/24 dev "${TAG}c6"
-ip -n "$EDGE_6" addr add 10.201.3.2/24 dev "${TAG}6c"
-ip -n "$CLOUD" addr add 10.201.4.1/24 dev "${TAG}c7"
-ip -n "$EDGE_7" addr add 10.201.4.2/24 dev "${TAG}7c"
-for pair in "$CLOUD ${TAG}ca" "$SITE_A ${TAG}ac" "$CLOUD ${TAG}cb" "$SITE_B ${TAG}bc" \
-            "$CLOUD ${TAG}c6" "$EDGE_6 ${TAG}6c" "$CLOUD ${TAG}c7" "$EDGE_7 ${TAG}7c"; do
-  set -- $pair
-  ip -n "$1" link set "$2" up
-done
+# A veth pair from the cloud to host NS (interfaces cloud-side CIF, host-side HIF), subnet 10.201.N.0/24.
+link_to_cloud() {
+  local ns="$1" cif="$2" hif="$3" n="$4"
+  ip link add "$cif" netns "$CLOUD" type veth peer name "$hif" netns "$ns"
+  ip -n "$CLOUD" addr add "10.201.$n.1/24" dev "$cif"
+  ip -n "$ns" addr add "10.201.$n.2/24" dev "$hif"
+  ip -n "$CLOUD" link set "$cif" up
+  ip -n "$ns" link set "$hif" up
+}
+link_to_cloud "$SITE_A" "${TAG}ca" "${TAG}ac" 1
+link_to_cloud "$SITE_B" "${TAG}cb" "${TAG}bc" 2
+link_to_cloud "$EDGE_6" "${TAG}c6" "${TAG}6c" 3
+link_to_cloud "$EDGE_7" "${TAG}c7" "${TAG}7c" 4
 # Each edge device's drone: the Tello's access point, 192.168.10.1, local to the device (its
 # loopback: no route leads there from anywhere else, as a drone's Wi-Fi reaches only its device).
 for ns in "$EDGE_6" "$EDGE_7"; do
