@@ -19,6 +19,8 @@ from swarmsense.mission.live.rebuild import RebuildError, write_agent_folders
 from swarmsense.mission.model.mission_file import load_mission
 from swarmsense.mission.results.records import RecordWriter, agent_dir
 from swarmsense.mission.swarm.records_feed import BATCH_BYTES, RecordsFeed
+from swarmsense.transport.envelope import decode, pack
+from swarmsense.transport.folder_receipts import Receipts
 from swarmsense.transport.keys import KeySpace
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "paper.toml"
@@ -118,3 +120,99 @@ def test_a_recording_without_the_missions_records_is_a_clear_error(tmp_path):
     McapRecorder(recording, "other").close()
     with pytest.raises(RebuildError, match="no agents' records of mission 'paper'"):
         write_agent_folders(recording, tmp_path, mission)
+
+
+async def test_a_recorder_that_missed_the_sweep_too_gets_the_folder_again_on_its_receipt(tmp_path):
+    """A CI run's recording lacked one agent's batch 1 and its whole sweep: the end batch's receipt
+    says so, and the agent sends the folder once more before its mesh closes."""
+    mission = load_mission(EXAMPLE)
+    keys = KeySpace(mission.mission.id)
+    folder = agent_dir(tmp_path / "site" / "agents", 3)
+    folder.mkdir(parents=True)
+    (folder / "plans.json").write_text('{"plans": []}', encoding="utf-8")
+    feed = RecordsFeed(keys, 3, folder)
+    writer = RecordWriter(folder / "records.jsonl", tee=feed.line)
+    hub, locators = await open_hub()
+    agent = await open_peer(locators)
+    cloud = await open_peer(locators)
+    recording = tmp_path / "cloud" / "recording.mcap"
+    recorder, receipts, lose = McapRecorder(recording, mission.mission.id), Receipts(keys), {1}
+    inbox = cloud.inbox()
+    cloud.subscribe(f"{keys.root}/drone/*/records", inbox)
+
+    async def cloud_side() -> None:
+        while True:
+            key, value = await inbox.get()
+            if decode(value).body["seq"] not in lose:
+                recorder.add(key, value)
+                receipts.answer(cloud, key, value)
+
+    following = asyncio.create_task(cloud_side())
+    try:
+        await asyncio.sleep(0.5)  # the subscriptions reach the other sessions
+        feed.open(agent)
+        for i in range(60):
+            writer.write("iteration", run=1, t=i, global_response=[0.1 * i] * 60)
+            if i % 20 == 19:
+                feed.flush()
+        writer.write("done", run=1)
+        first = feed.seq
+        feed.sweep()
+        lose |= set(range(first, feed.seq))  # (before anything arrives: no await since the puts)
+        assert await asyncio.wait_for(feed.confirm(), 10) == "complete"
+        assert feed.seq > first + len(lose)  # the end batch, the folder again, another end
+    finally:
+        following.cancel()
+        recorder.close()
+        writer.close()
+        for mesh in (agent, cloud, hub):
+            await mesh.close()
+    done = write_agent_folders(recording, tmp_path / "cloud", mission)
+    assert not done.missing
+    rebuilt = agent_dir(tmp_path / "cloud" / "agents", 3)
+    assert (rebuilt / "records.jsonl").read_bytes() == (folder / "records.jsonl").read_bytes()
+    assert (rebuilt / "plans.json").read_text() == '{"plans": []}'
+
+
+async def test_with_no_recorder_listening_the_agent_does_not_wait_for_a_receipt(tmp_path):
+    keys = KeySpace("paper")
+    folder = agent_dir(tmp_path / "agents", 5)
+    folder.mkdir(parents=True)
+    feed = RecordsFeed(keys, 5, folder)
+    hub, locators = await open_hub()
+    agent = await open_peer(locators)
+    try:
+        feed.open(agent)
+        feed.sweep()
+        loop = asyncio.get_running_loop()
+        started = loop.time()
+        assert await feed.confirm() == "no recorder"
+        assert loop.time() - started < 0.5  # (no receipt wait of RECEIPT_S)
+    finally:
+        for mesh in (agent, hub):
+            await mesh.close()
+
+
+def test_a_receipt_names_the_holes_and_the_missing_files_and_ignores_a_foreign_batch():
+    keys = KeySpace("paper")
+    receipts = Receipts(keys)
+    key = keys.records(4)
+
+    def batch(seq, at, text, files=None, end=None, sender=4, mission="paper"):
+        body = {"seq": seq, "at": at, "text": text, "files": files or {}}
+        if end is not None:
+            body["end"] = end
+        return pack(mission, 0, 0, sender, body)
+
+    assert receipts.take(key, batch(0, 0, b"a" * 10, {"plans.json": b"{}"})) is None  # (no end: nothing to answer)
+    assert receipts.take(key, batch(1, 20, b"b" * 5)) is None
+    assert receipts.take(key, batch(2, 10, b"x" * 10, sender=5)) is None  # put under drone 4's key by drone 5
+    assert receipts.take(key, batch(3, 10, b"x" * 10, mission="other")) is None
+    assert receipts.take(key, b"\x00 not msgpack") is None
+    answer = receipts.take(key, batch(4, 25, b"", end={"size": 25, "files": ["plans.json", "flight.json"]}))
+    assert answer is not None and answer[0] == keys.receipt(4)
+    body = decode(answer[1]).body
+    assert body == {"end": 4, "complete": False, "holes": [[10, 20]], "missing": ["flight.json"]}
+    receipts.take(key, batch(5, 10, b"c" * 10, {"flight.json": b"{}"}))
+    again = receipts.take(key, batch(6, 25, b"", end={"size": 25, "files": ["plans.json", "flight.json"]}))
+    assert again is not None and decode(again[1]).body["complete"] is True

@@ -74,12 +74,16 @@ class KeySpace:
         """The agent's folder as it grows (its records' lines, its small files): for a recorder elsewhere."""
         return f"{self.root}/drone/{drone}/records"
 
+    def receipt(self, drone: int) -> str:
+        """A recorder's answer to the agent's last batch: whether it holds the whole folder."""
+        return f"{self.root}/drone/{drone}/receipt"
+
     @property
     def control(self) -> str:
         return f"{self.root}/control"
 
 
-DRONE_KINDS = frozenset({"plan", "telemetry", "event", "airspace", "frame", "records"})
+DRONE_KINDS = frozenset({"plan", "telemetry", "event", "airspace", "frame", "records", "receipt"})
 EPOS_KINDS = frozenset({"up", "down", "done"})
 
 

@@ -161,7 +161,7 @@ def access_policy(keys: KeySpace, agents: list[int]) -> dict[str, Any]:
         _rule("router-in", ALL_MESSAGES, "ingress", [f"{root}/**"]),
         _rule("router-out", ALL_MESSAGES, "egress", [f"{root}/**"]),
         # The operator publishes control and watches everything.
-        _rule("operator-control", ["put"], "ingress", [keys.control]),
+        _rule("operator-control", ["put"], "ingress", [keys.control, f"{root}/drone/*/receipt"]),
         _rule("operator-subscribe", SUBSCRIBING, "ingress", [f"{root}/**"]),
         _rule("operator-receive", RECEIVING, "egress", [f"{root}/**"]),
         # What every agent receives and subscribes to: EPOS, every drone's events, plans,
@@ -170,12 +170,12 @@ def access_policy(keys: KeySpace, agents: list[int]) -> dict[str, Any]:
         _rule(
             "agent-subscribe", SUBSCRIBING, "ingress",
             [f"{root}/epos/**", f"{root}/drone/*/event", f"{root}/drone/*/telemetry", f"{root}/drone/*/plan",
-             f"{root}/drone/*/airspace", keys.alive_all, keys.control],
+             f"{root}/drone/*/airspace", f"{root}/drone/*/receipt", keys.alive_all, keys.control],
         ),
         _rule(
             "agent-receive", RECEIVING, "egress",
             [f"{root}/epos/**", f"{root}/drone/*/event", f"{root}/drone/*/telemetry", f"{root}/drone/*/plan",
-             f"{root}/drone/*/airspace", f"{root}/alive/**", keys.control],
+             f"{root}/drone/*/airspace", f"{root}/drone/*/receipt", f"{root}/alive/**", keys.control],
         ),
     ]  # fmt: skip
     subjects: list[dict[str, Any]] = [

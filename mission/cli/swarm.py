@@ -122,6 +122,9 @@ def cmd_agent(args: argparse.Namespace, console: Console) -> int:
                 markup=False,
                 highlight=False,
             )
+    for drone, receipt in outcome.receipts.items():
+        if receipt in ("incomplete", "no receipt"):
+            errors.print(f"drone {drone}: the recorder's copy of its folder: {receipt}", markup=False)
     if outcome.code != 0:
         errors.print(f"swarmsense agent {args.drone}: {outcome.message}", markup=False, highlight=False, soft_wrap=True)
     if not outcome.clean_close:

@@ -24,6 +24,7 @@ from swarmsense.mission.results.records import RecordWriter, read_records
 from swarmsense.transport.bridge import Inbox, Mesh
 from swarmsense.transport.config import MeshConfig
 from swarmsense.transport.envelope import EnvelopeError, decode, pack
+from swarmsense.transport.folder_receipts import Receipts
 from swarmsense.transport.keys import KeySpace, parse
 
 
@@ -100,7 +101,8 @@ async def _follow(
     async with await Mesh.open(config) as mesh:
         inbox = mesh.inbox()
         subscribe_swarm(mesh, dashboard.keys, inbox)
-        if isinstance(recorder, McapRecorder):
+        receipts = Receipts(dashboard.keys) if isinstance(recorder, McapRecorder) else None
+        if receipts is not None:
             mesh.subscribe(f"{dashboard.keys.root}/drone/*/plan", inbox)
             mesh.subscribe(f"{dashboard.keys.root}/drone/*/records", inbox)
             mesh.subscribe(dashboard.keys.control, inbox)
@@ -112,10 +114,12 @@ async def _follow(
             while end is None or loop.time() < end:
                 timeout = 0.05 if end is None else max(0.0, min(0.05, end - loop.time()))
                 with contextlib.suppress(TimeoutError):
-                    key, value = await inbox.get(timeout)
-                    take(key, value)
-                    while (item := inbox.get_nowait()) is not None:
+                    item: tuple[str, bytes | bool] | None = await inbox.get(timeout)
+                    while item is not None:
                         take(*item)
+                        if receipts is not None:
+                            receipts.answer(mesh, *item)  # (the agents wait for it before they end)
+                        item = inbox.get_nowait()
                 if recorder is not None:
                     recorder.tick()
                 if view is not None and loop.time() >= next_draw:

@@ -61,6 +61,8 @@ class AgentOutcome:
     flights: dict[int, list[FlightResult]] = field(default_factory=dict)
     """Every trip of each hosted drone, one per round it flew in."""
     clean_close: bool = True
+    receipts: dict[int, str] = field(default_factory=dict)
+    """Per hosted drone, how a recorder's copy of its folder ended (``RecordsFeed.receipt``)."""
 
 
 def _hosted_plans(mission: Mission, drones: list[int], seed: int) -> dict[int, list[Plan]]:
@@ -203,8 +205,7 @@ class AgentProcess:
             return AgentOutcome(EXIT_ROUND_FAILED, str(exc))
         self.log_all("mesh-open", zid=self.mesh.zid, mode=self.mesh_config.mode, time_factor=self.time_factor)
         for feed in self.feeds.values():
-            feed.mesh = self.mesh
-            feed.flush()
+            feed.open(self.mesh)
         feeding = asyncio.gather(*(feed.run() for feed in self.feeds.values()))
         trips = listen_for_trips(self.mesh, self.keys) if self.fly else None
         self.monitor = MissionMonitor(self.keys, self.mission.fleet.ids, self.mission.map.cells, self._board())
@@ -219,10 +220,17 @@ class AgentProcess:
             feeding.cancel()
             for feed in self.feeds.values():
                 feed.sweep()  # the last lines (the process's outcome), and the whole folder once more
+            await self._confirm_folders()
             self.outcome.clean_close = await self.mesh.close()
             for writer in self.writers.values():
                 writer.close()
         return self.outcome
+
+    async def _confirm_folders(self) -> None:
+        """Wait (bounded) for a recorder to hold every folder (``outcome.receipts`` says how it went)."""
+        with contextlib.suppress(asyncio.CancelledError):  # (a second stop: the folders are on disk)
+            await asyncio.gather(*(feed.confirm() for feed in self.feeds.values()))
+        self.outcome.receipts = {drone: feed.receipt for drone, feed in self.feeds.items()}
 
     def _board(self) -> AirspaceBoard | None:
         execution = self.mission.execution

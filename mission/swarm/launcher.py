@@ -34,6 +34,7 @@ from swarmsense.mission.swarm.stopping import Stop, handle_stop_signals
 from swarmsense.transport.bridge import Inbox, Mesh
 from swarmsense.transport.config import MeshConfig
 from swarmsense.transport.envelope import EnvelopeError, decode
+from swarmsense.transport.folder_receipts import Receipts
 from swarmsense.transport.keys import KeySpace
 from swarmsense.transport.membership import Membership
 
@@ -389,6 +390,8 @@ class LaunchObserver:
         self.forwarded_at: float | None = None
         """When the operator's stop was passed on to the agents."""
         self.all_done_at: float | None = None
+        self.receipts = Receipts(keys)
+        """What the recorder holds of each agent's folder (answered when an agent's feed ends)."""
 
     async def observe(self) -> tuple[AgentProcesses, float, set[int]]:
         """The agent processes (ended), the EPOS phase's seconds, the pids an agent fault hit."""
@@ -480,6 +483,7 @@ class LaunchObserver:
         recorded = key.startswith(self.alive_prefix) or "/drone/" in key or key == self.keys.control
         if watchers.recorder is not None and recorded:
             watchers.recorder.add(key, value)
+            self.receipts.answer(self.mesh, key, value)
         if key.endswith(("/plan", "/control")):
             return  # (only recorded)
         if watchers.on_sample is not None and (isinstance(value, bool) or "/drone/" in key):

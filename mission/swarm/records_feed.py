@@ -8,9 +8,15 @@ each JSON file beside it (``plans.json``, ``plans-run<r>.json``, ``selection.jso
 ``flight.json``, looked at once a batch by size and modification time), in batches about once
 a second, numbered from 0, as UTF-8 bytes, each with its place in the file (``at``, bytes). As
 its mesh closes, the agent sends the whole folder once more (``sweep``), which fills in any
-batch lost on the way. A recorder (``watch --record``, ``launch``) keeps them in the MCAP
-file; ``swarmsense report --recording`` writes the folders back (``live.rebuild``), and a
-hole in a file's text that the sweep did not fill says what was lost (an agent killed before it).
+batch lost on the way, and ends with an ``end`` batch (the size of ``records.jsonl`` and the
+names of the files). A recorder answers that on ``drone/<id>/receipt`` (``transport.folder_receipts``): whether
+it holds every byte and file; the agent sends the folder again while a recorder says it does
+not (``RECEIPT_TRIES`` times at most, ``RECEIPT_S`` each; no wait where no recorder listens).
+Puts can go missing on a loaded host, ``BLOCK`` and reliable or not: a CI run's recording lacked
+ten batches of one agent of ten, its sweep included, while its telemetry came through (cause not
+found). A recorder (``watch --record``, ``launch``) keeps the batches in the MCAP file;
+``swarmsense report --recording`` writes the folders back (``live.rebuild``), and a hole in a
+file's text that no sweep filled says what was lost (an agent killed before it).
 
 Only what the agent writes anyway goes out: its telemetry lines are the same samples as the
 telemetry key, about 600 bytes each at ``telemetry_hz``, which roughly doubles an agent's
@@ -21,11 +27,12 @@ response, ~20 kB).
 from __future__ import annotations
 
 import asyncio
+import contextlib
 from pathlib import Path
 from typing import Any
 
-from swarmsense.transport.bridge import Mesh
-from swarmsense.transport.envelope import pack
+from swarmsense.transport.bridge import Inbox, Mesh
+from swarmsense.transport.envelope import EnvelopeError, decode, pack
 from swarmsense.transport.keys import KeySpace
 
 FLUSH_S = 1.0
@@ -33,6 +40,10 @@ FLUSH_S = 1.0
 BATCH_BYTES = 60 * 1024
 """Text per batch at most, and per mirrored file: under the envelope's 64 kB binary field (its text
 fields are capped at 1 kB, so lines and files go as UTF-8 bytes)."""
+RECEIPT_S = 2.0
+"""Real seconds the agent waits for a recorder's receipt of its folder before sending it again."""
+RECEIPT_TRIES = 3
+"""Times the agent sends its whole folder at most while a recorder says it misses some of it."""
 
 
 class RecordsFeed:
@@ -43,7 +54,9 @@ class RecordsFeed:
         self.drone = drone
         self.folder = folder
         self.mesh: Mesh | None = None
-        """Set once the mesh is open; lines written before wait for it (the plans come first)."""
+        """Set by ``open`` once the mesh is; lines written before wait for it (the plans come first)."""
+        self._publisher: Any = None
+        self._receipts: Inbox | None = None
         self.seq = 0
         """The next batch's number."""
         self.failed_puts = 0
@@ -57,6 +70,17 @@ class RecordsFeed:
         """Where in ``records.jsonl`` the lines waiting to go begin (bytes; the writer appends)."""
         self._files: dict[str, tuple[int, int]] = {}
         """Each mirrored file's (size, mtime_ns) as last sent."""
+        self.receipt = "none"
+        """How the folder's delivery ended: ``complete`` (a recorder holds it all), ``incomplete``
+        (it still missed some after every try), ``no receipt`` or ``no recorder``."""
+
+    def open(self, mesh: Mesh) -> None:
+        """Start putting batches on ``mesh``, and listen for a recorder's receipts."""
+        self.mesh = mesh
+        self._publisher = mesh.publisher(self.keys.records(self.drone))
+        self._receipts = mesh.inbox()
+        mesh.subscribe(self.keys.receipt(self.drone), self._receipts)
+        self.flush()
 
     def line(self, text: str) -> None:
         """A line of ``records.jsonl`` (the writer's ``tee``); one longer than a batch goes in pieces."""
@@ -133,14 +157,67 @@ class RecordsFeed:
         for name, text in files.items():
             self._put(self._at, b"", {name: text})
 
-    def _put(self, at: int, text: bytes, files: dict[str, bytes]) -> None:
+    def _put(self, at: int, text: bytes, files: dict[str, bytes], end: dict[str, Any] | None = None) -> None:
         body: dict[str, Any] = {"seq": self.seq, "at": at, "text": text, "files": files}
+        if end is not None:
+            body["end"] = end
         assert self.mesh is not None
         self.seq += 1
         try:
-            self.mesh.put(self.keys.records(self.drone), pack(self.keys.mission, 0, 0, self.drone, body))
+            payload = pack(self.keys.mission, 0, 0, self.drone, body)
+            if self._publisher is not None:
+                self._publisher.put(payload)
+            else:
+                self.mesh.put(self.keys.records(self.drone), payload)
         except Exception:  # (a session closing under it): the records are on disk; the sweep may resend them
             self.failed_puts += 1
+
+    def _recorder_listens(self) -> bool:
+        status = getattr(self._publisher, "matching_status", None)
+        return bool(status is not None and status.matching)
+
+    async def confirm(self) -> str:
+        """After ``sweep``: the ``end`` batch, and the folder again while a recorder misses some of it.
+
+        Bounded: ``RECEIPT_TRIES`` waits of ``RECEIPT_S`` at most, none where no recorder listens.
+        Writes no record (a line written now would not reach the recorder): ``receipt`` says how it went.
+        """
+        if self.mesh is None or self._receipts is None:
+            return self.receipt
+        self.receipt = "no recorder"
+        for attempt in range(RECEIPT_TRIES):
+            if not self._recorder_listens():
+                return self.receipt
+            if attempt:
+                self.sweep()
+            end_seq = self.seq
+            names = sorted(n for n, _ in self._files.items() if n not in self._too_big())
+            self._put(self._at, b"", {}, end={"size": self._at, "files": names})
+            complete = await self._receipt_for(end_seq)
+            if complete:
+                self.receipt = "complete"
+                return self.receipt
+            self.receipt = "no receipt" if complete is None else "incomplete"
+        return self.receipt
+
+    def _too_big(self) -> set[str]:
+        return {entry.split(" ", 1)[0] for entry in self.kept_local}
+
+    async def _receipt_for(self, end_seq: int) -> bool | None:
+        """The first receipt of the ``end`` batch ``end_seq``: whether it was complete (None: none came)."""
+        assert self._receipts is not None
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + RECEIPT_S
+        while (left := deadline - loop.time()) > 0:
+            try:
+                _, value = await self._receipts.get(left)
+            except TimeoutError:
+                return None
+            with contextlib.suppress(EnvelopeError):
+                body = decode(value).body
+                if body.get("end") == end_seq and isinstance(body.get("complete"), bool):
+                    return bool(body["complete"])
+        return None
 
     async def run(self) -> None:
         """Flush every ``FLUSH_S`` until cancelled (the agent flushes once more before its mesh closes)."""
