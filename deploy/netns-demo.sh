@@ -17,13 +17,13 @@
 # (deploy/netns_check.py) and tears everything down. Exit 0 when every check passes.
 #
 # Usage (as root): deploy/netns-demo.sh [WORKDIR]     environment: PYTHON (a Python with swarmsense
-# installed; default python3), SPEED (x10), CUT_S (5: longer than the 2 s lease + the 1 s confirmation)
+# installed; default python3), SPEED (x10), CUT_S (8: longer than the 2 s lease + the 3 s confirmation)
 set -euo pipefail
 
 HERE="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 PYTHON="${PYTHON:-python3}"
 SPEED="${SPEED:-10}"
-CUT_S="${CUT_S:-5}"
+CUT_S="${CUT_S:-8}"
 WORK="${1:-$(mktemp -d /tmp/swarmsense-netns.XXXXXX)}"
 MISSION="$HERE/netns-mission.toml"
 TAG="ss$(( $$ % 100000 ))"

@@ -47,12 +47,14 @@ import socket
 import struct
 import time
 import zlib
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import cast
 
 from swarmsense.drivers.airspace import Airspace, AirspaceLimits
 from swarmsense.drivers.camera import StreamSource, VideoStream
+from swarmsense.drivers.clock import Clock, FixedClock, SharedClock
 from swarmsense.drivers.state import StatePacket
 from swarmsense.drivers.tello_body import SDK_PORT, EmulatorConfig, Faults, Pose, PowerFigures, TelloBody, signed
 from swarmsense.drivers.tello_sdk import FPS, MOTIONS, QUERIES, SETTINGS, motion_of, rc_values
@@ -85,7 +87,7 @@ class EmulatedTello(asyncio.DatagramProtocol):
 
     TICK_S = 0.02
 
-    def __init__(self, config: EmulatorConfig, epoch: float | None = None) -> None:
+    def __init__(self, config: EmulatorConfig, clock: Clock | None = None) -> None:
         self.config: EmulatorConfig = config
         self.body: TelloBody = TelloBody(config)
         self.transport: asyncio.DatagramTransport | None = None
@@ -96,9 +98,13 @@ class EmulatedTello(asyncio.DatagramProtocol):
         self.downvision = False
         self.fps = FPS["high"]
         self.station: tuple[str, str] | None = None
-        self._epoch = time.monotonic() if epoch is None else epoch
+        self.clock: Clock = clock if clock is not None else FixedClock(config.time_factor)
+        """The drone's clock: its fleet's (``drivers.clock``), which a stalled participant holds."""
         self.replies_sent = 0
         self.replies_lost = 0
+        self._outbox: deque[tuple[str, tuple[str, int]]] = deque()
+        self._link_free_at = 0.0
+        """Real time the link sends again (``Faults.late_replies``); replies wait behind it in ``_outbox``."""
         """Replies the link lost (``Profile.reply_loss``)."""
         self.log: list[LogEntry] = []
         self.stream: VideoStream | None = None
@@ -134,7 +140,7 @@ class EmulatedTello(asyncio.DatagramProtocol):
     @property
     def virtual_s(self) -> float:
         """The drone's clock: virtual seconds since its fleet's epoch."""
-        return (time.monotonic() - self._epoch) * self.config.time_factor
+        return self.clock.now()
 
     @property
     def pose(self) -> Pose:
@@ -210,8 +216,24 @@ class EmulatedTello(asyncio.DatagramProtocol):
             self.replies_lost += 1
             return
         entry.reply = text
-        if self.transport is not None:
+        delay = dict(self.config.faults.late_replies).get(self.replies_sent)
+        if delay is not None:
+            self._link_free_at = max(self._link_free_at, time.monotonic() + self.clock.real_s(delay))
+            entry.reply = f"{text} (late: {delay:g} s)"
+        if self._outbox or time.monotonic() < self._link_free_at:
+            self._outbox.append((text, addr))  # behind a late one: in order, when the link is free
+            asyncio.get_running_loop().call_later(max(0.0, self._link_free_at - time.monotonic()), self._flush)
+        elif self.transport is not None:
             self.transport.sendto(text.encode("ascii"), addr)
+
+    def _flush(self) -> None:
+        """Send the replies held behind a late one, in order, once the link is free."""
+        if time.monotonic() < self._link_free_at:
+            return  # (a later late reply moved the time: its own flush comes)
+        while self._outbox:
+            text, addr = self._outbox.popleft()
+            if self.transport is not None and not self.transport.is_closing():
+                self.transport.sendto(text.encode("ascii"), addr)
 
     def _handle(self, command: str, token: Reply) -> str | None:
         """The reply to ``command`` now (None: none now, a motion's ``ok`` comes when it ends)."""
@@ -245,7 +267,7 @@ class EmulatedTello(asyncio.DatagramProtocol):
         self.body.begin(motion, now, token)
         # A tick at the motion's very end: the clock's own may be up to a tick away (a whole drone
         # second at x50), and a short motion's ``ok`` must not wait for it.
-        asyncio.get_running_loop().call_later(self.body.until_motion_ends(now) / self.config.time_factor, self._tick)
+        asyncio.get_running_loop().call_later(self.clock.real_s(self.body.until_motion_ends(now)), self._tick)
         return None
 
     def reboot(self) -> None:
@@ -278,7 +300,7 @@ class EmulatedTello(asyncio.DatagramProtocol):
         """Advance the body on the drone's clock: a tick every ``TICK_S`` of real time, and one at
         the very end of a motion (its ``ok`` goes out then, not up to a tick late)."""
         while True:
-            until_end = self.body.until_motion_ends(self.virtual_s) / self.config.time_factor
+            until_end = self.clock.real_s(self.body.until_motion_ends(self.virtual_s))
             await asyncio.sleep(min(self.TICK_S, until_end))
             self._tick()
 
@@ -335,7 +357,7 @@ class EmulatedTello(asyncio.DatagramProtocol):
             if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(data) >= 16:
                 sec, nsec = struct.unpack("qq", data[:16])
                 age = time.time() - (sec + nsec / 1e9)  # (the stamp is wall-clock time)
-                return self.virtual_s - max(0.0, age) * self.config.time_factor
+                return self.clock.at(time.monotonic() - max(0.0, age))  # (held time is no age)
         return self.virtual_s
 
     def state_packet(self) -> str:
@@ -370,8 +392,9 @@ class EmulatedTello(asyncio.DatagramProtocol):
 class EmulatedFleet:
     """Several emulated drones in one event loop and one airspace (``swarmsense emulate``, tests).
 
-    The drones share the fleet's clock (one epoch), so that the airspace log and every drone's
-    command log speak of the same virtual seconds.
+    The drones share the fleet's clock, so that the airspace log and every drone's command log
+    speak of the same virtual seconds. A ``SharedClock`` it owns is moved from this loop: a fleet
+    whose loop stalls holds time for its agents too.
     """
 
     def __init__(
@@ -379,23 +402,29 @@ class EmulatedFleet:
         configs: list[EmulatorConfig],
         limits: AirspaceLimits | None = None,
         on_event: Callable[[str, str], None] | None = None,
+        clock: Clock | None = None,
     ) -> None:
-        self.epoch = time.monotonic()
-        self.drones = {c.host: EmulatedTello(c, self.epoch) for c in configs}
+        factor = configs[0].time_factor if configs else 1.0
+        self.clock: Clock = clock if clock is not None else FixedClock(factor)
+        self.drones = {c.host: EmulatedTello(c, self.clock) for c in configs}
         self.on_event = on_event or (lambda kind, text: None)
         for drone in self.drones.values():
             drone.on_event = self.on_event
-        factor = configs[0].time_factor if configs else 1.0
         self.airspace = Airspace(list(self.drones.values()), limits or AirspaceLimits(), factor, self.on_event)
         self._watch: asyncio.Task | None = None
+        self._ticking: asyncio.Task | None = None
 
     async def __aenter__(self) -> EmulatedFleet:
+        if isinstance(self.clock, SharedClock) and self.clock.owner:
+            self._ticking = asyncio.create_task(self.clock.ticking())
         for drone in self.drones.values():
             await drone.start()
         self._watch = asyncio.create_task(self.airspace.watch())
         return self
 
     async def __aexit__(self, *exc: object) -> None:
+        if self._ticking is not None:
+            self._ticking.cancel()
         if self._watch is not None:
             self._watch.cancel()
         for drone in self.drones.values():

@@ -44,6 +44,7 @@ import djitellopy
 import djitellopy.tello as tello_module
 
 from swarmsense.drivers.base import AUTOLAND_S, LONGEST_SILENCE_S, DroneError, DroneUnresponsive
+from swarmsense.drivers.clock import Clock, FixedClock
 from swarmsense.drivers.frame import Frame
 from swarmsense.drivers.frames import FrameGrabber
 from swarmsense.drivers.mission_pads import PAD_REACH_CM
@@ -169,13 +170,39 @@ def _bind(host: str, port: int, what: str) -> socket.socket:
 @dataclass(frozen=True)
 class TelloTiming:
     """A driver's clocks: the time factor of an emulated drone, how long a reply is waited for (real
-    s), how old a state packet may be before the drone counts as silent (real s), and the drone
-    seconds without a command before a ``keepalive`` (None: no keeper)."""
+    s), how old a state packet may be before the drone counts as silent (real s), the drone
+    seconds without a command before a ``keepalive`` (None: no keeper), and the drone clock
+    (``drivers.clock``: an emulated fleet's shared one; None: real time x ``time_factor``)."""
 
     time_factor: float = 1.0
     response_timeout: float = 3.0
     stale_after_s: float = 1.5
     keepalive_s: float | None = 5.0
+    clock: Clock | None = None
+
+
+@dataclass(frozen=True)
+class ReplyWait:
+    """How long a reply is waited for: ``drone_s`` of drone time, but no less than ``real_min_s``
+    and no more than ``real_max_s`` of real time. On drone time so that a host that stalls (which
+    holds an emulated fleet's clock) does not turn a late reply into a silent drone."""
+
+    drone_s: float = math.inf
+    real_min_s: float = 0.0
+    real_max_s: float = math.inf
+
+    def expired(self, real_elapsed: float, drone_elapsed: float) -> bool:
+        """``real_elapsed``: the link's seconds (real time less what a fleet clock stood still)."""
+        return real_elapsed > self.real_max_s or (drone_elapsed > self.drone_s and real_elapsed > self.real_min_s)
+
+    def later(self, real_s: float) -> ReplyWait:
+        """The same wait, ``real_s`` longer on both clocks (the loop's bound around the worker's)."""
+        return ReplyWait(self.drone_s + real_s, self.real_min_s + real_s, self.real_max_s + real_s)
+
+    def __str__(self) -> str:
+        if math.isinf(self.drone_s):
+            return f"{self.real_max_s:g} s"
+        return f"{self.drone_s:.1f} drone s"
 
 
 class TelloDrone:
@@ -190,6 +217,7 @@ class TelloDrone:
         self.link = link
         self.video_port = video_port
         self.time_factor = timing.time_factor
+        self.clock: Clock = timing.clock if timing.clock is not None else FixedClock(timing.time_factor)
         self.response_timeout = timing.response_timeout
         self.stale_after_s = timing.stale_after_s
         self.keepalive_s = timing.keepalive_s
@@ -200,17 +228,24 @@ class TelloDrone:
         self._loop: asyncio.AbstractEventLoop | None = None
         self.lost_replies: list[str] = []
         self._grabber: FrameGrabber | None = None
-        self._last_reply_at = 0.0
+        self._last_reply_at = -math.inf
+        """Drone time of the last reply (the Tello needs a pause before the next command)."""
+        self._unsure = False
+        """A reply wait expired: a late reply may still come, and be taken for the next one's."""
         self._abandon = threading.Event()
         """Set by ``emergency`` and ``close``: a command still waiting for its reply gives up."""
         self._sent_at: float | None = None
-        """Real (monotonic) time the last command went out."""
+        """Drone time the last command went out."""
         self._keeper: tuple[threading.Thread, threading.Event] | None = None
         """The keeper thread and the event that ends it, from takeoff until the drone is told to land."""
         self._queued = 0
         """Items handed to the worker and not yet done (counted in the threads, under ``_work``)."""
         self._work = threading.Condition()
         self.keepalives = 0
+        self.resyncs = 0
+        """Times a reply wait expired and the driver made sure of the drone before sending again."""
+        self.late_replies: list[str] = []
+        """Replies that came after their wait expired (skipped by ``_resync``, never taken as another's)."""
         """``keepalive``s sent (by the keeper, while airborne)."""
         self.longest_silence_s = 0.0
         """The longest gap, in drone seconds, between two commands sent while the keeper ran."""
@@ -248,12 +283,18 @@ class TelloDrone:
         state = self._latest
         if state is None:
             return longest
-        return max(0.005, min(longest, self.stale_after_s - state.age() + 0.005))
+        return max(0.005, min(longest, self.stale_after_s - self._age(state) + 0.005))
+
+    def _age(self, state: DroneState) -> float:
+        """A packet's age in the link's seconds: real time, less any time the fleet's clock stood
+        still (a stalled emulator sends no state, and is not a silent drone for it)."""
+        clock = self.clock
+        return (clock.now() - clock.at(state.received)) / clock.factor
 
     def latest(self) -> DroneState | None:
         """The last state packet if it is fresh (younger than ``stale_after_s``), else None."""
         state = self._latest
-        if state is None or state.age() > self.stale_after_s:
+        if state is None or self._age(state) > self.stale_after_s:
             return None
         return state
 
@@ -267,7 +308,7 @@ class TelloDrone:
             self._subscribers.remove(queue)
 
     # ------------------------------------------------------------------ plumbing
-    def _send(self, command: str, timeout: float) -> str:
+    def _send(self, command: str, wait: ReplyWait) -> str:
         """In the drone's worker thread: drain stale replies, send once, wait for one reply.
 
         Sent with djitellopy's ``send_command_without_return``; the reply is awaited here
@@ -276,34 +317,85 @@ class TelloDrone:
         emulated trips 30 % longer (and costlier) than the plan said. The wait wakes when the
         link's receiver signals a reply (a 2 ms poll was still 0.1 s of drone time per command
         at x50). The pause between commands the Tello needs (djitellopy's 0.1 s) is kept, on
-        drone time like every other time.
+        drone time like every other time. After a wait that expired, ``_resync`` first.
         """
-        gap = self.tello.TIME_BTW_COMMANDS / self.time_factor
-        wait = self._last_reply_at + gap - time.monotonic()
-        if wait > 0:
-            time.sleep(wait)
+        self.clock.wait_until(self._last_reply_at + self.tello.TIME_BTW_COMMANDS)
+        if self._unsure and not self._resync(wait):
+            return f"{ABORTED} {command!r}: not sent: the drone did not answer 'battery?' after a lost reply"
+        reply = self._exchange(command, wait)
+        if reply is None:
+            self._unsure = not self._abandon.is_set()
+            if self._abandon.is_set():
+                return f"{ABORTED} {command!r}: abandoned (emergency or close)"
+            return f"{ABORTED} {command!r}: no reply within {wait}"
+        return reply
+
+    def _exchange(self, command: str, wait: ReplyWait) -> str | None:
+        """Drain, send once, and the first reply within ``wait`` (None: none, or abandoned)."""
         responses = self.tello.get_own_udp_object()["responses"]
         arrived = self.link.replies_for(self.host)
         arrived.clear()
         responses.clear()
         self._sent(command)
-        deadline = time.monotonic() + timeout
+        began = self.clock.now()
         while not responses:
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                return f"{ABORTED} {command!r}: no reply within {timeout:.1f} s"
-            if self._abandon.is_set():
-                return f"{ABORTED} {command!r}: abandoned (emergency or close)"
-            arrived.wait(min(remaining, 0.05))  # wakes on a reply; looks at the abandon flag every 50 ms
+            if self._expired(wait, began) or self._abandon.is_set():
+                return None
+            arrived.wait(self._poll_s())  # wakes on a reply; looks at the abandon flag and the clocks
             arrived.clear()
-        self._last_reply_at = time.monotonic()
+        self._last_reply_at = self.clock.now()
         return responses.pop(0).decode("utf-8", errors="replace").strip()
+
+    def _resync(self, wait: ReplyWait) -> bool:
+        """After a reply wait expired, before anything else is sent: a late reply may still come.
+
+        A Tello's replies carry no sequence number, so a late ``ok`` would be taken for the next
+        command's. First no motion may still be running (the state shows the drone at rest: a new
+        motion to a Tello in motion answers ``error busy``), then ``battery?`` until its answer, a
+        number that no other reply can be mistaken for, comes; whatever came before it is the lost
+        one's. Bounded by ``wait`` per step. False: the drone did not answer.
+        """
+        began = self.clock.now()
+        while not self._expired(wait, began) and not self._at_rest():
+            if self._abandon.wait(self._poll_s()):
+                return False
+        self.resyncs += 1
+        reply = self._exchange("battery?", wait)
+        responses = self.tello.get_own_udp_object()["responses"]
+        began = self.clock.now()
+        while reply is not None and not reply.strip().isdigit():
+            self.late_replies.append(reply)
+            while not responses:
+                if self._expired(wait, began) or self._abandon.is_set():
+                    return False
+                self.link.replies_for(self.host).wait(self._poll_s())
+            reply = responses.pop(0).decode("utf-8", errors="replace").strip()
+        self._unsure = reply is None
+        return reply is not None
+
+    def _expired(self, wait: ReplyWait, began: float) -> bool:
+        """Whether ``wait``, begun at drone time ``began``, is over. Its real seconds are the link's:
+        real time less any time the fleet's clock stood still (with no fleet clock: real time)."""
+        drone_s = self.clock.now() - began
+        return wait.expired(drone_s / self.clock.factor, drone_s)
+
+    def _poll_s(self) -> float:
+        """Real seconds between two looks at a wait's clocks: 50 ms, or a quarter drone second when
+        accelerated (at x200 50 ms are 10 drone s: a wait expired that late leaves the drone silent)."""
+        return min(0.05, max(0.001, self.clock.real_s(0.25)))
+
+    def _at_rest(self) -> bool:
+        """Whether the last fresh state shows no speed on any axis (a Tello reports dm/s)."""
+        state = self.latest()
+        if state is None:
+            return False
+        return all(abs(state.values.get(axis, 0.0)) < 1 for axis in ("vgx", "vgy", "vgz"))
 
     def _sent(self, command: str) -> None:
         """Send without waiting (any thread), and note when: the keeper counts from here."""
-        now = time.monotonic()
+        now = self.clock.now()
         if self._keeper is not None and self._sent_at is not None:
-            self.longest_silence_s = max(self.longest_silence_s, (now - self._sent_at) * self.time_factor)
+            self.longest_silence_s = max(self.longest_silence_s, now - self._sent_at)
         self._sent_at = now
         self.tello.send_command_without_return(command)
 
@@ -311,7 +403,7 @@ class TelloDrone:
     def _start_keeper(self) -> None:
         if self.keepalive_s is not None and self._keeper is None:
             stop = threading.Event()
-            interval = self.keepalive_s / self.time_factor
+            interval = self.keepalive_s
             thread = threading.Thread(
                 target=self._keep_alive, args=(interval, stop), name=f"keeper-{self.name}", daemon=True
             )
@@ -343,7 +435,7 @@ class TelloDrone:
             self._work.notify_all()
 
     def _keep_alive(self, interval: float, stop: threading.Event) -> None:
-        """The keeper thread: a ``keepalive`` once ``interval`` (real s) passed since the last command sent.
+        """The keeper thread: a ``keepalive`` once ``interval`` (drone s) passed since the last command sent.
 
         A thread, not a task on the event loop: the loop may be busy for a moment (a schedule
         computed, a frame encoded, a host short of CPU), and at a time factor of 50 a third of a
@@ -354,17 +446,18 @@ class TelloDrone:
         lost reply is not an error here: a drone that is gone is noticed by its state going stale,
         by whatever the flight does next.
         """
-        grace = interval * 0.1
+        clock = self.clock
+        grace = clock.real_s(interval * 0.1)
         while not stop.is_set():
-            sent = self._sent_at if self._sent_at is not None else time.monotonic()
-            delay = sent + interval - time.monotonic()
+            sent = self._sent_at if self._sent_at is not None else clock.now()
+            delay = sent + interval - clock.now()
             if delay > 0:
-                stop.wait(delay)
+                stop.wait(min(clock.real_s(delay), 0.05 + clock.real_s(delay) / 2))  # (a held clock: look again)
                 continue
             with self._work:
                 busy = self._queued > 0
                 if busy:
-                    self._work.wait_for(lambda: not self._queued or stop.is_set(), timeout=interval)
+                    self._work.wait_for(lambda: not self._queued or stop.is_set(), timeout=clock.real_s(interval))
             if busy:
                 stop.wait(grace)
                 continue  # looked at again: a command sent meanwhile puts the keepalive off
@@ -379,33 +472,34 @@ class TelloDrone:
         """In the worker: a ``keepalive`` if nothing was sent for ``interval`` (a little early is fine)."""
         if self._keeper is None:
             return  # told to land (or closed) meanwhile: not kept alive any more
-        if self._sent_at is not None and time.monotonic() - self._sent_at < interval * 0.98:
+        if self._sent_at is not None and self.clock.now() - self._sent_at < interval * 0.98:
             return
         self.keepalives += 1
         self._send("keepalive", self._reply_timeout())
 
-    async def _command(self, command: str, timeout: float) -> str:
+    async def _command(self, command: str, wait: ReplyWait) -> str:
         """Send ``command`` through the worker; raise ``DroneUnresponsive`` if the state goes stale meanwhile."""
         self._loop = asyncio.get_running_loop()
-        future = asyncio.wrap_future(self._submit(self._send, command, timeout))
-        deadline = time.monotonic() + timeout + 2.0
+        future = asyncio.wrap_future(self._submit(self._send, command, wait))
+        bound = wait.later(2.0 + self.response_timeout)  # (the worker's own wait, a resync, the queue)
+        began = self.clock.now()
         while True:
             done, _ = await asyncio.wait({future}, timeout=self._until_stale())
             if done:
                 return future.result()
             if self._latest is not None and self.latest() is None:
                 raise DroneUnresponsive(f"{self.name}: no state for {self.stale_after_s:g} s during {command!r}")
-            if time.monotonic() > deadline:
-                raise DroneUnresponsive(f"{self.name}: {command!r} did not return within {timeout + 2:g} s")
+            if self._expired(bound, began):
+                raise DroneUnresponsive(f"{self.name}: {command!r} did not return within {bound}")
 
-    def _reply_timeout(self) -> float:
-        """Real seconds to wait for a query's or a setting's reply: ``response_timeout``, but in the
-        air no longer than the reply budget in drone time (at x50, 0.27 s: the link answers in ms)."""
+    def _reply_timeout(self) -> ReplyWait:
+        """A query's or a setting's reply wait: ``response_timeout`` (real s), but in the air no longer
+        than the reply budget in drone time (at x50, 0.27 s of real time: the link answers in ms)."""
         if self._keeper is None:
-            return self.response_timeout
-        return min(self.response_timeout, REPLY_BUDGET_S / self.time_factor)
+            return ReplyWait(real_max_s=self.response_timeout)
+        return ReplyWait(drone_s=REPLY_BUDGET_S, real_max_s=self.response_timeout)
 
-    async def _asked(self, command: str, timeout: float) -> str:
+    async def _asked(self, command: str, timeout: ReplyWait) -> str:
         """A query's or a setting's reply, asked once more if the first one was lost.
 
         A Tello's link loses replies now and then (DJI support: "a high probability of packet loss
@@ -419,11 +513,11 @@ class TelloDrone:
             reply = await self._command(command, timeout)
         return reply
 
-    async def _control(self, command: str, timeout: float | None = None) -> None:
+    async def _control(self, command: str, timeout: ReplyWait | None = None) -> None:
         timeout = timeout or self._reply_timeout()
         reply = await self._asked(command, timeout)
         if reply.startswith(ABORTED):
-            raise DroneUnresponsive(f"{self.name}: no reply to {command!r} within {timeout:g} s")
+            raise DroneUnresponsive(f"{self.name}: no reply to {command!r} within {timeout}")
         if reply.strip().lower() != "ok":
             raise DroneError(f"{self.name}: {command!r} refused: {reply!r}")
 
@@ -431,7 +525,7 @@ class TelloDrone:
         """A read command; a reply that does not parse (a late ``ok`` of an earlier motion) is skipped."""
         timeout = self._reply_timeout()
         reply = await self._asked(command, timeout)
-        deadline = time.monotonic() + timeout
+        began = self.clock.now()
         while True:
             if reply.startswith(ABORTED):
                 raise DroneUnresponsive(f"{self.name}: no reply to {command!r}")
@@ -441,7 +535,7 @@ class TelloDrone:
                 pass
             responses = self.tello.get_own_udp_object()["responses"]
             while not responses:
-                if time.monotonic() > deadline:
+                if self._expired(timeout, began):
                     raise DroneError(f"{self.name}: {command!r} answered {reply!r}")
                 await asyncio.sleep(0.02)
             reply = responses.pop(0).decode("utf-8", errors="replace").strip()
@@ -458,11 +552,13 @@ class TelloDrone:
                 f"{self.name}: {command!r} would take {drone_s:.1f} s, longer than {LONGEST_SILENCE_S:g} s "
                 "without a command (a Tello auto-lands after 15 s); split it; not sent"
             )
-        # Half the motion again + 5 s for a slow drone, within the reply budget (drone seconds); and
-        # 0.1 s of real time past the motion's end for a busy host (binding only when accelerated).
+        # Half the motion again + 5 s for a slow drone, within the reply budget (drone seconds).
         drone_timeout = max(drone_s + 1.0, min(drone_s * 1.5 + 5.0, REPLY_BUDGET_S))
-        timeout = max(drone_timeout, drone_s) / self.time_factor
-        timeout = max(timeout, drone_s / self.time_factor + 0.1)
+        # Without a clock that a stalled host holds, 0.1 s of real time past the motion's end for a
+        # busy host (binding only when accelerated; at x200 it outlasts the auto-land, so a fleet
+        # clock does without it).
+        floor = 0.0 if self.clock.holds else self.clock.real_s(drone_s) + 0.1
+        timeout = ReplyWait(drone_s=drone_timeout, real_min_s=floor)
         reply = await self._command(command, timeout)
         if self._abandon.is_set():
             raise DroneError(f"{self.name}: {command!r} abandoned (emergency or close)")
@@ -537,10 +633,10 @@ class TelloDrone:
         await self._motion(f"down {_in_range('down', cm, 20, 500)}", cm, speed_cm_s)
 
     async def hover(self, seconds: float) -> None:
-        """Hover for ``seconds`` of drone time (divided by the time factor); the keeper keeps it alive."""
-        end = time.monotonic() + seconds / self.time_factor
-        while (remaining := end - time.monotonic()) > 0:
-            await asyncio.sleep(min(remaining, self._until_stale()))
+        """Hover for ``seconds`` of drone time (on the drone's clock); the keeper keeps it alive."""
+        end = self.clock.now() + seconds
+        while (remaining := end - self.clock.now()) > 0:
+            await asyncio.sleep(min(max(self.clock.real_s(remaining), 0.002), self._until_stale()))
             if self.latest() is None:
                 raise DroneUnresponsive(f"{self.name}: no state for {self.stale_after_s:g} s while hovering")
 

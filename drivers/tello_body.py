@@ -56,6 +56,9 @@ class Faults:
     """The battery drains this many times faster than the power figures say (a worn pack)."""
     video_loss_after_s: float | None = None
     """Virtual seconds of flight (from the first takeoff) after which the video stream sends nothing."""
+    late_replies: tuple[tuple[int, float], ...] = ()
+    """(1-based reply index, drone seconds): the link holds that reply so long, and every reply
+    behind it (a link keeps its order): a host or a link that stalls, seen from the driver."""
 
 
 @dataclass(frozen=True)

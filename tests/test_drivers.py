@@ -108,6 +108,25 @@ async def test_a_lost_ok_never_makes_a_move_happen_twice():
 
 
 @pytest.mark.slow
+async def test_a_late_ok_is_never_taken_for_the_next_commands_reply():
+    """The link holds the go's ``ok`` (reply 4) until after the driver's wait for it expired, and
+    every reply behind it: the driver makes sure of the drone (at rest, then ``battery?``, skipping
+    the late ``ok``) before it sends again; the go is not resent, the next move gets its own ``ok``."""
+    async with _Rig(faults=Faults(late_replies=((4, 10.0),))) as rig:  # x20: 0.5 s of real time
+        await rig.drone.connect()
+        await rig.drone.takeoff()
+        await rig.drone.move(42, 0, 0, 10)  # 4.2 drone s; its wait ends 11.3 drone s after the send
+        await rig.drone.move(0, 42, 0, 10)
+        await rig.drone.land()
+        gos = rig.emulator.executed("go")
+        assert [e.command for e in gos] == ["go 42 0 0 10", "go 0 42 0 10"]
+        assert gos[0].reply == "ok (late: 10 s)" and gos[1].reply == "ok"
+        assert rig.drone.lost_replies == ["go 42 0 0 10"] and rig.drone.late_replies == ["ok"]
+        assert rig.drone.resyncs == 1
+        assert rig.emulator.position_cm[:2] == pytest.approx([42, 42])
+
+
+@pytest.mark.slow
 async def test_a_drone_that_stops_answering_is_reported_within_seconds():
     async with _Rig(time_factor=1.0, takeoff_s=1.0, faults=Faults(silent_after_s=2.0)) as rig:
         await rig.drone.connect()
@@ -115,7 +134,7 @@ async def test_a_drone_that_stops_answering_is_reported_within_seconds():
         started = time.monotonic()
         with pytest.raises(DroneUnresponsive, match="no state"):
             await rig.drone.hover(60)
-        silent_since = rig.emulator._epoch + rig.emulator.body.first_command_s + 2.0  # x1: virtual = real seconds
+        silent_since = rig.emulator.clock.epoch + rig.emulator.body.first_command_s + 2.0  # x1: virtual = real seconds
         silent_for = time.monotonic() - silent_since
         assert silent_for < 2.5 and time.monotonic() - started < 5.0
 

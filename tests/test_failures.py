@@ -158,11 +158,6 @@ def _hogs(count: int) -> list[subprocess.Popen]:
     return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(count)]
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="false departures under CPU load: fails on this machine today at f68e446 as after it; "
-    "issue 'A time factor the machine can keep' must make it pass 10 runs of 10 and drop this mark",
-)
 def test_agents_paused_past_the_lease_beside_a_cpu_hog_are_not_departures(tmp_path):
     """A 10-drone round on a 2-core host with 3 CPU hogs beside it, and two agent processes paused
     mid-round (SIGSTOP, then SIGCONT): one for 1.5 s (longer than the old 1 s lease), one for

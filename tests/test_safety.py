@@ -28,6 +28,13 @@ def test_the_geofence_refuses_a_move_that_would_leave_the_map_plus_margin():
     for x, y in ((-31, 0), (0, 149), (199, 10)):
         with pytest.raises(DroneError, match="geofence"):
             fence.check(x, y)
+    # A pad on the margin itself (a large fleet's outer ring): a move home half a cm beyond is home.
+    ringed = Geofence(168, 118, 30, home=(60, -30))
+    ringed.check(60.4, -30.5)
+    with pytest.raises(DroneError, match="geofence"):
+        ringed.check(60, -36)
+    with pytest.raises(DroneError, match="geofence"):
+        Geofence(168, 118, 30).check(60.4, -30.5)
 
 
 async def _fly_one_drone(tmp_path, battery_start=100, faults: Faults | None = None, speed=50.0):

@@ -191,21 +191,24 @@ def test_a_vanished_member_is_a_suspect_until_its_confirmation_runs_out():
     assert members.suspects[3] == first
 
 
-async def test_the_flight_monitor_replans_only_for_a_token_that_stays_away():
+async def test_the_flight_monitor_replans_only_for_a_token_that_stays_away(monkeypatch):
+    from swarmsense.mission.swarm import monitor as monitor_module
     from swarmsense.mission.swarm.monitor import MissionMonitor
 
+    confirm_s = 1.0  # (the real one is 2 s: the same test, faster)
+    monkeypatch.setattr(monitor_module, "CONFIRM_S", confirm_s)
     keys = KeySpace("m")
     monitor = MissionMonitor(keys, [1, 2, 3], cells=4)
     monitor.start_round(1, [1, 2, 3], max_airborne=1)
     monitor.feed(keys.alive(2), False)
-    await asyncio.sleep(CONFIRM_S / 2)
+    await asyncio.sleep(confirm_s / 2)
     monitor.feed(keys.alive(2), True)  # back within the confirmation
-    await asyncio.sleep(CONFIRM_S)
+    await asyncio.sleep(confirm_s)
     assert monitor.trigger is None and monitor.failed == set() and monitor.returned == 1
     monitor.feed(keys.alive(3), False)
-    await asyncio.sleep(CONFIRM_S / 2)
+    await asyncio.sleep(confirm_s / 2)
     assert monitor.trigger is None  # still a suspect
-    await asyncio.sleep(CONFIRM_S / 2 + 0.1)
+    await asyncio.sleep(confirm_s / 2 + 0.1)
     assert monitor.failed == {3} and monitor.departed == {3}
     assert monitor.trigger == "run 1: agent 3 left the mesh during the flights"
 
@@ -225,3 +228,31 @@ async def test_an_event_of_a_round_not_begun_here_counts_once_it_begins():
     assert monitor.finished == {2} and monitor.airborne == set()
     monitor.start_round(3, [1, 3], max_airborne=1)
     assert monitor.airborne == {3}
+
+
+def test_the_same_host_like_fault_a_third_round_in_a_row_does_not_re_plan():
+    """Two rounds re-planned for drones that did not answer in time: a third such failure is the
+    host's, not the fleet's; it is noted (``cascades``) and the others fly on. Another kind of
+    fault (a battery reserve) still re-plans, and one timeout after it starts the count anew."""
+    from swarmsense.mission.swarm.monitor import MissionMonitor, cascading, fault_kind
+
+    assert fault_kind("run 2: drone 4 failed: drone 4: no reply to 'tof?'") == "timeout"
+    assert fault_kind("run 3: drone 13 failed: drone 13: 'go 32 3 0 10' refused: 'error busy'") == "refused"
+    assert fault_kind("run 2: drone 16 landed at its battery reserve") == "reserve"
+    assert fault_kind("run 1: agent 3 left the mesh during the flights") == "departure"
+    assert not cascading(["timeout"], "timeout") and cascading(["reserve", "timeout", "timeout"], "timeout")
+    assert not cascading(["timeout", "timeout"], "reserve") and not cascading(["reserve", "reserve"], "reserve")
+    keys = KeySpace("m")
+    monitor = MissionMonitor(keys, [1, 2, 3, 4, 5], cells=4)
+    for run, drone in ((1, 1), (2, 2), (3, 3)):
+        monitor.start_round(run, [1, 2, 3, 4, 5], max_airborne=5)
+        failure = {"kind": "failure", "time_s": 1.0, "reason": f"drone {drone}: no reply to 'battery?'"}
+        monitor.feed(keys.event(drone), pack("m", run, 0, drone, failure))
+    assert monitor.trigger is None and monitor.trigger_kinds == ["timeout", "timeout"]
+    said = "run 3: drone 3 failed: drone 3: no reply to 'battery?'"
+    assert monitor.cascades == [{"run": 3, "kind": "timeout", "reason": said}]
+    assert not monitor.gate.stopped  # the drones waiting for their turn still fly
+    reserve = {"kind": "landed", "time_s": 2.0, "reason": "battery reserve"}
+    monitor.feed(keys.event(4), pack("m", 3, 0, 4, reserve))
+    assert monitor.trigger == "run 3: drone 4 landed at its battery reserve"
+    assert monitor.trigger_kinds == ["timeout", "timeout", "reserve"]

@@ -9,7 +9,14 @@ paused by the OS for longer than the lease) loses its links, and its tokens with
 reconnects the moment it runs again: its tokens come back within milliseconds. So a
 vanished member is a *suspect* for ``CONFIRM_S``; only one still absent after that has
 left (``due``). A killed member is thus known within ``CONFIRM_S``, a frozen or cut-off one
-within the lease plus ``CONFIRM_S`` (3 s), and a pause of up to about that long is survived.
+within the lease plus ``CONFIRM_S`` (4 s), and a pause of up to about that long is survived.
+
+``CONFIRM_S`` was 1 s, and a busy 2-core host (three CPU hogs beside ten agents, two of them
+paused) failed rounds with "member 7 left the mesh" for a member that was never paused: a token
+can vanish *before* the lease runs out, when another peer's links close and reopen (the peer
+that carried it), and then stays away for as long as its member is paused. At 1 s the CPU-hog
+test failed 3 runs of 7 here; at 2 s it passed 11 of 11 (5 of them beside a fourth hog), as it
+did at 3 s (10 of 10), which would have put a frozen member's detection past the 5 s step timeout.
 """
 
 from __future__ import annotations
@@ -20,8 +27,8 @@ from dataclasses import dataclass, field
 
 from swarmsense.transport.keys import agent_of
 
-CONFIRM_S = 1.0
-"""How long a vanished token has to come back before its member counts as gone."""
+CONFIRM_S = 2.0
+"""How long a vanished token has to come back before its member counts as gone (real s)."""
 
 
 @dataclass

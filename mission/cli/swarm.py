@@ -92,6 +92,18 @@ def cmd_demo(args: argparse.Namespace, console: Console) -> int:
     exit_now(0)
 
 
+def _attach_clock(spec: str):
+    from swarmsense.drivers.clock import ClockError, SharedClock
+
+    path, _, slot = spec.rpartition(":")
+    if not path or not slot.isdigit():
+        raise UsageError(f"--clock {spec!r}: give FILE:K (K: this process's slot, from 0)")
+    try:
+        return SharedClock.attach(Path(path), int(slot))
+    except ClockError as exc:
+        raise UsageError(f"--clock: {exc}") from None
+
+
 def cmd_agent(args: argparse.Namespace, console: Console) -> int:
     from swarmsense.mission.swarm.agent_process import AgentOptions, run_agents_blocking
     from swarmsense.mission.swarm.children import die_with_parent
@@ -101,7 +113,10 @@ def cmd_agent(args: argparse.Namespace, console: Console) -> int:
     mesh_config = mesh_config_from(args)
     out = Path(args.out) if args.out else Path("runs") / f"{mission.mission.id}-agents"
     speed = time_factor(args, mission)
-    options = AgentOptions(round_config(args), args.seed, fly=not args.plan_only, time_factor=speed, beta=args.beta)
+    clock = _attach_clock(args.clock) if args.clock else None
+    options = AgentOptions(
+        round_config(args), args.seed, fly=not args.plan_only, time_factor=speed, beta=args.beta, clock=clock
+    )
     outcome = run_agents_blocking(mission, args.drone, mesh_config, out, options)
     errors = Console(stderr=True)
     if outcome.report is not None and outcome.code in (0, 4):
@@ -160,6 +175,7 @@ def _launch_options(args: argparse.Namespace, mission, out: Path, **overrides) -
         plan_only=args.plan_only,
         speed=time_factor(args, mission),
         beta=args.beta,
+        shared_clock=not getattr(args, "fixed_clock", False),
     )
     if not getattr(args, "no_record", False):
         settings["record"] = Path(args.record) if getattr(args, "record", None) else out / RECORDING
@@ -237,7 +253,7 @@ class _LaunchScreen:
 
         from swarmsense.mission.live.dashboard import Dashboard
 
-        self.mission, self.console, self.title = mission, console, title
+        self.mission, self.console, self.title, self.speed = mission, console, title, options.speed
         self.members, self.iterations = len(mission.fleet.ids), mission.epos.iterations
         self.progress = Progress(
             TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
@@ -267,6 +283,9 @@ class _LaunchScreen:
         done = self.iterations if p.done == self.members else max(0, p.iteration + 1)
         progress.update(self.epos, completed=done)
         progress.update(self.trips, completed=len(p.landed))
+        if p.time_factor is not None:  # (an emulated fleet's clock: the factor asked is a target)
+            asked = f"{self.speed:g}"
+            progress.update(self.trips, description=f"{self.title}: trips done (x{p.time_factor:.0f} of x{asked})")
         if self.live is not None and self.dashboard is not None and time.monotonic() - self.last_draw > 0.25:
             from rich.console import Group
 
@@ -323,6 +342,13 @@ def _print_results(mission, document: dict, console: Console, title: str, flying
         "(battery % x capacity x nominal voltage: 1 % = "
         f"{mission.drone.battery_energy_j / 100:.0f} J per drone)"
     )
+    factor = document.get("time_factor") or {}
+    if factor.get("achieved_median") is not None:
+        console.print(
+            f"{title}: time factor x{factor['requested']:g} asked, x{factor['achieved_median']:g} achieved "
+            f"(median of each second; lowest x{factor['achieved_min']:g}; drone time stood still "
+            f"{factor['held_s']:g} s while a process could not keep up)"
+        )
     failed = document.get("failed_drones", [])
     errors = Console(stderr=True)
     for drone in document["drones"]:
@@ -419,8 +445,17 @@ def cmd_emulate(args: argparse.Namespace, console: Console) -> int:
         hosts = " ".join(c.host for c in configs)
         print(f"emulating {len(configs)} Tello drones at speed {configs[0].time_factor:g}: {hosts}", flush=True)
 
+    clock = None
+    if args.clock:
+        from swarmsense.drivers.clock import SharedClock
+
+        path, _, slots = args.clock.rpartition(":")
+        if not path or not slots.isdigit():
+            raise UsageError(f"--clock {args.clock!r}: give FILE:N (N: the agent processes that follow it)")
+        clock = SharedClock.create(Path(path), configs[0].time_factor if configs else 1.0, int(slots))
     try:
-        asyncio.run(serve(configs, ready, Path(args.log) if args.log else None, airspace_limits(mission)))
+        log = Path(args.log) if args.log else None
+        asyncio.run(serve(configs, ready, log, airspace_limits(mission), clock))
     except OSError as exc:
         raise UsageError(f"cannot bind an emulated drone: {exc}") from None
     return 0
@@ -471,6 +506,11 @@ def _register_agent(sub: argparse._SubParsersAction) -> None:
     agent.add_argument("--plan-only", action="store_true", help="stop after planning (do not fly)")
     agent.add_argument("--speed", type=float, default=1.0, help="time factor of an emulated fleet (1)")
     agent.add_argument("--beta", type=float, help="override epos.beta (1 = the greedy baseline)")
+    agent.add_argument(
+        "--clock",
+        metavar="FILE:K",
+        help="follow an emulated fleet's shared clock (``emulate --clock``), holding it as participant K",
+    )
     zenoh_flags(agent)
     round_flags(agent)
     agent.set_defaults(handler=cmd_agent)
@@ -481,6 +521,12 @@ def _register_launch(sub: argparse._SubParsersAction) -> None:
     launch.add_argument("mission", help="mission file (TOML)")
     launch.add_argument("--plan-only", action="store_true", help="stop after planning (do not fly)")
     launch.add_argument("--speed", type=float, default=1.0, help="time factor of an emulated fleet (1)")
+    launch.add_argument(
+        "--fixed-clock",
+        action="store_true",
+        help="each process keeps real time x the factor, as if the host always kept it (for comparison: a "
+        "stalled process then expires drone-time bounds; default: one fleet clock that a stall holds)",
+    )
     launch.add_argument("--beta", type=float, help="override epos.beta (1 = the greedy baseline)")
     launch.add_argument(
         "--inject",
@@ -520,6 +566,12 @@ def _register_emulate(sub: argparse._SubParsersAction) -> None:
     emulate.add_argument("mission", help="mission file (TOML)")
     emulate.add_argument("--speed", type=float, default=1.0, help="time factor: motions take 1/X of real time (1)")
     emulate.add_argument("--log", help="write every drone's command log (JSON) here on exit")
+    emulate.add_argument(
+        "--clock",
+        metavar="FILE:N",
+        help="own the fleet's shared clock in FILE, held by N agent processes (``agent --clock FILE:K``): "
+        "a stalled process slows drone time instead of expiring its bounds",
+    )
     emulate.add_argument(
         "--drone", type=int, action="append", default=[], metavar="K", help="emulate only drone K (repeatable)"
     )

@@ -25,6 +25,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any, Protocol
 
 from swarmsense.drivers.base import Drone, DroneError
+from swarmsense.drivers.clock import Clock, FixedClock
 from swarmsense.drivers.downward import axes
 from swarmsense.drivers.frame import Frame
 from swarmsense.mission.flight.deconflict import CELL_OVERHEAD_S, FIX_CM, LOCALISE_S, PARK_CLIMB_CM, Drift, leg_points
@@ -155,6 +156,9 @@ class Flight:
         self.mission = mission
         self.plan = plan
         self.time_factor = time_factor
+        clock = getattr(drone, "clock", None)
+        self.clock: Clock = clock if isinstance(clock, Clock) else FixedClock(time_factor)
+        """The drone's clock (its driver's: an emulated fleet's shared one, which a stalled host holds)."""
         self.on_event: EventSink = io.on_event or (lambda kind, fields: None)
         self.capture_frames = io.capture_frames
         self.save_frame = io.save_frame
@@ -184,7 +188,7 @@ class Flight:
         ``position`` (each move starts from here, so the roundings never add up)."""
         self.sensed: dict[int, float] = {}
         self._started: float | None = None
-        self.geofence = Geofence(mission.map.width_cm, mission.map.height_cm, execution.geofence_margin_cm)
+        self.geofence = Geofence(mission.map.width_cm, mission.map.height_cm, execution.geofence_margin_cm, self.pad)
         self.reserve_percent = execution.battery_reserve_percent
         self._landing: asyncio.Future | None = None
         self._held_battery: int | None = None
@@ -268,7 +272,7 @@ class Flight:
     # ------------------------------------------------------------------ clock
     def mission_s(self) -> float:
         """Virtual seconds since the takeoff command (0 before it)."""
-        return 0.0 if self._started is None else (time.monotonic() - self._started) * self.time_factor
+        return 0.0 if self._started is None else self.clock.now() - self._started
 
     def snapshot(self) -> dict[str, Any]:
         state = self.drone.latest()
@@ -763,8 +767,8 @@ class Flight:
         Returns the (virtual) seconds hovered: less than asked if the swarm re-plans meanwhile.
         """
         # The pieces count down to one end time, so the wake-ups' lateness does not add up.
-        end = time.monotonic() + seconds / self.time_factor
-        while (remaining := (end - time.monotonic()) * self.time_factor) > 0 and not self.rules.state.hold_requested:
+        end = self.clock.now() + seconds
+        while (remaining := end - self.clock.now()) > 0 and not self.rules.state.hold_requested:
             await self.drone.hover(min(remaining, 2.0))
             self._check_reserve()
         return seconds - max(0.0, remaining)
@@ -810,7 +814,7 @@ class Flight:
             # Its claims counted on a fix at every cell: blind, it would need wider ones than it holds.
             raise PreflightFailed("video", f"no video to localise by in a shared airspace ({self.video_error})")
         self.state = "flying"
-        self._started = time.monotonic()
+        self._started = self.clock.now()
         self.rules.state.started = True
         result.started_at = time.time()
         self._event("takeoff", battery=self.battery_start)
@@ -906,7 +910,7 @@ class Flight:
         fix = await self._localise(cell)
         self.state = "sensing"
         hover = float(self.plan.hover[cell])
-        began, sensing_from = time.monotonic(), self.mission_s()
+        began, began_drone, sensing_from = time.monotonic(), self.clock.now(), self.mission_s()
         # Settled once the move's reply is in and the settle time passed; the cell's frame is the
         # first one to arrive a video latency after that (a frame shows where the drone was that
         # long before it arrives), grabbed while the drone hovers (not after it).
@@ -919,7 +923,7 @@ class Flight:
             if grab is not None:
                 grab.cancel()
             raise
-        sensed = (time.monotonic() - began) * self.time_factor
+        sensed = self.clock.now() - began_drone
         self.sensed[cell] = self.sensed.get(cell, 0.0) + sensed
         self.rules.hovered(hovered, planned=True)
         visit = Visit(cell, arrive, 0.0, battery_in, 0, sensed, sensing_from_s=sensing_from, fix=fix)

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import asyncio
 
+from swarmsense.drivers.clock import Clock
+
 
 class TripGate:
     """Take-off order: the fleet's sorted ids, at most ``max_airborne`` trips at once.
@@ -41,16 +43,12 @@ class TripGate:
         self.stopped = True
         self._changed.set()
 
-    async def wait_turn(self, drone: int, timeout: float) -> None:
-        loop = asyncio.get_running_loop()
-        deadline = loop.time() + timeout
+    async def wait_turn(self, drone: int, timeout: float, clock: Clock) -> None:
+        """Until ``drone`` may take off; ``timeout`` drone seconds at most (the drones ahead fly on
+        drone time: a held clock makes the bound longer in real time, as it makes their trips)."""
+        deadline = clock.now() + timeout
         while not self.may_start(drone):
-            remaining = deadline - loop.time()
-            if remaining <= 0:
-                waiting = [d for d in self.ahead(drone) if d not in self.finished]
-                raise TimeoutError(f"drone {drone} waited {timeout:g} s for drones {waiting} to land")
             self._changed.clear()
-            try:
-                await asyncio.wait_for(self._changed.wait(), remaining)
-            except TimeoutError:
-                continue
+            if not self.may_start(drone) and not await clock.event_or(self._changed, deadline):
+                waiting = [d for d in self.ahead(drone) if d not in self.finished]
+                raise TimeoutError(f"drone {drone} waited {timeout:g} drone s for drones {waiting} to land")

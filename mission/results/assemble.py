@@ -125,11 +125,34 @@ def assemble(
         add_flights(document, records, required)
         account_energy(document, mission)
         document["final_inefficiency"] = inefficiency(np.asarray(document["sensed_s"]), required)
-        # Emulated drones: where each truly was at its sensed cells (the track) beside the belief.
-        document["position_error"] = error_summary(position_errors(mission, out))
+        _how_it_went(document, mission, out, records)
         write_open_data(out, records, run)
         (out / "results.json").write_text(json.dumps(document, indent=2) + "\n", encoding="utf-8")
     return document
+
+
+def _how_it_went(document: dict[str, Any], mission: Mission, out: Path, records: dict[int, list[dict[str, Any]]]):
+    """Beside the flights: where each emulated drone truly was at its sensed cells (the track,
+    beside the belief), the time factor achieved, and the faults that did not re-plan."""
+    document["position_error"] = error_summary(position_errors(mission, out))
+    document["time_factor"] = time_factor_summary(out, records)
+    said = [r for recs in records.values() for r in recs if r["event"] == "cascade"]
+    cascades = {(r["run"], r["kind"], r["reason"]) for r in said}
+    document["cascades"] = [{"run": r, "kind": k, "reason": why} for r, k, why in sorted(cascades)]
+
+
+def time_factor_summary(out: Path, records: dict[int, list[dict[str, Any]]]) -> dict[str, Any]:
+    """The factor asked and the one achieved (``emulator.json``'s ``clock``: an emulated fleet's
+    shared clock measures it each second); without a shared clock, the factor asked alone."""
+    asked = next((r.get("time_factor") for recs in records.values() for r in recs if r["event"] == "mesh-open"), 1.0)
+    summary: dict[str, Any] = {"requested": asked, "achieved_median": None, "achieved_min": None, "held_s": None}
+    try:
+        clock = json.loads((out / "emulator.json").read_text(encoding="utf-8")).get("clock")
+    except (OSError, ValueError):
+        clock = None
+    if isinstance(clock, dict):
+        summary.update({k: clock.get(k) for k in ("requested", "achieved_median", "achieved_min", "held_s")})
+    return summary
 
 
 def _rounds(records: dict[int, list[dict[str, Any]]]) -> list[dict[str, Any]]:

@@ -31,6 +31,7 @@ from swarmsense.agents.costs import GlobalCost
 from swarmsense.agents.mesh_bus import BusHooks, BusReport, MeshBus, RoundConfig, RoundFailed
 from swarmsense.agents.params import EposParams
 from swarmsense.agents.run import build_hosted_agents
+from swarmsense.drivers.clock import Clock, FixedClock, SharedClock
 from swarmsense.mission.flight.executor import Flight, FlightResult, map_summary
 from swarmsense.mission.model.mission_file import Mission, MissionError
 from swarmsense.mission.model.plans import Leftover, Plan, epos_inputs, epos_params, generate_plans, replan_plans
@@ -75,6 +76,11 @@ def _hosted_plans(mission: Mission, drones: list[int], seed: int) -> dict[int, l
     return {d: generate_plans(mission, d, seed) for d in drones}
 
 
+CASCADE_NOTE = (
+    "the same kind of fault re-planned the rounds before: a sign of the host (a machine that cannot "
+    "keep the time factor), not of the fleet; the others fly their plans on without re-planning"
+)
+
 STOPPED = "stopped by the operator"
 """Why a drone landed when its agent was told to stop (SIGINT, SIGTERM)."""
 
@@ -90,6 +96,8 @@ class AgentOptions:
     time_factor: float = 1.0
     beta: float | None = None
     """EPOS's beta (None: the mission's)."""
+    clock: SharedClock | None = None
+    """An emulated fleet's shared clock (``--clock``): this process beats in it while it runs."""
 
 
 async def run_agents(
@@ -129,6 +137,9 @@ class AgentProcess:
         self.round_config = options.round_config
         self.fly = options.fly and mission.fleet.driver != "none"
         self.time_factor = options.time_factor
+        self.clock = options.clock
+        """The fleet's shared clock, which this process beats in (None: ``drone_clock`` is its own)."""
+        self.drone_clock: Clock = options.clock if options.clock is not None else FixedClock(self.time_factor)
         self.seed = mission.plans.seed if options.seed is None else options.seed
         self.drones = list(drones)
         self.plans = _hosted_plans(mission, self.drones, self.seed)
@@ -147,6 +158,7 @@ class AgentProcess:
             "iterations": self.params.num_iterations,
         }
         self.run_id, self.reason, self.rounds_left = self.first_run, "initial", mission.execution.max_rounds
+        self._cascades_logged = 0
         self.root = 0
         self.cost: GlobalCost | None = None
         self.outcome = AgentOutcome(0)
@@ -196,6 +208,16 @@ class AgentProcess:
 
     # ------------------------------------------------------------------ the life of the process
     async def run(self) -> AgentOutcome:
+        beating = asyncio.create_task(self.clock.beating()) if self.clock is not None else None
+        try:
+            return await self._run()
+        finally:
+            if beating is not None:
+                beating.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await beating
+
+    async def _run(self) -> AgentOutcome:
         try:
             self.mesh = await Mesh.open(self.mesh_config)
         except MeshError as exc:
@@ -209,7 +231,7 @@ class AgentProcess:
         feeding = asyncio.gather(*(feed.run() for feed in self.feeds.values()))
         trips = listen_for_trips(self.mesh, self.keys) if self.fly else None
         self.monitor = MissionMonitor(self.keys, self.mission.fleet.ids, self.mission.map.cells, self._board())
-        self.hangar = Hangar(self.mission, self.mesh, self.writers, self.out, self.time_factor, self.monitor)
+        self.hangar = Hangar(self.mission, self.mesh, self.writers, self.out, self.drone_clock, self.monitor)
         follower = asyncio.create_task(self.monitor.follow(trips)) if trips is not None else None
         self._take_stop_requests()
         try:
@@ -394,7 +416,10 @@ class AgentProcess:
         """After the flights: whether the swarm re-plans (a drone failed, landed at its reserve, an
         agent left, or the operator asked), and among whom."""
         execution, monitor = self.mission.execution, self.monitor
-        await monitor.wait_round_over(execution.wait_timeout_s / self.time_factor)
+        await monitor.wait_round_over(execution.wait_timeout_s, self.drone_clock)
+        for cascade in monitor.cascades[self._cascades_logged :]:
+            self.log_all("cascade", **cascade, note=CASCADE_NOTE)
+        self._cascades_logged = len(monitor.cascades)
         if monitor.land_all or monitor.trigger is None or not execution.replan or self.rounds_left <= 0:
             return False
         self.rounds_left -= 1

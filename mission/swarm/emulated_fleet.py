@@ -15,6 +15,7 @@ from pathlib import Path
 
 from swarmsense.drivers.airspace import AirspaceLimits
 from swarmsense.drivers.base import AUTOLAND_S
+from swarmsense.drivers.clock import Clock, SharedClock
 from swarmsense.drivers.emulator import EmulatedFleet, EmulatorConfig, Faults, PowerFigures
 from swarmsense.drivers.mission_pads import MissionPad
 from swarmsense.drivers.tello_body import PROFILES
@@ -129,9 +130,11 @@ async def serve(
     ready: Callable[[EmulatedFleet], None],
     log: Path | None,
     limits: AirspaceLimits | None = None,
+    clock: Clock | None = None,
 ) -> None:
     """Run the emulators until SIGINT/SIGTERM; then write every drone's command log and the
-    airspace's to ``log``. Conflicts and auto-landings are printed as they happen.
+    airspace's to ``log``. Conflicts and auto-landings are printed as they happen. ``clock``: the
+    fleet's (a ``SharedClock`` it owns; the log then says what factor it achieved).
 
     A drone still in the air when the signal comes is given the time to come down first (its
     agent lands it, or, silent, it lands by itself after the Tello's 15 s): the emulator does not
@@ -145,7 +148,7 @@ async def serve(
     def said(kind: str, text: str) -> None:
         print(text, flush=True)
 
-    async with EmulatedFleet(configs, limits, said) as fleet:
+    async with EmulatedFleet(configs, limits, said, clock) as fleet:
         ready(fleet)
         await stop.wait()
         factor = configs[0].time_factor if configs else 1.0
@@ -187,6 +190,8 @@ def fleet_log(fleet: EmulatedFleet) -> dict:
         for host, drone in fleet.drones.items()
     }
     document["airspace"] = fleet.airspace.to_json()
+    if isinstance(fleet.clock, SharedClock):
+        document["clock"] = {**fleet.clock.samples.summary(), "samples": fleet.clock.samples.samples}
     return document
 
 

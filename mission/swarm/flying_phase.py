@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from swarmsense.drivers.base import Drone, DroneError
+from swarmsense.drivers.clock import Clock
 from swarmsense.drivers.frame import Frame
 from swarmsense.drivers.tello import TelloDrone, TelloLink, TelloTiming
 from swarmsense.mission.flight.deconflict import Trip as Claimed
@@ -84,7 +85,7 @@ class Hangar:
         mesh: Mesh,
         writers: dict[int, RecordWriter],
         out: Path,
-        time_factor: float,
+        clock: Clock,
         monitor: MissionMonitor,
     ) -> None:
         self.mission = mission
@@ -92,7 +93,9 @@ class Hangar:
         self.keys = KeySpace(mission.mission.id)
         self.writers = writers
         self.out = out
-        self.time_factor = time_factor
+        self.time_factor = clock.factor
+        self.clock = clock
+        """The drones' clock (an emulated fleet's shared one, or real time x the factor)."""
         self.monitor = monitor
         """Follows the mission (trip order, land-all, re-planning triggers, the shared airspace)."""
         self.held: dict[int, Flight] = {}
@@ -142,7 +145,7 @@ class Hangar:
             entry.host,
             link,
             video_port=self.mission.fleet.ports(drone_id)[2],
-            timing=TelloTiming(self.time_factor, keepalive_s=self.mission.execution.keepalive_s),
+            timing=TelloTiming(self.time_factor, keepalive_s=self.mission.execution.keepalive_s, clock=self.clock),
         )
 
     async def bring_home(self, run: int) -> dict[int, FlightResult]:
@@ -175,7 +178,7 @@ class Hangar:
         flight = self._flight_of(trip)
         telemetry = asyncio.create_task(self._telemetry(trip.run, flight, writer))
         try:
-            result = await _trip(trip, flight, self.mission.execution.wait_timeout_s / self.time_factor)
+            result = await _trip(trip, flight, self.mission.execution.wait_timeout_s)
         finally:
             await asyncio.sleep(0)  # one last telemetry sample shows the final state
             telemetry.cancel()
@@ -292,7 +295,7 @@ async def _trip(trip: Trip, flight: Flight, wait_timeout: float) -> FlightResult
     if not trip.plan.route:  # the "stay" plan of a re-planning round: nothing for this drone to do
         return await _skipped(flight, "its plan is to stay on the ground", "stays", with_battery=False)
     try:
-        await trip.gate.wait_turn(drone_id, wait_timeout)
+        await trip.gate.wait_turn(drone_id, wait_timeout, flight.clock)
     except TimeoutError as exc:
         flight.state = "failed"
         publish_event("failure", {"time_s": 0.0, "reason": str(exc)})

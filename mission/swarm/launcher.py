@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from swarmsense.agents.mesh_bus import RoundConfig
+from swarmsense.drivers.clock import ClockError, SharedClock
 from swarmsense.mission.model.mission_file import Mission
 from swarmsense.mission.results.assemble import IncompleteRun, Overrides, assemble
 from swarmsense.mission.results.records import RecordWriter
@@ -174,6 +175,19 @@ class LaunchOptions:
     formats: MCAP for ``.mcap``): telemetry, events, pictures, plans, operator commands, membership."""
     web: tuple[str, int] | None = None
     """(host, port) of the live view in a browser, served while the mission runs (``run_launch``)."""
+    shared_clock: bool = True
+    """An emulated fleet's drone time is one clock (``drivers.clock``) that a stalled process
+    holds: the factor asked is a target. False: each process keeps real time x the factor."""
+
+    @property
+    def clock_file(self) -> Path:
+        return self.out / "logs" / "clock"
+
+    def clock_flag(self, number: int | None) -> list[str]:
+        """``--clock FILE:N``: the emulator's (N: the agent processes) or agent process N's; [] for none."""
+        if not self.shared_clock or self.plan_only or number is None:
+            return []
+        return ["--clock", f"{self.clock_file.resolve()}:{number}"]
 
 
 class Recording(Protocol):
@@ -194,6 +208,8 @@ class Progress:
     """Drones whose trip ended (landed or failed)."""
     endpoint: str = ""
     """Where a ``swarmsense watch`` can connect to follow the mission."""
+    time_factor: float | None = None
+    """The factor the emulated fleet's clock achieved over the last second (None: no shared clock)."""
 
 
 def flies(mission: Mission, options: LaunchOptions) -> bool:
@@ -208,7 +224,9 @@ def process_groups(members: list[int], per_process: int) -> list[list[int]]:
     return [members[i : i + per_process] for i in range(0, len(members), per_process)]
 
 
-def agent_command(options: LaunchOptions, drones: list[int], connect: tuple[str, ...]) -> list[str]:
+def agent_command(
+    options: LaunchOptions, drones: list[int], connect: tuple[str, ...], slot: int | None = None
+) -> list[str]:
     command = [sys.executable, "-m", "swarmsense", "agent", str(options.mission_path.resolve())]
     for drone in drones:
         command += ["--drone", str(drone)]
@@ -239,16 +257,21 @@ def agent_command(options: LaunchOptions, drones: list[int], connect: tuple[str,
         command.append("--plan-only")
     else:
         command += ["--speed", str(options.speed)]
+        command += options.clock_flag(slot)
     if options.beta is not None:
         command += ["--beta", str(options.beta)]
     return command
 
 
-async def start_emulator(mission_path: Path, options: LaunchOptions, logs: Path) -> asyncio.subprocess.Process:
-    """``swarmsense emulate`` for the fleet; returns once every emulated drone is bound."""
+async def start_emulator(
+    mission_path: Path, options: LaunchOptions, logs: Path, processes: int | None = None
+) -> asyncio.subprocess.Process:
+    """``swarmsense emulate`` for the fleet; returns once every emulated drone is bound.
+
+    ``processes``: the agent processes that will follow the fleet's shared clock (None: no shared clock)."""
     command = [sys.executable, "-m", "swarmsense", "emulate", str(mission_path.resolve())]
     command += ["--speed", str(options.speed), "--log", str((options.out / "emulator.json").resolve())]
-    command += options.emulator_args + emulator_flags(options.inject)
+    command += options.emulator_args + emulator_flags(options.inject) + options.clock_flag(processes)
     with (logs / "emulator.log").open("wb") as sink:
         proc = await asyncio.create_subprocess_exec(
             *command, stdin=asyncio.subprocess.DEVNULL, stdout=asyncio.subprocess.PIPE, stderr=sink, **child_options()
@@ -306,7 +329,8 @@ async def _launch(mission: Mission, options: LaunchOptions, stop: Stop, watchers
     logs.mkdir(exist_ok=True)
     emulator = None
     if flying and mission.fleet.driver == "emulator":
-        emulator = await start_emulator(options.mission_path, options, logs)
+        followers = len(process_groups(mission.fleet.ids, options.agents_per_process))
+        emulator = await start_emulator(options.mission_path, options, logs, followers)
     try:
         async with await Mesh.open(observer_config) as mesh:
             result = await LaunchObserver(mission, options, mesh, stop, watchers).observe()
@@ -390,6 +414,8 @@ class LaunchObserver:
         self.forwarded_at: float | None = None
         """When the operator's stop was passed on to the agents."""
         self.all_done_at: float | None = None
+        self._deadline_at = 0.0
+        """The deadline as first set (``observe`` lengthens it by the fleet clock's lag)."""
         self.receipts = Receipts(keys)
         """What the recorder holds of each agent's folder (answered when an agent's feed ends)."""
 
@@ -402,11 +428,18 @@ class LaunchObserver:
         injection_log = RecordWriter(logs / "injections.jsonl") if self.options.inject else None
         self.progress.endpoint = connect[0] if connect else ""
         await self._spawn(connect, logs)
+        clock = self._fleet_clock()
         deadline = self._deadline()
+        began = (time.monotonic(), clock.now()) if clock is not None else None
         try:
             while not self._over(deadline):
                 if self.watchers.recorder is not None:
                     self.watchers.recorder.tick()
+                if clock is not None and began is not None:
+                    self.progress.time_factor = clock.achieved()
+                    # The drone part of the deadline is on the fleet's clock: as long again as it lagged.
+                    lag = (time.monotonic() - began[0]) - (clock.now() - began[1]) / clock.factor
+                    deadline = max(deadline, self._deadline_at + lag)
                 try:
                     key, value = await inbox.get(0.1)
                 except TimeoutError:
@@ -419,6 +452,16 @@ class LaunchObserver:
         alive_at, done_at = self.alive.complete_at, self.all_done_at
         epos_seconds = (done_at - alive_at) if (done_at and alive_at) else float("nan")
         return self.processes, epos_seconds, self.injected
+
+    def _fleet_clock(self) -> SharedClock | None:
+        """The emulated fleet's clock, read only (the progress shows the factor it achieves)."""
+        path = self.options.clock_file
+        if not self.flying or not self.options.shared_clock or not path.is_file():
+            return None
+        try:
+            return SharedClock.attach(path, None)
+        except ClockError:
+            return None
 
     def _subscribe(self, inbox: Inbox) -> None:
         mesh, keys, run, watchers = self.mesh, self.keys, self.run, self.watchers
@@ -436,11 +479,12 @@ class LaunchObserver:
             mesh.subscribe(keys.control, inbox)
 
     async def _spawn(self, connect: tuple[str, ...], logs: Path) -> None:
-        for drones in process_groups(self.mission.fleet.ids, self.options.agents_per_process):
+        emulated = self.mission.fleet.driver == "emulator"
+        for slot, drones in enumerate(process_groups(self.mission.fleet.ids, self.options.agents_per_process)):
             err = logs / f"agents-{drones[0]}.log"
             with err.open("wb") as sink:
                 proc = await asyncio.create_subprocess_exec(
-                    *agent_command(self.options, drones, connect),
+                    *agent_command(self.options, drones, connect, slot if emulated else None),
                     stdin=asyncio.subprocess.DEVNULL,
                     stdout=sink,
                     stderr=sink,
@@ -453,6 +497,7 @@ class LaunchObserver:
         deadline = time.monotonic() + r.join_timeout + r.step_timeout * 3 + r.finish_timeout + 60.0
         if self.flying:
             deadline += self.mission.execution.wait_timeout_s / self.options.speed + 120.0
+        self._deadline_at = deadline
         return deadline
 
     def _over(self, deadline: float) -> bool:

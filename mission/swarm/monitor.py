@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from swarmsense.drivers.clock import Clock
 from swarmsense.mission.flight.executor import Flight
 from swarmsense.mission.flight.turns import TripGate
 from swarmsense.mission.swarm.airspace_board import AirspaceBoard
@@ -29,6 +30,38 @@ EARLY_LIMIT = 10_000
 """Events of rounds not begun here yet that are kept at most (a few per drone are expected)."""
 GRACE_S = 1.0
 """How long this agent's last events get to arrive before its token goes (at its exit)."""
+
+
+CASCADE_ROUNDS = 2
+"""Rounds in a row re-planned for the same kind of host-like fault, after which one more of that
+kind re-plans no more (the round flies on without the drone)."""
+CASCADING = ("timeout", "refused")
+"""Fault kinds a busy host causes (a reply or state that came late, a motion sent while the last ran)."""
+
+
+def fault_kind(reason: str) -> str:
+    """What kind of trigger ``reason`` is: ``timeout``, ``refused``, ``reserve``, ``departure``,
+    ``drift``, ``operator`` or ``other`` (from the words the flight and the monitor use)."""
+    words = reason.lower()
+    if "operator" in words:
+        return "operator"
+    if "left the mesh" in words:
+        return "departure"
+    if "battery reserve" in words:
+        return "reserve"
+    if "drifted" in words:
+        return "drift"
+    if any(w in words for w in ("no reply", "did not return", "no state", "no word")):
+        return "timeout"
+    if "refused" in words:
+        return "refused"
+    return "other"
+
+
+def cascading(kinds: list[str], kind: str) -> bool:
+    """Whether a fault of ``kind`` after rounds triggered by ``kinds`` is one of a cascade."""
+    recent = kinds[-CASCADE_ROUNDS:]
+    return kind in CASCADING and len(recent) == CASCADE_ROUNDS and all(k == kind for k in recent)
 
 
 class MissionMonitor:
@@ -48,6 +81,10 @@ class MissionMonitor:
         """Drones hovering in the air at the end of their round, waiting for the next round's plan."""
         self.sensed: dict[int, list[tuple[int, float]]] = {d: [] for d in fleet}
         self.trigger: str | None = None
+        self.trigger_kinds: list[str] = []
+        """The kind (``fault_kind``) of each round's re-planning trigger, in order: every agent's the same."""
+        self.cascades: list[dict[str, Any]] = []
+        """Faults that did not re-plan (``cascading``): run, kind, reason."""
         self.departed: set[int] = set()
         """Agents whose ``alive`` token vanished during this round and stayed away (reset with every round)."""
         self.returned = 0
@@ -112,7 +149,15 @@ class MissionMonitor:
 
     def _replan(self, reason: str) -> None:
         if self.trigger is None and not self.land_all:
+            kind = fault_kind(reason)
+            if cascading(self.trigger_kinds, kind):
+                # The same host-like fault for the third round in a row: not the fleet's. Say so,
+                # and let the others fly their plans on rather than holding them for a new one.
+                self.cascades.append({"run": self.run, "kind": kind, "reason": reason})
+                self._changed.set()
+                return
             self.trigger = reason
+            self.trigger_kinds.append(kind)
             self.gate.stop()  # the drones still waiting for their turn re-plan instead of flying
             for flight in self.flights.values():
                 flight.request_hold()  # the drones in the air hover where they are for their new plans
@@ -132,18 +177,13 @@ class MissionMonitor:
     def round_over(self) -> bool:
         return not self.airborne and all(d in self.finished for d in self.members)
 
-    async def wait_round_over(self, timeout: float) -> bool:
-        loop = asyncio.get_running_loop()
-        deadline = loop.time() + timeout
+    async def wait_round_over(self, timeout: float, clock: Clock) -> bool:
+        """Until every member's trip of the round ended; ``timeout`` drone seconds at most."""
+        deadline = clock.now() + timeout
         while not self.round_over:
-            remaining = deadline - loop.time()
-            if remaining <= 0:
-                return False
             self._changed.clear()
-            try:
-                await asyncio.wait_for(self._changed.wait(), remaining)
-            except TimeoutError:
-                continue
+            if not self.round_over and not await clock.event_or(self._changed, deadline):
+                return False
         return True
 
     def sensed_total(self) -> np.ndarray:

@@ -1,0 +1,122 @@
+"""The fleet's drone clock (``drivers/clock.py``): it flows at the factor asked, stands still while a
+participant stalls, goes on from where it stood, and a participant gone for good holds it no more."""
+
+from __future__ import annotations
+
+import asyncio
+import struct
+import subprocess
+import sys
+import time
+
+import pytest
+
+from swarmsense.drivers import clock as clock_module
+from swarmsense.drivers.clock import GRACE_S, ClockError, FixedClock, SharedClock
+
+
+async def _run(owner: SharedClock, seconds: float) -> None:
+    """The owner's ticks for ``seconds`` of real time."""
+    ticking = asyncio.create_task(owner.ticking())
+    await asyncio.sleep(seconds)
+    ticking.cancel()
+
+
+async def test_drone_time_flows_at_the_factor_and_every_participant_reads_the_same(tmp_path):
+    owner = SharedClock.create(tmp_path / "clock", 50.0, 2)
+    agent = SharedClock.attach(tmp_path / "clock", 0)
+    beating = asyncio.create_task(agent.beating())
+    t0, d0 = time.monotonic(), agent.now()
+    await _run(owner, 0.6)
+    rate = (agent.now() - d0) / (time.monotonic() - t0)
+    assert rate == pytest.approx(50.0, rel=0.05)
+    assert abs(agent.now() - owner.now()) < 50.0 * 0.005  # (the same clock: a few ms apart at most)
+    beating.cancel()
+
+
+async def test_a_stalled_participant_holds_time_and_it_goes_on_from_where_it_stood(tmp_path):
+    owner = SharedClock.create(tmp_path / "clock", 50.0, 2)
+    agent = SharedClock.attach(tmp_path / "clock", 1)
+    agent.beat()  # and then nothing: its loop stalls
+    ticking = asyncio.create_task(owner.ticking())
+    await asyncio.sleep(0.5)
+    held = owner.now()
+    assert held <= 50.0 * (GRACE_S + 0.05)  # time ran the grace past its last beat, and stood
+    await asyncio.sleep(0.3)
+    assert owner.now() == pytest.approx(held, abs=1e-9) and agent.now() == pytest.approx(held, abs=1e-9)
+    beating = asyncio.create_task(agent.beating())  # it runs again
+    await asyncio.sleep(0.4)
+    assert held < owner.now() <= held + 50.0 * 0.45  # on from where it stood: no jump over the stall
+    assert owner.samples.held_s > 0.5
+    ticking.cancel()
+    beating.cancel()
+
+
+async def test_a_participant_that_ended_or_died_holds_no_time_and_one_silent_past_the_drop_holds_no_more(
+    tmp_path, monkeypatch
+):
+    monkeypatch.setattr(clock_module, "DROP_S", 0.4)
+    owner = SharedClock.create(tmp_path / "clock", 10.0, 3)
+    SharedClock.attach(tmp_path / "clock", 0).end()
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])  # a participant that was killed: gone
+    dead.wait(10)
+    struct.pack_into("<qq", owner._mm, owner._slot_at(1), dead.pid, time.monotonic_ns())
+    await _run(owner, 0.5)
+    assert owner.now() > 10.0 * 0.45  # neither held time
+    frozen = SharedClock.attach(tmp_path / "clock", 2)  # this process, alive, and silent from now on
+    frozen.beat()
+    before = owner.now()
+    await _run(owner, 1.0)
+    # It held time for its drop (0.4 s, from its beat), then time flowed again: ~0.5 of the 1.0 s.
+    assert 10.0 * 0.3 < owner.now() - before < 10.0 * 0.8
+
+
+async def test_the_owner_stalling_holds_time_for_its_readers(tmp_path):
+    owner = SharedClock.create(tmp_path / "clock", 50.0, 1)
+    reader = SharedClock.attach(tmp_path / "clock", None)
+    await _run(owner, 0.2)
+    before = reader.now()
+    await asyncio.sleep(0.5)  # no ticks: the emulator is stopped
+    assert reader.now() - before <= 50.0 * GRACE_S + 0.5
+    assert reader.at(time.monotonic() - 0.3) <= reader.now()
+
+
+def test_a_clock_file_that_is_not_one_is_a_clear_error(tmp_path):
+    with pytest.raises(ClockError, match="No such file"):
+        SharedClock.attach(tmp_path / "missing", 0)
+    (tmp_path / "text").write_text("hello")
+    with pytest.raises(ClockError, match="not a swarmsense clock"):
+        SharedClock.attach(tmp_path / "text", 0)
+    SharedClock.create(tmp_path / "clock", 5.0, 2)
+    with pytest.raises(ClockError, match="no slot 2"):
+        SharedClock.attach(tmp_path / "clock", 2)
+    with pytest.raises(ValueError, match="positive"):
+        FixedClock(0.0)
+
+
+async def test_a_sleep_on_drone_time_lasts_as_long_as_the_clock_stands_still(tmp_path):
+    owner = SharedClock.create(tmp_path / "clock", 20.0, 1)
+    agent = SharedClock.attach(tmp_path / "clock", 0)
+    ticking = asyncio.create_task(owner.ticking())
+    agent.beat()  # it beats once: time stops ~0.1 s later, and the sleep of 4 drone s (0.2 s) waits
+    sleeping = asyncio.create_task(agent.sleep(4.0))
+    await asyncio.sleep(0.5)
+    assert not sleeping.done()
+    beating = asyncio.create_task(agent.beating())
+    await asyncio.wait_for(sleeping, 2.0)
+    ticking.cancel()
+    beating.cancel()
+
+
+async def test_an_owner_gone_for_good_holds_its_readers_time_no_more(tmp_path, monkeypatch):
+    """An emulator that died must not hold its agents' waits for ever: past ``OWNER_GONE_S`` their
+    time flows again (and their drones' state goes stale: a silent drone, handled)."""
+    monkeypatch.setattr(clock_module, "OWNER_GONE_S", 0.3)
+    owner = SharedClock.create(tmp_path / "clock", 10.0, 1)
+    reader = SharedClock.attach(tmp_path / "clock", None)
+    await _run(owner, 0.1)
+    await asyncio.sleep(0.25)  # gone, but not for long yet: held
+    held = reader.now()
+    await asyncio.sleep(0.05)
+    assert reader.now() == pytest.approx(held, abs=1e-9)
+    await asyncio.wait_for(reader.sleep(2.0), 2.0)  # 0.2 s of real time once it flows again
