@@ -242,20 +242,29 @@ class SharedClock(Clock):
         if slot is not None:
             if not 0 <= slot < clock.slots:
                 raise ClockError(f"{path}: no slot {slot} (the clock has {clock.slots})")
-            _SLOT.pack_into(mm, clock._slot_at(slot), os.getpid(), time.monotonic_ns())
+            clock._put(clock._slot_at(slot), _SLOT.pack(os.getpid(), time.monotonic_ns()))
         return clock
+
+    def _put(self, at: int, data: bytes) -> None:
+        """Write ``data`` at ``at`` as one copy. Not ``struct.pack_into``: it zero-fills the target
+        first, and an owner preempted between the two left the latest write's number at 0 for a
+        reader (a stress test beside two CPU hogs: "changed under every one of 1000 reads")."""
+        self._mm[at : at + len(data)] = data
 
     def _slot_at(self, slot: int) -> int:
         return _SLOTS_AT + slot * _SLOT.size
 
     # ------------------------------------------------------------------ reading
     def _read(self) -> tuple[_Anchor, _Anchor]:
+        seen = []
         for _ in range(1000):  # again only if the owner wrote meanwhile (microseconds: it does not stop a read)
             number = self._latest_write()
             copy = _COPY.unpack_from(self._mm, _ANCHORS_AT + (number % 2) * _COPY.size)
-            if copy[0] == number and self._latest_write() == number:
+            again = self._latest_write()
+            if copy[0] == number and again == number:
                 return _Anchor(copy[1], copy[2], copy[3]), _Anchor(copy[4], copy[5], copy[6])
-        raise ClockError(f"{self.path}: the clock changed under every one of 1000 reads")
+            seen.append((number, copy[0], again))
+        raise ClockError(f"{self.path}: the clock changed under every one of 1000 reads: {seen[:3]} ... {seen[-3:]}")
 
     def _latest_write(self) -> int:
         return int(struct.unpack_from("<Q", self._mm, _LATEST_AT)[0])
@@ -274,12 +283,12 @@ class SharedClock(Clock):
     # ------------------------------------------------------------------ a participant
     def beat(self) -> None:
         if self.slot is not None:
-            struct.pack_into("<q", self._mm, self._slot_at(self.slot) + 8, time.monotonic_ns())
+            self._put(self._slot_at(self.slot) + 8, struct.pack("<q", time.monotonic_ns()))
 
     def end(self) -> None:
         """This participant holds time no more (it is ending)."""
         if self.slot is not None:
-            struct.pack_into("<q", self._mm, self._slot_at(self.slot) + 8, _ENDED)
+            self._put(self._slot_at(self.slot) + 8, struct.pack("<q", _ENDED))
 
     async def beating(self) -> None:
         """The participant's heartbeat, from its event loop (a loop that stalls holds time)."""
@@ -319,8 +328,8 @@ class SharedClock(Clock):
         a, b = self._now_anchor, self._before
         self._seq += 1
         at = _ANCHORS_AT + (self._seq % 2) * _COPY.size
-        _COPY.pack_into(self._mm, at, self._seq, a.real, a.drone, a.valid_until, b.real, b.drone, b.valid_until)
-        struct.pack_into("<Q", self._mm, _LATEST_AT, self._seq)
+        self._put(at, _COPY.pack(self._seq, a.real, a.drone, a.valid_until, b.real, b.drone, b.valid_until))
+        self._put(_LATEST_AT, struct.pack("<Q", self._seq))
 
     def _sample(self, now: float) -> None:
         since, drone_then = self._sampled
@@ -329,7 +338,7 @@ class SharedClock(Clock):
             achieved = round((drone_now - drone_then) / (now - since), 2)
             self.samples.samples.append(achieved)
             self._sampled = (now, drone_now)
-            struct.pack_into("<d", self._mm, _ACHIEVED_AT, achieved)
+            self._put(_ACHIEVED_AT, struct.pack("<d", achieved))
 
     def achieved(self) -> float | None:
         if self.owner:

@@ -357,8 +357,8 @@ class TelloDrone:
         """
         began = self.clock.now()
         while not self._expired(wait, began) and not self._at_rest():
-            if self._abandon.wait(self._poll_s()):
-                return False
+            if (self._latest is not None and self.latest() is None) or self._abandon.wait(self._poll_s()):
+                return False  # a drone whose state went stale is silent: nothing to make sure of
         self.resyncs += 1
         reply = self._exchange("battery?", wait)
         responses = self.tello.get_own_udp_object()["responses"]

@@ -60,7 +60,7 @@ async def test_a_participant_that_ended_or_died_holds_no_time_and_one_silent_pas
     SharedClock.attach(tmp_path / "clock", 0).end()
     dead = subprocess.Popen([sys.executable, "-c", "pass"])  # a participant that was killed: gone
     dead.wait(10)
-    struct.pack_into("<qq", owner._mm, owner._slot_at(1), dead.pid, time.monotonic_ns())
+    owner._put(owner._slot_at(1), struct.pack("<qq", dead.pid, time.monotonic_ns()))
     await _run(owner, 0.5)
     assert owner.now() > 10.0 * 0.45  # neither held time
     frozen = SharedClock.attach(tmp_path / "clock", 2)  # this process, alive, and silent from now on
@@ -120,3 +120,60 @@ async def test_an_owner_gone_for_good_holds_its_readers_time_no_more(tmp_path, m
     await asyncio.sleep(0.05)
     assert reader.now() == pytest.approx(held, abs=1e-9)
     await asyncio.wait_for(reader.sleep(2.0), 2.0)  # 0.2 s of real time once it flows again
+
+
+OWNER = """
+import asyncio, sys
+from pathlib import Path
+from swarmsense.drivers.clock import SharedClock
+owner = SharedClock.create(Path(sys.argv[1]), 50.0, 4)
+async def main():
+    ticking = asyncio.create_task(owner.ticking())
+    await asyncio.sleep(float(sys.argv[2]))
+    ticking.cancel()
+asyncio.run(main())
+"""
+READER = """
+import sys, threading, time
+from pathlib import Path
+from swarmsense.drivers.clock import SharedClock
+clock = SharedClock.attach(Path(sys.argv[1]), None)
+zeros = [0]
+def spin():
+    end = time.monotonic() + float(sys.argv[2])
+    while time.monotonic() < end:
+        if clock._latest_write() == 0:
+            zeros[0] += 1
+        time.sleep(0.0002)
+threads = [threading.Thread(target=spin) for _ in range(6)]
+[t.start() for t in threads]
+[t.join() for t in threads]
+print(zeros[0])
+"""
+
+
+@pytest.mark.slow
+def test_a_reader_never_sees_the_clock_half_written_beside_cpu_hogs(tmp_path):
+    """``struct.pack_into`` zero-fills before it writes: an owner preempted in between (two CPU
+    hogs beside it) showed readers the latest write's number as 0 for 1000 reads in a row, and an
+    agent died of it in a run of the suite. The owner writes each field as one copy."""
+    path = tmp_path / "clock"
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    owner = subprocess.Popen([sys.executable, "-c", OWNER, str(path), "10"])
+    readers: list[subprocess.Popen] = []
+    try:
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and not (path.is_file() and SharedClock.attach(path, None)._latest_write()):
+            time.sleep(0.01)
+        readers = [
+            subprocess.Popen([sys.executable, "-c", READER, str(path), "8"], stdout=subprocess.PIPE, text=True)
+            for _ in range(4)
+        ]
+        zeros = [int(reader.communicate(timeout=30)[0]) for reader in readers]
+        owner.wait(30)
+    finally:
+        for process in (*hogs, owner, *readers):
+            if process.poll() is None:
+                process.kill()
+            process.wait(10)
+    assert zeros == [0, 0, 0, 0]

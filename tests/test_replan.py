@@ -62,7 +62,8 @@ def test_an_agent_killed_while_planning_is_re_planned_around_and_the_survivors_f
     _check_survivors_finished(tmp_path / "run", victim=4)
 
 
-def test_an_agent_frozen_while_planning_is_detected_within_3_s_and_re_planned_around(paper_300, tmp_path):
+def test_an_agent_frozen_while_planning_is_detected_within_5_s_and_re_planned_around(paper_300, tmp_path):
+    """Frozen (SIGSTOP): its links close after the 2 s lease, then the 2 s departure confirmation."""
     out = tmp_path / "run"
     done = _launch(paper_300, out, "freeze-agent:7:planning")
     assert done.returncode == 0, done.stderr[-2000:]
@@ -73,7 +74,7 @@ def test_an_agent_frozen_while_planning_is_detected_within_3_s_and_re_planned_ar
         for r in read_records(out / "agents" / "agent-1" / "records.jsonl")
         if r["event"] == "failed" and "member 7" in r.get("reason", "")
     ]
-    assert noticed and noticed[0] - frozen_at <= 3.0
+    assert noticed and noticed[0] - frozen_at <= 5.0
 
 
 PAPER = EXAMPLES / "paper.toml"

@@ -142,12 +142,12 @@ def _how_it_went(document: dict[str, Any], mission: Mission, out: Path, records:
 
 
 def time_factor_summary(out: Path, records: dict[int, list[dict[str, Any]]]) -> dict[str, Any]:
-    """The factor asked and the one achieved (``emulator.json``'s ``clock``: an emulated fleet's
-    shared clock measures it each second); without a shared clock, the factor asked alone."""
+    """The factor asked and the one achieved (``time_factor.json`` beside ``emulator.json``: an
+    emulated fleet's clock measures it each second); without a fleet clock, the factor asked alone."""
     asked = next((r.get("time_factor") for recs in records.values() for r in recs if r["event"] == "mesh-open"), 1.0)
     summary: dict[str, Any] = {"requested": asked, "achieved_median": None, "achieved_min": None, "held_s": None}
     try:
-        clock = json.loads((out / "emulator.json").read_text(encoding="utf-8")).get("clock")
+        clock = json.loads((out / "time_factor.json").read_text(encoding="utf-8"))
     except (OSError, ValueError):
         clock = None
     if isinstance(clock, dict):

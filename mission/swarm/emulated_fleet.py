@@ -24,6 +24,9 @@ from swarmsense.mission.model.mission_file import Mission
 from swarmsense.mission.model.power import power_model
 from swarmsense.mission.model.sensing_image import camera_scene
 
+TIME_FACTOR_LOG = "time_factor.json"
+"""Beside the emulator's log: what the fleet's clock achieved (``ClockSamples``: summary, samples)."""
+
 
 class FaultSpecError(ValueError):
     """A fault flag that does not parse; ``str()`` names it."""
@@ -161,6 +164,9 @@ async def serve(
         if log is not None:
             log.parent.mkdir(parents=True, exist_ok=True)
             log.write_text(json.dumps(fleet_log(fleet), indent=1) + "\n", encoding="utf-8")
+            if isinstance(fleet.clock, SharedClock):  # beside it (the log is the drones' and the airspace's)
+                achieved = {**fleet.clock.samples.summary(), "samples": fleet.clock.samples.samples}
+                (log.parent / TIME_FACTOR_LOG).write_text(json.dumps(achieved) + "\n", encoding="utf-8")
 
 
 def fleet_log(fleet: EmulatedFleet) -> dict:
@@ -190,8 +196,6 @@ def fleet_log(fleet: EmulatedFleet) -> dict:
         for host, drone in fleet.drones.items()
     }
     document["airspace"] = fleet.airspace.to_json()
-    if isinstance(fleet.clock, SharedClock):
-        document["clock"] = {**fleet.clock.samples.summary(), "samples": fleet.clock.samples.samples}
     return document
 
 
