@@ -33,15 +33,10 @@ CLI = [sys.executable, "-m", "swarmsense"]
 
 
 def _emulator(out: Path) -> int | None:
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                words = (entry / "cmdline").read_bytes().split(b"\0")
-            except OSError:
-                continue
-            if b"emulate" in words and any(str(out).encode() in w for w in words):
-                return int(entry.name)
-    return None
+    """The pid of the run's ``swarmsense emulate`` (its ``--log`` names the run folder)."""
+    found = subprocess.run(["pgrep", "-f", f"swarmsense emulate .*{out}"], capture_output=True, text=True)
+    pids = [int(p) for p in found.stdout.split()]
+    return pids[0] if pids else None
 
 
 def _airborne(out: Path) -> bool:
