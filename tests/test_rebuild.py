@@ -174,7 +174,7 @@ async def test_a_recorder_that_missed_the_sweep_too_gets_the_folder_again_on_its
     assert (rebuilt / "plans.json").read_text() == '{"plans": []}'
 
 
-async def test_with_no_recorder_listening_the_agent_does_not_wait_for_a_receipt(tmp_path):
+async def test_with_no_recorder_the_agent_does_not_wait_for_a_receipt(tmp_path):
     keys = KeySpace("paper")
     folder = agent_dir(tmp_path / "agents", 5)
     folder.mkdir(parents=True)
@@ -204,8 +204,9 @@ def test_a_receipt_names_the_holes_and_the_missing_files_and_ignores_a_foreign_b
             body["end"] = end
         return pack(mission, 0, 0, sender, body)
 
-    assert receipts.take(key, batch(0, 0, b"a" * 10, {"plans.json": b"{}"})) is None  # (no end: nothing to answer)
-    assert receipts.take(key, batch(1, 20, b"b" * 5)) is None
+    hello = receipts.take(key, batch(0, 0, b"a" * 10, {"plans.json": b"{}"}))  # the first: "a recorder follows"
+    assert hello is not None and hello[0] == keys.receipt(4) and decode(hello[1]).body == {"hello": True}
+    assert receipts.take(key, batch(1, 20, b"b" * 5)) is None  # (no end: nothing to answer)
     assert receipts.take(key, batch(2, 10, b"x" * 10, sender=5)) is None  # put under drone 4's key by drone 5
     assert receipts.take(key, batch(3, 10, b"x" * 10, mission="other")) is None
     assert receipts.take(key, b"\x00 not msgpack") is None

@@ -4,8 +4,9 @@ The agent's records feed (``mission/swarm/records_feed.py``) ends with an ``end`
 the size of its ``records.jsonl`` and the names of its files; a recorder (``launch``,
 ``watch --record``) that took the feed's batches answers it on ``drone/<id>/receipt`` with
 ``{"end": <the end batch's seq>, "complete": bool, "holes": [[from, to], ...], "missing": [names]}``
-(16 of each at most). Here in ``transport`` because both sides use it and neither may import the
-other's layer.
+(16 of each at most), and to the first batch it sees of each agent with ``{"hello": true}``: then
+the agent knows that a recorder follows it, and waits for the receipt of its last batch. Here in
+``transport`` because both sides use it and neither may import the other's layer.
 """
 
 from __future__ import annotations
@@ -73,13 +74,14 @@ class Receipts:
         wrong = envelope.mission != self.keys.mission or envelope.sender != drone
         if wrong or not isinstance(at, int) or not isinstance(text, bytes) or not isinstance(files, dict):
             return None
+        first = drone not in self.held
         held = self.held.setdefault(drone, _Held())
         if text:
             held.add(at, at + len(text))
         held.files.update(str(name) for name in files)
         end = body.get("end")
         if not isinstance(end, dict) or not isinstance(end.get("size"), int) or not isinstance(seq, int):
-            return None
+            return (self.keys.receipt(drone), pack(self.keys.mission, 0, 0, 0, {"hello": True})) if first else None
         listed = end.get("files")
         names = listed if isinstance(listed, list) else []
         holes = held.holes(end["size"])

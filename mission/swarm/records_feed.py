@@ -11,7 +11,8 @@ its mesh closes, the agent sends the whole folder once more (``sweep``), which f
 batch lost on the way, and ends with an ``end`` batch (the size of ``records.jsonl`` and the
 names of the files). A recorder answers that on ``drone/<id>/receipt`` (``transport.folder_receipts``): whether
 it holds every byte and file; the agent sends the folder again while a recorder says it does
-not (``RECEIPT_TRIES`` times at most, ``RECEIPT_S`` each; no wait where no recorder listens).
+not (``RECEIPT_TRIES`` times at most, ``RECEIPT_S`` each; a recorder says hello to a feed's first
+batch it sees, and without one the agent waits ``HELLO_S`` only).
 Puts can go missing on a loaded host, ``BLOCK`` and reliable or not: a CI run's recording lacked
 ten batches of one agent of ten, its sweep included, while its telemetry came through (cause not
 found). A recorder (``watch --record``, ``launch``) keeps the batches in the MCAP file;
@@ -42,6 +43,8 @@ BATCH_BYTES = 60 * 1024
 fields are capped at 1 kB, so lines and files go as UTF-8 bytes)."""
 RECEIPT_S = 2.0
 """Real seconds the agent waits for a recorder's receipt of its folder before sending it again."""
+HELLO_S = 0.3
+"""Real seconds an agent ending waits for a recorder's hello it has not had (none: no recorder)."""
 RECEIPT_TRIES = 3
 """Times the agent sends its whole folder at most while a recorder says it misses some of it."""
 
@@ -55,8 +58,9 @@ class RecordsFeed:
         self.folder = folder
         self.mesh: Mesh | None = None
         """Set by ``open`` once the mesh is; lines written before wait for it (the plans come first)."""
-        self._publisher: Any = None
         self._receipts: Inbox | None = None
+        self._heard_recorder = False
+        """Whether a recorder answered any batch of this feed (then its last one is worth a wait)."""
         self.seq = 0
         """The next batch's number."""
         self.failed_puts = 0
@@ -77,7 +81,6 @@ class RecordsFeed:
     def open(self, mesh: Mesh) -> None:
         """Start putting batches on ``mesh``, and listen for a recorder's receipts."""
         self.mesh = mesh
-        self._publisher = mesh.publisher(self.keys.records(self.drone))
         self._receipts = mesh.inbox()
         mesh.subscribe(self.keys.receipt(self.drone), self._receipts)
         self.flush()
@@ -164,29 +167,35 @@ class RecordsFeed:
         assert self.mesh is not None
         self.seq += 1
         try:
-            payload = pack(self.keys.mission, 0, 0, self.drone, body)
-            if self._publisher is not None:
-                self._publisher.put(payload)
-            else:
-                self.mesh.put(self.keys.records(self.drone), payload)
+            self.mesh.put(self.keys.records(self.drone), pack(self.keys.mission, 0, 0, self.drone, body))
         except Exception:  # (a session closing under it): the records are on disk; the sweep may resend them
             self.failed_puts += 1
 
-    def _recorder_listens(self) -> bool:
-        status = getattr(self._publisher, "matching_status", None)
-        return bool(status is not None and status.matching)
+    async def _recorder_listens(self) -> bool:
+        """Whether a recorder follows this feed: it says so on its first batch (``hello``; waited
+        for ``HELLO_S`` at most, for a feed that only began). Not a publisher's matching status:
+        under a deployment's access control only the first batch of a declared publisher reached
+        the cloud (the three-host demo's recording had seq 0 alone)."""
+        assert self._receipts is not None
+        while self._receipts.get_nowait() is not None:
+            self._heard_recorder = True
+        if not self._heard_recorder:
+            with contextlib.suppress(TimeoutError):
+                await self._receipts.get(HELLO_S)
+                self._heard_recorder = True
+        return self._heard_recorder
 
     async def confirm(self) -> str:
         """After ``sweep``: the ``end`` batch, and the folder again while a recorder misses some of it.
 
-        Bounded: ``RECEIPT_TRIES`` waits of ``RECEIPT_S`` at most, none where no recorder listens.
+        Bounded: ``RECEIPT_TRIES`` waits of ``RECEIPT_S`` at most, none where no recorder said hello.
         Writes no record (a line written now would not reach the recorder): ``receipt`` says how it went.
         """
         if self.mesh is None or self._receipts is None:
             return self.receipt
         self.receipt = "no recorder"
         for attempt in range(RECEIPT_TRIES):
-            if not self._recorder_listens():
+            if not await self._recorder_listens():
                 return self.receipt
             if attempt:
                 self.sweep()
@@ -213,6 +222,7 @@ class RecordsFeed:
                 _, value = await self._receipts.get(left)
             except TimeoutError:
                 return None
+            self._heard_recorder = True
             with contextlib.suppress(EnvelopeError):
                 body = decode(value).body
                 if body.get("end") == end_seq and isinstance(body.get("complete"), bool):
