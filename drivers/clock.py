@@ -22,7 +22,7 @@ Real Tellos have no shared clock: ``FixedClock`` with factor 1. An emulator and 
 started by hand (no ``--clock``) use ``FixedClock`` at the factor given, as before.
 
 The file: a header ``<8s Q Q d d I I`` (magic, version, the latest write's number, factor, the
-factor achieved over the last ``SAMPLE_S``, slots, padding), two copies of the anchors
+factor achieved over the last ``SAMPLE_S``, slots, the owner's pid), two copies of the anchors
 ``<Q d d d d d d`` (the write's number, anchor real, anchor drone, valid until, the previous
 anchor's three) of which the latest write's number modulo 2 is the current one (the owner writes
 the other copy, then the number: a reader never waits for an owner stopped mid-write), then per
@@ -180,11 +180,14 @@ class SharedClock(Clock):
     """The fleet's clock in a file: one owner (the emulator) moves it, participants hold it."""
 
     def __init__(self, path: Path, mm: mmap.mmap, slot: int | None, owner: bool) -> None:
-        magic, version, _latest, factor, _achieved, slots, _pad = _HEADER.unpack_from(mm, 0)
+        magic, version, _latest, factor, _achieved, slots, owner_pid = _HEADER.unpack_from(mm, 0)
         if magic != _MAGIC or version != _VERSION or len(mm) < _SLOTS_AT + slots * _SLOT.size:
             raise ClockError(f"{path}: not a swarmsense clock")
         super().__init__(factor, epoch=0.0)
         self.path, self._mm, self.slot, self.owner, self.slots = path, mm, slot, owner, slots
+        self._owner_pid = owner_pid
+        self._owner_dead = False
+        """Set once the owner's process is seen gone: time flows again at once, not after OWNER_GONE_S."""
         self._seq = 0
         self._now_anchor = _Anchor(0.0, 0.0, 0.0)
         self._before = _Anchor(0.0, 0.0, 0.0)
@@ -216,7 +219,7 @@ class SharedClock(Clock):
             os.close(fd)
         now = time.monotonic()
         grace = min(GRACE_S, GRACE_DRONE_S / factor)
-        _HEADER.pack_into(mm, 0, _MAGIC, _VERSION, 0, factor, 0.0, slots, 0)
+        _HEADER.pack_into(mm, 0, _MAGIC, _VERSION, 0, factor, 0.0, slots, os.getpid())
         _COPY.pack_into(mm, _ANCHORS_AT, 0, now, 0.0, now + grace, now, 0.0, now + grace)
         clock = cls(path, mm, None, owner=True)
         clock._now_anchor = _Anchor(now, 0.0, now + grace)
@@ -274,13 +277,21 @@ class SharedClock(Clock):
         if real_s >= now.real:
             # An owner silent for OWNER_GONE_S (its emulator ended or died) holds time no more:
             # every wait on this clock must still end, and the drones' state goes stale.
-            gone = max(0.0, real_s - now.valid_until - OWNER_GONE_S)
+            gone = max(0.0, real_s - now.valid_until - self._owner_wait(real_s - now.valid_until))
             return now.drone + self.factor * (max(now.real, min(real_s, now.valid_until)) - now.real + gone)
         if real_s >= before.valid_until:
             return now.drone  # (in a stretch of held time before the anchor)
         return before.drone + self.factor * (max(before.real, real_s) - before.real)
 
     # ------------------------------------------------------------------ a participant
+    def _owner_wait(self, stale_s: float) -> float:
+        """How long time stays held for an owner silent ``stale_s``: ``OWNER_GONE_S``, or nothing
+        once its process is gone (a launcher killed takes its emulator with it: its agents must
+        land and end at once, not after five seconds of a clock that stands still)."""
+        if not self._owner_dead and stale_s > self.grace_s and self._owner_pid and not self.owner:
+            self._owner_dead = not _alive(self._owner_pid)
+        return 0.0 if self._owner_dead else OWNER_GONE_S
+
     def beat(self) -> None:
         if self.slot is not None:
             self._put(self._slot_at(self.slot) + 8, struct.pack("<q", time.monotonic_ns()))

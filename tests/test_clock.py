@@ -177,3 +177,24 @@ def test_a_reader_never_sees_the_clock_half_written_beside_cpu_hogs(tmp_path):
                 process.kill()
             process.wait(10)
     assert zeros == [0, 0, 0, 0]
+
+
+@pytest.mark.slow
+def test_a_clock_whose_owner_process_ended_flows_again_at_once(tmp_path):
+    """A launcher killed takes its emulator with it: the agents must land and end at once, not
+    after ``OWNER_GONE_S`` of a clock standing still (a test's agents outlived it so)."""
+    path = tmp_path / "clock"
+    owner = subprocess.Popen([sys.executable, "-c", OWNER, str(path), "0.5"])
+    try:
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and not (path.is_file() and SharedClock.attach(path, None)._latest_write()):
+            time.sleep(0.01)
+        owner.wait(10)
+    finally:
+        if owner.poll() is None:
+            owner.kill()
+        owner.wait(10)
+    reader = SharedClock.attach(path, None)
+    started = time.monotonic()
+    asyncio.run(asyncio.wait_for(reader.sleep(20.0), 5.0))  # 0.4 s at x50 once it flows
+    assert time.monotonic() - started < 1.5

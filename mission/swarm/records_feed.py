@@ -9,10 +9,11 @@ each JSON file beside it (``plans.json``, ``plans-run<r>.json``, ``selection.jso
 a second, numbered from 0, as UTF-8 bytes, each with its place in the file (``at``, bytes). As
 its mesh closes, the agent sends the whole folder once more (``sweep``), which fills in any
 batch lost on the way, and ends with an ``end`` batch (the size of ``records.jsonl`` and the
-names of the files). A recorder answers that on ``drone/<id>/receipt`` (``transport.folder_receipts``): whether
-it holds every byte and file; the agent sends the folder again while a recorder says it does
-not (``RECEIPT_TRIES`` times at most, ``RECEIPT_S`` each; a recorder says hello to a feed's first
-batch it sees, and without one the agent waits ``HELLO_S`` only).
+names of the files). A recorder answers that on ``drone/<id>/receipt``
+(``transport.folder_receipts``): whether it holds every byte and file; the agent sends the folder
+again while a recorder says it does not (``RECEIPT_TRIES`` times at most, ``RECEIPT_S`` for each
+receipt, no second try for a recorder that said nothing). A recorder says hello to the first
+batch it sees of a feed; without one the agent waits ``HELLO_S`` only.
 Puts can go missing on a loaded host, ``BLOCK`` and reliable or not: a CI run's recording lacked
 ten batches of one agent of ten, its sweep included, while its telemetry came through (cause not
 found). A recorder (``watch --record``, ``launch``) keeps the batches in the MCAP file;
@@ -41,8 +42,9 @@ FLUSH_S = 1.0
 BATCH_BYTES = 60 * 1024
 """Text per batch at most, and per mirrored file: under the envelope's 64 kB binary field (its text
 fields are capped at 1 kB, so lines and files go as UTF-8 bytes)."""
-RECEIPT_S = 2.0
-"""Real seconds the agent waits for a recorder's receipt of its folder before sending it again."""
+RECEIPT_S = 1.0
+"""Real seconds the agent waits for a recorder's receipt of its last batch (a round trip takes ms;
+none in that time: the recorder is gone, and the agent ends)."""
 HELLO_S = 0.3
 """Real seconds an agent ending waits for a recorder's hello it has not had (none: no recorder)."""
 RECEIPT_TRIES = 3
@@ -206,7 +208,10 @@ class RecordsFeed:
             if complete:
                 self.receipt = "complete"
                 return self.receipt
-            self.receipt = "no receipt" if complete is None else "incomplete"
+            if complete is None:  # (a recorder that says nothing is gone: its launcher killed, say)
+                self.receipt = "no receipt"
+                return self.receipt
+            self.receipt = "incomplete"
         return self.receipt
 
     def _too_big(self) -> set[str]:
