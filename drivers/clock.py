@@ -32,7 +32,6 @@ slot a pid and a heartbeat (``<q q``: monotonic nanoseconds; 0 free, -1 ended).
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import mmap
 import os
 import statistics
@@ -77,7 +76,7 @@ def _alive(pid: int) -> bool:
     except ProcessLookupError:
         return False
     except PermissionError:
-        return True
+        pass  # (it exists, owned by another user)
     return True
 
 
@@ -116,13 +115,21 @@ class Clock:
 
     async def event_or(self, event: asyncio.Event, drone_t: float) -> bool:
         """Until ``event`` is set (True) or drone time ``drone_t`` (False): a bound on drone time
-        that a held clock lengthens (looked at once a second of real time at least)."""
+        that a held clock lengthens (looked at once a second of real time at least).
+
+        True as soon as the event was set, even if another waiter of the same event cleared it
+        before this one ran: several drones of one process wait on one gate's event, and each
+        clears it before it looks again (re-reading ``is_set`` here lost their wake-ups).
+        """
         while not event.is_set():
             left = drone_t - self.now()
             if left <= 0:
                 return False
-            with contextlib.suppress(TimeoutError):
+            try:
                 await asyncio.wait_for(event.wait(), min(1.0, max(left / self.factor, 0.002)))
+            except TimeoutError:
+                continue
+            return True
         return True
 
     def wait_until(self, drone_t: float, stop: threading.Event | None = None, poll_s: float = 0.05) -> bool:

@@ -44,11 +44,18 @@ class TripGate:
         self._changed.set()
 
     async def wait_turn(self, drone: int, timeout: float, clock: Clock) -> None:
-        """Until ``drone`` may take off; ``timeout`` drone seconds at most (the drones ahead fly on
-        drone time: a held clock makes the bound longer in real time, as it makes their trips)."""
+        """Until ``drone`` may take off; ``timeout`` drone seconds at most without one of the drones
+        ahead landing (a long fleet's last drones wait for many waves, each one landing in turn;
+        the drones ahead fly on drone time: a held clock makes the bound longer in real time)."""
         deadline = clock.now() + timeout
+        landed = self._landed_ahead(drone)
         while not self.may_start(drone):
             self._changed.clear()
             if not self.may_start(drone) and not await clock.event_or(self._changed, deadline):
                 waiting = [d for d in self.ahead(drone) if d not in self.finished]
-                raise TimeoutError(f"drone {drone} waited {timeout:g} drone s for drones {waiting} to land")
+                raise TimeoutError(f"drone {drone} waited {timeout:g} drone s for one of drones {waiting} to land")
+            if self._landed_ahead(drone) > landed:
+                deadline, landed = clock.now() + timeout, self._landed_ahead(drone)
+
+    def _landed_ahead(self, drone: int) -> int:
+        return sum(d in self.finished for d in self.ahead(drone))

@@ -17,6 +17,7 @@ import asyncio
 import contextlib
 import json
 import os
+import resource
 import signal
 import sys
 import time
@@ -30,6 +31,7 @@ from swarmsense.drivers.clock import ClockError, SharedClock
 from swarmsense.mission.model.mission_file import Mission
 from swarmsense.mission.results.assemble import IncompleteRun, Overrides, assemble
 from swarmsense.mission.results.records import RecordWriter
+from swarmsense.mission.swarm import pace
 from swarmsense.mission.swarm.children import child_options
 from swarmsense.mission.swarm.stopping import Stop, handle_stop_signals
 from swarmsense.transport.bridge import Inbox, Mesh
@@ -328,6 +330,7 @@ async def _launch(mission: Mission, options: LaunchOptions, stop: Stop, watchers
     logs = options.out / "logs"
     logs.mkdir(exist_ok=True)
     emulator = None
+    began, cpu_before = time.monotonic(), _children_cpu_s()
     if flying and mission.fleet.driver == "emulator":
         followers = len(process_groups(mission.fleet.ids, options.agents_per_process))
         emulator = await start_emulator(options.mission_path, options, logs, followers)
@@ -352,9 +355,22 @@ async def _launch(mission: Mission, options: LaunchOptions, stop: Stop, watchers
         raise LaunchFailed("\n".join(lines))
     layout = {"processes": len(processes), "agents_per_process": options.agents_per_process, "mode": options.mode}
     try:
-        return assemble(mission, options.out, epos_seconds, layout, Overrides(options.beta, options.seed), flying)
+        document = assemble(mission, options.out, epos_seconds, layout, Overrides(options.beta, options.seed), flying)
     except IncompleteRun as exc:
         raise LaunchFailed(str(exc)) from None
+    if emulator is not None and options.shared_clock:
+        achieved = (document.get("time_factor") or {}).get("achieved_median")
+        measured = pace.measure(_children_cpu_s() - cpu_before, time.monotonic() - began, len(mission.fleet.ids),
+                                options.speed, achieved)  # fmt: skip
+        if measured is not None:
+            pace.save(measured)  # (for the next launch's warning: ``pace``)
+    return document
+
+
+def _children_cpu_s() -> float:
+    """CPU seconds of this process's ended children (the emulator and the agent processes)."""
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
 
 
 def _stopped(mission, options, processes, epos_seconds, flying, signum: int) -> dict[str, Any]:
@@ -416,6 +432,8 @@ class LaunchObserver:
         self.all_done_at: float | None = None
         self._deadline_at = 0.0
         """The deadline as first set (``observe`` lengthens it by the fleet clock's lag)."""
+        self.last_event_at = time.monotonic()
+        """When the last flight event came: a flying fleet's deadline counts from its last progress."""
         self.receipts = Receipts(keys)
         """What the recorder holds of each agent's folder (answered when an agent's feed ends)."""
 
@@ -440,6 +458,9 @@ class LaunchObserver:
                     # The drone part of the deadline is on the fleet's clock: as long again as it lagged.
                     lag = (time.monotonic() - began[0]) - (clock.now() - began[1]) / clock.factor
                     deadline = max(deadline, self._deadline_at + lag)
+                if self.flying:  # and as long as the drones make progress (a long fleet flies many waves)
+                    since = self.mission.execution.wait_timeout_s / self.options.speed + 120.0
+                    deadline = max(deadline, self.last_event_at + since)
                 try:
                     key, value = await inbox.get(0.1)
                 except TimeoutError:
@@ -545,6 +566,8 @@ class LaunchObserver:
             else:
                 self.alive.update(key, value)
         elif not telemetry:
+            if key.endswith("/event"):
+                self.last_event_at = time.monotonic()
             self._follow_round(key, value)
         self.progress.joined = len(self.alive.present)
         self.progress.done = len(self.done.seen)
