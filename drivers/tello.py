@@ -320,8 +320,12 @@ class TelloDrone:
         drone time like every other time. After a wait that expired, ``_resync`` first.
         """
         self.clock.wait_until(self._last_reply_at + self.tello.TIME_BTW_COMMANDS)
-        if self._unsure and not self._resync(wait):
-            return f"{ABORTED} {command!r}: not sent: the drone did not answer 'battery?' after a lost reply"
+        if self._unsure:
+            battery = self._resync(wait)
+            if battery is None:
+                return f"{ABORTED} {command!r}: not sent: the drone did not answer 'battery?' after a lost reply"
+            if command == "battery?":
+                return battery  # (just asked: the question a lost motion reply asks next)
         reply = self._exchange(command, wait)
         if reply is None:
             self._unsure = not self._abandon.is_set()
@@ -346,19 +350,19 @@ class TelloDrone:
         self._last_reply_at = self.clock.now()
         return responses.pop(0).decode("utf-8", errors="replace").strip()
 
-    def _resync(self, wait: ReplyWait) -> bool:
+    def _resync(self, wait: ReplyWait) -> str | None:
         """After a reply wait expired, before anything else is sent: a late reply may still come.
 
         A Tello's replies carry no sequence number, so a late ``ok`` would be taken for the next
         command's. First no motion may still be running (the state shows the drone at rest: a new
         motion to a Tello in motion answers ``error busy``), then ``battery?`` until its answer, a
         number that no other reply can be mistaken for, comes; whatever came before it is the lost
-        one's. Bounded by ``wait`` per step. False: the drone did not answer.
+        one's. Bounded by ``wait`` per step. The battery's answer, or None: the drone did not answer.
         """
         began = self.clock.now()
         while not self._expired(wait, began) and not self._at_rest():
             if (self._latest is not None and self.latest() is None) or self._abandon.wait(self._poll_s()):
-                return False  # a drone whose state went stale is silent: nothing to make sure of
+                return None  # a drone whose state went stale is silent: nothing to make sure of
         self.resyncs += 1
         reply = self._exchange("battery?", wait)
         responses = self.tello.get_own_udp_object()["responses"]
@@ -367,11 +371,11 @@ class TelloDrone:
             self.late_replies.append(reply)
             while not responses:
                 if self._expired(wait, began) or self._abandon.is_set():
-                    return False
+                    return None
                 self.link.replies_for(self.host).wait(self._poll_s())
             reply = responses.pop(0).decode("utf-8", errors="replace").strip()
         self._unsure = reply is None
-        return reply is not None
+        return reply
 
     def _expired(self, wait: ReplyWait, began: float) -> bool:
         """Whether ``wait``, begun at drone time ``began``, is over. Its real seconds are the link's:
@@ -484,8 +488,10 @@ class TelloDrone:
         bound = wait.later(2.0 + self.response_timeout)  # (the worker's own wait, a resync, the queue)
         began = self.clock.now()
         while True:
-            done, _ = await asyncio.wait({future}, timeout=self._until_stale())
-            if done:
+            await asyncio.wait({future}, timeout=self._until_stale())
+            # (Looked at before the bounds: an event loop that was blocked wakes with the timeout
+            # and the worker's reply both due, and a reply that came in time is a reply.)
+            if future.done():
                 return future.result()
             if self._latest is not None and self.latest() is None:
                 raise DroneUnresponsive(f"{self.name}: no state for {self.stale_after_s:g} s during {command!r}")

@@ -395,3 +395,23 @@ def test_the_table_worked_out_in_blocks_equals_the_scalar_near(monkeypatch):
     for i, (a, b) in enumerate(ends):
         for j, (c, d) in enumerate(ends):
             assert close.matrix[i, j] == deconflict.near(a, b, c, d, 28.0 + slacks[i] + slacks[j])
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_each_span_waits_for_exactly_the_near_parts_that_began_before_it_in_order(seed):
+    """``Schedule.after`` by its definition, pair by pair: the other drones' parts near the span's
+    leg or stay that nominally begin before the span does, sorted by (drone, part)."""
+    trips = _random_trips(random.Random(40 + seed), 7)
+    plan = best_schedule(list(trips), trips, CLEARANCE, tries=2)
+    placed = {d: parts(d, plan.trips[d], plan.starts[d][0]) for d in trips}
+    for d in trips:
+        for k in range(len(plan.trips[d].spans)):
+            leg, stay = placed[d][2 * k], placed[d][2 * k + 1]
+            expected = sorted(
+                (q.drone, q.index)
+                for o in trips if o != d for q in placed[o]
+                if q.start_s < leg.start_s
+                and any(m.up == q.up and near(m.a, m.b, q.a, q.b, CLEARANCE + m.slack_cm + q.slack_cm)
+                        for m in (leg, stay))
+            )  # fmt: skip
+            assert plan.after[d][k] == expected, (d, k)

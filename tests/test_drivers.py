@@ -123,6 +123,7 @@ async def test_a_late_ok_is_never_taken_for_the_next_commands_reply():
         assert gos[0].reply == "ok (late: 10 s)" and gos[1].reply == "ok"
         assert rig.drone.lost_replies == ["go 42 0 0 10"] and rig.drone.late_replies == ["ok"]
         assert rig.drone.resyncs == 1
+        assert len(rig.emulator.executed("battery?")) == 1  # the resync's answers the lost reply's question
         assert rig.emulator.position_cm[:2] == pytest.approx([42, 42])
 
 

@@ -315,6 +315,11 @@ class _Near:
         ends = np.array([[p.a[0], p.a[1], p.b[0], p.b[1], p.slack_cm] for p in items], dtype=float).reshape(-1, 5)
         return _Geometry(ends, np.array([p.up for p in items], dtype=bool), None)
 
+    @staticmethod
+    def subset(geometry: _Geometry, picked: np.ndarray) -> _Geometry:
+        """The geometry of some of the parts of ``geometry`` (``picked``: their positions in it)."""
+        return _Geometry(*(None if a is None else a[picked] for a in (geometry.ends, geometry.up, geometry.index)))
+
     def hits(self, mine: list[Part], theirs: _Geometry) -> np.ndarray:
         """(len(mine), len(theirs)): which of ``theirs`` each of ``mine`` comes near."""
         if self.dense:
@@ -784,22 +789,28 @@ def _place(room: _Room, order: list[int], trips: dict[int, Trip], max_airborne: 
 def _finish(done: _Placed, close: _Near) -> Schedule:
     """The schedule of a placement: nominal starts and ends, and what each span waits for."""
     result = Schedule(parked=done.parked, landed_in_place=done.landed_in_place)
-    everyone = done.placed
-    theirs = close.geometry(everyone)
+    # In (drone, part) order, so that each span's waits come out sorted; by when they begin, so
+    # that a drone's questions go only to the parts that began before its last span.
+    everyone = sorted(done.placed, key=lambda q: (q.drone, q.index))
     drones = np.array([q.drone for q in everyone], dtype=int)
+    indexes = np.array([q.index for q in everyone], dtype=int)
     begins = np.array([q.start_s for q in everyone])
+    theirs = close.geometry(everyone)
     for drone, delay in done.delays.items():
         trip = done.trips[drone]
         mine = parts(drone, trip, delay)
         result.trips[drone] = trip
         result.ends[drone] = [p.end_s for p in mine]
         result.starts[drone] = [p.start_s for p in mine[::2]]  # a span starts with its leg
-        rows = close.hits(mine, theirs)
-        others = drones != drone
-        waits = []
+        asked = np.flatnonzero((drones != drone) & (begins < mine[-2].start_s))  # (its last span's leg)
+        rows = close.hits(mine, close.subset(theirs, asked)) if len(asked) else None
+        waits: list[list[tuple[int, int]]] = []
         for k in range(len(trip.spans)):
-            hit = (rows[2 * k] | rows[2 * k + 1]) & others & (begins < mine[2 * k].start_s)
-            waits.append(sorted({(everyone[i].drone, everyone[i].index) for i in np.flatnonzero(hit)}))
+            if rows is None:
+                waits.append([])
+                continue
+            hit = asked[(rows[2 * k] | rows[2 * k + 1]) & (begins[asked] < mine[2 * k].start_s)]
+            waits.append(list(zip(drones[hit].tolist(), indexes[hit].tolist(), strict=True)))
         result.after[drone] = waits
     return result
 

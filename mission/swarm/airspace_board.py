@@ -80,6 +80,8 @@ class AirspaceBoard:
         """The newest message of each drone for a round this agent has not begun yet (it may be
         a moment behind the others): replayed when that round begins."""
         self.round_began: float | None = None
+        self.schedule_s = 0.0
+        """Seconds this board spent computing schedules, on its process's event loop."""
         self.version = 0
         """Counts the changes: a waiter that read it before looking misses none (``changed``)."""
         self._waiters: set[asyncio.Future[None]] = set()
@@ -157,10 +159,18 @@ class AirspaceBoard:
             # the first, which works out the geometry): only while nobody is in the air (a held
             # drone's keeper must not wait for it). Every agent decides this alike.
             tries = 1 if any(t.airborne for t in trips.values()) else ORDERS_TRIED
-            made = best_schedule(members, trips, self.clearance_cm, self.gap_s, self.max_airborne, tries)
+            made = self._schedule(members, trips, tries)
             self.schedules[room] = made
             for drone in made.landed_in_place + made.parked:
                 self.claims[drone].trip = made.trips[drone]  # the spans the others now wait for
+
+    def _schedule(self, members: list[int], trips: dict[int, Trip], tries: int) -> Schedule:
+        """``best_schedule``, timed (``schedule_s``): it runs on the event loop of the process that
+        hosts this board (all its agents share it), and a hundred trips take a second or two."""
+        began = time.perf_counter()
+        made = best_schedule(members, trips, self.clearance_cm, self.gap_s, self.max_airborne, tries)
+        self.schedule_s += time.perf_counter() - began
+        return made
 
     def landed(self, drone: int) -> None:
         """``drone`` is on the ground for good (its ``landed``/``skipped`` event, or a failure on the ground)."""

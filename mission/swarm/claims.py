@@ -80,6 +80,7 @@ class DroneClaim:
             "changes": self.changes,
             "dropped": self.board.dropped,
             "stale": self.board.stale,
+            "schedule_s": round(self.board.schedule_s, 3),
         }
 
     def may_take_off(self) -> tuple[bool, str]:
