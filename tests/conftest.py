@@ -19,6 +19,13 @@ DATA = Path(__file__).resolve().parent / "data"
 EXAMPLES = ROOT / "examples"
 
 
+@pytest.fixture(autouse=True, scope="session")
+def _pace_file_of_the_tests(tmp_path_factory: pytest.TempPathFactory) -> None:
+    """The tests' launches keep their measure of this machine (``swarm.pace``) in a folder of
+    their own, never in the user's cache (a test's slowed fleet would warn the user's next launch)."""
+    os.environ["SWARMSENSE_PACE"] = str(tmp_path_factory.mktemp("pace") / "pace.json")
+
+
 @pytest.fixture
 def datasets_root(tmp_path: Path) -> Path:
     """A working directory with ``datasets/gaussian`` in it, as the Java EPOS expects."""

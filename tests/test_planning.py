@@ -83,3 +83,19 @@ def test_epos_reports_unsupported_properties_clearly(datasets_root: Path, tmp_pa
     conf = write_conf(datasets_root, globalCostFunction="ENTROPY")
     assert main(["epos", str(conf), "--datasets", str(datasets_root), "--out", str(tmp_path / "o")]) == 2
     assert "unknown global cost function 'ENTROPY'" in capsys.readouterr().err
+
+
+def test_a_re_planned_drone_budgets_what_its_last_flight_measured_over_its_plan() -> None:
+    """A flight in the Tello-like world measures ~1.3x its plan (takeoff, landing, localising, waits):
+    the next round's plans of that drone must fit in its battery left divided by that."""
+    from swarmsense.mission.model.plans import Leftover, replan_plans
+    from swarmsense.mission.swarm.agent_process import _budget
+
+    mission = load_mission(PAPER)
+    plain = _budget(mission, 60, 0.0)
+    assert plain == (60 - 15) / 100 * mission.drone.battery_energy_j
+    assert _budget(mission, 60, 0.0, 1.3) == plain / 1.3
+    assert _budget(mission, 60, 0.0, 0.8) == plain  # a flight under its plan does not loosen it
+    target = [float(r) for r in mission.requirements()]
+    plans = replan_plans(mission, 3, 1, 13.0, Leftover(target, _budget(mission, 60, 0.0, 1.3)))
+    assert len(plans) > 1 and all(p.energy_j <= plain / 1.3 for p in plans)

@@ -33,7 +33,7 @@ JPEG = b"\xff\xd8\xff\xe0" + b"x" * 2000 + b"\xff\xd9"
 def _telemetry(drone: int, battery: int, x: float, state: str = "flying") -> tuple[str, bytes]:
     body = {"state": state, "battery": battery, "cell": 1, "sensed_s": {"1": 4.0}, "plan_s": 20.0,
             "energy_planned_j": 800.0, "energy_measured_j": 650.0, "map": MAP, "position_cm": [x, 14.75],
-            "heading_deg": 0.0, "pad_cm": [-15.0, -15.0], "route": [1, 3],
+            "heading_deg": 0.0, "pad_cm": [-15.0, -15.0], "route": [1, 3], "time_factor": [50.0, 40.0 + drone],
             "epos": {"run": 1, "iteration": battery % 5, "iterations": 5,
                      "global_cost": 1.0 / (1 + battery % 5)}}  # fmt: skip
     return f"swarmsense/paper/drone/{drone}/telemetry", pack("paper", 1, 0, drone, body)
@@ -73,6 +73,8 @@ async def test_state_json_lists_every_drone_with_battery_state_and_position_and_
         assert d["planned_s"] == 20.0 and d["sensed_s"] == 4.0 and d["age_s"] is not None
     assert state["map"]["rows"] == 2 and state["map"]["required"] == MAP["required"]
     assert state["ignored"] == 2  # counted, never rendered
+    assert state["time_factor"] == [50.0, 43.0]  # the newest sample's: asked, achieved
+    assert "time x43 of x50" in dashboard.render().renderables[0].plain
     assert "<svg" in page and "EventSource" in page and "http" not in page.split("<script>")[0].split("</title>")[1]
 
 

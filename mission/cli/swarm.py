@@ -235,6 +235,7 @@ def _print_layout(mission, options, console: Console, title: str) -> None:
             "--agents-per-process M to choose)"
         )
     console.print(layout, soft_wrap=True, markup=False, highlight=False)
+    _warn_pace(mission, options, title)
     if mission.pads_laid_out:
         where = {d: pad_cm(mission, d) for d in mission.pads_laid_out}
         pads = ", ".join(f"{d}: ({x:g}, {y:g})" for d, (x, y) in where.items())
@@ -243,6 +244,19 @@ def _print_layout(mission, options, console: Console, title: str) -> None:
             f"own, laid out around the map (cm, map frame): {pads}",
             soft_wrap=True, markup=False, highlight=False,
         )  # fmt: skip
+
+
+def _warn_pace(mission, options, title: str) -> None:
+    """Before an emulated fleet flies: too many drones for this machine at the factor asked? (measured)"""
+    if options.plan_only or mission.fleet.driver != "emulator" or not options.shared_clock:
+        return
+    from swarmsense.mission.swarm import pace
+    from swarmsense.mission.swarm.launcher import usable_cores
+
+    measured = pace.load()
+    line = None if measured is None else measured.warning(len(mission.fleet.ids), options.speed, usable_cores())
+    if line is not None:
+        Console(stderr=True).print(f"{title}: warning: {line}", soft_wrap=True, markup=False, highlight=False)
 
 
 class _LaunchScreen:

@@ -289,6 +289,8 @@ class Flight:
             "energy_planned_j": self.energy_planned_j,
             "energy_measured_j": measured,
             "time_s": self.mission_s(),
+            # The time factor asked and, under a fleet clock, the one the machine keeps (watchers show it).
+            "time_factor": [self.clock.factor, self.clock.achieved()],
             "state_age_s": None if state is None else round(state.age(), 3),
             "frame_age_s": self._frame_age(),
             "frames": self.frames_saved,

@@ -81,6 +81,9 @@ class Dashboard:
         self.events: deque[dict[str, Any]] = deque(maxlen=EVENTS_KEPT)
         self.width_cm = self.height_cm = 0.0
         self.reserve_percent: float | None = None
+        self.time_factor: tuple[float, float | None] | None = None
+        """(asked, achieved) from the newest telemetry that says: the drones' world may run slower
+        than asked on a busy machine (``drivers.clock``); None before any."""
         self.ignored = 0
         self.samples = 0
 
@@ -153,6 +156,9 @@ class Dashboard:
             shape = (int(grid["rows"]), int(grid["cols"]), [float(r) for r in grid["required"]],
                      float(grid.get("width_cm") or 0.0), float(grid.get("height_cm") or 0.0),
                      None if reserve is None else float(reserve))  # fmt: skip
+        factor = body.get("time_factor")
+        if factor is not None:
+            factor = (float(factor[0]), None if factor[1] is None else float(factor[1]))
         point = None
         if isinstance(epos, dict) and epos.get("global_cost") is not None:
             point = (int(epos.get("run") or 0), int(epos.get("iteration") or 0), float(epos["global_cost"]))
@@ -161,6 +167,8 @@ class Dashboard:
             setattr(view, name, value)
         if isinstance(grid, dict):
             self.rows, self.cols, self.required, self.width_cm, self.height_cm, self.reserve_percent = shape
+        if factor is not None:
+            self.time_factor = factor
         if isinstance(epos, dict):
             merged = {**self.epos, **{k: v for k, v in epos.items() if v is not None}}
             if merged.get("iteration", -1) >= self.epos.get("iteration", -1) or epos.get("run") != self.epos.get("run"):
@@ -196,6 +204,7 @@ class Dashboard:
             "epos": {**self.epos, "costs": [list(c) for c in self.costs]},
             "map": grid,
             "events": list(self.events),
+            "time_factor": None if self.time_factor is None else list(self.time_factor),
             "ignored": self.ignored,
             "samples": self.samples,
         }
@@ -219,6 +228,8 @@ class Dashboard:
                 f"/{self.epos.get('iterations', '?')}" + (f", global cost {cost:.5g}" if cost is not None else ""),
                 style="cyan",
             )
+        if self.time_factor is not None:
+            header.append(f"   {factor_text(*self.time_factor)}", style="magenta")
         table = Table(expand=False)
         for column in ("drone", "state", "battery", "cell", "progress", "planned J", "measured J", "frame", "age"):
             table.add_column(column, justify="right" if column not in ("state", "battery") else "left")
@@ -288,3 +299,10 @@ def _int(value: Any) -> int | None:
 
 def _float(value: Any) -> float | None:
     return None if value is None else float(value)
+
+
+def factor_text(asked: float, achieved: float | None) -> str:
+    """``time x43 of x50`` (or ``time x50``: real Tellos, or nothing measured yet)."""
+    if achieved is None:
+        return f"time x{asked:g}"
+    return f"time x{achieved:.0f} of x{asked:g}"

@@ -163,6 +163,9 @@ class AgentProcess:
         self.cost: GlobalCost | None = None
         self.outcome = AgentOutcome(0)
         self.battery_left: dict[int, int] = {}
+        self.overrun: dict[int, float] = {}
+        """Each drone's measured energy over its planned energy in its last flight (at least 1):
+        its next plans must fit in the battery left divided by it (``_budget``)."""
         self.planning_s = 0.0
         self.between: asyncio.Task | None = None
         """Telemetry of the held drones between two rounds."""
@@ -339,6 +342,8 @@ class AgentProcess:
             end = flight.battery_end if flight.battery_end is not None else flight.battery_start
             if end is not None and end >= 0:
                 self.battery_left[d] = end
+            if flight.energy_measured_j is not None and flight.energy_planned_j >= OVERRUN_MIN_J:
+                self.overrun[d] = max(1.0, flight.energy_measured_j / flight.energy_planned_j)
         if self.stop is not None and self.stop.signum is not None:
             return False  # ours are down: the others' agents were told, or fly on without us
         return await self._next_round()
@@ -355,14 +360,15 @@ class AgentProcess:
                 # less the hover while this round plans (as long as the last one, plus 1 s).
                 now = held.drone.latest()
                 self.battery_left[d] = now.battery if now is not None else self.battery_left[d]
-                usable = _budget(mission, self.battery_left[d], (self.planning_s + 1.0) * self.time_factor)
+                usable = _budget(mission, self.battery_left[d], (self.planning_s + 1.0) * self.time_factor,
+                                 self.overrun.get(d, 1.0))  # fmt: skip
                 # Off the event loop: drawing plans for a nearly spent battery takes ~0.4 s
                 # (most draws rejected), and the keeper must keep this drone in the air.
                 # (Drones on the ground plan on the loop, as before: nothing to keep up.)
                 left = Leftover(list(target), usable, held.cell)
                 self.plans[d] = await asyncio.to_thread(replan_plans, mission, d, seed + run, hover, left)
             elif d in self.battery_left:
-                usable = _budget(mission, self.battery_left[d], 0.0)
+                usable = _budget(mission, self.battery_left[d], 0.0, self.overrun.get(d, 1.0))
                 self.plans[d] = replan_plans(mission, d, seed + run, hover, Leftover(list(target), usable))
             else:
                 self.plans[d] = generate_plans(mission, d, seed + run, hover)
@@ -482,11 +488,23 @@ class AgentProcess:
             send_telemetry(Outlet(self.mesh, self.keys, self.writers[drone]), run, drone, body)
 
 
-def _budget(mission: Mission, battery_percent: int, hover_s: float) -> float:
-    """The energy a re-planned drone may spend: its battery above the reserve, less ``hover_s`` of hovering."""
+OVERRUN_MIN_J = 1500.0
+"""A flight's measured over planned energy counts only past this much planned (ten of the battery's
+whole percents: a reading's rounding is then a tenth of it at most)."""
+
+
+def _budget(mission: Mission, battery_percent: int, hover_s: float, overrun: float = 1.0) -> float:
+    """The plan energy a re-planned drone may spend: its battery above the reserve, less ``hover_s``
+    of hovering, divided by ``overrun``: what its last flight measured over what it planned.
+
+    A plan's energy is the power model's for its route and hovers; a flight also takes off, lands,
+    localises at each cell, corrects, waits for the airspace, and its battery reads in whole
+    percents. In the Tello-like world a flight measured about 1.3 times its plan, and a drone
+    re-planned on its battery left alone landed at its reserve before its last cell, every round.
+    """
     capacity = mission.drone.battery_energy_j
     usable = (battery_percent - mission.execution.battery_reserve_percent) / 100 * capacity
-    return max(0.0, usable - power_model(mission.drone).hover_w * hover_s)
+    return max(0.0, usable - power_model(mission.drone).hover_w * hover_s) / max(1.0, overrun)
 
 
 REPLAN_GLOBAL_COST = "SQR"

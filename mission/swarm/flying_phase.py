@@ -12,7 +12,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
-import time
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -339,13 +338,13 @@ async def _wait_for_takeoff_airspace(flight: Flight, trigger: Callable[[], bool]
             if claim.overdue():
                 return f"airspace: no word from {waiting_for}"
             if began is None:
-                began = time.monotonic()
+                began = flight.clock.now()
                 flight.on_event("takeoff-waiting", {"time_s": 0.0, "waiting_for": waiting_for})
             await claim.changed(version, AIRSPACE_POLL_S)
         return None
     finally:
         if began is not None:
-            waited = (time.monotonic() - began) * flight.time_factor
+            waited = flight.clock.now() - began  # drone seconds (a held clock holds this wait too)
             flight.takeoff_wait_s += waited
             flight.on_event("takeoff-clear", {"time_s": 0.0, "waited_s": waited})
 
