@@ -85,13 +85,14 @@ async def _fly(
 @pytest.mark.slow
 @pytest.mark.parametrize("speed, reading", [(50.0, "finished"), (50.0, "received"), (1.0, "finished")])
 async def test_a_drone_holding_far_past_15_drone_seconds_is_kept_up_by_its_keepalives(tmp_path, speed, reading):
-    results, _, emulator, drone, _ = await _fly(tmp_path, speed, [15, 12], hold_s=40.0, autoland_from=reading)
+    hold_s = 40.0 if speed > 1 else 24.0  # (in real time too past the 15 s, for a third of the suite's minute)
+    results, _, emulator, drone, _ = await _fly(tmp_path, speed, [15, 12], hold_s=hold_s, autoland_from=reading)
     held, resumed = results
     assert held.status == "holding" and resumed.status == "landed", (held.error, resumed.error)
     assert not _autolands(emulator)
     assert [v.cell for v in resumed.visits] == [12]
     assert len(emulator.executed("takeoff")) == 1 and len(emulator.executed("land")) == 1
-    assert drone.keepalives >= 40 / 5 - 1 and drone.longest_silence_s < 11.0
+    assert drone.keepalives >= hold_s / 5 - 1 and drone.longest_silence_s < 11.0
 
 
 @pytest.mark.slow

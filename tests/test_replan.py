@@ -165,8 +165,9 @@ def test_a_battery_draining_fast_is_noticed_as_energy_drift_and_the_drone_still_
 def test_an_operator_replan_with_new_requirements_changes_where_the_drones_go(tmp_path):
     out = tmp_path / "run"
     launch = subprocess.Popen(
-        # x50: the replan command (a new process) must arrive while most drones still wait for their turn.
-        [sys.executable, "-m", "swarmsense", "launch", str(PAPER), "--speed", "50", "--out", str(out)],
+        # The replan command (a new process, ~2 s) must arrive while most drones still wait for their
+        # turn: at x100 the nine trips after drone 1's take ~12 s.
+        [sys.executable, "-m", "swarmsense", "launch", str(PAPER), "--speed", SPEED, "--out", str(out)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     try:

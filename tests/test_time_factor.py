@@ -43,8 +43,10 @@ def test_an_emulator_stopped_for_two_seconds_mid_flight_at_x50_fails_no_drone(tm
     seconds on a fixed clock, past every reply wait and the state's 1.5 s. No drone fails; the
     stall shows as time held and a drop of the factor achieved."""
     out = tmp_path / "run"
+    mission = tmp_path / "paper10.toml"  # the paper's ten drones, as many in the air as the airspace allows
+    mission.write_text(EXAMPLE.read_text() + "\n[execution]\nmax_airborne = 10\n")
     launch = subprocess.Popen(
-        [*CLI, "launch", str(EXAMPLE), "--speed", "50", "--out", str(out), "--no-record"],
+        [*CLI, "launch", str(mission), "--speed", "50", "--out", str(out), "--no-record"],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         text=True,
