@@ -154,6 +154,13 @@ def test_the_papers_ten_drones_fly_at_once_without_a_conflict(tmp_path, paper_al
     flown = sum(d["time_s"] for d in document["drones"])
     assert document["mission_s"] < 0.8 * flown  # the trips overlapped in time
     assert all("waiting_airspace_s" in d and "takeoff_wait_s" in d for d in document["drones"])
+    # Every agent's records end with its outcome, and no log holds a traceback (a cancelled task's
+    # "exception was never retrieved" was in every agent's log).
+    for records in (out / "agents").glob("agent-*/records.jsonl"):
+        assert json.loads(records.read_text().splitlines()[-1])["event"] == "outcome", records
+    for log in (out / "logs").glob("*.log"):
+        text = log.read_text()
+        assert "Traceback" not in text and "never retrieved" not in text, (log.name, text[-1500:])
     records = read_records(out / "agents" / "agent-1" / "records.jsonl")
     (claim,) = [r for r in records if r["event"] == "airspace"]
     assert claim["dropped"] == 0 and claim["nominal_end_s"] > 0 and claim["order"] == list(range(1, 11))

@@ -237,6 +237,20 @@ async def test_a_land_all_while_holding_lands_the_drone_where_it_hovers(mission)
     assert len(drone.sent("land")) == 1
 
 
+async def test_a_land_all_whose_landing_is_refused_says_so_in_the_flights_result(mission):
+    """The landing ``land_now`` starts is awaited: its failure is the flight's error, not a warning
+    about an exception nobody retrieved."""
+
+    async def land_all(flight, drone):
+        drone.refuse["land"] = "error Motor stop"
+        flight.land_now("land-all")
+        return await flight.go_home()
+
+    held, second, _, _ = await _held_flight(mission, land_all)
+    assert held.status == "holding" and second.status == "stopped"
+    assert second.error is not None and second.error.startswith("land-all; then:") and "refused" in second.error
+
+
 async def test_a_battery_at_the_reserve_while_holding_flies_home_without_waiting_for_a_plan(mission):
     async def sag_then_resume(flight, drone):
         drone.sag_to(14.0)  # the pack sags below the reserve while the swarm re-plans

@@ -233,3 +233,29 @@ def test_the_page_is_one_self_contained_file():
     html = page().decode()
     assert "<script src" not in html and "<link" not in html and "//cdn" not in html
     assert len(html) < 20_000
+
+
+async def test_beyond_loopback_the_view_serves_only_with_its_token():
+    dashboard = Dashboard("paper")
+    dashboard.feed(*_telemetry(1, 90, 21.0))
+    dashboard.feed(*_frame(1, 3))
+    site = WebView(dashboard, "0.0.0.0", 0)  # (reached below through 127.0.0.1 only)
+    await site.start()
+    try:
+        assert site.token and site.url.endswith(f"/?token={site.token}")
+        base = f"http://127.0.0.1:{site.port}"
+        async with aiohttp.ClientSession() as http:
+            for path in ("/", "/state.json", "/events", "/frame/1.jpg"):
+                for query in ("", "?token=wrong", f"?token={site.token[:-1]}"):
+                    async with http.get(base + path + query) as response:
+                        assert response.status == 401, (path, query)
+            async with http.get(f"{base}/?token={site.token}") as response:
+                assert response.status == 200 and "EventSource" in await response.text()
+            async with http.get(f"{base}/state.json?token={site.token}") as response:
+                assert response.status == 200 and (await response.json())["drones"][0]["id"] == 1
+            async with http.get(f"{base}/frame/1.jpg?n=1&token={site.token}") as response:
+                assert response.status == 200 and (await response.read()) == JPEG
+        assert site.refused == 12
+    finally:
+        await site.stop()
+    assert WebView(dashboard, "127.0.0.1", 0).token is None  # on loopback: as before, no token

@@ -1029,7 +1029,7 @@ class Flight:
         else:
             if self._landing is None:  # stopped before ``land_now`` could act (during the takeoff)
                 self._landing = asyncio.ensure_future(self.drone.land_now())
-                await self._landing
+            await self._landing  # (the landing ``land_now`` started: its failure is this flight's error)
             await self.drone.wait_landed(max(5.0, 10.0 / self.time_factor))
 
     async def _safe_landing(self) -> None:

@@ -8,6 +8,11 @@ Read-only: it serves what the ``Dashboard`` knows and sends nothing to the mesh.
 * ``/state.json``: the view as JSON (``Dashboard.state``);
 * ``/frame/<id>.jpg``: a drone's latest cell picture.
 
+Bound to anything but loopback, the view serves only with its token: a random one unless given,
+carried by the URL it prints (``?token=...``) and kept by the page for ``/events`` and the
+pictures; compared in constant time; without it: 401. (A mission's live positions and pictures
+are not for whoever reaches the port.)
+
 Each browser has a bounded queue: one that does not keep up (a slow link, a tab that never
 reads) is dropped, never waited for, so 100 clients cost the mesh side nothing but the copies.
 """
@@ -16,7 +21,10 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import hmac
+import ipaddress
 import json
+import secrets
 import socket
 import time
 from importlib import resources
@@ -48,6 +56,14 @@ def parse_address(text: str) -> tuple[str, int]:
     return host, int(port)
 
 
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` is this machine only (127.0.0.0/8, ::1, localhost)."""
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return host == "localhost"
+
+
 def page() -> bytes:
     return resources.files("swarmsense.mission.live").joinpath("web_page.html").read_bytes()
 
@@ -61,9 +77,15 @@ class _Client:
 class WebView:
     """Serves ``dashboard`` over HTTP until ``stop``; ``notify`` after each sample fed to it."""
 
-    def __init__(self, dashboard: Dashboard, host: str = "127.0.0.1", port: int = 8080) -> None:
+    def __init__(
+        self, dashboard: Dashboard, host: str = "127.0.0.1", port: int = 8080, token: str | None = None
+    ) -> None:
         self.dashboard = dashboard
         self.host, self.port = host, port
+        self.token = token if token is not None else (None if is_loopback(host) else secrets.token_urlsafe(18))
+        """What a request must carry (``?token=``) to be served; None on loopback."""
+        self.refused = 0
+        """Requests refused for a missing or wrong token."""
         self.clients: set[_Client] = set()
         self.dropped = 0
         """Clients dropped for not keeping up."""
@@ -75,10 +97,19 @@ class WebView:
 
     @property
     def url(self) -> str:
-        return f"http://{self.host}:{self.port}/"
+        return f"http://{self.host}:{self.port}/" + (f"?token={self.token}" if self.token else "")
+
+    @web.middleware
+    async def _guard(self, request: web.Request, handler: Any) -> web.StreamResponse:
+        if self.token is not None:
+            given = request.query.get("token", "")
+            if not hmac.compare_digest(given.encode("utf-8"), self.token.encode("utf-8")):
+                self.refused += 1
+                raise web.HTTPUnauthorized(text="this view needs its token: open the URL that swarmsense printed")
+        return await handler(request)
 
     async def start(self) -> None:
-        app = web.Application()
+        app = web.Application(middlewares=[self._guard])
         app.router.add_get("/", self._index)
         app.router.add_get("/events", self._events)
         app.router.add_get("/state.json", self._state)

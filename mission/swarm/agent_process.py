@@ -243,6 +243,10 @@ class AgentProcess:
             if follower is not None:
                 follower.cancel()
             feeding.cancel()
+            # (Awaited: a cancelled gather left alone is "exception never retrieved" at exit.)
+            with contextlib.suppress(asyncio.CancelledError):  # (a second stop: go on to the sweep)
+                await asyncio.gather(feeding, *([follower] if follower is not None else []), return_exceptions=True)
+            self.log_all("outcome", code=self.outcome.code, message=self.outcome.message)
             for feed in self.feeds.values():
                 feed.sweep()  # the last lines (the process's outcome), and the whole folder once more
             await self._confirm_folders()
