@@ -153,7 +153,9 @@ def fly(run: Draw, out: Path, speed: float) -> tuple[int | None, float, str, boo
 # ------------------------------------------------------------------------------------ invariants
 def judge(run: Draw, out: Path, code: int | None, stderr: str, termed: bool) -> list[str]:
     broken: list[str] = []
-    killed = {int(s.split(":")[1]) for s in run.inject if s.startswith("kill-agent")}
+    # A killed agent, and a frozen one (SIGSTOP: it never runs again, and is killed at the end),
+    # leave their records where they stopped: no outcome, and a recorder may lack their end.
+    killed = {int(s.split(":")[1]) for s in run.inject if s.startswith(("kill-agent", "freeze-agent"))}
     emulator = _json(out / "emulator.json")
     if emulator is None:
         broken.append("no emulator.json")
@@ -186,7 +188,7 @@ def judge(run: Draw, out: Path, code: int | None, stderr: str, termed: bool) -> 
     if code not in expected and not (termed and code in (0, 4)):  # (a SIGTERM after the end changes nothing)
         broken.append(f"exit {code}, expected {sorted(expected)}")
     if completed and (out / "recording.mcap").is_file():
-        broken += _rebuilt(out)
+        broken += _rebuilt(out, killed)
     for log in [*out.glob("logs/*.log")]:
         text = log.read_text(encoding="utf-8", errors="replace")
         if "Traceback" in text or "never retrieved" in text:
@@ -199,7 +201,7 @@ def judge(run: Draw, out: Path, code: int | None, stderr: str, termed: bool) -> 
     return broken
 
 
-def _rebuilt(out: Path) -> list[str]:
+def _rebuilt(out: Path, killed: set[int]) -> list[str]:
     with tempfile.TemporaryDirectory() as cloud:
         done = subprocess.run(
             [*CLI, "report", cloud, "--recording", str(out / "recording.mcap"), "--mission", str(out / "mission.toml")],
@@ -209,9 +211,17 @@ def _rebuilt(out: Path) -> list[str]:
             return [f"report --recording: exit {done.returncode}: {done.stderr.strip()[-200:]}"]
         differ = [
             p.parent.name for p in sorted(out.glob("agents/agent-*/records.jsonl"))
-            if (Path(cloud) / "agents" / p.parent.name / "records.jsonl").read_bytes() != p.read_bytes()
+            if int(p.parent.name.split("-")[1]) not in killed and _bytes(Path(cloud) / "agents" / p.parent.name
+                                                                          / "records.jsonl") != p.read_bytes()
         ] if (Path(cloud) / "agents").is_dir() else ["all"]  # fmt: skip
     return [f"report --recording: other records for {differ[:3]}"] if differ else []
+
+
+def _bytes(path: Path) -> bytes | None:
+    try:
+        return path.read_bytes()
+    except OSError:
+        return None
 
 
 def _processes_of(out: Path) -> list[int]:

@@ -320,6 +320,12 @@ class TelloDrone:
         drone time like every other time. After a wait that expired, ``_resync`` first.
         """
         self.clock.wait_until(self._last_reply_at + self.tello.TIME_BTW_COMMANDS)
+        try:
+            return self._send_once(command, wait)
+        except KeyError:  # (``close`` took the drone out of djitellopy's registry while this ran)
+            return f"{ABORTED} {command!r}: the drone was closed"
+
+    def _send_once(self, command: str, wait: ReplyWait) -> str:
         if self._unsure:
             battery = self._resync(wait)
             if battery is None:
@@ -494,8 +500,10 @@ class TelloDrone:
             if future.done():
                 return future.result()
             if self._latest is not None and self.latest() is None:
+                _abandoned(future)
                 raise DroneUnresponsive(f"{self.name}: no state for {self.stale_after_s:g} s during {command!r}")
             if self._expired(bound, began):
+                _abandoned(future)
                 raise DroneUnresponsive(f"{self.name}: {command!r} did not return within {bound}")
 
     def _reply_timeout(self) -> ReplyWait:
@@ -743,6 +751,12 @@ class TelloDrone:
         self._worker.shutdown(wait=False, cancel_futures=True)
         self.link.listen(self.host, lambda state: None)
         tello_module.drones.pop(self.host, None)
+
+
+def _abandoned(future: asyncio.Future) -> None:
+    """A command given up on while the worker still runs it: its outcome, when it comes, is read
+    (and dropped) rather than reported at exit as an exception nobody retrieved."""
+    future.add_done_callback(lambda f: f.cancelled() or f.exception())
 
 
 def _bad(reply: str) -> str:
