@@ -97,8 +97,9 @@ async def test_a_killed_or_frozen_agent_stops_every_other_agent_within_5_s(tmp_p
         for drone, (code, stderr) in ended.items():
             assert code == 3, (drone, code, stderr)
             assert "left the mesh mid-round" in stderr, stderr
-            failed = json.loads((out / f"agent-{drone}" / "records.jsonl").read_text().splitlines()[-1])
+            *_, failed, outcome = map(json.loads, (out / f"agent-{drone}" / "records.jsonl").read_text().splitlines())
             assert failed["event"] == "failed" and "left the mesh" in failed["reason"]
+            assert outcome["event"] == "outcome" and outcome["code"] == 3
         if sig == signal.SIGSTOP:
             assert processes[victim].poll() is None  # frozen, so only a kill ends it
             processes[victim].kill()

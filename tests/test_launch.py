@@ -64,7 +64,7 @@ def test_launch_with_one_process_per_drone_equals_plan(planned, tmp_path):
         assert selection["plan_index"] == document["drones"][drone - 1]["plan_index"]
         lines = (folder / "records.jsonl").read_text().splitlines()
         events = [e for e in (json.loads(line)["event"] for line in lines) if e != "telemetry"]
-        assert events[:4] == ["planned", "mesh-open", "round", "joined"] and events[-1] == "done"
+        assert events[:4] == ["planned", "mesh-open", "round", "joined"] and events[-2:] == ["done", "outcome"]
         assert events.count("iteration") == 40
 
 
@@ -99,7 +99,7 @@ def test_launch_of_sixty_drones_sizes_itself_and_loses_no_member(tmp_path):
     assert mesh["processes"] == processes and mesh["agents_per_process"] == per
     for drone in range(1, 61):
         events = [r["event"] for r in read_records(tmp_path / "run" / "agents" / f"agent-{drone}" / "records.jsonl")]
-        assert "failed" not in events and events[-1] == "done", drone
+        assert "failed" not in events and events[-2:] == ["done", "outcome"], drone
 
 
 def _start_router(*extra: str) -> tuple[subprocess.Popen, str]:
@@ -179,4 +179,4 @@ def test_a_lone_agent_reports_the_members_that_never_joined(tmp_path):
     assert done.returncode == 3
     assert "members 1, 3 did not join within 1 s" in done.stderr
     records = (tmp_path / "o" / "agent-2" / "records.jsonl").read_text().splitlines()
-    assert json.loads(records[-1])["event"] == "failed"
+    assert [json.loads(r)["event"] for r in records[-2:]] == ["failed", "outcome"]  # (the process's exit last)
