@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from swarmsense.mission.results.timeline import time_factor, timeline, timeline_figure
+from swarmsense.mission.results.timeline import time_factor, timeline
+from swarmsense.mission.results.timeline_figure import timeline_figure
 
 
 def _events(drone: int, start: float, kinds: list[tuple[float, str]]) -> list[dict]:

@@ -27,7 +27,7 @@ from swarmsense.mission.model.grid import Grid, pad_cm
 from swarmsense.mission.model.mission_file import Mission, load_mission
 from swarmsense.mission.results.assemble import refresh_from_records
 from swarmsense.mission.results.mosaic import has_frames, mosaic_figure
-from swarmsense.mission.results.timeline import timeline_figure
+from swarmsense.mission.results.timeline_figure import timeline_figure
 from swarmsense.mission.results.truth_figure import truth_figure, truth_rows
 
 DPI = 110

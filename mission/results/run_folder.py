@@ -17,7 +17,6 @@ from swarmsense.mission.model.collective_plan import PlanningResult
 from swarmsense.mission.model.metrics import inefficiency, rss
 from swarmsense.mission.model.plans import epos_inputs
 from swarmsense.mission.model.power import power_model
-from swarmsense.mission.model.sensing_image import write_map_png
 
 
 def results_document(result: PlanningResult) -> dict[str, Any]:
@@ -68,6 +67,8 @@ def write_run_folder(result: PlanningResult, out: Path, epos_extra: dict[str, An
     """
     out.mkdir(parents=True, exist_ok=True)
     (out / "mission.toml").write_text(result.mission.effective_toml(), encoding="utf-8")
+    from swarmsense.mission.model.sensing_image import write_map_png  # PIL: only when a folder is written
+
     write_map_png(result.mission, out / "map.png")  # the map seen from above; cell 0 at the bottom-left
     plans_dir = out / "plans"
     plans_dir.mkdir(exist_ok=True)

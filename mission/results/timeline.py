@@ -5,18 +5,12 @@ Each drone's flight events (``takeoff``, ``cell-reached``, ``sensed``, ``holding
 run's time factor (the agents record it when they open the mesh) they become mission seconds
 from the swarm's first takeoff command, the same clock for every drone. ``mission_s`` is the
 span from that first takeoff to the last landing: what flying several drones at once shortens.
+The chart is ``timeline_figure``'s, apart, so that assembling a run never imports matplotlib.
 """
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any
-
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
-from matplotlib.patches import Patch
 
 STATE_COLOURS = {"flying": "#f2b134", "sensing": "#3a9c4a", "holding": "#b23aa8", "waiting-airspace": "#d9534f"}
 _NEXT_STATE = {"takeoff": "flying", "cell-reached": "sensing", "sensed": "flying", "holding": "holding",
@@ -63,28 +57,3 @@ def timeline(records: dict[int, list[dict[str, Any]]]) -> dict[str, Any]:
         if lane:
             lanes[str(drone)] = lane
     return {"mission_s": last_landing, "drones": lanes}
-
-
-def timeline_figure(path: Path, document: dict[str, Any]) -> Path:
-    """A Gantt-like chart: one row per drone, its flying, sensing and holding over mission time."""
-    lanes = (document.get("timeline") or {}).get("drones") or {}
-    drones = sorted(lanes, key=int)
-    fig, ax = plt.subplots(figsize=(9.5, 0.45 * max(len(drones), 3) + 1.4))
-    for row, drone in enumerate(drones):
-        for part in lanes[drone]:
-            ax.barh(row, part["to_s"] - part["from_s"], left=part["from_s"], height=0.6,
-                    color=STATE_COLOURS.get(part["state"], "#999999"))  # fmt: skip
-    ax.set_yticks(range(len(drones)), [f"drone {d}" for d in drones])
-    ax.invert_yaxis()
-    ax.set_xlabel("mission time (s, drone clock, from the first takeoff)")
-    mission_s = document.get("mission_s")
-    title = "who was in the air when" + (f": {mission_s:.0f} s from the first takeoff to the last landing"
-                                         if mission_s else "")  # fmt: skip
-    ax.set_title(title)
-    handles = [Patch(color=colour, label=state) for state, colour in STATE_COLOURS.items()]
-    ax.legend(handles=handles, fontsize=8, loc="lower right", ncols=3)
-    ax.grid(True, axis="x", alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
