@@ -259,3 +259,48 @@ async def test_beyond_loopback_the_view_serves_only_with_its_token():
     finally:
         await site.stop()
     assert WebView(dashboard, "127.0.0.1", 0).token is None  # on loopback: as before, no token
+
+
+async def test_with_a_deploy_profiles_certificate_the_view_serves_https_only(tmp_path):
+    import ssl
+
+    from swarmsense.mission.live.web import web_address
+    from swarmsense.transport.keys import KeySpace
+    from swarmsense.transport.security import Reach, write_profile
+
+    profile = write_profile(tmp_path / "profile", KeySpace("paper"), [1], Reach(["127.0.0.1"], [], []))
+    address = web_address("0.0.0.0:0", str(profile.folder / "router.pem"))  # its key: router-key.pem
+    dashboard = Dashboard("paper")
+    dashboard.feed(*_telemetry(1, 90, 21.0))
+    site = WebView.at(dashboard, address)
+    await site.start()
+    try:
+        assert site.url.startswith("https://") and site.token
+        trusting = ssl.create_default_context(cafile=str(profile.ca))
+        async with aiohttp.ClientSession() as http:
+            base = f"https://127.0.0.1:{site.port}"
+            async with http.get(f"{base}/state.json?token={site.token}", ssl=trusting) as response:
+                assert response.status == 200 and (await response.json())["drones"][0]["id"] == 1
+            async with http.get(f"{base}/", ssl=trusting) as response:
+                assert response.status == 401  # HTTPS does not replace the token
+            with pytest.raises(aiohttp.ClientError):  # plain HTTP: the server speaks TLS only
+                async with http.get(f"http://127.0.0.1:{site.port}/?token={site.token}") as response:
+                    await response.read()
+            with pytest.raises(aiohttp.ClientConnectorCertificateError):  # a client without the CA
+                async with http.get(f"{base}/?token={site.token}") as response:
+                    await response.read()
+    finally:
+        await site.stop()
+
+
+def test_a_missing_or_foreign_certificate_for_the_view_is_one_line_naming_the_flag(tmp_path):
+    from swarmsense.mission.live.web import web_address
+
+    with pytest.raises(WebError, match=r"--web-cert: .*nothing\.pem is not a file"):
+        web_address("8443", str(tmp_path / "nothing.pem"))
+    (tmp_path / "a.pem").write_text("not a certificate")
+    (tmp_path / "a-key.pem").write_text("not a key")
+    with pytest.raises(WebError, match="not a PEM certificate and its key"):
+        web_address("8443", str(tmp_path / "a.pem"))
+    with pytest.raises(WebError, match="--web-key needs --web-cert"):
+        web_address("8443", None, str(tmp_path / "a-key.pem"))

@@ -148,3 +148,13 @@ def example_mission(name: str = "paper.toml") -> Path:
     if not path.is_file():
         raise UsageError(f"{name}: not among the installed example missions ({path.parent})")
     return path
+
+
+def web_flags(parser: argparse.ArgumentParser, what: str) -> None:
+    """``--web`` and, for HTTPS, ``--web-cert``/``--web-key`` (``mission.live.web.web_address``)."""
+    parser.add_argument("--web", metavar="[HOST:]PORT", help=f"{what} (read-only; host 127.0.0.1)")
+    parser.add_argument(
+        "--web-cert", metavar="PEM",
+        help="serve --web over HTTPS with this certificate, e.g. a deploy profile's router.pem",
+    )  # fmt: skip
+    parser.add_argument("--web-key", metavar="PEM", help="its private key (default: NAME-key.pem beside NAME.pem)")

@@ -16,6 +16,7 @@ from swarmsense.mission.cli.common import (
     default_connect,
     exit_now,
     mesh_config_from,
+    web_flags,
     zenoh_flags,
 )
 from swarmsense.mission.model.mission_file import load_mission
@@ -23,7 +24,7 @@ from swarmsense.mission.model.mission_file import load_mission
 
 def cmd_watch(args: argparse.Namespace, console: Console) -> int:
     from swarmsense.mission.live.watch import WatchOptions, watch
-    from swarmsense.mission.live.web import WebError, parse_address
+    from swarmsense.mission.live.web import WebError, web_address
     from swarmsense.transport.keys import KeySpace
 
     if args.mission_id.endswith(".toml") and Path(args.mission_id).is_file():
@@ -37,7 +38,7 @@ def cmd_watch(args: argparse.Namespace, console: Console) -> int:
     if args.snapshot:
         console = Console(width=args.width, force_terminal=False, color_system=None)
     try:
-        web = parse_address(args.web) if args.web else None
+        web = web_address(args.web, args.web_cert, args.web_key) if args.web else None
         record = Path(args.record) if args.record else None
         options = WatchOptions(duration=args.duration, live=not args.snapshot, record=record, web=web)
         follow = watch(args.mission_id, config, console, options)
@@ -186,9 +187,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--record", metavar="FILE",
         help="record every message received: MCAP for FILE.mcap (Foxglove, Lichtblick), else JSON lines",
     )  # fmt: skip
-    watch.add_argument(
-        "--web", metavar="[HOST:]PORT", help="also serve the live view to browsers (read-only; host 127.0.0.1)"
-    )
+    web_flags(watch, "also serve the live view to browsers")
     # A client: a read-only observer reaches everything through the router or peer it connects to
     # (a peer without listen endpoints would get nothing routed through a router).
     zenoh_flags(watch, default_mode="client")

@@ -21,6 +21,7 @@ from swarmsense.mission.cli.common import (
     round_config,
     round_flags,
     time_factor,
+    web_flags,
     zenoh_flags,
     zenoh_mode,
 )
@@ -180,10 +181,10 @@ def _launch_options(args: argparse.Namespace, mission, out: Path, **overrides) -
     if not getattr(args, "no_record", False):
         settings["record"] = Path(args.record) if getattr(args, "record", None) else out / RECORDING
     if getattr(args, "web", None):
-        from swarmsense.mission.live.web import WebError, parse_address
+        from swarmsense.mission.live.web import WebError, web_address
 
         try:
-            settings["web"] = parse_address(args.web)
+            settings["web"] = web_address(args.web, args.web_cert, args.web_key)
         except WebError as exc:
             raise UsageError(str(exc)) from None
     settings.update(overrides)
@@ -314,7 +315,7 @@ async def _observed(mission, options, screen: _LaunchScreen) -> dict:
     from swarmsense.mission.swarm.launcher import launch
 
     dashboard = screen.dashboard
-    site = WebView(dashboard, *options.web) if options.web and dashboard is not None else None
+    site = WebView.at(dashboard, options.web) if options.web and dashboard is not None else None
     recorder = open_recorder(options.record, mission.mission.id) if options.record is not None else None
 
     def feed(key: str, value) -> None:
@@ -567,9 +568,7 @@ def _register_launch(sub: argparse._SubParsersAction) -> None:
         help="real Tellos: fly although this check of `fleet check` fails (reachable, state, sdk, serial, battery, "
         "temperature, wifi, video, pad)",
     )  # fmt: skip
-    launch.add_argument(
-        "--web", metavar="[HOST:]PORT", help="serve the live view to browsers meanwhile (read-only; host 127.0.0.1)"
-    )
+    web_flags(launch, "serve the live view to browsers meanwhile")
     zenoh_flags(launch)
     round_flags(launch)
     launch.set_defaults(handler=cmd_launch)

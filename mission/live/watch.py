@@ -19,7 +19,7 @@ from rich.live import Live
 
 from swarmsense.mission.live.dashboard import Dashboard
 from swarmsense.mission.live.mcap_recording import McapRecorder, recorded_messages
-from swarmsense.mission.live.web import WebView
+from swarmsense.mission.live.web import WebAddress, WebView
 from swarmsense.mission.results.records import RecordWriter, read_records
 from swarmsense.transport.bridge import Inbox, Mesh
 from swarmsense.transport.config import MeshConfig
@@ -46,7 +46,7 @@ class WatchOptions:
     live: bool = True
     """Redraw the view in place (False: only the final snapshot)."""
     record: Path | None = None
-    web: tuple[str, int] | None = None
+    web: WebAddress | None = None
 
 
 async def watch(
@@ -57,12 +57,12 @@ async def watch(
     ``record``: every message received is appended to this file as it arrives (a cloud-side
     recording of a deployment): MCAP if its name ends in ``.mcap`` (``McapRecorder``, with the
     plans and the operator's commands too), else JSON lines (``recording`` records, ``Recorder``).
-    ``web``: (host, port) of the browser view (``WebView``) served meanwhile on this loop.
+    ``web``: where the browser view (``WebView``) served meanwhile on this loop.
     """
     options = options or WatchOptions()
     record, web = options.record, options.web
     dashboard = Dashboard(mission_id)
-    site = WebView(dashboard, *web) if web is not None else None
+    site = WebView.at(dashboard, web) if web is not None else None
     if site is not None:
         await site.start()  # (a port in use fails here, before anything else started)
         console.print(f"web view: {site.url}", markup=False, highlight=False)

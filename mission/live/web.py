@@ -11,7 +11,9 @@ Read-only: it serves what the ``Dashboard`` knows and sends nothing to the mesh.
 Bound to anything but loopback, the view serves only with its token: a random one unless given,
 carried by the URL it prints (``?token=...``) and kept by the page for ``/events`` and the
 pictures; compared in constant time; without it: 401. (A mission's live positions and pictures
-are not for whoever reaches the port.)
+are not for whoever reaches the port.) Given a certificate and its key (``--web-cert``, e.g. a
+deploy profile's ``router.pem``), it serves HTTPS only: the token then never crosses the network
+in clear.
 
 Each browser has a bounded queue: one that does not keep up (a slow link, a tab that never
 reads) is dropped, never waited for, so 100 clients cost the mesh side nothing but the copies.
@@ -26,8 +28,11 @@ import ipaddress
 import json
 import secrets
 import socket
+import ssl
 import time
+from dataclasses import dataclass
 from importlib import resources
+from pathlib import Path
 from typing import Any
 
 from aiohttp import web
@@ -56,6 +61,50 @@ def parse_address(text: str) -> tuple[str, int]:
     return host, int(port)
 
 
+@dataclass(frozen=True)
+class WebAddress:
+    """Where the view listens and, for HTTPS, the certificate it proves itself with and its key."""
+
+    host: str
+    port: int
+    certificate: Path | None = None
+    key: Path | None = None
+
+
+def web_address(text: str, certificate: str | None = None, key: str | None = None) -> WebAddress:
+    """``--web [HOST:]PORT`` with ``--web-cert``/``--web-key``; the key defaults to the deploy
+    profile's naming (``router.pem`` -> ``router-key.pem`` beside it). Checked now (``tls_context``):
+    a bad certificate is the operator's one-line mistake before the mission, not after it starts."""
+    host, port = parse_address(text)
+    if certificate is None:
+        if key is not None:
+            raise WebError("--web-key needs --web-cert (the certificate the key belongs to)")
+        return WebAddress(host, port)
+    cert_path = Path(certificate)
+    key_path = Path(key) if key is not None else cert_path.with_name(f"{cert_path.stem}-key{cert_path.suffix}")
+    address = WebAddress(host, port, cert_path, key_path)
+    tls_context(address)
+    return address
+
+
+def tls_context(address: WebAddress) -> ssl.SSLContext | None:
+    """The server side of HTTPS (TLS 1.2 or later) for ``address``, None for plain HTTP."""
+    if address.certificate is None or address.key is None:
+        return None
+    for flag, path in (("--web-cert", address.certificate), ("--web-key", address.key)):
+        if not path.is_file():
+            raise WebError(f"{flag}: {path} is not a file")
+    context = ssl.create_default_context(ssl.Purpose.CLIENT_AUTH)
+    context.minimum_version = ssl.TLSVersion.TLSv1_2
+    try:
+        context.load_cert_chain(address.certificate, address.key)
+    except (ssl.SSLError, ValueError) as exc:
+        raise WebError(
+            f"--web-cert {address.certificate} with key {address.key}: not a PEM certificate and its key ({exc})"
+        ) from None
+    return context
+
+
 def is_loopback(host: str) -> bool:
     """Whether ``host`` is this machine only (127.0.0.0/8, ::1, localhost)."""
     try:
@@ -78,10 +127,17 @@ class WebView:
     """Serves ``dashboard`` over HTTP until ``stop``; ``notify`` after each sample fed to it."""
 
     def __init__(
-        self, dashboard: Dashboard, host: str = "127.0.0.1", port: int = 8080, token: str | None = None
+        self,
+        dashboard: Dashboard,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        token: str | None = None,
+        tls: ssl.SSLContext | None = None,
     ) -> None:
         self.dashboard = dashboard
         self.host, self.port = host, port
+        self.tls = tls
+        """HTTPS when set (``tls_context``): the only way the view is served then."""
         self.token = token if token is not None else (None if is_loopback(host) else secrets.token_urlsafe(18))
         """What a request must carry (``?token=``) to be served; None on loopback."""
         self.refused = 0
@@ -95,9 +151,14 @@ class WebView:
         self._ticker: asyncio.Task | None = None
         self._page = page()
 
+    @classmethod
+    def at(cls, dashboard: Dashboard, address: WebAddress) -> WebView:
+        return cls(dashboard, address.host, address.port, tls=tls_context(address))
+
     @property
     def url(self) -> str:
-        return f"http://{self.host}:{self.port}/" + (f"?token={self.token}" if self.token else "")
+        scheme = "https" if self.tls is not None else "http"
+        return f"{scheme}://{self.host}:{self.port}/" + (f"?token={self.token}" if self.token else "")
 
     @web.middleware
     async def _guard(self, request: web.Request, handler: Any) -> web.StreamResponse:
@@ -116,7 +177,7 @@ class WebView:
         app.router.add_get("/frame/{drone:\\d+}.jpg", self._frame)
         self._runner = web.AppRunner(app, access_log=None, handle_signals=False)
         await self._runner.setup()
-        site = web.TCPSite(self._runner, self.host, self.port)
+        site = web.TCPSite(self._runner, self.host, self.port, ssl_context=self.tls)
         try:
             await site.start()
         except OSError as exc:

@@ -24,7 +24,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 from swarmsense.agents.mesh_bus import RoundConfig
 from swarmsense.drivers.clock import ClockError, SharedClock
@@ -40,6 +40,9 @@ from swarmsense.transport.envelope import EnvelopeError, decode
 from swarmsense.transport.folder_receipts import Receipts
 from swarmsense.transport.keys import KeySpace
 from swarmsense.transport.membership import Membership
+
+if TYPE_CHECKING:  # (aiohttp: only a launch with --web imports it)
+    from swarmsense.mission.live.web import WebAddress
 
 LOOPBACK_ANY_PORT = "tcp/127.0.0.1:0"
 
@@ -175,8 +178,8 @@ class LaunchOptions:
     record: Path | None = None
     """Where ``run_launch`` records what the mesh carried about the drones (``watch --record``'s
     formats: MCAP for ``.mcap``): telemetry, events, pictures, plans, operator commands, membership."""
-    web: tuple[str, int] | None = None
-    """(host, port) of the live view in a browser, served while the mission runs (``run_launch``)."""
+    web: WebAddress | None = None
+    """Where the live view is served to browsers while the mission runs (``run_launch``)."""
     shared_clock: bool = True
     """An emulated fleet's drone time is one clock (``drivers.clock``) that a stalled process
     holds: the factor asked is a target. False: each process keeps real time x the factor."""
