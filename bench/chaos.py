@@ -17,13 +17,21 @@ emulator's log is the truth):
 
 A run that breaks one is printed with its seed and kept (``--keep DIR`` keeps every run).
 
-Usage: .venv/bin/python bench/chaos.py [--runs 20] [--seed 1] [--speed 50] [--json FILE] [--keep DIR]
+``--netns N`` adds N runs of the three-host setup (``deploy/netns-demo.sh``, as root): the link
+between site A and the cloud cut for a drawn 2-15 s, a drawn 0-6 s after the last takeoff.
+Judged by the demo's own checks (``deploy/netns_check.py``: every agent exited 0, every drone on
+the ground, no conflict, the cloud's recording and report whole), and here: no traceback in any
+log, no namespace and no process of the run left.
+
+Usage: .venv/bin/python bench/chaos.py [--runs 20] [--seed 1] [--speed 50] [--netns 0] [--json FILE]
+[--markdown FILE] [--keep DIR]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import random
 import shutil
 import subprocess
@@ -38,7 +46,9 @@ from rich.console import Console
 from rich.progress import track
 from rich.table import Table
 
-PAPER = Path(__file__).resolve().parents[1] / "examples" / "paper.toml"
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = ROOT / "examples" / "paper.toml"
+NETNS_DEMO = ROOT / "deploy" / "netns-demo.sh"
 CLI = [sys.executable, "-m", "swarmsense"]
 DRONES = list(range(1, 11))
 RESERVE = 15
@@ -90,6 +100,7 @@ class Outcome:
     final_inefficiency: float | None
     wall_s: float
     broken: list[str]
+    three_hosts: bool = False
 
 
 def _mission(folder: Path, at_once: bool) -> Path:
@@ -244,12 +255,80 @@ def _json(path: Path) -> dict | None:
         return None
 
 
+# ------------------------------------------------------------------------------ three hosts
+def draw_cut(seed: int) -> tuple[float, float]:
+    """(how long the link is cut, seconds from the last takeoff to the cut), from ``seed``."""
+    rng = random.Random(seed)
+    return round(rng.uniform(2, 15), 1), round(rng.uniform(0, 6), 1)
+
+
+def _namespaces() -> set[str]:
+    listed = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True, timeout=10).stdout
+    return {line.split()[0] for line in listed.splitlines() if line.strip()}
+
+
+def fly_netns(seed: int, work: Path) -> Outcome:
+    """One run of the three-host demo with a drawn cut, judged."""
+    cut_s, after = draw_cut(seed)
+    before = _namespaces()
+    env = {**os.environ, "PYTHON": sys.executable, "CUT_S": f"{cut_s:g}", "CUT_AFTER": f"{after:g}"}
+    began = time.monotonic()
+    try:
+        done = subprocess.run(["bash", str(NETNS_DEMO), str(work)], capture_output=True, text=True, timeout=900,
+                              env=env)  # fmt: skip
+        code, said = done.returncode, done.stdout + done.stderr
+    except subprocess.TimeoutExpired as exc:
+        code, said = None, str(exc.stdout or "")
+    wall = time.monotonic() - began
+    time.sleep(0.5)
+    broken = [line.strip() for line in said.splitlines() if "FAIL" in line][:4]
+    if code != 0:
+        broken.append(f"exit {code}, expected 0")
+    for log in work.glob("logs/*.log"):
+        text = log.read_text(encoding="utf-8", errors="replace")
+        if "Traceback" in text or "never retrieved" in text:
+            broken.append(f"{log.name}: a traceback")
+    left = _namespaces() - before
+    if left:
+        broken.append(f"namespaces left: {sorted(left)}")
+    if _processes_of(work):
+        broken.append(f"processes left: {_processes_of(work)[:3]}")
+    cloud = _json(work / "cloud" / "results.json") or {}  # (the cloud's results, from its recording)
+    return Outcome(seed, True, False, [f"cut site A<->cloud {cut_s:g} s, {after:g} s after the last takeoff"], code,
+                   cloud.get("final_inefficiency"), round(wall, 1), broken, three_hosts=True)  # fmt: skip
+
+
+def _flight(o: Outcome) -> str:
+    if o.three_hosts:
+        return "three hosts"
+    return ("ten at once" if o.at_once else "one at a time") + (", greedy" if o.greedy else "")
+
+
+def _percent(share: float | None) -> str:
+    return "-" if share is None else f"{100 * share:.1f} %"
+
+
+def markdown(outcomes: list[Outcome], seed: int) -> str:
+    """The runs as a Markdown table, every fault in full."""
+    broken = sum(1 for o in outcomes if o.broken)
+    head = "| seed | flight | faults | exit | final ineff. | wall s | broken |"
+    lines = [f"{len(outcomes)} runs from seed {seed}, {broken} broke an invariant.", "", head, "|---" * 7 + "|"]
+    for o in outcomes:
+        ineff = _percent(o.final_inefficiency)
+        faults = "<br>".join(f"`{f}`" for f in o.faults)
+        lines.append(f"| {o.seed} | {_flight(o)} | {faults} | {o.code} | {ineff} | {o.wall_s:.0f} | "
+                     f"{'; '.join(o.broken) or '-'} |")  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--runs", type=int, default=20)
     parser.add_argument("--seed", type=int, default=1, help="run k draws from seed * 1000 + k")
     parser.add_argument("--speed", type=float, default=50.0)
+    parser.add_argument("--netns", type=int, default=0, help="and this many three-host runs with a cut link (root)")
     parser.add_argument("--json", type=Path)
+    parser.add_argument("--markdown", type=Path, help="also write the table of runs here (the docs' campaign table)")
     parser.add_argument("--keep", type=Path, help="keep every run's folder here (broken runs are kept anyway)")
     args = parser.parse_args()
     console = Console()
@@ -271,19 +350,31 @@ def main() -> int:
             console.print(f"[red]seed {run.seed}[/red] ({folder}): " + "; ".join(broken), markup=True)
         elif args.keep is None:
             shutil.rmtree(folder, ignore_errors=True)
-    table = Table(title=f"chaos: {args.runs} runs from seed {args.seed}")
+    for k in track(range(args.netns), description="three hosts", console=console):
+        seed = args.seed * 1000 + 500 + k
+        folder = keep / f"netns-{seed}"
+        shutil.rmtree(folder, ignore_errors=True)
+        folder.mkdir(parents=True)
+        outcome = fly_netns(seed, folder / "run")
+        outcomes.append(outcome)
+        if outcome.broken:
+            console.print(f"[red]seed {seed}[/red] ({folder}): " + "; ".join(outcome.broken), markup=True)
+        elif args.keep is None:
+            shutil.rmtree(folder, ignore_errors=True)
+    table = Table(title=f"chaos: {len(outcomes)} runs from seed {args.seed}")
     for column in ("seed", "flight", "faults", "exit", "final ineff.", "wall s", "broken"):
         table.add_column(column)
     for o in outcomes:
-        ineff = "-" if o.final_inefficiency is None else f"{100 * o.final_inefficiency:.1f} %"
-        flight = ("ten at once" if o.at_once else "one at a time") + (", greedy" if o.greedy else "")
-        table.add_row(str(o.seed), flight, "\n".join(o.faults), str(o.code), ineff, f"{o.wall_s:.0f}",
+        ineff = _percent(o.final_inefficiency)
+        table.add_row(str(o.seed), _flight(o), "\n".join(o.faults), str(o.code), ineff, f"{o.wall_s:.0f}",
                       "\n".join(o.broken) or "-")  # fmt: skip
     console.print(table)
     broken = sum(1 for o in outcomes if o.broken)
     console.print(f"{broken} of {len(outcomes)} runs broke an invariant; runs kept in {keep}")
     if args.json:
         args.json.write_text(json.dumps([asdict(o) for o in outcomes], indent=1) + "\n")
+    if args.markdown:
+        args.markdown.write_text(markdown(outcomes, args.seed))
     return 1 if broken else 0
 
 

@@ -17,13 +17,15 @@
 # (deploy/netns_check.py) and tears everything down. Exit 0 when every check passes.
 #
 # Usage (as root): deploy/netns-demo.sh [WORKDIR]     environment: PYTHON (a Python with swarmsense
-# installed; default python3), SPEED (x10), CUT_S (8: longer than the 2 s lease + the 3 s confirmation)
+# installed; default python3), SPEED (x10), CUT_S (8: longer than the 2 s lease + the 3 s confirmation),
+# CUT_AFTER (1: seconds from the last takeoff to the cut; bench/chaos.py draws both)
 set -euo pipefail
 
 HERE="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 PYTHON="${PYTHON:-python3}"
 SPEED="${SPEED:-10}"
 CUT_S="${CUT_S:-8}"
+CUT_AFTER="${CUT_AFTER:-1}"
 WORK="${1:-$(mktemp -d /tmp/swarmsense-netns.XXXXXX)}"
 MISSION="$HERE/netns-mission.toml"
 TAG="ss$(( $$ % 100000 ))"
@@ -157,7 +159,7 @@ say "planning across the three hosts, then flying"
 for k in 1 2 3 4 5 6 7; do
   wait_for "$WORK/agents/agent-$k/records.jsonl" '"kind": "takeoff"' 120
 done
-sleep 1
+sleep "$CUT_AFTER"
 CUT_AT=$(date +%s.%N)
 say "cutting the link site A <-> cloud for ${CUT_S} s"
 ip -n "$CLOUD" link set "${TAG}ca" down
