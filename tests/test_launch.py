@@ -66,6 +66,7 @@ def test_launch_with_one_process_per_drone_equals_plan(planned, tmp_path):
         events = [e for e in (json.loads(line)["event"] for line in lines) if e != "telemetry"]
         assert events[:4] == ["planned", "mesh-open", "round", "joined"] and events[-2:] == ["done", "outcome"]
         assert events.count("iteration") == 40
+        assert json.loads(lines[-1])["peak_rss_mb"] > 20  # what the process weighed, for the bench
 
 
 @pytest.mark.slow

@@ -19,6 +19,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import resource
 import signal
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -246,7 +247,8 @@ class AgentProcess:
             # (Awaited: a cancelled gather left alone is "exception never retrieved" at exit.)
             with contextlib.suppress(asyncio.CancelledError):  # (a second stop: go on to the sweep)
                 await asyncio.gather(feeding, *([follower] if follower is not None else []), return_exceptions=True)
-            self.log_all("outcome", code=self.outcome.code, message=self.outcome.message)
+            peak_mb = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)  # (what a device pays)
+            self.log_all("outcome", code=self.outcome.code, message=self.outcome.message, peak_rss_mb=peak_mb)
             for feed in self.feeds.values():
                 feed.sweep()  # the last lines (the process's outcome), and the whole folder once more
             await self._confirm_folders()
