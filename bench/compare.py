@@ -6,8 +6,9 @@ files from ``git archive`` and its own virtual environment, kept in ``~/.cache/s
 then measures both, turn about (base, this checkout, base, ...), ``--repeat`` times:
 
 * ``help``: ``swarmsense --help``, wall time and peak memory of the process;
-* ``agent``: one agent process of a one-drone mission with ``--plan-only``, start to exit (its
-  imports, its Zenoh session, planning alone): what a device pays before its first flight;
+* ``agent``: one agent process of a one-drone mission with ``--plan-only``: its start-up (spawned
+  to its ``mesh-open`` record: imports, plans, the Zenoh session), its peak memory over the
+  whole run, and the run start to exit (``run_s``: planning alone, then its end);
 * ``epos``: EPOS in one process, 1,000 agents x 16 plans x 100 dims x 40 iterations on the
   in-memory bus (``bench/epos_inprocess.py``'s problem), wall time and peak memory;
 * ``mesh``: ``launch examples/paper.toml --plan-only``, the paper's 10 agents in 10 processes
@@ -43,9 +44,9 @@ PARTS = ("help", "agent", "epos", "mesh")
 EPOS_CODE = """
 import json, resource, sys, time
 import numpy as np
-from swarmsense.agents.memory_bus import MemoryBus
-from swarmsense.agents.params import EposParams
-from swarmsense.agents.run import build_agents
+from {prefix}agents.memory_bus import MemoryBus
+from {prefix}agents.params import EposParams
+from {prefix}agents.run import build_agents
 rng = np.random.default_rng(2026)
 plans = [rng.normal(size=(16, 100)) for _ in range(1000)]
 scores = [np.zeros(16) for _ in range(1000)]
@@ -64,6 +65,16 @@ class Side:
     name: str
     tree: Path
     python: Path
+
+    @property
+    def cli(self) -> list[str]:
+        """Its console script (older versions have no ``python -m swarmsense``)."""
+        return [str(self.python.parent / "swarmsense")]
+
+    @property
+    def prefix(self) -> str:
+        """Where its modules live: ``swarmsense.agents`` now, top-level ``agents`` before the package."""
+        return "swarmsense." if (self.tree / "swarmsense").is_dir() else ""
 
 
 def prepare_base(commit: str, console: Console) -> Side:
@@ -116,17 +127,20 @@ def _one_drone(side: Side, folder: Path) -> Path:
 
 
 def measure(side: Side, part: str, work: Path) -> dict[str, float]:
-    cli = [str(side.python), "-m", "swarmsense"]
+    cli = side.cli
     if part == "help":
         wall, peak, _ = _run([*cli, "--help"], work)
         return {"s": wall, "mb": peak}
     if part == "agent":
         mission = _one_drone(side, work)
         out = work / f"agent-{time.monotonic_ns()}"
+        spawned = time.time()
         wall, peak, _ = _run([*cli, "agent", str(mission), "--drone", "1", "--plan-only", "--out", str(out)], work)
-        return {"s": wall, "mb": peak}
+        records = [json.loads(line) for line in (out / "agent-1" / "records.jsonl").read_text().splitlines()]
+        opened = next(r["time"] for r in records if r["event"] == "mesh-open")
+        return {"s": opened - spawned, "mb": peak, "run_s": wall}
     if part == "epos":
-        wall, peak, text = _run([str(side.python), "-c", EPOS_CODE], work)
+        wall, peak, text = _run([str(side.python), "-c", EPOS_CODE.replace("{prefix}", side.prefix)], work)
         result = json.loads(text.strip().splitlines()[-1])
         return {"s": result["s"], "mb": peak, "selected": hash(tuple(result["selected"]))}
     out = work / f"mesh-{time.monotonic_ns()}"

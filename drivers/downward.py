@@ -14,9 +14,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
-from PIL import Image
+
+if TYPE_CHECKING:  # (PIL itself when a scene is made: a flight that only needs ``axes`` goes without)
+    from PIL import Image
 
 DOWNWARD_SIZE = (320, 240)
 FLOOR_GREY = 128
@@ -42,6 +45,8 @@ class CameraScene:
     """``image`` as a PIL image, made once: every frame is an affine crop of it."""
 
     def __post_init__(self) -> None:
+        from PIL import Image
+
         object.__setattr__(self, "picture", Image.fromarray(self.image, mode="L"))
 
     def cm_per_px(self, height_cm: float) -> tuple[float, float]:
@@ -73,6 +78,8 @@ def render_downward(
     origin_y = y_cm - du_y * width / 2 - dv_y * height / 2
     a, b, c = du_x * px_per_cm_x, dv_x * px_per_cm_x, origin_x * px_per_cm_x
     d, e, f = -du_y * px_per_cm_y, -dv_y * px_per_cm_y, (scene.height_cm - origin_y) * px_per_cm_y
+    from PIL import Image
+
     picture = scene.picture.transform(
         (width, height), Image.Transform.AFFINE, (a, b, c, d, e, f), resample=Image.Resampling.BILINEAR,
         fillcolor=FLOOR_GREY,

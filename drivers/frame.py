@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import io
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import numpy as np
+if TYPE_CHECKING:  # (an annotation only: who makes a frame has numpy already)
+    import numpy as np
 
 MAX_FRAME_BYTES = 60 * 1024
 """The largest JPEG a frame may be on the mesh (a 320x240 grey frame is 5-10 kB at quality 75),

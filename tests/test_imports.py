@@ -14,23 +14,28 @@ import pytest
 
 pytestmark = pytest.mark.slow  # a fresh interpreter per module
 
-HEAVY = ("matplotlib", "aiohttp", "mcap", "cryptography", "hypothesis", "av", "PIL")
+HEAVY = ("matplotlib", "aiohttp", "mcap", "cryptography", "hypothesis", "av", "PIL", "djitellopy")
 
 
-def _heavy_after(module: str) -> list[str]:
-    code = f"import json, sys; import {module}; print(json.dumps([m for m in {HEAVY!r} if m in sys.modules]))"
+def _heavy_after(module: str, more: tuple[str, ...] = ()) -> list[str]:
+    """The heavy modules a fresh interpreter holds after importing ``module``."""
+    heavy = HEAVY + more
+    code = f"import json, sys; import {module}; print(json.dumps([m for m in {heavy!r} if m in sys.modules]))"
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
     return json.loads(done.stdout)
 
 
-@pytest.mark.parametrize(
-    "module",
-    ["swarmsense.mission.cli", "swarmsense.mission.model.mission_file", "swarmsense.agents.run"],
-)
-def test_the_command_line_and_the_pure_model_import_nothing_heavy(module):
+def test_the_command_line_imports_only_argparse_and_rich_until_a_command_runs():
+    # `swarmsense --help` and a mistyped command pay for no numerics, validation or mesh either.
+    assert _heavy_after("swarmsense.mission.cli", ("numpy", "pydantic", "zenoh")) == []
+
+
+@pytest.mark.parametrize("module", ["swarmsense.mission.model.mission_file", "swarmsense.agents.run"])
+def test_the_pure_model_and_epos_import_nothing_heavy(module):
     assert _heavy_after(module) == []
 
 
-def test_an_agent_process_imports_no_plotting_web_recording_or_certificates():
-    # djitellopy imports PyAV itself (its video reader), so a process that drives a Tello has it.
-    assert set(_heavy_after("swarmsense.mission.swarm.agent_process")) <= {"av", "PIL"}
+def test_an_agent_process_imports_no_plotting_web_recording_or_drivers_until_it_flies():
+    # djitellopy (and PyAV, which it imports for its video reader) come with the first drone
+    # connected: planning, and a plan-only agent, go without.
+    assert _heavy_after("swarmsense.mission.swarm.agent_process") == []

@@ -13,9 +13,10 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
-import zenoh
+if TYPE_CHECKING:  # (imported by to_zenoh: the command line reads these values without Zenoh)
+    import zenoh
 
 Mode = Literal["peer", "client", "router"]
 
@@ -50,6 +51,8 @@ class MeshConfig:
     settings: dict[str, Any] = field(default_factory=dict)
 
     def to_zenoh(self) -> zenoh.Config:
+        import zenoh
+
         if self.config_file is not None:
             try:
                 config = zenoh.Config.from_file(str(self.config_file))

@@ -11,13 +11,8 @@ from collections.abc import Sequence
 
 from rich.console import Console
 
-from swarmsense.agents.agent import NoPlanSelectable
-from swarmsense.agents.properties import PropertiesError
 from swarmsense.mission.cli import fleet, operator, planning, swarm
 from swarmsense.mission.cli.common import UsageError
-from swarmsense.mission.model.mission_file import MissionError
-from swarmsense.transport.bridge import MeshError
-from swarmsense.transport.config import MeshConfigError
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -33,6 +28,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     args.argv = list(sys.argv[1:] if argv is None else argv)  # the words as given (a re-run elsewhere needs them)
+    # The errors a command can end with, imported once it is known to run (not for `--help`):
+    from swarmsense.agents.agent import NoPlanSelectable
+    from swarmsense.agents.properties import PropertiesError
+    from swarmsense.mission.model.mission_file import MissionError
+    from swarmsense.transport.bridge import MeshError
+    from swarmsense.transport.config import MeshConfigError
+
     console = Console()
     errors = Console(stderr=True)
     try:

@@ -13,7 +13,6 @@ from rich.table import Table
 
 from swarmsense.drivers.base import ACCESS_POINT
 from swarmsense.mission.cli.common import UsageError
-from swarmsense.mission.model.mission_file import MissionError, load_mission
 
 
 def cmd_station(args: argparse.Namespace, console: Console) -> int:
@@ -45,6 +44,7 @@ def cmd_station(args: argparse.Namespace, console: Console) -> int:
 def cmd_scan(args: argparse.Namespace, console: Console) -> int:
     from swarmsense.drivers.probe import ScanError, SdkProbe, parse_targets
     from swarmsense.mission.model.fleet_toml import write_fleet
+    from swarmsense.mission.model.mission_file import MissionError
 
     try:
         hosts = parse_targets(args.target)
@@ -97,6 +97,7 @@ def skipped_checks(names: list[str]) -> set[str]:
 
 
 def cmd_check(args: argparse.Namespace, console: Console) -> int:
+    from swarmsense.mission.model.mission_file import load_mission
     from swarmsense.mission.swarm.fleet_check import check_fleet
 
     mission = load_mission(args.mission)

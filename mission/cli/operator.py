@@ -19,12 +19,12 @@ from swarmsense.mission.cli.common import (
     web_flags,
     zenoh_flags,
 )
-from swarmsense.mission.model.mission_file import load_mission
 
 
 def cmd_watch(args: argparse.Namespace, console: Console) -> int:
     from swarmsense.mission.live.watch import WatchOptions, watch
     from swarmsense.mission.live.web import WebError, web_address
+    from swarmsense.mission.model.mission_file import load_mission
     from swarmsense.transport.keys import KeySpace
 
     if args.mission_id.endswith(".toml") and Path(args.mission_id).is_file():
@@ -141,6 +141,7 @@ def cmd_land_all(args: argparse.Namespace, console: Console) -> int:
 
 
 def cmd_deploy_secure(args: argparse.Namespace, console: Console) -> int:
+    from swarmsense.mission.model.mission_file import load_mission
     from swarmsense.transport.keys import KeySpace
     from swarmsense.transport.security import Reach, write_profile
 

@@ -11,14 +11,14 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
-from swarmsense.agents.outputs import write_outputs
-from swarmsense.agents.properties import load_experiment
-from swarmsense.agents.run import run_epos
 from swarmsense.mission.cli.common import UsageError, example_mission, progress_bars
-from swarmsense.mission.model.mission_file import MissionError, load_mission
 
 
 def cmd_epos(args: argparse.Namespace, console: Console) -> int:
+    from swarmsense.agents.outputs import write_outputs
+    from swarmsense.agents.properties import load_experiment
+    from swarmsense.agents.run import run_epos
+
     conf = Path(args.conf)
     workdir = Path(args.datasets).resolve() if args.datasets else (conf.parent if args.relative else Path.cwd())
     experiment = load_experiment(conf, workdir, java_compat=args.java_compat)
@@ -70,6 +70,7 @@ def totals_line(document: dict) -> str:
 
 def cmd_plan(args: argparse.Namespace, console: Console) -> int:
     from swarmsense.mission.model.collective_plan import plan_mission
+    from swarmsense.mission.model.mission_file import load_mission
     from swarmsense.mission.results.run_folder import write_run_folder
 
     mission = load_mission(args.mission)
@@ -87,6 +88,8 @@ def cmd_plan(args: argparse.Namespace, console: Console) -> int:
 
 def cmd_init(args: argparse.Namespace, console: Console) -> int:
     """Write the annotated paper mission to start from; an existing file is kept unless ``--force``."""
+    from swarmsense.mission.model.mission_file import MissionError, load_mission
+
     target = Path(args.file)
     if target.exists() and not args.force:
         raise UsageError(f"{target} exists; give --force to overwrite it")
@@ -159,6 +162,7 @@ def cmd_report(args: argparse.Namespace, console: Console) -> int:
 def _rebuild(run_dir: Path, recording: Path, mission_file: str | None, console: Console) -> None:
     """Put ``run_dir`` together from ``recording`` where the agents' records are not there."""
     from swarmsense.mission.live.rebuild import RebuildError, rebuild_run
+    from swarmsense.mission.model.mission_file import MissionError, load_mission
     from swarmsense.mission.results.assemble import IncompleteRun
 
     source = Path(mission_file) if mission_file else run_dir / "mission.toml"
@@ -174,6 +178,7 @@ def _rebuild(run_dir: Path, recording: Path, mission_file: str | None, console: 
 
 
 def cmd_calibrate(args: argparse.Namespace, console: Console) -> int:
+    from swarmsense.mission.model.mission_file import load_mission
     from swarmsense.mission.model.power import power_model
     from swarmsense.mission.results.calibration import CalibrationError, calibrate, calibrated_mission
 

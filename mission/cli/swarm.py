@@ -8,6 +8,7 @@ import asyncio
 import contextlib
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
@@ -25,17 +26,16 @@ from swarmsense.mission.cli.common import (
     zenoh_flags,
     zenoh_mode,
 )
-from swarmsense.mission.cli.fleet import skipped_checks
-from swarmsense.mission.cli.planning import summary_table, totals_line
-from swarmsense.mission.model.grid import pad_cm
-from swarmsense.mission.model.mission_file import load_mission
-from swarmsense.mission.swarm.launcher import LaunchOptions
+
+if TYPE_CHECKING:  # (each command imports what it runs: `--help` and the agent pay for nothing else)
+    from swarmsense.mission.swarm.launcher import LaunchOptions
 
 RECORDING = "recording.mcap"
 """What ``launch`` and ``demo`` record into, in the run folder (unless ``--record``/``--no-record``)."""
 
 
 def cmd_demo(args: argparse.Namespace, console: Console) -> int:
+    from swarmsense.mission.model.mission_file import load_mission
     from swarmsense.mission.swarm.launcher import LaunchOptions, auto_agents_per_process
 
     path = example_mission("paper.toml")
@@ -106,6 +106,7 @@ def _attach_clock(spec: str):
 
 
 def cmd_agent(args: argparse.Namespace, console: Console) -> int:
+    from swarmsense.mission.model.mission_file import load_mission
     from swarmsense.mission.swarm.agent_process import AgentOptions, run_agents_blocking
     from swarmsense.mission.swarm.children import die_with_parent
 
@@ -238,6 +239,8 @@ def _print_layout(mission, options, console: Console, title: str) -> None:
     console.print(layout, soft_wrap=True, markup=False, highlight=False)
     _warn_pace(mission, options, title)
     if mission.pads_laid_out:
+        from swarmsense.mission.model.grid import pad_cm
+
         where = {d: pad_cm(mission, d) for d in mission.pads_laid_out}
         pads = ", ".join(f"{d}: ({x:g}, {y:g})" for d, (x, y) in where.items())
         console.print(
@@ -338,6 +341,8 @@ async def _observed(mission, options, screen: _LaunchScreen) -> dict:
 
 def _print_results(mission, document: dict, console: Console, title: str, flying: bool) -> int:
     """The tables and totals of a completed launch; its exit code (4 if a flight failed)."""
+    from swarmsense.mission.cli.planning import summary_table, totals_line
+
     iterations, members = mission.epos.iterations, len(mission.fleet.ids)
     console.print(summary_table(f"{title}: {members} agents over Zenoh", document))
     if flying:
@@ -399,6 +404,9 @@ def _flight_table(title: str, document: dict) -> Table:
 
 
 def cmd_launch(args: argparse.Namespace, console: Console) -> int:
+    from swarmsense.mission.cli.fleet import skipped_checks
+    from swarmsense.mission.model.mission_file import load_mission
+
     mission = load_mission(args.mission)
     out = Path(args.out) if args.out else Path("runs") / f"{mission.mission.id}-launch"
     options = _launch_options(args, mission, out)
@@ -434,6 +442,7 @@ def cmd_emulate(args: argparse.Namespace, console: Console) -> int:
     from swarmsense.mission.swarm.children import die_with_parent
 
     die_with_parent()
+    from swarmsense.mission.model.mission_file import load_mission
     from swarmsense.mission.swarm.emulated_fleet import (
         FaultSpecError,
         airspace_limits,

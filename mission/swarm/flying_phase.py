@@ -15,12 +15,11 @@ import json
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from swarmsense.drivers.base import Drone, DroneError
 from swarmsense.drivers.clock import Clock
 from swarmsense.drivers.frame import Frame
-from swarmsense.drivers.tello import TelloDrone, TelloLink, TelloTiming
 from swarmsense.mission.flight.deconflict import Trip as Claimed
 from swarmsense.mission.flight.deconflict import TripRoute, trip_spans
 from swarmsense.mission.flight.executor import (
@@ -41,6 +40,9 @@ from swarmsense.mission.swarm.monitor import MissionMonitor
 from swarmsense.transport.bridge import Inbox, Mesh
 from swarmsense.transport.envelope import pack
 from swarmsense.transport.keys import KeySpace
+
+if TYPE_CHECKING:  # (djitellopy, and PyAV under it, when a drone is first connected: not to plan)
+    from swarmsense.drivers.tello import TelloDrone, TelloLink
 
 
 def listen_for_trips(mesh: Mesh, keys: KeySpace) -> Inbox:
@@ -108,6 +110,8 @@ class Hangar:
         command_port, state_port, _ = mission.fleet.ports(hosted[0])
         capture = execution.capture_frames if execution.capture_frames is not None else mission.fleet.driver != "none"
         results: dict[int, FlightResult] = {}
+        from swarmsense.drivers.tello import TelloLink
+
         link = TelloLink.shared(command_port, state_port)
         drones: dict[int, Drone] = {}
         try:
@@ -138,6 +142,8 @@ class Hangar:
             link.close()
 
     def _connect(self, drone_id: int, link: TelloLink) -> TelloDrone:
+        from swarmsense.drivers.tello import TelloDrone, TelloTiming
+
         entry = self.mission.fleet.entry(drone_id)
         return TelloDrone(
             f"drone {drone_id}",
@@ -168,6 +174,8 @@ class Hangar:
             home = home_plan(self.mission, flight.cell, d)
             trips.append(self._fly_one(Trip(run, d, flight.drone, home, gate, False, None, flight, board)))
         outcomes = await asyncio.gather(*trips)
+        from swarmsense.drivers.tello import TelloLink
+
         link = TelloLink.shared(*self.mission.fleet.ports(hosted[0])[:2])  # the one this process's drones use
         await self._let_go({d: self.held.pop(d).drone for d in hosted}, link)
         return dict(zip(hosted, outcomes, strict=True))
