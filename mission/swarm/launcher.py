@@ -24,7 +24,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import Any, Protocol
 
 from swarmsense.agents.mesh_bus import RoundConfig
 from swarmsense.drivers.clock import ClockError, SharedClock
@@ -40,9 +40,6 @@ from swarmsense.transport.envelope import EnvelopeError, decode
 from swarmsense.transport.folder_receipts import Receipts
 from swarmsense.transport.keys import KeySpace
 from swarmsense.transport.membership import Membership
-
-if TYPE_CHECKING:  # (aiohttp: only a launch with --web imports it)
-    from swarmsense.mission.live.web import WebAddress
 
 LOOPBACK_ANY_PORT = "tcp/127.0.0.1:0"
 
@@ -178,8 +175,10 @@ class LaunchOptions:
     record: Path | None = None
     """Where ``run_launch`` records what the mesh carried about the drones (``watch --record``'s
     formats: MCAP for ``.mcap``): telemetry, events, pictures, plans, operator commands, membership."""
-    web: WebAddress | None = None
-    """Where the live view is served to browsers while the mission runs (``run_launch``)."""
+    web: Any = None
+    """Where the live view is served to browsers while the mission runs (``run_launch``): a
+    ``mission.live.web.WebAddress``, which the command line makes and serves (``live`` is a layer
+    above this one, so only the command line names the type)."""
     shared_clock: bool = True
     """An emulated fleet's drone time is one clock (``drivers.clock``) that a stalled process
     holds: the factor asked is a target. False: each process keeps real time x the factor."""
