@@ -38,6 +38,7 @@ import statistics
 import struct
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -130,6 +131,25 @@ class Clock:
             except TimeoutError:
                 continue
             return True
+        return True
+
+    async def wait_progress(
+        self, event: asyncio.Event, done: Callable[[], bool], progress: Callable[[], int], timeout: float
+    ) -> bool:
+        """Until ``done()`` (True), or ``timeout`` drone seconds with no progress (False).
+
+        ``event`` is set whenever something changed; ``progress()`` counts what moves the wait
+        on (drones ahead landed, members' trips ended): each step starts the bound again, so a
+        long wait made of many short steps (waves of a large fleet) is not cut off at its start's
+        bound, and a stalled one still ends.
+        """
+        deadline, seen = self.now() + timeout, progress()
+        while not done():
+            event.clear()
+            if not done() and not await self.event_or(event, deadline):
+                return False
+            if progress() > seen:
+                deadline, seen = self.now() + timeout, progress()
         return True
 
     def wait_until(self, drone_t: float, stop: threading.Event | None = None, poll_s: float = 0.05) -> bool:

@@ -56,3 +56,22 @@ async def test_the_bound_counts_from_the_last_drone_ahead_that_landed():
     clock.t = 27.0  # 11 drone s since drone 2 landed
     with pytest.raises(TimeoutError, match=r"one of drones \[3\]"):
         await asyncio.wait_for(waiting, 1.0)
+
+
+async def test_the_round_over_wait_counts_from_the_last_trip_that_ended():
+    from swarmsense.mission.swarm.monitor import MissionMonitor
+    from swarmsense.transport.keys import KeySpace
+
+    monitor, clock = MissionMonitor(KeySpace("paper"), [1, 2, 3], cells=16), _Hand()
+    monitor.start_round(1, [1, 2, 3], max_airborne=3)
+    waiting = asyncio.create_task(monitor.wait_round_over(10.0, clock))
+    for t, ended in ((8.0, 1), (16.0, 2)):
+        clock.t = t
+        monitor._finish(ended)
+        await asyncio.sleep(0.05)
+        assert not waiting.done()  # 16 drone s in all, but never 10 without a trip ending
+    clock.t = 27.0
+    assert await asyncio.wait_for(waiting, 1.0) is False  # 11 drone s since the last ending
+    over = asyncio.create_task(monitor.wait_round_over(10.0, clock))
+    monitor._finish(3)
+    assert await asyncio.wait_for(over, 1.0) is True

@@ -47,15 +47,11 @@ class TripGate:
         """Until ``drone`` may take off; ``timeout`` drone seconds at most without one of the drones
         ahead landing (a long fleet's last drones wait for many waves, each one landing in turn;
         the drones ahead fly on drone time: a held clock makes the bound longer in real time)."""
-        deadline = clock.now() + timeout
-        landed = self._landed_ahead(drone)
-        while not self.may_start(drone):
-            self._changed.clear()
-            if not self.may_start(drone) and not await clock.event_or(self._changed, deadline):
-                waiting = [d for d in self.ahead(drone) if d not in self.finished]
-                raise TimeoutError(f"drone {drone} waited {timeout:g} drone s for one of drones {waiting} to land")
-            if self._landed_ahead(drone) > landed:
-                deadline, landed = clock.now() + timeout, self._landed_ahead(drone)
+        if not await clock.wait_progress(
+            self._changed, lambda: self.may_start(drone), lambda: self._landed_ahead(drone), timeout
+        ):
+            waiting = [d for d in self.ahead(drone) if d not in self.finished]
+            raise TimeoutError(f"drone {drone} waited {timeout:g} drone s for one of drones {waiting} to land")
 
     def _landed_ahead(self, drone: int) -> int:
         return sum(d in self.finished for d in self.ahead(drone))

@@ -180,14 +180,7 @@ class MissionMonitor:
     async def wait_round_over(self, timeout: float, clock: Clock) -> bool:
         """Until every member's trip of the round ended; ``timeout`` drone seconds at most without
         one ending (a hundred drones' round lasts many waves of trips: each ending is progress)."""
-        deadline, ended = clock.now() + timeout, len(self.finished)
-        while not self.round_over:
-            self._changed.clear()
-            if not self.round_over and not await clock.event_or(self._changed, deadline):
-                return False
-            if len(self.finished) > ended:
-                deadline, ended = clock.now() + timeout, len(self.finished)
-        return True
+        return await clock.wait_progress(self._changed, lambda: self.round_over, lambda: len(self.finished), timeout)
 
     def sensed_total(self) -> np.ndarray:
         """Seconds sensed per cell by every drone so far, summed in a fixed order (drone id, then events)."""
