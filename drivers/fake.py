@@ -4,9 +4,10 @@
 on (a motion takes its time, hovering drains the battery, a refused or unanswered command raises),
 and records every command with the drone time it was sent at. What it leaves out is the wire: the
 SDK's grammar, UDP, state packets, video (it has none: ``start_video`` refuses, as a Tello in
-station mode gives nothing). Whether the executor talks to a real Tello correctly is the
-emulator's job (``drivers.emulator``) and the slow tests'; whether it *decides* correctly
-(which command next, when to hold, return, land at the reserve) is tested on this, in milliseconds.
+station mode gives nothing; a test may hand ``frame_after`` its frames). Whether the executor
+talks to a real Tello correctly is the emulator's job (``drivers.emulator``) and the slow tests';
+whether it *decides* correctly (which command next, when to hold, return, land at the reserve) is
+tested on this, in milliseconds.
 
 Its battery follows the mission's power model, times ``drain`` (a pack that sags: > 1), in whole
 percent as a Tello reports it; the state is fresh while the drone "answers" (``silent`` makes it
@@ -58,6 +59,8 @@ class FakeDrone:
     position_cm: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
     """Body-frame displacement since takeoff: forward, left, up (cm)."""
     flying: bool = False
+    frames: list[Frame | None] = field(default_factory=list)
+    """What ``frame_after`` gives, one per call (None: nothing came in time); none left: no frame."""
 
     def __post_init__(self) -> None:
         self._energy_j = self.power.battery_j * self.battery_start / 100.0
@@ -142,7 +145,7 @@ class FakeDrone:
         raise DroneError(f"{self.name}: no video (an in-process fake has no camera)")
 
     async def frame_after(self, since: float, timeout: float) -> Frame | None:
-        return None
+        return self.frames.pop(0) if self.frames else None
 
     def video(self) -> dict[str, object] | None:
         return None

@@ -62,3 +62,26 @@ def test_the_correction_flies_back_in_the_drones_own_frame_with_a_bump_when_too_
     # Heading 90 (facing +x): the map's -x is the drone's back, its +y the drone's left.
     turned = Fix(True, 105.0, 97.0, 90.0, 0.95, 5.8)
     assert correction(turned, (100.0, 100.0), 2.0) == Correction(-5, 3, BUMP_CM)
+
+
+async def test_a_frame_late_past_the_first_wait_is_looked_for_once_more(tmp_path):
+    """A late or lost frame costs a second wait, not the fix: on dead reckoning a CI run at x50
+    sensed a cell 10 cm off its centre (its picture said so)."""
+    from swarmsense.drivers.fake import FakeDrone, FakePower
+    from swarmsense.drivers.frame import Frame
+    from swarmsense.mission.flight.localiser import Localiser
+
+    mission = load_mission(write_mission(tmp_path, drones=1, driver="emulator"))
+    scene, grid = camera_scene(mission), Grid.of(mission.map)
+    x, y = grid.centre_cm(5)
+    picture = Frame(_noisy(render_downward(scene, x + 7.0, y - 3.0, 40.0, 0.0), 3), arrived=0.0, index=1)
+    at_40_cm = [0.0, 0.0, 30.0]  # (its ToF reads 10 cm more)
+    late = FakeDrone(FakePower(30.0, 30.0, 10_000.0), position_cm=list(at_40_cm), frames=[None, picture])
+    localiser = Localiser(mission)
+    fix = await localiser.look(late, (x, y), settled=0.0, timeout=0.01, again_s=0.01)
+    assert fix.registered and fix.x_cm == pytest.approx(x + 7.0, abs=0.5) and localiser.relooks == 1
+    # Without the second look, the same late frame leaves the drone unfixed.
+    gone = FakeDrone(FakePower(30.0, 30.0, 10_000.0), position_cm=list(at_40_cm), frames=[None, picture])
+    unfixed = await Localiser(mission).look(gone, (x, y), settled=0.0, timeout=0.01)
+    assert not unfixed.registered and unfixed.reason == "no frame"
+    assert localiser.registered == 1 and localiser.failed == 0  # one look, counted once

@@ -712,7 +712,9 @@ class Flight:
             return {"fix": missing(f"no video: {self.video_error}").to_json(), "correction_cm": None}
         began = self._looked_at_s = self.mission_s()
         wait = settle_s / self.time_factor
-        fix = await self.localiser.look(self.drone, self._flown, time.monotonic() + wait, wait + self._frame_wait())
+        fix = await self.localiser.look(
+            self.drone, self._flown, time.monotonic() + wait, wait + self._frame_wait(), again_s=self._frame_wait()
+        )
         record: dict[str, Any] = {"fix": fix.to_json(), "correction_cm": None}
         move = correction(fix, target, self.mission.execution.localise_tolerance_cm)
         if fix.position is not None and fix.registered:

@@ -44,6 +44,8 @@ class Localiser:
         """The height last measured (``tof?``): the scale of the frames registered after it."""
         self.registered = 0
         self.failed = 0
+        self.relooks = 0
+        """Looks that waited once more for a late frame."""
 
     async def prepare(self) -> None:
         """Import OpenCV and draw the map's picture now, on the ground: 0.2 real s that, done at the
@@ -55,10 +57,21 @@ class Localiser:
             self._scene = await asyncio.to_thread(_scene_and_opencv, self.mission)
         return self._scene
 
-    async def look(self, drone: Drone, belief: tuple[float, float], settled: float, timeout: float) -> Fix:
-        """The first frame to arrive after ``settled`` (within ``timeout`` real s), registered."""
+    async def look(
+        self, drone: Drone, belief: tuple[float, float], settled: float, timeout: float, again_s: float = 0.0
+    ) -> Fix:
+        """The first frame to arrive after ``settled`` (within ``timeout`` real s), registered.
+
+        None by then: ``again_s`` real seconds more for it (``relooks`` counts them). A frame is
+        late or lost more often than a Tello's 0.3-0.8 s latency says: a lost datagram loses its
+        frame, and an emulated fleet at x50 on a busy host delays its video by many drone seconds;
+        without a fix the drone senses on dead reckoning (a CI run's picture was 10 cm off its cell).
+        """
         try:
             frame = await drone.frame_after(settled, timeout)
+            if frame is None and again_s > 0:
+                self.relooks += 1
+                frame = await drone.frame_after(settled, again_s)
         except DroneError as exc:
             return self._count(missing(f"no frame ({exc})"))
         if frame is None:
