@@ -162,3 +162,33 @@ def test_an_agent_started_by_launch_ends_when_the_launcher_is_killed(tmp_path):
         if launch.poll() is None:
             launch.kill()
             launch.wait(10)
+
+
+@pytest.mark.slow
+def test_sigterm_while_launch_writes_its_report_finishes_the_report_and_exits_143(tmp_path):
+    """After the mission the launcher prints its tables and writes the report (seconds of figures):
+    a SIGTERM then killed it half-way (exit -15, found by the chaos campaign). Now it is recorded,
+    the report is written whole, and the exit says the stop (143)."""
+    mission = tmp_path / "late.toml"  # (a mission id of its own: no other test's agents to meet)
+    mission.write_text((EXAMPLES / "paper.toml").read_text().replace('id = "paper"', 'id = "late-stop"'))
+    out = tmp_path / "run"
+    launch = subprocess.Popen(
+        [sys.executable, "-m", "swarmsense", "launch", str(mission), "--plan-only", "--out", str(out)],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        for _ in range(1200):  # bounded (120 s): results.json is written as the mission ends
+            if (out / "results.json").is_file() or launch.poll() is not None:
+                break
+            time.sleep(0.1)
+        assert launch.poll() is None, "the launch ended before its report"
+        launch.send_signal(signal.SIGTERM)
+        _, stderr = launch.communicate(timeout=120)
+    finally:
+        if launch.poll() is None:
+            launch.kill()
+            launch.wait()
+    assert launch.returncode == 143, stderr
+    assert "SIGTERM after the mission: its run folder and report are written" in " ".join(stderr.split())
+    page = (out / "report" / "index.html").read_text(encoding="utf-8")
+    assert page.rstrip().endswith("</html>")

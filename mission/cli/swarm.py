@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import sys
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -37,6 +38,7 @@ RECORDING = "recording.mcap"
 def cmd_demo(args: argparse.Namespace, console: Console) -> int:
     from swarmsense.mission.model.mission_file import load_mission
     from swarmsense.mission.swarm.launcher import LaunchOptions, auto_agents_per_process
+    from swarmsense.mission.swarm.stopping import Stop
 
     path = example_mission("paper.toml")
     mission = load_mission(path)
@@ -48,18 +50,19 @@ def cmd_demo(args: argparse.Namespace, console: Console) -> int:
     )
     documents = {}
     per_process = auto_agents_per_process(len(mission.fleet.ids))
+    stop = Stop()
     for name, beta in (("coordinated", 0.0), ("greedy", 1.0)):
         options = LaunchOptions(
             mission_path=path, out=out / name, plan_only=args.plan_only, speed=speed, beta=beta,
             record=out / name / RECORDING, agents_per_process=per_process,
         )  # fmt: skip
-        code, document = run_launch(mission, options, console, name)
-        if document is None or code > 128:  # failed, or stopped by the operator
+        code, document = run_launch(mission, options, console, name, stop)
+        if document is None or code > 128 or stop.signum is not None:  # failed, or stopped by the operator
             if document is not None:
                 from swarmsense.mission.results.report import write_report
 
                 console.print(f"wrote {out / name}/ (report: {write_report(out / name)})")
-            return code
+            return late_stop(stop, code, "demo") if document is not None else code
         documents[name] = document
     coordinated, greedy = documents["coordinated"], documents["greedy"]
     table = Table(title="coordinated vs greedy (the paper's single run in brackets)")
@@ -90,7 +93,7 @@ def cmd_demo(args: argparse.Namespace, console: Console) -> int:
         write_report(out / name)
     index = write_comparison(out, list(documents))
     console.print(f"wrote {out}/coordinated and {out}/greedy; the report: {index}")
-    exit_now(0)
+    exit_now(late_stop(stop, 0, "demo"))
 
 
 def _attach_clock(spec: str):
@@ -192,8 +195,11 @@ def _launch_options(args: argparse.Namespace, mission, out: Path, **overrides) -
     return LaunchOptions(**settings)
 
 
-def run_launch(mission, options, console: Console, title: str) -> tuple[int, dict | None]:
-    """Launch with progress bars and print the tables; (exit code, results document)."""
+def run_launch(mission, options, console: Console, title: str, stop=None) -> tuple[int, dict | None]:
+    """Launch with progress bars and print the tables; (exit code, results document).
+
+    ``stop`` (a ``swarmsense.mission.swarm.stopping.Stop``) records a SIGINT or SIGTERM that comes
+    after the mission, while the caller writes its report (``late_stop``)."""
     from swarmsense.mission.live.web import WebError
     from swarmsense.mission.swarm.launcher import LaunchFailed, LaunchStopped, flies
     from swarmsense.transport.bridge import MeshError
@@ -204,7 +210,7 @@ def run_launch(mission, options, console: Console, title: str) -> tuple[int, dic
     errors = Console(stderr=True)
     try:
         with screen.live if screen.live is not None else contextlib.nullcontext():
-            document = asyncio.run(_observed(mission, options, screen))
+            document = asyncio.run(_observed(mission, options, screen, stop))
     except WebError as exc:
         errors.print(f"swarmsense launch: {exc}", markup=False, highlight=False, soft_wrap=True)
         return 2, None
@@ -311,7 +317,7 @@ class _LaunchScreen:
             self.last_draw = time.monotonic()
 
 
-async def _observed(mission, options, screen: _LaunchScreen) -> dict:
+async def _observed(mission, options, screen: _LaunchScreen, stop=None) -> dict:
     """The launch, with the live view in a browser (--web) and a recording (--record) around it."""
     from swarmsense.mission.live.watch import open_recorder
     from swarmsense.mission.live.web import WebView
@@ -331,7 +337,7 @@ async def _observed(mission, options, screen: _LaunchScreen) -> dict:
         if site is not None:
             await site.start()
             screen.console.print(f"{screen.title}: live view in a browser: {site.url}", markup=False, highlight=False)
-        return await launch(mission, options, screen.update, feed if dashboard is not None else None, recorder)
+        return await launch(mission, options, screen.update, feed if dashboard is not None else None, recorder, stop)
     finally:
         if recorder is not None:
             recorder.close()
@@ -413,13 +419,27 @@ def cmd_launch(args: argparse.Namespace, console: Console) -> int:
     skip = skipped_checks(args.skip_check)  # (a misspelt name is an error whatever the fleet)
     if mission.fleet.driver == "tello" and not options.plan_only:
         _check_fleet_first(mission, skip, console)
-    code, document = run_launch(mission, options, console, mission.mission.id)
+    from swarmsense.mission.swarm.stopping import Stop
+
+    stop = Stop()
+    code, document = run_launch(mission, options, console, mission.mission.id, stop)
     if code in (0, 4) or document is not None:
         from swarmsense.mission.results.report import write_report
 
         index = write_report(out)
         console.print(f"wrote {out}/ (report: {index})")
-    exit_now(code)
+    exit_now(late_stop(stop, code, "launch"))
+
+
+def late_stop(stop, code: int, command: str) -> int:
+    """``code``, or ``128 + signum`` for a stop that came after the mission (its files are written)."""
+    if stop.signum is None or code > 128:
+        return code
+    import signal
+
+    name = signal.Signals(stop.signum).name
+    print(f"swarmsense {command}: {name} after the mission: its run folder and report are written", file=sys.stderr)
+    return 128 + stop.signum
 
 
 def _check_fleet_first(mission, skip: set[str], console: Console) -> None:

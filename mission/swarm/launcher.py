@@ -297,6 +297,7 @@ async def launch(
     on_progress: Callable[[Progress], None] | None = None,
     on_sample: Callable[[str, object], None] | None = None,
     recorder: Recording | None = None,
+    stop: Stop | None = None,
 ) -> dict[str, Any]:
     """Run the mission with local agent processes; returns the ``results.json`` document.
 
@@ -307,7 +308,8 @@ async def launch(
     """
     # SIGINT and SIGTERM stop the mission: the agents are told (SIGTERM), land their drones where
     # they are and end; then the emulator stops and the run folder is written from their records.
-    stop = Stop()
+    # ``stop`` (the caller's, to see a stop that comes after the mission, while it writes its report).
+    stop = stop if stop is not None else Stop()
     stop_handlers = handle_stop_signals(stop, "launch")
     try:
         return await _launch(mission, options, stop, Watchers(on_progress, on_sample, recorder))

@@ -33,7 +33,13 @@ class Stop:
 
 def handle_stop_signals(stop: Stop, command: str) -> Callable[[], None]:
     """Turn SIGTERM (and SIGINT, unless ignored) on the running loop into ``stop.request``; a
-    later signal is only answered with a line on stderr. Returns what takes the handlers off."""
+    later signal is only answered with a line on stderr.
+
+    Returns what takes the handlers off the loop. A signal after that is still only recorded in
+    ``stop`` (by a plain handler; ``on_request`` no longer runs: its loop is ending), never the
+    default death: the launcher writes its tables and report after its loop, and a SIGTERM then
+    killed it half-way (exit -15, a chaos run's); it now finishes and exits ``128 + signum``.
+    """
     loop = asyncio.get_running_loop()
 
     def on_signal(signum: int) -> None:
@@ -52,7 +58,9 @@ def handle_stop_signals(stop: Stop, command: str) -> Callable[[], None]:
         loop.add_signal_handler(signum, on_signal, signum)
 
     def remove() -> None:
+        stop.on_request = None
         for signum in signals:
             loop.remove_signal_handler(signum)
+            signal.signal(signum, lambda received, _frame: on_signal(received))
 
     return remove
