@@ -96,9 +96,22 @@ def main() -> int:
             1 for k in agents for r in by_agent.get(k, []) if r["event"] == "flight-event" and start < r["time"] < end
         )
 
+    def airborne_at(agents: list[int], at: float) -> list[int]:
+        """The site's drones in the air at ``at`` (their own records: a takeoff not yet landed)."""
+        up = []
+        for k in agents:
+            kinds = [r["kind"] for r in by_agent.get(k, []) if r["event"] == "flight-event" and r["time"] < at]
+            last = next((kind for kind in reversed(kinds) if kind in ("takeoff", "landed", "failure")), None)
+            if last == "takeoff":
+                up.append(k)
+        return up
+
+    # What depends on the moment of the cut (bench/chaos.py draws it) is judged against what each
+    # site's own records say it did then: a site whose drones had all landed sends no telemetry.
     for name, agents in (("A", site_a), ("B", site_b)):
         count = flying_between(agents, args.cut, args.restore)
-        check(count > 0, f"site {name} kept flying during the cut ({count} flight events)")
+        up = airborne_at(agents, args.cut)
+        check(count > 0 or not up, f"site {name} kept flying during the cut ({count} flight events; in the air: {up})")
 
     recording = recorded(args.work / "cloud-recording.mcap")
     telemetry = [r for r in recording if r["key"].endswith("/telemetry")]
@@ -106,12 +119,24 @@ def main() -> int:
     def samples(agents: list[int], start: float, end: float) -> int:
         return sum(1 for r in telemetry if r["sender"] in agents and start < r["time"] < end)
 
+    def sent(agents: list[int], start: float, end: float) -> int:
+        """Telemetry samples the site's agents wrote in their own records (what they sent) then."""
+        own = [r for k in agents for r in by_agent.get(k, []) if r["event"] == "telemetry"]
+        return sum(1 for r in own if start < r["time"] < end)
+
     during_a = samples(site_a, args.cut + DETECTION_S, args.restore)
     during_b = samples(site_b, args.cut + DETECTION_S, args.restore)
     after_a = samples(site_a, args.restore, float("inf"))
-    check(during_b > 0, f"the cloud got site B's telemetry during the cut ({during_b} samples)")
+    sent_b = sent(site_b, args.cut + DETECTION_S, args.restore)
+    sent_a_after = sent(site_a, args.restore, float("inf"))
+    check(
+        during_b > 0 or sent_b == 0, f"the cloud got site B's telemetry during the cut ({during_b} samples of {sent_b})"
+    )
     check(during_a == 0, f"the cloud got none of site A's telemetry during the cut ({during_a} samples)")
-    check(after_a > 0, f"site A's telemetry reached the cloud again after the restore ({after_a} samples)")
+    check(
+        after_a > 0 or sent_a_after == 0,
+        f"site A's telemetry reached the cloud again after the restore ({after_a} samples of {sent_a_after})",
+    )
 
     # The sensor data: each site's cell pictures (JPEG) in the cloud's recording, readable.
     frames = [r for r in recording if r["key"].endswith("/frame")]
