@@ -58,11 +58,12 @@ async def test_a_lost_stream_leaves_the_later_cells_without_a_picture_and_the_tr
     assert len(saved) == 1
     # The wait for a missing picture is bounded: 1 drone second past the 13 s hover, at least 0.05
     # real s (2.5 drone s at x50); the sensing itself is what was planned. So is the localisation's
-    # wait for a frame to register (the settle and the latency, 1.3 s, and the same 2.5 s).
+    # wait for a frame to register: the settle and the latency, 1.3 s, the same 2.5 s, and once
+    # more 2.5 s for a frame that is only late (``Localiser.look``'s ``again_s``).
     for visit in (second, third):
         assert visit.sensed_s == pytest.approx(13.0, abs=0.5)
         assert visit.fix is not None and visit.fix["fix"]["reason"] == "no frame"
-        assert visit.sensing_from_s - visit.arrive_s < 1.3 + 2.5 + 1.0
+        assert visit.sensing_from_s - visit.arrive_s < 1.3 + 2.5 + 2.5 + 1.0
         assert visit.leave_s - visit.sensing_from_s < 13.0 + 2.5 + 1.5
 
 
