@@ -428,7 +428,7 @@ def cmd_launch(args: argparse.Namespace, console: Console) -> int:
 
         index = write_report(out)
         console.print(f"wrote {out}/ (report: {index})")
-    exit_now(late_stop(stop, code, "launch"))
+    exit_now(late_stop(stop, code, "launch") if document is not None else code)
 
 
 def late_stop(stop, code: int, command: str) -> int:
