@@ -63,18 +63,17 @@ def parse_address(text: str) -> tuple[str, int]:
 
 @dataclass(frozen=True)
 class WebAddress:
-    """Where the view listens and, for HTTPS, the certificate it proves itself with and its key."""
+    """Where the view listens and, for HTTPS, the server side of TLS (``tls_context``)."""
 
     host: str
     port: int
-    certificate: Path | None = None
-    key: Path | None = None
+    tls: ssl.SSLContext | None = None
 
 
 def web_address(text: str, certificate: str | None = None, key: str | None = None) -> WebAddress:
     """``--web [HOST:]PORT`` with ``--web-cert``/``--web-key``; the key defaults to the deploy
-    profile's naming (``router.pem`` -> ``router-key.pem`` beside it). Checked now (``tls_context``):
-    a bad certificate is the operator's one-line mistake before the mission, not after it starts."""
+    profile's naming (``router.pem`` -> ``router-key.pem`` beside it). The certificate is loaded
+    now: a bad one is the operator's one-line mistake before the mission, not after it starts."""
     host, port = parse_address(text)
     if certificate is None:
         if key is not None:
@@ -82,26 +81,20 @@ def web_address(text: str, certificate: str | None = None, key: str | None = Non
         return WebAddress(host, port)
     cert_path = Path(certificate)
     key_path = Path(key) if key is not None else cert_path.with_name(f"{cert_path.stem}-key{cert_path.suffix}")
-    address = WebAddress(host, port, cert_path, key_path)
-    tls_context(address)
-    return address
+    return WebAddress(host, port, tls_context(cert_path, key_path))
 
 
-def tls_context(address: WebAddress) -> ssl.SSLContext | None:
-    """The server side of HTTPS (TLS 1.2 or later) for ``address``, None for plain HTTP."""
-    if address.certificate is None or address.key is None:
-        return None
-    for flag, path in (("--web-cert", address.certificate), ("--web-key", address.key)):
+def tls_context(certificate: Path, key: Path) -> ssl.SSLContext:
+    """The server side of HTTPS (TLS 1.2 or later) with ``certificate`` and its ``key`` (PEM)."""
+    for flag, path in (("--web-cert", certificate), ("--web-key", key)):
         if not path.is_file():
             raise WebError(f"{flag}: {path} is not a file")
     context = ssl.create_default_context(ssl.Purpose.CLIENT_AUTH)
     context.minimum_version = ssl.TLSVersion.TLSv1_2
     try:
-        context.load_cert_chain(address.certificate, address.key)
+        context.load_cert_chain(certificate, key)
     except (ssl.SSLError, ValueError) as exc:
-        raise WebError(
-            f"--web-cert {address.certificate} with key {address.key}: not a PEM certificate and its key ({exc})"
-        ) from None
+        raise WebError(f"--web-cert {certificate} with key {key}: not a PEM certificate and its key ({exc})") from None
     return context
 
 
@@ -153,7 +146,7 @@ class WebView:
 
     @classmethod
     def at(cls, dashboard: Dashboard, address: WebAddress) -> WebView:
-        return cls(dashboard, address.host, address.port, tls=tls_context(address))
+        return cls(dashboard, address.host, address.port, tls=address.tls)
 
     @property
     def url(self) -> str:
