@@ -30,6 +30,7 @@ Usage: .venv/bin/python bench/chaos.py [--runs 20] [--seed 1] [--speed 50] [--ne
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import random
@@ -39,6 +40,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -161,6 +163,18 @@ def fly(run: Draw, out: Path, speed: float) -> tuple[int | None, float, str, boo
     return proc.returncode, time.monotonic() - began, stderr, termed
 
 
+def fly_and_judge(seed: int, work: Path, speed: float) -> Outcome:
+    """One launch of the paper's mission with the faults drawn from ``seed``, judged."""
+    run = draw(seed)
+    code, wall, stderr, termed = fly(run, work, speed)
+    time.sleep(0.5)  # (the last children exit)
+    broken = judge(run, work, code, stderr, termed)
+    results = _json(work / "results.json") or {}
+    faults = run.inject + [f"{w}@{a:g}s" for a, w in run.timed]
+    return Outcome(run.seed, run.at_once, run.greedy, faults, code, results.get("final_inefficiency"),
+                   round(wall, 1), broken)  # fmt: skip
+
+
 # ------------------------------------------------------------------------------------ invariants
 def judge(run: Draw, out: Path, code: int | None, stderr: str, termed: bool) -> list[str]:
     broken: list[str] = []
@@ -200,15 +214,22 @@ def judge(run: Draw, out: Path, code: int | None, stderr: str, termed: bool) -> 
         broken.append(f"exit {code}, expected {sorted(expected)}")
     if completed and (out / "recording.mcap").is_file():
         broken += _rebuilt(out, killed)
-    for log in [*out.glob("logs/*.log")]:
-        text = log.read_text(encoding="utf-8", errors="replace")
-        if "Traceback" in text or "never retrieved" in text:
-            broken.append(f"{log.name}: a traceback")
+    broken += _tracebacks(out)
     if "Traceback" in stderr:
         broken.append("launch's stderr: a traceback")
     left = _processes_of(out)
     if left:
         broken.append(f"processes left: {left[:3]}")
+    return broken
+
+
+def _tracebacks(out: Path) -> list[str]:
+    """One line per log of the run that holds a traceback or an exception never retrieved."""
+    broken = []
+    for log in sorted(out.glob("logs/*.log")):
+        text = log.read_text(encoding="utf-8", errors="replace")
+        if "Traceback" in text or "never retrieved" in text:
+            broken.append(f"{log.name}: a traceback")
     return broken
 
 
@@ -284,15 +305,13 @@ def fly_netns(seed: int, work: Path) -> Outcome:
     broken = [line.strip() for line in said.splitlines() if "FAIL" in line][:4]
     if code != 0:
         broken.append(f"exit {code}, expected 0")
-    for log in work.glob("logs/*.log"):
-        text = log.read_text(encoding="utf-8", errors="replace")
-        if "Traceback" in text or "never retrieved" in text:
-            broken.append(f"{log.name}: a traceback")
+    broken += _tracebacks(work)
     left = _namespaces() - before
     if left:
         broken.append(f"namespaces left: {sorted(left)}")
-    if _processes_of(work):
-        broken.append(f"processes left: {_processes_of(work)[:3]}")
+    running = _processes_of(work)
+    if running:
+        broken.append(f"processes left: {running[:3]}")
     cloud = _json(work / "cloud" / "results.json") or {}  # (the cloud's results, from its recording)
     return Outcome(seed, True, False, [f"cut site A<->cloud {cut_s:g} s, {after:g} s after the last takeoff"], code,
                    cloud.get("final_inefficiency"), round(wall, 1), broken, three_hosts=True)  # fmt: skip
@@ -334,31 +353,19 @@ def main() -> int:
     console = Console()
     keep = args.keep or Path(tempfile.mkdtemp(prefix="swarmsense-chaos-"))
     outcomes: list[Outcome] = []
-    for k in track(range(args.runs), description="chaos", console=console):
-        run = draw(args.seed * 1000 + k)
-        folder = keep / f"run-{run.seed}"
+    seeds = [args.seed * 1000 + k for k in range(args.runs)]
+    jobs: list[tuple[str, Callable[[Path], Outcome]]] = [
+        (f"run-{seed}", functools.partial(fly_and_judge, seed, speed=args.speed)) for seed in seeds
+    ] + [(f"netns-{args.seed * 1000 + 500 + k}", functools.partial(fly_netns, args.seed * 1000 + 500 + k))
+         for k in range(args.netns)]  # fmt: skip
+    for name, runner in track(jobs, description="chaos", console=console):
+        folder = keep / name
         shutil.rmtree(folder, ignore_errors=True)
         folder.mkdir(parents=True)
-        code, wall, stderr, termed = fly(run, folder / "run", args.speed)
-        time.sleep(0.5)  # (the last children exit)
-        broken = judge(run, folder / "run", code, stderr, termed)
-        results = _json(folder / "run" / "results.json") or {}
-        faults = run.inject + [f"{w}@{a:g}s" for a, w in run.timed]
-        outcomes.append(Outcome(run.seed, run.at_once, run.greedy, faults, code, results.get("final_inefficiency"),
-                                round(wall, 1), broken))  # fmt: skip
-        if broken:
-            console.print(f"[red]seed {run.seed}[/red] ({folder}): " + "; ".join(broken), markup=True)
-        elif args.keep is None:
-            shutil.rmtree(folder, ignore_errors=True)
-    for k in track(range(args.netns), description="three hosts", console=console):
-        seed = args.seed * 1000 + 500 + k
-        folder = keep / f"netns-{seed}"
-        shutil.rmtree(folder, ignore_errors=True)
-        folder.mkdir(parents=True)
-        outcome = fly_netns(seed, folder / "run")
+        outcome = runner(folder / "run")
         outcomes.append(outcome)
         if outcome.broken:
-            console.print(f"[red]seed {seed}[/red] ({folder}): " + "; ".join(outcome.broken), markup=True)
+            console.print(f"[red]seed {outcome.seed}[/red] ({folder}): " + "; ".join(outcome.broken), markup=True)
         elif args.keep is None:
             shutil.rmtree(folder, ignore_errors=True)
     table = Table(title=f"chaos: {len(outcomes)} runs from seed {args.seed}")
