@@ -107,12 +107,9 @@ class Hangar:
         execution = mission.execution
         hosted = sorted(selections)
         gate = monitor.start_round(run, order or mission.fleet.ids, execution.max_airborne)
-        command_port, state_port, _ = mission.fleet.ports(hosted[0])
         capture = execution.capture_frames if execution.capture_frames is not None else mission.fleet.driver != "none"
         results: dict[int, FlightResult] = {}
-        from swarmsense.drivers.tello import TelloLink
-
-        link = TelloLink.shared(command_port, state_port)
+        link = self._link(hosted[0])
         drones: dict[int, Drone] = {}
         try:
             for drone_id in hosted:
@@ -140,6 +137,13 @@ class Hangar:
                 await drone.close()
         if not self.held:
             link.close()
+
+    def _link(self, drone_id: int) -> TelloLink:
+        """The command and state sockets this process's drones share (``drone_id``'s ports: the
+        process's first drone). The driver's import (djitellopy, PyAV) comes with it, not before."""
+        from swarmsense.drivers.tello import TelloLink
+
+        return TelloLink.shared(*self.mission.fleet.ports(drone_id)[:2])
 
     def _connect(self, drone_id: int, link: TelloLink) -> TelloDrone:
         from swarmsense.drivers.tello import TelloDrone, TelloTiming
@@ -174,9 +178,7 @@ class Hangar:
             home = home_plan(self.mission, flight.cell, d)
             trips.append(self._fly_one(Trip(run, d, flight.drone, home, gate, False, None, flight, board)))
         outcomes = await asyncio.gather(*trips)
-        from swarmsense.drivers.tello import TelloLink
-
-        link = TelloLink.shared(*self.mission.fleet.ports(hosted[0])[:2])  # the one this process's drones use
+        link = self._link(hosted[0])
         await self._let_go({d: self.held.pop(d).drone for d in hosted}, link)
         return dict(zip(hosted, outcomes, strict=True))
 
