@@ -43,6 +43,16 @@ def _combination_bits(k: int) -> list[np.ndarray]:
 _BITS = [_combination_bits(k) for k in range(MAX_CHILDREN + 1)]
 
 
+def identical(a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether two float64 vectors of one shape hold the same bits (a cache may reuse what one gave).
+
+    Stricter than ``np.array_equal`` (0.0 and -0.0 differ, equal NaNs match) and 10x as fast, which
+    matters: it runs twice per agent and iteration. Where it says no, the agent computes as Java
+    always does, so it can never change a result.
+    """
+    return a.tobytes() == b.tobytes()
+
+
 class Phase(Enum):
     WAIT_CHILDREN = "wait-children"
     WAIT_PARENT = "wait-parent"
@@ -299,7 +309,7 @@ class EposAgent:
         others = self.global_response
         for j in range(k):
             others = others - self.sub_prev[j]
-        if all(np.array_equal(up.response, self.sub_prev[j]) for j, up in enumerate(ups)):
+        if all(identical(up.response, self.sub_prev[j]) for j, up in enumerate(ups)):
             # Every child re-sent its previous response (common once EPOS settles): all 2^k
             # combinations are the same vector, so one evaluation gives every cost bit for bit.
             combo = self.sub_prev[0]
@@ -349,7 +359,7 @@ class EposAgent:
         else:
             # A leaf's aggregates are zero vectors: adding them changes at most a zero's sign.
             others = self.global_response - self.prev_vec
-        if self._last_others is not None and np.array_equal(others, self._last_others):
+        if self._last_others is not None and identical(others, self._last_others):
             costs = self._last_costs  # same candidates as last iteration: the same costs, bit for bit
         else:
             costs = self.cost.batch(others[:, None] + self._plans_by_column)
