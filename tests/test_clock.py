@@ -28,8 +28,12 @@ async def test_drone_time_flows_at_the_factor_and_every_participant_reads_the_sa
     beating = asyncio.create_task(agent.beating())
     t0, d0 = time.monotonic(), agent.now()
     await _run(owner, 0.6)
-    rate = (agent.now() - d0) / (time.monotonic() - t0)
-    assert rate == pytest.approx(50.0, rel=0.05)
+    owner.tick()  # (a hold still running is booked)
+    flowing = time.monotonic() - t0 - owner.samples.held_s
+    # At the factor whenever it flows; a busy host (a loop 40 ms late at x50) holds it for a while,
+    # which is the design, so the test counts what was held instead of assuming an idle machine.
+    assert flowing > 0.3
+    assert (agent.now() - d0) / flowing == pytest.approx(50.0, rel=0.05)
     assert abs(agent.now() - owner.now()) < 50.0 * 0.005  # (the same clock: a few ms apart at most)
     beating.cancel()
 
