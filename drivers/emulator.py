@@ -102,10 +102,12 @@ class EmulatedTello(asyncio.DatagramProtocol):
         """The drone's clock: its fleet's (``drivers.clock``), which a stalled participant holds."""
         self.replies_sent = 0
         self.replies_lost = 0
+        """Replies the link lost (``Profile.reply_loss``)."""
+        self._dropped_words: set[str] = set()
+        """Command words whose first reply was dropped (``Faults.drop_first_reply_to``)."""
         self._outbox: deque[tuple[str, tuple[str, int]]] = deque()
         self._link_free_at = 0.0
         """Real time the link sends again (``Faults.late_replies``); replies wait behind it in ``_outbox``."""
-        """Replies the link lost (``Profile.reply_loss``)."""
         self.log: list[LogEntry] = []
         self.stream: VideoStream | None = None
         self.streams_started = 0
@@ -206,9 +208,17 @@ class EmulatedTello(asyncio.DatagramProtocol):
     def error_received(self, exc: Exception) -> None:
         """A client that vanished (ICMP port unreachable): nothing to do, the others are served."""
 
+    def _first_to_drop(self, entry: LogEntry) -> bool:
+        """Whether this is the first reply to a command word whose first reply is to be lost."""
+        word = entry.command.split(" ", 1)[0]
+        if word not in self.config.faults.drop_first_reply_to or word in self._dropped_words:
+            return False
+        self._dropped_words.add(word)
+        return True
+
     def _reply(self, addr: tuple[str, int], text: str, entry: LogEntry) -> None:
         self.replies_sent += 1
-        if self.replies_sent in self.config.faults.drop_replies or self.silent:
+        if self.replies_sent in self.config.faults.drop_replies or self.silent or self._first_to_drop(entry):
             entry.reply = "(dropped)"
             return
         if self.body.reply_rng.random() < self.config.profile.reply_loss:

@@ -59,6 +59,9 @@ class Faults:
     late_replies: tuple[tuple[int, float], ...] = ()
     """(1-based reply index, drone seconds): the link holds that reply so long, and every reply
     behind it (a link keeps its order): a host or a link that stalls, seen from the driver."""
+    drop_first_reply_to: frozenset[str] = frozenset()
+    """Command words (``go``, ``land``) whose first reply is never sent: a lost reply to a given
+    command, whatever the commands before it (a keepalive a busy host adds shifts every index)."""
 
 
 @dataclass(frozen=True)

@@ -108,6 +108,21 @@ async def test_a_lost_ok_never_makes_a_move_happen_twice():
 
 
 @pytest.mark.slow
+async def test_a_reply_lost_by_its_command_word_is_the_first_of_that_word_only():
+    # However many replies come before it (a keepalive of a busy host, a query resent), the fault
+    # names the command: the first `go` loses its `ok`, the second keeps it.
+    async with _Rig(faults=Faults(drop_first_reply_to=frozenset({"go"}))) as rig:
+        await rig.drone.connect()
+        await rig.drone.query("battery?")
+        await rig.drone.takeoff()
+        await rig.drone.move(50, 0, 0, 50)
+        await rig.drone.move(0, 50, 0, 50)
+        await rig.drone.land()
+        assert [e.reply for e in rig.emulator.executed("go")] == ["(dropped)", "ok"]
+        assert rig.drone.lost_replies == ["go 50 0 0 50"]
+
+
+@pytest.mark.slow
 async def test_a_late_ok_is_never_taken_for_the_next_commands_reply():
     """The link holds the go's ``ok`` (reply 4) until after the driver's wait for it expired, and
     every reply behind it: the driver makes sure of the drone (at rest, then ``battery?``, skipping

@@ -162,11 +162,12 @@ async def test_with_max_airborne_two_the_trips_overlap(tmp_path):
 
 
 async def test_a_lost_reply_and_a_silent_drone_are_handled_without_a_hang(tmp_path):
-    # Drone 1 loses the reply to one of its first motions (reply 8, counting the camera's `downvision`
-    # and `streamon`); drone 2 stops answering 2.4 s into the mission (120 s of its own time at x50),
-    # in the air: its takeoff waits ~70 s for drone 1's first legs (their clearances overlap).
-    # An exact world: the one reply lost is the one dropped (a Tello-like one loses 0.3 % more).
-    run = Mission(tmp_path, drones=2, max_airborne=2, emulator_flags=("--drop-reply", "1:8", "--silent", "2:120"),
+    # Drone 1 loses the reply to its descent after the takeoff (`down 40`, its one `down`: named by
+    # its word, as a keepalive before the takeoff shifts every reply's index); drone 2 stops
+    # answering 2.4 s into the mission (120 s of its own time at x50), in the air: its takeoff
+    # waits ~70 s for drone 1's first legs (their clearances overlap). An exact world: the one
+    # reply lost is the one dropped (a Tello-like one loses 0.3 % more).
+    run = Mission(tmp_path, drones=2, max_airborne=2, emulator_flags=("--drop-reply", "1:down", "--silent", "2:120"),
                   profile="exact")  # fmt: skip
     started = time.monotonic()
     ended = await run.run()

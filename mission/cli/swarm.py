@@ -617,7 +617,10 @@ def _register_emulate(sub: argparse._SubParsersAction) -> None:
     emulate.add_argument(
         "--drone", type=int, action="append", default=[], metavar="K", help="emulate only drone K (repeatable)"
     )
-    emulate.add_argument("--drop-reply", action="append", default=[], metavar="DRONE:N", help="never send reply N")
+    emulate.add_argument(
+        "--drop-reply", action="append", default=[], metavar="DRONE:N",
+        help="never send reply N (or DRONE:WORD: the first reply to a command WORD, e.g. 1:go)",
+    )  # fmt: skip
     emulate.add_argument(
         "--silent",
         action="append",

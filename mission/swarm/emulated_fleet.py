@@ -40,10 +40,12 @@ def parse_faults(
     drain: Sequence[str] = (),
     video_loss: Sequence[str] = (),
 ) -> dict[int, Faults]:
-    """``--drop-reply D:N``, ``--silent D:T`` (virtual s after the first command), ``--sag D:T:P``
-    (virtual s, percent), ``--silent-trip D:T`` (virtual s after takeoff), ``--drain D:F`` (drain
-    factor), ``--video-loss D:T`` (virtual s of flight) -> faults per drone."""
+    """``--drop-reply D:N`` (or ``D:WORD``: the first reply to that command), ``--silent D:T``
+    (virtual s after the first command), ``--sag D:T:P`` (virtual s, percent), ``--silent-trip D:T``
+    (virtual s after takeoff), ``--drain D:F`` (drain factor), ``--video-loss D:T`` (virtual s of
+    flight) -> faults per drone."""
     drops: dict[int, set[int]] = {}
+    words: dict[int, set[str]] = {}
     silence: dict[int, float] = {}
     sags: dict[int, tuple[float, int]] = {}
     trips: dict[int, float] = {}
@@ -58,7 +60,10 @@ def parse_faults(
             drains[int(drone)] = float(factor)
         for spec in drop:
             drone, index = spec.split(":")
-            drops.setdefault(int(drone), set()).add(int(index))
+            if index.isalpha():  # a command word: its first reply
+                words.setdefault(int(drone), set()).add(index)
+            else:
+                drops.setdefault(int(drone), set()).add(int(index))
         for spec in silent:
             drone, at = spec.split(":")
             silence[int(drone)] = float(at)
@@ -70,10 +75,10 @@ def parse_faults(
             losses[int(drone)] = float(at)
     except ValueError:
         raise FaultSpecError(
-            "fault flags are --drop-reply DRONE:N, --silent DRONE:SECONDS, --sag DRONE:SECONDS:PERCENT, "
+            "fault flags are --drop-reply DRONE:N|WORD, --silent DRONE:SECONDS, --sag DRONE:SECONDS:PERCENT, "
             "--silent-trip DRONE:SECONDS, --drain DRONE:FACTOR, --video-loss DRONE:SECONDS"
         ) from None
-    drones = set(drops) | set(silence) | set(sags) | set(trips) | set(drains) | set(losses)
+    drones = set(drops) | set(words) | set(silence) | set(sags) | set(trips) | set(drains) | set(losses)
     return {
         d: Faults(
             frozenset(drops.get(d, set())),
@@ -82,6 +87,7 @@ def parse_faults(
             trips.get(d),
             drains.get(d, 1.0),
             losses.get(d),
+            drop_first_reply_to=frozenset(words.get(d, set())),
         )
         for d in drones
     }
