@@ -34,6 +34,13 @@ def test_only_the_first_stop_acts():
     assert seen == [signal.SIGINT]  # a second Ctrl-C does nothing more (no motors cut)
 
 
+TERMINAL_JOB = (
+    "import os, signal, sys; signal.signal(signal.SIGINT, signal.SIG_DFL); os.execv(sys.argv[1], sys.argv[1:])"
+)
+"""Exec the command with SIGINT at its default (a test run started in the background of a script
+has it ignored, and an ignored SIGINT is inherited: the launcher then rightly keeps ignoring it)."""
+
+
 def _airborne(out: Path, since: str = "takeoff") -> int | None:
     """The first drone whose agent recorded ``since`` (its takeoff, a cell reached) and no landing yet."""
     for path in sorted((out / "agents").glob("agent-*/records.jsonl")):
@@ -51,6 +58,8 @@ def _stop_while_flying(
     command += ["--out", str(out)]
     if ignore_sigint:  # as a background job of a script starts it (inherited by its children too)
         command = ["bash", "-c", 'trap "" INT; exec "$@"', "bash", *command]
+    else:  # as a terminal's shell starts it: SIGINT at its default, even where this test's was ignored
+        command = [sys.executable, "-c", TERMINAL_JOB, *command]
     launch = subprocess.Popen(
         command,
         stdout=subprocess.PIPE,
