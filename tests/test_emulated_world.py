@@ -403,3 +403,29 @@ def test_stock_djitellopy_flies_drones_emulated_in_their_own_namespace(tmp_path)
     log = json.loads((tmp_path / "e.json").read_text())
     assert [c["command"] for c in log["10.231.7.1"]["commands"]].count("emergency") == 1
     assert name not in subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout  # removed
+
+
+@pytest.mark.slow
+async def test_an_emulator_whose_reader_is_gone_still_writes_its_log_once_its_drone_is_down(tmp_path):
+    # A killed launcher leaves its emulator writing into a closed pipe; its "stopping: waiting for
+    # drones ... to come down" once raised out of the shutdown and the run lost its truth.
+    mission = write_mission(tmp_path, drones=1, driver="emulator", host_prefix="127.0.84.")
+    log = tmp_path / "emulator.json"
+    command = [sys.executable, "-m", "swarmsense", "emulate", str(mission), "--speed", "50", "--log", str(log)]
+    emulator = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    client = Client("127.0.84.1")
+    try:
+        assert emulator.stdout.readline().startswith("emulating"), emulator.stderr.read()
+        await client.start()
+        assert await client.ask("takeoff") == "ok"
+        emulator.stdout.close()  # the reader is gone
+        emulator.terminate()
+        assert emulator.wait(30) == 0, emulator.stderr.read()
+    finally:
+        client.close()
+        if emulator.poll() is None:
+            emulator.kill()
+            emulator.wait(10)
+    drone = json.loads(log.read_text())["127.0.84.1"]
+    commands = [c["command"] for c in drone["commands"]]
+    assert commands[-2:] == ["takeoff", "(auto-land: no command for 15 s)"] and not drone["flying"]  # down by itself

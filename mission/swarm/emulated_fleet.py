@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 import signal
+import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -134,6 +136,18 @@ def emulator_configs(
     ]
 
 
+def say(text: str) -> None:
+    """A line for whoever reads the emulator's output. A reader that is gone (the launcher was
+    killed) must not end the emulator before it writes its log, the run's truth: the output goes
+    to /dev/null from then on (a broken pipe raised out of ``serve`` once lost the log)."""
+    try:
+        print(text, flush=True)
+    except BrokenPipeError:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+
+
 async def serve(
     configs: list[EmulatorConfig],
     ready: Callable[[EmulatedFleet], None],
@@ -155,7 +169,7 @@ async def serve(
         loop.add_signal_handler(sig, stop.set)
 
     def said(kind: str, text: str) -> None:
-        print(text, flush=True)
+        say(text)
 
     async with EmulatedFleet(configs, limits, said, clock) as fleet:
         ready(fleet)
@@ -164,7 +178,7 @@ async def serve(
         deadline = loop.time() + 2.0 + (AUTOLAND_S + 10.0) / factor
         flying = [d.config.drone_id for d in fleet.drones.values() if d.flying]
         if flying:
-            print(f"stopping: waiting for drones {flying} to come down", flush=True)
+            say(f"stopping: waiting for drones {flying} to come down")
         while any(d.flying for d in fleet.drones.values()) and loop.time() < deadline:
             await asyncio.sleep(0.05)
         if log is not None:
