@@ -39,3 +39,10 @@ def test_an_agent_process_imports_no_plotting_web_recording_or_drivers_until_it_
     # djitellopy (and PyAV, which it imports for its video reader) come with the first drone
     # connected: planning, and a plan-only agent, go without.
     assert _heavy_after("swarmsense.mission.swarm.agent_process") == []
+
+
+def test_an_agent_process_joins_the_mesh_without_the_flights_modules():
+    # The flight's modules are a sixth of an agent's imports: it joins the mesh without them.
+    flight = ("swarmsense.mission.flight.executor", "swarmsense.mission.swarm.flying_phase",
+              "swarmsense.mission.swarm.monitor")  # fmt: skip
+    assert _heavy_after("swarmsense.mission.swarm.agent_process", flight) == []

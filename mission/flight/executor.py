@@ -127,13 +127,6 @@ class FlightResult:
         return asdict(self)
 
 
-def map_summary(mission: Mission) -> dict[str, Any]:
-    """The map's shape, size and requirements, in every telemetry sample (``watch`` needs nothing else)."""
-    return {"rows": mission.map.rows, "cols": mission.map.cols, "required": mission.requirements(),
-            "width_cm": mission.map.width_cm, "height_cm": mission.map.height_cm,
-            "reserve_percent": mission.execution.battery_reserve_percent}  # fmt: skip
-
-
 @dataclass
 class FlightIO:
     """Where a flight's news goes: its events, and (with ``capture_frames``) each sensed cell's frame."""
@@ -295,7 +288,7 @@ class Flight:
             "frame_age_s": self._frame_age(),
             "frames": self.frames_saved,
             "plan_s": self.plan.hover_s,
-            "map": map_summary(self.mission),
+            "map": self.mission.map_summary(),
             # Where the drone was commanded to be (dead reckoning, map frame), and where it goes.
             # A Tello here never turns: it faces +rows (heading 0) from takeoff to landing.
             "position_cm": [round(self.position[0], 1), round(self.position[1], 1)],

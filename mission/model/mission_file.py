@@ -451,6 +451,12 @@ class Mission(_Section):
         assert self.map.total_seconds is not None
         return [f / total * self.map.total_seconds for f in density]
 
+    def map_summary(self) -> dict[str, Any]:
+        """The map's shape, size and requirements, in every telemetry sample (``watch`` needs nothing else)."""
+        return {"rows": self.map.rows, "cols": self.map.cols, "required": self.requirements(),
+                "width_cm": self.map.width_cm, "height_cm": self.map.height_cm,
+                "reserve_percent": self.execution.battery_reserve_percent}  # fmt: skip
+
     def _lay_out_pads(self) -> None:
         """Pads apart by the separation; with several drones in the air, one per drone by default.
 

@@ -23,7 +23,7 @@ import resource
 import signal
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -33,20 +33,22 @@ from swarmsense.agents.mesh_bus import BusHooks, BusReport, MeshBus, RoundConfig
 from swarmsense.agents.params import EposParams
 from swarmsense.agents.run import build_hosted_agents
 from swarmsense.drivers.clock import Clock, FixedClock, SharedClock
-from swarmsense.mission.flight.executor import Flight, FlightResult, map_summary
 from swarmsense.mission.model.mission_file import Mission, MissionError
 from swarmsense.mission.model.plans import Leftover, Plan, epos_inputs, epos_params, generate_plans, replan_plans
 from swarmsense.mission.model.power import power_model
 from swarmsense.mission.results.records import RecordWriter, agent_dir, plan_to_json, write_plans_json
-from swarmsense.mission.swarm.airspace_board import AirspaceBoard
-from swarmsense.mission.swarm.flying_phase import Hangar, Outlet, listen_for_trips, send_telemetry
-from swarmsense.mission.swarm.monitor import GRACE_S, MissionMonitor
 from swarmsense.mission.swarm.records_feed import RecordsFeed
 from swarmsense.mission.swarm.stopping import Stop, handle_stop_signals
+from swarmsense.mission.swarm.telemetry import Outlet, send_telemetry
 from swarmsense.transport.bridge import Mesh, MeshError
 from swarmsense.transport.config import MeshConfig
 from swarmsense.transport.envelope import pack
 from swarmsense.transport.keys import KeySpace, agent_of
+
+if TYPE_CHECKING:  # (the flight's modules are imported by an agent that flies, once its mesh is open)
+    from swarmsense.mission.flight.executor import Flight, FlightResult
+    from swarmsense.mission.swarm.flying_phase import Hangar
+    from swarmsense.mission.swarm.monitor import MissionMonitor
 
 EXIT_ROUND_FAILED = 3
 EXIT_FLIGHT_FAILED = 4
@@ -171,6 +173,10 @@ class AgentProcess:
         self.between: asyncio.Task | None = None
         """Telemetry of the held drones between two rounds."""
         self.bus: MeshBus | None = None
+        self.monitor: MissionMonitor | None = None
+        """The swarm's trips as this process hears them (an agent that flies)."""
+        self.hangar: Hangar | None = None
+        """This process's drones in flight (an agent that flies)."""
 
     @property
     def first_run(self) -> int:
@@ -233,10 +239,7 @@ class AgentProcess:
         for feed in self.feeds.values():
             feed.open(self.mesh)
         feeding = asyncio.gather(*(feed.run() for feed in self.feeds.values()))
-        trips = listen_for_trips(self.mesh, self.keys) if self.fly else None
-        self.monitor = MissionMonitor(self.keys, self.mission.fleet.ids, self.mission.map.cells, self._board())
-        self.hangar = Hangar(self.mission, self.mesh, self.writers, self.out, self.drone_clock, self.monitor)
-        follower = asyncio.create_task(self.monitor.follow(trips)) if trips is not None else None
+        follower = self._ready_to_fly() if self.fly else None
         self._take_stop_requests()
         try:
             await self._rounds_and_home()
@@ -263,12 +266,22 @@ class AgentProcess:
             await asyncio.gather(*(feed.confirm() for feed in self.feeds.values()))
         self.outcome.receipts = {drone: feed.receipt for drone, feed in self.feeds.items()}
 
-    def _board(self) -> AirspaceBoard | None:
+    def _ready_to_fly(self) -> asyncio.Task:
+        """The flight's side, imported and built once the mesh is open (so that the process joins
+        sooner; an agent that only plans never loads it): the trips monitor and the hangar."""
+        from swarmsense.mission.swarm.airspace_board import AirspaceBoard
+        from swarmsense.mission.swarm.flying_phase import Hangar, listen_for_trips
+        from swarmsense.mission.swarm.monitor import MissionMonitor
+
         execution = self.mission.execution
+        board = None
         if execution.max_airborne > 1 and execution.deconflict:
             rooms = {e.id: e.airspace for e in self.mission.fleet.drones}
-            return AirspaceBoard(execution.clearance_cm, execution.max_airborne, self.time_factor, rooms=rooms)
-        return None
+            board = AirspaceBoard(execution.clearance_cm, execution.max_airborne, self.time_factor, rooms=rooms)
+        trips = listen_for_trips(self.mesh, self.keys)
+        self.monitor = monitor = MissionMonitor(self.keys, self.mission.fleet.ids, self.mission.map.cells, board)
+        self.hangar = Hangar(self.mission, self.mesh, self.writers, self.out, self.drone_clock, monitor)
+        return asyncio.create_task(monitor.follow(trips))
 
     def _take_stop_requests(self) -> None:
         main_task = asyncio.current_task()
@@ -276,9 +289,10 @@ class AgentProcess:
             return
 
         def on_stop(signum: int) -> None:
-            airborne = sorted(self.monitor.airborne & set(self.drones))
+            monitor = self.monitor
+            airborne = sorted(monitor.airborne & set(self.drones)) if monitor is not None else []
             self.log_all("stopping", signal=signal.Signals(signum).name, airborne=airborne)
-            if not self.monitor.stop_here(STOPPED) and main_task is not None:
+            if (monitor is None or not monitor.stop_here(STOPPED)) and main_task is not None:
                 main_task.cancel()  # nothing of ours flying: end now (a held drone lands on the way out)
 
         self.stop.on_request = on_stop
@@ -286,7 +300,7 @@ class AgentProcess:
     @property
     def held(self) -> dict[int, Flight]:
         """Hosted drones hovering in the air between rounds; they continue with the next round's plans."""
-        return self.hangar.held
+        return self.hangar.held if self.hangar is not None else {}
 
     async def _rounds_and_home(self) -> None:
         try:
@@ -295,6 +309,8 @@ class AgentProcess:
             await _cancel(self.between)
             await self._bring_home()
             if self.fly:
+                from swarmsense.mission.swarm.monitor import GRACE_S
+
                 await asyncio.sleep(GRACE_S)  # let this agent's last events arrive before its token goes
             self._final_code()
         except RoundFailed as exc:
@@ -337,8 +353,8 @@ class AgentProcess:
         agents = await self._plan()
         if agents is None:
             return True  # a member was lost while planning: the survivors start the next round
-        if not self.fly:
-            return False
+        if self.hangar is None or self.monitor is None:
+            return False  # planning only
         chosen = {a.agent: self.plans[a.agent][a.selected] for a in agents}
         flights = await self.hangar.fly(run, chosen, self.monitor.trip_order(self.members))
         if self.held:  # telemetry of the drones hovering in the air goes on until the next round plans
@@ -428,6 +444,7 @@ class AgentProcess:
         """After the flights: whether the swarm re-plans (a drone failed, landed at its reserve, an
         agent left, or the operator asked), and among whom."""
         execution, monitor = self.mission.execution, self.monitor
+        assert monitor is not None  # (after a flight)
         await monitor.wait_round_over(execution.wait_timeout_s, self.drone_clock)
         for cascade in monitor.cascades[self._cascades_logged :]:
             self.log_all("cascade", **cascade, note=CASCADE_NOTE)
@@ -452,7 +469,7 @@ class AgentProcess:
     # ------------------------------------------------------------------ what goes out
     async def _bring_home(self) -> None:
         """The drones still holding in the air when the mission ends for this process fly home and land."""
-        if self.held:
+        if self.held and self.hangar is not None:
             landed = await self.hangar.bring_home(self.run_id)
             for d, result in landed.items():
                 self.outcome.flights.setdefault(d, []).append(result)
@@ -490,7 +507,7 @@ class AgentProcess:
             if flight is not None:
                 body = {**flight.snapshot(), "epos": dict(self.progress)}
             else:
-                body = {"state": state, "epos": dict(self.progress), "map": map_summary(self.mission)}
+                body = {"state": state, "epos": dict(self.progress), "map": self.mission.map_summary()}
             send_telemetry(Outlet(self.mesh, self.keys, self.writers[drone]), run, drone, body)
 
 

@@ -37,6 +37,7 @@ from swarmsense.mission.results.records import RecordWriter, agent_dir, run_fold
 from swarmsense.mission.swarm.airspace_board import AirspaceBoard
 from swarmsense.mission.swarm.claims import DroneClaim
 from swarmsense.mission.swarm.monitor import MissionMonitor
+from swarmsense.mission.swarm.telemetry import Outlet, send_telemetry
 from swarmsense.transport.bridge import Inbox, Mesh
 from swarmsense.transport.envelope import pack
 from swarmsense.transport.keys import KeySpace
@@ -267,21 +268,6 @@ class Hangar:
             if isinstance(flight.airspace, DroneClaim):
                 flight.airspace.publish()  # again: a lost claim message is replaced within a sample
             await asyncio.sleep(1.0 / self.mission.execution.telemetry_hz)
-
-
-@dataclass(frozen=True)
-class Outlet:
-    """Where a drone's telemetry goes: the mesh (its key-space) and the drone's own records."""
-
-    mesh: Mesh
-    keys: KeySpace
-    writer: RecordWriter
-
-
-def send_telemetry(outlet: Outlet, run: int, drone: int, body: dict[str, Any]) -> None:
-    """One telemetry sample of ``drone``: into its records, and onto the mesh for watchers."""
-    outlet.writer.write("telemetry", run=run, drone=drone, **body)
-    outlet.mesh.put(outlet.keys.telemetry(drone), pack(outlet.keys.mission, run, 0, drone, body))
 
 
 async def _trip(trip: Trip, flight: Flight, wait_timeout: float) -> FlightResult:
