@@ -25,9 +25,9 @@ def _heavy_after(module: str, more: tuple[str, ...] = ()) -> list[str]:
     return json.loads(done.stdout)
 
 
-def test_the_command_line_imports_only_argparse_and_rich_until_a_command_runs():
-    # `swarmsense --help` and a mistyped command pay for no numerics, validation or mesh either.
-    assert _heavy_after("swarmsense.mission.cli", ("numpy", "pydantic", "zenoh")) == []
+def test_the_command_line_imports_only_argparse_until_a_command_runs():
+    # `swarmsense --help` and a mistyped command pay for no numerics, validation, mesh or rich either.
+    assert _heavy_after("swarmsense.mission.cli", ("numpy", "pydantic", "zenoh", "rich")) == []
 
 
 @pytest.mark.parametrize("module", ["swarmsense.mission.model.mission_file", "swarmsense.agents.run"])
@@ -41,8 +41,9 @@ def test_an_agent_process_imports_no_plotting_web_recording_or_drivers_until_it_
     assert _heavy_after("swarmsense.mission.swarm.agent_process") == []
 
 
-def test_an_agent_process_joins_the_mesh_without_the_flights_modules():
-    # The flight's modules are a sixth of an agent's imports: it joins the mesh without them.
+def test_an_agent_process_joins_the_mesh_without_the_flights_modules_or_rich():
+    # The flight's modules are a sixth of an agent's imports, rich a tenth: it joins the mesh
+    # without them (the flight's come once the mesh is open; it prints plain lines).
     flight = ("swarmsense.mission.flight.executor", "swarmsense.mission.swarm.flying_phase",
-              "swarmsense.mission.swarm.monitor")  # fmt: skip
-    assert _heavy_after("swarmsense.mission.swarm.agent_process", flight) == []
+              "swarmsense.mission.swarm.monitor", "rich")  # fmt: skip
+    assert _heavy_after("swarmsense.mission.cli, swarmsense.mission.swarm.agent_process", flight) == []

@@ -9,10 +9,8 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from rich.console import Console
-
 from swarmsense.mission.cli import fleet, operator, planning, swarm
-from swarmsense.mission.cli.common import UsageError
+from swarmsense.mission.cli.common import UsageError, lazy_console
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -35,8 +33,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     from swarmsense.transport.bridge import MeshError
     from swarmsense.transport.config import MeshConfigError
 
-    console = Console()
-    errors = Console(stderr=True)
+    console = lazy_console()
+    errors = lazy_console(stderr=True)
     try:
         return int(args.handler(args, console))
     except (MissionError, PropertiesError, UsageError, MeshConfigError) as exc:

@@ -8,12 +8,45 @@ import json
 import os
 import sys
 from pathlib import Path
-from typing import NoReturn
-
-from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from typing import TYPE_CHECKING, Any, NoReturn, cast
 
 from swarmsense.transport.config import DEFAULT_LEASE_MS, MeshConfig, Mode
+
+if TYPE_CHECKING:  # (rich is imported by the commands that print with it: not by `--help` or an agent)
+    from rich.console import Console
+    from rich.progress import Progress
+
+
+class LazyConsole:
+    """rich's ``Console``, made (and rich imported) when a command first prints with it.
+
+    ``main`` hands one to every command; the agent process prints plain lines and never pays
+    for rich (a tenth of its start-up)."""
+
+    def __init__(self, **options: Any) -> None:
+        self._options = options
+        self._console: Console | None = None
+
+    def real(self) -> Console:
+        if self._console is None:
+            from rich.console import Console
+
+            self._console = Console(**self._options)
+        return self._console
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.real(), name)
+
+
+def lazy_console(**options: Any) -> Console:
+    """A ``LazyConsole`` where a ``Console`` is expected."""
+    return cast("Console", LazyConsole(**options))
+
+
+def rich_console(console: Console) -> Console:
+    """The ``Console`` itself behind a lazy one: rich's ``Live`` and ``Progress`` hold it and use it
+    as a context manager, which a proxy's ``__getattr__`` cannot stand in for."""
+    return console.real() if isinstance(console, LazyConsole) else console
 
 
 def exit_now(code: int) -> NoReturn:
@@ -33,12 +66,14 @@ class UsageError(Exception):
 
 
 def progress_bars(console: Console) -> Progress:
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
     return Progress(
         TextColumn("[bold]{task.description}"),
         BarColumn(),
         MofNCompleteColumn(),
         TimeElapsedColumn(),
-        console=console,
+        console=rich_console(console),
         transient=True,
         disable=not console.is_terminal,
     )

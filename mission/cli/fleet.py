@@ -7,12 +7,13 @@ import asyncio
 import json
 import time
 from pathlib import Path
-
-from rich.console import Console
-from rich.table import Table
+from typing import TYPE_CHECKING
 
 from swarmsense.drivers.base import ACCESS_POINT
 from swarmsense.mission.cli.common import UsageError
+
+if TYPE_CHECKING:
+    from rich.console import Console
 
 
 def cmd_station(args: argparse.Namespace, console: Console) -> int:
@@ -64,6 +65,8 @@ def cmd_scan(args: argparse.Namespace, console: Console) -> int:
     if args.json:
         print(json.dumps({"scanned": len(hosts), "seconds": round(took, 2), "drones": [d.to_json() for d in drones]}))
     else:
+        from rich.table import Table
+
         table = Table(title=f"{len(drones)} Tello(s) among {len(hosts)} addresses ({took:.1f} s)")
         for column in ("host", "serial", "SDK", "battery %", "temperature C", "Wi-Fi SNR", "reply ms", "problems"):
             table.add_column(column)

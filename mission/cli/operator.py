@@ -6,19 +6,21 @@ from __future__ import annotations
 import argparse
 import asyncio
 from pathlib import Path
-from typing import NoReturn
-
-from rich.console import Console
-from rich.table import Table
+from typing import TYPE_CHECKING, NoReturn
 
 from swarmsense.mission.cli.common import (
     UsageError,
     default_connect,
     exit_now,
+    lazy_console,
     mesh_config_from,
+    rich_console,
     web_flags,
     zenoh_flags,
 )
+
+if TYPE_CHECKING:
+    from rich.console import Console
 
 
 def cmd_watch(args: argparse.Namespace, console: Console) -> int:
@@ -36,12 +38,12 @@ def cmd_watch(args: argparse.Namespace, console: Console) -> int:
     default_connect(args)
     config = mesh_config_from(args)
     if args.snapshot:
-        console = Console(width=args.width, force_terminal=False, color_system=None)
+        console = lazy_console(width=args.width, force_terminal=False, color_system=None)
     try:
         web = web_address(args.web, args.web_cert, args.web_key) if args.web else None
         record = Path(args.record) if args.record else None
         options = WatchOptions(duration=args.duration, live=not args.snapshot, record=record, web=web)
-        follow = watch(args.mission_id, config, console, options)
+        follow = watch(args.mission_id, config, rich_console(console), options)
         dashboard = asyncio.run(follow)
     except KeyboardInterrupt:
         return 130
@@ -124,7 +126,7 @@ def cmd_replan(args: argparse.Namespace, console: Console) -> int:
 
 def _report_control(args: argparse.Namespace, console: Console, command: str, what: str, heard: bool) -> NoReturn:
     if not heard:
-        Console(stderr=True).print(
+        lazy_console(stderr=True).print(
             f"swarmsense {command}: sent {what}, but no agent of {args.mission_id} was listening"
         )
         exit_now(1)
@@ -160,6 +162,8 @@ def cmd_deploy_secure(args: argparse.Namespace, console: Console) -> int:
         ),
         Path(args.install_dir) if args.install_dir else None,
     )
+    from rich.table import Table
+
     table = Table(title=f"security profile of mission {mission.mission.id} in {profile.folder}")
     table.add_column("file")
     table.add_column("for")

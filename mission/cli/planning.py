@@ -7,11 +7,13 @@ import argparse
 import json
 import re
 from pathlib import Path
-
-from rich.console import Console
-from rich.table import Table
+from typing import TYPE_CHECKING
 
 from swarmsense.mission.cli.common import UsageError, example_mission, progress_bars
+
+if TYPE_CHECKING:  # (rich: imported where a table is made)
+    from rich.console import Console
+    from rich.table import Table
 
 
 def cmd_epos(args: argparse.Namespace, console: Console) -> int:
@@ -45,6 +47,8 @@ def cmd_epos(args: argparse.Namespace, console: Console) -> int:
 
 
 def summary_table(title: str, document: dict) -> Table:
+    from rich.table import Table
+
     table = Table(title=title)
     for column in ("drone", "plan", "visited cells", "distance (m)", "flight (s)", "planned energy (J)"):
         table.add_column(column, justify="right")
@@ -197,6 +201,8 @@ def cmd_calibrate(args: argparse.Namespace, console: Console) -> int:
     except CalibrationError as exc:
         raise UsageError(str(exc)) from None
     model = power_model(mission.drone)
+    from rich.table import Table
+
     table = Table(title=f"fitted to {len(runs)} run(s); the model: hover {model.hover_w:.2f} W, "
                   f"manoeuvre {model.maneuver_w:.2f} W, takeoff/landing not in it")  # fmt: skip
     for column in ("drone", "hover W", "manoeuvre W", "takeoff/landing J", "readings", "trips", "rms J"):

@@ -11,15 +11,13 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-from rich.table import Table
-
 from swarmsense.mission.cli.common import (
     UsageError,
     example_mission,
     exit_now,
+    lazy_console,
     mesh_config_from,
+    rich_console,
     round_config,
     round_flags,
     time_factor,
@@ -29,6 +27,9 @@ from swarmsense.mission.cli.common import (
 )
 
 if TYPE_CHECKING:  # (each command imports what it runs: `--help` and the agent pay for nothing else)
+    from rich.console import Console
+    from rich.table import Table
+
     from swarmsense.mission.swarm.launcher import LaunchOptions
 
 RECORDING = "recording.mcap"
@@ -65,6 +66,8 @@ def cmd_demo(args: argparse.Namespace, console: Console) -> int:
             return late_stop(stop, code, "demo") if document is not None else code
         documents[name] = document
     coordinated, greedy = documents["coordinated"], documents["greedy"]
+    from rich.table import Table
+
     table = Table(title="coordinated vs greedy (the paper's single run in brackets)")
     for column in ("", "RSS", "inefficiency", "planned energy (kJ)", "measured energy (kJ)"):
         table.add_column(column, justify="right")
@@ -123,32 +126,24 @@ def cmd_agent(args: argparse.Namespace, console: Console) -> int:
         round_config(args), args.seed, fly=not args.plan_only, time_factor=speed, beta=args.beta, clock=clock
     )
     outcome = run_agents_blocking(mission, args.drone, mesh_config, out, options)
-    errors = Console(stderr=True)
+    # Plain lines (a log's, on an edge device): the agent process never imports rich.
     if outcome.report is not None and outcome.code in (0, 4):
         report = outcome.report
         chosen = ", ".join(f"drone {d}: plan {k}" for d, k in outcome.selections.items())
         dropped = sum(report.dropped.values())
-        console.print(
-            f"run {report.run}: {chosen}; EPOS {report.epos_seconds:.3f} s, {report.sent} messages sent, "
-            f"{dropped} dropped; wrote {out}/",
-            markup=False,
-            highlight=False,
-        )
+        print(f"run {report.run}: {chosen}; EPOS {report.epos_seconds:.3f} s, {report.sent} messages sent, "
+              f"{dropped} dropped; wrote {out}/")  # fmt: skip
         for drone, flights in outcome.flights.items():
             flight = flights[-1]
-            console.print(
-                f"drone {drone}: {flight.status}, {len(flight.visits)} cells, {flight.time_s:.1f} s, "
-                f"battery {flight.battery_start} -> {flight.battery_end} %",
-                markup=False,
-                highlight=False,
-            )
+            print(f"drone {drone}: {flight.status}, {len(flight.visits)} cells, {flight.time_s:.1f} s, "
+                  f"battery {flight.battery_start} -> {flight.battery_end} %")  # fmt: skip
     for drone, receipt in outcome.receipts.items():
         if receipt in ("incomplete", "no receipt"):
-            errors.print(f"drone {drone}: the recorder's copy of its folder: {receipt}", markup=False)
+            print(f"drone {drone}: the recorder's copy of its folder: {receipt}", file=sys.stderr)
     if outcome.code != 0:
-        errors.print(f"swarmsense agent {args.drone}: {outcome.message}", markup=False, highlight=False, soft_wrap=True)
+        print(f"swarmsense agent {args.drone}: {outcome.message}", file=sys.stderr)
     if not outcome.clean_close:
-        errors.print("swarmsense agent: the Zenoh session did not close in time; exiting hard", markup=False)
+        print("swarmsense agent: the Zenoh session did not close in time; exiting hard", file=sys.stderr)
     exit_now(outcome.code if outcome.clean_close else (outcome.code or 1))
 
 
@@ -207,7 +202,7 @@ def run_launch(mission, options, console: Console, title: str, stop=None) -> tup
     flying = flies(mission, options)
     _print_layout(mission, options, console, title)
     screen = _LaunchScreen(mission, options, console, title, flying)
-    errors = Console(stderr=True)
+    errors = lazy_console(stderr=True)
     try:
         with screen.live if screen.live is not None else contextlib.nullcontext():
             document = asyncio.run(_observed(mission, options, screen, stop))
@@ -266,7 +261,7 @@ def _warn_pace(mission, options, title: str) -> None:
     measured = pace.load()
     line = None if measured is None else measured.warning(len(mission.fleet.ids), options.speed, usable_cores())
     if line is not None:
-        Console(stderr=True).print(f"{title}: warning: {line}", soft_wrap=True, markup=False, highlight=False)
+        lazy_console(stderr=True).print(f"{title}: warning: {line}", soft_wrap=True, markup=False, highlight=False)
 
 
 class _LaunchScreen:
@@ -274,9 +269,11 @@ class _LaunchScreen:
 
     def __init__(self, mission, options, console: Console, title: str, flying: bool) -> None:
         from rich.live import Live
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
         from swarmsense.mission.live.dashboard import Dashboard
 
+        console = rich_console(console)
         self.mission, self.console, self.title, self.speed = mission, console, title, options.speed
         self.members, self.iterations = len(mission.fleet.ids), mission.epos.iterations
         self.progress = Progress(
@@ -376,7 +373,7 @@ def _print_results(mission, document: dict, console: Console, title: str, flying
             f"{factor['held_s']:g} s while a process could not keep up)"
         )
     failed = document.get("failed_drones", [])
-    errors = Console(stderr=True)
+    errors = lazy_console(stderr=True)
     for drone in document["drones"]:
         if drone["id"] in failed:
             errors.print(f"drone {drone['id']}: flight {drone.get('flight')}: {drone.get('error')}", markup=False)
@@ -385,6 +382,8 @@ def _print_results(mission, document: dict, console: Console, title: str, flying
 
 def _flight_table(title: str, document: dict) -> Table:
     """The paper's Table 2: battery, visited cells, time, measured and planned power per drone."""
+    from rich.table import Table
+
     table = Table(title=title)
     columns = ("drone", "battery %", "cells", "time s", "measured W", "hover W", "manoeuvre W", "")
     for column in columns:
