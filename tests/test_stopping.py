@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -201,3 +202,64 @@ def test_sigterm_while_launch_writes_its_report_finishes_the_report_and_exits_14
     assert "SIGTERM after the mission: its run folder and report are written" in " ".join(stderr.split())
     page = (out / "report" / "index.html").read_text(encoding="utf-8")
     assert page.rstrip().endswith("</html>")
+
+
+def _agent_stopped_after(tmp_path: Path, event: str, *flags: str) -> tuple[int, list[dict]]:
+    """Agent 1 of a mission of its own, SIGTERM once its records show ``event``: (exit, records)."""
+    mission = tmp_path / "early.toml"  # (a mission id of its own: no other test's agents to meet)
+    mission.write_text((EXAMPLES / "paper.toml").read_text().replace('id = "paper"', 'id = "early-stop"'))
+    records_file = tmp_path / "out" / "agent-1" / "records.jsonl"
+    command = [sys.executable, "-m", "swarmsense", "agent", str(mission), "--drone", "1", "--plan-only", *flags]
+    agent = subprocess.Popen([*command, "--out", str(tmp_path / "out")], stdout=subprocess.DEVNULL,
+                             stderr=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        for _ in range(600):  # bounded (60 s)
+            seen = records_file.is_file() and f'"event": "{event}"' in records_file.read_text()
+            if seen or agent.poll() is not None:
+                break
+            time.sleep(0.1)
+        assert agent.poll() is None, agent.stderr.read()
+        agent.send_signal(signal.SIGTERM)
+        agent.wait(30)
+    finally:
+        if agent.poll() is None:
+            agent.kill()
+            agent.wait()
+    return agent.returncode, read_records(records_file)
+
+
+@pytest.mark.slow
+def test_an_agent_stopped_while_it_waits_for_its_peers_ends_its_records_with_the_stop(tmp_path):
+    # (The chaos campaign found agents stopped early whose outcome said 0 while they exited 143.)
+    code, records = _agent_stopped_after(tmp_path, "mesh-open")
+    assert code == 143
+    assert records[-1]["event"] == "outcome" and records[-1]["code"] == 143, records[-1]
+
+
+@pytest.mark.slow
+def test_an_agent_stopped_while_its_mesh_opens_ends_its_records_with_the_stop(tmp_path):
+    # A listener that takes the connection and never speaks Zenoh: the session's open waits.
+    with socket.socket() as silent:
+        silent.bind(("127.0.0.1", 0))
+        silent.listen()
+        port = silent.getsockname()[1]
+        code, records = _agent_stopped_after(
+            tmp_path, "planned", "--mode", "client", "--connect", f"tcp/127.0.0.1:{port}"
+        )
+    assert code == 143
+    assert [r["event"] for r in records][-2:] == ["failed", "outcome"] and records[-1]["code"] == 143, records[-2:]
+
+
+@pytest.mark.slow
+def test_an_agent_whose_mesh_cannot_open_ends_its_records_with_the_outcome(tmp_path):
+    with socket.socket() as closed:  # a port nobody listens on
+        closed.bind(("127.0.0.1", 0))
+        port = closed.getsockname()[1]
+    mission = tmp_path / "alone.toml"
+    mission.write_text((EXAMPLES / "paper.toml").read_text())
+    done = subprocess.run([sys.executable, "-m", "swarmsense", "agent", str(mission), "--drone", "1", "--plan-only",
+                           "--mode", "client", "--connect", f"tcp/127.0.0.1:{port}", "--out", str(tmp_path / "out")],
+                          capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert done.returncode == 3, done.stderr
+    records = read_records(tmp_path / "out" / "agent-1" / "records.jsonl")
+    assert records[-1]["event"] == "outcome" and records[-1]["code"] == 3

@@ -232,9 +232,17 @@ class AgentProcess:
             self.mesh = await Mesh.open(self.mesh_config)
         except MeshError as exc:
             self.log_all("failed", run=self.first_run, reason=str(exc))
+            self.outcome = AgentOutcome(EXIT_ROUND_FAILED, str(exc))
+            self._log_outcome()
             for writer in self.writers.values():
                 writer.close()
-            return AgentOutcome(EXIT_ROUND_FAILED, str(exc))
+            return self.outcome
+        except asyncio.CancelledError:  # stopped while it joins: its records still end with the outcome
+            self.log_all("failed", run=self.first_run, reason=self._terminated() + " while the mesh opened")
+            self._log_outcome()
+            for writer in self.writers.values():
+                writer.close()
+            raise
         self.log_all("mesh-open", zid=self.mesh.zid, mode=self.mesh_config.mode, time_factor=self.time_factor)
         for feed in self.feeds.values():
             feed.open(self.mesh)
@@ -250,8 +258,7 @@ class AgentProcess:
             # (Awaited: a cancelled gather left alone is "exception never retrieved" at exit.)
             with contextlib.suppress(asyncio.CancelledError):  # (a second stop: go on to the sweep)
                 await asyncio.gather(feeding, *([follower] if follower is not None else []), return_exceptions=True)
-            peak_mb = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)  # (what a device pays)
-            self.log_all("outcome", code=self.outcome.code, message=self.outcome.message, peak_rss_mb=peak_mb)
+            self._log_outcome()
             for feed in self.feeds.values():
                 feed.sweep()  # the last lines (the process's outcome), and the whole folder once more
             await self._confirm_folders()
@@ -259,6 +266,17 @@ class AgentProcess:
             for writer in self.writers.values():
                 writer.close()
         return self.outcome
+
+    def _terminated(self) -> str:
+        """The outcome of a stop that cancelled the process (its exit code, as ``run_agents_blocking``
+        gives it): a chaos run found 0 in the records of agents that exited 143."""
+        signum = self.stop.signum if self.stop is not None and self.stop.signum is not None else signal.SIGTERM
+        self.outcome.code, self.outcome.message = 128 + signum, f"terminated ({signal.Signals(signum).name})"
+        return self.outcome.message
+
+    def _log_outcome(self) -> None:
+        peak_mb = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)  # (what a device pays)
+        self.log_all("outcome", code=self.outcome.code, message=self.outcome.message, peak_rss_mb=peak_mb)
 
     async def _confirm_folders(self) -> None:
         """Wait (bounded) for a recorder to hold every folder (``outcome.receipts`` says how it went)."""
@@ -320,7 +338,7 @@ class AgentProcess:
             self.outcome = AgentOutcome(EXIT_ROUND_FAILED, str(exc), report, flights=flown)
             await self._bring_home()
         except asyncio.CancelledError:
-            self.log_all("failed", run=self.run_id, reason="terminated (SIGTERM or Ctrl-C)")
+            self.log_all("failed", run=self.run_id, reason=self._terminated())
             await _cancel(self.between)
             for flight in self.held.values():
                 flight.land_now(STOPPED)  # a drone held in the air lands where it is
