@@ -9,7 +9,8 @@ emulator's log is the truth):
 
 * no airspace conflict; every drone on the ground at the end;
 * no cell sensed with the battery under its reserve;
-* every agent's records parse to the last line and end with its ``outcome`` (but a killed agent's);
+* every agent's records parse to the last line and end with its ``outcome`` (but a killed agent's),
+  whose code is the one its process exited with (the launcher's ``logs/exits.json``);
 * ``results.json`` and the report exist when the launch completed;
 * ``report --recording`` rebuilds every agent's records byte for byte;
 * the exit code is the documented one (0, 4 with a failed drone, 143 after SIGTERM);
@@ -205,6 +206,7 @@ def judge(run: Draw, out: Path, code: int | None, stderr: str, termed: bool) -> 
             broken.append(f"drone {drone} sensed at {low[0]['battery']} % (reserve {RESERVE} %)")
         if drone not in killed and (not rows or rows[-1].get("event") != "outcome"):
             broken.append(f"agent {drone}: records end with {rows[-1].get('event') if rows else 'nothing'}, no outcome")
+    broken += _outcomes_as_exits(out)
     completed = code in (0, 4)
     results = _json(out / "results.json")
     if completed and (results is None or not (out / "report" / "index.html").is_file()):
@@ -221,6 +223,28 @@ def judge(run: Draw, out: Path, code: int | None, stderr: str, termed: bool) -> 
     if left:
         broken.append(f"processes left: {left[:3]}")
     return broken
+
+
+def _outcomes_as_exits(out: Path) -> list[str]:
+    """Each agent's ``outcome`` record gives the code its process exited with (the launcher's
+    ``logs/exits.json``): a campaign found outcomes of 0 from agents that exited 143."""
+    broken = []
+    for process in _json(out / "logs" / "exits.json") or []:
+        if process["injected"] or process["exit"] is None or process["exit"] < 0:
+            continue  # killed or frozen on purpose, or killed at the end: no outcome to hold to
+        for drone in process["drones"]:
+            lines = _lines(out / "agents" / f"agent-{drone}" / "records.jsonl")
+            try:
+                last = json.loads(lines[-1]) if lines else {}
+            except json.JSONDecodeError:
+                continue  # (a torn line is its own broken invariant)
+            if last.get("event") == "outcome" and last.get("code") != process["exit"]:
+                broken.append(f"agent {drone}: outcome {last.get('code')}, exit {process['exit']}")
+    return broken
+
+
+def _lines(path: Path) -> list[str]:
+    return path.read_text(encoding="utf-8", errors="replace").splitlines() if path.is_file() else []
 
 
 def _tracebacks(out: Path) -> list[str]:

@@ -73,6 +73,7 @@ def test_a_clean_run_breaks_nothing(chaos, tmp_path):
         ("traceback", "a traceback"),
         ("no-report", "report missing"),
         ("exit", "exit 1, expected [0]"),
+        ("outcome-code", "agent 2: outcome 0, exit 143"),
     ],
 )
 def test_each_invariant_catches_its_defect(chaos, tmp_path, defect, expected):
@@ -97,6 +98,9 @@ def test_each_invariant_catches_its_defect(chaos, tmp_path, defect, expected):
         (out / "report" / "index.html").unlink()
     elif defect == "exit":
         code = 1
+    elif defect == "outcome-code":  # stopped early: its process exited 143, its records said 0
+        exits = [{"drones": [1], "exit": 0, "injected": False}, {"drones": [2], "exit": 143, "injected": False}]
+        (out / "logs" / "exits.json").write_text(json.dumps(exits))
     (out / "emulator.json").write_text(json.dumps(emulator))
     broken = chaos.judge(chaos.Draw(1, False, False), out, code, "", False)
     assert len(broken) == 1 and expected in broken[0], broken

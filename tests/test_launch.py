@@ -67,6 +67,10 @@ def test_launch_with_one_process_per_drone_equals_plan(planned, tmp_path):
         assert events[:4] == ["planned", "mesh-open", "round", "joined"] and events[-2:] == ["done", "outcome"]
         assert events.count("iteration") == 40
         assert json.loads(lines[-1])["peak_rss_mb"] > 20  # what the process weighed, for the bench
+        assert json.loads(lines[-1])["code"] == 0
+    exits = json.loads((tmp_path / "run" / "logs" / "exits.json").read_text())  # what a judge holds outcomes to
+    assert sorted(d for p in exits for d in p["drones"]) == list(range(1, 11))
+    assert {(p["exit"], p["injected"]) for p in exits} == {(0, False)}
 
 
 @pytest.mark.slow

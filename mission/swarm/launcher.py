@@ -345,6 +345,7 @@ async def _launch(mission: Mission, options: LaunchOptions, stop: Stop, watchers
         if emulator is not None:  # (it waits for a drone still in the air to come down: bounded)
             await _stop([emulator], grace_s=5.0 + STOP_LANDING_S / options.speed)
     processes, epos_seconds, injected = result
+    _write_exits(logs / EXITS_LOG, processes, injected)
     if stop.signum is not None:
         return _stopped(mission, options, processes, epos_seconds, flying, stop.signum)
     failures = [
@@ -369,6 +370,18 @@ async def _launch(mission: Mission, options: LaunchOptions, stop: Stop, watchers
         if measured is not None:
             pace.save(measured)  # (for the next launch's warning: ``pace``)
     return document
+
+
+EXITS_LOG = "exits.json"
+"""In the run's ``logs/``: each agent process's drones and exit code (None: still running, then
+killed), and whether a fault injection killed or froze it. What the chaos judge holds each agent's
+``outcome`` record to."""
+
+
+def _write_exits(path: Path, processes: list, injected: set[int]) -> None:
+    rows = [{"drones": list(drones), "exit": proc.returncode, "injected": proc.pid in injected}
+            for drones, proc, _ in processes]  # fmt: skip
+    path.write_text(json.dumps(rows) + "\n", encoding="utf-8")
 
 
 def _children_cpu_s() -> float:
