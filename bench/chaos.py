@@ -192,6 +192,8 @@ def judge(run: Draw, out: Path, code: int | None, stderr: str, termed: bool) -> 
         up = [d["drone"] for host, d in emulator.items() if host != "airspace" and d.get("flying")]
         if up:
             broken.append(f"drones still in the air at the end: {up}")
+    last: dict[int, dict] = {}
+    """Each agent's last record, where its records parse."""
     for records in sorted(out.glob("agents/agent-*/records.jsonl")):
         drone = int(records.parent.name.split("-")[1])
         lines = records.read_text(encoding="utf-8", errors="replace").splitlines()
@@ -204,9 +206,10 @@ def judge(run: Draw, out: Path, code: int | None, stderr: str, termed: bool) -> 
                and r["battery"] < RESERVE - 1]  # fmt: skip
         if low:
             broken.append(f"drone {drone} sensed at {low[0]['battery']} % (reserve {RESERVE} %)")
+        last[drone] = rows[-1] if rows else {}
         if drone not in killed and (not rows or rows[-1].get("event") != "outcome"):
             broken.append(f"agent {drone}: records end with {rows[-1].get('event') if rows else 'nothing'}, no outcome")
-    broken += _outcomes_as_exits(out)
+    broken += _outcomes_as_exits(out, last)
     completed = code in (0, 4)
     results = _json(out / "results.json")
     if completed and (results is None or not (out / "report" / "index.html").is_file()):
@@ -225,26 +228,18 @@ def judge(run: Draw, out: Path, code: int | None, stderr: str, termed: bool) -> 
     return broken
 
 
-def _outcomes_as_exits(out: Path) -> list[str]:
-    """Each agent's ``outcome`` record gives the code its process exited with (the launcher's
-    ``logs/exits.json``): a campaign found outcomes of 0 from agents that exited 143."""
+def _outcomes_as_exits(out: Path, last: dict[int, dict]) -> list[str]:
+    """Each agent's ``outcome`` record (``last``: its last record) gives the code its process exited
+    with (the launcher's ``logs/exits.json``): a campaign found outcomes of 0 from agents that exited 143."""
     broken = []
     for process in _json(out / "logs" / "exits.json") or []:
         if process["injected"] or process["exit"] is None or process["exit"] < 0:
             continue  # killed or frozen on purpose, or killed at the end: no outcome to hold to
         for drone in process["drones"]:
-            lines = _lines(out / "agents" / f"agent-{drone}" / "records.jsonl")
-            try:
-                last = json.loads(lines[-1]) if lines else {}
-            except json.JSONDecodeError:
-                continue  # (a torn line is its own broken invariant)
-            if last.get("event") == "outcome" and last.get("code") != process["exit"]:
-                broken.append(f"agent {drone}: outcome {last.get('code')}, exit {process['exit']}")
+            record = last.get(drone, {})
+            if record.get("event") == "outcome" and record.get("code") != process["exit"]:
+                broken.append(f"agent {drone}: outcome {record.get('code')}, exit {process['exit']}")
     return broken
-
-
-def _lines(path: Path) -> list[str]:
-    return path.read_text(encoding="utf-8", errors="replace").splitlines() if path.is_file() else []
 
 
 def _tracebacks(out: Path) -> list[str]:
