@@ -231,17 +231,11 @@ class AgentProcess:
         try:
             self.mesh = await Mesh.open(self.mesh_config)
         except MeshError as exc:
-            self.log_all("failed", run=self.first_run, reason=str(exc))
             self.outcome = AgentOutcome(EXIT_ROUND_FAILED, str(exc))
-            self._log_outcome()
-            for writer in self.writers.values():
-                writer.close()
+            self._end_without_mesh(str(exc))
             return self.outcome
         except asyncio.CancelledError:  # stopped while it joins: its records still end with the outcome
-            self.log_all("failed", run=self.first_run, reason=self._terminated() + " while the mesh opened")
-            self._log_outcome()
-            for writer in self.writers.values():
-                writer.close()
+            self._end_without_mesh(self._terminated() + " while the mesh opened")
             raise
         self.log_all("mesh-open", zid=self.mesh.zid, mode=self.mesh_config.mode, time_factor=self.time_factor)
         for feed in self.feeds.values():
@@ -273,6 +267,13 @@ class AgentProcess:
         signum = self.stop.signum if self.stop is not None and self.stop.signum is not None else signal.SIGTERM
         self.outcome.code, self.outcome.message = 128 + signum, f"terminated ({signal.Signals(signum).name})"
         return self.outcome.message
+
+    def _end_without_mesh(self, reason: str) -> None:
+        """The records of a process that never had its mesh: why, the outcome, closed."""
+        self.log_all("failed", run=self.first_run, reason=reason)
+        self._log_outcome()
+        for writer in self.writers.values():
+            writer.close()
 
     def _log_outcome(self) -> None:
         peak_mb = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)  # (what a device pays)
