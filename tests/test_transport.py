@@ -111,6 +111,7 @@ def test_a_zenoh_config_file_is_read_and_explicit_endpoints_win(tmp_path):
     assert '"tcp/127.0.0.1:9"' in config.get_json("connect/endpoints")
     assert config.get_json("transport/link/tx/lease") == str(DEFAULT_LEASE_MS)
     assert config.get_json("scouting/multicast/enabled") == "false"
+    assert config.get_json("transport/shared_memory/enabled") == "false"
     broken = tmp_path / "broken.json5"
     broken.write_text("{ mode: ", encoding="utf-8")
     with pytest.raises(MeshConfigError, match=r"broken\.json5"):
@@ -131,6 +132,34 @@ async def test_samples_cross_sessions_through_the_bridge_in_order():
         assert got == [("test/bridge/1", bytes([k])) for k in range(50)]
         with pytest.raises(TimeoutError):
             await inbox.get(0.05)
+    finally:
+        assert await peer.close()
+        assert await hub.close()
+
+
+def zenoh_shared_memory_mapped() -> bool:
+    """Whether this process maps a Zenoh shared-memory pool (``/dev/shm/<id>.zenoh``)."""
+    with open("/proc/self/maps", encoding="utf-8") as maps:
+        return any(line.rstrip().endswith(".zenoh") for line in maps)
+
+
+async def test_large_payloads_go_over_the_link_never_through_shared_memory():
+    """Zenoh would put these in shared memory (3072 bytes and more, both ends on one host), where a
+    busy receiver loses them silently; the mesh turns that off, and they cross as plain bytes."""
+    hub, endpoints = await open_hub()
+    peer = await open_peer(endpoints)
+    try:
+        inbox = hub.inbox()
+        hub.subscribe("test/large/*", inbox)
+        publisher = peer.publisher("test/large/1")
+        assert await peer.wait_matching([publisher], 5.0) == []
+        sizes = [3072, 5000, 60 * 1024]
+        for size in sizes:
+            publisher.put(bytes(size))
+            peer.put("test/large/2", b"x" * size)
+        got = sorted(len(value) for _, value in [await inbox.get(5.0) for _ in range(2 * len(sizes))])
+        assert got == sorted(sizes * 2)
+        assert not zenoh_shared_memory_mapped()
     finally:
         assert await peer.close()
         assert await hub.close()

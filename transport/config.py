@@ -6,6 +6,13 @@ scouting off (explicit endpoints only), and a 2 s lease so that a hung or cut-of
 noticed in seconds instead of Zenoh's default ten. (1 s was tried first: on a 2-core host
 with 60 agent processes starting, links of living peers expired; see ``membership`` for how a
 link that expires and reopens is told from a departure.)
+
+Zenoh's shared memory is always off. By default Zenoh 1.10 copies every payload of 3072 bytes or
+more into a shared-memory pool when both ends are on one host, and the receiver drops it silently
+when it cannot take the buffer in time (a busy host, eclipse-zenoh/zenoh#2628): a chaos run's
+recording lacked every records batch over that size from one of ten agents, while its smaller
+batches and its telemetry arrived. Loopback TCP carries the same bytes reliably, and no process
+maps Zenoh's 16 MB pool.
 """
 
 from __future__ import annotations
@@ -73,6 +80,7 @@ class MeshConfig:
             ("transport/link/tx/keep_alive", DEFAULT_KEEP_ALIVE),
             # A put blocked on a dead link gives up after one lease (Zenoh's default: 5 s).
             ("transport/link/tx/queue/congestion_control/block/wait_before_close", self.lease_ms * 1000),
+            ("transport/shared_memory/enabled", False),  # (reliability over speed: see the module)
         ]
         if self.admin_space:
             entries.append(("adminspace/enabled", True))

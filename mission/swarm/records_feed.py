@@ -14,11 +14,13 @@ names of the files). A recorder answers that on ``drone/<id>/receipt``
 again while a recorder says it does not (``RECEIPT_TRIES`` times at most, ``RECEIPT_S`` for each
 receipt, no second try for a recorder that said nothing). A recorder says hello to the first
 batch it sees of a feed; without one the agent waits ``HELLO_S`` only.
-Puts can go missing on a loaded host, ``BLOCK`` and reliable or not: a CI run's recording lacked
-ten batches of one agent of ten, its sweep included, while its telemetry came through (cause not
-found). A recorder (``watch --record``, ``launch``) keeps the batches in the MCAP file;
-``swarmsense report --recording`` writes the folders back (``live.rebuild``), and a hole in a
-file's text that no sweep filled says what was lost (an agent killed before it).
+Batches of 3 kB and more once went missing on a loaded host, ``BLOCK`` and reliable as they are:
+Zenoh handed them to its shared memory, which a busy receiver drops silently (a CI run and a chaos
+run each lost one agent's large batches, sweeps included, while its telemetry came through); the
+mesh now keeps shared memory off (``transport.config``). A recorder (``watch --record``,
+``launch``) keeps the batches in the MCAP file; ``swarmsense report --recording`` writes the
+folders back (``live.rebuild``), and a hole in a file's text that no sweep filled says what was
+lost (an agent killed before it).
 
 Only what the agent writes anyway goes out: its telemetry lines are the same samples as the
 telemetry key, about 600 bytes each at ``telemetry_hz``, which roughly doubles an agent's
