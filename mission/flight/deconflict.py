@@ -486,6 +486,8 @@ class Schedule:
     """Held drones in each other's way (each one's route passes where another hovers): the first
     climbs ``PARK_CLIMB_CM`` into the parking layer at once, waits there, and comes down to fly
     its route when the schedule says (its trip gains a climb span and a descent span after the first)."""
+    _due_before_takeoff: dict[int, list[tuple[int, int]]] = field(default_factory=dict, repr=False, compare=False)
+    """Per drone, the parts ``before_takeoff`` looks at (asked each time the drone's board changes)."""
 
     @property
     def end_s(self) -> float:
@@ -502,14 +504,12 @@ class Schedule:
         for parts expected to end late *during* its flight could deadlock: those may wait for it.)
         ``ended(other, part)`` says what has ended.
         """
-        takeoff = self.starts[drone][0]
-        late = {
-            other
-            for waits in self.after.get(drone, [])
-            for other, part in waits
-            if self.ends[other][part] <= takeoff and not ended(other, part)
-        }
-        return sorted(late)
+        early = self._due_before_takeoff.get(drone)
+        if early is None:  # (the schedule is not changed once made: worked out once per drone)
+            takeoff = self.starts[drone][0]
+            due = {(o, j) for waits in self.after.get(drone, []) for o, j in waits if self.ends[o][j] <= takeoff}
+            early = self._due_before_takeoff[drone] = sorted(due)
+        return sorted({other for other, part in early if not ended(other, part)})
 
     def waits(self, drone: int) -> int:
         """How many parts of other drones ``drone``'s spans wait for (the orderings its flight enforces)."""

@@ -208,6 +208,8 @@ class AirspaceBoard:
 
     def _frozen_near(self, drone: int, span: int, made: Schedule) -> list[int]:
         """The frozen drones (of its room) whose space span ``span`` of ``drone`` would come near."""
+        if not self.frozen:
+            return []  # (the usual case: asked at every change of the board, so not laid out for nothing)
         now = time.monotonic()
         mine = parts(drone, made.trips[drone], 0.0)[2 * span : 2 * span + 2]
         return [
