@@ -16,6 +16,7 @@ from hypothesis import strategies as st
 
 from swarmsense.agents.javafmt import java_double
 from swarmsense.mission.cli import main
+from swarmsense.mission.model import mission_file
 from swarmsense.mission.model.grid import Grid
 from swarmsense.mission.model.mission_file import MissionError, load_mission, parse_mission
 from swarmsense.mission.model.plans import generate_plans
@@ -108,6 +109,20 @@ def test_density_grid_gives_equation_one(tmp_path: Path) -> None:
     requirements = load_mission(path).requirements()
     assert requirements[15] == pytest.approx(2 / 13 * 780) and requirements[1] == 0
     assert sum(requirements) == pytest.approx(780)
+
+
+def test_the_density_file_is_read_once_while_it_stays_as_it_is(tmp_path: Path, monkeypatch) -> None:
+    """Every telemetry sample carries the requirements; the file is read again only once changed."""
+    test_density_grid_gives_equation_one(tmp_path)
+    mission = load_mission(tmp_path / "density.toml")
+    reads: list[Path] = []
+    real = mission_file.read_density_grid
+    monkeypatch.setattr(mission_file, "read_density_grid", lambda *a: reads.append(a[0]) or real(*a))
+    mission_file._density_grid.cache_clear()
+    first = [mission.requirements() for _ in range(20)]
+    assert all(r == first[0] for r in first) and len(reads) == 1
+    (tmp_path / "density.csv").write_text("1,0,0,0\n1,0,1,1\n1,1,1,1\n1,1,1,12\n")  # (a new size)
+    assert mission.requirements()[15] == pytest.approx(12 / 23 * 780) and len(reads) == 2
 
 
 BAD_MISSIONS = [

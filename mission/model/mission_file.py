@@ -7,6 +7,7 @@ line that names the field and the problem (``MissionError``), never a traceback.
 from __future__ import annotations
 
 import csv
+import functools
 import itertools
 import math
 import sys
@@ -446,7 +447,12 @@ class Mission(_Section):
         if self.map.requirements is not None:
             return list(self.map.requirements)
         path = Path(self.source_dir) / str(self.map.density_file)
-        density = read_density_grid(path, self.map.rows, self.map.cols)
+        try:
+            stat = path.stat()
+            stamp = (stat.st_size, stat.st_mtime_ns)
+        except OSError:
+            stamp = (-1, -1)  # (read_density_grid says what is wrong with it)
+        density = _density_grid(path, self.map.rows, self.map.cols, stamp)
         total = sum(density)
         assert self.map.total_seconds is not None
         return [f / total * self.map.total_seconds for f in density]
@@ -507,6 +513,13 @@ class Mission(_Section):
         data["map"].pop("total_seconds", None)
         data["map"]["requirements"] = self.requirements()
         return dump_toml(data)
+
+
+@functools.lru_cache(maxsize=8)
+def _density_grid(path: Path, rows: int, cols: int, stamp: tuple[int, int]) -> tuple[float, ...]:
+    """``read_density_grid``, once per file as it is on disk (``stamp``: its size and mtime): every
+    telemetry sample carries the requirements, four times a second per drone."""
+    return tuple(read_density_grid(path, rows, cols))
 
 
 def read_density_grid(path: Path, rows: int, cols: int) -> list[float]:
