@@ -55,15 +55,16 @@ async def _fly(
     host: str = HOST,
     capture: bool = False,
     execution: str = "",
+    hover_s: float = 13.0,
     **emulator,
 ):
-    """Fly ``cells`` (13 s each) on one emulated drone; with ``hold_s``, hold that long (drone s) at the
-    first cell; with ``capture``, the downward camera's frame of each cell goes to ``tmp_path``."""
+    """Fly ``cells`` (``hover_s`` each) on one emulated drone; with ``hold_s``, hold that long (drone s)
+    at the first cell; with ``capture``, the downward camera's frame of each cell goes to ``tmp_path``."""
     prefix = host.rsplit(".", 1)[0] + "."
     written = write_mission(tmp_path, drones=1, driver="emulator", host_prefix=prefix, execution=execution)
     mission = load_mission(written)
     power = power_model(mission.drone)
-    plan = make_plan(cells, mission, power, 13.0)
+    plan = make_plan(cells, mission, power, hover_s)
     events: list[tuple[str, dict]] = []
 
     def on_event(kind: str, fields: dict) -> None:
@@ -78,15 +79,18 @@ async def _fly(
         results = [await flight.fly()]
         if hold_s:
             await asyncio.sleep(hold_s / speed)  # the swarm "re-plans" for that long
-            results.append(await flight.resume(make_plan(cells[1:], mission, power, 13.0, start=flight.cell)))
+            results.append(await flight.resume(make_plan(cells[1:], mission, power, hover_s, start=flight.cell)))
         return results, events, emulator_drone, drone, plan
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("speed, reading", [(50.0, "finished"), (50.0, "received"), (1.0, "finished")])
 async def test_a_drone_holding_far_past_15_drone_seconds_is_kept_up_by_its_keepalives(tmp_path, speed, reading):
-    hold_s = 40.0 if speed > 1 else 24.0  # (in real time too past the 15 s, for a third of the suite's minute)
-    results, _, emulator, drone, _ = await _fly(tmp_path, speed, [15, 12], hold_s=hold_s, autoland_from=reading)
+    # In real time too past the 15 s, with short hovers: the hold is what is tested, not the sensing.
+    hold_s, hover_s = (40.0, 13.0) if speed > 1 else (24.0, 3.0)
+    results, _, emulator, drone, _ = await _fly(
+        tmp_path, speed, [15, 12], hold_s=hold_s, autoland_from=reading, hover_s=hover_s
+    )
     held, resumed = results
     assert held.status == "holding" and resumed.status == "landed", (held.error, resumed.error)
     assert not _autolands(emulator)
