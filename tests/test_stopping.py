@@ -204,6 +204,39 @@ def test_sigterm_while_launch_writes_its_report_finishes_the_report_and_exits_14
     assert page.rstrip().endswith("</html>")
 
 
+# An agent that gets its SIGTERM while it loads the mission file: before its loop, and before
+# any record (the signal comes from inside, so the moment is the same in every run).
+SIGTERM_WHILE_LOADING = """
+import os, signal, sys
+from swarmsense.mission.model import mission_file
+real = mission_file.load_mission
+def load(*args, **kwargs):
+    os.kill(os.getpid(), signal.SIGTERM)
+    return real(*args, **kwargs)
+mission_file.load_mission = load
+from swarmsense.mission.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+@pytest.mark.slow
+def test_an_agent_stopped_while_it_starts_exits_with_the_stops_code(tmp_path):
+    """Its default action killed the process (exit -15) before the agent's own handling began."""
+    command = [sys.executable, "-c", SIGTERM_WHILE_LOADING, "agent", str(EXAMPLES / "paper.toml"), "--drone", "1",
+               "--plan-only", "--out", str(tmp_path / "out")]  # fmt: skip
+    done = subprocess.run(command, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 143 and "Traceback" not in done.stderr, done.stderr[-2000:]
+    assert not (tmp_path / "out" / "agent-1" / "records.jsonl").exists()  # stopped before any record
+
+
+def test_main_gives_back_the_sigterm_handler_it_found():
+    from swarmsense.mission.cli import main
+
+    before = signal.getsignal(signal.SIGTERM)
+    assert main(["plan", "no-such-mission.toml"]) == 2
+    assert signal.getsignal(signal.SIGTERM) is before
+
+
 def _agent_stopped_after(tmp_path: Path, event: str, *flags: str) -> tuple[int, list[dict]]:
     """Agent 1 of a mission of its own, SIGTERM once its records show ``event``: (exit, records)."""
     mission = tmp_path / "early.toml"  # (a mission id of its own: no other test's agents to meet)

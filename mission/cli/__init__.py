@@ -6,14 +6,19 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
-from collections.abc import Sequence
+import threading
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from types import FrameType
 
-from swarmsense.mission.cli import fleet, operator, planning, swarm
 from swarmsense.mission.cli.common import UsageError, lazy_console
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from swarmsense.mission.cli import fleet, operator, planning, swarm
+
     parser = argparse.ArgumentParser(prog="swarmsense", description="UAV swarm intelligence for distributed sensing.")
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -22,7 +27,35 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _exit_stopped(signum: int, _frame: FrameType | None) -> None:
+    raise SystemExit(128 + signum)
+
+
+@contextmanager
+def stopped_means_exit() -> Iterator[None]:
+    """A SIGTERM before a command takes it over ends the command with ``128 + 15`` (a stop's code).
+
+    Its default action kills the process, which the caller sees as -15: an agent stopped while it
+    still imported and planned (half a second) broke the documented "143 for a stop" for no reason.
+    A command that flies replaces this with its own handling (``stopping.handle_stop_signals``);
+    the previous handler comes back when the command returns (``main`` runs inside tests too).
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous: Callable[[int, FrameType | None], object] | int | None = signal.signal(signal.SIGTERM, _exit_stopped)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous if previous is not None else signal.SIG_DFL)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    with stopped_means_exit():
+        return _main(argv)
+
+
+def _main(argv: Sequence[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     args.argv = list(sys.argv[1:] if argv is None else argv)  # the words as given (a re-run elsewhere needs them)
