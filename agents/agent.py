@@ -10,6 +10,7 @@ operation for operation: same order of additions, same tie-breaking random draws
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from enum import Enum
 
@@ -34,13 +35,16 @@ class NoPlanSelectable(RuntimeError):
     """Every candidate plan has an undefined objective (the Java EPOS crashes here too)."""
 
 
+@functools.cache
 def _combination_bits(k: int) -> list[np.ndarray]:
-    """For each child j, whether combination x (0..2^k-1) takes its new response (bit j of x)."""
+    """For each child j, whether combination x (0..2^k-1) takes its new response (bit j of x).
+
+    Made once per child count, when first needed: all 17 up to ``MAX_CHILDREN`` at import took
+    several ms of every process's start-up, for trees that mostly have two or three children."""
+    if not 0 <= k <= MAX_CHILDREN:
+        raise ValueError(f"{k} children: at most {MAX_CHILDREN}")
     xs = np.arange(1 << k)
     return [((xs >> j) & 1).astype(bool) for j in range(k)]
-
-
-_BITS = [_combination_bits(k) for k in range(MAX_CHILDREN + 1)]
 
 
 def identical(a: np.ndarray, b: np.ndarray) -> bool:
@@ -317,7 +321,7 @@ class EposAgent:
                 combo = combo + self.sub_prev[j]
             costs = np.repeat(self.cost.batch((others + combo)[:, None]), 1 << k)
         else:
-            bits = _BITS[k]
+            bits = _combination_bits(k)
             combos = np.where(bits[0], ups[0].response[:, None], self.sub_prev[0][:, None])
             for j in range(1, k):
                 combos = combos + np.where(bits[j], ups[j].response[:, None], self.sub_prev[j][:, None])
