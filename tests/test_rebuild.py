@@ -174,6 +174,60 @@ async def test_a_recorder_that_missed_the_sweep_too_gets_the_folder_again_on_its
     assert (rebuilt / "plans.json").read_text() == '{"plans": []}'
 
 
+async def test_an_agent_cut_off_from_its_recorder_as_it_ends_sends_its_folder_once_the_link_is_back(tmp_path):
+    """Chaos seeds 4500 and 4501: a site's agents ended their mission while their uplink was cut,
+    found no receipt and ended; the cloud never got their last lines. Not being stopped, an agent
+    now asks again until the recorder answers (``LINK_BACK_S`` at most); a stopped one does not."""
+    mission = load_mission(EXAMPLE)
+    keys = KeySpace(mission.mission.id)
+    folder = agent_dir(tmp_path / "site" / "agents", 2)
+    folder.mkdir(parents=True)
+    feed = RecordsFeed(keys, 2, folder)
+    writer = RecordWriter(folder / "records.jsonl", tee=feed.line)
+    hub, locators = await open_hub()
+    agent = await open_peer(locators)
+    cloud = await open_peer(locators)
+    recording = tmp_path / "cloud" / "recording.mcap"
+    recorder, receipts, cut = McapRecorder(recording, mission.mission.id), Receipts(keys), asyncio.Event()
+    inbox = cloud.inbox()
+    cloud.subscribe(f"{keys.root}/drone/*/records", inbox)
+
+    async def cloud_side() -> None:
+        while True:
+            key, value = await inbox.get()
+            if not cut.is_set():  # (cut: whatever the agent sends is lost on the way)
+                recorder.add(key, value)
+                receipts.answer(cloud, key, value)
+
+    following = asyncio.create_task(cloud_side())
+    try:
+        await asyncio.sleep(0.5)  # the subscriptions reach the other sessions
+        feed.open(agent)
+        writer.write("planned", run=1)
+        feed.flush()
+        await asyncio.sleep(0.3)  # the recorder's hello comes back
+        cut.set()
+        for i in range(30):
+            writer.write("iteration", run=1, t=i, global_response=[0.1 * i] * 60)
+        writer.write("outcome", code=0)
+        feed.sweep()
+        assert await feed.confirm(patient=False) == "no receipt"  # a stopped agent: no waiting
+        ending = asyncio.create_task(feed.confirm(patient=True))
+        await asyncio.sleep(2.5)
+        assert not ending.done()  # still asking
+        cut.clear()  # the link is back
+        assert await asyncio.wait_for(ending, 10) == "complete"
+    finally:
+        following.cancel()
+        recorder.close()
+        writer.close()
+        for mesh in (agent, cloud, hub):
+            await mesh.close()
+    write_agent_folders(recording, tmp_path / "cloud", mission)
+    rebuilt = agent_dir(tmp_path / "cloud" / "agents", 2)
+    assert (rebuilt / "records.jsonl").read_bytes() == (folder / "records.jsonl").read_bytes()
+
+
 async def test_with_no_recorder_the_agent_does_not_wait_for_a_receipt(tmp_path):
     keys = KeySpace("paper")
     folder = agent_dir(tmp_path / "agents", 5)

@@ -51,6 +51,11 @@ HELLO_S = 0.3
 """Real seconds an agent ending waits for a recorder's hello it has not had (none: no recorder)."""
 RECEIPT_TRIES = 3
 """Times the agent sends its whole folder at most while a recorder says it misses some of it."""
+LINK_BACK_S = 20.0
+"""Real seconds an agent that is not being stopped goes on asking a recorder it heard before and
+that fell silent (its end batch again each ``RECEIPT_S``): a cut uplink. A site of the three-host
+demo can end its mission while cut off from the cloud (chaos seeds 4500 and 4501: cuts of 9 and
+13 s), and its routers' link comes back a lease and a reconnect period (4 s) after the restore."""
 
 
 class RecordsFeed:
@@ -189,16 +194,21 @@ class RecordsFeed:
                 self._heard_recorder = True
         return self._heard_recorder
 
-    async def confirm(self) -> str:
+    async def confirm(self, patient: bool = False) -> str:
         """After ``sweep``: the ``end`` batch, and the folder again while a recorder misses some of it.
 
         Bounded: ``RECEIPT_TRIES`` waits of ``RECEIPT_S`` at most, none where no recorder said hello.
+        A recorder that says nothing is gone (its launcher killed, say), or cut off: a ``patient``
+        agent (one not being stopped) asks it again for ``LINK_BACK_S`` before it gives up.
         Writes no record (a line written now would not reach the recorder): ``receipt`` says how it went.
         """
         if self.mesh is None or self._receipts is None:
             return self.receipt
         self.receipt = "no recorder"
-        for attempt in range(RECEIPT_TRIES):
+        loop = asyncio.get_running_loop()
+        give_up = loop.time() + (LINK_BACK_S if patient else 0.0)
+        attempt = 0
+        while attempt < RECEIPT_TRIES:
             if not await self._recorder_listens():
                 return self.receipt
             if attempt:
@@ -210,10 +220,13 @@ class RecordsFeed:
             if complete:
                 self.receipt = "complete"
                 return self.receipt
-            if complete is None:  # (a recorder that says nothing is gone: its launcher killed, say)
+            if complete is None:
                 self.receipt = "no receipt"
-                return self.receipt
+                if loop.time() >= give_up:
+                    return self.receipt
+                continue  # (the end batch again; its receipt says what the silence lost)
             self.receipt = "incomplete"
+            attempt += 1
         return self.receipt
 
     def _too_big(self) -> set[str]:
