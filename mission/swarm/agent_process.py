@@ -282,7 +282,8 @@ class AgentProcess:
     async def _confirm_folders(self) -> None:
         """Wait (bounded) for a recorder to hold every folder (``outcome.receipts`` says how it went)."""
         with contextlib.suppress(asyncio.CancelledError):  # (a second stop: the folders are on disk)
-            await asyncio.gather(*(feed.confirm() for feed in self.feeds.values()))
+            patient = self.stop is None or self.stop.signum is None  # (a stopped agent ends now)
+            await asyncio.gather(*(feed.confirm(patient) for feed in self.feeds.values()))
         self.outcome.receipts = {drone: feed.receipt for drone, feed in self.feeds.items()}
 
     def _ready_to_fly(self) -> asyncio.Task:
@@ -374,6 +375,10 @@ class AgentProcess:
             return True  # a member was lost while planning: the survivors start the next round
         if self.hangar is None or self.monitor is None:
             return False  # planning only
+        if self.stop is not None and self.stop.signum is not None:
+            # Stopped while this round planned (a drone of ours still in a trip kept the agent
+            # going): its trips must not begin. Chaos seed 4058: a drone took off 22 s after the stop.
+            return False
         chosen = {a.agent: self.plans[a.agent][a.selected] for a in agents}
         flights = await self.hangar.fly(run, chosen, self.monitor.trip_order(self.members))
         if self.held:  # telemetry of the drones hovering in the air goes on until the next round plans
