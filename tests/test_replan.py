@@ -205,3 +205,35 @@ def test_an_operator_replan_with_new_requirements_changes_where_the_drones_go(tm
     assert second & {1, 2, 3} and not second & {8, 9, 10, 11}
     # Nobody left: no lease to wait for, the held drones hover for the EPOS round alone.
     assert {r["settle_s"] for r in _replan_records(out, range(1, 11))} == {0.0}
+
+
+def test_a_stop_while_a_re_planning_round_plans_begins_none_of_its_trips(paper_300, tmp_path):
+    """Chaos seed 4058: SIGTERM while round 2 planned. An agent whose round-1 trip was skipped for
+    the re-planning (on the ground, "waiting") went on to land it, planned on and took off 22 s
+    after its stop. Now no trip begins after an agent's stop, and every agent ends with it."""
+    import signal
+
+    out = tmp_path / "run"
+    command = [sys.executable, "-m", "swarmsense", "launch", str(paper_300), "--speed", SPEED, "--out", str(out),
+               "--inject", "kill-agent:1:flying"]  # fmt: skip
+    launch = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    records = out / "agents" / "agent-2" / "records.jsonl"
+    try:
+        for _ in range(1200):  # bounded (120 s): until round 2 plans
+            if records.is_file() and any(r["event"] == "round" and r["run"] == 2 for r in read_records(records)):
+                break
+            assert launch.poll() is None, launch.stderr.read() if launch.stderr else ""
+            time.sleep(0.1)
+        launch.send_signal(signal.SIGTERM)
+        _, stderr = launch.communicate(timeout=120)
+    finally:
+        if launch.poll() is None:
+            launch.kill()
+            launch.wait()
+    assert launch.returncode == 143, stderr[-2000:]
+    for drone in range(2, 11):
+        rows = read_records(out / "agents" / f"agent-{drone}" / "records.jsonl")
+        stopped = next(k for k, r in enumerate(rows) if r["event"] == "stopping")
+        late = [r for r in rows[stopped:] if r["event"] == "flight-event" and r["kind"] == "takeoff"]
+        assert not late, f"drone {drone} took off after its stop: {late[0]}"
+        assert rows[-1]["event"] == "outcome" and rows[-1]["code"] == 143, (drone, rows[-1])

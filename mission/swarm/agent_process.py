@@ -347,6 +347,9 @@ class AgentProcess:
             await self._bring_home()
             raise
 
+    def _stopped(self) -> bool:
+        return self.stop is not None and self.stop.signum is not None
+
     def _final_code(self) -> None:
         outcome = self.outcome
         failed = [d for d, fs in outcome.flights.items() if any(f.status == "failed" for f in fs)]
@@ -362,6 +365,8 @@ class AgentProcess:
     # ------------------------------------------------------------------ one round
     async def _round(self) -> bool:
         """Plan (EPOS among the members), then fly; True if another round follows."""
+        if self._stopped():
+            return False  # (a stop that let the agent go on, to land a trip of the last round)
         run = self.run_id
         self.progress.update(run=run, iteration=-1, members=self.members)
         self.progress.pop("global_cost", None)
@@ -375,9 +380,10 @@ class AgentProcess:
             return True  # a member was lost while planning: the survivors start the next round
         if self.hangar is None or self.monitor is None:
             return False  # planning only
-        if self.stop is not None and self.stop.signum is not None:
-            # Stopped while this round planned (a drone of ours still in a trip kept the agent
-            # going): its trips must not begin. Chaos seed 4058: a drone took off 22 s after the stop.
+        if self._stopped():
+            # Stopped while this round planned (a trip of ours not ended kept the agent going: one
+            # skipped for re-planning counts): its trips must not begin. Chaos seed 4058: round 3
+            # planned after the stop and its drone took off 22 s after it.
             return False
         chosen = {a.agent: self.plans[a.agent][a.selected] for a in agents}
         flights = await self.hangar.fly(run, chosen, self.monitor.trip_order(self.members))
