@@ -6,6 +6,7 @@ trip flown at x1 and at x50 is the same trip."""
 from __future__ import annotations
 
 import asyncio
+import math
 
 import numpy as np
 import pytest
@@ -44,6 +45,9 @@ def test_legs_longer_than_ten_drone_seconds_are_split_without_changing_the_route
         assert all((x * x + y * y) ** 0.5 / 10.0 <= 10.0 + 0.1 for x, y in parts)
         assert all(max(abs(x), abs(y)) <= 500 for x, y in parts)
     assert len(split_move(88.0, -42.0, 10.0)) == 1  # the paper's 9.7 s leg stays one ``go``
+    # 99.9 cm, but (58, -82) in whole cm is 100.4: 10.04 s, which the driver refuses (a re-plan's leg).
+    assert all(math.hypot(x, y) <= 100.0 for x, y in split_move(57.6, -81.6, 10.0))
+    assert sum(x for x, _ in split_move(57.6, -81.6, 10.0)) == 58
 
 
 async def _fly(

@@ -88,8 +88,20 @@ def split_move(dx: float, dy: float, speed_cm_s: float | None = None) -> list[tu
     paper's 10 cm/s, at most 1 m per ``go``. The route, its length and its energy stay the same.
     """
     steps = max(1, math.ceil(max(abs(dx), abs(dy)) / MAX_GO_CM))
+    longest = math.inf if speed_cm_s is None else speed_cm_s * LONGEST_SILENCE_S
     if speed_cm_s is not None:
-        steps = max(steps, math.ceil(math.hypot(dx, dy) / (speed_cm_s * LONGEST_SILENCE_S)))
+        steps = max(steps, math.ceil(math.hypot(dx, dy) / longest))
+    while True:  # (bounded: each more step shortens every part; two more at most in practice)
+        parts = _whole_cm_parts(dx, dy, steps)
+        # Whole cm can make a part longer than its share: (57.6, -81.6) is 99.9 cm, (58, -82) 100.4,
+        # 10.04 s at 10 cm/s, which the driver refuses (an operator's re-plan failed a drone on it).
+        if all(math.hypot(x, y) <= longest for x, y in parts):
+            return parts
+        steps += 1
+
+
+def _whole_cm_parts(dx: float, dy: float, steps: int) -> list[tuple[int, int]]:
+    """``steps`` equal parts of a displacement, in whole cm, adding up to its rounded total."""
     parts = []
     done_x = done_y = 0
     for k in range(1, steps + 1):
