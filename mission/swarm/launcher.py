@@ -116,6 +116,10 @@ class LaunchStopped(RuntimeError):
 STOP_GRACE_S = 20.0
 """Real seconds the agents get, after the operator's stop, to land their drones and end (plus
 the longest landing on the drones' clock, ``STOP_LANDING_S``); then they are killed."""
+AGENT_END_S = 6.0
+"""Real seconds an agent gets, once its SIGTERM came at the end of the launch, before it is killed:
+more than its own end after its outcome (the mesh's close, 2 s at most, and the interpreter's). At
+2 s a CI run beside a CPU hog killed agents that had logged their outcome (exit -9)."""
 STOP_LANDING_S = 30.0
 """Drone seconds a stopped drone takes at most to come down (the Tello's 15 s silence landing included)."""
 
@@ -484,7 +488,7 @@ class LaunchObserver:
                     continue
                 self._take(key, value, injection_log)
         finally:
-            await _stop(proc for _, proc, _ in self.processes)
+            await _stop((proc for _, proc, _ in self.processes), grace_s=AGENT_END_S)
             if injection_log is not None:
                 injection_log.close()
         alive_at, done_at = self.alive.complete_at, self.all_done_at
