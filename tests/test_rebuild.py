@@ -8,7 +8,10 @@ must show as a hole (and be filled by the agent's last sweep).
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
+from collections.abc import AsyncIterator, Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -19,6 +22,7 @@ from swarmsense.mission.live.rebuild import RebuildError, write_agent_folders
 from swarmsense.mission.model.mission_file import load_mission
 from swarmsense.mission.results.records import RecordWriter, agent_dir
 from swarmsense.mission.swarm.records_feed import BATCH_BYTES, RecordsFeed
+from swarmsense.transport.bridge import Mesh
 from swarmsense.transport.envelope import decode, pack
 from swarmsense.transport.folder_receipts import Receipts
 from swarmsense.transport.keys import KeySpace
@@ -122,35 +126,62 @@ def test_a_recording_without_the_missions_records_is_a_clear_error(tmp_path):
         write_agent_folders(recording, tmp_path, mission)
 
 
-async def test_a_recorder_that_missed_the_sweep_too_gets_the_folder_again_on_its_receipt(tmp_path):
-    """A CI run's recording lacked one agent's batch 1 and its whole sweep: the end batch's receipt
-    says so, and the agent sends the folder once more before its mesh closes."""
+@dataclass
+class _Site:
+    """One agent's folder and feed on a site, and the cloud's recording of it (``_site_and_cloud``)."""
+
+    feed: RecordsFeed
+    writer: RecordWriter
+    folder: Path
+    mesh: Mesh
+    recording: Path
+
+
+@contextlib.asynccontextmanager
+async def _site_and_cloud(tmp_path: Path, drone: int, takes: Callable[[bytes], bool]) -> AsyncIterator[_Site]:
+    """Agent ``drone``'s records feed and a cloud recorder that answers receipts, over real
+    sessions; the cloud holds (and answers) only the batches ``takes`` lets through."""
     mission = load_mission(EXAMPLE)
     keys = KeySpace(mission.mission.id)
-    folder = agent_dir(tmp_path / "site" / "agents", 3)
+    folder = agent_dir(tmp_path / "site" / "agents", drone)
     folder.mkdir(parents=True)
-    (folder / "plans.json").write_text('{"plans": []}', encoding="utf-8")
-    feed = RecordsFeed(keys, 3, folder)
+    feed = RecordsFeed(keys, drone, folder)
     writer = RecordWriter(folder / "records.jsonl", tee=feed.line)
     hub, locators = await open_hub()
     agent = await open_peer(locators)
     cloud = await open_peer(locators)
     recording = tmp_path / "cloud" / "recording.mcap"
-    recorder, receipts, lose = McapRecorder(recording, mission.mission.id), Receipts(keys), {1}
+    recorder, receipts = McapRecorder(recording, mission.mission.id), Receipts(keys)
     inbox = cloud.inbox()
     cloud.subscribe(f"{keys.root}/drone/*/records", inbox)
 
     async def cloud_side() -> None:
         while True:
             key, value = await inbox.get()
-            if decode(value).body["seq"] not in lose:
+            if takes(value):
                 recorder.add(key, value)
                 receipts.answer(cloud, key, value)
 
     following = asyncio.create_task(cloud_side())
     try:
         await asyncio.sleep(0.5)  # the subscriptions reach the other sessions
-        feed.open(agent)
+        yield _Site(feed, writer, folder, agent, recording)
+    finally:
+        following.cancel()
+        recorder.close()
+        writer.close()
+        for mesh in (agent, cloud, hub):
+            await mesh.close()
+
+
+async def test_a_recorder_that_missed_the_sweep_too_gets_the_folder_again_on_its_receipt(tmp_path):
+    """A CI run's recording lacked one agent's batch 1 and its whole sweep: the end batch's receipt
+    says so, and the agent sends the folder once more before its mesh closes."""
+    lose = {1}
+    async with _site_and_cloud(tmp_path, 3, lambda value: decode(value).body["seq"] not in lose) as site:
+        feed, writer = site.feed, site.writer
+        (site.folder / "plans.json").write_text('{"plans": []}', encoding="utf-8")
+        feed.open(site.mesh)
         for i in range(60):
             writer.write("iteration", run=1, t=i, global_response=[0.1 * i] * 60)
             if i % 20 == 19:
@@ -161,16 +192,10 @@ async def test_a_recorder_that_missed_the_sweep_too_gets_the_folder_again_on_its
         lose |= set(range(first, feed.seq))  # (before anything arrives: no await since the puts)
         assert await asyncio.wait_for(feed.confirm(), 10) == "complete"
         assert feed.seq > first + len(lose)  # the end batch, the folder again, another end
-    finally:
-        following.cancel()
-        recorder.close()
-        writer.close()
-        for mesh in (agent, cloud, hub):
-            await mesh.close()
-    done = write_agent_folders(recording, tmp_path / "cloud", mission)
+    done = write_agent_folders(site.recording, tmp_path / "cloud", load_mission(EXAMPLE))
     assert not done.missing
     rebuilt = agent_dir(tmp_path / "cloud" / "agents", 3)
-    assert (rebuilt / "records.jsonl").read_bytes() == (folder / "records.jsonl").read_bytes()
+    assert (rebuilt / "records.jsonl").read_bytes() == (site.folder / "records.jsonl").read_bytes()
     assert (rebuilt / "plans.json").read_text() == '{"plans": []}'
 
 
@@ -178,31 +203,10 @@ async def test_an_agent_cut_off_from_its_recorder_as_it_ends_sends_its_folder_on
     """Chaos seeds 4500 and 4501: a site's agents ended their mission while their uplink was cut,
     found no receipt and ended; the cloud never got their last lines. Not being stopped, an agent
     now asks again until the recorder answers (``LINK_BACK_S`` at most); a stopped one does not."""
-    mission = load_mission(EXAMPLE)
-    keys = KeySpace(mission.mission.id)
-    folder = agent_dir(tmp_path / "site" / "agents", 2)
-    folder.mkdir(parents=True)
-    feed = RecordsFeed(keys, 2, folder)
-    writer = RecordWriter(folder / "records.jsonl", tee=feed.line)
-    hub, locators = await open_hub()
-    agent = await open_peer(locators)
-    cloud = await open_peer(locators)
-    recording = tmp_path / "cloud" / "recording.mcap"
-    recorder, receipts, cut = McapRecorder(recording, mission.mission.id), Receipts(keys), asyncio.Event()
-    inbox = cloud.inbox()
-    cloud.subscribe(f"{keys.root}/drone/*/records", inbox)
-
-    async def cloud_side() -> None:
-        while True:
-            key, value = await inbox.get()
-            if not cut.is_set():  # (cut: whatever the agent sends is lost on the way)
-                recorder.add(key, value)
-                receipts.answer(cloud, key, value)
-
-    following = asyncio.create_task(cloud_side())
-    try:
-        await asyncio.sleep(0.5)  # the subscriptions reach the other sessions
-        feed.open(agent)
+    cut = asyncio.Event()  # (set: whatever the agent sends is lost on the way)
+    async with _site_and_cloud(tmp_path, 2, lambda _value: not cut.is_set()) as site:
+        feed, writer = site.feed, site.writer
+        feed.open(site.mesh)
         writer.write("planned", run=1)
         feed.flush()
         await asyncio.sleep(0.3)  # the recorder's hello comes back
@@ -217,15 +221,9 @@ async def test_an_agent_cut_off_from_its_recorder_as_it_ends_sends_its_folder_on
         assert not ending.done()  # still asking
         cut.clear()  # the link is back
         assert await asyncio.wait_for(ending, 10) == "complete"
-    finally:
-        following.cancel()
-        recorder.close()
-        writer.close()
-        for mesh in (agent, cloud, hub):
-            await mesh.close()
-    write_agent_folders(recording, tmp_path / "cloud", mission)
+    write_agent_folders(site.recording, tmp_path / "cloud", load_mission(EXAMPLE))
     rebuilt = agent_dir(tmp_path / "cloud" / "agents", 2)
-    assert (rebuilt / "records.jsonl").read_bytes() == (folder / "records.jsonl").read_bytes()
+    assert (rebuilt / "records.jsonl").read_bytes() == (site.folder / "records.jsonl").read_bytes()
 
 
 async def test_with_no_recorder_the_agent_does_not_wait_for_a_receipt(tmp_path):
