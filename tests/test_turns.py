@@ -75,3 +75,26 @@ async def test_the_round_over_wait_counts_from_the_last_trip_that_ended():
     over = asyncio.create_task(monitor.wait_round_over(10.0, clock))
     monitor._finish(3)
     assert await asyncio.wait_for(over, 1.0) is True
+
+
+def test_a_stop_counts_only_flights_in_the_air_as_under_way(tmp_path):
+    """A trip skipped for re-planning (or waiting for its turn) is on the ground: the stop ends the
+    agent at once rather than letting it plan the next round."""
+    from meshkit import write_mission
+
+    from swarmsense.drivers.fake import FakeDrone, FakePower
+    from swarmsense.mission.flight.executor import Flight
+    from swarmsense.mission.model.mission_file import load_mission
+    from swarmsense.mission.model.plans import generate_plans
+    from swarmsense.mission.swarm.monitor import MissionMonitor
+    from swarmsense.transport.keys import KeySpace
+
+    mission = load_mission(write_mission(tmp_path, drones=2, driver="emulator"))
+    monitor = MissionMonitor(KeySpace("meshtest"), [1, 2], cells=16)
+    for d in (1, 2):
+        fake = FakeDrone(FakePower(30.0, 30.0, 10_000.0))
+        monitor.flights[d] = Flight(d, fake, mission, generate_plans(mission, d)[0], 1000.0)
+    assert monitor.stop_here("stopped by the operator") is False  # both still on the ground
+    assert all(f.stop_reason == "stopped by the operator" for f in monitor.flights.values())
+    monitor.flights[2].state = "sensing"
+    assert monitor.stop_here("stopped by the operator") is True

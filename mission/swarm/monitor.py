@@ -283,8 +283,11 @@ class MissionMonitor:
 
     def stop_here(self, reason: str) -> bool:
         """Land this process's drones where they are and start no more trips (an operator's
-        SIGINT/SIGTERM to this agent: a land-all of its own). True if a flight was under way."""
-        under_way = any(f.state not in ("landed", "failed") for f in self.flights.values())
+        SIGINT/SIGTERM to this agent: a land-all of its own). True if a flight was under way: one
+        in the air. A trip still on the ground ("waiting": for its turn, or skipped for a
+        re-planning round) is not; counted, it kept a stopped agent planning a round (chaos seeds
+        4044 and 4058: a drone took off 22 s after the stop)."""
+        under_way = any(f.state not in ("waiting", "landed", "failed") for f in self.flights.values())
         self.land_all = True
         for flight in self.flights.values():
             flight.land_now(reason)
