@@ -61,6 +61,8 @@ class FakeDrone:
     flying: bool = False
     frames: list[Frame | None] = field(default_factory=list)
     """What ``frame_after`` gives, one per call (None: nothing came in time); none left: no frame."""
+    camera: bool = False
+    """Whether ``start_video`` starts (then ``frame_after`` gives ``frames``); without: it fails."""
 
     def __post_init__(self) -> None:
         self._energy_j = self.power.battery_j * self.battery_start / 100.0
@@ -142,7 +144,9 @@ class FakeDrone:
 
     async def start_video(self, downward: bool = True) -> object:
         self._answer("streamon")
-        raise DroneError(f"{self.name}: no video (an in-process fake has no camera)")
+        if not self.camera:
+            raise DroneError(f"{self.name}: no video (an in-process fake has no camera)")
+        return self
 
     async def frame_after(self, since: float, timeout: float) -> Frame | None:
         return self.frames.pop(0) if self.frames else None

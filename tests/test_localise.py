@@ -7,7 +7,16 @@ import pytest
 from meshkit import write_mission
 
 from swarmsense.drivers.downward import render_downward
-from swarmsense.mission.flight.localise import BUMP_CM, SEARCH_CM, Correction, Fix, correction, register
+from swarmsense.mission.flight.localise import (
+    BUMP_CM,
+    MAX_SEARCH_CM,
+    SEARCH_CM,
+    Correction,
+    Fix,
+    correction,
+    register,
+    search_window,
+)
 from swarmsense.mission.model.grid import Grid
 from swarmsense.mission.model.mission_file import load_mission
 from swarmsense.mission.model.sensing_image import camera_scene
@@ -51,6 +60,23 @@ def test_a_plain_floor_or_a_place_beyond_the_search_gives_no_fix(scene_and_grid)
     wrong = register(np.zeros((100, 100), dtype=np.uint8), scene, (x, y), 0.0, 40.0)
     assert not wrong.registered and "not a downward frame" in (wrong.reason or "")
     assert SEARCH_CM < 60.0
+
+
+def test_a_drone_far_off_after_a_long_hold_is_found_by_a_window_as_wide_as_its_uncertainty(scene_and_grid):
+    """Held 40 s unfixed, a drone drifted 21.6 cm; a fixed 20 cm window lost it (its right match
+    rejected as too far), and every fix after it failed: it flew on 40 cm off its claims."""
+    scene, grid = scene_and_grid
+    x, y = grid.centre_cm(5)
+    frame = _noisy(render_downward(scene, x + 22.0, y - 15.0, 40.0, 0.0), 4)  # 26.6 cm off
+    narrow = register(frame, scene, (x, y), 0.0, 40.0)
+    assert not narrow.registered and narrow.reason == "no match"
+    wide = register(frame, scene, (x, y), 0.0, 40.0, search_window(25.0))
+    assert (
+        wide.registered
+        and wide.x_cm == pytest.approx(x + 22.0, abs=0.5)
+        and wide.y_cm == pytest.approx(y - 15.0, abs=0.5)
+    )
+    assert search_window(0.0) == SEARCH_CM and search_window(25.0) == 30.0 and search_window(500.0) == MAX_SEARCH_CM
 
 
 def test_the_correction_flies_back_in_the_drones_own_frame_with_a_bump_when_too_small_for_a_go():

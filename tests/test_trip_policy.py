@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import asyncio
 import math
+import time
 
 import pytest
 from meshkit import write_mission
 
 from swarmsense.drivers.base import LONGEST_SILENCE_S, Drone
 from swarmsense.drivers.fake import FakeDrone, FakePower
-from swarmsense.mission.flight.executor import AIRSPACE_POLL_S, Flight, FlightIO
+from swarmsense.mission.flight.executor import AIRSPACE_POLL_S, FIX_TRIES, Flight, FlightIO
 from swarmsense.mission.model.mission_file import Mission, load_mission
 from swarmsense.mission.model.plans import Plan, generate_plans, make_plan
 
@@ -282,3 +283,70 @@ async def test_a_drone_in_station_mode_is_not_asked_for_video_and_every_visit_sa
     assert result.status == "landed" and not drone.sent("streamon")
     assert result.visits and all("station mode" in (v.frame_missing or "") for v in result.visits)
     assert ("video-failed", {"time_s": 0.0, "reason": flight.video_error}) in events
+
+
+def _seeing(mission: Mission, drone: FakeDrone, flight: Flight, off_cm: tuple[float, float]) -> None:
+    """The fake's camera shows the map from ``off_cm`` beyond where the flight believes it is: a
+    drone that keeps drifting that far between its looks."""
+    from swarmsense.drivers.downward import render_downward
+    from swarmsense.drivers.frame import Frame
+    from swarmsense.mission.model.sensing_image import camera_scene
+
+    scene = camera_scene(mission)
+
+    async def frame_after(since: float, timeout: float) -> Frame:
+        x, y = flight._flown
+        return Frame(render_downward(scene, x + off_cm[0], y + off_cm[1], 40.0, 0.0), time.monotonic(), 1)
+
+    drone.frame_after = frame_after  # type: ignore[method-assign]
+
+
+async def test_a_held_drone_looks_again_and_flies_back_while_the_swarm_re_plans(mission):
+    """A hold's wander must not add up: held 40 s unfixed, a drone drifted 21.6 cm, beyond its next
+    fix's reach, and flew its next round 40 cm off its claims (a CI run's airspace conflict)."""
+    drone, events = _fake(mission, height_after_takeoff_cm=30, camera=True), []  # (its ToF reads 40 cm at 30)
+    flight = Flight(1, drone, mission, generate_plans(mission, 1)[0], FACTOR, FlightIO(
+        lambda kind, fields: events.append((kind, fields)), capture_frames=True))  # fmt: skip
+    _seeing(mission, drone, flight, (0.0, 0.0))
+
+    def on_event(kind: str, fields: dict) -> None:
+        events.append((kind, fields))
+        if kind == "cell-reached" and sum(k == "cell-reached" for k, _ in events) == 2:
+            flight.request_hold()
+
+    flight.on_event = on_event
+    held = await asyncio.wait_for(flight.fly(), 5.0)
+    assert held.status == "holding"
+    _seeing(mission, drone, flight, (8.0, -3.0))  # it wanders while it holds
+    moves_before = len(drone.sent("go"))
+    await asyncio.sleep(0.1)  # 100 drone seconds of holding (a registration takes ~20 of them at x1000)
+    second = await asyncio.wait_for(flight.go_home(), 5.0)
+    looks = [f for k, f in events[events.index(("holding", next(f for k, f in events if k == "holding"))):]
+             if k == "localised" and f.get("hold")]  # fmt: skip
+    assert len(looks) >= 2 and all(f["fix"]["registered"] for f in looks)
+    assert all(f["fix"]["offset_cm"] == pytest.approx(8.5, abs=0.5) and f["correction_cm"] for f in looks)
+    assert len(drone.sent("go")) > moves_before + len(looks) - 1  # each look's way back, then home
+    assert second.status == "landed" and len(drone.sent("takeoff")) == 1
+
+
+async def test_a_drone_without_a_fix_beyond_its_claims_lands_where_it_is(mission):
+    """In a shared airspace the claims count on a fix at every cell: a drone that finds none in
+    ``FIX_TRIES`` looks and may be further off than they allow stops; it does not fly on blind."""
+    drone, events = _fake(mission, height_after_takeoff_cm=30, camera=True), []  # no frame ever comes
+    flight = Flight(1, drone, mission, generate_plans(mission, 1)[0], FACTOR, FlightIO(
+        lambda kind, fields: events.append((kind, fields)), capture_frames=True))  # fmt: skip
+    claim = StuckClaim(block_from=10**6)  # (a schedule that lets every span go)
+    flight.airspace = claim
+    result = await asyncio.wait_for(flight.fly(), 5.0)
+    assert result.status == "stopped" and (result.error or "").startswith("position lost: no fix at cell")
+    looks = [f for k, f in events if k == "localised"]
+    assert len(looks) % FIX_TRIES == 0 and all(f["fix"]["reason"] == "no frame" for f in looks)
+    assert claim.landed_here and not drone.flying and not _at_pad(drone)
+    assert len(drone.sent("land")) == 1
+    # With the air to itself (no claims to keep), the same drone flies its plan on dead reckoning.
+    alone, alone_events = _fake(mission, height_after_takeoff_cm=30, camera=True), []
+    own = Flight(1, alone, mission, generate_plans(mission, 1)[0], FACTOR, FlightIO(
+        lambda kind, fields: alone_events.append((kind, fields)), capture_frames=True))  # fmt: skip
+    flown = await asyncio.wait_for(own.fly(), 5.0)
+    assert flown.status == "landed" and [v.cell for v in flown.visits] == list(own.plan.route)
+    assert sum(k == "localised" for k, _ in alone_events) == len(own.plan.route)  # one look a cell

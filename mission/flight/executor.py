@@ -29,7 +29,15 @@ from swarmsense.drivers.clock import Clock, FixedClock
 from swarmsense.drivers.downward import axes
 from swarmsense.drivers.frame import Frame
 from swarmsense.mission.flight.deconflict import CELL_OVERHEAD_S, FIX_CM, LOCALISE_S, PARK_CLIMB_CM, Drift, leg_points
-from swarmsense.mission.flight.localise import CORRECTION_SPEED_CM_S, REFIX_S, Correction, Fix, correction, missing
+from swarmsense.mission.flight.localise import (
+    CORRECTION_SPEED_CM_S,
+    REFIX_S,
+    Correction,
+    Fix,
+    correction,
+    missing,
+    search_window,
+)
 from swarmsense.mission.flight.localiser import Localiser, PadLocaliser
 from swarmsense.mission.flight.safety import Geofence, PreflightFailed, SafetyStop
 from swarmsense.mission.flight.trip_rules import FlightState, Pack, StopManner, TripRules, descent_to, go_steps
@@ -54,6 +62,13 @@ NO_VIDEO_IN_STATION_MODE = "station mode: a Tello EDU joined to a router sends n
 
 AIRSPACE_POLL_S = 0.2
 """Real seconds between two looks at the battery (and a frozen drone's end) while waiting for airspace."""
+FIX_TRIES = 3
+"""Frames a drone looks at, at one cell, before it counts as lost without a fix (``_localise``): in a
+shared airspace its claims count on a fix at every cell. A frame is lost or late now and then
+(2.7 % of the looks of a chaos campaign at x50); three in a row say the video or the view is gone."""
+RELOOK_WAIT_S = 0.5
+"""Real seconds a look after a failed one waits for a frame at most: at x50 a first look waits only
+tenths of a second, less than a busy host's video may lag; a frame that comes ends the wait."""
 
 
 class AirspaceClaim(Protocol):
@@ -187,6 +202,8 @@ class Flight:
         self._held_battery: int | None = None
         self._holder: asyncio.Future | None = None
         self._hold_end: FlightResult | None = None
+        self._hold_fixing = asyncio.Lock()
+        """Held by a hold's fix and correction: ``resume`` ends the hold between two, never within one."""
         self._held_since: float | None = None
         self.known_serials: dict[str, int] = {}
         """Serial numbers seen in other drones' preflight events (serial -> drone)."""
@@ -507,7 +524,9 @@ class Flight:
         self.rules.request_hold()
 
     async def _hold_position(self) -> None:
-        """Hover in place, with keepalives, until the next plan (or ``go_home``) takes over.
+        """Hover in place, with keepalives, until the next plan (or ``go_home``) takes over; with a
+        fix every ``REFIX_S`` drone seconds, as a wait for the airspace (a hold's wander must not
+        add up: held 40 s, a drone drifted 21.6 cm, and its next spans started from there).
 
         The safety rules do not wait for the next plan: at the battery reserve the drone flies
         home and lands; a drone that stops answering is a failure (landing attempted). Either
@@ -520,6 +539,8 @@ class Flight:
                 state = self.drone.latest()
                 if self.rules.hold_failsafe(state.battery if state is not None else None, self._home_m()):
                     break
+                async with self._hold_fixing:  # (``resume`` waits for a correction under way)
+                    await self._keep_position()
         except DroneError as exc:
             trouble = str(exc)  # the leg below fails at once and says why
         self.rules.state.returning = True
@@ -571,7 +592,8 @@ class Flight:
         self.rules.state.held = False
         if self.rules.state.returning and self._holder is not None:
             await self._holder  # the failsafe is flying it home: let it finish
-        self._end_hold_now()
+        async with self._hold_fixing:  # a correction is one motion: never cut, never sent twice
+            self._end_hold_now()
         if self._hold_end is not None:
             ended, self._hold_end, self.rules.state.returning = self._hold_end, None, False
             if ended.status == "failed":
@@ -644,7 +666,7 @@ class Flight:
         visit.frame_delay_s = (frame.arrived - settled) * self.time_factor
         visit.frame_time = time.time() - (time.monotonic() - frame.arrived)
         if self.localiser is not None and visit.fix is not None:  # where the cell's own picture was taken
-            after = await self.localiser.frame(frame, self._flown)
+            after = await self.localiser.frame(frame, self._flown, search_window(self.rules.uncertainty_cm))
             visit.fix["frame_fix"] = after.to_json()
             if after.position is not None and after.registered:
                 self._flown = after.position
@@ -672,12 +694,33 @@ class Flight:
         """Before sensing ``cell``: register a frame (or read the pad in sight), take it as the
         position, and fly back to the cell's centre if off by more than the tolerance
         (``flight.localise``). None without it. The wait and the correction are in no plan: their
-        energy counts as expected (like a hold). No fix leaves the flight on dead reckoning."""
+        energy counts as expected (like a hold). No fix leaves the flight on dead reckoning; but
+        where its claims count on one (``_claims_count_on_fixes``), it looks ``FIX_TRIES`` times,
+        and a drone then further off than its claims allow stops and lands where it is: flying on,
+        it would be where nobody's schedule keeps the others away (``SafetyStop``)."""
         execution = self.mission.execution
-        record = await self._fix(self.grid.centre_cm(cell), execution.frame_settle_s + execution.video_latency_s)
-        if record is not None:
+        counted_on = self._claims_count_on_fixes()
+        settle_s = execution.frame_settle_s + execution.video_latency_s
+        record = None
+        for look in range(FIX_TRIES if counted_on else 1):
+            record = await self._fix(self.grid.centre_cm(cell), settle_s if look == 0 else 0.0, relook=look > 0)
+            if record is None:
+                return None
             self._event("localised", cell=cell, **record)
+            if record["fix"]["registered"]:
+                return record
+        fix_cm = FIX_CM + execution.localise_tolerance_cm
+        if counted_on and self.rules.lost(fix_cm, execution.clearance_margin_cm):
+            raise SafetyStop(
+                f"position lost: no fix at cell {cell} in {FIX_TRIES} looks, {self.rules.uncertainty_cm:.0f} cm "
+                f"uncertain where its claims allow {fix_cm + execution.clearance_margin_cm:.0f}"
+            )
         return record
+
+    def _claims_count_on_fixes(self) -> bool:
+        """Whether this trip's airspace claims were made for a fix at every cell (``claim_terms``):
+        a shared airspace, and fixes by frames (by pads, the claims count on them where a pad is)."""
+        return self.airspace is not None and self.fixes and self.pad_localiser is None
 
     async def _keep_position(self) -> None:
         """Waiting for the airspace (a wait no schedule foresaw, of any length): a new fix every
@@ -695,8 +738,11 @@ class Flight:
             self.refixes += 1
             self._event("localised", cell=self.cell, hold=True, **record)
 
-    async def _fix(self, target: tuple[float, float], settle_s: float, account: bool = True) -> dict[str, Any] | None:
-        """A fix after ``settle_s`` drone seconds, and the correction to ``target``: the record."""
+    async def _fix(
+        self, target: tuple[float, float], settle_s: float, account: bool = True, relook: bool = False
+    ) -> dict[str, Any] | None:
+        """A fix after ``settle_s`` drone seconds, and the correction to ``target``: the record (a
+        ``relook`` waits up to ``RELOOK_WAIT_S`` for its frame)."""
         if self.pad_localiser is not None:
             return await self._fix_by_pad(target, settle_s, account)
         if self.localiser is None:
@@ -705,9 +751,11 @@ class Flight:
             return {"fix": missing(f"no video: {self.video_error}").to_json(), "correction_cm": None}
         began = self._looked_at_s = self.mission_s()
         wait = settle_s / self.time_factor
+        patience = max(RELOOK_WAIT_S, self._frame_wait()) if relook else self._frame_wait()
         fix = await self.localiser.look(
-            self.drone, self._flown, time.monotonic() + wait, wait + self._frame_wait(), again_s=self._frame_wait()
-        )
+            self.drone, self._flown, time.monotonic() + wait, wait + patience, again_s=self._frame_wait(),
+            search_cm=search_window(self.rules.uncertainty_cm),
+        )  # fmt: skip
         record: dict[str, Any] = {"fix": fix.to_json(), "correction_cm": None}
         move = correction(fix, target, self.mission.execution.localise_tolerance_cm)
         if fix.position is not None and fix.registered:

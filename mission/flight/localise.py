@@ -9,9 +9,9 @@ and turn that make them match are the drone's error, the estimate is its positio
 The method, and why (OpenCV, which djitellopy already brings; imported only when a frame is
 registered):
 
-1. The expected view is rendered ``SEARCH_CM`` wider on every side, at the frame's scale (from the
-   measured height: a Tello's time-of-flight sensor), by the same geometry the emulator's camera
-   uses (``drivers.downward``).
+1. The expected view is rendered wider on every side by the drone's position uncertainty
+   (``search_window``), at the frame's scale (from the measured height: a Tello's time-of-flight
+   sensor), by the same geometry the emulator's camera uses (``drivers.downward``).
 2. **Template matching** (normalised cross-correlation, at half resolution) finds the frame in it:
    a global search over the whole window, which a local method would miss from 10 cm off.
 3. **ECC** (Evangelidis and Psarakis' enhanced correlation coefficient, a Euclidean warp: turn
@@ -37,9 +37,14 @@ from swarmsense.drivers.base import MIN_GO_CM
 from swarmsense.drivers.downward import DOWNWARD_SIZE, CameraScene, axes, render_downward
 
 SEARCH_CM = 20.0
-"""How far from the believed position a frame is looked for: the Tello profile's worst dead
-reckoning after a trip without fixes was 30 cm over the paper's mission, but with a fix at every
-cell the drone is never more than one leg (at most 5 % of ~60 cm, and the hover's drift) off."""
+"""How far from the believed position a frame is looked for at least: with a fix at every cell the
+drone is rarely more than one leg (at most 5 % of ~60 cm, and the hover's drift) off."""
+SEARCH_MARGIN_CM = 5.0
+"""How much wider than the drone's position uncertainty the window is (``search_window``)."""
+MAX_SEARCH_CM = 45.0
+"""The widest window: 1.3 times the Tello profile's worst dead reckoning over a trip without fixes
+(30 cm over the paper's mission, and the hold that follows). Wider, the rendered view grows past
+1,300 pixels a side and a wrong match on a repeating map gets likelier than a right one far off."""
 MIN_QUALITY = 0.6
 """The least ECC correlation coefficient taken as a fix (1 is a perfect match; over the paper's
 map a right match scores 0.8-0.99, a wrong one rarely 0.5)."""
@@ -91,11 +96,25 @@ def missing(reason: str) -> Fix:
     return Fix(False, reason=reason)
 
 
+def search_window(uncertainty_cm: float) -> float:
+    """How far from its belief a drone's frame is looked for: its position uncertainty (the bounds
+    added up since its last fix) and a margin, within ``SEARCH_CM``..``MAX_SEARCH_CM``.
+
+    A fixed window lost drones: one held 40 s while the swarm re-planned drifted 21.6 cm, its right
+    match (quality 0.989) fell outside a 20 cm window, every fix after it failed, and it flew on
+    40 cm off its claims until another drone came within 22.8 cm of it (a CI run of
+    ``test_parallel_flights``; a chaos campaign's 3,851 fixes had 9 such matches, 24-30 cm off).
+    """
+    return min(MAX_SEARCH_CM, max(SEARCH_CM, uncertainty_cm + SEARCH_MARGIN_CM))
+
+
 def register(
-    frame: np.ndarray, scene: CameraScene, belief: tuple[float, float], yaw_deg: float, height_cm: float
-) -> Fix:
+    frame: np.ndarray, scene: CameraScene, belief: tuple[float, float], yaw_deg: float, height_cm: float,
+    search_cm: float = SEARCH_CM,
+) -> Fix:  # fmt: skip
     """Where the drone that took ``frame`` (grey 320x240, from ``height_cm``) is, believing itself at
-    ``belief`` heading ``yaw_deg``: a ``Fix``. Pure but for the clock; never raises for a bad frame."""
+    ``belief`` heading ``yaw_deg``, looked for within ``search_cm`` of it: a ``Fix``. Pure but for
+    the clock; never raises for a bad frame."""
     import cv2  # (only a flight that localises pays for OpenCV)
 
     began = time.perf_counter()
@@ -104,7 +123,7 @@ def register(
     if float(frame.std()) < MIN_CONTRAST:
         return missing("plain")
     span_x, span_y = scene.cm_per_px(height_cm)
-    pad = math.ceil(SEARCH_CM / min(span_x, span_y))
+    pad = math.ceil(search_cm / min(span_x, span_y))
     expected = render_downward(scene, belief[0], belief[1], height_cm, yaw_deg, pad)
     small_expected, small_frame = cv2.pyrDown(expected), cv2.pyrDown(frame)
     scores = cv2.matchTemplate(small_expected, small_frame, cv2.TM_CCOEFF_NORMED)
@@ -126,7 +145,7 @@ def register(
     turn = math.degrees(math.atan2(float(seen_warp[1, 0]), float(seen_warp[0, 0])))
     offset = math.hypot(x - belief[0], y - belief[1])
     ms = 1000 * (time.perf_counter() - began)
-    if quality < MIN_QUALITY or offset > SEARCH_CM:
+    if quality < MIN_QUALITY or offset > search_cm:
         return Fix(False, x, y, yaw_deg + turn, float(quality), offset, "no match", ms)
     return Fix(True, x, y, yaw_deg + turn, float(quality), offset, None, ms)
 

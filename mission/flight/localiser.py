@@ -18,7 +18,7 @@ from swarmsense.drivers.downward import CameraScene
 from swarmsense.drivers.frame import Frame
 from swarmsense.drivers.mission_pads import MissionPad, from_pad, seen, to_pad
 from swarmsense.drivers.state import DroneState
-from swarmsense.mission.flight.localise import CORRECTION_SPEED_CM_S, Fix, missing, register
+from swarmsense.mission.flight.localise import CORRECTION_SPEED_CM_S, SEARCH_CM, Fix, missing, register
 from swarmsense.mission.model.mission_file import Mission
 
 STATE_WAIT_S = 0.3
@@ -58,9 +58,11 @@ class Localiser:
         return self._scene
 
     async def look(
-        self, drone: Drone, belief: tuple[float, float], settled: float, timeout: float, again_s: float = 0.0
-    ) -> Fix:
-        """The first frame to arrive after ``settled`` (within ``timeout`` real s), registered.
+        self, drone: Drone, belief: tuple[float, float], settled: float, timeout: float, again_s: float = 0.0,
+        search_cm: float = SEARCH_CM,
+    ) -> Fix:  # fmt: skip
+        """The first frame to arrive after ``settled`` (within ``timeout`` real s), registered within
+        ``search_cm`` of ``belief``.
 
         None by then: ``again_s`` real seconds more for it (``relooks`` counts them). A frame is
         late or lost more often than a Tello's 0.3-0.8 s latency says: a lost datagram loses its
@@ -77,12 +79,12 @@ class Localiser:
         if frame is None:
             return self._count(missing("no frame"))
         self.height_cm = float(await drone.height_cm())  # (a drone that does not answer fails the trip)
-        return await self.frame(frame, belief)
+        return await self.frame(frame, belief, search_cm)
 
-    async def frame(self, frame: Frame, belief: tuple[float, float]) -> Fix:
+    async def frame(self, frame: Frame, belief: tuple[float, float], search_cm: float = SEARCH_CM) -> Fix:
         """``frame`` registered from where the drone believes it is, at the last measured height."""
         scene = await self.scene()
-        fix = await asyncio.to_thread(register, frame.image, scene, belief, 0.0, self.height_cm)
+        fix = await asyncio.to_thread(register, frame.image, scene, belief, 0.0, self.height_cm, search_cm)
         return self._count(fix)
 
     def _count(self, fix: Fix) -> Fix:

@@ -194,6 +194,12 @@ class TripRules:
         self.holding_j += self.pack.maneuver_w * seconds
         self.uncertainty_cm = residual_cm
 
+    def lost(self, fix_cm: float, margin_cm: float) -> bool:
+        """No fix at a cell, in a shared airspace whose claims count on one there: whether the drone
+        may be further from where it believes than its claims allow (each counts ``fix_cm`` from a
+        fix on, and the schedule keeps ``margin_cm`` of clearance to spare)."""
+        return self.uncertainty_cm > fix_cm + margin_cm
+
     def drain_factor(self, battery: int) -> float:
         """How many times faster than the model the battery has drained on this flight (at least 1).
 
