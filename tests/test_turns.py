@@ -77,7 +77,7 @@ async def test_the_round_over_wait_counts_from_the_last_trip_that_ended():
     assert await asyncio.wait_for(over, 1.0) is True
 
 
-def test_a_stop_counts_only_flights_in_the_air_as_under_way(tmp_path):
+async def test_a_stop_counts_only_flights_in_the_air_as_under_way(tmp_path):
     """A trip skipped for re-planning (or waiting for its turn) is on the ground: the stop ends the
     agent at once rather than letting it plan the next round."""
     from meshkit import write_mission
@@ -96,5 +96,8 @@ def test_a_stop_counts_only_flights_in_the_air_as_under_way(tmp_path):
         monitor.flights[d] = Flight(d, fake, mission, generate_plans(mission, d)[0], 1000.0)
     assert monitor.stop_here("stopped by the operator") is False  # both still on the ground
     assert all(f.stop_reason == "stopped by the operator" for f in monitor.flights.values())
-    monitor.flights[2].state = "sensing"
+    in_the_air = monitor.flights[2]
+    in_the_air.state = "sensing"
     assert monitor.stop_here("stopped by the operator") is True
+    assert in_the_air._landing is not None
+    await asyncio.wait_for(in_the_air._landing, 5.0)  # (the landing it asked of the drone)
