@@ -47,3 +47,24 @@ def test_an_agent_process_joins_the_mesh_without_the_flights_modules_or_rich():
     flight = ("swarmsense.mission.flight.executor", "swarmsense.mission.swarm.flying_phase",
               "swarmsense.mission.swarm.monitor", "rich")  # fmt: skip
     assert _heavy_after("swarmsense.mission.cli, swarmsense.mission.swarm.agent_process", flight) == []
+
+
+def test_a_drone_that_localises_pays_for_no_opencv(tmp_path):
+    # OpenCV was 71 MB of a flying agent for three functions (now numpy: ``flight.image_match``);
+    # djitellopy (its driver, here) must not bring it back either.
+    from meshkit import write_mission
+
+    mission = write_mission(tmp_path, drones=1, driver="emulator")
+    code = f"""
+import json, sys
+import swarmsense.drivers.tello
+from swarmsense.drivers.downward import render_downward
+from swarmsense.mission.flight.localise import register
+from swarmsense.mission.model.mission_file import load_mission
+from swarmsense.mission.model.sensing_image import camera_scene
+scene = camera_scene(load_mission({str(mission)!r}))
+fix = register(render_downward(scene, 90.0, 60.0, 40.0, 0.0), scene, (84.0, 63.0), 0.0, 40.0)
+print(json.dumps([fix.registered, round(fix.x_cm, 1), round(fix.y_cm, 1), "cv2" in sys.modules]))
+"""
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
+    assert json.loads(done.stdout) == [True, 90.0, 60.0, False]

@@ -2,9 +2,9 @@
 or, without video, the mission pad it sees (``PadLocaliser``).
 
 A thin shell: it waits for the frame the flight asks for, reads the drone's height (the scale of
-the picture), and runs ``register`` in a worker thread, so that ten drones' registrations (15 ms
-each on this project's 2-core host) never stall their agents' loops. The map's picture is made
-before the takeoff (``prepare``), in that thread too, with OpenCV's import (0.2 s together).
+the picture), and runs ``register`` in a worker thread, so that ten drones' registrations (a few
+ms each on this project's 2-core host, 20 beside a CPU hog) never stall their agents' loops. The
+map's picture is made before the takeoff (``prepare``), in that thread too.
 """
 
 from __future__ import annotations
@@ -26,9 +26,7 @@ STATE_WAIT_S = 0.3
 Tello's 10 a second."""
 
 
-def _scene_and_opencv(mission: Mission) -> CameraScene:
-    import cv2  # noqa: F401  (imported here, off the loop, once: ``register`` finds it loaded)
-
+def _scene(mission: Mission) -> CameraScene:
     from swarmsense.mission.model.sensing_image import camera_scene
 
     return camera_scene(mission)
@@ -48,13 +46,13 @@ class Localiser:
         """Looks that waited once more for a late frame."""
 
     async def prepare(self) -> None:
-        """Import OpenCV and draw the map's picture now, on the ground: 0.2 real s that, done at the
-        first cell, would be hovering (10 drone s at x50) before the first picture."""
+        """Draw the map's picture now, on the ground: real tenths of a second that, done at the
+        first cell, would be hovering (drone seconds at x50) before the first picture."""
         await self.scene()
 
     async def scene(self) -> CameraScene:
         if self._scene is None:
-            self._scene = await asyncio.to_thread(_scene_and_opencv, self.mission)
+            self._scene = await asyncio.to_thread(_scene, self.mission)
         return self._scene
 
     async def look(
