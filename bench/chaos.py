@@ -387,6 +387,7 @@ def main() -> int:
             console.print(f"[red]seed {outcome.seed}[/red] ({folder}): " + "; ".join(outcome.broken), markup=True)
         elif args.keep is None:
             shutil.rmtree(folder, ignore_errors=True)
+        _write(outcomes, args)  # (after every run: a campaign cut short keeps the runs it made)
     table = Table(title=f"chaos: {len(outcomes)} runs from seed {args.seed}")
     for column in ("seed", "flight", "faults", "exit", "final ineff.", "wall s", "broken"):
         table.add_column(column)
@@ -397,11 +398,15 @@ def main() -> int:
     console.print(table)
     broken = sum(1 for o in outcomes if o.broken)
     console.print(f"{broken} of {len(outcomes)} runs broke an invariant; runs kept in {keep}")
+    return 1 if broken else 0
+
+
+def _write(outcomes: list[Outcome], args: argparse.Namespace) -> None:
+    """The runs so far into ``--json`` and ``--markdown``."""
     if args.json:
         args.json.write_text(json.dumps([asdict(o) for o in outcomes], indent=1) + "\n")
     if args.markdown:
         args.markdown.write_text(markdown(outcomes, args.seed))
-    return 1 if broken else 0
 
 
 if __name__ == "__main__":
