@@ -3,7 +3,9 @@ guard that fails a test whose processes outlive it."""
 
 from __future__ import annotations
 
+import ast
 import contextlib
+import functools
 import os
 import random
 import shutil
@@ -15,6 +17,15 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
+
+
+@functools.cache
+def parsed(path: Path) -> ast.Module:
+    """A source file's syntax tree, parsed once a session: the house and layout tests walk every
+    file of the package several times (never mutate what this returns)."""
+    return ast.parse(path.read_text(encoding="utf-8"))
+
+
 DATA = Path(__file__).resolve().parent / "data"
 EXAMPLES = ROOT / "examples"
 

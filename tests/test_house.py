@@ -9,8 +9,9 @@ fails here.
 from __future__ import annotations
 
 import ast
+import functools
 
-from conftest import ROOT
+from conftest import ROOT, parsed
 
 FOLDERS = ("agents", "transport", "drivers", "mission", "swarmsense")
 MAX_LINES = 80
@@ -23,12 +24,15 @@ STILL_WIDE: dict[str, int] = {}
 """Functions still taking more than ``MAX_PARAMS`` parameters (``self`` and ``cls`` not counted)."""
 
 
-def _functions():
+@functools.cache
+def _functions() -> tuple[tuple[str, int, int], ...]:
     """(``path:Qualified.name``, lines, parameters) of every function in the package."""
-    for folder in FOLDERS:
-        for path in sorted((ROOT / folder).rglob("*.py")):
-            tree = ast.parse(path.read_text(encoding="utf-8"))
-            yield from _walk(tree, f"{path.relative_to(ROOT).as_posix()}:", "")
+    return tuple(
+        found
+        for folder in FOLDERS
+        for path in sorted((ROOT / folder).rglob("*.py"))
+        for found in _walk(parsed(path), f"{path.relative_to(ROOT).as_posix()}:", "")
+    )
 
 
 def _walk(node: ast.AST, where: str, prefix: str):

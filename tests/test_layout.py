@@ -8,7 +8,7 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
-from conftest import ROOT
+from conftest import ROOT, parsed
 
 PACKAGES = {
     "swarmsense": "swarmsense",
@@ -62,7 +62,7 @@ def _modules() -> dict[str, Path]:
 
 def _imports(path: Path, name: str, modules: dict[str, Path]) -> set[str]:
     """The project modules ``path`` imports anywhere in it (top level or inside functions)."""
-    tree = ast.parse(path.read_text(encoding="utf-8"))
+    tree = parsed(path)
     package = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
     targets: set[str] = set()
     for node in ast.walk(tree):
@@ -86,7 +86,7 @@ def _graph() -> dict[str, set[str]]:
 
 def test_nothing_outside_swarmsense_is_imported_by_its_old_top_level_name():
     for name, path in _modules().items():
-        tree = ast.parse(path.read_text(encoding="utf-8"))
+        tree = parsed(path)
         for node in ast.walk(tree):
             if isinstance(node, ast.ImportFrom) and node.module and not node.level:
                 assert node.module.split(".")[0] not in ("agents", "transport", "drivers", "mission"), (
@@ -147,7 +147,7 @@ def _allowed(importer: str, target: str) -> bool:
 def _top_level_imports(path: Path) -> set[str]:
     """The modules a file imports when it is imported (not those imported inside functions)."""
     names: set[str] = set()
-    for node in ast.parse(path.read_text(encoding="utf-8")).body:
+    for node in parsed(path).body:
         if isinstance(node, ast.Import):
             names.update(alias.name for alias in node.names)
         elif isinstance(node, ast.ImportFrom) and node.module and not node.level:

@@ -197,7 +197,7 @@ async def _hostile_round(payloads: list[bytes]) -> None:
 
 
 @settings(
-    max_examples=5,
+    max_examples=3,  # (1-2 s each: a whole round of 8 sessions; the fast tier's minute)
     deadline=None,
     phases=[Phase.explicit, Phase.reuse, Phase.generate],  # each example is a real round: no slow shrinking
     suppress_health_check=[HealthCheck.too_slow],

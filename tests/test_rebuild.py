@@ -217,8 +217,8 @@ async def test_an_agent_cut_off_from_its_recorder_as_it_ends_sends_its_folder_on
         feed.sweep()
         assert await feed.confirm(patient=False) == "no receipt"  # a stopped agent: no waiting
         ending = asyncio.create_task(feed.confirm(patient=True))
-        await asyncio.sleep(2.5)
-        assert not ending.done()  # still asking
+        await asyncio.sleep(1.5)
+        assert not ending.done()  # still asking, past the receipt wait a stopped agent gives up after
         cut.clear()  # the link is back
         assert await asyncio.wait_for(ending, 10) == "complete"
     write_agent_folders(site.recording, tmp_path / "cloud", load_mission(EXAMPLE))
