@@ -108,7 +108,7 @@ def refine(
     grad_y, grad_x = np.gradient(image)
     layers = np.stack([image, grad_x, grad_y], axis=-1)  # sampled together: one gather a step
     # Every second pixel of every second row: a quarter of the work, three parameters from 4,800
-    # pixels still (the turn and shift agree with all of them' to 0.01 pixel).
+    # pixels still (the turn and shift agree with those from every pixel to 0.01 pixel).
     ys, xs = np.mgrid[0 : template.shape[0] : SPARSE, 0 : template.shape[1] : SPARSE].astype(np.float64)
     xs, ys, t = xs.ravel(), ys.ravel(), template[::SPARSE, ::SPARSE].ravel()
     if float(t.std()) == 0.0:
