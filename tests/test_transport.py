@@ -285,3 +285,21 @@ def test_the_same_host_like_fault_a_third_round_in_a_row_does_not_re_plan():
     monitor.feed(keys.event(4), pack("m", 3, 0, 4, reserve))
     assert monitor.trigger == "run 3: drone 4 landed at its battery reserve"
     assert monitor.trigger_kinds == ["timeout", "timeout", "reserve"]
+
+
+def test_a_drone_that_lost_its_position_flies_no_more_and_its_cells_are_re_planned():
+    """Chaos seed 5071: drone 4 lost its video, found no fix and landed where it was, up to 42 cm
+    from where it believed; the next round planned it from its belief, and its takeoff met drone 7
+    passing over at 20.7 cm. Such a drone is out of the mission, as one landed at its reserve."""
+    from swarmsense.mission.swarm.monitor import MissionMonitor
+
+    keys = KeySpace("m")
+    monitor = MissionMonitor(keys, [1, 2, 3], cells=4)
+    monitor.start_round(1, [1, 2, 3], max_airborne=3)
+    lost = {"kind": "landed", "time_s": 130.1, "reason": "position lost: no fix at cell 13 in 3 looks, 42 cm uncertain"}
+    monitor.feed(keys.event(2), pack("m", 1, 0, 2, lost))
+    assert 2 in monitor.failed
+    assert monitor.trigger == "run 1: drone 2 lost its position and landed where it is"
+    landed = {"kind": "landed", "time_s": 90.0, "reason": None}  # a trip's own end: flies again if needed
+    monitor.feed(keys.event(3), pack("m", 1, 0, 3, landed))
+    assert 3 not in monitor.failed

@@ -66,6 +66,10 @@ FIX_TRIES = 3
 """Frames a drone looks at, at one cell, before it counts as lost without a fix (``_localise``): in a
 shared airspace its claims count on a fix at every cell. A frame is lost or late now and then
 (2.7 % of the looks of a chaos campaign at x50); three in a row say the video or the view is gone."""
+POSITION_LOST = "position lost"
+"""How the reason of a landing begins when a drone had no fix and may be further off than its
+claims allow (``_localise``): where it sits is not known to its claims' width, so it flies no more
+in this mission (``MissionMonitor``: taking off again from there, one met another at 20.7 cm)."""
 RELOOK_WAIT_S = 0.5
 """Real seconds a look after a failed one waits for a frame at most: at x50 a first look waits only
 tenths of a second, less than a busy host's video may lag; a frame that comes ends the wait."""
@@ -712,7 +716,7 @@ class Flight:
         fix_cm = FIX_CM + execution.localise_tolerance_cm
         if counted_on and self.rules.lost(fix_cm, execution.clearance_margin_cm):
             raise SafetyStop(
-                f"position lost: no fix at cell {cell} in {FIX_TRIES} looks, {self.rules.uncertainty_cm:.0f} cm "
+                f"{POSITION_LOST}: no fix at cell {cell} in {FIX_TRIES} looks, {self.rules.uncertainty_cm:.0f} cm "
                 f"uncertain where its claims allow {fix_cm + execution.clearance_margin_cm:.0f}"
             )
         return record

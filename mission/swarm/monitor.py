@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from swarmsense.drivers.clock import Clock
-from swarmsense.mission.flight.executor import Flight
+from swarmsense.mission.flight.executor import POSITION_LOST, Flight
 from swarmsense.mission.flight.turns import TripGate
 from swarmsense.mission.swarm.airspace_board import AirspaceBoard
 from swarmsense.transport.bridge import Inbox
@@ -76,7 +76,8 @@ class MissionMonitor:
         self.finished: set[int] = set()
         self.airborne: set[int] = set()
         self.failed: set[int] = set()
-        """Drones that cannot fly again: failed, stopped at the battery reserve, or their agent left."""
+        """Drones that cannot fly again: failed, stopped at the battery reserve or with its position
+        lost, or their agent left."""
         self.holding: set[int] = set()
         """Drones hovering in the air at the end of their round, waiting for the next round's plan."""
         self.sensed: dict[int, list[tuple[int, float]]] = {d: [] for d in fleet}
@@ -280,6 +281,11 @@ class MissionMonitor:
             elif kind == "landed" and body.get("reason") == "battery reserve":
                 self.failed.add(drone)
                 self._replan(f"run {self.run}: drone {drone} landed at its battery reserve")
+            elif kind == "landed" and str(body.get("reason", "")).startswith(POSITION_LOST):
+                # Down where it is, which nobody knows to the claims' width: flown again from its
+                # belief, its takeoff met a drone passing over at 20.7 cm (chaos seed 5071).
+                self.failed.add(drone)
+                self._replan(f"run {self.run}: drone {drone} lost its position and landed where it is")
 
     def stop_here(self, reason: str) -> bool:
         """Land this process's drones where they are and start no more trips (an operator's
