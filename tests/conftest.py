@@ -10,9 +10,12 @@ import os
 import random
 import shutil
 import signal
+import subprocess
 import time
 import uuid
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -43,6 +46,33 @@ def datasets_root(tmp_path: Path) -> Path:
     root = tmp_path / "work"
     shutil.copytree(DATA / "datasets", root / "datasets")
     return root
+
+
+def sigterm_once(
+    command: list[str], records: Path, shown: Callable[[list[dict[str, Any]]], bool], limit_s: float = 60.0
+) -> tuple[int, str]:
+    """Run ``command``; once its ``records`` (a records.jsonl) show what ``shown`` looks for, SIGTERM
+    it as an operator would, and wait for its end: (exit code, standard error).
+
+    Bounded: ``limit_s`` for the records (SIGTERM then, seen or not: the test's assertions say what
+    was missing), as long again for the end; a process still running is killed. A process that ends
+    before it is signalled fails here, with its standard error."""
+    from swarmsense.mission.results.records import read_records
+
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        for _ in range(int(limit_s * 10)):
+            if records.is_file() and shown(read_records(records)):
+                break
+            assert process.poll() is None, process.communicate()[1][-2000:]
+            time.sleep(0.1)
+        process.send_signal(signal.SIGTERM)
+        _, stderr = process.communicate(timeout=limit_s)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+    return process.returncode, stderr
 
 
 def write_conf(folder: Path, **keys: object) -> Path:

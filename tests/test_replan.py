@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import EXAMPLES
+from conftest import EXAMPLES, sigterm_once
 
 from swarmsense.mission.results.records import read_records
 from swarmsense.transport.config import DEFAULT_LEASE_MS
@@ -211,26 +211,15 @@ def test_a_stop_while_a_re_planning_round_plans_begins_none_of_its_trips(paper_3
     """Chaos seed 4058: SIGTERM while round 2 planned. An agent whose round-1 trip was skipped for
     the re-planning (on the ground, "waiting") went on to land it, planned on and took off 22 s
     after its stop. Now no trip begins after an agent's stop, and every agent ends with it."""
-    import signal
-
     out = tmp_path / "run"
     command = [sys.executable, "-m", "swarmsense", "launch", str(paper_300), "--speed", SPEED, "--out", str(out),
                "--inject", "kill-agent:1:flying"]  # fmt: skip
-    launch = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    records = out / "agents" / "agent-2" / "records.jsonl"
-    try:
-        for _ in range(1200):  # bounded (120 s): until round 2 plans
-            if records.is_file() and any(r["event"] == "round" and r["run"] == 2 for r in read_records(records)):
-                break
-            assert launch.poll() is None, launch.stderr.read() if launch.stderr else ""
-            time.sleep(0.1)
-        launch.send_signal(signal.SIGTERM)
-        _, stderr = launch.communicate(timeout=120)
-    finally:
-        if launch.poll() is None:
-            launch.kill()
-            launch.wait()
-    assert launch.returncode == 143, stderr[-2000:]
+
+    def round_2(rows: list[dict]) -> bool:
+        return any(r["event"] == "round" and r["run"] == 2 for r in rows)
+
+    code, stderr = sigterm_once(command, out / "agents" / "agent-2" / "records.jsonl", round_2, 120)
+    assert code == 143, stderr[-2000:]
     for drone in range(2, 11):
         rows = read_records(out / "agents" / f"agent-{drone}" / "records.jsonl")
         stopped = next(k for k, r in enumerate(rows) if r["event"] == "stopping")

@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import EXAMPLES
+from conftest import EXAMPLES, sigterm_once
 
 from swarmsense.mission.results.records import read_records
 from swarmsense.mission.swarm.agent_process import STOPPED
@@ -243,22 +243,9 @@ def _agent_stopped_after(tmp_path: Path, event: str, *flags: str) -> tuple[int, 
     mission.write_text((EXAMPLES / "paper.toml").read_text().replace('id = "paper"', 'id = "early-stop"'))
     records_file = tmp_path / "out" / "agent-1" / "records.jsonl"
     command = [sys.executable, "-m", "swarmsense", "agent", str(mission), "--drone", "1", "--plan-only", *flags]
-    agent = subprocess.Popen([*command, "--out", str(tmp_path / "out")], stdout=subprocess.DEVNULL,
-                             stderr=subprocess.PIPE, text=True)  # fmt: skip
-    try:
-        for _ in range(600):  # bounded (60 s)
-            seen = records_file.is_file() and f'"event": "{event}"' in records_file.read_text()
-            if seen or agent.poll() is not None:
-                break
-            time.sleep(0.1)
-        assert agent.poll() is None, agent.stderr.read()
-        agent.send_signal(signal.SIGTERM)
-        agent.wait(30)
-    finally:
-        if agent.poll() is None:
-            agent.kill()
-            agent.wait()
-    return agent.returncode, read_records(records_file)
+    code, _ = sigterm_once([*command, "--out", str(tmp_path / "out")], records_file,
+                           lambda rows: any(r["event"] == event for r in rows))  # fmt: skip
+    return code, read_records(records_file)
 
 
 @pytest.mark.slow
