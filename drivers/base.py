@@ -55,6 +55,9 @@ class Drone(Protocol):
     """Real seconds without a state packet after which ``latest()`` is None (the link is gone)."""
     lost_replies: list[str]
     """Motions whose ``ok`` never came but that the drone was seen to carry out (a query said so)."""
+    reply_lost_s: float
+    """Drone seconds spent waiting for replies that never came, beyond any motion's own time: the
+    drone hovered them, in no plan (a Tello's link loses a reply now and then)."""
 
     async def connect(self) -> None: ...
     async def set_speed(self, speed_cm_s: int) -> None: ...

@@ -54,6 +54,7 @@ class FakeDrone:
     name: str = "fake drone"
     stale_after_s: float = 1.5
     lost_replies: list[str] = field(default_factory=list)
+    reply_lost_s: float = 0.0
     commands: list[tuple[float, str]] = field(default_factory=list)
     """(drone seconds since the first command, command) for every command sent, in order."""
     position_cm: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])

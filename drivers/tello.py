@@ -245,6 +245,8 @@ class TelloDrone:
         self.resyncs = 0
         """Times a reply wait expired and the driver made sure of the drone before sending again."""
         self.late_replies: list[str] = []
+        self.reply_lost_s = 0.0
+        """Drone seconds spent waiting for replies that never came, less the motions' own time."""
         """Replies that came after their wait expired (skipped by ``_resync``, never taken as another's)."""
         """``keepalive``s sent (by the keeper, while airborne)."""
         self.longest_silence_s = 0.0
@@ -350,6 +352,7 @@ class TelloDrone:
         began = self.clock.now()
         while not responses:
             if self._expired(wait, began) or self._abandon.is_set():
+                self.reply_lost_s += self.clock.now() - began  # (a motion's caller takes its own time off)
                 return None
             arrived.wait(self._poll_s())  # wakes on a reply; looks at the abandon flag and the clocks
             arrived.clear()
@@ -577,6 +580,7 @@ class TelloDrone:
         if self._abandon.is_set():
             raise DroneError(f"{self.name}: {command!r} abandoned (emergency or close)")
         if reply.startswith(ABORTED):
+            self.reply_lost_s = max(0.0, self.reply_lost_s - drone_s)  # (the motion itself is in the plan)
             await self._query("battery?", int)  # raises DroneUnresponsive if the drone is gone
             self.lost_replies.append(command)
             log.warning(

@@ -105,6 +105,8 @@ async def test_a_lost_ok_never_makes_a_move_happen_twice():
         assert [e.command for e in gos] == ["go 50 0 0 50", "go 0 50 0 50"]
         assert gos[0].reply == "(dropped)" and rig.drone.lost_replies == ["go 50 0 0 50"]
         assert rig.emulator.position_cm[:2] == pytest.approx([50, 50])
+        # Its wait (6.5 drone s for a 1 s move) past the move itself was hovering in no plan.
+        assert rig.drone.reply_lost_s == pytest.approx(6.5 - 1.0, abs=0.5)
 
 
 @pytest.mark.slow
@@ -137,6 +139,7 @@ async def test_a_late_ok_is_never_taken_for_the_next_commands_reply():
         assert [e.command for e in gos] == ["go 42 0 0 10", "go 0 42 0 10"]
         assert gos[0].reply == "ok (late: 10 s)" and gos[1].reply == "ok"
         assert rig.drone.lost_replies == ["go 42 0 0 10"] and rig.drone.late_replies == ["ok"]
+        assert rig.drone.reply_lost_s == pytest.approx(11.3 - 4.2, abs=0.5)  # the wait past the move
         assert rig.drone.resyncs == 1
         assert len(rig.emulator.executed("battery?")) == 1  # the resync's answers the lost reply's question
         assert rig.emulator.position_cm[:2] == pytest.approx([42, 42])

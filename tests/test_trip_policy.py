@@ -350,3 +350,25 @@ async def test_a_drone_without_a_fix_beyond_its_claims_lands_where_it_is(mission
     flown = await asyncio.wait_for(own.fly(), 5.0)
     assert flown.status == "landed" and [v.cell for v in flown.visits] == list(own.plan.route)
     assert sum(k == "localised" for k, _ in alone_events) == len(own.plan.route)  # one look a cell
+
+
+async def test_the_seconds_a_lost_reply_was_waited_out_count_as_hovering_in_no_plan(mission):
+    """A lost reply holds the drone's next command for up to 13.5 drone seconds, which it hovers, in
+    no plan. Uncounted, one such wait put a demo drone's measured energy 26 % over what its flight
+    expected (the CI bound: 25 %); the emulator loses 0.3 % of replies, as a Tello's link does."""
+    clean = await asyncio.wait_for(_flight(mission, _fake(mission), []).fly(), 5.0)
+    lossy, events = _fake(mission), []
+    flight = _flight(mission, lossy, events)
+
+    def on_event(kind: str, fields: dict) -> None:
+        events.append((kind, fields))
+        if kind == "cell-reached":  # the driver waited out a lost reply at every cell
+            lossy.reply_lost_s += 13.5
+
+    flight.on_event = on_event
+    result = await asyncio.wait_for(flight.fly(), 5.0)
+    cells = sum(k == "cell-reached" for k, _ in events)
+    assert result.status == clean.status == "landed" and cells == len(flight.plan.route)
+    hover_w = mission.power_of(1).hover_w
+    assert result.energy_unplanned_j - clean.energy_unplanned_j == pytest.approx(hover_w * 13.5 * cells)
+    assert result.energy_planned_j == pytest.approx(clean.energy_planned_j)

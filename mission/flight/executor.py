@@ -209,6 +209,8 @@ class Flight:
         self._hold_fixing = asyncio.Lock()
         """Held by a hold's fix and correction: ``resume`` ends the hold between two, never within one."""
         self._held_since: float | None = None
+        self._reply_lost_counted = drone.reply_lost_s
+        """The driver's ``reply_lost_s`` already counted as hovering (``_lost_reply_hover``)."""
         self.known_serials: dict[str, int] = {}
         """Serial numbers seen in other drones' preflight events (serial -> drone)."""
         self.airspace: AirspaceClaim | None = None
@@ -911,12 +913,22 @@ class Flight:
             if takeoff:
                 result.takeoff_wait_s = self.takeoff_wait_s
             result.energy_planned_j = self.energy_planned_j - energy_before
+            self._lost_reply_hover()
             result.energy_unplanned_j = self.rules.holding_j - unplanned_before
             result.lost_replies = list(self.drone.lost_replies)
             if result.status != "holding":
                 await self._stop_camera()  # landed, stopped or failed: the stream is of no more use
             await self._saved()
         return result
+
+    def _lost_reply_hover(self) -> None:
+        """The drone seconds the driver waited out lost replies since the last count: hovering in no
+        plan. Uncounted, one lost reply's 13.5 s wait put a demo drone's measured energy 26 % over
+        what its flight expected (the emulator loses 0.3 % of replies, as a Tello's link does)."""
+        lost = self.drone.reply_lost_s
+        if lost > self._reply_lost_counted:
+            self.rules.hovered(lost - self._reply_lost_counted, planned=False)
+        self._reply_lost_counted = lost
 
     async def _continue(self, result: FlightResult) -> None:
         """A held drone's next leg begins where it hovers, with the battery it had at the hold."""
