@@ -242,13 +242,16 @@ class TelloDrone:
         """Items handed to the worker and not yet done (counted in the threads, under ``_work``)."""
         self._work = threading.Condition()
         self.keepalives = 0
+        """``keepalive``s sent (by the keeper, while airborne)."""
         self.resyncs = 0
         """Times a reply wait expired and the driver made sure of the drone before sending again."""
         self.late_replies: list[str] = []
-        self.reply_lost_s = 0.0
-        """Drone seconds spent waiting for replies that never came, less the motions' own time."""
         """Replies that came after their wait expired (skipped by ``_resync``, never taken as another's)."""
-        """``keepalive``s sent (by the keeper, while airborne)."""
+        self.reply_lost_s = 0.0
+        """Drone seconds lost replies kept the flight waiting: a motion's wait past the motion, and the
+        time a command waited behind a lost reply (a keepalive's, most often) and its resync."""
+        self._lost_since: float | None = None
+        """Drone time at which the last lost reply's wait began (None: the next command is not behind one)."""
         self.longest_silence_s = 0.0
         """The longest gap, in drone seconds, between two commands sent while the keeper ran."""
         link.listen(host, self._on_state)
@@ -310,7 +313,7 @@ class TelloDrone:
             self._subscribers.remove(queue)
 
     # ------------------------------------------------------------------ plumbing
-    def _send(self, command: str, wait: ReplyWait) -> str:
+    def _send(self, command: str, wait: ReplyWait, asked_at: float | None = None) -> str:
         """In the drone's worker thread: drain stale replies, send once, wait for one reply.
 
         Sent with djitellopy's ``send_command_without_return``; the reply is awaited here
@@ -323,17 +326,19 @@ class TelloDrone:
         """
         self.clock.wait_until(self._last_reply_at + self.tello.TIME_BTW_COMMANDS)
         try:
-            return self._send_once(command, wait)
+            return self._send_once(command, wait, asked_at)
         except KeyError:  # (``close`` took the drone out of djitellopy's registry while this ran)
             return f"{ABORTED} {command!r}: the drone was closed"
 
-    def _send_once(self, command: str, wait: ReplyWait) -> str:
+    def _send_once(self, command: str, wait: ReplyWait, asked_at: float | None) -> str:
         if self._unsure:
             battery = self._resync(wait)
             if battery is None:
                 return f"{ABORTED} {command!r}: not sent: the drone did not answer 'battery?' after a lost reply"
             if command == "battery?":
+                self._behind_lost(asked_at)
                 return battery  # (just asked: the question a lost motion reply asks next)
+        self._behind_lost(asked_at)
         reply = self._exchange(command, wait)
         if reply is None:
             self._unsure = not self._abandon.is_set()
@@ -341,6 +346,15 @@ class TelloDrone:
                 return f"{ABORTED} {command!r}: abandoned (emergency or close)"
             return f"{ABORTED} {command!r}: no reply within {wait}"
         return reply
+
+    def _behind_lost(self, asked_at: float | None) -> None:
+        """In the worker, as a command the flight asked for at ``asked_at`` goes out: the drone seconds
+        it waited behind a lost reply's wait and resync go into ``reply_lost_s`` (the drone hovered
+        them, in no plan: one lost keepalive reply held a demo drone's way home 13.7 s)."""
+        if asked_at is not None and self._lost_since is not None:
+            if self._keeper is not None:
+                self.reply_lost_s += max(0.0, self.clock.now() - max(asked_at, self._lost_since))
+            self._lost_since = None
 
     def _exchange(self, command: str, wait: ReplyWait) -> str | None:
         """Drain, send once, and the first reply within ``wait`` (None: none, or abandoned)."""
@@ -352,7 +366,8 @@ class TelloDrone:
         began = self.clock.now()
         while not responses:
             if self._expired(wait, began) or self._abandon.is_set():
-                self.reply_lost_s += self.clock.now() - began  # (a motion's caller takes its own time off)
+                if not self._abandon.is_set():
+                    self._lost_since = began
                 return None
             arrived.wait(self._poll_s())  # wakes on a reply; looks at the abandon flag and the clocks
             arrived.clear()
@@ -493,7 +508,7 @@ class TelloDrone:
     async def _command(self, command: str, wait: ReplyWait) -> str:
         """Send ``command`` through the worker; raise ``DroneUnresponsive`` if the state goes stale meanwhile."""
         self._loop = asyncio.get_running_loop()
-        future = asyncio.wrap_future(self._submit(self._send, command, wait))
+        future = asyncio.wrap_future(self._submit(self._send, command, wait, self.clock.now()))
         bound = wait.later(2.0 + self.response_timeout)  # (the worker's own wait, a resync, the queue)
         began = self.clock.now()
         while True:
@@ -524,11 +539,21 @@ class TelloDrone:
         nothing twice, so one lost reply is not a silent drone; a motion is never resent (``_motion``).
         The second ask only while the drone's state is fresh (or before the first state packet).
         """
+        sent = self.clock.now()
         reply = await self._command(command, timeout)
+        if reply.startswith(ABORTED) and not self._abandon.is_set():
+            self._waited_out(self.clock.now() - sent)
         if reply.startswith(ABORTED) and not self._abandon.is_set() and (self._latest is None or self.latest()):
             self.lost_replies.append(command)
             reply = await self._command(command, timeout)
         return reply
+
+    def _waited_out(self, seconds: float) -> None:
+        """A reply the flight waited for in vain for ``seconds`` (drone s): hovering in no plan, if in
+        the air (``reply_lost_s``); the command after it is then behind no other lost wait."""
+        if self._keeper is not None:
+            self.reply_lost_s += max(0.0, seconds)
+        self._lost_since = None
 
     async def _control(self, command: str, timeout: ReplyWait | None = None) -> None:
         timeout = timeout or self._reply_timeout()
@@ -576,11 +601,12 @@ class TelloDrone:
         # clock does without it).
         floor = 0.0 if self.clock.holds else self.clock.real_s(drone_s) + 0.1
         timeout = ReplyWait(drone_s=drone_timeout, real_min_s=floor)
+        sent = self.clock.now()
         reply = await self._command(command, timeout)
         if self._abandon.is_set():
             raise DroneError(f"{self.name}: {command!r} abandoned (emergency or close)")
         if reply.startswith(ABORTED):
-            self.reply_lost_s = max(0.0, self.reply_lost_s - drone_s)  # (the motion itself is in the plan)
+            self._waited_out(self.clock.now() - sent - drone_s)  # (the motion itself is in the plan)
             await self._query("battery?", int)  # raises DroneUnresponsive if the drone is gone
             self.lost_replies.append(command)
             log.warning(

@@ -125,6 +125,28 @@ async def test_a_reply_lost_by_its_command_word_is_the_first_of_that_word_only()
 
 
 @pytest.mark.slow
+async def test_the_time_a_command_waits_behind_a_lost_keepalive_reply_is_counted_as_hover():
+    """A keepalive's reply lost while the drone hovers: the worker waits it out (13.5 drone s), and
+    a move asked meanwhile goes out only after it and the resync. That wait is hovering no plan
+    holds (``reply_lost_s``): uncounted, it put a demo drone 26 % over its expected energy."""
+    async with _Rig(faults=Faults(drop_first_reply_to=frozenset({"keepalive"}))) as rig:  # x20
+        await rig.drone.connect()
+        await rig.drone.takeoff()
+        assert rig.drone.reply_lost_s == 0.0
+        for _ in range(200):  # bounded (10 s): until the first keepalive went out
+            if rig.emulator.executed("keepalive"):
+                break
+            await asyncio.sleep(0.05)
+        asked = rig.drone.clock.now()
+        await rig.drone.move(40, 0, 0, 20)  # behind the keepalive's lost reply
+        waited = rig.drone.clock.now() - asked - 2.0  # (less the 2 s move)
+        await rig.drone.land()
+        assert next(e.reply for e in rig.emulator.executed("keepalive")) == "(dropped)"
+        assert [e.command for e in rig.emulator.executed("go")] == ["go 40 0 0 20"]
+        assert 5.0 < rig.drone.reply_lost_s <= waited + 0.5
+
+
+@pytest.mark.slow
 async def test_a_late_ok_is_never_taken_for_the_next_commands_reply():
     """The link holds the go's ``ok`` (reply 4) until after the driver's wait for it expired, and
     every reply behind it: the driver makes sure of the drone (at rest, then ``battery?``, skipping
