@@ -543,9 +543,9 @@ class TelloDrone:
         reply = await self._command(command, timeout)
         if reply.startswith(ABORTED) and not self._abandon.is_set():
             self._waited_out(self.clock.now() - sent)
-        if reply.startswith(ABORTED) and not self._abandon.is_set() and (self._latest is None or self.latest()):
-            self.lost_replies.append(command)
-            reply = await self._command(command, timeout)
+            if self._latest is None or self.latest():
+                self.lost_replies.append(command)
+                reply = await self._command(command, timeout)
         return reply
 
     def _waited_out(self, seconds: float) -> None:
