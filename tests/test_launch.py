@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import socket
 import subprocess
 import sys
@@ -73,11 +74,66 @@ def test_launch_with_one_process_per_drone_equals_plan(planned, tmp_path):
     assert {(p["exit"], p["injected"]) for p in exits} == {(0, False)}
 
 
-@pytest.mark.slow
-def test_launch_with_several_agents_per_process_equals_plan(planned, tmp_path):
-    done = _launch(tmp_path / "run", "--agents-per-process", "4")
+@pytest.fixture(scope="module")
+def grouped(tmp_path_factory) -> Path:
+    """A plan-only launch with four agents per process (three processes)."""
+    out = tmp_path_factory.mktemp("grouped") / "run"
+    done = _launch(out, "--agents-per-process", "4")
     assert done.returncode == 0, done.stderr
-    assert _assert_same_run(planned, tmp_path / "run")["epos"]["mesh"]["processes"] == 3
+    return out
+
+
+@pytest.mark.slow
+def test_launch_with_several_agents_per_process_equals_plan(planned, grouped):
+    assert _assert_same_run(planned, grouped)["epos"]["mesh"]["processes"] == 3
+
+
+def _without_iterations(launched: Path, out: Path, *drones: int) -> Path:
+    """A copy of ``launched`` whose ``drones`` recorded no iteration: what a recording holds of an
+    agent frozen right after its round (chaos seed 5069), with the assembled files removed."""
+    shutil.copytree(launched, out)
+    for name in ("results.json", "epos", "plans"):
+        shutil.rmtree(out / name) if (out / name).is_dir() else (out / name).unlink()
+    for drone in drones:
+        path = out / "agents" / f"agent-{drone}" / "records.jsonl"
+        lines = path.read_text().splitlines(keepends=True)
+        path.write_text("".join(line for line in lines if json.loads(line)["event"] != "iteration"))
+    return out
+
+
+@pytest.mark.slow
+def test_a_final_round_with_a_members_iterations_missing_is_filled_in_and_said(planned, grouped, tmp_path):
+    from swarmsense.mission.model.mission_file import load_mission
+    from swarmsense.mission.results.assemble import IncompleteRun, assemble
+
+    mission, layout = load_mission(PAPER), {"processes": 3}
+    # A member's: the root's global responses less the others' plans give its selections, exactly.
+    out = _without_iterations(grouped, tmp_path / "member", 3)
+    document = assemble(mission, out, float("nan"), layout)
+    assert document["epos"]["filled_in"] == {
+        "members": [{"drone": 3, "missing": 40, "from_global_response": 40, "from_published_selection": 0}],
+        "global_responses_summed": 0,
+    }
+    for csv in ("selected-plans.csv", "local-cost.csv", "global-cost.csv", "global-response.csv"):
+        assert (out / "epos" / csv).read_bytes() == (planned / "epos" / csv).read_bytes(), csv
+    assert main(["report", str(out)]) == 0  # the report names the hole
+    said = "| EPOS records filled in | drone 3: 40 iterations missing, 40 from the root's global response"
+    assert said in (out / "report" / "report.md").read_text()
+    # The root's (10): no global response left; its published selection stands in, and said so.
+    out = _without_iterations(grouped, tmp_path / "root", 10)
+    document = assemble(mission, out, float("nan"), layout)
+    filled = document["epos"]["filled_in"]
+    stood_in = {"drone": 10, "missing": 40, "from_global_response": 0, "from_published_selection": 40}
+    assert filled["members"] == [stood_in]
+    assert filled["global_responses_summed"] == 40
+    reference = json.loads((planned / "results.json").read_text())
+    assert [d["plan_index"] for d in document["drones"]] == [d["plan_index"] for d in reference["drones"]]
+    assert document["inefficiency"] == pytest.approx(reference["inefficiency"], abs=1e-9)
+    # Two members' with the root's, one of them with no selection: a hole nothing fills, named.
+    out = _without_iterations(grouped, tmp_path / "hole", 3, 10)
+    (out / "agents" / "agent-3" / "selection.json").unlink()
+    with pytest.raises(IncompleteRun, match="agent 3 recorded 0 of 40 iterations of run 1, and neither"):
+        assemble(mission, out, float("nan"), layout)
 
 
 @pytest.mark.slow

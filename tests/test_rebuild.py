@@ -116,6 +116,32 @@ async def test_a_lost_batch_is_a_named_hole_and_the_agents_last_sweep_fills_it(t
     assert rebuilt == (folder / "records.jsonl").read_bytes()
 
 
+def test_a_selection_published_after_the_last_batch_comes_back_as_the_agents_selection_json(tmp_path):
+    """An agent frozen right after its round (chaos seed 5069) published its plan, and no batch
+    more: the rebuild writes that selection as the agent wrote it, and keeps a newer one the batches held."""
+    mission = load_mission(EXAMPLE)
+    keys = KeySpace(mission.mission.id)
+    recording = tmp_path / "recording.mcap"
+    recorder = McapRecorder(recording, mission.mission.id)
+    records = b'{"event": "planned", "run": 1}\n'
+    for drone in (3, 4):
+        recorder.add(
+            keys.records(drone), pack(keys.mission, 0, 0, drone, {"seq": 0, "at": 0, "text": records, "files": {}})
+        )
+    held = {"run": 3, "plan_index": 5}  # drone 4's batches brought a later round's selection
+    batch = {"seq": 1, "at": len(records), "text": b"", "files": {"selection.json": json.dumps(held).encode()}}
+    recorder.add(keys.records(4), pack(keys.mission, 0, 0, 4, batch))
+    for drone, run, index in ((3, 1, 7), (3, 2, 11), (3, 1, 2), (4, 2, 9)):
+        selection = {"mission": keys.mission, "run": run, "drone": drone, "plan_index": index}
+        recorder.add(f"{keys.root}/drone/{drone}/plan", pack(keys.mission, run, 39, drone, selection))
+    recorder.close()
+    done = write_agent_folders(recording, tmp_path / "cloud", mission)
+    assert done.agents == [3, 4]
+    written = json.loads((agent_dir(tmp_path / "cloud" / "agents", 3) / "selection.json").read_text())
+    assert (written["run"], written["plan_index"]) == (2, 11)  # the latest round's, not the last message's
+    assert json.loads((agent_dir(tmp_path / "cloud" / "agents", 4) / "selection.json").read_text()) == held
+
+
 def test_a_recording_without_the_missions_records_is_a_clear_error(tmp_path):
     mission = load_mission(EXAMPLE)
     with pytest.raises(RebuildError, match="MCAP"):

@@ -12,13 +12,16 @@ the visit names: the same picture, JPEG-compressed once), and, if it is not ther
 Each batch says where its text goes in ``records.jsonl``; pieces that repeat (the agent's last
 sweep sends its whole folder again) are joined once. A piece lost on the way and not sent again
 (an agent killed before its sweep) leaves a hole: the rebuild says which bytes are missing and
-goes on with the lines around it; an EPOS round the records do not hold whole fails as
-``IncompleteRun``.
+goes on with the lines around it. Each drone's published selection (``drone/<id>/plan``) becomes
+its ``selection.json`` where the batches brought none of that round; an EPOS round whose missing
+iterations neither the root's global responses nor those selections fill (``results.round_holes``)
+fails as ``IncompleteRun``.
 """
 
 from __future__ import annotations
 
 import io
+import json
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,7 +34,7 @@ from swarmsense.mission.model.mission_file import Mission
 from swarmsense.mission.results.assemble import Overrides, assemble
 from swarmsense.mission.results.records import agent_dir, read_records
 
-_TOPIC = re.compile(r"^swarmsense/([A-Za-z0-9_\-]+)/drone/(\d+)/(records|frame)$")
+_TOPIC = re.compile(r"^swarmsense/([A-Za-z0-9_\-]+)/drone/(\d+)/(records|frame|plan)$")
 
 
 class RebuildError(ValueError):
@@ -135,6 +138,7 @@ def write_agent_folders(recording: Path, out: Path, mission: Mission) -> Rebuilt
         raise RebuildError(f"{recording}: no such file")
     batches: dict[int, list[tuple[int, int, str, dict[str, str]]]] = {}
     frames: list[tuple[int, int, int, bytes]] = []
+    published: dict[int, dict[str, Any]] = {}
     done = Rebuilt()
     missions: set[str] = set()
     for topic, _, _, message in recorded_messages(recording):
@@ -145,6 +149,9 @@ def write_agent_folders(recording: Path, out: Path, mission: Mission) -> Rebuilt
         if found.group(1) != mission.mission.id:
             continue
         drone = int(found.group(2))
+        if found.group(3) == "plan":
+            _newest_selection(published, drone, message.get("body"))
+            continue
         if found.group(3) == "frame":
             body = message["body"]
             if isinstance(body.get("cell"), int):
@@ -165,6 +172,7 @@ def write_agent_folders(recording: Path, out: Path, mission: Mission) -> Rebuilt
             done.kept.append(drone)
             continue
         holes = _write_folder(folder, batches[drone])
+        _write_selection(folder, published.get(drone))
         done.agents.append(drone)
         if holes:
             done.missing[drone] = holes
@@ -184,6 +192,27 @@ def _write_folder(folder: Path, batches: list[tuple[int, int, str, dict[str, str
         if "/" not in name and "\\" not in name and not name.startswith("."):  # (a file name, nothing else)
             (folder / name).write_text(body, encoding="utf-8")
     return holes
+
+
+def _newest_selection(published: dict[int, dict[str, Any]], drone: int, body: Any) -> None:
+    """Keep the selection of the latest round a drone published (``drone/<id>/plan``)."""
+    newer = isinstance(body, dict) and isinstance(body.get("run"), int)
+    if newer and (drone not in published or body["run"] >= published[drone]["run"]):
+        published[drone] = body
+
+
+def _write_selection(folder: Path, selection: dict[str, Any] | None) -> None:
+    """The published selection as the agent wrote it (``selection.json``), where its folder's batches
+    hold none of that round: an agent frozen right after its round published it, and no batch more."""
+    path = folder / "selection.json"
+    if selection is None:
+        return
+    try:
+        had = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        had = None
+    if not isinstance(had, dict) or not isinstance(had.get("run"), int) or had["run"] < selection["run"]:
+        path.write_text(json.dumps(selection, indent=2) + "\n", encoding="utf-8")
 
 
 def _write_frames(out: Path, frames: list[tuple[int, int, int, bytes]]) -> int:

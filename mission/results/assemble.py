@@ -25,13 +25,10 @@ from swarmsense.mission.model.plans import epos_params
 from swarmsense.mission.results.accounting import account_energy
 from swarmsense.mission.results.opendata import write_open_data
 from swarmsense.mission.results.records import agent_dir, read_plans_json, read_records
+from swarmsense.mission.results.round_holes import IncompleteRun, fill_holes, read_round
 from swarmsense.mission.results.run_folder import write_run_folder
 from swarmsense.mission.results.timeline import timeline
 from swarmsense.mission.results.truth import error_summary, position_errors
-
-
-class IncompleteRun(RuntimeError):
-    """The records do not hold a complete EPOS round; ``str()`` says what is missing."""
 
 
 def read_agent_records(agents_out: Path, drones: list[int]) -> dict[int, list[dict[str, Any]]]:
@@ -77,26 +74,10 @@ def assemble(
     run, members = final["run"], final["members"]
     plans = {m: read_plans_json(agent_dir(agents_out, m) / "plans.json") for m in members}
     iterations = params.num_iterations
-    selections = np.zeros((iterations, len(members)), dtype=np.int64)
-    local = np.zeros((iterations, len(members)))
-    responses = np.zeros((iterations, required.size))
     seed = mission.plans.seed if seed is None else seed
-    for column, member in enumerate(members):
-        seen = 0
-        for rec in records[member]:
-            if rec["event"] == "planned":
-                seed = rec["seed"]
-            if rec.get("run") != run:
-                continue
-            if rec["event"] == "iteration":
-                t = rec["t"]
-                selections[t, column] = rec["selected"]
-                local[t, column] = rec["local_cost"]
-                if "global_response" in rec:
-                    responses[t] = rec["global_response"]
-                seen += 1
-        if seen != iterations:
-            raise IncompleteRun(f"agent {member} recorded {seen} of {iterations} iterations of run {run}")
+    recorded = read_round(records, members, run, iterations, required.size, seed)
+    fill_holes(recorded, plans, {m: agent_dir(agents_out, m) for m in members}, run)
+    selections, local, responses, seed = recorded.selections, recorded.local, recorded.responses, recorded.seed
     cost = make_global_cost(params.global_cost, required, params.scaling, params.java_compat)
     result_run = series(selections, local, responses, cost, params)
     if math.isnan(epos_seconds):  # a re-planning round: the launcher timed round 1 only; take the agents' clocks
@@ -118,7 +99,8 @@ def assemble(
         "bytes_per_iteration": _process_total(records, "sent_bytes") / iterations,
         "dropped": _process_drops(records),
     }
-    document = write_run_folder(result, out, epos_extra={"mesh": mesh})
+    filled = {"members": recorded.filled, "global_responses_summed": recorded.summed}  # (what the records lacked)
+    document = write_run_folder(result, out, epos_extra={"mesh": mesh, "filled_in": filled})
     document["rounds"] = rounds
     document["lost_agents"] = sorted(set(mission.fleet.ids) - set(members))
     if flying:

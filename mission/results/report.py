@@ -223,7 +223,24 @@ def totals(document: dict[str, Any]) -> list[tuple[str, str]]:
     if document.get("mission_s"):
         items += [("mission time", f"{document['mission_s']:.0f} s (first takeoff to last landing, drone clock)")]
     items += [("EPOS", f"{document['epos']['iterations']} iterations, {document['epos']['seconds']:.3f} s")]
+    filled = filled_in(document)
+    if filled:
+        items += [("EPOS records filled in", filled)]
     return items
+
+
+def filled_in(document: dict[str, Any]) -> str:
+    """Which members' EPOS iterations the records lacked (a recording of an agent frozen right after
+    its round) and how they were filled (``results.round_holes``); empty where none were."""
+    said = document["epos"].get("filled_in") or {}
+    parts = [
+        f"drone {m['drone']}: {m['missing']} iterations missing, {m['from_global_response']} from the root's "
+        f"global response, {m['from_published_selection']} from its published selection"
+        for m in said.get("members", [])
+    ]
+    if said.get("global_responses_summed"):
+        parts.append(f"{said['global_responses_summed']} global responses summed from the selected plans")
+    return "; ".join(parts)
 
 
 # ---------------------------------------------------------------------------------------- pages
