@@ -456,6 +456,8 @@ class AgentProcess:
         self._publish_selections(agents)
         self.outcome.report = report
         self.log_all("done", run=run, **_report_fields(report))
+        for feed in self.feeds.values():  # the round's records out now, not at the next second's batch:
+            feed.flush()  # an agent frozen 6 ms after its round had sent none of them (chaos seed 5069)
         return agents
 
     async def _survivors_plan_again(self, exc: RoundFailed) -> None:
