@@ -61,6 +61,7 @@ def _main(argv: Sequence[str] | None) -> int:
     args.argv = list(sys.argv[1:] if argv is None else argv)  # the words as given (a re-run elsewhere needs them)
     # The errors a command can end with, imported once it is known to run (not for `--help`):
     from swarmsense.agents.agent import NoPlanSelectable
+    from swarmsense.agents.choice import MethodError
     from swarmsense.agents.properties import PropertiesError
     from swarmsense.mission.model.mission_file import MissionError
     from swarmsense.transport.bridge import MeshError
@@ -70,7 +71,7 @@ def _main(argv: Sequence[str] | None) -> int:
     errors = lazy_console(stderr=True)
     try:
         return int(args.handler(args, console))
-    except (MissionError, PropertiesError, UsageError, MeshConfigError) as exc:
+    except (MissionError, PropertiesError, UsageError, MeshConfigError, MethodError) as exc:
         errors.print(f"swarmsense {args.command}: {exc}", markup=False, highlight=False, soft_wrap=True)
         return 2
     except MeshError as exc:  # e.g. `land-all --connect` to an endpoint nobody listens on

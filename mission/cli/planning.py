@@ -78,15 +78,25 @@ def cmd_plan(args: argparse.Namespace, console: Console) -> int:
     from swarmsense.mission.results.run_folder import write_run_folder
 
     mission = load_mission(args.mission)
-    result = plan_mission(mission, beta=args.beta, seed=args.seed)
+    result = plan_mission(mission, beta=args.beta, seed=args.seed, choice=args.method)
     out = Path(args.out) if args.out else Path("runs") / f"{mission.mission.id}-plan-seed{result.seed}"
     document = write_run_folder(result, out)
     if args.json:
         console.print_json(json.dumps({k: document[k] for k in ("rss", "inefficiency", "energy_planned_j")}))
     else:
-        console.print(summary_table(f"{mission.mission.id}: beta {result.params.beta:g}, seed {result.seed}", document))
+        title = f"{mission.mission.id}: {result.method}, beta {result.params.beta:g}, seed {result.seed}"
+        console.print(summary_table(title, document))
         console.print(totals_line(document))
     console.print(f"wrote {out}/")
+    return 0
+
+
+def cmd_methods(args: argparse.Namespace, console: Console) -> int:
+    """The choice methods installed (``agents.choice``: the ``swarmsense.methods`` entry points)."""
+    from swarmsense.agents.choice import installed
+
+    for name, found in installed().items():
+        console.print(f"{name}  ({found.kind}) {found.summary}", markup=False, highlight=False, soft_wrap=True)
     return 0
 
 
@@ -240,13 +250,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     epos.set_defaults(handler=cmd_epos)
 
-    plan = sub.add_parser("plan", help="generate every drone's plans and choose among them with EPOS, in-process")
+    plan = sub.add_parser("plan", help="generate every drone's plans and choose among them (EPOS), in-process")
     plan.add_argument("mission", help="mission file (TOML)")
     plan.add_argument("--out", help="run folder (default runs/<mission>-plan-seed<seed>)")
     plan.add_argument("--beta", type=float, help="override epos.beta (1 = the paper's greedy baseline)")
     plan.add_argument("--seed", type=int, help="override plans.seed")
+    plan.add_argument("--method", help="a choice method over the mission's [choice] method (swarmsense methods)")
     plan.add_argument("--json", action="store_true", help="print the headline figures as JSON")
     plan.set_defaults(handler=cmd_plan)
+
+    methods = sub.add_parser("methods", help="the choice methods installed, a line each (the name first)")
+    methods.set_defaults(handler=cmd_methods)
 
     init = sub.add_parser("init", help="write an annotated mission file to start from (the paper's setup)")
     init.add_argument("file", help="the mission file to write (FILE.toml)")

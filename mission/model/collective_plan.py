@@ -1,17 +1,20 @@
-"""The swarm's choice computed in one process: every drone's plans, then EPOS on the in-memory
-bus (``swarmsense plan``; the distributed run must reproduce it bit for bit).
+"""The swarm's choice computed in one process: every drone's plans, then the mission's choice
+method over them (``agents.choice``; EPOS on the in-memory bus by default: ``swarmsense plan``, which
+the distributed run must reproduce bit for bit).
 
 Pure computation, like the rest of ``model``: what is written where is ``results.run_folder``'s.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
+from swarmsense.agents.choice import ChoiceProblem, method
 from swarmsense.agents.params import EposParams
-from swarmsense.agents.run import EposRun, run_epos
+from swarmsense.agents.run import EposRun
 from swarmsense.mission.model.mission_file import Mission
 from swarmsense.mission.model.plans import Plan, epos_inputs, epos_params, generate_plans
 
@@ -25,6 +28,9 @@ class PlanningResult:
     plans: dict[int, list[Plan]]
     run: EposRun
     required: np.ndarray
+    method: str = "epos"
+    method_info: dict[str, Any] = field(default_factory=dict)
+    """What the method said of its run (``results.json: choice``): the optimum's status and gap, say."""
 
     @property
     def selection(self) -> dict[int, Plan]:
@@ -35,19 +41,23 @@ class PlanningResult:
         return self.run.global_response[-1]
 
 
-def plan_mission(mission: Mission, beta: float | None = None, seed: int | None = None) -> PlanningResult:
-    """Generate every drone's plans (each from its own seed) and run EPOS over them in-process."""
+def plan_mission(
+    mission: Mission, beta: float | None = None, seed: int | None = None, choice: str | None = None
+) -> PlanningResult:
+    """Generate every drone's plans (each from its own seed) and choose among them in-process with
+    ``choice`` (a method's name; the mission's ``[choice] method`` by default)."""
     seed = mission.plans.seed if seed is None else seed
     members = mission.fleet.ids
     plans = {m: generate_plans(mission, m, seed) for m in members}
     params = epos_params(mission, beta)
     required = np.asarray(mission.requirements(), dtype=np.float64)
     inputs = [epos_inputs(plans[m]) for m in members]
-    run = run_epos(
-        [hover for hover, _ in inputs],
-        [energy for _, energy in inputs],
-        params,
-        target=required,
-        members=members,
+    name = choice or mission.choice.method
+    options = mission.choice.options if name == mission.choice.method else {}  # (another method's are not its)
+    problem = ChoiceProblem(
+        members, [hover for hover, _ in inputs], [energy for _, energy in inputs], required, params, seed, options
     )
-    return PlanningResult(mission, seed, params, members, plans, run, required)
+    chooser = method(name)
+    chosen = chooser.choose(problem)
+    info = {"kind": chooser.kind, **chosen.info}
+    return PlanningResult(mission, seed, chosen.run.params, members, plans, chosen.run, required, name, info)

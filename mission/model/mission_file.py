@@ -182,6 +182,24 @@ class EposSpec(_Section):
         return self
 
 
+class ChoiceSpec(_Section):
+    """How the swarm chooses among its plans (``agents.choice``): an installed method's name and
+    its own options (``[choice.options]``, checked by the method when it runs)."""
+
+    method: str = Field(default="epos", pattern=r"^[A-Za-z0-9_.\-]+$", min_length=1, max_length=64)
+    options: dict[str, float | int | bool | str] = Field(default_factory=dict)
+
+    @field_validator("method")
+    @classmethod
+    def _installed(cls, value: str) -> str:
+        if value != "epos":  # (the default needs no look at the environment's entry points)
+            from swarmsense.agents.choice import names
+
+            if value not in names():
+                raise ValueError(f"{value!r} is not an installed choice method ({', '.join(names())})")
+        return value
+
+
 class DronePower(_Section):
     """One drone's own energy figures (``swarmsense calibrate`` fits them to its flights): they
     replace the model's for its plans and its expected energy."""
@@ -392,6 +410,7 @@ class Mission(_Section):
     drone: DroneSpec = DroneSpec()
     plans: PlanSpec = PlanSpec()
     epos: EposSpec = EposSpec()
+    choice: ChoiceSpec = ChoiceSpec()
     fleet: FleetSpec
     execution: ExecutionSpec = ExecutionSpec()
     source_dir: str = Field(default=".", exclude=True)

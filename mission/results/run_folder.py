@@ -40,6 +40,7 @@ def results_document(result: PlanningResult) -> dict[str, Any]:
         "seed": result.seed,
         "alpha": result.params.alpha,
         "beta": result.params.beta,
+        "choice": {"method": result.method, **result.method_info},
         "rss": rss(result.planned, result.required),
         "inefficiency": inefficiency(result.planned, result.required),
         "energy_planned_j": float(sum(d["energy_planned_j"] for d in drones)),
@@ -48,7 +49,7 @@ def results_document(result: PlanningResult) -> dict[str, Any]:
         "power": {"hover_w": power.hover_w, "maneuver_w": power.maneuver_w},
         "drones": drones,
         "epos": {
-            "iterations": result.params.num_iterations,
+            "iterations": len(run.global_cost),  # (a central method's choice is one row)
             "global_cost_function": result.params.global_cost,
             "scaling": result.params.scaling,
             "java_compat": result.params.java_compat,
