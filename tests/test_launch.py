@@ -88,6 +88,16 @@ def test_launch_with_several_agents_per_process_equals_plan(planned, grouped):
     assert _assert_same_run(planned, grouped)["epos"]["mesh"]["processes"] == 3
 
 
+@pytest.mark.slow
+def test_launch_with_the_greedy_method_equals_plans_greedy_and_says_so(tmp_path):
+    planned = tmp_path / "planned"
+    assert main(["plan", str(PAPER), "--method", "greedy", "--out", str(planned)]) == 0
+    done = _launch(tmp_path / "run", "--method", "greedy")
+    assert done.returncode == 0, done.stderr
+    document = _assert_same_run(planned, tmp_path / "run")
+    assert document["choice"] == {"method": "greedy", "kind": "decentralised"} and document["beta"] == 1.0
+
+
 def _without_iterations(launched: Path, out: Path, *drones: int) -> Path:
     """A copy of ``launched`` whose ``drones`` recorded no iteration: what a recording holds of an
     agent frozen right after its round (chaos seed 5069), with the assembled files removed."""

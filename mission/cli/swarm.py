@@ -16,6 +16,7 @@ from swarmsense.mission.cli.common import (
     example_mission,
     exit_now,
     lazy_console,
+    mesh_beta,
     mesh_config_from,
     rich_console,
     round_config,
@@ -52,9 +53,9 @@ def cmd_demo(args: argparse.Namespace, console: Console) -> int:
     documents = {}
     per_process = auto_agents_per_process(len(mission.fleet.ids))
     stop = Stop()
-    for name, beta in (("coordinated", 0.0), ("greedy", 1.0)):
+    for name, method, beta in (("coordinated", "epos", 0.0), ("greedy", "greedy", 1.0)):
         options = LaunchOptions(
-            mission_path=path, out=out / name, plan_only=args.plan_only, speed=speed, beta=beta,
+            mission_path=path, out=out / name, plan_only=args.plan_only, speed=speed, beta=beta, method=method,
             record=out / name / RECORDING, agents_per_process=per_process,
         )  # fmt: skip
         code, document = run_launch(mission, options, console, name, stop)
@@ -122,8 +123,9 @@ def cmd_agent(args: argparse.Namespace, console: Console) -> int:
     out = Path(args.out) if args.out else Path("runs") / f"{mission.mission.id}-agents"
     speed = time_factor(args, mission)
     clock = _attach_clock(args.clock) if args.clock else None
+    _, beta = mesh_beta(args, mission)
     options = AgentOptions(
-        round_config(args), args.seed, fly=not args.plan_only, time_factor=speed, beta=args.beta, clock=clock
+        round_config(args), args.seed, fly=not args.plan_only, time_factor=speed, beta=beta, clock=clock
     )
     outcome = run_agents_blocking(mission, args.drone, mesh_config, out, options)
     # Plain lines (a log's, on an edge device): the agent process never imports rich.
@@ -160,6 +162,7 @@ def _launch_options(args: argparse.Namespace, mission, out: Path, **overrides) -
         inject = parse_injections(getattr(args, "inject", []) or [], mission.fleet.ids)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
+    method, beta = mesh_beta(args, mission)
     settings = dict(
         inject=inject,
         mission_path=Path(args.mission),
@@ -174,7 +177,8 @@ def _launch_options(args: argparse.Namespace, mission, out: Path, **overrides) -
         mesh=mesh_config_from(args),
         plan_only=args.plan_only,
         speed=time_factor(args, mission),
-        beta=args.beta,
+        beta=beta,
+        method=method,
         shared_clock=not getattr(args, "fixed_clock", False),
     )
     if not getattr(args, "no_record", False):
@@ -549,6 +553,7 @@ def _register_agent(sub: argparse._SubParsersAction) -> None:
     agent.add_argument("--plan-only", action="store_true", help="stop after planning (do not fly)")
     agent.add_argument("--speed", type=float, default=1.0, help="time factor of an emulated fleet (1)")
     agent.add_argument("--beta", type=float, help="override epos.beta (1 = the greedy baseline)")
+    agent.add_argument("--method", help="epos or greedy over the mission's [choice] method")
     agent.add_argument(
         "--clock",
         metavar="FILE:K",
@@ -571,6 +576,7 @@ def _register_launch(sub: argparse._SubParsersAction) -> None:
         "stalled process then expires drone-time bounds; default: one fleet clock that a stall holds)",
     )
     launch.add_argument("--beta", type=float, help="override epos.beta (1 = the greedy baseline)")
+    launch.add_argument("--method", help="epos or greedy over the mission's [choice] method (swarmsense methods)")
     launch.add_argument(
         "--inject",
         action="append",

@@ -46,6 +46,8 @@ class Overrides:
 
     beta: float | None = None
     seed: int | None = None
+    method: str = "epos"
+    """The choice method the agents ran (``results.json: choice``)."""
 
 
 def assemble(
@@ -89,7 +91,8 @@ def assemble(
         )
     result_run.seconds = epos_seconds
     result_run.messages = _process_total(records)
-    result = PlanningResult(mission, seed, params, members, plans, result_run, required)
+    info = {"kind": "decentralised"}  # (the agents over the mesh run EPOS, or greedy: EPOS at beta 1)
+    result = PlanningResult(mission, seed, params, members, plans, result_run, required, overrides.method, info)
     mesh = {
         "run": run,
         **mesh,

@@ -172,6 +172,13 @@ class LaunchOptions:
     speed: float = 1.0
     """Time factor of an emulated fleet (the emulator's and the agents' clocks)."""
     beta: float | None = None
+    method: str = "epos"
+    """The choice method the agents run over the mesh (``epos`` or ``greedy``: ``cli.common.mesh_beta``)."""
+
+    def overrides(self) -> Overrides:
+        """What the command line changed from the mission file, for the results."""
+        return Overrides(self.beta, self.seed, self.method)
+
     emulator_args: list[str] = field(default_factory=list)
     """Extra ``swarmsense emulate`` flags (fault injection in tests)."""
     inject: list[Injection] = field(default_factory=list)
@@ -268,7 +275,7 @@ def agent_command(
         command += options.clock_flag(slot)
     if options.beta is not None:
         command += ["--beta", str(options.beta)]
-    return command
+    return [*command, "--method", options.method]
 
 
 async def start_emulator(
@@ -364,7 +371,7 @@ async def _launch(mission: Mission, options: LaunchOptions, stop: Stop, watchers
         raise LaunchFailed("\n".join(lines))
     layout = {"processes": len(processes), "agents_per_process": options.agents_per_process, "mode": options.mode}
     try:
-        document = assemble(mission, options.out, epos_seconds, layout, Overrides(options.beta, options.seed), flying)
+        document = assemble(mission, options.out, epos_seconds, layout, options.overrides(), flying)
     except IncompleteRun as exc:
         raise LaunchFailed(str(exc)) from None
     if emulator is not None and options.shared_clock:
@@ -400,7 +407,7 @@ def _stopped(mission, options, processes, epos_seconds, flying, signum: int) -> 
     killed = [drones for drones, proc, _ in processes if proc.returncode in (-signal.SIGKILL, None)]
     layout = {"processes": len(processes), "agents_per_process": options.agents_per_process, "mode": options.mode}
     try:
-        document = assemble(mission, options.out, epos_seconds, layout, Overrides(options.beta, options.seed), flying)
+        document = assemble(mission, options.out, epos_seconds, layout, options.overrides(), flying)
     except IncompleteRun:
         document = None  # stopped while planning: the agents' records are all there is
     line = f"stopped by {name}: every agent landed its drones and ended"
