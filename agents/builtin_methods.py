@@ -16,6 +16,7 @@ import time
 import numpy as np
 
 from swarmsense.agents.choice import ChoiceProblem, Chosen, central_run, option, unknown_options
+from swarmsense.agents.params import EposParams
 from swarmsense.agents.run import run_epos
 
 
@@ -23,20 +24,23 @@ class Epos:
     name = "epos"
     kind = "decentralised"
     summary = "I-EPOS, Java-exact: a tree of agents refines the swarm's choice in iterations (the default)"
-    beta: float | None = None
-    """The beta this method fixes (None: the mission's ``[epos] beta``)."""
+
+    def tune(self, params: EposParams) -> EposParams:
+        """The parameters the agents run (the mission's ``[epos]``, as given)."""
+        return params
 
     def choose(self, problem: ChoiceProblem) -> Chosen:
         unknown_options(problem, set())
-        beta = problem.params.beta if self.beta is None else self.beta
-        params = dataclasses.replace(problem.params, beta=beta)
+        params = self.tune(problem.params)
         return Chosen(run_epos(problem.plans, problem.scores, params, target=problem.target, members=problem.members))
 
 
 class Greedy(Epos):
     name = "greedy"
     summary = "EPOS with beta = 1: each agent minds its own energy, not the swarm's sensing"
-    beta = 1.0
+
+    def tune(self, params: EposParams) -> EposParams:
+        return dataclasses.replace(params, beta=1.0)
 
 
 class Random:

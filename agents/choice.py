@@ -9,7 +9,11 @@ A method is an object with:
   the mesh, message by message, as EPOS does) or ``"central"`` (run once, over every agent's
   plans: a baseline or a yardstick);
 * ``choose(problem) -> Chosen``: the selections of each iteration (the last row is the choice; a
-  central method has one row) and what it wants ``results.json: choice`` to say.
+  central method has one row) and what it wants ``results.json: choice`` to say;
+* for a method of the EPOS family only, ``tune(params) -> EposParams``: the parameters it runs
+  EPOS's state machine with (greedy: beta 1). Such a method runs in the agent processes over the
+  mesh too (``launch --method``); any other runs in ``plan`` and ``experiment`` (a protocol of its
+  own over the mesh is not wired into the agent yet).
 
 Methods are found through the ``swarmsense.methods`` entry points (the built-ins are registered
 there by this project's ``pyproject.toml``), so an outside package adds one by declaring its own:
@@ -96,6 +100,21 @@ def method(name: str) -> ChoiceMethod:
         raise MethodError(f"no choice method {name!r} is installed (installed: {', '.join(names()) or 'none'})")
     loaded = entry.load()
     return loaded() if isinstance(loaded, type) else loaded
+
+
+def mesh_params(params: EposParams, name: str) -> EposParams:
+    """The EPOS parameters the agent processes run method ``name`` with over the mesh
+    (``MethodError`` for a method that is not of the EPOS family: it has no ``tune``)."""
+    if name == DEFAULT:  # (an agent's start looks at no entry point for the default)
+        return params
+    tune = getattr(method(name), "tune", None)
+    if tune is None:
+        raise MethodError(
+            f"choice method {name!r} runs in `swarmsense plan` and `experiment` only: over the mesh the agents "
+            "run the EPOS family (a method with tune())"
+        )
+    tuned: EposParams = tune(params)
+    return tuned
 
 
 def central_run(problem: ChoiceProblem, selection: Sequence[int]) -> EposRun:

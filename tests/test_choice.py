@@ -97,7 +97,8 @@ def test_a_central_method_is_refused_by_launch_and_agent_in_one_line(tmp_path, c
     for command in (launch, agent):
         assert main([*command, "--method", "optimum"]) == 2
         err = capsys.readouterr().err
-        assert "choice method 'optimum' runs in `swarmsense plan` only" in err and "Traceback" not in err
+        assert "choice method 'optimum' runs in `swarmsense plan` and `experiment` only" in err
+        assert "Traceback" not in err
     assert main(["launch", str(PAPER), "--plan-only", "--method", "greedy", "--beta", "0.5"]) == 2
     assert "--beta 0.5 contradicts choice method 'greedy' (beta 1)" in capsys.readouterr().err
     assert not (tmp_path / "run").exists() and not (tmp_path / "agent").exists()

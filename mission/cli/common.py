@@ -142,27 +142,21 @@ def time_factor(args: argparse.Namespace, mission) -> float:
     return speed
 
 
-MESH_METHODS = {"epos": None, "greedy": 1.0}
-"""The choice methods the agent processes run over the mesh, and the EPOS beta each one fixes."""
+def mesh_method(args: argparse.Namespace, mission) -> str:
+    """The choice method an agent process runs (``--method``, else the mission's): one of the EPOS
+    family (``agents.choice.mesh_params``), and a ``--beta`` it does not overrule."""
+    from swarmsense.agents.choice import MethodError, mesh_params
+    from swarmsense.mission.model.plans import epos_params
 
-
-def mesh_beta(args: argparse.Namespace, mission) -> tuple[str, float | None]:
-    """The choice method an agent process runs (``--method``, else the mission's) and its beta.
-
-    Over the mesh the agents run the EPOS state machine: ``epos`` (with ``--beta`` if given) and
-    ``greedy`` (beta 1). A central method (the optimum, random) runs once over every plan, in
-    ``swarmsense plan``; a plug-in's own protocol over the mesh is not wired into the agent yet.
-    """
     name = getattr(args, "method", None) or mission.choice.method
-    if name not in MESH_METHODS:
-        raise UsageError(
-            f"choice method {name!r} runs in `swarmsense plan` only: the agent processes run "
-            f"{' and '.join(MESH_METHODS)} over the mesh"
-        )
-    fixed = MESH_METHODS[name]
-    if fixed is not None and args.beta is not None and args.beta != fixed:
-        raise UsageError(f"--beta {args.beta:g} contradicts choice method {name!r} (beta {fixed:g})")
-    return name, fixed if fixed is not None else args.beta
+    beta = getattr(args, "beta", None)  # (the demo has none)
+    try:
+        tuned = mesh_params(epos_params(mission, beta), name)
+    except MethodError as exc:
+        raise UsageError(str(exc)) from None
+    if beta is not None and tuned.beta != beta:
+        raise UsageError(f"--beta {beta:g} contradicts choice method {name!r} (beta {tuned.beta:g})")
+    return name
 
 
 def zenoh_flags(parser: argparse.ArgumentParser, modes: bool = True, default_mode: str = "peer") -> None:

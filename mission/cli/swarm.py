@@ -16,8 +16,8 @@ from swarmsense.mission.cli.common import (
     example_mission,
     exit_now,
     lazy_console,
-    mesh_beta,
     mesh_config_from,
+    mesh_method,
     rich_console,
     round_config,
     round_flags,
@@ -46,14 +46,19 @@ def cmd_demo(args: argparse.Namespace, console: Console) -> int:
     mission = load_mission(path)
     out = Path(args.out)
     speed = time_factor(args, mission)
+    first = f"{mesh_method(args, mission)}, the EPOS family" if args.method else "beta 0"
     console.print(
         f"[bold]The paper's mission[/bold] ({path.name}): 10 agents plan over Zenoh, then fly "
-        f"10 emulated Tello EDUs one trip at a time, time x{speed:g}; coordinated (beta 0), then greedy (beta 1)"
+        f"10 emulated Tello EDUs one trip at a time, time x{speed:g}; coordinated ({first}), then greedy (beta 1)"
     )
     documents = {}
     per_process = auto_agents_per_process(len(mission.fleet.ids))
     stop = Stop()
-    for name, method, beta in (("coordinated", "epos", 0.0), ("greedy", "greedy", 1.0)):
+    cases: list[tuple[str, str, float | None]] = [
+        ("coordinated", args.method, None) if args.method else ("coordinated", "epos", 0.0),  # (--method: its run)
+        ("greedy", "greedy", None),
+    ]
+    for name, method, beta in cases:
         options = LaunchOptions(
             mission_path=path, out=out / name, plan_only=args.plan_only, speed=speed, beta=beta, method=method,
             record=out / name / RECORDING, agents_per_process=per_process,
@@ -123,10 +128,11 @@ def cmd_agent(args: argparse.Namespace, console: Console) -> int:
     out = Path(args.out) if args.out else Path("runs") / f"{mission.mission.id}-agents"
     speed = time_factor(args, mission)
     clock = _attach_clock(args.clock) if args.clock else None
-    _, beta = mesh_beta(args, mission)
+    method = mesh_method(args, mission)
     options = AgentOptions(
-        round_config(args), args.seed, fly=not args.plan_only, time_factor=speed, beta=beta, clock=clock
-    )
+        round_config(args), args.seed, fly=not args.plan_only, time_factor=speed, beta=args.beta, clock=clock,
+        method=method,
+    )  # fmt: skip
     outcome = run_agents_blocking(mission, args.drone, mesh_config, out, options)
     # Plain lines (a log's, on an edge device): the agent process never imports rich.
     if outcome.report is not None and outcome.code in (0, 4):
@@ -162,7 +168,7 @@ def _launch_options(args: argparse.Namespace, mission, out: Path, **overrides) -
         inject = parse_injections(getattr(args, "inject", []) or [], mission.fleet.ids)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
-    method, beta = mesh_beta(args, mission)
+    method = mesh_method(args, mission)
     settings = dict(
         inject=inject,
         mission_path=Path(args.mission),
@@ -177,7 +183,7 @@ def _launch_options(args: argparse.Namespace, mission, out: Path, **overrides) -
         mesh=mesh_config_from(args),
         plan_only=args.plan_only,
         speed=time_factor(args, mission),
-        beta=beta,
+        beta=args.beta,
         method=method,
         shared_clock=not getattr(args, "fixed_clock", False),
     )
@@ -536,6 +542,7 @@ def _register_demo(sub: argparse._SubParsersAction) -> None:
     demo.add_argument("--out", default="runs/demo", help="output folder (default runs/demo)")
     demo.add_argument("--speed", type=float, default=50.0, help="time factor of the emulated flights (50)")
     demo.add_argument("--plan-only", action="store_true", help="plan over the mesh but do not fly")
+    demo.add_argument("--method", help="the coordinated case's choice method (EPOS family; default epos at beta 0)")
     demo.set_defaults(handler=cmd_demo)
 
 
@@ -553,7 +560,7 @@ def _register_agent(sub: argparse._SubParsersAction) -> None:
     agent.add_argument("--plan-only", action="store_true", help="stop after planning (do not fly)")
     agent.add_argument("--speed", type=float, default=1.0, help="time factor of an emulated fleet (1)")
     agent.add_argument("--beta", type=float, help="override epos.beta (1 = the greedy baseline)")
-    agent.add_argument("--method", help="epos or greedy over the mission's [choice] method")
+    agent.add_argument("--method", help="an EPOS-family method over the mission's [choice] method")
     agent.add_argument(
         "--clock",
         metavar="FILE:K",
@@ -576,7 +583,7 @@ def _register_launch(sub: argparse._SubParsersAction) -> None:
         "stalled process then expires drone-time bounds; default: one fleet clock that a stall holds)",
     )
     launch.add_argument("--beta", type=float, help="override epos.beta (1 = the greedy baseline)")
-    launch.add_argument("--method", help="epos or greedy over the mission's [choice] method (swarmsense methods)")
+    launch.add_argument("--method", help="an EPOS-family method over the mission's [choice] (swarmsense methods)")
     launch.add_argument(
         "--inject",
         action="append",

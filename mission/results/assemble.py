@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from swarmsense.agents.choice import mesh_params
 from swarmsense.agents.costs import make_global_cost
 from swarmsense.agents.run import series
 from swarmsense.mission.model.collective_plan import PlanningResult
@@ -64,7 +65,7 @@ def assemble(
     ``mode``); it goes into ``results.json: epos.mesh`` with the traffic the agents counted.
     """
     beta, seed = overrides.beta, overrides.seed
-    params = epos_params(mission, beta)
+    params = mesh_params(epos_params(mission, beta), overrides.method)
     required = np.asarray(mission.requirements(), dtype=np.float64)
     agents_out = out / "agents"
     records = read_agent_records(agents_out, mission.fleet.ids)
@@ -91,7 +92,7 @@ def assemble(
         )
     result_run.seconds = epos_seconds
     result_run.messages = _process_total(records)
-    info = {"kind": "decentralised"}  # (the agents over the mesh run EPOS, or greedy: EPOS at beta 1)
+    info = {"kind": "decentralised"}  # (the agents over the mesh run the EPOS family: mesh_params)
     result = PlanningResult(mission, seed, params, members, plans, result_run, required, overrides.method, info)
     mesh = {
         "run": run,

@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from swarmsense.agents.agent import EposAgent, IterationRecord
+from swarmsense.agents.choice import mesh_params
 from swarmsense.agents.costs import GlobalCost
 from swarmsense.agents.mesh_bus import BusHooks, BusReport, MeshBus, RoundConfig, RoundFailed
 from swarmsense.agents.params import EposParams
@@ -101,6 +102,8 @@ class AgentOptions:
     """EPOS's beta (None: the mission's)."""
     clock: SharedClock | None = None
     """An emulated fleet's shared clock (``--clock``): this process beats in it while it runs."""
+    method: str = "epos"
+    """The choice method, of the EPOS family (``agents.choice.mesh_params``: greedy runs at beta 1)."""
 
 
 async def run_agents(
@@ -147,7 +150,7 @@ class AgentProcess:
         self.drones = list(drones)
         self.plans = _hosted_plans(mission, self.drones, self.seed)
         self.members = mission.fleet.ids
-        self.params = epos_params(mission, options.beta)
+        self.params = mesh_params(epos_params(mission, options.beta), options.method)
         self.target = np.asarray(mission.requirements(), dtype=np.float64)
         self.keys = KeySpace(mission.mission.id)
         self.writers: dict[int, RecordWriter] = {}

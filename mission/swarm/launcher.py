@@ -173,7 +173,7 @@ class LaunchOptions:
     """Time factor of an emulated fleet (the emulator's and the agents' clocks)."""
     beta: float | None = None
     method: str = "epos"
-    """The choice method the agents run over the mesh (``epos`` or ``greedy``: ``cli.common.mesh_beta``)."""
+    """The choice method the agents run over the mesh, of the EPOS family (``cli.common.mesh_method``)."""
 
     def overrides(self) -> Overrides:
         """What the command line changed from the mission file, for the results."""
