@@ -578,7 +578,7 @@ def _field_path(location: tuple[Any, ...]) -> str:
     return "".join(parts) or "mission"
 
 
-def _describe(error: dict[str, Any]) -> str:
+def describe_error(error: dict[str, Any]) -> str:
     message = str(error.get("msg", "invalid"))
     for prefix in ("Value error, ", "Assertion failed, "):
         if message.startswith(prefix):
@@ -603,7 +603,7 @@ def parse_mission(data: dict[str, Any], source: str = "<mission>", source_dir: s
         first = exc.errors()[0]
         more = len(exc.errors()) - 1
         suffix = f" (and {more} more problem{'s' if more > 1 else ''})" if more else ""
-        raise MissionError(f"{source}: {_describe(dict(first))}{suffix}") from None
+        raise MissionError(f"{source}: {describe_error(dict(first))}{suffix}") from None
     if mission.map.density_file is not None:
         try:
             mission.requirements()
