@@ -1,0 +1,51 @@
+"""``examples/plugin``: a package of its own that adds a choice method through the
+``swarmsense.methods`` entry point, installed (into a folder of this test's, on ``PYTHONPATH``:
+the project's environment stays as it was), listed, and used by ``plan`` and ``launch``."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+
+import pytest
+from conftest import EXAMPLES, ROOT
+
+from swarmsense.mission.model.collective_plan import plan_mission
+from swarmsense.mission.model.metrics import inefficiency
+from swarmsense.mission.model.mission_file import load_mission
+
+CLI = [sys.executable, "-m", "swarmsense"]
+
+
+@pytest.mark.slow
+def test_the_example_plugin_installed_from_its_folder_is_listed_and_planned_and_launched_with(tmp_path):
+    source = tmp_path / "plugin"
+    shutil.copytree(ROOT / "examples" / "plugin", source)  # (its build leaves files beside its sources)
+    site = tmp_path / "site"
+    install = [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation",
+               "--target", str(site), str(source)]  # fmt: skip
+    done = subprocess.run(install, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    env = {**os.environ, "PYTHONPATH": str(site)}
+
+    def swarmsense(*words: str) -> subprocess.CompletedProcess:
+        return subprocess.run([*CLI, *words], capture_output=True, text=True, timeout=300, env=env)
+
+    listed = swarmsense("methods")
+    assert listed.returncode == 0 and any(line.startswith("fair ") for line in listed.stdout.splitlines())
+    without = subprocess.run([*CLI, "methods"], capture_output=True, text=True, timeout=60)
+    assert "fair" not in without.stdout  # (the project's environment has no such method)
+    paper = EXAMPLES / "paper.toml"
+    planned, launched = tmp_path / "planned", tmp_path / "launched"
+    assert swarmsense("plan", str(paper), "--method", "fair", "--out", str(planned)).returncode == 0
+    done = swarmsense("launch", str(paper), "--plan-only", "--method", "fair", "--out", str(launched))
+    assert done.returncode == 0, done.stderr
+    a, b = (json.loads((folder / "results.json").read_text()) for folder in (planned, launched))
+    assert a["choice"]["method"] == b["choice"]["method"] == "fair" and a["alpha"] == b["alpha"] == 0.2
+    for csv in sorted((planned / "epos").iterdir()):  # the agents over the mesh ran it bit for bit
+        assert (launched / "epos" / csv.name).read_bytes() == csv.read_bytes(), csv.name
+    reference = plan_mission(load_mission(paper))
+    assert inefficiency(reference.planned, reference.required) != a["inefficiency"]  # (alpha changed the choice)
