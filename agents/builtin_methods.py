@@ -2,6 +2,8 @@
 
 * ``epos``: I-EPOS, Java-exact, the default (the mission's ``[epos]`` table, its beta included);
 * ``greedy``: EPOS with beta = 1, each agent minding its own energy only (the demo's second case);
+* ``epos-shortfall``: EPOS whose global cost is the seconds the requirement lacks (``SHORTFALL``,
+  the paper's inefficiency) rather than RSS, which also counts sensing beyond a cell's need;
 * ``random``: each agent one plan drawn uniformly from its own seeded generator, the floor any
   method must clear;
 * ``optimum``: the exact least-shortfall, then least-energy selection (``agents.optimum``),
@@ -41,6 +43,14 @@ class Greedy(Epos):
 
     def tune(self, params: EposParams) -> EposParams:
         return dataclasses.replace(params, beta=1.0)
+
+
+class Shortfall(Epos):
+    name = "epos-shortfall"
+    summary = "EPOS against the sensing the requirement lacks (the paper's inefficiency) instead of RSS"
+
+    def tune(self, params: EposParams) -> EposParams:
+        return dataclasses.replace(params, global_cost="SHORTFALL")
 
 
 class Random:

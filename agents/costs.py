@@ -18,7 +18,8 @@ EPSILON = 1e-10
 JAVA_DOUBLE_MIN = 5e-324  # Double.MIN_VALUE: Java's max() starts here, not at -inf.
 JAVA_DOUBLE_MAX = 1.7976931348623157e308
 
-GLOBAL_COSTS = ("VAR", "STD", "RSS", "RMSE", "XCORR", "SQR")
+GLOBAL_COSTS = ("VAR", "STD", "RSS", "RMSE", "XCORR", "SQR", "SHORTFALL")
+"""The Java EPOS's global costs, and ``SHORTFALL``: not the Java's, this project's (see ``make_global_cost``)."""
 SCALINGS = ("STD", "MIN-MAX", "UNIT-LENGTH")
 LOCAL_COSTS = ("DISC", "INDEX", "PREF")
 TARGETLESS = ("VAR", "STD")
@@ -113,6 +114,10 @@ def make_global_cost(
 
     ``java_compat`` reproduces the Java RSS defect: the target is always z-scored, whatever
     ``scaling`` says (only the candidate uses the configured scaling).
+
+    ``SHORTFALL`` is this project's, not the Java's: ``sum max(0, target - x)``, the seconds of
+    sensing the requirement lacks (the paper's inefficiency times the total requirement): what
+    sensing more than a cell needs does not buy back. The ``epos-shortfall`` method runs it.
     """
     name = name.upper()
     scaling = scaling.upper()
@@ -128,7 +133,12 @@ def make_global_cost(
     y = np.asarray(target, dtype=np.float64)[:, None]
     d = y.shape[0]
 
-    if name == "SQR":
+    if name == "SHORTFALL":  # (not in the Java EPOS: the paper's inefficiency, unnormalised)
+
+        def fn(x: np.ndarray) -> np.ndarray:
+            return lsum(np.maximum(0.0, (y if x.ndim == 2 else y[:, 0]) - x))
+
+    elif name == "SQR":
 
         def fn(x: np.ndarray) -> np.ndarray:
             diff = x - (y if x.ndim == 2 else y[:, 0])

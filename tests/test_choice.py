@@ -65,6 +65,19 @@ def test_the_optimum_of_the_paper_mission_senses_everything_epos_leaves_short(tm
     assert document["choice"]["energy_status"] == "Optimal" and document["epos"]["iterations"] == 1
 
 
+def test_the_shortfall_cost_counts_only_the_seconds_the_requirement_lacks():
+    from swarmsense.agents.costs import make_global_cost
+
+    cost = make_global_cost("SHORTFALL", np.array([10.0, 0.0, 5.0]))
+    assert cost.single(np.array([4.0, 9.0, 5.0])) == 6.0  # (9 s too many on cell 1 buy nothing back)
+    assert list(cost.batch(np.array([[10.0, 0.0], [0.0, 0.0], [5.0, 6.0]]))) == [0.0, 10.0]
+    mission = load_mission(PAPER)
+    shortfall, epos = plan_mission(mission, choice="epos-shortfall"), plan_mission(mission)
+    assert shortfall.params.global_cost == "SHORTFALL" and epos.params.global_cost == "RSS"
+    lacking = [float(np.maximum(0, r.required - r.planned).sum()) for r in (shortfall, epos)]
+    assert lacking[0] < lacking[1]  # (the paper's mission, its default seed: 8 s short against 24 s)
+
+
 def test_greedy_is_epos_at_beta_1_and_random_is_seeded():
     mission = load_mission(PAPER)
     greedy, beta1 = plan_mission(mission, choice="greedy"), plan_mission(mission, beta=1.0)

@@ -89,13 +89,14 @@ def test_launch_with_several_agents_per_process_equals_plan(planned, grouped):
 
 
 @pytest.mark.slow
-def test_launch_with_the_greedy_method_equals_plans_greedy_and_says_so(tmp_path):
+@pytest.mark.parametrize(("method", "beta"), [("greedy", 1.0), ("epos-shortfall", 0.0)])
+def test_launch_with_an_epos_family_method_equals_plans_and_says_so(tmp_path, method, beta):
     planned = tmp_path / "planned"
-    assert main(["plan", str(PAPER), "--method", "greedy", "--out", str(planned)]) == 0
-    done = _launch(tmp_path / "run", "--method", "greedy")
+    assert main(["plan", str(PAPER), "--method", method, "--out", str(planned)]) == 0
+    done = _launch(tmp_path / "run", "--method", method)
     assert done.returncode == 0, done.stderr
     document = _assert_same_run(planned, tmp_path / "run")
-    assert document["choice"] == {"method": "greedy", "kind": "decentralised"} and document["beta"] == 1.0
+    assert document["choice"] == {"method": method, "kind": "decentralised"} and document["beta"] == beta
 
 
 def _without_iterations(launched: Path, out: Path, *drones: int) -> Path:
