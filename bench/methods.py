@@ -5,7 +5,7 @@ For each seed, the paper's mission's plans (``plan``'s, 16 per drone) and each m
 sensed), planned energy, and each method's gap to the optimum (inefficiency points, energy in %).
 Prints a Markdown table, per seed and the medians; ``--json FILE`` writes the figures.
 
-    python bench/methods.py [--mission examples/paper.toml] [--seeds 1-10] [--methods epos,greedy,random,optimum]
+    python bench/methods.py [--mission examples/paper.toml] [--seeds 1-10] [--methods epos,epos-shortfall,greedy,random,optimum]
 """
 
 from __future__ import annotations
@@ -70,7 +70,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--mission", default=str(ROOT / "examples" / "paper.toml"))
     parser.add_argument("--seeds", default="1-10", help="a seed or a range (1-10)")
-    parser.add_argument("--methods", default="epos,greedy,random,optimum")
+    parser.add_argument("--methods", default="epos,epos-shortfall,greedy,random,optimum")
     parser.add_argument("--json", help="write every run's figures here")
     args = parser.parse_args()
     mission = load_mission(args.mission)
