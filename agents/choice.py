@@ -29,6 +29,7 @@ from typing import Any, Literal, Protocol
 
 import numpy as np
 
+from swarmsense.agents import plugins
 from swarmsense.agents.costs import local_costs, make_global_cost
 from swarmsense.agents.params import EposParams
 from swarmsense.agents.run import EposRun, series
@@ -75,31 +76,20 @@ class ChoiceMethod(Protocol):
 
 def installed() -> dict[str, ChoiceMethod]:
     """Every method the environment has, by name (the entry points of ``ENTRY_POINTS``)."""
-    from importlib.metadata import entry_points
-
-    found: dict[str, ChoiceMethod] = {}
-    for entry in sorted(entry_points(group=ENTRY_POINTS), key=lambda e: e.name):
-        loaded = entry.load()
-        found[entry.name] = loaded() if isinstance(loaded, type) else loaded
-    return found
+    return plugins.load_all(ENTRY_POINTS)
 
 
 def names() -> list[str]:
     """The installed methods' names, without loading them (a mission file is checked against it)."""
-    from importlib.metadata import entry_points
-
-    return sorted({e.name for e in entry_points(group=ENTRY_POINTS)})
+    return plugins.names(ENTRY_POINTS)
 
 
 def method(name: str) -> ChoiceMethod:
     """The installed method ``name`` (``MethodError`` naming the installed ones if there is none)."""
-    from importlib.metadata import entry_points
-
-    entry = next((e for e in entry_points(group=ENTRY_POINTS) if e.name == name), None)
-    if entry is None:
+    found = plugins.load(ENTRY_POINTS, name)
+    if found is None:
         raise MethodError(f"no choice method {name!r} is installed (installed: {', '.join(names()) or 'none'})")
-    loaded = entry.load()
-    return loaded() if isinstance(loaded, type) else loaded
+    return found
 
 
 def mesh_params(params: EposParams, name: str) -> EposParams:

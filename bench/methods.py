@@ -5,7 +5,7 @@ For each seed, the paper's mission's plans (``plan``'s, 16 per drone) and each m
 sensed), planned energy, and each method's gap to the optimum (inefficiency points, energy in %).
 Prints a Markdown table, per seed and the medians; ``--json FILE`` writes the figures.
 
-    python bench/methods.py [--mission examples/paper.toml] [--seeds 1-10] [--methods epos,epos-shortfall,greedy,random,optimum]
+    python bench/methods.py [--mission examples/paper.toml] [--seeds 1-10] [--methods epos,greedy,optimum]
 """
 
 from __future__ import annotations

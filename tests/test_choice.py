@@ -94,6 +94,10 @@ def test_a_method_not_installed_or_an_option_it_does_not_take_is_one_line_naming
     unknown.write_text(text + '\n[choice]\nmethod = "cohda2"\n', encoding="utf-8")
     with pytest.raises(MissionError, match=r"choice\.method: 'cohda2' is not an installed choice method"):
         load_mission(unknown)
+    generator = tmp_path / "generator.toml"
+    generator.write_text(text.replace("[plans]", '[plans]\ngenerator = "spirals"', 1), encoding="utf-8")
+    with pytest.raises(MissionError, match=r"plans\.generator: 'spirals' is not an installed plan generator \(tours"):
+        load_mission(generator)
     typo = tmp_path / "typo.toml"
     typo.write_text(text + '\n[choice]\nmethod = "optimum"\n[choice.options]\ntime_limit = 5\n', encoding="utf-8")
     assert main(["plan", str(typo), "--out", str(tmp_path / "run")]) == 2

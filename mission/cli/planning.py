@@ -92,11 +92,16 @@ def cmd_plan(args: argparse.Namespace, console: Console) -> int:
 
 
 def cmd_methods(args: argparse.Namespace, console: Console) -> int:
-    """The choice methods installed (``agents.choice``: the ``swarmsense.methods`` entry points)."""
+    """The choice methods and plan generators installed (``agents.choice``, ``model.generators``:
+    the ``swarmsense.methods`` and ``swarmsense.generators`` entry points)."""
     from swarmsense.agents.choice import installed
+    from swarmsense.agents.plugins import load_all
+    from swarmsense.mission.model.generators import ENTRY_POINTS
 
     for name, found in installed().items():
         console.print(f"{name}  ({found.kind}) {found.summary}", markup=False, highlight=False, soft_wrap=True)
+    for name, found in load_all(ENTRY_POINTS).items():
+        console.print(f"{name}  (plan generator) {found.summary}", markup=False, highlight=False, soft_wrap=True)
     return 0
 
 
@@ -259,7 +264,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     plan.add_argument("--json", action="store_true", help="print the headline figures as JSON")
     plan.set_defaults(handler=cmd_plan)
 
-    methods = sub.add_parser("methods", help="the choice methods installed, a line each (the name first)")
+    methods = sub.add_parser("methods", help="the choice methods and plan generators installed, a line each")
     methods.set_defaults(handler=cmd_methods)
 
     init = sub.add_parser("init", help="write an annotated mission file to start from (the paper's setup)")

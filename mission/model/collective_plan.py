@@ -15,8 +15,9 @@ import numpy as np
 from swarmsense.agents.choice import ChoiceProblem, method
 from swarmsense.agents.params import EposParams
 from swarmsense.agents.run import EposRun
+from swarmsense.mission.model.generators import draw_plans
 from swarmsense.mission.model.mission_file import Mission
-from swarmsense.mission.model.plans import Plan, epos_inputs, epos_params, generate_plans
+from swarmsense.mission.model.plans import Plan, epos_inputs, epos_params
 
 
 @dataclass
@@ -48,7 +49,7 @@ def plan_mission(
     ``choice`` (a method's name; the mission's ``[choice] method`` by default)."""
     seed = mission.plans.seed if seed is None else seed
     members = mission.fleet.ids
-    plans = {m: generate_plans(mission, m, seed) for m in members}
+    plans = {m: draw_plans(mission, m, seed) for m in members}
     params = epos_params(mission, beta)
     required = np.asarray(mission.requirements(), dtype=np.float64)
     inputs = [epos_inputs(plans[m]) for m in members]

@@ -147,6 +147,20 @@ class PlanSpec(_Section):
     max_cells: int = Field(default=6, ge=1)
     hover_seconds: float = Field(default=13.0, gt=0)
     seed: int = Field(default=1, ge=0)
+    generator: str = Field(default="tours", pattern=r"^[A-Za-z0-9_.\-]+$", min_length=1, max_length=64)
+    """How each drone's plans are drawn (``model.generators``; ``swarmsense methods`` lists them)."""
+
+    @field_validator("generator")
+    @classmethod
+    def _installed(cls, value: str) -> str:
+        if value != "tours":  # (the default needs no look at the environment's entry points)
+            from swarmsense.agents.plugins import names
+
+            if value not in names("swarmsense.generators"):
+                raise ValueError(
+                    f"{value!r} is not an installed plan generator ({', '.join(names('swarmsense.generators'))})"
+                )
+        return value
 
     @model_validator(mode="after")
     def _ordered(self) -> PlanSpec:

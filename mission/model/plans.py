@@ -102,7 +102,9 @@ def replan_plans(mission: Mission, agent_id: int, seed: int, hover_seconds: floa
     start = left.start
     plans = [stay_plan(len(left.remaining)) if start is None else home_plan(mission, start, agent_id)]
     if left.candidates and left.usable_j > 0:
-        plans += generate_plans(mission, agent_id, seed, hover_seconds, left)
+        from swarmsense.mission.model.generators import draw_plans  # (the mission's generator)
+
+        plans += draw_plans(mission, agent_id, seed, hover_seconds, left)
     return plans
 
 

@@ -34,8 +34,9 @@ from swarmsense.agents.mesh_bus import BusHooks, BusReport, MeshBus, RoundConfig
 from swarmsense.agents.params import EposParams
 from swarmsense.agents.run import build_hosted_agents
 from swarmsense.drivers.clock import Clock, FixedClock, SharedClock
+from swarmsense.mission.model.generators import draw_plans
 from swarmsense.mission.model.mission_file import Mission, MissionError
-from swarmsense.mission.model.plans import Leftover, Plan, epos_inputs, epos_params, generate_plans, replan_plans
+from swarmsense.mission.model.plans import Leftover, Plan, epos_inputs, epos_params, replan_plans
 from swarmsense.mission.model.power import power_model
 from swarmsense.mission.results.records import RecordWriter, agent_dir, plan_to_json, write_plans_json
 from swarmsense.mission.swarm.records_feed import RecordsFeed
@@ -77,7 +78,7 @@ def _hosted_plans(mission: Mission, drones: list[int], seed: int) -> dict[int, l
         raise MissionError(f"fleet.drones: drone {unknown[0]} is not in the mission's fleet ({sorted(fleet)})")
     if len(set(drones)) != len(drones):
         raise MissionError("--drone: a drone is given twice")
-    return {d: generate_plans(mission, d, seed) for d in drones}
+    return {d: draw_plans(mission, d, seed) for d in drones}
 
 
 CASCADE_NOTE = (
@@ -426,7 +427,7 @@ class AgentProcess:
                 usable = _budget(mission, self.battery_left[d], 0.0, self.overrun.get(d, 1.0))
                 self.plans[d] = replan_plans(mission, d, seed + run, hover, Leftover(list(target), usable))
             else:
-                self.plans[d] = generate_plans(mission, d, seed + run, hover)
+                self.plans[d] = draw_plans(mission, d, seed + run, hover)
             write_plans_json(agent_dir(self.out, d) / "plans.json", self.plans[d])
         self.hosted = {d: epos_inputs(self.plans[d]) for d in self.drones}
 

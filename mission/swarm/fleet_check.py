@@ -26,9 +26,9 @@ from typing import Any
 from swarmsense.drivers.base import DroneError
 from swarmsense.drivers.probe import read_reply
 from swarmsense.drivers.tello import TelloDrone, TelloLink, TelloTiming
+from swarmsense.mission.model.generators import draw_plans
 from swarmsense.mission.model.grid import pad_cm
 from swarmsense.mission.model.mission_file import Mission, MissionError
-from swarmsense.mission.model.plans import generate_plans
 
 CHECKS = ("reachable", "state", "sdk", "serial", "battery", "temperature", "wifi", "video", "pad")
 QUERIES = {"sdk?": "sdk", "sn?": "serial", "temp?": "temperature", "wifi?": "wifi"}
@@ -85,7 +85,7 @@ class DroneReport:
 def largest_plan_percent(mission: Mission, drone: int) -> float:
     """The battery (percent) the drone's costliest plan needs, plus the reserve (as the preflight asks)."""
     try:
-        plans = generate_plans(mission, drone, mission.plans.seed, mission.plans.hover_seconds)
+        plans = draw_plans(mission, drone, mission.plans.seed, mission.plans.hover_seconds)
     except MissionError:
         return math.inf  # no plan fits the battery at all (the check says so)
     largest = max(p.energy_j for p in plans)
