@@ -49,3 +49,16 @@ def test_the_example_plugin_installed_from_its_folder_is_listed_and_planned_and_
         assert (launched / "epos" / csv.name).read_bytes() == csv.read_bytes(), csv.name
     reference = plan_mission(load_mission(paper))
     assert inefficiency(reference.planned, reference.required) != a["inefficiency"]  # (alpha changed the choice)
+    assert any(line.startswith("short-tours ") and "(plan generator)" in line for line in listed.stdout.splitlines())
+    short = tmp_path / "short.toml"  # the plug-in's generator, chosen by the mission file
+    short.write_text(paper.read_text(encoding="utf-8").replace("[plans]", '[plans]\ngenerator = "short-tours"', 1))
+    planned, launched = tmp_path / "short-planned", tmp_path / "short-launched"
+    assert swarmsense("plan", str(short), "--out", str(planned)).returncode == 0
+    done = swarmsense("launch", str(short), "--plan-only", "--out", str(launched))
+    assert done.returncode == 0, done.stderr
+    for drone in range(1, 11):  # every agent drew its plans with it
+        plans = json.loads((launched / "agents" / f"agent-{drone}" / "plans.json").read_text())
+        assert {len(p["route"]) for p in plans} == {5}, drone
+    chosen = "epos/selected-plans.csv"
+    assert (planned / chosen).read_bytes() == (launched / chosen).read_bytes()
+    assert {len(d["cells"]) for d in json.loads((planned / "results.json").read_text())["drones"]} == {5}
