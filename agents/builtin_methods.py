@@ -4,6 +4,8 @@
 * ``greedy``: EPOS with beta = 1, each agent minding its own energy only (the demo's second case);
 * ``epos-shortfall``: EPOS whose global cost is the seconds the requirement lacks (``SHORTFALL``,
   the paper's inefficiency) rather than RSS, which also counts sensing beyond a cell's need;
+* ``cohda``: COHDA (``agents.cohda``), the classic second decentralised heuristic, against the
+  shortfall then energy; simulated in one process (its agents over the mesh: not yet);
 * ``random``: each agent one plan drawn uniformly from its own seeded generator, the floor any
   method must clear;
 * ``optimum``: the exact least-shortfall, then least-energy selection (``agents.optimum``),
@@ -51,6 +53,22 @@ class Shortfall(Epos):
 
     def tune(self, params: EposParams) -> EposParams:
         return dataclasses.replace(params, global_cost="SHORTFALL")
+
+
+class Cohda:
+    name = "cohda"
+    kind = "decentralised"
+    summary = "COHDA (Hinrichs et al. 2013): agents gossip choices, keep the best selection seen (in-process)"
+
+    def choose(self, problem: ChoiceProblem) -> Chosen:
+        from swarmsense.agents.cohda import run_cohda
+
+        unknown_options(problem, set())
+        started = time.perf_counter()
+        done = run_cohda(problem.plans, problem.scores, problem.target, problem.members, problem.seed)
+        run = central_run(problem, done.selection)
+        run.seconds, run.messages = time.perf_counter() - started, done.messages
+        return Chosen(run, {"steps": len(done.steps), "messages": done.messages, "agreed": done.agreed})
 
 
 class Random:

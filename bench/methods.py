@@ -70,7 +70,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--mission", default=str(ROOT / "examples" / "paper.toml"))
     parser.add_argument("--seeds", default="1-10", help="a seed or a range (1-10)")
-    parser.add_argument("--methods", default="epos,epos-shortfall,greedy,random,optimum")
+    parser.add_argument("--methods", default="epos,epos-shortfall,cohda,greedy,random,optimum")
     parser.add_argument("--json", help="write every run's figures here")
     args = parser.parse_args()
     mission = load_mission(args.mission)

@@ -78,6 +78,27 @@ def test_the_shortfall_cost_counts_only_the_seconds_the_requirement_lacks():
     assert lacking[0] < lacking[1]  # (the paper's mission, its default seed: 8 s short against 24 s)
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_cohda_agrees_on_one_selection_no_worse_than_any_agents_own_view(seed):
+    from swarmsense.agents.cohda import run_cohda
+
+    rng = np.random.default_rng(seed)
+    agents, options, cells = 7, 5, 8
+    plans = [np.where(rng.random((options, cells)) < 0.4, 13.0, 0.0) for _ in range(agents)]
+    costs = [rng.uniform(2000, 4000, options) for _ in range(agents)]
+    required = rng.choice([0.0, 13.0, 26.0], cells)
+    done = run_cohda(plans, costs, required, list(range(1, agents + 1)), seed)
+    assert done.agreed and done.messages > 0
+    assert done.selection == run_cohda(plans, costs, required, list(range(1, agents + 1)), seed).selection
+    lacking = float(np.maximum(0, required - sum(p[k] for p, k in zip(plans, done.selection, strict=True))).sum())
+    nobody = float(np.maximum(0, required).sum())
+    assert lacking <= nobody and lacking <= min(  # (the least one agent's best plan alone leaves)
+        float(np.maximum(0, required - p).sum(axis=1).min()) for p in plans
+    )
+    best = solve_optimum(plans, costs, required, 10)
+    assert lacking >= best.shortfall_s - 1e-9  # (a heuristic: never better than the optimum)
+
+
 def test_greedy_is_epos_at_beta_1_and_random_is_seeded():
     mission = load_mission(PAPER)
     greedy, beta1 = plan_mission(mission, choice="greedy"), plan_mission(mission, beta=1.0)
