@@ -79,6 +79,7 @@ def assemble(
     iterations = params.num_iterations
     seed = mission.plans.seed if seed is None else seed
     recorded = read_round(records, members, run, iterations, required.size, seed)
+    recorded.local_cost = params.local_cost
     fill_holes(recorded, plans, {m: agent_dir(agents_out, m) for m in members}, run)
     selections, local, responses, seed = recorded.selections, recorded.local, recorded.responses, recorded.seed
     cost = make_global_cost(params.global_cost, required, params.scaling, params.java_compat)

@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from swarmsense.agents.costs import local_costs
 from swarmsense.mission.model.plans import Plan
 
 MATCH_TOLERANCE = 1e-6
@@ -55,6 +56,8 @@ class RoundSeries:
     """Which (iteration, member) the records held (or this filled)."""
     answered: np.ndarray
     """Which iterations have the root's global response."""
+    local_cost: str = "DISC"
+    """EPOS's local cost function (``[epos] local_cost``): what a filled-in plan's local cost is."""
     filled: list[dict[str, Any]] = field(default_factory=list)
     summed: int = 0
     """Iterations whose global response is the sum of the selected plans (the root's record missing)."""
@@ -114,7 +117,7 @@ def _deduce(series: RoundSeries, plans: dict[int, list[Plan]], t: int, column: i
     best = int(np.argmin(gaps)) if gaps else -1
     if best < 0 or gaps[best] > MATCH_TOLERANCE:
         return False
-    series.selections[t, column], series.local[t, column] = best, options[best].energy_j
+    series.selections[t, column], series.local[t, column] = best, _local(series, options, best)
     series.known[t, column] = True
     return True
 
@@ -128,8 +131,13 @@ def _stand_in(
     if chosen >= len(options):
         raise IncompleteRun(f"{hole}, and the plan it published ({chosen}) is not among its {len(options)} plans")
     for t in rest:
-        series.selections[t, column], series.local[t, column] = chosen, options[chosen].energy_j
+        series.selections[t, column], series.local[t, column] = chosen, _local(series, options, chosen)
         series.known[t, column] = True
+
+
+def _local(series: RoundSeries, options: list[Plan], index: int) -> float:
+    """Plan ``index``'s local cost as the agent computed it (its energy, under DISC)."""
+    return float(local_costs(series.local_cost, np.array([p.energy_j for p in options]))[index])
 
 
 def _hover_sum(series: RoundSeries, plans: dict[int, list[Plan]], t: int, columns: Iterable[int]) -> np.ndarray:
