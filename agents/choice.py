@@ -5,9 +5,9 @@ selection per agent out, against the mission's requirements); a researcher's met
 A method is an object with:
 
 * ``name`` (what ``[choice] method`` and ``--method`` say), ``summary`` (one line for
-  ``swarmsense methods``), ``kind``: ``"decentralised"`` (it can run in the agent processes over
-  the mesh, message by message, as EPOS does) or ``"central"`` (run once, over every agent's
-  plans: a baseline or a yardstick);
+  ``swarmsense methods``), ``kind``: ``"decentralised"`` (the algorithm is the agents' own,
+  message by message, as EPOS is; whether it runs over the mesh here is ``tune``'s, below) or
+  ``"central"`` (run once, over every agent's plans: a baseline or a yardstick);
 * ``choose(problem) -> Chosen``: the selections of each iteration (the last row is the choice; a
   central method has one row) and what it wants ``results.json: choice`` to say;
 * for a method of the EPOS family only, ``tune(params) -> EposParams``: the parameters it runs

@@ -87,8 +87,8 @@ def load_sweep(path: Path, out: Path) -> Sweep:
     for name in spec.methods:
         if name not in methods:
             raise SweepError(f"{path}: experiment.methods: {name!r} is not installed ({', '.join(methods)})")
-        if spec.fly and methods[name].kind != "decentralised":
-            raise SweepError(f"{path}: experiment.methods: {name!r} is central; flown cells run over the mesh")
+        if spec.fly and not hasattr(methods[name], "tune"):  # (the EPOS family: agents.choice.mesh_params)
+            raise SweepError(f"{path}: experiment.methods: {name!r} does not run over the mesh; flown cells do")
     missions = [(label, n, f) for label, source in _sources(path, spec) for n, f in _sized(source, label, spec, out)]
     betas: list[float | None] = list(spec.betas) if spec.betas else [None]
     grid = itertools.product(missions, spec.methods, spec.seeds, betas)
