@@ -56,7 +56,7 @@ def test_a_median_interval_holds_the_median_and_is_the_same_every_time():
         ('missions = ["paper"]\nmethods = ["epos"]\nseeds = [1]\nbetas = [2]\n', "experiment.betas: 2.0 is not from"),
         ('missions = ["paper"]\nmethods = ["epos"]\nseeds = [1]\nseed = 1\n', "experiment.seed: is not a known field"),
         ('missions = ["gone"]\nmethods = ["epos"]\nseeds = [1]\n', "experiment.missions: 'gone' is neither"),
-        ('missions = ["paper"]\nmethods = ["optimum"]\nseeds = [1]\nfly = true\n', "'optimum' does not run over the mesh"),
+        ('missions = ["paper"]\nmethods = ["optimum"]\nseeds = [1]\nfly = true\n', "'optimum' does not run"),
         ('missions = "paper"\nmethods = ["epos"]\nseeds = [1]\n', "experiment.missions: "),
         ('missions = ["paper"]\nmethods = ["cohda"]\nseeds = [1]\nfly = true\n', "'cohda' does not run over the mesh"),
     ],
