@@ -54,15 +54,13 @@ def test_every_built_in_method_is_installed_and_listed_with_its_name_first(capsy
 
 
 def test_the_optimum_of_the_paper_mission_senses_everything_epos_leaves_short(tmp_path):
-    mission = load_mission(PAPER)
-    epos, best = plan_mission(mission), plan_mission(mission, choice="optimum")
-    assert best.method == "optimum" and best.method_info["kind"] == "central"
-    assert float(np.maximum(0, best.required - best.planned).sum()) == pytest.approx(0.0, abs=1e-9)
+    epos = plan_mission(load_mission(PAPER))
     assert float(np.maximum(0, epos.required - epos.planned).sum()) > 0  # (EPOS: 3.3 %)
     assert main(["plan", str(PAPER), "--method", "optimum", "--out", str(tmp_path / "run")]) == 0
     document = json.loads((tmp_path / "run" / "results.json").read_text())
-    assert document["choice"]["method"] == "optimum" and document["inefficiency"] == 0.0
-    assert document["choice"]["energy_status"] == "Optimal" and document["epos"]["iterations"] == 1
+    assert document["choice"]["method"] == "optimum" and document["choice"]["kind"] == "central"
+    assert document["inefficiency"] == 0.0 and document["epos"]["iterations"] == 1
+    assert document["choice"]["shortfall_status"] == document["choice"]["energy_status"] == "Optimal"
 
 
 def test_the_shortfall_cost_counts_only_the_seconds_the_requirement_lacks():

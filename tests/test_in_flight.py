@@ -11,9 +11,10 @@ import pytest
 from meshkit import write_mission
 from test_flight import Mission
 
+from swarmsense.mission.model.generators import replan_plans
 from swarmsense.mission.model.grid import Grid
 from swarmsense.mission.model.mission_file import load_mission
-from swarmsense.mission.model.plans import Leftover, home_plan, replan_plans
+from swarmsense.mission.model.plans import Leftover, home_plan
 from swarmsense.mission.model.power import power_model
 from swarmsense.mission.model.tour import shortest_tour
 from swarmsense.mission.results.records import read_records

@@ -88,7 +88,8 @@ def test_epos_reports_unsupported_properties_clearly(datasets_root: Path, tmp_pa
 def test_a_re_planned_drone_budgets_what_its_last_flight_measured_over_its_plan() -> None:
     """A flight in the Tello-like world measures ~1.3x its plan (takeoff, landing, localising, waits):
     the next round's plans of that drone must fit in its battery left divided by that."""
-    from swarmsense.mission.model.plans import Leftover, replan_plans
+    from swarmsense.mission.model.generators import replan_plans
+    from swarmsense.mission.model.plans import Leftover
     from swarmsense.mission.swarm.agent_process import _budget
 
     mission = load_mission(PAPER)

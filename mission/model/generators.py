@@ -6,7 +6,8 @@ mission's, ``hover_seconds`` None is ``plans.hover_seconds``, and ``left`` (a ``
 re-planning round's cells still to sense and battery left (a drone in the air plans from its cell:
 ``left.start``). It raises ``MissionError`` when the battery allows no plan. Generators are found
 through the ``swarmsense.generators`` entry points, as choice methods are (``agents.plugins``).
-Every part of the project draws plans through ``draw_plans``, so a mission's generator is used in
+Every part of the project draws plans through ``draw_plans`` (a re-planning round's through
+``replan_plans``), so a mission's generator is used in
 ``plan``, by the agents and in re-planning rounds alike.
 """
 
@@ -16,7 +17,7 @@ from typing import Protocol
 
 from swarmsense.agents import plugins
 from swarmsense.mission.model.mission_file import Mission, MissionError
-from swarmsense.mission.model.plans import Leftover, Plan, generate_plans
+from swarmsense.mission.model.plans import Leftover, Plan, generate_plans, home_plan, stay_plan
 
 ENTRY_POINTS = "swarmsense.generators"
 DEFAULT = "tours"
@@ -53,4 +54,14 @@ def draw_plans(
     if found is None:
         raise MissionError(f"plans.generator: {name!r} is not installed ({', '.join(plugins.names(ENTRY_POINTS))})")
     plans: list[Plan] = found.generate(mission, drone, seed, hover_seconds, left)
+    return plans
+
+
+def replan_plans(mission: Mission, agent_id: int, seed: int, hover_seconds: float, left: Leftover) -> list[Plan]:
+    """A re-planning round's plans: over the cells still to sense, within the battery left, plus
+    "stay" (on the ground), or "fly home" for a drone hovering in the air at cell ``left.start``."""
+    start = left.start
+    plans = [stay_plan(len(left.remaining)) if start is None else home_plan(mission, start, agent_id)]
+    if left.candidates and left.usable_j > 0:
+        plans += draw_plans(mission, agent_id, seed, hover_seconds, left)
     return plans

@@ -96,18 +96,6 @@ class Leftover:
         return [c for c, need in enumerate(self.remaining) if need > 1e-9]
 
 
-def replan_plans(mission: Mission, agent_id: int, seed: int, hover_seconds: float, left: Leftover) -> list[Plan]:
-    """A re-planning round's plans: over the cells still to sense, within the battery left, plus
-    "stay" (on the ground), or "fly home" for a drone hovering in the air at cell ``left.start``."""
-    start = left.start
-    plans = [stay_plan(len(left.remaining)) if start is None else home_plan(mission, start, agent_id)]
-    if left.candidates and left.usable_j > 0:
-        from swarmsense.mission.model.generators import draw_plans  # (the mission's generator)
-
-        plans += draw_plans(mission, agent_id, seed, hover_seconds, left)
-    return plans
-
-
 def generate_plans(
     mission: Mission,
     agent_id: int,

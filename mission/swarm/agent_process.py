@@ -34,9 +34,9 @@ from swarmsense.agents.mesh_bus import BusHooks, BusReport, MeshBus, RoundConfig
 from swarmsense.agents.params import EposParams
 from swarmsense.agents.run import build_hosted_agents
 from swarmsense.drivers.clock import Clock, FixedClock, SharedClock
-from swarmsense.mission.model.generators import draw_plans
+from swarmsense.mission.model.generators import draw_plans, replan_plans
 from swarmsense.mission.model.mission_file import Mission, MissionError
-from swarmsense.mission.model.plans import Leftover, Plan, epos_inputs, epos_params, replan_plans
+from swarmsense.mission.model.plans import Leftover, Plan, epos_inputs, epos_params
 from swarmsense.mission.model.power import power_model
 from swarmsense.mission.results.records import RecordWriter, agent_dir, plan_to_json, write_plans_json
 from swarmsense.mission.swarm.records_feed import RecordsFeed
