@@ -40,6 +40,19 @@ def test_a_cells_row_holds_its_keys_then_every_number_of_its_results(tmp_path):
     assert numbers({"a": 1, "b": {"c": 2.5, "d": [1, 2]}, "e": True, "f": "x"}) == {"a": 1, "b.c": 2.5}
 
 
+def test_a_cell_that_fails_says_why_and_the_others_go_on(tmp_path):
+    """A method's own error (here a typo in the mission's [choice.options]) fails its cell only."""
+    from swarmsense.mission.cli.common import example_mission
+
+    paper = example_mission("paper.toml").read_text(encoding="utf-8")
+    (tmp_path / "typo.toml").write_text(paper + '\n[choice]\nmethod = "optimum"\n[choice.options]\ntime_limit = 5\n')
+    body = 'missions = ["typo.toml"]\nmethods = ["optimum", "random"]\nseeds = [1]\n'
+    sweep = load_sweep(_sweep(tmp_path, body), tmp_path)
+    said = [plan_cell(cell, tmp_path / "runs" / cell.name) for cell in sweep.cells]
+    assert said[0] == "MethodError: choice.options.time_limit: not an option of this method (it takes: time_limit_s)"
+    assert said[1] is None and [r["method"] for r in write_table(sweep, tmp_path)] == ["random"]
+
+
 def test_a_median_interval_holds_the_median_and_is_the_same_every_time():
     values = [3.0, 1.0, 2.0, 5.0, 4.0, 9.0, 7.0]
     mid, low, high = median_interval(values)

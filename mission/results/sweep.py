@@ -171,16 +171,14 @@ def run_sweep(sweep: Sweep, out: Path, on_done: Callable[[Cell, str | None], Non
 
 def plan_cell(cell: Cell, folder: Path) -> str | None:
     """One plan-only cell, in a worker process: its run folder (None), or why it failed."""
-    from swarmsense.agents.choice import MethodError
     from swarmsense.mission.model.collective_plan import plan_mission
-    from swarmsense.mission.model.mission_file import MissionError
     from swarmsense.mission.results.run_folder import write_run_folder
 
     try:
         result = plan_mission(load_mission(cell.path), beta=cell.beta, seed=cell.seed, choice=cell.method)
         write_run_folder(result, folder)
-    except (MissionError, MethodError, RuntimeError) as exc:
-        return str(exc)
+    except Exception as exc:  # (a plug-in's own error too: this cell failed, the sweep goes on)
+        return f"{type(exc).__name__}: {exc}"
     return None
 
 
