@@ -21,6 +21,7 @@ from swarmsense.mission.live.mcap_recording import McapRecorder
 from swarmsense.mission.live.rebuild import RebuildError, write_agent_folders
 from swarmsense.mission.model.mission_file import load_mission
 from swarmsense.mission.results.records import RecordWriter, agent_dir
+from swarmsense.mission.swarm import records_feed
 from swarmsense.mission.swarm.records_feed import BATCH_BYTES, RecordsFeed
 from swarmsense.transport.bridge import Mesh
 from swarmsense.transport.envelope import decode, pack
@@ -225,10 +226,13 @@ async def test_a_recorder_that_missed_the_sweep_too_gets_the_folder_again_on_its
     assert (rebuilt / "plans.json").read_text() == '{"plans": []}'
 
 
-async def test_an_agent_cut_off_from_its_recorder_as_it_ends_sends_its_folder_once_the_link_is_back(tmp_path):
+async def test_an_agent_cut_off_from_its_recorder_as_it_ends_sends_its_folder_once_the_link_is_back(
+    tmp_path, monkeypatch
+):
     """Chaos seeds 4500 and 4501: a site's agents ended their mission while their uplink was cut,
     found no receipt and ended; the cloud never got their last lines. Not being stopped, an agent
     now asks again until the recorder answers (``LINK_BACK_S`` at most); a stopped one does not."""
+    monkeypatch.setattr(records_feed, "RECEIPT_S", 0.3)  # (the waits scaled down: the fast tier's minute)
     cut = asyncio.Event()  # (set: whatever the agent sends is lost on the way)
     async with _site_and_cloud(tmp_path, 2, lambda _value: not cut.is_set()) as site:
         feed, writer = site.feed, site.writer
@@ -243,7 +247,7 @@ async def test_an_agent_cut_off_from_its_recorder_as_it_ends_sends_its_folder_on
         feed.sweep()
         assert await feed.confirm(patient=False) == "no receipt"  # a stopped agent: no waiting
         ending = asyncio.create_task(feed.confirm(patient=True))
-        await asyncio.sleep(1.5)
+        await asyncio.sleep(0.8)
         assert not ending.done()  # still asking, past the receipt wait a stopped agent gives up after
         cut.clear()  # the link is back
         assert await asyncio.wait_for(ending, 10) == "complete"
