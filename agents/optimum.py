@@ -20,6 +20,8 @@ from typing import Any
 
 import numpy as np
 
+from swarmsense.agents.choice import MethodError
+
 SHORTFALL_SLACK = 1e-6
 """Hover seconds the second solve may add to the first's least shortfall (its rounding)."""
 
@@ -47,6 +49,11 @@ def solve_optimum(
     left = max(1.0, time_limit_s - (time.perf_counter() - started))
     second = _solve(highspy, model, left, shortfall_bound=bound, start=first["x"])
     x = second["x"] if second["x"] is not None else first["x"]
+    if x is None:
+        raise MethodError(
+            f"the optimum's solver found no selection within its time limit ({time_limit_s:g} s): "
+            "give it more (choice.options.time_limit_s)"
+        )
     selection = _selection(x, plans)
     shortfall = float(np.maximum(0.0, required - sum(p[k] for p, k in zip(plans, selection, strict=True))).sum())
     energy = float(sum(c[k] for c, k in zip(costs, selection, strict=True)))
@@ -79,7 +86,9 @@ def _model(plans: Sequence[np.ndarray], costs: Sequence[np.ndarray], required: n
     return _Model(choices + required.size, choices, hover, energy, np.asarray(required, np.float64), offsets)
 
 
-def _solve(highspy: Any, model: _Model, time_limit_s: float, shortfall_bound: float | None, start=None) -> dict:
+def _solve(
+    highspy: Any, model: _Model, time_limit_s: float, shortfall_bound: float | None, start: np.ndarray | None = None
+) -> dict[str, Any]:
     """One solve: least shortfall (``shortfall_bound`` None) or least energy within the bound."""
     h = highspy.Highs()
     h.setOptionValue("output_flag", False)
@@ -110,7 +119,8 @@ def _solve(highspy: Any, model: _Model, time_limit_s: float, shortfall_bound: fl
     h.run()
     status = h.modelStatusToString(h.getModelStatus())
     info = h.getInfo()
-    values = np.asarray(h.getSolution().col_value) if info.primal_solution_status == 2 else None
+    feasible = info.primal_solution_status == int(highspy.SolutionStatus.kSolutionStatusFeasible)
+    values = np.asarray(h.getSolution().col_value) if feasible else None
     objective = float(info.objective_function_value) if values is not None else float("inf")
     return {"status": status, "gap": float(info.mip_gap), "objective": objective, "x": values}
 
@@ -139,9 +149,7 @@ def _rows(model: _Model, shortfall_bound: float | None, inf: float) -> tuple[lis
     return rows, lower, upper
 
 
-def _selection(x: np.ndarray | None, plans: Sequence[np.ndarray]) -> list[int]:
+def _selection(x: np.ndarray, plans: Sequence[np.ndarray]) -> list[int]:
     """Each agent's chosen plan from the solution's binaries (the largest, against rounding)."""
-    if x is None:
-        raise RuntimeError("the optimum's solver found no feasible selection in its time limit")
     offsets = np.cumsum([0] + [len(p) for p in plans])
     return [int(np.argmax(x[offsets[a] : offsets[a + 1]])) for a in range(len(plans))]
