@@ -141,6 +141,17 @@ class DroneSpec(_Section):
         return self.battery_energy_j * self.usable_battery_fraction
 
 
+def installed_plugin(value: str, default: str, group: str, what: str) -> str:
+    """``value`` if a plug-in of ``group`` has that name (``agents.plugins``), else the error naming
+    the installed ones; the default needs no look at the environment's entry points."""
+    if value != default:
+        from swarmsense.agents.plugins import names
+
+        if value not in names(group):
+            raise ValueError(f"{value!r} is not an installed {what} ({', '.join(names(group))})")
+    return value
+
+
 class PlanSpec(_Section):
     count: int = Field(default=16, ge=1, le=4096)
     min_cells: int = Field(default=5, ge=1)
@@ -153,14 +164,7 @@ class PlanSpec(_Section):
     @field_validator("generator")
     @classmethod
     def _installed(cls, value: str) -> str:
-        if value != "tours":  # (the default needs no look at the environment's entry points)
-            from swarmsense.agents.plugins import names
-
-            if value not in names("swarmsense.generators"):
-                raise ValueError(
-                    f"{value!r} is not an installed plan generator ({', '.join(names('swarmsense.generators'))})"
-                )
-        return value
+        return installed_plugin(value, "tours", "swarmsense.generators", "plan generator")
 
     @model_validator(mode="after")
     def _ordered(self) -> PlanSpec:
@@ -206,12 +210,7 @@ class ChoiceSpec(_Section):
     @field_validator("method")
     @classmethod
     def _installed(cls, value: str) -> str:
-        if value != "epos":  # (the default needs no look at the environment's entry points)
-            from swarmsense.agents.choice import names
-
-            if value not in names():
-                raise ValueError(f"{value!r} is not an installed choice method ({', '.join(names())})")
-        return value
+        return installed_plugin(value, "epos", "swarmsense.methods", "choice method")
 
 
 class DronePower(_Section):
