@@ -36,13 +36,11 @@ class Best:
     finder: int
 
     def beats(self, other: Best | None) -> bool:
-        if other is None:
-            return True
-        mine, theirs = (
-            (len(self.selection), self.objective, -self.finder),
-            (len(other.selection), other.objective, -other.finder),
-        )
-        return (mine[0] > theirs[0]) or (mine[0] == theirs[0] and (mine[1], -mine[2]) < (theirs[1], -theirs[2]))
+        """More agents covered wins, then the lower objective, then the lower finder."""
+        return other is None or self._rank() < other._rank()
+
+    def _rank(self) -> tuple[int, tuple[float, float], int]:
+        return -len(self.selection), self.objective, self.finder
 
 
 @dataclass(frozen=True)
