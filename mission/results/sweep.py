@@ -215,13 +215,16 @@ def write_table(sweep: Sweep, out: Path) -> list[dict[str, Any]]:
     import json
 
     rows = []
+    fleets: dict[Path, int] = {}  # (each mission file read once, not once per cell)
     for cell in sweep.cells:
         path = out / "runs" / cell.name / "results.json"
         if not path.is_file():
             continue
         figures = numbers(json.loads(path.read_text(encoding="utf-8")))
         beta = figures.get("beta") if cell.beta is None else cell.beta
-        drones = cell.drones if cell.drones is not None else len(load_mission(cell.path).fleet.ids)
+        if cell.path not in fleets:
+            fleets[cell.path] = len(load_mission(cell.path).fleet.ids)
+        drones = fleets[cell.path]
         head = {"mission": cell.mission, "method": cell.method, "seed": cell.seed, "beta": beta, "drones": drones}
         rows.append({**head, **{k: v for k, v in figures.items() if k not in head}})
     columns = list(dict.fromkeys(k for row in rows for k in row))
