@@ -31,13 +31,19 @@ def _brute_force(plans: list[np.ndarray], costs: list[np.ndarray], required: np.
     return best
 
 
-@pytest.mark.parametrize("seed", range(6))
-def test_the_optimum_equals_brute_force_on_small_missions(seed):
+def _small_problem(
+    seed: int, agents: int, options: int, cells: int
+) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
+    """Seeded plans (13 s on ~40 % of the cells), their energies and a requirement of 0-26 s per cell."""
     rng = np.random.default_rng(seed)
-    agents, options, cells = 5, 4, 6
     plans = [np.where(rng.random((options, cells)) < 0.4, 13.0, 0.0) for _ in range(agents)]
     costs = [rng.uniform(2000, 4000, options) for _ in range(agents)]
-    required = rng.choice([0.0, 13.0, 26.0], cells)
+    return plans, costs, rng.choice([0.0, 13.0, 26.0], cells)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_optimum_equals_brute_force_on_small_missions(seed):
+    plans, costs, required = _small_problem(seed, agents=5, options=4, cells=6)
     found = solve_optimum(plans, costs, required, time_limit_s=10)
     shortfall, energy = _brute_force(plans, costs, required)
     assert found.shortfall_s == pytest.approx(shortfall, abs=1e-6)
@@ -80,11 +86,8 @@ def test_the_shortfall_cost_counts_only_the_seconds_the_requirement_lacks():
 def test_cohda_agrees_on_one_selection_no_worse_than_any_agents_own_view(seed):
     from swarmsense.agents.cohda import run_cohda
 
-    rng = np.random.default_rng(seed)
-    agents, options, cells = 7, 5, 8
-    plans = [np.where(rng.random((options, cells)) < 0.4, 13.0, 0.0) for _ in range(agents)]
-    costs = [rng.uniform(2000, 4000, options) for _ in range(agents)]
-    required = rng.choice([0.0, 13.0, 26.0], cells)
+    agents = 7
+    plans, costs, required = _small_problem(seed, agents, options=5, cells=8)
     done = run_cohda(plans, costs, required, list(range(1, agents + 1)), seed)
     assert done.agreed and done.messages > 0
     assert done.selection == run_cohda(plans, costs, required, list(range(1, agents + 1)), seed).selection
