@@ -5,7 +5,8 @@
 * ``epos-shortfall``: EPOS whose global cost is the seconds the requirement lacks (``SHORTFALL``,
   the paper's inefficiency) rather than RSS, which also counts sensing beyond a cell's need;
 * ``cohda``: COHDA (``agents.cohda``), the classic second decentralised heuristic, against the
-  shortfall then energy; simulated in one process (its agents over the mesh: not yet);
+  shortfall then energy; in one process here, over the mesh in the agent processes
+  (``agents.cohda_bus``: the same steps, the same selections);
 * ``random``: each agent one plan drawn uniformly from its own seeded generator, the floor any
   method must clear;
 * ``optimum``: the exact least-shortfall, then least-energy selection (``agents.optimum``),
@@ -58,7 +59,8 @@ class Shortfall(Epos):
 class Cohda:
     name = "cohda"
     kind = "decentralised"
-    summary = "COHDA (Hinrichs et al. 2013): agents gossip choices, keep the best selection seen (in-process)"
+    protocol = "cohda"
+    summary = "COHDA (Hinrichs et al. 2013): agents gossip choices and keep the best selection seen"
 
     def choose(self, problem: ChoiceProblem) -> Chosen:
         from swarmsense.agents.cohda import run_cohda

@@ -12,8 +12,9 @@ A method is an object with:
   central method has one row) and what it wants ``results.json: choice`` to say;
 * for a method of the EPOS family only, ``tune(params) -> EposParams``: the parameters it runs
   EPOS's state machine with (greedy: beta 1). Such a method runs in the agent processes over the
-  mesh too (``launch --method``); any other runs in ``plan`` and ``experiment`` (a protocol of its
-  own over the mesh is not wired into the agent yet).
+  mesh too (``launch --method``). So does the built-in ``cohda`` (``protocol = "cohda"``: its own
+  step protocol, ``agents.cohda_bus``); any other method runs in ``plan`` and ``experiment`` only
+  (a plug-in protocol over the mesh is not an API yet).
 
 Methods are found through the ``swarmsense.methods`` entry points (the built-ins are registered
 there by this project's ``pyproject.toml``), so an outside package adds one by declaring its own:
@@ -92,17 +93,33 @@ def method(name: str) -> ChoiceMethod:
     return found
 
 
-def mesh_params(params: EposParams, name: str) -> EposParams:
-    """The EPOS parameters the agent processes run method ``name`` with over the mesh
-    (``MethodError`` for a method that is not of the EPOS family: it has no ``tune``)."""
+MESH_PROTOCOLS = ("epos", "cohda")
+"""What the agent processes can run over the mesh: EPOS's tree (any method with ``tune``), COHDA's steps."""
+
+
+def mesh_protocol(name: str) -> str:
+    """Which of ``MESH_PROTOCOLS`` the agents run method ``name`` with (``MethodError`` if none)."""
     if name == DEFAULT:  # (an agent's start looks at no entry point for the default)
+        return "epos"
+    found = method(name)
+    protocol = "epos" if hasattr(found, "tune") else getattr(found, "protocol", None)
+    if protocol not in MESH_PROTOCOLS:
+        raise MethodError(
+            f"choice method {name!r} runs in `swarmsense plan` and `experiment` only: over the mesh the agents "
+            "run the EPOS family (a method with tune()) and cohda"
+        )
+    return str(protocol)
+
+
+def mesh_params(params: EposParams, name: str) -> EposParams:
+    """The EPOS parameters the agent processes run method ``name`` with over the mesh (COHDA: as
+    given, for its local costs only); ``MethodError`` for a method that does not run there."""
+    if name == DEFAULT:
         return params
     tune = getattr(method(name), "tune", None)
     if tune is None:
-        raise MethodError(
-            f"choice method {name!r} runs in `swarmsense plan` and `experiment` only: over the mesh the agents "
-            "run the EPOS family (a method with tune())"
-        )
+        mesh_protocol(name)  # (``MethodError`` unless it is COHDA's)
+        return params
     tuned: EposParams = tune(params)
     return tuned
 

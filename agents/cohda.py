@@ -1,30 +1,53 @@
 """COHDA (Hinrichs, Lehnhoff, Sonnenschein 2013): a second decentralised heuristic for choosing one
 plan per agent against a global target, as a sans-IO state machine.
 
-Each agent keeps what it has heard of the others' choices (``known``: agent -> (plan, counter),
-the counter rising with each change of mind) and the best complete-so-far selection it has seen
-(``best``, with the agent that found it). A message carries both. On a message an agent merges what
-is newer, keeps the better of the two ``best`` (one covering more agents wins; then the lower
-objective; then the lower finder), chooses its own plan as the one that makes its known selection
-best, adopts that selection as its ``best`` if it beats it, and tells its neighbours if anything it
-knows changed. The run ends when no agent has anything to tell: every agent then holds the same
-``best``, and its own plan in it is its choice.
+Each agent keeps what it has heard of the others' choices (``known``: agent -> ``Heard``, the
+plan's index, a counter rising with each change of mind, and the plan itself: its hover seconds
+per cell and its energy, since an agent knows no other agent's plan set) and the best
+complete-so-far selection it has seen (``best``, with the agent that found it). A message carries
+both. COHDA's three moves: *perceive* (merge what the messages of a step say that is newer, and
+keep the best of the ``best`` s: one covering more agents wins, then the lower objective, then the
+lower finder), *decide* (choose its own plan as the one that makes its known selection best, and
+adopt that selection as its ``best`` if it beats it) and *act* (tell its neighbours, in one
+message, if anything it knows changed). When no agent has anything to tell, every agent holds the
+same ``best``, and its own plan in it is its choice.
 
 The objective is the swarm's shortfall (``sum max(0, target - sensed)``: the paper's
-inefficiency, unnormalised), then energy: sensing first, then the least energy for it. The state
-machine does no I/O; ``run_cohda`` drives agents over a seeded small-world graph in synchronous
-steps, in one process (a mesh bus can drive the same class).
+inefficiency, unnormalised), then energy: sensing first, then the least energy for it.
+
+``CohdaStepper`` runs an agent in synchronous steps (COHDA's own evaluation model): at step ``s``
+an agent sends its neighbours the messages it made at ``s`` (possibly none) and waits for theirs
+of step ``s`` before it makes those of ``s + 1``. Whatever the network reorders, each agent reads
+the same messages in the same order (by sender, then as made), so the mesh gives the selections
+of the one-process run (``run_cohda``) exactly. Each publication also carries the latest step at
+which the sender knows anyone had something to say; once that is more than the graph's diameter
+steps old, every agent knows the swarm fell silent, and all of them stop at the same step.
 """
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
-Choice = tuple[int, int]
-"""(plan index, counter) of one agent, as known."""
+MAX_STEPS = 10_000
+"""Steps at most (a bound: COHDA falls silent long before, ~20 steps on the paper's mission)."""
+
+
+class StepError(ValueError):
+    """A step publication this agent cannot take (not a neighbour, a step it has, or a stale one)."""
+
+
+@dataclass(frozen=True)
+class Heard:
+    """One agent's choice as known: its plan's index, the counter, the plan's seconds and energy."""
+
+    plan: int
+    counter: int
+    hover: np.ndarray
+    energy: float
 
 
 @dataclass(frozen=True)
@@ -46,7 +69,7 @@ class Best:
 @dataclass(frozen=True)
 class Message:
     sender: int
-    known: tuple[tuple[int, Choice], ...]
+    known: tuple[tuple[int, Heard], ...]
     best: Best
 
 
@@ -59,52 +82,145 @@ class CohdaAgent:
     energy: np.ndarray
     target: np.ndarray
     neighbours: list[int]
-    known: dict[int, Choice] = field(default_factory=dict)
+    known: dict[int, Heard] = field(default_factory=dict)
     best: Best | None = None
-    others: dict[int, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
-    """The other agents' plans and energies, as the messages say what they chose (see ``run_cohda``)."""
 
-    def objective(self, selection: dict[int, int]) -> tuple[float, float]:
+    def objective(self, others: dict[int, Heard], plan: int) -> tuple[float, float]:
+        """Shortfall, then energy, of ``others``' known plans with this agent's ``plan``."""
         sensed = np.zeros(self.target.size)
         energy = 0.0
-        for agent, plan in sorted(selection.items()):
-            hover, cost = (self.plans, self.energy) if agent == self.agent else self.others[agent]
-            sensed += hover[plan]
-            energy += float(cost[plan])
+        for agent in sorted({*others, self.agent}):
+            if agent == self.agent:
+                hover, cost = self.plans[plan], float(self.energy[plan])
+            else:
+                hover, cost = others[agent].hover, others[agent].energy
+            sensed += hover
+            energy += cost
         return round(float(np.maximum(0.0, self.target - sensed).sum()), 9), energy
 
-    def start(self) -> list[tuple[int, Message]]:
-        """The first move: the agent's best plan alone, told to its neighbours."""
-        return self._decide()
+    def start(self) -> Message:
+        """The first move: the agent's best plan alone."""
+        message = self._decide()
+        assert message is not None
+        return message
 
-    def on_message(self, message: Message) -> list[tuple[int, Message]]:
-        """Merge what ``message`` says; the messages to send (none: nothing changed)."""
+    def on_messages(self, messages: Sequence[Message]) -> Message | None:
+        """Merge what a step's ``messages`` say (in their order), decide once; the message for the
+        neighbours (None: nothing changed)."""
         changed = False
-        for agent, (plan, counter) in message.known:
-            if agent not in self.known or self.known[agent][1] < counter:
-                self.known[agent] = (plan, counter)
-                changed = True
-        if message.best.beats(self.best):
-            self.best, changed = message.best, True
+        for message in messages:
+            for agent, heard in message.known:
+                if agent != self.agent and (agent not in self.known or self.known[agent].counter < heard.counter):
+                    self.known[agent] = heard
+                    changed = True
+            if message.best.beats(self.best):
+                self.best, changed = message.best, True
         return self._decide(force=changed)
 
-    def _decide(self, force: bool = True) -> list[tuple[int, Message]]:
-        view = {a: p for a, (p, _) in self.known.items() if a != self.agent}
-        scores = [self.objective({**view, self.agent: k}) for k in range(len(self.plans))]
+    def _decide(self, force: bool = True) -> Message | None:
+        others = {a: h for a, h in self.known.items() if a != self.agent}
+        scores = [self.objective(others, k) for k in range(len(self.plans))]
         choice = int(min(range(len(scores)), key=lambda k: (scores[k], k)))
         mine = self.known.get(self.agent)
+        view = {a: h.plan for a, h in others.items()}
         candidate = Best(tuple(sorted({**view, self.agent: choice}.items())), scores[choice], self.agent)
         if candidate.beats(self.best):
             self.best, force = candidate, True
         assert self.best is not None
         own = dict(self.best.selection).get(self.agent, choice)  # (the agent's plan is its part of the best)
-        if mine is None or mine[0] != own:
-            self.known[self.agent] = (own, (mine[1] + 1) if mine else 0)
+        if mine is None or mine.plan != own:
+            counter = mine.counter + 1 if mine else 0
+            self.known[self.agent] = Heard(own, counter, self.plans[own], float(self.energy[own]))
             force = True
-        if not force:
-            return []
-        message = Message(self.agent, tuple(sorted(self.known.items())), self.best)
-        return [(n, message) for n in self.neighbours]
+        return Message(self.agent, tuple(sorted(self.known.items())), self.best) if force else None
+
+    @property
+    def selected(self) -> int:
+        """The agent's plan: its part of its best selection."""
+        return self.known[self.agent].plan
+
+
+@dataclass(frozen=True)
+class Publication:
+    """What an agent sends all its neighbours at a step: its message (None: nothing changed) and the
+    latest step at which it knows anyone had something to say."""
+
+    step: int
+    sender: int
+    message: Message | None
+    latest: int
+
+
+@dataclass
+class CohdaStepper:
+    """A ``CohdaAgent`` in synchronous steps; ``diameter`` is the graph's (every agent computes it)."""
+
+    cohda: CohdaAgent
+    diameter: int
+    max_steps: int = MAX_STEPS
+    step: int = 0
+    latest: int = -1
+    done: bool = False
+    choices: list[int] = field(default_factory=list)
+    """The agent's own plan after each step (the series a run records)."""
+    _heard: dict[int, dict[int, Publication]] = field(default_factory=dict)
+
+    @property
+    def agent(self) -> int:
+        return self.cohda.agent
+
+    @property
+    def plans(self) -> np.ndarray:
+        return self.cohda.plans
+
+    @property
+    def selected(self) -> int:
+        return self.cohda.selected
+
+    @property
+    def iteration(self) -> int:
+        return self.step
+
+    def start(self) -> list[Publication]:
+        """Step 0's publication (and any later ones an agent without neighbours makes at once)."""
+        return self._publish(self.cohda.start())
+
+    def receive(self, publication: Publication) -> list[Publication]:
+        """Take a neighbour's publication; this agent's next ones, once a step has all of them."""
+        if publication.sender not in self.cohda.neighbours:
+            raise StepError(f"agent {self.agent}: {publication.sender} is not a neighbour")
+        if self.done or publication.step < self.step:
+            raise StepError(f"agent {self.agent}: step {publication.step} is over (now at {self.step})")
+        waiting = self._heard.setdefault(publication.step, {})
+        if publication.sender in waiting:
+            raise StepError(f"agent {self.agent}: a second step {publication.step} from {publication.sender}")
+        waiting[publication.sender] = publication
+        return self._advance()
+
+    def waiting_for(self) -> list[int]:
+        heard = self._heard.get(self.step, {})
+        return [n for n in self.cohda.neighbours if n not in heard]
+
+    def _advance(self) -> list[Publication]:
+        out: list[Publication] = []
+        while not self.done and not self.waiting_for():
+            heard = self._heard.pop(self.step, {})
+            said = [heard[s].message for s in sorted(heard)]
+            made = self.cohda.on_messages([m for m in said if m is not None])
+            self.latest = max([self.latest, *(p.latest for p in heard.values())])
+            self.step += 1
+            out += self._publish(made)
+        return out
+
+    def _publish(self, made: Message | None) -> list[Publication]:
+        if made is not None:
+            self.latest = self.step
+        self.choices.append(self.cohda.selected)
+        self.done = self.step >= self.latest + self.diameter + 1 or self.step >= self.max_steps
+        if self.done:
+            return []  # (every agent stops at this step: nobody waits for its publication)
+        publication = Publication(self.step, self.agent, made, self.latest)
+        return [publication] if self.cohda.neighbours else [publication, *self._advance()]
 
 
 def small_world(members: Sequence[int], seed: int, extra: int = 1) -> dict[int, list[int]]:
@@ -124,42 +240,63 @@ def small_world(members: Sequence[int], seed: int, extra: int = 1) -> dict[int, 
     return {m: sorted(links[m] - {m}) for m in members}
 
 
+def diameter(graph: dict[int, list[int]]) -> int:
+    """The longest shortest path (breadth first from every agent; the graph is connected)."""
+    longest = 0
+    for source in graph:
+        depth = {source: 0}
+        queue = deque([source])
+        while queue:
+            here = queue.popleft()
+            for there in graph[here]:
+                if there not in depth:
+                    depth[there] = depth[here] + 1
+                    queue.append(there)
+        longest = max(longest, *depth.values())
+    return longest
+
+
+def cohda_steppers(
+    members: Sequence[int], hosted: dict[int, tuple[np.ndarray, np.ndarray]], target: np.ndarray, seed: int,
+    max_steps: int = MAX_STEPS,
+) -> list[CohdaStepper]:  # fmt: skip
+    """The steppers of ``hosted`` (id -> (plans, energy)) in a round of ``members`` (the graph is
+    seeded by ``seed`` and the members, so every process builds the same one)."""
+    graph = small_world(sorted(members), seed)
+    reach = diameter(graph)
+    return [
+        CohdaStepper(CohdaAgent(m, np.asarray(p), np.asarray(e), target, graph[m]), reach, max_steps)
+        for m, (p, e) in sorted(hosted.items())
+    ]
+
+
 @dataclass
 class CohdaRun:
     selection: list[int]
-    """Each member's plan in the best selection (``members``' order)."""
+    """Each member's plan in the end (``members``' order)."""
     steps: list[list[int]]
     """Each step's own choice of every member."""
     messages: int
+    """COHDA messages delivered (one to each neighbour)."""
     agreed: bool
     """Whether every agent ended holding the same best selection (COHDA's convergence)."""
 
 
 def run_cohda(
     plans: Sequence[np.ndarray], energy: Sequence[np.ndarray], target: np.ndarray, members: Sequence[int],
-    seed: int, max_steps: int = 10_000,
+    seed: int, max_steps: int = MAX_STEPS,
 ) -> CohdaRun:  # fmt: skip
-    """COHDA in synchronous steps over a seeded small-world graph (``max_steps`` at most)."""
-    graph = small_world(list(members), seed)
-    agents = {
-        m: CohdaAgent(m, np.asarray(p), np.asarray(e), target, graph[m])
-        for m, p, e in zip(members, plans, energy, strict=True)
-    }
-    for agent in agents.values():
-        agent.others = {m: (a.plans, a.energy) for m, a in agents.items() if m != agent.agent}
-    outbox = [msg for m in members for msg in agents[m].start()]
-    steps: list[list[int]] = []
-    sent = len(outbox)
-    for _ in range(max_steps):
-        if not outbox:
-            break
-        inbox, outbox = outbox, []
-        for to, message in sorted(inbox, key=lambda item: (item[0], item[1].sender)):
-            outbox += agents[to].on_message(message)
-        sent += len(outbox)
-        steps.append([agents[m].known.get(m, (0, 0))[0] for m in members])
-    bests = {a.best for a in agents.values()}
-    first = agents[members[0]].best
-    final = dict(first.selection) if first is not None else {}
-    selection = [final.get(m, agents[m].known.get(m, (0, 0))[0]) for m in members]
-    return CohdaRun(selection, steps or [selection], sent, len(bests) == 1 and not outbox)
+    """COHDA in one process: the steppers, each publication handed to the sender's neighbours."""
+    hosted = {m: (np.asarray(p), np.asarray(e)) for m, p, e in zip(members, plans, energy, strict=True)}
+    steppers = {s.agent: s for s in cohda_steppers(list(members), hosted, target, seed, max_steps)}
+    queue = deque(p for s in steppers.values() for p in s.start())
+    messages = 0
+    while queue:
+        publication = queue.popleft()
+        for to in steppers[publication.sender].cohda.neighbours:
+            messages += publication.message is not None
+            queue.extend(steppers[to].receive(publication))
+    bests = {s.cohda.best for s in steppers.values()}
+    selection = [steppers[m].selected for m in members]
+    steps = [list(row) for row in zip(*(steppers[m].choices for m in members), strict=True)]
+    return CohdaRun(selection, steps, messages, len(bests) == 1 and all(s.done for s in steppers.values()))

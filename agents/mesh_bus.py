@@ -36,7 +36,7 @@ from swarmsense.agents.agent import EposAgent, IterationRecord, Phase, ProtocolE
 from swarmsense.agents.messages import Down, Send, Up
 from swarmsense.agents.wire import WireError, down_body, parse_down, parse_up, up_body
 from swarmsense.transport.bridge import Inbox, Mesh
-from swarmsense.transport.envelope import EnvelopeError, decode, pack
+from swarmsense.transport.envelope import Envelope, EnvelopeError, decode, pack
 from swarmsense.transport.keys import KeySpace, agent_of
 from swarmsense.transport.membership import Membership
 
@@ -153,9 +153,7 @@ class MeshBus:
         cpu_started = time.process_time()
         if self.on_joined is not None:
             self.on_joined()
-        for agent in self.agents.values():
-            self._dispatch(agent.agent, agent.start())
-            self._after_receive(agent)
+        self._start()
         for item in pending:
             self._handle(*item)
         await self._iterate(inbox)
@@ -171,6 +169,17 @@ class MeshBus:
     def _declare(self) -> Inbox:
         run = self.config.run
         inbox = self.mesh.inbox()
+        self._declare_routes(inbox)
+        self.mesh.watch_liveliness(self.keys.alive_all, inbox)
+        self.mesh.watch_liveliness(self.keys.done_all(run), inbox)
+        for agent_id in self.agents:
+            self.mesh.declare_token(self.keys.alive(agent_id))
+        return inbox
+
+    # ------------------------------------------------------------------ the protocol's part (EPOS here)
+    def _declare_routes(self, inbox: Inbox) -> None:
+        """Subscribe to what the hosted agents receive and make the publishers of what they send."""
+        run = self.config.run
         for agent in self.agents.values():
             node = agent.node
             for child in node.children:
@@ -186,11 +195,47 @@ class MeshBus:
                 self._up_pub[agent.agent] = self.mesh.publisher(self.keys.up(run, agent.agent))
             if node.children:
                 self._down_pub[agent.agent] = self.mesh.publisher(self.keys.down(run, agent.agent))
-        self.mesh.watch_liveliness(self.keys.alive_all, inbox)
-        self.mesh.watch_liveliness(self.keys.done_all(run), inbox)
-        for agent_id in self.agents:
-            self.mesh.declare_token(self.keys.alive(agent_id))
-        return inbox
+
+    def _publishers(self) -> list[zenoh.Publisher]:
+        """Every publisher that needs its subscriber before the round begins."""
+        return [*self._up_pub.values(), *self._down_pub.values()]
+
+    def _start(self) -> None:
+        for agent in self.agents.values():
+            self._dispatch(agent.agent, agent.start())
+            self._after_receive(agent)
+
+    def _finished(self) -> bool:
+        return all(a.done for a in self.agents.values())
+
+    def _unready(self) -> list[int]:
+        """Members whose subscriptions this round cannot yet count on (EPOS: none; its sends follow receipts)."""
+        return []
+
+    def _token(self, key: str, present: bool) -> bool:
+        """Whether a liveliness change is the protocol's own (and taken)."""
+        return False
+
+    def _route(self, key: str, envelope: Envelope) -> None:
+        """Deliver a checked envelope to the hosted agents it is for."""
+        try:
+            agent = self._up_route.get(key)
+            if agent is not None:
+                self._deliver(agent, parse_up(envelope, self._dim))
+                return
+            receivers = self._down_route.get(key)
+            if receivers is None:
+                self._drop("unrouted", key, "no hosted agent listens here")
+                return
+            down, approvals = parse_down(envelope, self._dim)
+            for receiver in receivers:
+                approved = approvals.get(receiver.agent)
+                if approved is None:
+                    self._drop("invalid-body", key, f"no approval for child {receiver.agent}")
+                    continue
+                self._deliver(receiver, down._replace(approved=approved))
+        except WireError as exc:
+            self._drop(exc.reason, key, str(exc))
 
     async def _wait_until(
         self, inbox: Inbox, reached: Callable[[], bool], timeout: float, on_item: Callable[[str, object], None]
@@ -248,13 +293,14 @@ class MeshBus:
             else:
                 pending.append((key, value))
 
-        if not await self._wait_until(inbox, lambda: self.alive.complete, self.config.join_timeout, on_item):
-            raise RoundFailed(
-                f"run {self.config.run}: members {_ids(self.alive.missing)} did not join within "
-                f"{self.config.join_timeout:g} s"
-            )
-        publishers = [*self._up_pub.values(), *self._down_pub.values()]
-        unmatched = await self.mesh.wait_matching(publishers, max(0.5, deadline - time.monotonic()))
+        def joined() -> bool:
+            return self.alive.complete and not self._unready()
+
+        if not await self._wait_until(inbox, joined, self.config.join_timeout, on_item):
+            who = _ids(self.alive.missing) if not self.alive.complete else _ids(self._unready())
+            within = f"{self.config.join_timeout:g} s"
+            raise RoundFailed(f"run {self.config.run}: members {who} did not join within {within}")
+        unmatched = await self.mesh.wait_matching(self._publishers(), max(0.5, deadline - time.monotonic()))
         if unmatched:
             raise RoundFailed(f"run {self.config.run}: nobody subscribed to {', '.join(unmatched[:5])}")
         self._joining = False
@@ -266,12 +312,11 @@ class MeshBus:
         return pending
 
     async def _iterate(self, inbox: Inbox) -> None:
-        agents = list(self.agents.values())
         timeout = self.config.step_timeout
         clock = time.perf_counter
         report = self.report
         last = time.monotonic()
-        while not all(a.done for a in agents):
+        while not self._finished():
             item = await self._next(inbox, last + timeout - time.monotonic())
             if item is None:
                 if time.monotonic() - last < timeout:
@@ -312,24 +357,7 @@ class MeshBus:
         if envelope.sender != agent_of(key):
             self._drop("sender-mismatch", key, f"sender {envelope.sender}")
             return
-        try:
-            agent = self._up_route.get(key)
-            if agent is not None:
-                self._deliver(agent, parse_up(envelope, self._dim))
-                return
-            receivers = self._down_route.get(key)
-            if receivers is None:
-                self._drop("unrouted", key, "no hosted agent listens here")
-                return
-            down, approvals = parse_down(envelope, self._dim)
-            for receiver in receivers:
-                approved = approvals.get(receiver.agent)
-                if approved is None:
-                    self._drop("invalid-body", key, f"no approval for child {receiver.agent}")
-                    continue
-                self._deliver(receiver, down._replace(approved=approved))
-        except WireError as exc:
-            self._drop(exc.reason, key, str(exc))
+        self._route(key, envelope)
 
     def _deliver(self, agent: EposAgent, message: Up | Down) -> None:
         try:
@@ -388,6 +416,8 @@ class MeshBus:
 
     # ------------------------------------------------------------------ membership
     def _liveliness(self, key: str, present: bool) -> None:
+        if self._token(key, present):
+            return
         if key.startswith(self._done_prefix):
             self.done.update(key, present)
             return

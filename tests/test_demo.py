@@ -19,6 +19,7 @@ from pathlib import Path
 import aiohttp
 import numpy as np
 import pytest
+from conftest import EXAMPLES
 from meshkit import open_hub
 from PIL import Image
 
@@ -465,3 +466,20 @@ def test_the_true_track_is_kept_beside_the_belief_and_localising_keeps_them_with
         visits = [r for r in csv.DictReader(handle) if float(r["sensed_s"]) > 0]
     assert errors["cells"] == len(visits) and errors["median_cm"] < 2.0 and errors["p95_cm"] < 5.0, errors
     assert errors["max_cm"] < 10.0, errors
+
+
+@pytest.mark.slow
+def test_the_demo_with_a_method_runs_it_coordinated_and_greedy_beside_it(tmp_path):
+    out = tmp_path / "demo"
+    done = subprocess.run(
+        [sys.executable, "-m", "swarmsense", "demo", "--plan-only", "--method", "cohda", "--out", str(out)],
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "coordinated (cohda" in " ".join(done.stdout.split())
+    assert _results(out, "coordinated")["choice"]["method"] == "cohda"
+    assert _results(out, "greedy")["choice"]["method"] == "greedy"
+    planned = tmp_path / "planned"
+    assert main(["plan", str(EXAMPLES / "paper.toml"), "--method", "cohda", "--out", str(planned)]) == 0
+    for csv_file in sorted((planned / "epos").iterdir()):
+        assert (out / "coordinated" / "epos" / csv_file.name).read_bytes() == csv_file.read_bytes(), csv_file.name

@@ -71,7 +71,7 @@ def test_a_median_interval_holds_the_median_and_is_the_same_every_time():
         ('missions = ["gone"]\nmethods = ["epos"]\nseeds = [1]\n', "experiment.missions: 'gone' is neither"),
         ('missions = ["paper"]\nmethods = ["optimum"]\nseeds = [1]\nfly = true\n', "'optimum' does not run"),
         ('missions = "paper"\nmethods = ["epos"]\nseeds = [1]\n', "experiment.missions: "),
-        ('missions = ["paper"]\nmethods = ["cohda"]\nseeds = [1]\nfly = true\n', "'cohda' does not run over the mesh"),
+        ('missions = ["paper"]\nmethods = ["random"]\nseeds = [1]\nfly = true\n', "'random' does not run over"),
     ],
 )
 def test_a_bad_sweep_file_is_one_line_naming_the_field(tmp_path, capsys, body, said):
@@ -110,6 +110,25 @@ def test_an_experiment_runs_every_cell_in_workers_once_and_writes_its_table_and_
     assert main(["experiment", str(path), "--out", str(out)]) == 0  # resumed: nothing left to run
     assert "8 runs, 8 done before" in capsys.readouterr().out
     assert {p: p.stat().st_mtime_ns for p in out.glob("runs/*/results.json")} == stamps
+
+
+@pytest.mark.slow
+def test_a_flown_experiment_launches_each_cell_and_tables_what_was_measured(tmp_path):
+    """Two drones (the fleet resized), COHDA over the mesh, flown at x50 (a cell is a ``launch``)."""
+    body = 'missions = ["paper"]\nmethods = ["cohda"]\nseeds = [1]\ndrones = [2]\nfly = true\n'
+    path, out = _sweep(tmp_path, body), tmp_path / "out"
+    assert main(["experiment", str(path), "--out", str(out)]) == 0
+    with open(out / "results.csv", encoding="utf-8") as handle:
+        rows = {r["method"]: r for r in csv.DictReader(handle)}
+    assert set(rows) == {"cohda"} and {r["drones"] for r in rows.values()} == {"2"}
+    for method, row in rows.items():
+        document = json.loads((out / "runs" / f"paper-{method}-seed1-drones2" / "results.json").read_text())
+        assert document["choice"]["method"] == method and [d["flight"] for d in document["drones"]] == ["landed"] * 2
+        assert float(row["energy_measured_j"]) == document["energy_measured_j"] > 0
+        assert float(row["final_inefficiency"]) == document["final_inefficiency"]
+        assert document["time_factor"]["requested"] == 50
+    page = (out / "report" / "report.md").read_text()
+    assert "measured energy" in page.lower() and "cohda" in page
 
 
 def reference_inefficiency(result) -> float:

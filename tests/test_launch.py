@@ -99,6 +99,31 @@ def test_launch_with_an_epos_family_method_equals_plans_and_says_so(tmp_path, me
     assert document["choice"] == {"method": method, "kind": "decentralised"} and document["beta"] == beta
 
 
+@pytest.mark.slow
+def test_launch_with_cohda_over_the_mesh_equals_plans_in_process_run(tmp_path):
+    from swarmsense.mission.model.mission_file import load_mission
+    from swarmsense.mission.results.assemble import assemble
+
+    planned = tmp_path / "planned"
+    assert main(["plan", str(PAPER), "--method", "cohda", "--out", str(planned)]) == 0
+    done = _launch(tmp_path / "run", "--method", "cohda", "--agents-per-process", "3")
+    assert done.returncode == 0, done.stderr
+    assert "cohda phase" in done.stdout
+    document = _assert_same_run(planned, tmp_path / "run")  # (every CSV of epos/ byte for byte)
+    assert document["choice"] == {"method": "cohda", "kind": "decentralised"} and document["epos"]["iterations"] == 1
+    mesh = document["epos"]["mesh"]
+    assert mesh["processes"] == 4 and mesh["dropped"] == {}
+    records = [read_records(tmp_path / "run" / "agents" / f"agent-{d}" / "records.jsonl") for d in (1, 10)]
+    steps = [r["steps"] for recs in records for r in recs if r["event"] == "iteration"]
+    assert len(steps) == 2 and steps[0] == steps[1] > 3  # (every agent stopped at the same step)
+    assert [r["method"] for r in records[0] if r["event"] == "planned"] == ["cohda"]
+    # A folder assembled from its records alone (as one rebuilt from a recording) names the method they ran.
+    again = _without_iterations(tmp_path / "run", tmp_path / "again")
+    assert assemble(load_mission(PAPER), again, float("nan"), {"processes": 4})["choice"]["method"] == "cohda"
+    selected = "epos/selected-plans.csv"
+    assert (again / selected).read_bytes() == (planned / selected).read_bytes()
+
+
 def _without_iterations(launched: Path, out: Path, *drones: int) -> Path:
     """A copy of ``launched`` whose ``drones`` recorded no iteration: what a recording holds of an
     agent frozen right after its round (chaos seed 5069), with the assembled files removed."""

@@ -39,6 +39,8 @@ FORBIDDEN = {
 ALLOWED = {
     ("swarmsense.agents.mesh_bus", "swarmsense.transport"),  # the mesh bus drives EPOS over Zenoh
     ("swarmsense.agents.wire", "swarmsense.transport"),  # its messages' envelope
+    ("swarmsense.agents.cohda_bus", "swarmsense.transport"),  # COHDA's steps over Zenoh
+    ("swarmsense.agents.cohda_wire", "swarmsense.transport"),  # their envelope
     ("swarmsense.mission.model", "swarmsense.drivers.base"),  # the Tello's constants (15 s, 20 cm)
     ("swarmsense.mission.model", "swarmsense.drivers.frame"),  # (through drivers.base: no heavy import)
     ("swarmsense.mission.model", "swarmsense.drivers.state"),  # (through drivers.base: no heavy import)

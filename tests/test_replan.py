@@ -32,8 +32,9 @@ def paper_300(tmp_path: Path) -> Path:
     return path
 
 
-def _launch(mission: Path, out: Path, *inject: str) -> subprocess.CompletedProcess:
-    command = [sys.executable, "-m", "swarmsense", "launch", str(mission), "--speed", SPEED, "--out", str(out)]
+def _launch(mission: Path, out: Path, *inject: str, method: str = "epos") -> subprocess.CompletedProcess:
+    command = [sys.executable, "-m", "swarmsense", "launch", str(mission), "--speed", SPEED, "--out", str(out),
+               "--method", method]  # fmt: skip
     for fault in inject:
         command += ["--inject", fault]
     return subprocess.run(command, capture_output=True, text=True, timeout=300)
@@ -130,6 +131,18 @@ def test_a_silent_drone_is_marked_failed_and_the_others_re_plan_its_cells(tmp_pa
     # Noticed by its state going stale, or (sooner, at x100) by a reply that did not come in drone time.
     reason = events[-1]["reason"]
     assert events[-1]["kind"] == "failure" and ("no state" in reason or "no reply" in reason), reason
+
+
+def test_a_silent_drone_under_cohda_is_re_planned_around_by_cohda_over_the_mesh(tmp_path):
+    out = tmp_path / "run"
+    done = _launch(PAPER, out, "drone-silent:2:40", method="cohda")
+    assert done.returncode == 4, done.stderr[-2000:]
+    document = _rounds_and_coverage(out)
+    assert document["choice"]["method"] == "cohda" and document["failed_drones"] == [2]
+    for drone in (1, 10):  # (each agent's record of each round: COHDA's one row, and the step it stopped at)
+        records = read_records(out / "agents" / f"agent-{drone}" / "records.jsonl")
+        rows = [r for r in records if r["event"] == "iteration"]
+        assert [r["run"] for r in rows] == [1, 2] and all(r["t"] == 0 and r["steps"] > 1 for r in rows)
 
 
 def test_a_battery_sag_lands_the_drone_at_its_reserve_and_the_others_cover_the_rest(tmp_path):

@@ -45,6 +45,10 @@ class KeySpace:
     def down(self, run: int, parent: int) -> str:
         return f"{self.root}/epos/{run}/down/{parent}"
 
+    def cohda(self, run: int, agent: int) -> str:
+        """An agent's COHDA step publications (the ``cohda`` method over the mesh), for its neighbours."""
+        return f"{self.root}/epos/{run}/cohda/{agent}"
+
     def done(self, run: int, agent: int) -> str:
         """Liveliness token: the agent finished round ``run`` and everything it sent is out."""
         return f"{self.root}/epos/{run}/done/{agent}"
@@ -84,7 +88,7 @@ class KeySpace:
 
 
 DRONE_KINDS = frozenset({"plan", "telemetry", "event", "airspace", "frame", "records", "receipt"})
-EPOS_KINDS = frozenset({"up", "down", "done"})
+EPOS_KINDS = frozenset({"up", "down", "cohda", "done"})
 
 
 @dataclass(frozen=True)

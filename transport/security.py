@@ -194,6 +194,7 @@ def access_policy(keys: KeySpace, agents: list[int]) -> dict[str, Any]:
         own = [
             f"{root}/epos/*/up/{agent}",
             f"{root}/epos/*/down/{agent}",
+            f"{root}/epos/*/cohda/{agent}",
             keys.plan(agent),
             keys.telemetry(agent),
             keys.event(agent),
@@ -202,7 +203,7 @@ def access_policy(keys: KeySpace, agents: list[int]) -> dict[str, Any]:
             keys.records(agent),
         ]
         rules.append(_rule(f"{name}-publish", ["put"], "ingress", own))
-        tokens = [keys.alive(agent), f"{root}/epos/*/done/{agent}"]
+        tokens = [keys.alive(agent), f"{root}/epos/*/done/{agent}", f"{root}/epos/*/cohda/{agent}"]
         rules.append(_rule(f"{name}-tokens", ["liveliness_token"], "ingress", tokens))
         subjects.append({"id": name, "cert_common_names": [name], "usernames": [name]})
         own_rules = [f"{name}-publish", f"{name}-tokens", "agent-subscribe", "agent-receive"]

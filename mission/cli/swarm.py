@@ -356,17 +356,18 @@ def _print_results(mission, document: dict, console: Console, title: str, flying
     """The tables and totals of a completed launch; its exit code (4 if a flight failed)."""
     from swarmsense.mission.cli.planning import summary_table, totals_line
 
-    iterations, members = mission.epos.iterations, len(mission.fleet.ids)
+    members = len(mission.fleet.ids)
     console.print(summary_table(f"{title}: {members} agents over Zenoh", document))
     if flying:
         console.print(_flight_table(f"{title}: flights", document))
     console.print(f"{title}: {totals_line(document)}")
-    mesh = document["epos"]["mesh"]
+    mesh, seconds, rows = document["epos"]["mesh"], document["epos"]["seconds"], document["epos"]["iterations"]
+    phase = "EPOS" if document["choice"]["method"] == "epos" else document["choice"]["method"]
+    each = " per iteration" if rows > 1 else ""  # (COHDA's choice is one row: its figures are the round's)
     console.print(
-        f"{title}: EPOS phase {document['epos']['seconds']:.3f} s "
-        f"({document['epos']['seconds'] / iterations * 1000:.2f} ms per iteration) in {mesh['processes']} processes; "
-        f"{mesh['messages_per_iteration']:.0f} messages and {mesh['bytes_per_iteration'] / 1000:.1f} kB per iteration; "
-        f"dropped {sum(mesh['dropped'].values())}"
+        f"{title}: {phase} phase {seconds:.3f} s{f' ({seconds / rows * 1000:.2f} ms per iteration)' if each else ''} "
+        f"in {mesh['processes']} processes; {mesh['messages_per_iteration']:.0f} messages and "
+        f"{mesh['bytes_per_iteration'] / 1000:.1f} kB{each}; dropped {sum(mesh['dropped'].values())}"
     )
     if not flying:
         return 0

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from swarmsense.agents.choice import mesh_params
+from swarmsense.agents.choice import mesh_params, mesh_protocol
 from swarmsense.agents.costs import make_global_cost
 from swarmsense.agents.run import series
 from swarmsense.mission.model.collective_plan import PlanningResult
@@ -47,8 +47,8 @@ class Overrides:
 
     beta: float | None = None
     seed: int | None = None
-    method: str = "epos"
-    """The choice method the agents ran (``results.json: choice``)."""
+    method: str | None = None
+    """The choice method the agents ran (``results.json: choice``; None: as their records say)."""
 
 
 def assemble(
@@ -65,10 +65,11 @@ def assemble(
     ``mode``); it goes into ``results.json: epos.mesh`` with the traffic the agents counted.
     """
     beta, seed = overrides.beta, overrides.seed
-    params = mesh_params(epos_params(mission, beta), overrides.method)
-    required = np.asarray(mission.requirements(), dtype=np.float64)
     agents_out = out / "agents"
     records = read_agent_records(agents_out, mission.fleet.ids)
+    name = overrides.method or _recorded_method(records, mission)
+    params = mesh_params(epos_params(mission, beta), name)
+    required = np.asarray(mission.requirements(), dtype=np.float64)
     rounds = _rounds(records)
     completed = [r for r in rounds if r["completed"]]
     if not completed:
@@ -76,7 +77,7 @@ def assemble(
     final = completed[-1]
     run, members = final["run"], final["members"]
     plans = {m: read_plans_json(agent_dir(agents_out, m) / "plans.json") for m in members}
-    iterations = params.num_iterations
+    iterations = params.num_iterations if mesh_protocol(name) == "epos" else 1  # (COHDA's choice: one row)
     seed = mission.plans.seed if seed is None else seed
     recorded = read_round(records, members, run, iterations, required.size, seed)
     recorded.local_cost = params.local_cost
@@ -93,8 +94,8 @@ def assemble(
         )
     result_run.seconds = epos_seconds
     result_run.messages = _process_total(records)
-    info = {"kind": "decentralised"}  # (the agents over the mesh run the EPOS family: mesh_params)
-    result = PlanningResult(mission, seed, params, members, plans, result_run, required, overrides.method, info)
+    info = {"kind": "decentralised"}  # (the agents over the mesh run the EPOS family or COHDA: mesh_protocol)
+    result = PlanningResult(mission, seed, params, members, plans, result_run, required, name, info)
     mesh = {
         "run": run,
         **mesh,
@@ -140,6 +141,12 @@ def time_factor_summary(out: Path, records: dict[int, list[dict[str, Any]]]) -> 
     if isinstance(clock, dict):
         summary.update({k: clock.get(k) for k in ("requested", "achieved_median", "achieved_min", "held_s")})
     return summary
+
+
+def _recorded_method(records: dict[int, list[dict[str, Any]]], mission: Mission) -> str:
+    """The method the agents' ``planned`` records name (a folder rebuilt from a recording), else the mission's."""
+    said = (r.get("method") for recs in records.values() for r in recs if r["event"] == "planned")
+    return next((m for m in said if isinstance(m, str)), mission.choice.method)
 
 
 def _rounds(records: dict[int, list[dict[str, Any]]]) -> list[dict[str, Any]]:

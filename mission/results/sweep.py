@@ -80,15 +80,19 @@ class Sweep:
 def load_sweep(path: Path, out: Path) -> Sweep:
     """Read ``path``'s ``[experiment]``, write each (mission, fleet size) into ``out/missions/``, and
     list the cells; ``SweepError`` (one line, the field named) for what cannot be run."""
-    from swarmsense.agents.choice import installed
+    from swarmsense.agents.choice import MethodError, installed, mesh_protocol
 
     spec = _spec(path)
     methods = installed()
     for name in spec.methods:
         if name not in methods:
             raise SweepError(f"{path}: experiment.methods: {name!r} is not installed ({', '.join(methods)})")
-        if spec.fly and not hasattr(methods[name], "tune"):  # (the EPOS family: agents.choice.mesh_params)
-            raise SweepError(f"{path}: experiment.methods: {name!r} does not run over the mesh; flown cells do")
+        try:
+            if spec.fly:
+                mesh_protocol(name)
+        except MethodError:
+            said = f"{path}: experiment.methods: {name!r} does not run over the mesh; flown cells do"
+            raise SweepError(said) from None
     missions = [(label, n, f) for label, source in _sources(path, spec) for n, f in _sized(source, label, spec, out)]
     betas: list[float | None] = list(spec.betas) if spec.betas else [None]
     grid = itertools.product(missions, spec.methods, spec.seeds, betas)

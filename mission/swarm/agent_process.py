@@ -28,8 +28,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from swarmsense.agents.agent import EposAgent, IterationRecord
-from swarmsense.agents.choice import mesh_params
-from swarmsense.agents.costs import GlobalCost
+from swarmsense.agents.choice import mesh_params, mesh_protocol
+from swarmsense.agents.cohda import CohdaStepper, cohda_steppers
+from swarmsense.agents.cohda_bus import CohdaBus
+from swarmsense.agents.costs import GlobalCost, local_costs, make_global_cost
 from swarmsense.agents.mesh_bus import BusHooks, BusReport, MeshBus, RoundConfig, RoundFailed
 from swarmsense.agents.params import EposParams
 from swarmsense.agents.run import build_hosted_agents
@@ -51,6 +53,9 @@ if TYPE_CHECKING:  # (the flight's modules are imported by an agent that flies, 
     from swarmsense.mission.flight.executor import Flight, FlightResult
     from swarmsense.mission.swarm.flying_phase import Hangar
     from swarmsense.mission.swarm.monitor import MissionMonitor
+
+Chooser = EposAgent | CohdaStepper
+"""A hosted agent of a round, of either protocol: its ``agent``, ``selected`` plan and ``iteration``."""
 
 EXIT_ROUND_FAILED = 3
 EXIT_FLIGHT_FAILED = 4
@@ -104,7 +109,7 @@ class AgentOptions:
     clock: SharedClock | None = None
     """An emulated fleet's shared clock (``--clock``): this process beats in it while it runs."""
     method: str = "epos"
-    """The choice method, of the EPOS family (``agents.choice.mesh_params``: greedy runs at beta 1)."""
+    """The choice method: of the EPOS family (``agents.choice.mesh_params``: greedy runs at beta 1), or cohda."""
 
 
 async def run_agents(
@@ -151,6 +156,9 @@ class AgentProcess:
         self.drones = list(drones)
         self.plans = _hosted_plans(mission, self.drones, self.seed)
         self.members = mission.fleet.ids
+        self.method = options.method
+        self.protocol = mesh_protocol(options.method)
+        """How the round runs over the mesh: EPOS's tree (``MeshBus``) or COHDA's steps (``CohdaBus``)."""
         self.params = mesh_params(epos_params(mission, options.beta), options.method)
         self.target = np.asarray(mission.requirements(), dtype=np.float64)
         self.keys = KeySpace(mission.mission.id)
@@ -162,7 +170,7 @@ class AgentProcess:
         self.progress: dict[str, Any] = {
             "run": self.first_run,
             "iteration": -1,
-            "iterations": self.params.num_iterations,
+            "iterations": self.params.num_iterations if self.protocol == "epos" else 1,  # (COHDA's: one choice)
         }
         self.run_id, self.reason, self.rounds_left = self.first_run, "initial", mission.execution.max_rounds
         self._cascades_logged = 0
@@ -177,6 +185,7 @@ class AgentProcess:
         self.between: asyncio.Task | None = None
         """Telemetry of the held drones between two rounds."""
         self.bus: MeshBus | None = None
+        """The round's bus (a ``CohdaBus`` is one too)."""
         self.monitor: MissionMonitor | None = None
         """The swarm's trips as this process hears them (an agent that flies)."""
         self.hangar: Hangar | None = None
@@ -196,7 +205,7 @@ class AgentProcess:
             self.writers[drone] = RecordWriter(folder / "records.jsonl", tee=self.feeds[drone].line)
             self.writers[drone].write(
                 "planned", run=self.first_run, mission=self.mission.mission.id, drone=drone, seed=self.seed,
-                beta=self.params.beta, plans=len(self.plans[drone]), members=self.members,
+                beta=self.params.beta, plans=len(self.plans[drone]), members=self.members, method=self.method,
             )  # fmt: skip
 
     def log_all(self, event: str, **fields: Any) -> None:
@@ -431,19 +440,25 @@ class AgentProcess:
             write_plans_json(agent_dir(self.out, d) / "plans.json", self.plans[d])
         self.hosted = {d: epos_inputs(self.plans[d]) for d in self.drones}
 
-    async def _plan(self) -> list[EposAgent] | None:
-        """The round's EPOS over the mesh; None if a member was lost and the survivors plan again."""
+    async def _plan(self) -> list[Chooser] | None:
+        """The round's choice over the mesh; None if a member was lost and the survivors plan again."""
         run, first = self.run_id, self.first_run
         config = self.round_config
         join_timeout = config.join_timeout if run == first else min(config.join_timeout, 15.0)
         this_round = replace(config, run=run, join_timeout=join_timeout)
         target = np.asarray(self.target, dtype=np.float64)
-        agents, self.cost = build_hosted_agents(
-            self.members, self.hosted, round_params(self.params, run != first), target
-        )
+        params = round_params(self.params, run != first)
         self.root = max(self.members)
         hooks = BusHooks(self._on_iteration, self._on_joined)
-        self.bus = bus = MeshBus(self.mesh, self.keys, agents, self.members, this_round, hooks)
+        agents: list[Chooser]
+        if self.protocol == "cohda":  # (the graph is seeded by the plans' seed, as ``plan --method cohda``'s)
+            steppers = cohda_steppers(self.members, self.hosted, target, self.seed)
+            self.cost = make_global_cost(params.global_cost, target, params.scaling, params.java_compat)
+            self.bus, agents = CohdaBus(self.mesh, self.keys, steppers, self.members, this_round, hooks), [*steppers]
+        else:
+            epos, self.cost = build_hosted_agents(self.members, self.hosted, params, target)
+            self.bus, agents = MeshBus(self.mesh, self.keys, epos, self.members, this_round, hooks), [*epos]
+        bus = self.bus
         await _cancel(self.between)
         planning = asyncio.create_task(self._planning_telemetry(self.drones))
         planning_began = asyncio.get_running_loop().time()
@@ -457,12 +472,33 @@ class AgentProcess:
             self.planning_s = asyncio.get_running_loop().time() - planning_began
             await _cancel(planning)
         self._planning_sample(self.drones, "waiting")
+        if self.protocol == "cohda":
+            self._cohda_records([a for a in agents if isinstance(a, CohdaStepper)], params)
         self._publish_selections(agents)
         self.outcome.report = report
         self.log_all("done", run=run, **_report_fields(report))
         for feed in self.feeds.values():  # the round's records out now, not at the next second's batch:
             feed.flush()  # an agent frozen 6 ms after its round had sent none of them (chaos seed 5069)
         return agents
+
+    def _cohda_records(self, steppers: list[CohdaStepper], params: EposParams) -> None:
+        """COHDA's choice as one iteration (t = 0), as ``plan --method cohda`` logs it: each agent's
+        plan and local cost, and at the root the swarm's response (every plan, as COHDA's messages
+        carried them, summed in member order: the in-process run's sum)."""
+        assert self.cost is not None
+        for stepper in steppers:
+            scores = local_costs(params.local_cost, self.hosted[stepper.agent][1])
+            fields: dict[str, Any] = {"run": self.run_id, "t": 0, "selected": stepper.selected,
+                                      "local_cost": float(scores[stepper.selected]), "steps": stepper.step}  # fmt: skip
+            known = stepper.cohda.known
+            if stepper.agent == self.root and set(known) >= set(self.members):
+                response = np.zeros(self.target.size)
+                for member in self.members:
+                    response = response + known[member].hover
+                fields["global_response"] = response.tolist()
+                fields["global_cost"] = self.progress["global_cost"] = self.cost.single(response)
+            self.progress["iteration"] = 0
+            self.writers[stepper.agent].write("iteration", **fields)
 
     async def _survivors_plan_again(self, exc: RoundFailed) -> None:
         """A member was lost while planning: the survivors start the next round among themselves
@@ -510,7 +546,7 @@ class AgentProcess:
             for d, result in landed.items():
                 self.outcome.flights.setdefault(d, []).append(result)
 
-    def _publish_selections(self, agents: list[EposAgent]) -> None:
+    def _publish_selections(self, agents: list[Chooser]) -> None:
         mission, run = self.mission, self.run_id
         for agent in agents:
             chosen = self.plans[agent.agent][agent.selected]
