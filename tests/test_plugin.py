@@ -1,6 +1,6 @@
 """``examples/plugin``: a package of its own that adds a choice method through the
 ``swarmsense.methods`` entry point, installed (into a folder of this test's, on ``PYTHONPATH``:
-the project's environment stays as it was), listed, and used by ``plan`` and ``launch``."""
+the project's environment stays as it was), listed, and used by ``plan`` and ``launch``, flown too."""
 
 from __future__ import annotations
 
@@ -62,3 +62,10 @@ def test_the_example_plugin_installed_from_its_folder_is_listed_and_planned_and_
     chosen = "epos/selected-plans.csv"
     assert (planned / chosen).read_bytes() == (launched / chosen).read_bytes()
     assert {len(d["cells"]) for d in json.loads((planned / "results.json").read_text())["drones"]} == {5}
+    # Flown with it: two emulated drones at x50, the plug-in's method choosing over the mesh.
+    small, flown = tmp_path / "small.toml", tmp_path / "flown"
+    assert swarmsense("init", str(small), "--drones", "2").returncode == 0
+    done = swarmsense("launch", str(small), "--method", "fair", "--speed", "50", "--out", str(flown))
+    assert done.returncode == 0, done.stderr[-2000:]
+    document = json.loads((flown / "results.json").read_text())
+    assert document["choice"]["method"] == "fair" and [d["flight"] for d in document["drones"]] == ["landed"] * 2
