@@ -43,9 +43,10 @@ def test_an_agent_process_imports_no_plotting_web_recording_or_drivers_until_it_
 
 def test_an_agent_process_joins_the_mesh_without_the_flights_modules_or_rich():
     # The flight's modules are a sixth of an agent's imports, rich a tenth: it joins the mesh
-    # without them (the flight's come once the mesh is open; it prints plain lines).
+    # without them (the flight's come once the mesh is open; it prints plain lines), and without
+    # COHDA's unless it runs COHDA.
     flight = ("swarmsense.mission.flight.executor", "swarmsense.mission.swarm.flying_phase",
-              "swarmsense.mission.swarm.monitor", "rich")  # fmt: skip
+              "swarmsense.mission.swarm.monitor", "rich", "swarmsense.agents.cohda_bus")  # fmt: skip
     assert _heavy_after("swarmsense.mission.cli, swarmsense.mission.swarm.agent_process", flight) == []
 
 

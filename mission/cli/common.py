@@ -146,17 +146,18 @@ def mesh_method(args: argparse.Namespace, mission) -> str:
     """The choice method an agent process runs (``--method``, else the mission's): one of the EPOS
     family (``agents.choice.mesh_params``) or cohda (a round its messages can carry), and a
     ``--beta`` it does not overrule."""
-    from swarmsense.agents.choice import MethodError, mesh_params, mesh_protocol
-    from swarmsense.agents.cohda_wire import check_fits
+    from swarmsense.agents.choice import mesh_params, mesh_protocol
     from swarmsense.mission.model.plans import epos_params
 
     name = getattr(args, "method", None) or mission.choice.method
     beta = getattr(args, "beta", None)  # (the demo has none)
-    try:
+    try:  # (a MethodError is a ValueError too)
         tuned = mesh_params(epos_params(mission, beta), name)
         if mesh_protocol(name) == "cohda":
+            from swarmsense.agents.cohda_wire import check_fits
+
             check_fits(len(mission.fleet.ids), len(mission.requirements()))
-    except (MethodError, ValueError) as exc:
+    except ValueError as exc:
         raise UsageError(str(exc)) from None
     if beta is not None and tuned.beta != beta:
         raise UsageError(f"--beta {beta:g} contradicts choice method {name!r} (beta {tuned.beta:g})")

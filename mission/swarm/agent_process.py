@@ -29,8 +29,6 @@ import numpy as np
 
 from swarmsense.agents.agent import EposAgent, IterationRecord
 from swarmsense.agents.choice import mesh_params, mesh_protocol
-from swarmsense.agents.cohda import CohdaStepper, cohda_steppers
-from swarmsense.agents.cohda_bus import CohdaBus
 from swarmsense.agents.costs import GlobalCost, local_costs, make_global_cost
 from swarmsense.agents.mesh_bus import BusHooks, BusReport, MeshBus, RoundConfig, RoundFailed
 from swarmsense.agents.params import EposParams
@@ -50,12 +48,14 @@ from swarmsense.transport.envelope import pack
 from swarmsense.transport.keys import KeySpace, agent_of
 
 if TYPE_CHECKING:  # (the flight's modules are imported by an agent that flies, once its mesh is open)
+    from swarmsense.agents.cohda import CohdaStepper  # (and COHDA's by an agent that runs it)
     from swarmsense.mission.flight.executor import Flight, FlightResult
     from swarmsense.mission.swarm.flying_phase import Hangar
     from swarmsense.mission.swarm.monitor import MissionMonitor
 
-Chooser = EposAgent | CohdaStepper
-"""A hosted agent of a round, of either protocol: its ``agent``, ``selected`` plan and ``iteration``."""
+if TYPE_CHECKING:
+    Chooser = EposAgent | CohdaStepper
+    """A hosted agent of a round, of either protocol: its ``agent``, ``selected`` plan and ``iteration``."""
 
 EXIT_ROUND_FAILED = 3
 EXIT_FLIGHT_FAILED = 4
@@ -451,7 +451,11 @@ class AgentProcess:
         self.root = max(self.members)
         hooks = BusHooks(self._on_iteration, self._on_joined)
         agents: list[Chooser]
+        steppers: list[CohdaStepper] = []
         if self.protocol == "cohda":  # (the graph is seeded by the plans' seed, as ``plan --method cohda``'s)
+            from swarmsense.agents.cohda import cohda_steppers
+            from swarmsense.agents.cohda_bus import CohdaBus
+
             steppers = cohda_steppers(self.members, self.hosted, target, self.seed)
             self.cost = make_global_cost(params.global_cost, target, params.scaling, params.java_compat)
             self.bus, agents = CohdaBus(self.mesh, self.keys, steppers, self.members, this_round, hooks), [*steppers]
@@ -472,8 +476,8 @@ class AgentProcess:
             self.planning_s = asyncio.get_running_loop().time() - planning_began
             await _cancel(planning)
         self._planning_sample(self.drones, "waiting")
-        if self.protocol == "cohda":
-            self._cohda_records([a for a in agents if isinstance(a, CohdaStepper)], params)
+        if steppers:
+            self._cohda_records(steppers, params)
         self._publish_selections(agents)
         self.outcome.report = report
         self.log_all("done", run=run, **_report_fields(report))
