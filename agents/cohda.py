@@ -157,6 +157,8 @@ class CohdaStepper:
 
     cohda: CohdaAgent
     diameter: int
+    members: frozenset[int] = frozenset()
+    """Every agent of the round: a message naming anyone else is refused."""
     max_steps: int = MAX_STEPS
     step: int = 0
     latest: int = -1
@@ -191,11 +193,29 @@ class CohdaStepper:
             raise StepError(f"agent {self.agent}: {publication.sender} is not a neighbour")
         if self.done or publication.step < self.step:
             raise StepError(f"agent {self.agent}: step {publication.step} is over (now at {self.step})")
+        if publication.step > self.step + 1:  # (a neighbour's step s + 1 needs this agent's step s)
+            raise StepError(
+                f"agent {self.agent}: step {publication.step} is ahead of any neighbour (now at {self.step})"
+            )
+        if publication.message is not None:
+            self._check(publication.message)
         waiting = self._heard.setdefault(publication.step, {})
         if publication.sender in waiting:
             raise StepError(f"agent {self.agent}: a second step {publication.step} from {publication.sender}")
         waiting[publication.sender] = publication
         return self._advance()
+
+    def _check(self, message: Message) -> None:
+        """A message must name members only, each once, and this agent's plans as it has them: a
+        forged "best" covering strangers would win every comparison, and one naming a plan this
+        agent lacks would make it choose a plan that is not there."""
+        chosen = [a for a, _ in message.best.selection]
+        named = chosen + [a for a, _ in message.known]
+        if not set(named) <= self.members or len(set(chosen)) != len(chosen):
+            raise StepError(f"agent {self.agent}: a message names an agent twice or one not of the round")
+        own = dict(message.best.selection).get(self.agent)
+        if own is not None and not 0 <= own < len(self.cohda.plans):
+            raise StepError(f"agent {self.agent}: a best selection gives it plan {own}, which it does not have")
 
     def waiting_for(self) -> list[int]:
         heard = self._heard.get(self.step, {})
@@ -263,9 +283,9 @@ def cohda_steppers(
     """The steppers of ``hosted`` (id -> (plans, energy)) in a round of ``members`` (the graph is
     seeded by ``seed`` and the members, so every process builds the same one)."""
     graph = small_world(sorted(members), seed)
-    reach = diameter(graph)
+    reach, everyone = diameter(graph), frozenset(members)
     return [
-        CohdaStepper(CohdaAgent(m, np.asarray(p), np.asarray(e), target, graph[m]), reach, max_steps)
+        CohdaStepper(CohdaAgent(m, np.asarray(p), np.asarray(e), target, graph[m]), reach, everyone, max_steps)
         for m, (p, e) in sorted(hosted.items())
     ]
 

@@ -21,6 +21,10 @@ One process hosts one agent (a drone) or many (scale tests); they share one sess
 Every message is checked at the edge: undecodable, invalid, foreign (another mission), stale
 (another run), spoofed (sender does not match its key) or unacceptable to the agent
 (``ProtocolError``: unknown sender, duplicate, old iteration) is dropped and counted by reason.
+
+The protocol's part (which keys a hosted agent listens to and publishes on, how it starts, when
+it is done, how a checked envelope reaches it) is a handful of methods; ``agents.cohda_bus``
+overrides them for COHDA's steps and keeps the rest of the round as it is.
 """
 
 from __future__ import annotations

@@ -71,12 +71,35 @@ async def test_a_hostile_cohda_publication_is_dropped_and_counted():
         for body in bad:
             hub.put(neighbour_of_1, pack("cohdaround", 1, 0, 2, body))
         hub.put(neighbour_of_1, pack("cohdaround", 1, 0, 3, {"latest": 0, "message": None}))  # spoofed sender
+        hub.put(neighbour_of_1, pack("cohdaround", 1, 9, 2, {"latest": 0, "message": None}))  # a step ahead
 
     expected = run_cohda(*problem, members, seed=2)
     steppers, reports = await _cohda_round(members, [members[:2], members[2:]], problem, 2, hostile)
     assert [steppers[m].selected for m in members] == expected.selection
     drops = total_drops(reports)
     assert drops.get("invalid-body", 0) >= 3 and drops.get("sender-mismatch", 0) >= 1
+    assert drops.get("protocol", 0) >= 1  # (the step ahead, at agent 1: the later bus subscribes after it)
+
+
+def test_a_message_naming_strangers_twice_or_a_plan_the_agent_lacks_is_refused():
+    from swarmsense.agents.cohda import Best, Message, Publication, StepError
+
+    members = [1, 2, 3, 4, 5]
+    problem = random_problem(len(members), plans=4, dim=6, seed=1)
+    hosted = dict(zip(members, zip(problem[0], problem[1], strict=True), strict=True))
+    [one] = cohda_steppers(members, {1: hosted[1]}, problem[2], seed=2)
+    sender = one.cohda.neighbours[0]
+    one.start()
+    for selection in (((sender, 0), (sender, 1)), ((1, 99),), ((77, 0),)):
+        forged = Message(sender, (), Best(selection, (0.0, 0.0), sender))
+        with pytest.raises(StepError):
+            one.receive(Publication(0, sender, forged, 0))
+    with pytest.raises(StepError, match="ahead"):
+        one.receive(Publication(2, sender, None, 0))
+    honest = Message(sender, (), Best(((1, 3), (sender, 0)), (1.0, 2.0), sender))
+    assert one.receive(Publication(0, sender, honest, 0)) == []  # (taken: it waits for its other neighbours)
+    with pytest.raises(StepError, match="second"):
+        one.receive(Publication(0, sender, None, 0))
 
 
 def test_a_round_too_large_for_one_message_is_refused_at_once():
