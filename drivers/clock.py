@@ -237,17 +237,21 @@ class SharedClock(Clock):
             raise ValueError(f"time factor must be positive, not {factor}")
         size = _SLOTS_AT + slots * _SLOT.size
         path.parent.mkdir(parents=True, exist_ok=True)
-        with path.open("wb") as f:
-            f.write(b"\0" * size)
+        now = time.monotonic()
+        grace = min(GRACE_S, GRACE_DRONE_S / factor)
+        first = bytearray(size)
+        _HEADER.pack_into(first, 0, _MAGIC, _VERSION, 0, factor, 0.0, slots, os.getpid())
+        _COPY.pack_into(first, _ANCHORS_AT, 0, now, 0.0, now + grace, now, 0.0, now + grace)
+        # Whole before it has its name: a reader that finds the file finds a clock (one attaching
+        # while the file was zero-filled, then packed, was refused: "not a swarmsense clock").
+        partial = path.with_name(f".{path.name}.{os.getpid()}")
+        partial.write_bytes(first)
+        os.replace(partial, path)
         fd = os.open(path, os.O_RDWR)
         try:
             mm = mmap.mmap(fd, size)
         finally:
             os.close(fd)
-        now = time.monotonic()
-        grace = min(GRACE_S, GRACE_DRONE_S / factor)
-        _HEADER.pack_into(mm, 0, _MAGIC, _VERSION, 0, factor, 0.0, slots, os.getpid())
-        _COPY.pack_into(mm, _ANCHORS_AT, 0, now, 0.0, now + grace, now, 0.0, now + grace)
         clock = cls(path, mm, None, owner=True)
         clock._now_anchor = _Anchor(now, 0.0, now + grace)
         clock._before = clock._now_anchor
