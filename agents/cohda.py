@@ -197,6 +197,8 @@ class CohdaStepper:
             raise StepError(
                 f"agent {self.agent}: step {publication.step} is ahead of any neighbour (now at {self.step})"
             )
+        if publication.latest > publication.step:  # (a later busy step would keep every agent going)
+            raise StepError(f"agent {self.agent}: step {publication.step} says step {publication.latest} was busy")
         if publication.message is not None:
             self._check(publication.message)
         waiting = self._heard.setdefault(publication.step, {})

@@ -96,6 +96,8 @@ def test_a_message_naming_strangers_twice_or_a_plan_the_agent_lacks_is_refused()
             one.receive(Publication(0, sender, forged, 0))
     with pytest.raises(StepError, match="ahead"):
         one.receive(Publication(2, sender, None, 0))
+    with pytest.raises(StepError, match="says step 5 was busy"):
+        one.receive(Publication(0, sender, None, 5))
     honest = Message(sender, (), Best(((1, 3), (sender, 0)), (1.0, 2.0), sender))
     assert one.receive(Publication(0, sender, honest, 0)) == []  # (taken: it waits for its other neighbours)
     with pytest.raises(StepError, match="second"):

@@ -46,7 +46,7 @@ def cmd_demo(args: argparse.Namespace, console: Console) -> int:
     mission = load_mission(path)
     out = Path(args.out)
     speed = time_factor(args, mission)
-    first = f"{mesh_method(args, mission)}, the EPOS family" if args.method else "beta 0"
+    first = mesh_method(args, mission) if args.method else "beta 0"
     console.print(
         f"[bold]The paper's mission[/bold] ({path.name}): 10 agents plan over Zenoh, then fly "
         f"10 emulated Tello EDUs one trip at a time, time x{speed:g}; coordinated ({first}), then greedy (beta 1)"

@@ -53,7 +53,6 @@ if TYPE_CHECKING:  # (the flight's modules are imported by an agent that flies, 
     from swarmsense.mission.swarm.flying_phase import Hangar
     from swarmsense.mission.swarm.monitor import MissionMonitor
 
-if TYPE_CHECKING:
     Chooser = EposAgent | CohdaStepper
     """A hosted agent of a round, of either protocol: its ``agent``, ``selected`` plan and ``iteration``."""
 
@@ -488,14 +487,16 @@ class AgentProcess:
     def _cohda_records(self, steppers: list[CohdaStepper], params: EposParams) -> None:
         """COHDA's choice as one iteration (t = 0), as ``plan --method cohda`` logs it: each agent's
         plan and local cost, and at the root the swarm's response (every plan, as COHDA's messages
-        carried them, summed in member order: the in-process run's sum)."""
+        carried them, summed in member order: the in-process run's sum). A root whose knowledge
+        is not its best selection (COHDA cut off at its step bound) writes no response: the run
+        folder then sums the members' own plans and says so."""
         assert self.cost is not None
         for stepper in steppers:
             scores = local_costs(params.local_cost, self.hosted[stepper.agent][1])
             fields: dict[str, Any] = {"run": self.run_id, "t": 0, "selected": stepper.selected,
                                       "local_cost": float(scores[stepper.selected]), "steps": stepper.step}  # fmt: skip
-            known = stepper.cohda.known
-            if stepper.agent == self.root and set(known) >= set(self.members):
+            known, best = stepper.cohda.known, dict(stepper.cohda.best.selection if stepper.cohda.best else ())
+            if stepper.agent == self.root and all(m in known and known[m].plan == best.get(m) for m in self.members):
                 response = np.zeros(self.target.size)
                 for member in self.members:
                     response = response + known[member].hover
