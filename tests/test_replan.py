@@ -137,12 +137,19 @@ def test_a_silent_drone_under_cohda_is_re_planned_around_by_cohda_over_the_mesh(
     out = tmp_path / "run"
     done = _launch(PAPER, out, "drone-silent:2:40", method="cohda")
     assert done.returncode == 4, done.stderr[-2000:]
-    document = _rounds_and_coverage(out)
-    assert document["choice"]["method"] == "cohda" and document["failed_drones"] == [2]
-    for drone in (1, 10):  # (each agent's record of each round: COHDA's one row, and the step it stopped at)
+    document = json.loads((out / "results.json").read_text())
+    # COHDA's second-round plans may use a battery's budget to the full: a drone then landing at its
+    # reserve starts a third round (seen in a CI rehearsal), as under EPOS in the battery-sag test.
+    rounds = document["rounds"]
+    assert all(r["completed"] for r in rounds) and len(rounds) >= 2
+    assert "drone 2 failed" in rounds[1]["reason"] and 2 not in rounds[1]["members"]
+    assert document["choice"]["method"] == "cohda" and 2 in document["failed_drones"]
+    assert document["final_inefficiency"] <= 0.10
+    for drone in (1, 10):  # (each agent's record of each round it was in: COHDA's one row, and its last step)
         records = read_records(out / "agents" / f"agent-{drone}" / "records.jsonl")
         rows = [r for r in records if r["event"] == "iteration"]
-        assert [r["run"] for r in rows] == [1, 2] and all(r["t"] == 0 and r["steps"] > 1 for r in rows)
+        assert [r["run"] for r in rows] == [r["run"] for r in rounds if drone in r["members"]]
+        assert all(r["t"] == 0 and r["steps"] > 1 for r in rows)
 
 
 def test_a_battery_sag_lands_the_drone_at_its_reserve_and_the_others_cover_the_rest(tmp_path):
