@@ -220,7 +220,11 @@ def test_an_operator_replan_with_new_requirements_changes_where_the_drones_go(tm
                 launch.kill()
     assert launch.returncode == 0, stderr[-2000:]
     document = json.loads((out / "results.json").read_text())
-    assert [r["reason"] for r in document["rounds"]] == ["initial", "operator replan with new requirements"]
+    reasons = [r["reason"] for r in document["rounds"]]
+    assert reasons[:2] == ["initial", "operator replan with new requirements"]
+    # A drone's second trip may end at its battery reserve (drone 1's, in a CI rehearsal: 52 % -> 15 %
+    # at one run, 56 % -> 13 % at the next, ~2 kJ of it holding in the air), and a round follows it.
+    assert all("landed at its battery reserve" in reason for reason in reasons[2:]), reasons
     second = set().union(*(_cells_sensed_by(out, d, 2) for d in range(1, 11)))
     assert second & {1, 2, 3} and not second & {8, 9, 10, 11}
     # Nobody left: no lease to wait for, the held drones hover for the EPOS round alone.
