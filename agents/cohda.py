@@ -16,9 +16,9 @@ The objective is the swarm's shortfall (``sum max(0, target - sensed)``: the pap
 inefficiency, unnormalised), then energy: sensing first, then the least energy for it.
 
 ``CohdaStepper`` runs an agent in synchronous steps (COHDA's own evaluation model): at step ``s``
-an agent sends its neighbours the messages it made at ``s`` (possibly none) and waits for theirs
-of step ``s`` before it makes those of ``s + 1``. Whatever the network reorders, each agent reads
-the same messages in the same order (by sender, then as made), so the mesh gives the selections
+an agent sends its neighbours the one message it made at ``s`` (or none) and waits for theirs of
+step ``s`` before it makes its own of ``s + 1``. Whatever the network reorders, each agent reads
+the same messages in the same order (by sender), so the mesh gives the selections
 of the one-process run (``run_cohda``) exactly. Each publication also carries the latest step at
 which the sender knows anyone had something to say; once that is more than the graph's diameter
 steps old, every agent knows the swarm fell silent, and all of them stop at the same step.
