@@ -42,9 +42,14 @@ from swarmsense.agents.wire import WireError, down_body, parse_down, parse_up, u
 from swarmsense.transport.bridge import Inbox, Mesh
 from swarmsense.transport.envelope import Envelope, EnvelopeError, decode, pack
 from swarmsense.transport.keys import KeySpace, agent_of
-from swarmsense.transport.membership import Membership
+from swarmsense.transport.membership import CONFIRM_S, Membership
 
 IterationHook = Callable[[EposAgent, IterationRecord], None]
+
+AUDIT_S = 1.0
+"""Real seconds of silence mid-round after which the bus asks the mesh which members are alive
+(and again after each as long): a departure whose liveliness event it never got is found so,
+``CONFIRM_S`` after the first answer that lacks the member, well inside the step timeout."""
 
 
 class RoundFailed(RuntimeError):
@@ -94,6 +99,8 @@ class BusReport:
     """Members whose token vanished and came back within the confirmation (not departures)."""
     resent: int = 0
     """Messages sent once more after such a return (the receivers keep the first copy)."""
+    unheard: int = 0
+    """Members found gone by asking the mesh after a silence: their token's vanishing never came."""
 
     @property
     def epos_seconds(self) -> float:
@@ -145,6 +152,8 @@ class MeshBus:
         self._last_sent: dict[int, tuple[zenoh.Publisher, bytes]] = {}
         """Per hosted agent, its last message and the publisher it went on (sent again after a return)."""
         self._joining = True
+        self._absent: dict[int, float] = {}
+        """Members an audit found without a token: monotonic time of the first answer that lacked them."""
         self._alive_prefix = keys.alive_all[:-1]
         self._done_prefix = keys.done_all(config.run)[:-1]
 
@@ -319,14 +328,18 @@ class MeshBus:
         timeout = self.config.step_timeout
         clock = time.perf_counter
         report = self.report
-        last = time.monotonic()
+        last = audited = time.monotonic()
         while not self._finished():
-            item = await self._next(inbox, last + timeout - time.monotonic())
+            item = await self._next(inbox, min(last + timeout, audited + AUDIT_S) - time.monotonic())
             if item is None:
-                if time.monotonic() - last < timeout:
-                    continue  # woke up for a suspect's confirmation, which it passed
-                raise RoundFailed(f"run {self.config.run}: no message for {timeout:g} s; {self._waiting_for()}")
-            last = time.monotonic()
+                now = time.monotonic()
+                if now - last >= timeout:
+                    raise RoundFailed(f"run {self.config.run}: no message for {timeout:g} s; {self._waiting_for()}")
+                if now - audited >= AUDIT_S:
+                    audited = now
+                    await self._audit()
+                continue  # (or woke up for a suspect's confirmation, which it passed)
+            last = audited = time.monotonic()
             started = clock()
             self._handle(*item)
             report.busy_s += clock() - started
@@ -437,6 +450,31 @@ class MeshBus:
             publisher.put(payload)
             self.report.resent += 1
             self._count_sent(payload)
+
+    async def _audit(self) -> None:
+        """After a silence, compare the members this bus counts present with the mesh's answer.
+
+        A liveliness event can be missed: in a CI run, nine agents of a re-planning round
+        confirmed a member's exit, and the tenth went on counting it present and stalled until the
+        step timeout, too late for the survivors' next round (how its event was lost is not
+        known). A member absent from two answers ``CONFIRM_S`` apart is taken to have vanished at
+        the first (``_confirm`` then ends the round naming it); one answer alone could miss a token
+        whose links are reopening.
+        """
+        tokens = await self.mesh.live_tokens(self.keys.alive_all, AUDIT_S / 2)
+        if tokens is None:
+            return
+        live = {agent_of(key) for key in tokens}
+        now = time.monotonic()
+        for agent in sorted(self.alive.present - set(self.agents)):
+            if agent in live or agent in self.done.seen:
+                self._absent.pop(agent, None)
+                continue
+            first = self._absent.setdefault(agent, now)
+            if now - first >= CONFIRM_S:
+                self.alive.update(self.keys.alive(agent), False)
+                self.alive.suspects[agent] = first
+                self.report.unheard += 1
 
     def _waiting_for(self) -> str:
         parts = []

@@ -62,6 +62,7 @@ def make_buses(
     params: EposParams,
     keys,
     config: RoundConfig,
+    bus: type[MeshBus] = MeshBus,
 ) -> tuple[list[MeshBus], object]:
     sets, scores, target = problem
     index = {m: k for k, m in enumerate(sorted(members))}
@@ -70,7 +71,7 @@ def make_buses(
     for mesh, group in zip(meshes, groups, strict=True):
         hosted = {m: (sets[index[m]], scores[index[m]]) for m in group}
         agents, cost = build_hosted_agents(members, hosted, params, target)
-        buses.append(MeshBus(mesh, keys, agents, members, config))
+        buses.append(bus(mesh, keys, agents, members, config))
     return buses, cost
 
 

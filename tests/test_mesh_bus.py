@@ -13,12 +13,13 @@ from hypothesis import strategies as st
 from meshkit import close_all, make_buses, mesh_result, open_hub, open_peer, random_problem, total_drops
 from test_transport import msgpack_values
 
-from swarmsense.agents.mesh_bus import MeshBus, RoundConfig, RoundFailed
+from swarmsense.agents.mesh_bus import AUDIT_S, MeshBus, RoundConfig, RoundFailed
 from swarmsense.agents.params import EposParams
 from swarmsense.agents.run import build_hosted_agents, run_epos
 from swarmsense.agents.tree import build_tree
 from swarmsense.transport.envelope import pack
-from swarmsense.transport.keys import KeySpace
+from swarmsense.transport.keys import KeySpace, agent_of
+from swarmsense.transport.membership import CONFIRM_S
 
 PARAMS = EposParams(num_iterations=12, global_cost="RSS", scaling="UNIT-LENGTH", local_cost="DISC")
 
@@ -224,6 +225,18 @@ async def test_a_member_that_never_joins_ends_the_round_naming_it():
         await close_all([mesh, hub])
 
 
+async def _member_2_leaves_under_way(buses, meshes) -> list[asyncio.Task]:
+    """Run the round of agents 1, 2 and 3 (one a session) and close agent 2's once it is well under way."""
+    tasks = [asyncio.create_task(b.run()) for b in buses]
+    for _ in range(500):  # bounded: until the round is well under way
+        if len(buses[0].agents[1].history) > 20:
+            break
+        await asyncio.sleep(0.01)
+    tasks[1].cancel()
+    await meshes[1].close()
+    return tasks
+
+
 async def test_a_member_that_leaves_mid_round_ends_it_on_the_others():
     hub, endpoints = await open_hub()
     meshes = [await open_peer(endpoints) for _ in range(3)]
@@ -232,18 +245,43 @@ async def test_a_member_that_leaves_mid_round_ends_it_on_the_others():
         buses, _ = make_buses(
             meshes, [[1], [2], [3]], [1, 2, 3], random_problem(3), params, KeySpace("leave"), RoundConfig()
         )
-        tasks = [asyncio.create_task(b.run()) for b in buses]
-        for _ in range(500):  # bounded: until the round is well under way
-            if len(buses[0].agents[1].history) > 20:
-                break
-            await asyncio.sleep(0.01)
-        tasks[1].cancel()
-        await meshes[1].close()
+        tasks = await _member_2_leaves_under_way(buses, meshes)
         started = asyncio.get_running_loop().time()
         for task in (tasks[0], tasks[2]):
             with pytest.raises(RoundFailed, match="member 2 left the mesh mid-round"):
                 await asyncio.wait_for(task, 5.0)
         assert asyncio.get_running_loop().time() - started < 5.0
+    finally:
+        await close_all([*meshes, hub])
+
+
+class _DeafToTwo(MeshBus):
+    """A bus that never hears member 2's token vanish: the liveliness event lost on the way."""
+
+    def _liveliness(self, key: str, present: bool) -> None:
+        if present or agent_of(key) != 2 or not key.startswith(self._alive_prefix):
+            super()._liveliness(key, present)
+
+
+@pytest.mark.slow  # (a few seconds of real confirmation time)
+async def test_a_departure_whose_event_was_lost_is_found_by_asking_the_mesh_before_the_step_timeout():
+    hub, endpoints = await open_hub()
+    meshes = [await open_peer(endpoints) for _ in range(3)]
+    params = EposParams(num_iterations=100_000, global_cost="RSS", scaling="UNIT-LENGTH", local_cost="DISC")
+    try:
+        keys, config = KeySpace("deaf"), RoundConfig(step_timeout=8.0)
+        problem = random_problem(3)
+        deaf, _ = make_buses(meshes[:1], [[1]], [1, 2, 3], problem, params, keys, config, bus=_DeafToTwo)
+        others, _ = make_buses(meshes[1:], [[2], [3]], [1, 2, 3], problem, params, keys, config)
+        tasks = await _member_2_leaves_under_way([*deaf, *others], meshes)
+        started = asyncio.get_running_loop().time()
+        with pytest.raises(RoundFailed, match="member 2 left the mesh mid-round"):
+            await asyncio.wait_for(tasks[0], 8.0)
+        waited = asyncio.get_running_loop().time() - started
+        assert CONFIRM_S <= waited < AUDIT_S + CONFIRM_S + 1.0 < config.step_timeout, waited
+        assert deaf[0].report.unheard == 1 and 2 not in deaf[0].alive.present
+        with pytest.raises(RoundFailed, match="member 2 left"):  # (the member that heard it, as ever)
+            await asyncio.wait_for(tasks[2], 5.0)
     finally:
         await close_all([*meshes, hub])
 

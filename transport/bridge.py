@@ -209,6 +209,24 @@ class Mesh:
         """A one-off put (telemetry, tests); EPOS traffic uses declared publishers."""
         self.session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
 
+    async def live_tokens(self, key_expr: str, timeout: float = 1.0) -> set[str] | None:
+        """The liveliness tokens on ``key_expr`` now, by a query; None if it did not answer in time.
+
+        A query, not a subscriber: declaring a liveliness subscriber with history makes Zenoh
+        replay the known tokens to every liveliness subscriber of the session
+        (eclipse-zenoh/zenoh#2071), which a watch must not be fed. Peers answer it from their
+        own token table, in well under a millisecond.
+        """
+
+        def query() -> set[str]:
+            replies = self.session.liveliness().get(key_expr, timeout=timeout)
+            return {str(reply.ok.key_expr) for reply in replies if reply.ok is not None}
+
+        try:
+            return await in_daemon_thread(query, timeout + 0.5)
+        except Exception:  # (a timeout, or a session closing under it): no snapshot this time
+            return None
+
     async def wait_matching(self, publishers: Iterable[zenoh.Publisher], timeout: float) -> list[str]:
         """Wait until every publisher has a matching subscriber; returns the keys still unmatched."""
         waiting = list(publishers)

@@ -662,6 +662,7 @@ def _report_fields(report: BusReport) -> dict[str, Any]:
         "drop_examples": report.drop_examples,
         "returned": report.returned,
         "resent": report.resent,
+        "unheard": report.unheard,
     }
 
 
