@@ -105,6 +105,10 @@ def cmd_methods(args: argparse.Namespace, console: Console) -> int:
     return 0
 
 
+EXAMPLES = ("paper", "charging")
+"""The missions ``init --example`` writes (``examples/<name>.toml``, shipped in the package)."""
+
+
 def cmd_init(args: argparse.Namespace, console: Console) -> int:
     """Write the annotated paper mission to start from; an existing file is kept unless ``--force``."""
     from swarmsense.mission.model.mission_file import MissionError, load_mission
@@ -114,6 +118,8 @@ def cmd_init(args: argparse.Namespace, console: Console) -> int:
         raise UsageError(f"{target} exists; give --force to overwrite it")
     if target.suffix != ".toml":
         raise UsageError(f"{target}: a mission file ends in .toml")
+    if args.drones is not None and args.example != "paper":
+        raise UsageError("--example: --drones writes a paper mission scaled up; give one or the other")
     if args.drones is not None:
         from swarmsense.mission.model.scaled import scaled_mission
 
@@ -126,7 +132,7 @@ def cmd_init(args: argparse.Namespace, console: Console) -> int:
         except ValueError as exc:
             raise UsageError(str(exc)) from None
     else:
-        text = example_mission("paper.toml").read_text(encoding="utf-8")
+        text = example_mission(f"{args.example}.toml").read_text(encoding="utf-8")
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
         target.write_text(text, encoding="utf-8")
@@ -142,6 +148,9 @@ def cmd_init(args: argparse.Namespace, console: Console) -> int:
             f"{mission.execution.max_airborne} in the air at once. Next: swarmsense launch {target} --speed 50",
             highlight=False,
         )
+        return 0
+    if args.example != "paper":
+        console.print(f"wrote {target}: the {args.example} example, annotated. Next: swarmsense plan {target}")
         return 0
     console.print(
         f"wrote {target}: the paper's mission, every table explained. Next: swarmsense plan {target} "
@@ -279,6 +288,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     init.add_argument(
         "--max-airborne", type=int, default=1, metavar="K", help="with --drones: drones in the air at once (1)"
     )
+    init.add_argument(
+        "--example", choices=EXAMPLES, default="paper",
+        help="which shipped mission: paper (default) or charging (3 slots, 2 stations: plans over time)",
+    )  # fmt: skip
     init.set_defaults(handler=cmd_init)
 
     report = sub.add_parser("report", help="regenerate a run folder's report/ from its records (no mesh, no drones)")

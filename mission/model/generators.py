@@ -46,7 +46,12 @@ def draw_plans(
     mission: Mission, drone: int, seed: int | None = None, hover_seconds: float | None = None,
     left: Leftover | None = None,
 ) -> list[Plan]:  # fmt: skip
-    """Drone ``drone``'s plans from the mission's generator (the default looks at no entry point)."""
+    """Drone ``drone``'s plans from the mission's generator (the default looks at no entry point);
+    over a mission's slots, its sorties (``model.sorties``: the tours are the paper's)."""
+    if mission.mission.slot_count > 1 and left is None:
+        from swarmsense.mission.model.sorties import sortie_plans
+
+        return list(sortie_plans(mission, drone, seed))
     name = mission.plans.generator
     if name == DEFAULT:
         return generate_plans(mission, drone, seed, hover_seconds, left)

@@ -31,6 +31,24 @@ class MissionError(ValueError):
     """A mission file that cannot be used; ``str()`` is the one-line message for the user."""
 
 
+MAX_SLOTS = 48
+"""Slots of a mission at most (a plan's vector is slots x cells long)."""
+
+TELLO_FULL_CHARGE_S = 5400.0
+"""Time to charge an empty Tello battery full: about 90 min, as DJI gives it for its Tello Battery
+Charging Hub (the figure is quoted from DJI's product listing; not measured here). A station's
+default charging power is the pack's energy over this: 2.79 W for the 1100 mAh, 3.8 V pack."""
+
+
+def _rows(values: list[float] | list[list[float]] | None) -> list[list[float]]:
+    """Requirements as one list per slot: a plain list is a single slot's."""
+    if not values:
+        return []
+    if isinstance(values[0], list):
+        return [list(row) for row in values]
+    return [list(values)]
+
+
 class _Section(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_default=True)
 
@@ -38,6 +56,16 @@ class _Section(BaseModel):
 class MissionInfo(_Section):
     id: str = Field(pattern=r"^[A-Za-z0-9_\-]+$", min_length=1, max_length=64)
     """Also the mesh key-space prefix (``swarmsense/<id>``), hence the restricted alphabet."""
+    slots: int | None = Field(default=None, ge=1, le=MAX_SLOTS)
+    """Time slots of the mission (``model.sorties``): a drone flies at most one sortie in each, and
+    may charge at a station between them. Unset: one slot, today's one-sortie mission."""
+    slot_s: float | None = Field(default=None, gt=0, le=86400)
+    """Drone seconds per slot (required with ``slots`` > 1): slot k begins k x ``slot_s`` after the
+    mission's start, and a sortie and the charge after it fit in it."""
+
+    @property
+    def slot_count(self) -> int:
+        return self.slots or 1
 
 
 class MapPad(_Section):
@@ -55,7 +83,11 @@ class MapSpec(_Section):
     cols: int = Field(ge=1, le=64)
     sensing_height_cm: float = Field(default=40.0, gt=0)
     base_cell: int = 0
-    requirements: list[float] | None = None
+    requirements: list[float] | list[list[float]] | None = None
+    """Hover seconds per cell (cell id = row x cols + col); with ``mission.slots``, one list per slot."""
+    requirements_file: str | None = None
+    """A CSV ``slot,cell,seconds`` (a header line, then one row per cell and slot that needs sensing;
+    the rest need none), relative to the mission file: the requirements of a mission over slots."""
     density_file: str | None = None
     total_seconds: float | None = Field(default=None, gt=0)
     image: str | None = None
@@ -66,12 +98,18 @@ class MapSpec(_Section):
 
     @field_validator("requirements")
     @classmethod
-    def _non_negative(cls, values: list[float] | None) -> list[float] | None:
-        if values is not None:
-            for index, value in enumerate(values):
+    def _non_negative(cls, values: list[float] | list[list[float]] | None) -> list[float] | list[list[float]] | None:
+        rows = _rows(values)
+        for slot, row in enumerate(rows):
+            for index, value in enumerate(row):
                 if not math.isfinite(value) or value < 0:
-                    raise ValueError(f"requirement of cell {index} must be a finite number >= 0, got {value}")
+                    where = f"of cell {index}" if len(rows) == 1 else f"of slot {slot}, cell {index}"
+                    raise ValueError(f"requirement {where} must be a finite number >= 0, got {value}")
         return values
+
+    def requirement_rows(self) -> list[list[float]]:
+        """``requirements`` as one list per slot (a single list is one slot's)."""
+        return _rows(self.requirements)
 
     @model_validator(mode="after")
     def _consistent(self) -> MapSpec:
@@ -80,19 +118,23 @@ class MapSpec(_Section):
             raise ValueError(
                 f"base_cell: {self.base_cell} is outside the {self.rows} x {self.cols} grid (0..{cells - 1})"
             )
-        if (self.requirements is None) == (self.density_file is None):
+        given = [self.requirements is not None, self.requirements_file is not None, self.density_file is not None]
+        if sum(given) != 1:
             raise ValueError(
-                "requirements: give either 'requirements' (a list) or 'density_file' (with 'total_seconds')"
+                "requirements: give one of 'requirements' (a list, or one per slot), 'requirements_file' "
+                "(a CSV slot,cell,seconds) or 'density_file' (with 'total_seconds')"
             )
         if self.requirements is not None:
-            if len(self.requirements) != cells:
-                raise ValueError(
-                    f"requirements: {len(self.requirements)} values for a "
-                    f"{self.rows} x {self.cols} grid ({cells} cells)"
-                )
-            if sum(self.requirements) <= 0:
+            rows = self.requirement_rows()
+            for slot, row in enumerate(rows):
+                if len(row) != cells:
+                    where = "" if len(rows) == 1 else f"slot {slot} has "
+                    raise ValueError(
+                        f"requirements: {where}{len(row)} values for a {self.rows} x {self.cols} grid ({cells} cells)"
+                    )
+            if sum(map(sum, rows)) <= 0:
                 raise ValueError("requirements: at least one cell must require sensing")
-        elif self.total_seconds is None:
+        elif self.density_file is not None and self.total_seconds is None:
             raise ValueError("total_seconds: required with density_file (equation 1: t(n) = f(n) / sum f * T)")
         ids = [p.id for p in self.pads]
         if len(set(ids)) != len(ids):
@@ -274,6 +316,27 @@ class EmulatorSpec(_Section):
     """Seeds every emulated drone's imperfections (each drone its own stream): a run is repeated by it."""
 
 
+class StationSpec(_Section):
+    """A charging station on the floor: ``[[stations]]``. A drone lands on it after a sortie, charges
+    (or has its battery swapped) and flies back to its pad before its next slot begins."""
+
+    pad_cm: tuple[float, float]
+    """Where it stands, in the map frame (as a drone's ``pad_cm``), inside the geofence."""
+    capacity: int = Field(default=1, ge=1, le=16)
+    """Drones it charges at once."""
+    charge_w: float | None = Field(default=None, gt=0, le=1000)
+    """Charging power into the pack (W); default: a Tello battery's full charge in
+    ``TELLO_FULL_CHARGE_S``. Charging is modelled as linear (a real pack slows near full)."""
+    swap_s: float | None = Field(default=None, gt=0, le=86400)
+    """Instead of charging: a full battery swapped in, taking this many drone seconds."""
+
+    @model_validator(mode="after")
+    def _one_model(self) -> StationSpec:
+        if self.charge_w is not None and self.swap_s is not None:
+            raise ValueError("swap_s: give either charge_w (charging) or swap_s (a battery swap), not both")
+        return self
+
+
 class FleetSpec(_Section):
     driver: Literal["emulator", "tello", "none"] = "emulator"
     drones: list[DroneEntry] = Field(min_length=1)
@@ -426,14 +489,16 @@ class Mission(_Section):
     choice: ChoiceSpec = ChoiceSpec()
     fleet: FleetSpec
     execution: ExecutionSpec = ExecutionSpec()
+    stations: list[StationSpec] = Field(default_factory=list)
     source_dir: str = Field(default=".", exclude=True)
     pads_laid_out: list[int] = Field(default_factory=list, exclude=True)
     """The drones whose pads were laid out by default (say so to the user)."""
 
     @model_validator(mode="after")
     def _feasible(self) -> Mission:
+        self._slots_consistent()
         if self.map.requirements is not None:
-            wanted = sum(1 for r in self.map.requirements if r > 0)
+            wanted = max(sum(1 for r in row if r > 0) for row in self.map.requirement_rows())
             if self.plans.min_cells > wanted:
                 raise ValueError(
                     f"plans.min_cells: {self.plans.min_cells} cells per plan, but only {wanted} cells require sensing"
@@ -448,6 +513,7 @@ class Mission(_Section):
                 )
         margin = self.execution.geofence_margin_cm
         self._lay_out_pads()
+        self._stations_apart()
         for entry in self.fleet.drones:
             if entry.pad_cm is not None:
                 x, y = entry.pad_cm
@@ -465,6 +531,53 @@ class Mission(_Section):
             )
         return self
 
+    def _slots_consistent(self) -> None:
+        """Slots, their requirements and the stations agree (each message names its field)."""
+        slots, info = self.mission.slot_count, self.mission
+        if slots > 1 and info.slot_s is None:
+            raise ValueError(f"mission.slot_s: a mission of {slots} slots needs the drone seconds of each slot")
+        given = self.map.requirements
+        nested = bool(given) and isinstance(given[0], list)  # type: ignore[index]
+        if given is not None and slots == 1 and nested and len(given) != 1:
+            raise ValueError(f"map.requirements: {len(given)} lists (one per slot) but mission.slots is not set")
+        if given is not None and slots > 1 and (not nested or len(given) != slots):
+            count = f"{len(given)} lists" if nested else "one list of cells"
+            raise ValueError(f"map.requirements: {count} for {slots} slots: give one list per slot")
+        if self.map.requirements_file is not None and slots == 1:
+            raise ValueError("map.requirements_file: a CSV of slot,cell,seconds needs mission.slots")
+        if self.stations and slots == 1:
+            raise ValueError("stations: a mission of one slot has no time to charge in (set mission.slots)")
+        margin = self.execution.geofence_margin_cm
+        width, height = self.map.width_cm, self.map.height_cm
+        for index, station in enumerate(self.stations):
+            x, y = station.pad_cm
+            if not (-margin <= x <= width + margin and -margin <= y <= height + margin):
+                raise ValueError(
+                    f"stations[{index}].pad_cm: ({x:g}, {y:g}) cm is outside the geofence "
+                    f"(the map {width:g} x {height:g} cm plus {margin:g} cm)"
+                )
+
+    def _stations_apart(self) -> None:
+        """Stations keep the separation from each other and from the drones' own pads."""
+        separation = self.execution.separation_cm
+        pads = [(f"drone {e.id}'s pad", e.pad_cm) for e in self.fleet.drones if e.pad_cm is not None]
+        for index, station in enumerate(self.stations):
+            for name, point in pads + [(f"station {k}", s.pad_cm) for k, s in enumerate(self.stations[:index])]:
+                if math.dist(station.pad_cm, point) < separation:
+                    raise ValueError(
+                        f"stations[{index}].pad_cm: {math.dist(station.pad_cm, point):.1f} cm from {name}, closer "
+                        f"than execution.separation_cm ({separation:g} cm)"
+                    )
+
+    def slot_requirements(self) -> list[list[float]]:
+        """Hover seconds required per slot and cell: one list per slot (one slot: ``requirements()``)."""
+        slots = self.mission.slot_count
+        if self.map.requirements_file is not None:
+            return _slot_csv(Path(self.source_dir) / self.map.requirements_file, slots, self.map.cells)
+        if self.map.requirements is not None:
+            return self.map.requirement_rows()
+        return [self._density_seconds()] * slots  # (a density grid: the same seconds in every slot)
+
     def power_of(self, drone: int | None) -> PowerModel:
         """Drone ``drone``'s power figures: its calibrated ``power`` where it has one, else the model's."""
         model = power_model(self.drone)
@@ -475,9 +588,15 @@ class Mission(_Section):
         return PowerModel(own.hover_w, own.maneuver_w, model.ground_speed_mps, own.takeoff_landing_j, own.cell_j)
 
     def requirements(self) -> list[float]:
-        """Hover seconds required per cell: the list, or equation (1) over the density grid."""
+        """Hover seconds required per cell: the list, or equation (1) over the density grid; over
+        slots, every slot's one after the other (slot-major: the vector a plan over time is chosen against)."""
+        if self.mission.slot_count > 1:
+            return [need for row in self.slot_requirements() for need in row]
         if self.map.requirements is not None:
-            return list(self.map.requirements)
+            return self.map.requirement_rows()[0]
+        return self._density_seconds()
+
+    def _density_seconds(self) -> list[float]:
         path = Path(self.source_dir) / str(self.map.density_file)
         try:
             stat = path.stat()
@@ -543,7 +662,11 @@ class Mission(_Section):
         data = self.model_dump(mode="json", exclude_none=True)
         data["map"].pop("density_file", None)
         data["map"].pop("total_seconds", None)
-        data["map"]["requirements"] = self.requirements()
+        data["map"].pop("requirements_file", None)
+        if not data.get("stations"):
+            data.pop("stations", None)  # (a mission file without stations reads as it always did)
+        slots = self.mission.slot_count
+        data["map"]["requirements"] = self.slot_requirements() if slots > 1 else self.requirements()
         return dump_toml(data)
 
 
@@ -552,6 +675,39 @@ def _density_grid(path: Path, rows: int, cols: int, stamp: tuple[int, int]) -> t
     """``read_density_grid``, once per file as it is on disk (``stamp``: its size and mtime): every
     telemetry sample carries the requirements, four times a second per drone."""
     return tuple(read_density_grid(path, rows, cols))
+
+
+def _slot_csv(path: Path, slots: int, cells: int) -> list[list[float]]:
+    """``map.requirements_file``: rows ``slot,cell,seconds`` after a header; what is not listed needs 0."""
+    where = f"map.requirements_file: {path}"
+    if not path.is_file():
+        raise MissionError(f"{where} does not exist")
+    with open(path, encoding="utf-8", newline="") as handle:
+        lines = [row for row in csv.reader(handle) if row and not row[0].lstrip().startswith("#")]
+    if not lines or [c.strip() for c in lines[0]] != ["slot", "cell", "seconds"]:
+        raise MissionError(f"{where}: the first line must be the header slot,cell,seconds")
+    needs = [[0.0] * cells for _ in range(slots)]
+    seen: set[tuple[int, int]] = set()
+    for number, row in enumerate(lines[1:], start=2):
+        if len(row) != 3:
+            raise MissionError(f"{where} line {number}: {len(row)} values, expected slot,cell,seconds")
+        try:
+            slot, cell, seconds = int(row[0]), int(row[1]), float(row[2])
+        except ValueError:
+            raise MissionError(f"{where} line {number}: {','.join(row)!r} is not slot,cell,seconds") from None
+        if not (0 <= slot < slots and 0 <= cell < cells):
+            raise MissionError(
+                f"{where} line {number}: slot {slot}, cell {cell} is outside slots 0..{slots - 1}, cells 0..{cells - 1}"
+            )
+        if not math.isfinite(seconds) or seconds < 0:
+            raise MissionError(f"{where} line {number}: seconds must be a finite number >= 0, got {seconds}")
+        if (slot, cell) in seen:
+            raise MissionError(f"{where} line {number}: slot {slot}, cell {cell} is listed twice")
+        seen.add((slot, cell))
+        needs[slot][cell] = seconds
+    if sum(map(sum, needs)) <= 0:
+        raise MissionError(f"{where}: no cell requires sensing")
+    return needs
 
 
 def read_density_grid(path: Path, rows: int, cols: int) -> list[float]:
@@ -617,7 +773,7 @@ def parse_mission(data: dict[str, Any], source: str = "<mission>", source_dir: s
         more = len(exc.errors()) - 1
         suffix = f" (and {more} more problem{'s' if more > 1 else ''})" if more else ""
         raise MissionError(f"{source}: {describe_error(dict(first))}{suffix}") from None
-    if mission.map.density_file is not None:
+    if mission.map.density_file is not None or mission.map.requirements_file is not None:
         try:
             mission.requirements()
         except MissionError as exc:

@@ -15,8 +15,9 @@ from swarmsense.agents.formats import write_plans, write_target
 from swarmsense.agents.outputs import write_outputs
 from swarmsense.mission.model.collective_plan import PlanningResult
 from swarmsense.mission.model.metrics import inefficiency, rss
-from swarmsense.mission.model.plans import epos_inputs
+from swarmsense.mission.model.plans import Plan, epos_inputs
 from swarmsense.mission.model.power import power_model
+from swarmsense.mission.model.sorties import Sortie, SortiePlan
 
 
 def results_document(result: PlanningResult) -> dict[str, Any]:
@@ -35,7 +36,7 @@ def results_document(result: PlanningResult) -> dict[str, Any]:
         for index, m in enumerate(result.members)
     ]
     run = result.run
-    return {
+    document = {
         "mission": result.mission.mission.id,
         "seed": result.seed,
         "alpha": result.params.alpha,
@@ -59,6 +60,46 @@ def results_document(result: PlanningResult) -> dict[str, Any]:
             "seconds": run.seconds,
         },
     }
+    if result.mission.mission.slot_count > 1:
+        document.update(slot_document(result))
+        for entry in drones:
+            entry["sorties"] = sorties_document(selection[entry["id"]])
+    return document
+
+
+def slot_document(result: PlanningResult) -> dict[str, Any]:
+    """A mission over slots: per slot its requirement, what is planned, its inefficiency and energy;
+    the stations and who lands on them after which slot (planned: ``launch`` does not fly slots yet)."""
+    mission, cells = result.mission, result.mission.map.cells
+    slots = []
+    for slot in range(mission.mission.slot_count):
+        part = slice(slot * cells, (slot + 1) * cells)
+        energy = sum(s.energy_j for plan in result.selection.values() for s in _sorties(plan) if s.slot == slot)
+        slots.append({
+            "slot": slot, "required_s": result.required[part].tolist(), "planned_s": result.planned[part].tolist(),
+            "inefficiency": inefficiency(result.planned[part], result.required[part]), "energy_planned_j": energy,
+        })  # fmt: skip
+    stations = [
+        {"station": k, "pad_cm": list(st.pad_cm), "capacity": st.capacity,
+         "charge_w": st.charge_w, "swap_s": st.swap_s,
+         "landings": [{"slot": s.slot, "drone": d} for d, plan in result.selection.items()
+                      for s in _sorties(plan) if s.station == k]}
+        for k, st in enumerate(mission.stations)
+    ]  # fmt: skip
+    return {"slots": slots, "stations": stations}
+
+
+def sorties_document(plan: Plan) -> list[dict[str, Any]]:
+    return [
+        {"slot": s.slot, "cells": list(s.cells), "takeoff_s": s.takeoff_s, "landing_s": s.landing_s,
+         "energy_planned_j": s.energy_j, "battery_takeoff": s.battery_takeoff, "battery_landing": s.battery_landing,
+         "station": s.station, "charged_to": s.charged_to}
+        for s in _sorties(plan)
+    ]  # fmt: skip
+
+
+def _sorties(plan: Plan) -> tuple[Sortie, ...]:
+    return plan.sorties if isinstance(plan, SortiePlan) else ()
 
 
 def write_run_folder(result: PlanningResult, out: Path, epos_extra: dict[str, Any] | None = None) -> dict[str, Any]:

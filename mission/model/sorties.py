@@ -1,0 +1,248 @@
+"""Plans over time: a drone's sorties over the mission's slots, and the charging between them.
+
+A mission of several slots (``[mission] slots``, ``slot_s``) requires sensing per slot and cell.
+A drone's plan says, for each slot, whether it flies and which cells (a tour drawn as the
+one-slot plans are: ``plans.min_cells`` to ``max_cells`` cells among those its slot requires,
+``plans.hover_seconds`` each), and after which sorties it lands on a station to charge instead of
+on its pad. The plan's vector is the hover seconds per slot and cell, slot after slot, which the
+swarm's choice (EPOS, or any method) matches against the requirements as it does one slot's.
+
+The stations' places are shared out beforehand, so that no choice of plans can put more drones
+on a station than it holds: between slot ``s`` and ``s + 1`` (a *boundary*), the ``P`` places of
+all stations go to ``P`` drones in turn (drone ranks ``s P``, ``s P + 1``, ... modulo the fleet),
+and only a drone holding a place there may plan to charge then. A drone that charges lands its
+slot-``s`` sortie on the station, charges until slot ``s + 1`` begins (or has its battery swapped)
+and takes off from there; its next tour keeps its pad tour's order of cells, with the station
+as the end it leaves from (and, if it charges again, the end it returns to).
+
+Planned as if each sortie takes off when its slot begins (a drone landing later charges less:
+with ``charge_w`` the charge is the power times the time left in the slot; a swap needs
+``swap_s`` of it). Each plan must keep its battery non-negative in usable energy, fit each
+sortie in its slot, and is drawn reproducibly from (seed, drone); ``plans.count`` of them,
+so the choice's input stays as large as a one-slot mission's.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from swarmsense.mission.model.grid import Grid, pad_cm
+from swarmsense.mission.model.mission_file import TELLO_FULL_CHARGE_S, Mission, MissionError, StationSpec
+from swarmsense.mission.model.plans import MAX_DRAWS_PER_PLAN, Plan, agent_rng, make_plan
+
+SHARED_P = 0.5
+"""Chance that a drawn plan's sorties fly the drone's parts of one shared partition (the rest draw
+their cells as one-slot plans do)."""
+PARTITIONS = 4
+"""Shared partitions per slot (each a different cut of the slot's cells into one part per drone):
+few, so that each agent holds several plans of each, and the agents' plans of one match."""
+FLY_P = 0.8
+"""Chance that a drawn plan flies a slot it can (the rest of its slots it stays on the ground)."""
+CHARGE_P = 0.8
+"""Chance that a drawn plan charges at a place it holds, after a sortie that left its battery short of full."""
+
+
+@dataclass(frozen=True)
+class Sortie:
+    """One planned flight in one slot, on the mission clock (drone seconds from its start)."""
+
+    slot: int
+    cells: tuple[int, ...]
+    takeoff_s: float
+    landing_s: float
+    energy_j: float
+    battery_takeoff: float
+    """Battery (% of the pack, as the drone reports it) at takeoff, planned."""
+    battery_landing: float
+    station: int | None
+    """The station (index in ``[[stations]]``) it lands on to charge; None: its own pad."""
+    charged_to: float | None = None
+    """Battery (%) it takes off with next, after the charge; None when it does not charge."""
+
+
+@dataclass(frozen=True)
+class SortiePlan(Plan):
+    """A plan over the slots: ``hover`` is slots x cells long; ``route`` every sortie's cells in order."""
+
+    sorties: tuple[Sortie, ...] = ()
+
+
+def station_places(mission: Mission) -> dict[tuple[int, int], int]:
+    """(drone, slot) -> station: who may charge after its sortie in that slot, and where."""
+    places = [k for k, station in enumerate(mission.stations) for _ in range(station.capacity)]
+    ranks = mission.fleet.ids
+    given: dict[tuple[int, int], int] = {}
+    for slot in range(mission.mission.slot_count - 1):
+        for j, station in enumerate(places[: len(ranks)]):
+            given[ranks[(slot * len(places) + j) % len(ranks)], slot] = station
+    return given
+
+
+def charge_w(station: StationSpec, mission: Mission) -> float:
+    """The station's charging power: its own, or a Tello pack's full charge in ``TELLO_FULL_CHARGE_S``."""
+    return station.charge_w if station.charge_w is not None else mission.drone.battery_energy_j / TELLO_FULL_CHARGE_S
+
+
+def charged_j(station: StationSpec, mission: Mission, battery_j: float, time_s: float) -> float | None:
+    """The usable energy after ``time_s`` on the station (None: a swap that does not fit in it)."""
+    full = mission.drone.usable_energy_j
+    if station.swap_s is not None:
+        return full if station.swap_s <= time_s else None
+    return min(full, battery_j + charge_w(station, mission) * max(0.0, time_s))
+
+
+def _percent(mission: Mission, usable_j: float) -> float:
+    """Usable energy left as the pack's percentage (the unusable share stays in the pack)."""
+    pack = mission.drone.battery_energy_j
+    return 100.0 - 100.0 * (mission.drone.usable_energy_j - usable_j) / pack
+
+
+def _leg_m(a: tuple[float, float], b: tuple[float, float]) -> float:
+    return math.dist(a, b) / 100.0
+
+
+def _sortie_m(mission: Mission, tour: Plan, home: tuple[float, float], start: tuple[float, float],
+              end: tuple[float, float]) -> float:  # fmt: skip
+    """Metres of ``tour``'s cells in its order from ``start`` to ``end`` (the pad tour with its ends moved)."""
+    grid = Grid.of(mission.map)
+    first, last = grid.centre_cm(tour.route[0]), grid.centre_cm(tour.route[-1])
+    inner = tour.distance_m - _leg_m(home, first) - _leg_m(last, home)
+    return inner + _leg_m(start, first) + _leg_m(last, end)
+
+
+def shared_part(mission: Mission, drone: int, slot: int, index: int, seed: int) -> list[int] | None:
+    """Drone ``drone``'s part of the slot's partition ``index``: the slot's cells in sectors around the
+    map's centre (from an angle drawn from the seed), one sector per drone in rank order. Every agent
+    computes the same partitions on its own, so plans from one partition tile the slot between the
+    drones (which the choice can then take together); None when the part's size is outside
+    ``plans.min_cells``..``max_cells``."""
+    candidates = [cell for cell, need in enumerate(mission.slot_requirements()[slot]) if need > 0]
+    ranks = mission.fleet.ids
+    if not candidates:
+        return None
+    grid = Grid.of(mission.map)
+    turn = float(np.random.default_rng(np.random.SeedSequence([seed, slot, index, 0x5107])).random())
+    centre = (mission.map.width_cm / 2, mission.map.height_cm / 2)
+
+    def angle(cell: int) -> float:
+        x, y = grid.centre_cm(cell)
+        return (math.atan2(y - centre[1], x - centre[0]) / (2 * math.pi) - turn) % 1.0
+
+    ordered = sorted(candidates, key=lambda c: (angle(c), c))
+    rank, count = ranks.index(drone), len(ranks)
+    part = sorted(ordered[rank * len(ordered) // count : (rank + 1) * len(ordered) // count])
+    spec = mission.plans
+    return part if spec.min_cells <= len(part) <= spec.max_cells else None
+
+
+class _Drawer:
+    """Draws one drone's plans over the slots: what every draw needs, worked out once."""
+
+    def __init__(self, mission: Mission, drone: int, seed: int) -> None:
+        self.mission, self.drone, self.seed = mission, drone, seed
+        self.power = mission.power_of(drone)
+        self.home = pad_cm(mission, drone)
+        self.slots, self.slot_s = mission.mission.slot_count, float(mission.mission.slot_s or 0.0)
+        self.candidates = [[c for c, need in enumerate(row) if need > 0] for row in mission.slot_requirements()]
+        self.places = station_places(mission)
+        self.parts = {
+            (slot, k): shared_part(mission, drone, slot, k, seed)
+            for slot in range(self.slots)
+            for k in range(PARTITIONS)
+        }
+        self._tours: dict[tuple[int, ...], Plan] = {}
+
+    def tour(self, slot: int, partition: int | None, rng: np.random.Generator) -> Plan | None:
+        """A pad tour over cells the slot requires: the drone's part of shared partition ``partition``,
+        or (None, or a part of a size the plans do not allow) cells drawn as one-slot plans draw them.
+        None when the slot requires no cell."""
+        spec, candidates = self.mission.plans, self.candidates[slot]
+        if not candidates:
+            return None
+        cells = None if partition is None else self.parts[slot, partition]
+        if cells is None:
+            high = min(spec.max_cells, len(candidates))
+            k = int(rng.integers(min(spec.min_cells, high), high + 1))
+            cells = sorted(int(c) for c in rng.choice(candidates, size=k, replace=False))
+        key = tuple(cells)
+        if key not in self._tours:
+            self._tours[key] = make_plan(cells, self.mission, self.power, spec.hover_seconds, pad=self.home)
+        return self._tours[key]
+
+    def draw(self, rng: np.random.Generator) -> SortiePlan | None:
+        """One plan over the slots (a slot whose drawn sortie does not fit is a slot on the ground), or
+        None: no sortie at all, or a drone on a station with no sortie that fits its next slot."""
+        mission = self.mission
+        battery, at = mission.drone.usable_energy_j, None  # (at: the station it stands on, or None: its pad)
+        hover = np.zeros(self.slots * mission.map.cells)
+        sorties: list[Sortie] = []
+        distance = travel = 0.0
+        partition = int(rng.integers(PARTITIONS)) if rng.random() < SHARED_P else None
+        for slot in range(self.slots):
+            tour = self.tour(slot, partition, rng) if at is not None or rng.random() < FLY_P else None
+            flown = None if tour is None else self._sortie(slot, tour, battery, at, rng)
+            if flown is None:
+                if at is not None:
+                    return None  # (its place is the next drone's: it must fly on)
+                continue
+            sortie, length, travel_s, charged = flown
+            sorties.append(sortie)
+            hover[slot * mission.map.cells : (slot + 1) * mission.map.cells] = tour.hover  # type: ignore[union-attr]
+            distance, travel = distance + length, travel + travel_s
+            after = battery - sortie.energy_j
+            battery, at = (after, None) if charged is None else (charged, sortie.station)
+        if not sorties:
+            return None  # (a plan that never flies: "stay" is a re-planning round's option, not a draw)
+        route = tuple(c for sortie in sorties for c in sortie.cells)
+        energy_j = float(sum(sortie.energy_j for sortie in sorties))
+        return SortiePlan(route, hover, distance, travel, float(hover.sum()), energy_j, tuple(sorties))
+
+    def _sortie(
+        self, slot: int, tour: Plan, battery: float, at: int | None, rng: np.random.Generator
+    ) -> tuple[Sortie, float, float, float | None] | None:
+        """The sortie of ``tour`` in ``slot`` from where the drone stands, ending on its station when
+        it holds a place and charges: (sortie, metres, travel s, energy after the charge), or None
+        when it does not fit the battery or the slot."""
+        mission, power = self.mission, self.power
+        station = self.places.get((self.drone, slot))
+        charges = station is not None and rng.random() < CHARGE_P
+        start = self.home if at is None else mission.stations[at].pad_cm
+        end = mission.stations[station].pad_cm if charges and station is not None else self.home
+        length = _sortie_m(mission, tour, self.home, start, end)
+        travel_s = length / power.ground_speed_mps
+        energy = power.energy_j(length, tour.hover_s, len(tour.route))
+        flight_s = travel_s + tour.hover_s
+        if energy > battery or flight_s > self.slot_s:
+            return None
+        after, charged = battery - energy, None
+        if charges and station is not None:
+            charged = charged_j(mission.stations[station], mission, after, self.slot_s - flight_s)
+            if charged is None:
+                return None
+        takeoff = slot * self.slot_s
+        sortie = Sortie(slot, tour.route, takeoff, takeoff + flight_s, energy, _percent(mission, battery),
+                        _percent(mission, after), station if charges else None,
+                        None if charged is None else _percent(mission, charged))  # fmt: skip
+        return sortie, length, travel_s, charged
+
+
+def sortie_plans(mission: Mission, drone: int, seed: int | None = None) -> list[SortiePlan]:
+    """``plans.count`` plans over the slots for ``drone``; ``MissionError`` if too few fit."""
+    spec = mission.plans
+    seed = spec.seed if seed is None else seed
+    rng = agent_rng(seed, drone)
+    drawer = _Drawer(mission, drone, seed)
+    plans: list[SortiePlan] = []
+    for _ in range(MAX_DRAWS_PER_PLAN * spec.count):
+        plan = drawer.draw(rng)
+        if plan is not None:
+            plans.append(plan)
+            if len(plans) == spec.count:
+                return plans
+    raise MissionError(
+        f"mission.slot_s: only {len(plans)} of {spec.count} plans over the slots of drone {drone} fit its battery "
+        f"and {mission.mission.slot_s:g} s slots after {MAX_DRAWS_PER_PLAN * spec.count} draws"
+    )
