@@ -56,6 +56,7 @@ from swarmsense.drivers.airspace import Airspace, AirspaceLimits
 from swarmsense.drivers.camera import StreamSource, VideoStream
 from swarmsense.drivers.clock import Clock, FixedClock, SharedClock
 from swarmsense.drivers.state import StatePacket
+from swarmsense.drivers.stations import ChargingFloor
 from swarmsense.drivers.tello_body import SDK_PORT, EmulatorConfig, Faults, Pose, PowerFigures, TelloBody, signed
 from swarmsense.drivers.tello_sdk import FPS, MOTIONS, QUERIES, SETTINGS, motion_of, rc_values
 
@@ -417,6 +418,11 @@ class EmulatedFleet:
         factor = configs[0].time_factor if configs else 1.0
         self.clock: Clock = clock if clock is not None else FixedClock(factor)
         self.drones = {c.host: EmulatedTello(c, self.clock) for c in configs}
+        self.floor: ChargingFloor | None = None
+        if configs and configs[0].stations:  # (one floor: a station's places are the fleet's)
+            self.floor = ChargingFloor(configs[0].stations)
+            for drone in self.drones.values():
+                drone.body.floor = self.floor
         self.on_event = on_event or (lambda kind, text: None)
         for drone in self.drones.values():
             drone.on_event = self.on_event

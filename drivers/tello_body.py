@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Literal
 
 from swarmsense.drivers.base import AUTOLAND_S
 from swarmsense.drivers.mission_pads import MissionPad, seen, to_pad
+from swarmsense.drivers.stations import ChargeSpot, ChargingFloor
 
 if TYPE_CHECKING:
     from swarmsense.drivers.downward import CameraScene
@@ -145,6 +146,8 @@ class EmulatorConfig:
     """The drone's random stream is seeded by this and its name: a run is repeated by its seed."""
     pads: tuple[MissionPad, ...] = ()
     """The mission pads on its floor (``[[map.pads]]``): what its downward camera recognises after ``mon``."""
+    stations: tuple[ChargeSpot, ...] = ()
+    """The charging stations on the floor (``drivers.stations``): a fleet shares one ``ChargingFloor``."""
     video: bool = True
     """False: the drone is in station mode, and like a Tello EDU joined to a router it answers
     ``streamon`` with ``ok`` and sends nothing (DJI's FAQ; users in Tello-Python #25, #64)."""
@@ -301,6 +304,11 @@ class TelloBody:
         """The hover's wander now (cm/s, map frame), drawn when a hover begins."""
         self._falling = False
         """Coming down by itself (the auto-land, an empty battery): a descent no command ends."""
+        self.name = str(name)
+        self.floor: ChargingFloor | None = ChargingFloor(config.stations) if config.stations else None
+        """The stations and who stands on them (an emulated fleet gives its drones one floor)."""
+        self._swapped = False
+        """The pack was swapped full during this stay on a station."""
         self.keyframes: list[tuple[float, float, float, float, float]] = []
         """(t, x, y, z, yaw) wherever the pose's course changes: between two, it is linear."""
         self.airborne: list[list[float]] = []
@@ -421,6 +429,7 @@ class TelloBody:
             self._follow_sticks(dt)
             self._wander(dt)
             self._drain(dt)
+        self._charge(now_s, dt)
         sag = self.config.faults.battery_sag
         if sag is not None and not self._sagged and now_s >= sag[0]:
             self._sagged = True
@@ -531,6 +540,24 @@ class TelloBody:
                 x, y, z, yaw = self.pose_at(t, now_s)
                 out.append([round(t, 3), round(x, 2), round(y, 2), round(z, 2), round(signed(yaw), 2)])
         return out
+
+    def _charge(self, now_s: float, dt: float) -> None:
+        """On a station's place: the pack charges at its power, or is swapped full once its swap time
+        on the place has passed (once a stay). In the air, or waiting for a place: nothing."""
+        floor = self.floor
+        if floor is None:
+            return
+        landed = None if self.flying else (self.flight_changed_s or 0.0)
+        index = floor.stand(self.name, self.pose.x, self.pose.y, landed, now_s)
+        if index is None:
+            self._swapped = self._swapped and not self.flying
+            return
+        spot, full = floor.spots[index], self.config.power.battery_j
+        if spot.swap_s is not None:
+            if not self._swapped and now_s - floor.started[self.name] >= spot.swap_s:
+                self.energy_left_j, self._swapped = full, True
+        elif spot.charge_w is not None:
+            self.energy_left_j = min(full, self.energy_left_j + spot.charge_w * dt)
 
     def _drain(self, dt: float) -> None:
         power = self.config.power

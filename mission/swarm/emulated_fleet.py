@@ -20,6 +20,7 @@ from swarmsense.drivers.base import AUTOLAND_S
 from swarmsense.drivers.clock import Clock, SharedClock
 from swarmsense.drivers.emulator import EmulatedFleet, EmulatorConfig, Faults, PowerFigures
 from swarmsense.drivers.mission_pads import MissionPad
+from swarmsense.drivers.stations import ChargeSpot
 from swarmsense.drivers.tello_body import PROFILES
 from swarmsense.mission.model.grid import pad_cm
 from swarmsense.mission.model.mission_file import Mission
@@ -114,6 +115,7 @@ def emulator_configs(
     if strangers:
         raise FaultSpecError(f"--drone {strangers[0]}: not in the mission's fleet {mission.fleet.ids}")
     scene = camera_scene(mission)
+    stations = charge_spots(mission)
     return [
         EmulatorConfig(
             host=entry.host,
@@ -130,10 +132,21 @@ def emulator_configs(
             pads=tuple(MissionPad(p.id, p.x_cm, p.y_cm) for p in mission.map.pads),
             profile=PROFILES[spec.profile],
             seed=spec.seed,
+            stations=stations,
         )
         for entry in sorted(mission.fleet.drones, key=lambda e: e.id)
         if drones is None or entry.id in drones
     ]
+
+
+def charge_spots(mission: Mission) -> tuple[ChargeSpot, ...]:
+    """The mission's ``[[stations]]`` as the emulated floor has them (a charging power resolved)."""
+    from swarmsense.mission.model.sorties import charge_w
+
+    return tuple(
+        ChargeSpot(*st.pad_cm, st.capacity, None if st.swap_s is not None else charge_w(st, mission), st.swap_s)
+        for st in mission.stations
+    )
 
 
 def say(text: str) -> None:
