@@ -193,6 +193,7 @@ def test_plan_writes_each_slot_and_each_drones_sorties_into_results_json(tmp_pat
             assert set(sortie) >= {"slot", "takeoff_s", "landing_s", "battery_takeoff", "battery_landing", "station"}
     landings = [(landing["slot"], s["station"]) for s in document["stations"] for landing in s["landings"]]
     assert len(landings) == len(set(landings))  # one drone per place and boundary (capacity 1 each)
+    assert (out / "slots.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"  # the maps, batteries and stations
     reloaded = load_mission(out / "mission.toml")  # the effective file: slots and stations as used
     assert reloaded.slot_requirements() == load_mission(CHARGING).slot_requirements()
     assert len(reloaded.stations) == 2
@@ -218,6 +219,7 @@ def test_a_one_slot_mission_plans_byte_for_byte_as_before_slots_existed(tmp_path
     out = tmp_path / "run"
     assert main(["plan", str(PAPER), "--out", str(out)]) == 0
     digests = json.loads(DIGESTS.read_text())
+    assert not (out / "slots.png").exists()
     found = {
         str(path.relative_to(out)): hashlib.sha256(path.read_bytes()).hexdigest()
         for folder in ("epos", "plans")

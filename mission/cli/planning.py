@@ -81,6 +81,11 @@ def cmd_plan(args: argparse.Namespace, console: Console) -> int:
     result = plan_mission(mission, beta=args.beta, seed=args.seed, choice=args.method)
     out = Path(args.out) if args.out else Path("runs") / f"{mission.mission.id}-plan-seed{result.seed}"
     document = write_run_folder(result, out)
+    if mission.mission.slot_count > 1:
+        from swarmsense.mission.results.slots_figure import slots_figure  # (matplotlib: only here)
+
+        slot_s = float(mission.mission.slot_s or 0.0)
+        slots_figure(out / "slots.png", document, mission.map.rows, mission.map.cols, slot_s)
     if args.json:
         console.print_json(json.dumps({k: document[k] for k in ("rss", "inefficiency", "energy_planned_j")}))
     else:
