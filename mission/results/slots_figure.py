@@ -22,7 +22,8 @@ def slots_figure(path: Path, document: dict[str, Any], rows: int, cols: int, slo
     """Write the figure to ``path``: the slots' maps on top, the batteries and the stations below."""
     slots = document["slots"]
     fig = plt.figure(figsize=(max(3.0 * len(slots), 10.0), 7.4))
-    top, bottom = fig.add_gridspec(2, 1, height_ratios=(1.0, 1.1))
+    outer = fig.add_gridspec(2, 1, height_ratios=(1.0, 1.1))
+    top, bottom = outer[0, 0], outer[1, 0]
     for k, slot in enumerate(slots):
         _slot_map(fig.add_subplot(top.subgridspec(1, len(slots))[0, k]), slot, rows, cols)
     halves = bottom.subgridspec(1, 2, width_ratios=(1.0, 1.2))
