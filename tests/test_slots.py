@@ -66,6 +66,16 @@ def test_a_bad_mission_over_slots_names_the_field_and_the_problem(tmp_path, old,
     assert message in str(caught.value), str(caught.value)
 
 
+def test_a_station_on_the_base_cell_where_the_drones_start_is_refused(tmp_path):
+    text = CHARGING.read_text().replace("max_airborne = 2 ", "max_airborne = 1 ")  # (no pads: the base cell)
+    path = _variant(tmp_path, "pad_cm = [-20.0, 40.0]", "pad_cm = [30.0, 20.0]", text)
+    with pytest.raises(MissionError) as caught:
+        load_mission(path)
+    assert str(caught.value).endswith(
+        "m.toml: stations[0].pad_cm: 10.4 cm from the base cell's centre, closer than execution.separation_cm (25 cm)"
+    )
+
+
 def test_stations_or_per_slot_lists_in_a_one_slot_mission_are_refused(tmp_path):
     text = PAPER.read_text(encoding="utf-8")
     stations = text + "\n[[stations]]\npad_cm = [-20.0, 40.0]\n"

@@ -318,7 +318,7 @@ class EmulatorSpec(_Section):
 
 class StationSpec(_Section):
     """A charging station on the floor: ``[[stations]]``. A drone lands on it after a sortie, charges
-    (or has its battery swapped) and flies back to its pad before its next slot begins."""
+    (or has its battery swapped) there, and takes off from it for its next sortie when that slot begins."""
 
     pad_cm: tuple[float, float]
     """Where it stands, in the map frame (as a drone's ``pad_cm``), inside the geofence."""
@@ -561,6 +561,10 @@ class Mission(_Section):
         """Stations keep the separation from each other and from the drones' own pads."""
         separation = self.execution.separation_cm
         pads = [(f"drone {e.id}'s pad", e.pad_cm) for e in self.fleet.drones if e.pad_cm is not None]
+        if self.stations and any(e.pad_cm is None for e in self.fleet.drones):  # (they start from the base cell)
+            cell_w, cell_h = self.map.width_cm / self.map.cols, self.map.height_cm / self.map.rows
+            row, col = divmod(self.map.base_cell, self.map.cols)
+            pads.append(("the base cell's centre", ((col + 0.5) * cell_w, (row + 0.5) * cell_h)))
         for index, station in enumerate(self.stations):
             for name, point in pads + [(f"station {k}", s.pad_cm) for k, s in enumerate(self.stations[:index])]:
                 if math.dist(station.pad_cm, point) < separation:
@@ -747,6 +751,10 @@ def _field_path(location: tuple[Any, ...]) -> str:
     return "".join(parts) or "mission"
 
 
+_FIELD_MARKS = str.maketrans("", "", "._[]")
+"""What a field path holds besides letters and digits (``stations[0].pad_cm``)."""
+
+
 def describe_error(error: dict[str, Any]) -> str:
     message = str(error.get("msg", "invalid"))
     for prefix in ("Value error, ", "Assertion failed, "):
@@ -755,7 +763,7 @@ def describe_error(error: dict[str, Any]) -> str:
     where = _field_path(tuple(error.get("loc", ())))
     # Model-level validators put the field name in front of their message themselves.
     head, sep, rest = message.partition(": ")
-    if sep and " " not in head and head.replace(".", "").replace("_", "").isalnum():
+    if sep and " " not in head and head.translate(_FIELD_MARKS).isalnum():
         where = f"{where}.{head}" if where != "mission" and not head.startswith(where) else head
         message = rest
     if error.get("type") == "missing":
