@@ -3,7 +3,8 @@
 For each seed, the paper's mission's plans (``plan``'s, 16 per drone) and each method's choice
 (``plan_mission(..., choice=...)``): inefficiency (the paper's: the share of the requirement not
 sensed), planned energy, and each method's gap to the optimum (inefficiency points, energy in %).
-Prints a Markdown table, per seed and the medians; ``--json FILE`` writes the figures.
+Prints a Markdown table, per seed and the medians; ``--json FILE`` writes the figures. A mission
+over slots (``examples/charging.toml``) adds each slot's inefficiency and the planned time on stations.
 
     python bench/methods.py [--mission examples/paper.toml] [--seeds 1-10] [--methods epos,greedy,optimum]
 """
@@ -24,6 +25,7 @@ from rich.progress import Progress
 from swarmsense.mission.model.collective_plan import plan_mission
 from swarmsense.mission.model.metrics import inefficiency
 from swarmsense.mission.model.mission_file import load_mission
+from swarmsense.mission.results.run_folder import results_document
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -37,11 +39,16 @@ def _figures(mission, seed: int, name: str) -> dict:
     started = time.perf_counter()
     result = plan_mission(mission, seed=seed, choice=name)
     energy = float(sum(p.energy_j for p in result.selection.values()))
-    return {
+    figures = {
         "seed": seed, "method": name, "inefficiency": inefficiency(result.planned, result.required),
         "energy_j": energy, "seconds": time.perf_counter() - started,
         **{k: v for k, v in result.method_info.items() if k.endswith(("status", "gap"))},
     }  # fmt: skip
+    if mission.mission.slot_count > 1:  # (a mission over slots: each slot's share, and the stations' time)
+        document = results_document(result)
+        figures["slots"] = [s["inefficiency"] for s in document["slots"]]
+        figures["on_station_s"] = document["on_station_s"]
+    return figures
 
 
 def _table(rows: list[dict], methods: list[str]) -> str:
@@ -50,7 +57,8 @@ def _table(rows: list[dict], methods: list[str]) -> str:
     by = {(r["seed"], r["method"]): r for r in rows}
     cell = "{:.2f} % / {:.2f} kJ"
     for seed in sorted({r["seed"] for r in rows}):
-        items = [cell.format(by[seed, m]["inefficiency"] * 100, by[seed, m]["energy_j"] / 1000) for m in methods]
+        rows_of = [by[seed, m] for m in methods]
+        items = [cell.format(r["inefficiency"] * 100, r["energy_j"] / 1000) + _over_time(r) for r in rows_of]
         lines.append(f"| {seed} | " + " | ".join(items) + " |")
     medians = []
     for m in methods:
@@ -64,6 +72,14 @@ def _table(rows: list[dict], methods: list[str]) -> str:
         medians.append(text)
     lines.append("| **median** | " + " | ".join(medians) + " |")
     return "\n".join(lines)
+
+
+def _over_time(row: dict) -> str:
+    """Each slot's inefficiency and the time on stations, for a mission over slots ("" otherwise)."""
+    if "slots" not in row:
+        return ""
+    slots = " / ".join(f"{100 * share:.1f}" for share in row["slots"])
+    return f" (slots {slots} %; {row['on_station_s']:.0f} s on stations)"
 
 
 def main() -> None:

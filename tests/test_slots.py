@@ -201,6 +201,10 @@ def test_plan_writes_each_slot_and_each_drones_sorties_into_results_json(tmp_pat
     for drone in document["drones"]:
         for sortie in drone["sorties"]:
             assert set(sortie) >= {"slot", "takeoff_s", "landing_s", "battery_takeoff", "battery_landing", "station"}
+            until = (sortie["slot"] + 1) * 600.0 - sortie["landing_s"]
+            assert sortie["on_station_s"] == (pytest.approx(until) if sortie["station"] is not None else 0.0)
+        assert drone["on_station_s"] == pytest.approx(sum(s["on_station_s"] for s in drone["sorties"]))
+    assert document["on_station_s"] > 0  # (the coordinated choice charges: one sortie each would leave most)
     landings = [(landing["slot"], s["station"]) for s in document["stations"] for landing in s["landings"]]
     assert len(landings) == len(set(landings))  # one drone per place and boundary (capacity 1 each)
     assert (out / "slots.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"  # the maps, batteries and stations

@@ -62,8 +62,11 @@ def results_document(result: PlanningResult) -> dict[str, Any]:
     }
     if result.mission.mission.slot_count > 1:
         document.update(slot_document(result))
+        slot_s = float(result.mission.mission.slot_s or 0.0)
         for entry in drones:
-            entry["sorties"] = sorties_document(selection[entry["id"]])
+            entry["sorties"] = sorties_document(selection[entry["id"]], slot_s)
+            entry["on_station_s"] = sum(s["on_station_s"] for s in entry["sorties"])
+        document["on_station_s"] = sum(d["on_station_s"] for d in drones)
     return document
 
 
@@ -89,11 +92,13 @@ def slot_document(result: PlanningResult) -> dict[str, Any]:
     return {"slots": slots, "stations": stations}
 
 
-def sorties_document(plan: Plan) -> list[dict[str, Any]]:
+def sorties_document(plan: Plan, slot_s: float) -> list[dict[str, Any]]:
+    """A plan's sorties; ``on_station_s``: from its landing on a station to the next slot's start."""
     return [
         {"slot": s.slot, "cells": list(s.cells), "takeoff_s": s.takeoff_s, "landing_s": s.landing_s,
          "energy_planned_j": s.energy_j, "battery_takeoff": s.battery_takeoff, "battery_landing": s.battery_landing,
-         "station": s.station, "charged_to": s.charged_to}
+         "station": s.station, "charged_to": s.charged_to,
+         "on_station_s": (s.slot + 1) * slot_s - s.landing_s if s.station is not None else 0.0}
         for s in _sorties(plan)
     ]  # fmt: skip
 
