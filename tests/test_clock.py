@@ -56,6 +56,7 @@ async def test_a_stalled_participant_holds_time_and_it_goes_on_from_where_it_sto
     beating.cancel()
 
 
+@pytest.mark.slow  # (real timers: the drop time of a silent participant)
 async def test_a_participant_that_ended_or_died_holds_no_time_and_one_silent_past_the_drop_holds_no_more(
     tmp_path, monkeypatch
 ):

@@ -134,6 +134,7 @@ def test_the_stale_frame_rule_no_frame_that_arrived_before_the_moment_is_returne
         assert again is not None and again.arrived > resumed and best_cell(again.image, crops) == 14
 
 
+@pytest.mark.slow  # (real timers: real seconds of a stream's silence)
 def test_lost_datagrams_and_garbage_are_survived_and_counted(world, grabber):
     mission, scene, crops = world
     garbage = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

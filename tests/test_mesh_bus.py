@@ -237,6 +237,7 @@ async def _member_2_leaves_under_way(buses, meshes) -> list[asyncio.Task]:
     return tasks
 
 
+@pytest.mark.slow  # (real timers: a departure's 2 s confirmation)
 async def test_a_member_that_leaves_mid_round_ends_it_on_the_others():
     hub, endpoints = await open_hub()
     meshes = [await open_peer(endpoints) for _ in range(3)]

@@ -226,6 +226,7 @@ async def test_a_recorder_that_missed_the_sweep_too_gets_the_folder_again_on_its
     assert (rebuilt / "plans.json").read_text() == '{"plans": []}'
 
 
+@pytest.mark.slow  # (real timers: a cut link's seconds)
 async def test_an_agent_cut_off_from_its_recorder_as_it_ends_sends_its_folder_once_the_link_is_back(
     tmp_path, monkeypatch
 ):

@@ -84,6 +84,7 @@ async def test_a_client_without_a_certificate_cannot_connect(secured):
         )  # fmt: skip
 
 
+@pytest.mark.slow  # (real timers: a second for the refused link)
 async def test_a_peer_without_a_certificate_gets_no_link_while_one_with_its_certificate_does(secured):
     profile, endpoint = secured
     tls_only = {"transport/link/protocols": ["tls"], "transport/link/tls/root_ca_certificate": str(profile.ca)}
@@ -118,6 +119,7 @@ async def test_plain_tcp_is_not_served(secured):
         await Mesh.open(MeshConfig(mode="client", connect=(plain,)), timeout=10.0)
 
 
+@pytest.mark.slow  # (real timers: waits for what must not arrive)
 async def test_an_agent_publishes_only_its_own_keys_and_only_the_operator_controls(secured):
     profile, endpoint = secured
     one = await _client(profile, endpoint, "agent-1")

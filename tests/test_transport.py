@@ -220,6 +220,7 @@ def test_a_vanished_member_is_a_suspect_until_its_confirmation_runs_out():
     assert members.suspects[3] == first
 
 
+@pytest.mark.slow  # (real timers: a departure's 1 s confirmation, twice)
 async def test_the_flight_monitor_replans_only_for_a_token_that_stays_away(monkeypatch):
     from swarmsense.mission.swarm import monitor as monitor_module
     from swarmsense.mission.swarm.monitor import MissionMonitor

@@ -78,6 +78,7 @@ async def test_state_json_lists_every_drone_with_battery_state_and_position_and_
     assert "<svg" in page and "EventSource" in page and "http" not in page.split("<script>")[0].split("</title>")[1]
 
 
+@pytest.mark.slow  # (real timers: a stalled client's timeout)
 async def test_events_stream_the_view_and_pictures_and_a_client_that_never_reads_is_dropped():
     dashboard = Dashboard("paper")
     dashboard.feed(*_telemetry(1, 90, 21.0))
