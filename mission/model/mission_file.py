@@ -577,7 +577,8 @@ class Mission(_Section):
         """Hover seconds required per slot and cell: one list per slot (one slot: ``requirements()``)."""
         slots = self.mission.slot_count
         if self.map.requirements_file is not None:
-            return _slot_csv(Path(self.source_dir) / self.map.requirements_file, slots, self.map.cells)
+            path = Path(self.source_dir) / self.map.requirements_file
+            return [list(row) for row in _slot_csv_cached(path, slots, self.map.cells, _stamp(path))]
         if self.map.requirements is not None:
             return self.map.requirement_rows()
         return [self._density_seconds()] * slots  # (a density grid: the same seconds in every slot)
@@ -602,12 +603,7 @@ class Mission(_Section):
 
     def _density_seconds(self) -> list[float]:
         path = Path(self.source_dir) / str(self.map.density_file)
-        try:
-            stat = path.stat()
-            stamp = (stat.st_size, stat.st_mtime_ns)
-        except OSError:
-            stamp = (-1, -1)  # (read_density_grid says what is wrong with it)
-        density = _density_grid(path, self.map.rows, self.map.cols, stamp)
+        density = _density_grid(path, self.map.rows, self.map.cols, _stamp(path))
         total = sum(density)
         assert self.map.total_seconds is not None
         return [f / total * self.map.total_seconds for f in density]
@@ -679,6 +675,21 @@ def _density_grid(path: Path, rows: int, cols: int, stamp: tuple[int, int]) -> t
     """``read_density_grid``, once per file as it is on disk (``stamp``: its size and mtime): every
     telemetry sample carries the requirements, four times a second per drone."""
     return tuple(read_density_grid(path, rows, cols))
+
+
+def _stamp(path: Path) -> tuple[int, int]:
+    """A file's (size, mtime_ns), or (-1, -1) when it cannot be read (the reader then says why)."""
+    try:
+        stat = path.stat()
+    except OSError:
+        return (-1, -1)
+    return (stat.st_size, stat.st_mtime_ns)
+
+
+@functools.lru_cache(maxsize=8)
+def _slot_csv_cached(path: Path, slots: int, cells: int, stamp: tuple[int, int]) -> tuple[tuple[float, ...], ...]:
+    """``_slot_csv`` once per file as it is on disk (a plan's draws ask for the requirements often)."""
+    return tuple(tuple(row) for row in _slot_csv(path, slots, cells))
 
 
 def _slot_csv(path: Path, slots: int, cells: int) -> list[list[float]]:
