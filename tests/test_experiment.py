@@ -72,6 +72,7 @@ def test_a_median_interval_holds_the_median_and_is_the_same_every_time():
         ('missions = ["paper"]\nmethods = ["optimum"]\nseeds = [1]\nfly = true\n', "'optimum' does not run"),
         ('missions = "paper"\nmethods = ["epos"]\nseeds = [1]\n', "experiment.missions: "),
         ('missions = ["paper"]\nmethods = ["random"]\nseeds = [1]\nfly = true\n', "'random' does not run over"),
+        ('missions = ["charging"]\nmethods = ["epos"]\nseeds = [1]\nfly = true\n', "fly: mission 'charging'"),
     ],
 )
 def test_a_bad_sweep_file_is_one_line_naming_the_field(tmp_path, capsys, body, said):

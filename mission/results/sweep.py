@@ -150,6 +150,11 @@ def _sized(source: Path, label: str, spec: ExperimentSpec, out: Path) -> Iterato
         if n is not None:
             data["fleet"]["drones"] = [{"id": k, "host": f"127.0.0.{k}"} for k in range(1, n + 1)]
         mission = parse_mission(data, f"{source}" + (f" with {n} drones" if n else ""), str(source.parent))
+        if spec.fly and mission.mission.slot_count > 1:
+            raise SweepError(
+                f"experiment.fly: mission {label!r} ({source}) is over {mission.mission.slot_count} slots: "
+                "planned (fly = false), not yet flown"
+            )
         target = folder / (f"{label}.toml" if n is None else f"{label}-drones{n}.toml")
         target.write_text(mission.effective_toml(), encoding="utf-8")
         yield n, target
