@@ -62,7 +62,10 @@ class ChargingFloor:
         if not any(n == name for _, n in queue):
             queue.append((landed_s, name))
             queue.sort()
-        if name not in [n for _, n in queue[: self.spots[here].capacity]]:
+        capacity = self.spots[here].capacity
+        for _, behind in queue[capacity:]:  # (one that landed earlier but was seen later went ahead)
+            self.started.pop(behind, None)
+        if name not in [n for _, n in queue[:capacity]]:
             return None
         self.started.setdefault(name, now_s)
         return here

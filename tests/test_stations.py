@@ -70,6 +70,15 @@ def test_a_drone_landing_on_a_full_station_waits_its_turn_then_charges():
     assert second.battery == 100
 
 
+def test_a_drone_seen_after_one_that_landed_later_goes_ahead_and_the_other_starts_again():
+    floor = ChargingFloor((SWAPPER,))
+    assert floor.stand("2", 100.0, 0.0, landed_s=10.01, now_s=10.015) == 0  # seen first: on the place
+    assert floor.stand("1", 100.0, 2.0, landed_s=10.0, now_s=10.02) == 0  # landed first: it goes ahead
+    assert floor.stand("2", 100.0, 0.0, landed_s=10.01, now_s=10.03) is None and "2" not in floor.started
+    assert floor.stand("1", 100.0, 80.0, landed_s=None, now_s=40.0) is None  # it took off
+    assert floor.stand("2", 100.0, 0.0, landed_s=10.01, now_s=40.02) == 0 and floor.started["2"] == 40.02
+
+
 def test_the_missions_stations_reach_the_emulated_drones_with_the_default_charging_power(tmp_path):
     text = (EXAMPLES / "charging.toml").read_text().replace("swap_s = 60.0\n\n[[stations]]", "\n[[stations]]", 1)
     path = tmp_path / "m.toml"
