@@ -511,17 +511,11 @@ class Mission(_Section):
                     "move more than 20 cm along some axis, so each cell side must exceed 20 cm "
                     '(or set fleet.driver = "none")'
                 )
-        margin = self.execution.geofence_margin_cm
         self._lay_out_pads()
         self._stations_apart()
         for entry in self.fleet.drones:
-            if entry.pad_cm is not None:
-                x, y = entry.pad_cm
-                if not (-margin <= x <= self.map.width_cm + margin and -margin <= y <= self.map.height_cm + margin):
-                    raise ValueError(
-                        f"fleet.drones: drone {entry.id}'s pad ({x:g}, {y:g}) cm is outside the geofence "
-                        f"(the map {self.map.width_cm:g} x {self.map.height_cm:g} cm plus {margin:g} cm)"
-                    )
+            if entry.pad_cm is not None and (outside := self._outside_fence(entry.pad_cm)):
+                raise ValueError(f"fleet.drones: drone {entry.id}'s pad {outside}")
         power = power_model(self.drone)
         smallest = power.hover_w * self.plans.hover_seconds * self.plans.min_cells
         if smallest > self.drone.usable_energy_j:
@@ -547,15 +541,17 @@ class Mission(_Section):
             raise ValueError("map.requirements_file: a CSV of slot,cell,seconds needs mission.slots")
         if self.stations and slots == 1:
             raise ValueError("stations: a mission of one slot has no time to charge in (set mission.slots)")
-        margin = self.execution.geofence_margin_cm
-        width, height = self.map.width_cm, self.map.height_cm
         for index, station in enumerate(self.stations):
-            x, y = station.pad_cm
-            if not (-margin <= x <= width + margin and -margin <= y <= height + margin):
-                raise ValueError(
-                    f"stations[{index}].pad_cm: ({x:g}, {y:g}) cm is outside the geofence "
-                    f"(the map {width:g} x {height:g} cm plus {margin:g} cm)"
-                )
+            if outside := self._outside_fence(station.pad_cm):
+                raise ValueError(f"stations[{index}].pad_cm: {outside}")
+
+    def _outside_fence(self, point: tuple[float, float]) -> str:
+        """What is wrong with a point on the floor (a pad, a station): "" inside the geofence."""
+        margin, width, height = self.execution.geofence_margin_cm, self.map.width_cm, self.map.height_cm
+        x, y = point
+        if -margin <= x <= width + margin and -margin <= y <= height + margin:
+            return ""
+        return f"({x:g}, {y:g}) cm is outside the geofence (the map {width:g} x {height:g} cm plus {margin:g} cm)"
 
     def _stations_apart(self) -> None:
         """Stations keep the separation from each other and from the drones' own pads."""

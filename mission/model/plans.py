@@ -96,6 +96,12 @@ class Leftover:
         return [c for c, need in enumerate(self.remaining) if need > 1e-9]
 
 
+def draw_cells(rng: np.random.Generator, candidates: list[int], low: int, high: int) -> list[int]:
+    """``low``..``high`` distinct cells of ``candidates`` (how many uniform), drawn from ``rng``, sorted."""
+    k = int(rng.integers(low, high + 1))
+    return sorted(int(c) for c in rng.choice(candidates, size=k, replace=False))
+
+
 def generate_plans(
     mission: Mission,
     agent_id: int,
@@ -140,8 +146,7 @@ def generate_plans(
                 f"drone.battery_mah: only {len(plans)} of {spec.count} plans of agent {agent_id} fit in "
                 f"{usable:.0f} J usable after {draws - 1} draws"
             )
-        k = int(rng.integers(low, high + 1))
-        cells = sorted(int(c) for c in rng.choice(candidates, size=k, replace=False))
+        cells = draw_cells(rng, candidates, low, high)
         plan = make_plan(cells, mission, power, hover, start, pad)
         if plan.energy_j <= usable:
             plans.append(plan)

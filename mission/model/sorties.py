@@ -31,7 +31,7 @@ import numpy as np
 
 from swarmsense.mission.model.grid import Grid, pad_cm
 from swarmsense.mission.model.mission_file import TELLO_FULL_CHARGE_S, Mission, MissionError, StationSpec
-from swarmsense.mission.model.plans import MAX_DRAWS_PER_PLAN, Plan, agent_rng, make_plan
+from swarmsense.mission.model.plans import MAX_DRAWS_PER_PLAN, Plan, agent_rng, draw_cells, make_plan
 
 SHARED_P = 0.5
 """Chance that a drawn plan's sorties fly the drone's parts of one shared partition (the rest draw
@@ -165,8 +165,7 @@ class _Drawer:
         cells = None if partition is None else self.parts[slot, partition]
         if cells is None:
             high = min(spec.max_cells, len(candidates))
-            k = int(rng.integers(min(spec.min_cells, high), high + 1))
-            cells = sorted(int(c) for c in rng.choice(candidates, size=k, replace=False))
+            cells = draw_cells(rng, candidates, min(spec.min_cells, high), high)
         key = tuple(cells)
         if key not in self._tours:
             self._tours[key] = make_plan(cells, self.mission, self.power, spec.hover_seconds, pad=self.home)
