@@ -59,7 +59,11 @@ ABORTED = "Aborting command"
 REPLY_BUDGET_S = AUTOLAND_S - 1.5
 """Drone seconds from sending a command to giving up on its reply, at most, while airborne: no
 command can go out during the wait (one worker), so the wait itself must end early enough for
-the next one (the ``battery?`` that checks a lost reply, a keepalive) to arrive within 15 s."""
+the next one (the ``battery?`` that checks a lost reply, a keepalive) to arrive within 15 s.
+A query's or setting's reply on the ground has the same budget (``_reply_timeout``)."""
+GROUND_REPLY_FLOOR_S = 0.25
+"""Real seconds a reply on the ground is waited for at least, however fast the drone's clock: a
+busy host's loopback answers in tens of ms; the wait on a lost one is bounded by the budget."""
 
 
 class _SdkTello(djitellopy.Tello):
@@ -525,10 +529,15 @@ class TelloDrone:
                 raise DroneUnresponsive(f"{self.name}: {command!r} did not return within {bound}")
 
     def _reply_timeout(self) -> ReplyWait:
-        """A query's or a setting's reply wait: ``response_timeout`` (real s), but in the air no longer
-        than the reply budget in drone time (at x50, 0.27 s of real time: the link answers in ms)."""
+        """A query's or a setting's reply wait: ``response_timeout`` (real s), but no longer than the
+        reply budget in drone time (at x50, 0.27 s of real time: the link answers in ms). In the air
+        for the auto-land; on the ground (at least ``GROUND_REPLY_FLOOR_S`` of real time) for the
+        shared schedule: a takeoff held back by a lost reply holds every part ordered after it,
+        and at x50 one lost ``command`` reply (3 s) was 150 drone s, which a drone already in the
+        air spent waiting for it, landing below its reserve (the charging example's second slot).
+        At x1 (real Tellos) both are ``response_timeout``."""
         if self._keeper is None:
-            return ReplyWait(real_max_s=self.response_timeout)
+            return ReplyWait(drone_s=REPLY_BUDGET_S, real_min_s=GROUND_REPLY_FLOOR_S, real_max_s=self.response_timeout)
         return ReplyWait(drone_s=REPLY_BUDGET_S, real_max_s=self.response_timeout)
 
     async def _asked(self, command: str, timeout: ReplyWait) -> str:
