@@ -1,7 +1,7 @@
 """Missions over time: slots, their requirements, charging stations, and the plans over them.
 
-Plans over slots are chosen in one process here (``swarmsense plan``); flying them is not built,
-and ``launch``/``agent`` say so in one line.
+Plans over slots are chosen in one process here (``swarmsense plan``); flying them is in
+``test_slot_flights.py`` (its parts) and ``test_slots_flown.py`` (launches).
 """
 
 from __future__ import annotations
@@ -39,24 +39,30 @@ def test_the_charging_example_has_three_slots_of_the_papers_cells_and_two_swap_s
     assert mission.mission.slot_count == 3 and [len(row) for row in needs] == [16, 16, 16]
     assert mission.requirements() == needs[0] + needs[1] + needs[2]  # slot after slot: the plans' vector
     assert [s.swap_s for s in mission.stations] == [60.0, 60.0] and [s.capacity for s in mission.stations] == [1, 1]
-    hover_j = 31.80 * sum(map(sum, needs))
-    assert hover_j > 2 * len(mission.fleet.ids) * mission.drone.usable_energy_j  # more than the batteries hold twice
+    assert [s.mission_pad for s in mission.stations] == [1, 2]
+    exact = plan_mission(mission, choice="optimum")  # the least energy that senses it all, of these plans
+    assert inefficiency(exact.planned, exact.required) == 0.0
+    energy = sum(plan.energy_j for plan in exact.selection.values())
+    assert energy > 2 * len(mission.fleet.ids) * mission.drone.usable_energy_j  # > twice what they hold
 
 
 @pytest.mark.parametrize(
     ("old", "new", "message"),
     [
-        ("slot_s = 600.0", "", "mission.slot_s: a mission of 3 slots needs the drone seconds of each slot"),
+        ("slot_s = 720.0", "", "mission.slot_s: a mission of 3 slots needs the drone seconds of each slot"),
+        ("swap_s = 60.0\nmission_pad = 2", "swap_s = 60.0\nmission_pad = 1",
+         "stations[1].mission_pad: pad 1 is on station 0 already"),
         ("slots = 3 ", "slots = 2 ", "map.requirements: 3 lists for 2 slots: give one list per slot"),
-        ("swap_s = 60.0\n\n", "swap_s = 60.0\ncharge_w = 3.0\n\n", "stations[0].swap_s: give either charge_w"),
+        ("swap_s = 60.0\nmission_pad = 1", "swap_s = 60.0\ncharge_w = 3.0\nmission_pad = 1",
+         "stations[0].swap_s: give either charge_w"),
         ("pad_cm = [-20.0, 40.0]", "pad_cm = [-90.0, 40.0]", "stations[0].pad_cm: (-90, 40) cm is outside the"),
         ("pad_cm = [188.0, 40.0]", "pad_cm = [-20.0, 50.0]", "stations[1].pad_cm: 10.0 cm from station 0, closer"),
         ("capacity = 1\nswap_s", "capacity = 0\nswap_s", "stations[0].capacity: Input should be"),
-        ("  [45, 0, 0, 0, 45, 0, 45, 45, 45, 45, 45, 45, 45, 45, 45, 45],\n]",
-         "  [45, 0, 0, 0, 45, 0, 45, 45, 45, 45, 45, 45, 45, 45, 45],\n]",
+        ("  [30, 0, 0, 0, 30, 0, 30, 30, 30, 30, 30, 30, 30, 30, 30, 30],\n]",
+         "  [30, 0, 0, 0, 30, 0, 30, 30, 30, 30, 30, 30, 30, 30, 30],\n]",
          "map.requirements: slot 2 has 15 values for a 4 x 4 grid (16 cells)"),
-        ("[45, 0, 0, 0, 45, 0, 45, 45, 45, 45, 45, 45, 45, 45, 45, 45],\n]",
-         "[45, 0, 0, 0, 45, 0, 45, 45, 45, 45, 45, 45, 45, -1, 45, 45],\n]",
+        ("[30, 0, 0, 0, 30, 0, 30, 30, 30, 30, 30, 30, 30, 30, 30, 30],\n]",
+         "[30, 0, 0, 0, 30, 0, 30, 30, 30, 30, 30, 30, 30, -1, 30, 30],\n]",
          "map.requirements: requirement of slot 2, cell 13 must be a finite number >= 0, got -1"),
     ],
 )  # fmt: skip
@@ -82,7 +88,7 @@ def test_stations_or_per_slot_lists_in_a_one_slot_mission_are_refused(tmp_path):
     with pytest.raises(MissionError, match="stations: a mission of one slot has no time to charge in"):
         load_mission(_variant(tmp_path, "[mission]", "[mission]", stations))
     nested = tmp_path / "n.toml"
-    nested.write_text(CHARGING.read_text().replace("slots = 3 ", "").replace("slot_s = 600.0", ""))
+    nested.write_text(CHARGING.read_text().replace("slots = 3 ", "").replace("slot_s = 720.0", ""))
     with pytest.raises(MissionError, match=r"3 lists \(one per slot\) but mission.slots is not set"):
         load_mission(nested)
 
@@ -113,15 +119,17 @@ def test_a_requirements_csv_is_read_per_slot_and_cell_and_its_mistakes_named_by_
 
 
 def test_station_places_never_give_a_station_more_drones_than_it_holds_at_any_boundary(tmp_path):
-    row = "  [45, 0, 0, 0, 45, 0, 45, 45, 45, 45, 45, 45, 45, 45, 45, 45],\n"
+    row = "  [30, 0, 0, 0, 30, 0, 30, 30, 30, 30, 30, 30, 30, 30, 30, 30],\n"
     text = (
         CHARGING.read_text()
         .replace("slots = 3 ", "slots = 5 ")
         .replace("requirements = [\n", "requirements = [\n" + 2 * row)
     )
-    five = "drones = [{ id = 1 }, { id = 2 }, { id = 3 }, { id = 7 }, { id = 9 }]"
-    text = text.replace("drones = [{ id = 1 }, { id = 2 }]", five)
-    text = text.replace("capacity = 1\nswap_s = 60.0\n\n[[", "capacity = 2\nswap_s = 60.0\n\n[[", 1)
+    five = ", ".join(f'{{ id = {d}, host = "127.0.0.{d}" }}' for d in (1, 2, 3, 7, 9))
+    two = 'drones = [{ id = 1, host = "127.0.0.1" }, { id = 2, host = "127.0.0.2" }]'
+    assert two in text
+    text = text.replace(two, f"drones = [{five}]")
+    text = text.replace("capacity = 1\nswap_s = 60.0", "capacity = 2\nswap_s = 60.0", 1)
     mission = load_mission(_variant(tmp_path, "[mission]", "[mission]", text))
     places = station_places(mission)
     for slot in range(4):
@@ -151,7 +159,7 @@ def test_every_plan_over_the_slots_fits_its_battery_and_its_slots():
             battery = 100.0
             for sortie in plan.sorties:
                 assert sortie.battery_takeoff == pytest.approx(battery) and sortie.battery_landing >= floor - 1e-9
-                assert sortie.slot * 600.0 == sortie.takeoff_s < sortie.landing_s <= (sortie.slot + 1) * 600.0
+                assert sortie.slot * 720.0 == sortie.takeoff_s < sortie.landing_s <= (sortie.slot + 1) * 720.0
                 hover = plan.hover[sortie.slot * 16 : (sortie.slot + 1) * 16]
                 assert sorted(np.flatnonzero(hover).tolist()) == sorted(sortie.cells)
                 battery = sortie.charged_to if sortie.charged_to is not None else sortie.battery_landing
@@ -201,7 +209,7 @@ def test_plan_writes_each_slot_and_each_drones_sorties_into_results_json(tmp_pat
     for drone in document["drones"]:
         for sortie in drone["sorties"]:
             assert set(sortie) >= {"slot", "takeoff_s", "landing_s", "battery_takeoff", "battery_landing", "station"}
-            until = (sortie["slot"] + 1) * 600.0 - sortie["landing_s"]
+            until = (sortie["slot"] + 1) * 720.0 - sortie["landing_s"]
             assert sortie["on_station_s"] == (pytest.approx(until) if sortie["station"] is not None else 0.0)
         assert drone["on_station_s"] == pytest.approx(sum(s["on_station_s"] for s in drone["sorties"]))
     assert document["on_station_s"] > 0  # (the coordinated choice charges: one sortie each would leave most)
@@ -211,14 +219,6 @@ def test_plan_writes_each_slot_and_each_drones_sorties_into_results_json(tmp_pat
     reloaded = load_mission(out / "mission.toml")  # the effective file: slots and stations as used
     assert reloaded.slot_requirements() == load_mission(CHARGING).slot_requirements()
     assert len(reloaded.stations) == 2
-
-
-def test_flying_a_mission_over_slots_is_refused_in_one_line(tmp_path, capsys):
-    for argv in (["launch", str(CHARGING), "--out", str(tmp_path / "l")], ["agent", str(CHARGING), "--drone", "1"]):
-        assert main(argv) == 2
-        assert "mission.slots: a mission over 3 slots is planned (swarmsense plan) but not yet flown" in (
-            capsys.readouterr().err
-        )
 
 
 def test_init_writes_the_charging_example(tmp_path, capsys):

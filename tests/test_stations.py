@@ -80,7 +80,9 @@ def test_a_drone_seen_after_one_that_landed_later_goes_ahead_and_the_other_start
 
 
 def test_the_missions_stations_reach_the_emulated_drones_with_the_default_charging_power(tmp_path):
-    text = (EXAMPLES / "charging.toml").read_text().replace("swap_s = 60.0\n\n[[stations]]", "\n[[stations]]", 1)
+    text = (EXAMPLES / "charging.toml").read_text()
+    assert "swap_s = 60.0\nmission_pad = 1\n" in text
+    text = text.replace("swap_s = 60.0\nmission_pad = 1\n", "mission_pad = 1\n", 1)  # station 0: the default charge
     path = tmp_path / "m.toml"
     path.write_text(text)
     mission = load_mission(path)

@@ -149,11 +149,6 @@ def mesh_method(args: argparse.Namespace, mission) -> str:
     from swarmsense.agents.choice import mesh_params, mesh_protocol
     from swarmsense.mission.model.plans import epos_params
 
-    if mission.mission.slot_count > 1:
-        raise UsageError(
-            f"mission.slots: a mission over {mission.mission.slot_count} slots is planned (swarmsense plan) but "
-            "not yet flown: its agents and flights are one-sortie still"
-        )
     name = getattr(args, "method", None) or mission.choice.method
     beta = getattr(args, "beta", None)  # (the demo has none)
     try:  # (a MethodError is a ValueError too)

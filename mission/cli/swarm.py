@@ -360,6 +360,8 @@ def _print_results(mission, document: dict, console: Console, title: str, flying
     console.print(summary_table(f"{title}: {members} agents over Zenoh", document))
     if flying:
         console.print(_flight_table(f"{title}: flights", document))
+        if document.get("slots"):
+            console.print(_sortie_table(f"{title}: sorties", document))
     console.print(f"{title}: {totals_line(document)}")
     mesh, seconds, rows = document["epos"]["mesh"], document["epos"]["seconds"], document["epos"]["iterations"]
     phase = "EPOS" if document["choice"]["method"] == "epos" else document["choice"]["method"]
@@ -416,6 +418,28 @@ def _flight_table(title: str, document: dict) -> Table:
             f"{power['maneuver_w']:.2f}",
             str(drone["flight"]),
         )
+    return table
+
+
+def _sortie_table(title: str, document: dict) -> Table:
+    """A flown mission over slots: per slot, its unsensed share (planned, flown) and each sortie
+    (drone: battery at takeoff -> landing, and the station it landed on)."""
+    from rich.table import Table
+
+    table = Table(title=title)
+    for column in ("slot", "unsensed planned", "unsensed flown", "measured kJ", "sorties"):
+        table.add_column(column, justify="right")
+    for slot in document["slots"]:
+        flown = [(d["id"], s) for d in document["drones"] for s in d["sorties"] if s["slot"] == slot["slot"]]
+        sorties = "; ".join(
+            f"{d}: {s['battery_takeoff']}->{s['battery_landing']}"
+            + (f" on station {s['station']}" if s["station"] is not None else "")
+            + ("" if s["status"] == "landed" else f" ({s['status']})")
+            for d, s in flown
+        )
+        planned, unsensed = slot["inefficiency_planned"], slot["inefficiency"]
+        energy = slot["energy_measured_j"] / 1000
+        table.add_row(str(slot["slot"]), f"{100 * planned:.1f} %", f"{100 * unsensed:.1f} %", f"{energy:.2f}", sorties)
     return table
 
 

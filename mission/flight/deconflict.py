@@ -385,14 +385,15 @@ NO_DRIFT = Drift(0.0, 0.0, False)
 @dataclass(frozen=True)
 class TripRoute:
     """Where a trip goes: from ``start`` (a held drone's spot; None: on the ground at ``pad``) through
-    ``points`` (hovering ``hovers`` drone seconds at each) back to ``pad``. ``up``: the held drone
-    still hovers in the parking layer."""
+    ``points`` (hovering ``hovers`` drone seconds at each) back to ``pad``, or on to ``land`` (a
+    charging station a sortie lands on). ``up``: the held drone still hovers in the parking layer."""
 
     pad: Point
     points: list[Point] = field(default_factory=list)
     hovers: list[float] = field(default_factory=list)
     start: Point | None = None
     up: bool = False
+    land: Point | None = None
 
     @property
     def airborne(self) -> bool:
@@ -410,7 +411,7 @@ def trip_spans(
     travel); one in the air (held for a new plan) with a span of no length where it hovers. Each
     leg is cut in pieces (``leg_points``), one span each: a piece short of the cell stays for no
     time (the drone flies on, unless it must wait there). The last piece of the last leg ends at
-    the pad, the landing its stay. A trip without points (a plan to stay on the ground) has no
+    the pad (or ``land``), the landing its stay. A trip without points (a plan to stay on the ground) has no
     spans; a held drone with none flies home. A held drone still ``up`` in the parking layer (a
     hold came while it waited there) hovers up there first, out of everybody's way, and its
     second span is its descent.
@@ -429,7 +430,7 @@ def trip_spans(
         spans = [Span(start, start, 0.0, 0.0, slack_cm=slack)]
     here = pad if start is None else start
     cells = [(p, h + overhead_s, True) for p, h in zip(route.points, route.hovers, strict=True)]
-    for point, stay, cell in [*cells, (pad, LAND_S, False)]:
+    for point, stay, cell in [*cells, (route.land or pad, LAND_S, False)]:
         ends = leg_points(here, point, piece_cm)
         for k, end in enumerate(ends):
             last = k == len(ends) - 1

@@ -28,6 +28,7 @@ from swarmsense.drivers.base import Drone, DroneError
 from swarmsense.drivers.clock import Clock, FixedClock
 from swarmsense.drivers.downward import axes
 from swarmsense.drivers.frame import Frame
+from swarmsense.drivers.mission_pads import MissionPad
 from swarmsense.mission.flight.deconflict import CELL_OVERHEAD_S, FIX_CM, LOCALISE_S, PARK_CLIMB_CM, Drift, leg_points
 from swarmsense.mission.flight.localise import (
     CORRECTION_SPEED_CM_S,
@@ -228,6 +229,10 @@ class Flight:
         """Mission seconds of the last look for a fix (a wait for the airspace looks again ``REFIX_S`` later)."""
         self.refixes = 0
         """Fixes taken while waiting for the airspace: ``_keep_position``."""
+        self.landing_pad: MissionPad | None = None
+        """The mission pad on the station this sortie lands on (``between``), or None."""
+        self.slot: int | None = None
+        """A mission over slots: the slot this flight is the sortie of (its telemetry's map is that slot's)."""
 
     # ------------------------------------------------------------------ the trip's state (``rules``)
     @property
@@ -285,6 +290,20 @@ class Flight:
     def _home_m(self) -> float:
         return math.dist(self.position, self.pad) / 100.0
 
+    def between(self, takeoff: tuple[float, float], landing: tuple[float, float], pad: int | None = None) -> None:
+        """A sortie of a mission over slots, on the ground at ``takeoff`` (its pad, or the station it
+        charged on) and landing at ``landing``: its way "home" (the battery reserve's, the trip's
+        end) now leads there, and with ``pad`` (a mission pad on the station) it centres on the pad
+        before it lands. The geofence keeps the drone's own pad (stations lie inside it)."""
+        self.position = self._flown = takeoff
+        self.pad = landing
+        self.landing_pad = None if pad is None else MissionPad(pad, *landing)
+
+    @property
+    def took_off_at(self) -> float | None:
+        """Drone time of the takeoff command (None before it): a sortie's place on the mission clock."""
+        return self._started
+
     # ------------------------------------------------------------------ clock
     def mission_s(self) -> float:
         """Virtual seconds since the takeoff command (0 before it)."""
@@ -311,7 +330,7 @@ class Flight:
             "frame_age_s": self._frame_age(),
             "frames": self.frames_saved,
             "plan_s": self.plan.hover_s,
-            "map": self.mission.map_summary(),
+            "map": self.mission.map_summary(self.slot),
             # Where the drone was commanded to be (dead reckoning, map frame), and where it goes.
             # A Tello here never turns: it faces +rows (heading 0) from takeoff to landing.
             "position_cm": [round(self.position[0], 1), round(self.position[1], 1)],
@@ -709,7 +728,7 @@ class Flight:
         settle_s = execution.frame_settle_s + execution.video_latency_s
         record = None
         for look in range(FIX_TRIES if counted_on else 1):
-            record = await self._fix(self.grid.centre_cm(cell), settle_s if look == 0 else 0.0, relook=look > 0)
+            record = await self._fix(self.grid.centre_cm(cell), settle_s if look == 0 else 0.0, relook=look)
             if record is None:
                 return None
             self._event("localised", cell=cell, **record)
@@ -745,10 +764,11 @@ class Flight:
             self._event("localised", cell=self.cell, hold=True, **record)
 
     async def _fix(
-        self, target: tuple[float, float], settle_s: float, account: bool = True, relook: bool = False
+        self, target: tuple[float, float], settle_s: float, account: bool = True, relook: int = 0
     ) -> dict[str, Any] | None:
-        """A fix after ``settle_s`` drone seconds, and the correction to ``target``: the record (a
-        ``relook`` waits up to ``RELOOK_WAIT_S`` for its frame)."""
+        """A fix after ``settle_s`` drone seconds, and the correction to ``target``: the record (look
+        number ``relook`` after failed ones waits up to ``RELOOK_WAIT_S`` for its frame, and looks
+        wider: ``search_window``)."""
         if self.pad_localiser is not None:
             return await self._fix_by_pad(target, settle_s, account)
         if self.localiser is None:
@@ -760,7 +780,7 @@ class Flight:
         patience = max(RELOOK_WAIT_S, self._frame_wait()) if relook else self._frame_wait()
         fix = await self.localiser.look(
             self.drone, self._flown, time.monotonic() + wait, wait + patience, again_s=self._frame_wait(),
-            search_cm=search_window(self.rules.uncertainty_cm),
+            search_cm=search_window(self.rules.uncertainty_cm, relook),
         )  # fmt: skip
         record: dict[str, Any] = {"fix": fix.to_json(), "correction_cm": None}
         move = correction(fix, target, self.mission.execution.localise_tolerance_cm)
@@ -1008,6 +1028,8 @@ class Flight:
         last_cell_at = self.mission_s()
         if await self._leg(span, self.pad, check_reserve=False) is None:
             return False
+        if self.landing_pad is not None:
+            await self._centre_on(self.landing_pad)
         await self.drone.land()
         if self.airspace is not None:
             self.airspace.landed()
@@ -1021,6 +1043,23 @@ class Flight:
         self.state = "landed"
         self._event("landed", battery=result.battery_end, energy_measured_j=result.energy_measured_j)
         return True
+
+    async def _centre_on(self, pad: MissionPad) -> None:
+        """Over a station's mission pad: centre on it before landing (``mon``, the pad's fix, ``go 0 0
+        z speed m<id>``); the way from the map's last fix crosses bare floor, and dead reckoning
+        alone landed 15-19 cm off. A pad out of sight (or lost meanwhile) leaves the landing where
+        dead reckoning put it, and the event says so. Its seconds are hovering in no plan."""
+        began = self.mission_s()
+        await self.drone.mission_pads(True)
+        looker = PadLocaliser(self.mission, (pad,))
+        settled = time.monotonic() + self.mission.execution.frame_settle_s / self.time_factor
+        fix, seen = await looker.look(self.drone, self._flown, settled)
+        centred = None if seen is None else await looker.correct(self.drone, seen, self.pad)
+        if centred is not None:
+            self._flown = self.pad
+        self.rules.hovered(self.mission_s() - began, planned=False)
+        self._event("station-pad", pad=pad.id, seen=seen is not None, centred=centred is not None,
+                    offset_cm=None if fix.offset_cm is None else round(fix.offset_cm, 1))  # fmt: skip
 
     async def _fail(self, result: FlightResult, exc: DroneError, leg_began: float) -> None:
         """The drone refused or stopped answering: the leg fails (landing asked once, in the air)."""

@@ -97,16 +97,22 @@ def missing(reason: str) -> Fix:
     return Fix(False, reason=reason)
 
 
-def search_window(uncertainty_cm: float) -> float:
+def search_window(uncertainty_cm: float, relook: int = 0) -> float:
     """How far from its belief a drone's frame is looked for: its position uncertainty (the bounds
-    added up since its last fix) and a margin, within ``SEARCH_CM``..``MAX_SEARCH_CM``.
+    added up since its last fix) and a margin, within ``SEARCH_CM``..``MAX_SEARCH_CM``; a look
+    after ``relook`` failed ones at the same place, half as wide again each time (up to the widest).
+
+    A drone that hovered 30 s at a cell drifted further than the bounds say (the Tello profile's
+    wander, 0.3 cm/s sd per axis, reaches 0.85 cm/s at 2 sd; the bounds count 0.5): 31 cm off, its
+    three looks in a 25 cm window failed alike, and it landed where it was ("position lost", the
+    charging example at x10); the second look in a wider one finds it.
 
     A fixed window lost drones: one held 40 s while the swarm re-planned drifted 21.6 cm, its right
     match (quality 0.989) fell outside a 20 cm window, every fix after it failed, and it flew on
     40 cm off its claims until another drone came within 22.8 cm of it (a CI run of
     ``test_parallel_flights``; a chaos campaign's 3,851 fixes had 9 such matches, 24-30 cm off).
     """
-    return min(MAX_SEARCH_CM, max(SEARCH_CM, uncertainty_cm + SEARCH_MARGIN_CM))
+    return min(MAX_SEARCH_CM, max(SEARCH_CM, uncertainty_cm + SEARCH_MARGIN_CM) * (1.0 + 0.5 * relook))
 
 
 def register(

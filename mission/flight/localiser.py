@@ -101,9 +101,11 @@ class PadLocaliser:
     point 40 cm above the pad, it is a ``go`` a Tello flies however small the shift.
     """
 
-    def __init__(self, mission: Mission) -> None:
+    def __init__(self, mission: Mission, pads: tuple[MissionPad, ...] | None = None) -> None:
+        """The map's pads, or ``pads`` (a station's, which a landing centres on)."""
         self.mission = mission
-        self.pads = {p.id: MissionPad(p.id, p.x_cm, p.y_cm) for p in mission.map.pads}
+        known = pads if pads is not None else tuple(MissionPad(p.id, p.x_cm, p.y_cm) for p in mission.map.pads)
+        self.pads = {p.id: p for p in known}
 
     def cells_with_pads(self, centres: list[tuple[float, float]]) -> frozenset[tuple[float, float]]:
         """The cell centres from which (at the sensing height) a pad is in sight: where fixes happen."""

@@ -329,6 +329,11 @@ class StationSpec(_Section):
     ``TELLO_FULL_CHARGE_S``. Charging is modelled as linear (a real pack slows near full)."""
     swap_s: float | None = Field(default=None, gt=0, le=86400)
     """Instead of charging: a full battery swapped in, taking this many drone seconds."""
+    mission_pad: int | None = Field(default=None, ge=1, le=8)
+    """An EDU mission pad (id 1-8) lying on the station, rocket along the map's +y: a drone landing
+    there centres on it first (``mon``, ``go 0 0 z speed m<id>``). Without one it lands where dead
+    reckoning puts it, which after the way from the map (no fix over the bare floor) was 15-19 cm
+    off in the emulator: off a station of ``STATION_RADIUS_CM`` (15 cm), and then it does not charge."""
 
     @model_validator(mode="after")
     def _one_model(self) -> StationSpec:
@@ -356,6 +361,22 @@ class FleetSpec(_Section):
                     raise ValueError(f"serial {drone.serial} is drone {serials[drone.serial]}'s and drone {drone.id}'s")
                 serials[drone.serial] = drone.id
         return drones
+
+    @model_validator(mode="after")
+    def _own_addresses(self) -> FleetSpec:
+        """Emulated drones each answer on their own address's port 8889: two on one address would
+        be one emulator answering for both (real Tellos on their own access points may share
+        192.168.10.1, each seen from its own computer)."""
+        if self.driver == "emulator":
+            hosts: dict[str, int] = {}
+            for drone in self.drones:
+                if drone.host in hosts:
+                    raise ValueError(
+                        f"drones: drones {hosts[drone.host]} and {drone.id} share host {drone.host}: each emulated "
+                        "drone needs an address of its own (127.0.0.1, 127.0.0.2, ...)"
+                    )
+                hosts[drone.host] = drone.id
+        return self
 
     @property
     def ids(self) -> list[int]:
@@ -561,7 +582,13 @@ class Mission(_Section):
             cell_w, cell_h = self.map.width_cm / self.map.cols, self.map.height_cm / self.map.rows
             row, col = divmod(self.map.base_cell, self.map.cols)
             pads.append(("the base cell's centre", ((col + 0.5) * cell_w, (row + 0.5) * cell_h)))
+        taken = {p.id: "the map" for p in self.map.pads}
         for index, station in enumerate(self.stations):
+            if station.mission_pad is not None and station.mission_pad in taken:
+                raise ValueError(f"stations[{index}].mission_pad: pad {station.mission_pad} is on "
+                                 f"{taken[station.mission_pad]} already (each pad id once)")  # fmt: skip
+            if station.mission_pad is not None:
+                taken[station.mission_pad] = f"station {index}"
             for name, point in pads + [(f"station {k}", s.pad_cm) for k, s in enumerate(self.stations[:index])]:
                 if math.dist(station.pad_cm, point) < separation:
                     raise ValueError(
@@ -604,11 +631,17 @@ class Mission(_Section):
         assert self.map.total_seconds is not None
         return [f / total * self.map.total_seconds for f in density]
 
-    def map_summary(self) -> dict[str, Any]:
-        """The map's shape, size and requirements, in every telemetry sample (``watch`` needs nothing else)."""
-        return {"rows": self.map.rows, "cols": self.map.cols, "required": self.requirements(),
-                "width_cm": self.map.width_cm, "height_cm": self.map.height_cm,
-                "reserve_percent": self.execution.battery_reserve_percent}  # fmt: skip
+    def map_summary(self, slot: int | None = None) -> dict[str, Any]:
+        """The map's shape, size and requirements, in every telemetry sample (``watch`` needs nothing
+        else). A mission over slots: the requirements of ``slot`` (the first while none is flown
+        yet), and which slot of how many: the live views show the slot being flown."""
+        summary = {"rows": self.map.rows, "cols": self.map.cols, "required": self.requirements(),
+                   "width_cm": self.map.width_cm, "height_cm": self.map.height_cm,
+                   "reserve_percent": self.execution.battery_reserve_percent}  # fmt: skip
+        if self.mission.slot_count > 1:
+            now = slot or 0
+            summary.update(required=self.slot_requirements()[now], slot=now, slots=self.mission.slot_count)
+        return summary
 
     def _lay_out_pads(self) -> None:
         """Pads apart by the separation; with several drones in the air, one per drone by default.

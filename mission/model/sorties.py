@@ -15,7 +15,9 @@ slot-``s`` sortie on the station, charges until slot ``s + 1`` begins (or has it
 and takes off from there; its next tour keeps its pad tour's order of cells, with the station
 as the end it leaves from (and, if it charges again, the end it returns to).
 
-Planned as if each sortie takes off when its slot begins (a drone landing later charges less:
+A sortie's time and energy count what a flight spends beyond its hovers and travel
+(``CELL_ALLOWANCE_S`` a cell, ``SORTIE_ALLOWANCE_S`` a sortie: settling, fixes, takeoff and
+landing), as hovering. Planned as if each sortie takes off when its slot begins (a drone landing later charges less:
 with ``charge_w`` the charge is the power times the time left in the slot; a swap needs
 ``swap_s`` of it). Each plan must keep its battery non-negative in usable energy, fit each
 sortie in its slot, and is drawn reproducibly from (seed, drone); ``plans.count`` of them,
@@ -43,6 +45,15 @@ FLY_P = 0.8
 """Chance that a drawn plan flies a slot it can (the rest of its slots it stays on the ground)."""
 CHARGE_P = 0.8
 """Chance that a drawn plan charges at a place it holds, after a sortie that left its battery short of full."""
+CELL_ALLOWANCE_S = 11.0
+"""Drone seconds a flown sortie spends at each cell beyond its hover and its share of the travel:
+the move's settle and reply, the fix by the frame, the battery readings. Measured 10-11 s a cell
+at x50 on 2 cores (a fix's registration and each query take real milliseconds, which the factor
+turns into drone seconds; at x1 it is a few seconds). Planned as hovering, in time and energy:
+without it a sortie drawn to fit the battery came down at the reserve (12.8 kJ flown, 11.5 kJ planned)."""
+SORTIE_ALLOWANCE_S = 20.0
+"""Drone seconds a flown sortie spends beyond its cells: takeoff, the descent to the sensing
+height, the landing and the battery's settle (measured 17-19 s at x50), planned as hovering."""
 
 
 @dataclass(frozen=True)
@@ -61,6 +72,8 @@ class Sortie:
     """The station (index in ``[[stations]]``) it lands on to charge; None: its own pad."""
     charged_to: float | None = None
     """Battery (%) it takes off with next, after the charge; None when it does not charge."""
+    distance_m: float = 0.0
+    travel_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -212,8 +225,9 @@ class _Drawer:
         end = mission.stations[station].pad_cm if charges and station is not None else self.home
         length = _sortie_m(mission, tour, self.home, start, end)
         travel_s = length / power.ground_speed_mps
-        energy = power.energy_j(length, tour.hover_s, len(tour.route))
-        flight_s = travel_s + tour.hover_s
+        allowance_s = SORTIE_ALLOWANCE_S + CELL_ALLOWANCE_S * len(tour.route)
+        energy = power.energy_j(length, tour.hover_s + allowance_s, len(tour.route))
+        flight_s = travel_s + tour.hover_s + allowance_s
         if energy > battery or flight_s > self.slot_s:
             return None
         after, charged = battery - energy, None
@@ -224,8 +238,65 @@ class _Drawer:
         takeoff = slot * self.slot_s
         sortie = Sortie(slot, tour.route, takeoff, takeoff + flight_s, energy, _percent(mission, battery),
                         _percent(mission, after), station if charges else None,
-                        None if charged is None else _percent(mission, charged))  # fmt: skip
+                        None if charged is None else _percent(mission, charged), length, travel_s)  # fmt: skip
         return sortie, length, travel_s, charged
+
+
+def sortie_in(plan: SortiePlan, slot: int) -> Sortie | None:
+    """``plan``'s sortie in ``slot``, or None (the drone stays where it stands that slot)."""
+    return next((s for s in plan.sorties if s.slot == slot), None)
+
+
+def slot_leg(mission: Mission, plan: SortiePlan, slot: int) -> Plan:
+    """What the drone flies in ``slot``: its sortie as a one-slot plan (cells, hovers, its planned
+    length and energy), or the stay plan when it does not fly then."""
+    cells = mission.map.cells
+    sortie = sortie_in(plan, slot)
+    if sortie is None:
+        return Plan((), np.zeros(cells), 0.0, 0.0, 0.0, 0.0)
+    hover = np.array(plan.hover[slot * cells : (slot + 1) * cells], dtype=np.float64)
+    return Plan(sortie.cells, hover, sortie.distance_m, sortie.travel_s, float(hover.sum()), sortie.energy_j)
+
+
+def standing(plan: SortiePlan, slot: int) -> int | None:
+    """The station the drone stands on when ``slot`` begins (its last sortie landed there), or None."""
+    before = [s for s in plan.sorties if s.slot < slot]
+    return before[-1].station if before else None
+
+
+STATION_WAIT_MARGIN_S = 30.0
+"""Drone seconds a drone waits on a station beyond its swap or its full charge, for its battery."""
+
+
+def station_wait_s(mission: Mission, station: int) -> float:
+    """The most a drone waits on ``station`` for its charge before it takes off: its swap time, or
+    a full charge at its power, and a margin (a landing late in its slot may not have seen it done)."""
+    spec = mission.stations[station]
+    full_s = spec.swap_s if spec.swap_s is not None else mission.drone.battery_energy_j / charge_w(spec, mission)
+    return full_s + STATION_WAIT_MARGIN_S
+
+
+@dataclass(frozen=True)
+class SortiePlaces:
+    """Where a sortie takes off and lands (map frame, cm), and the mission pad on its landing
+    station (None: its pad, or a station without one)."""
+
+    takeoff: tuple[float, float]
+    landing: tuple[float, float]
+    landing_pad: int | None = None
+
+
+def slot_places(mission: Mission, plan: SortiePlan, slot: int, drone: int) -> SortiePlaces:
+    """Where the drone takes off for its sortie in ``slot`` and where it lands: the station its last
+    sortie landed on (one charges only before a slot it flies), else its pad; its station, else its pad."""
+    home = pad_cm(mission, drone)
+    on = standing(plan, slot)
+    sortie = sortie_in(plan, slot)
+    takeoff = home if on is None else mission.stations[on].pad_cm
+    if sortie is None or sortie.station is None:
+        return SortiePlaces(takeoff, home)
+    station = mission.stations[sortie.station]
+    return SortiePlaces(takeoff, station.pad_cm, station.mission_pad)
 
 
 def sortie_plans(mission: Mission, drone: int, seed: int | None = None) -> list[SortiePlan]:

@@ -28,6 +28,7 @@ from swarmsense.mission.results.opendata import write_open_data
 from swarmsense.mission.results.records import agent_dir, read_plans_json, read_records
 from swarmsense.mission.results.round_holes import IncompleteRun, fill_holes, read_round
 from swarmsense.mission.results.run_folder import write_run_folder
+from swarmsense.mission.results.slot_results import add_slot_flights, sensed_index
 from swarmsense.mission.results.timeline import timeline
 from swarmsense.mission.results.truth import error_summary, position_errors
 
@@ -174,10 +175,11 @@ def add_flights(document: dict[str, Any], records: dict[int, list[dict[str, Any]
     """Measured figures per drone from its ``flight`` records (one per round it flew in), and the
     seconds sensed per cell from every drone's ``sensed`` events (a lost agent's included)."""
     sensed = np.zeros(required.size)
+    cells = len(document["slots"][0]["required_s"]) if document.get("slots") else required.size
     for drone in sorted(records):
         for rec in records[drone]:
             if rec["event"] == "flight-event" and rec.get("kind") == "sensed":
-                sensed[rec["cell"]] += rec["seconds"]
+                sensed[sensed_index(rec, cells)] += rec["seconds"]
     failed: list[int] = []
     stopped: list[int] = []
     measured_total = 0.0
@@ -198,7 +200,7 @@ def add_flights(document: dict[str, Any], records: dict[int, list[dict[str, Any]
         drone["energy_unplanned_j"] = sum(t.get("energy_unplanned_j", 0.0) for t in flown)
         drone["takeoff_to_first_cell_s"] = flown[0]["takeoff_to_first_cell_s"] if flown else None
         drone["last_cell_to_landed_s"] = last.get("last_cell_to_landed_s")
-        drone["visits"] = [{**v, "run": t.get("run")} for t in flown for v in t["visits"]]
+        drone["visits"] = [{**v, "run": t.get("run"), **_slot_of(t)} for t in flown for v in t["visits"]]
         drone["lost_replies"] = [r for t in flown for r in t["lost_replies"]]
         drone["started_at"] = flown[0].get("started_at") if flown else None
         drone["waiting_airspace_s"] = sum(t.get("waiting_airspace_s", 0.0) for t in flown)
@@ -225,6 +227,13 @@ def add_flights(document: dict[str, Any], records: dict[int, list[dict[str, Any]
     document["mission_s"] = when["mission_s"]
     document["waiting_airspace_s"] = sum(d.get("waiting_airspace_s", 0.0) for d in document["drones"])
     document["timeline"] = when
+    if document.get("slots"):
+        add_slot_flights(document, records)
+
+
+def _slot_of(trip: dict[str, Any]) -> dict[str, Any]:
+    """A flight record's slot (a mission over slots), for its visits: nothing for a one-slot mission."""
+    return {"slot": trip["slot"]} if "slot" in trip else {}
 
 
 def frame_summary(document: dict[str, Any]) -> dict[str, Any]:

@@ -13,7 +13,8 @@ from typing import Any
 VISIT_COLUMNS = (
     "drone", "run", "cell", "arrive_s", "leave_s", "battery_at_arrival", "battery_at_leave", "sensed_s", "frame",
 )  # fmt: skip
-"""``frame``: the cell's picture, relative to the run folder (empty where it is missing)."""
+"""``frame``: the cell's picture, relative to the run folder (empty where it is missing). A mission
+over slots has a ``slot`` column after ``run``."""
 TELEMETRY_COLUMNS = (
     "drone", "run", "time", "mission_s", "state", "battery", "height_cm", "cell",
     "energy_planned_j", "energy_measured_j", "frame_age_s",
@@ -29,14 +30,17 @@ def write_open_data(out: Path, records: dict[int, list[dict[str, Any]]], run: in
     folder = out / "data"
     folder.mkdir(parents=True, exist_ok=True)
     visits_path, telemetry_path = folder / "visits.csv", folder / "telemetry.csv"
+    flights = {d: [r for r in records[d] if r["event"] == "flight"] for d in sorted(records)}
+    slotted = any("slot" in f for trips in flights.values() for f in trips)  # (a mission over slots: a column more)
     with visits_path.open("w", newline="", encoding="utf-8") as handle:
         writer = csv.writer(handle)
-        writer.writerow(VISIT_COLUMNS)
-        for drone in sorted(records):
-            for flight in (r for r in records[drone] if r["event"] == "flight"):
+        writer.writerow((*VISIT_COLUMNS[:2], "slot", *VISIT_COLUMNS[2:]) if slotted else VISIT_COLUMNS)
+        for drone, trips in flights.items():
+            for flight in trips:
+                slot = [flight.get("slot", "")] if slotted else []
                 for visit in flight["visits"]:
                     row = [visit.get(c) for c in VISIT_COLUMNS[2:]]
-                    writer.writerow([drone, flight.get("run", run), *("" if v is None else v for v in row)])
+                    writer.writerow([drone, flight.get("run", run), *slot, *("" if v is None else v for v in row)])
     with telemetry_path.open("w", newline="", encoding="utf-8") as handle:
         writer = csv.writer(handle)
         writer.writerow(TELEMETRY_COLUMNS)

@@ -12,12 +12,14 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable
+from dataclasses import asdict
 from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
 
 from swarmsense.mission.model.plans import Plan
+from swarmsense.mission.model.sorties import Sortie, SortiePlan
 
 
 def agent_dir(out: Path, agent: int) -> Path:
@@ -64,7 +66,8 @@ def _plain(value: Any) -> Any:
 
 
 def plan_to_json(plan: Plan) -> dict[str, Any]:
-    return {
+    """A plan as JSON; a plan over slots keeps its sorties (a one-slot plan's JSON is as it was)."""
+    document: dict[str, Any] = {
         "route": list(plan.route),
         "hover": plan.hover.tolist(),
         "distance_m": plan.distance_m,
@@ -72,10 +75,13 @@ def plan_to_json(plan: Plan) -> dict[str, Any]:
         "hover_s": plan.hover_s,
         "energy_j": plan.energy_j,
     }
+    if isinstance(plan, SortiePlan):
+        document["sorties"] = [{**asdict(s), "cells": list(s.cells)} for s in plan.sorties]
+    return document
 
 
 def plan_from_json(data: dict[str, Any]) -> Plan:
-    return Plan(
+    fields = (
         tuple(int(c) for c in data["route"]),
         np.array(data["hover"], dtype=np.float64),
         float(data["distance_m"]),
@@ -83,6 +89,9 @@ def plan_from_json(data: dict[str, Any]) -> Plan:
         float(data["hover_s"]),
         float(data["energy_j"]),
     )
+    if "sorties" in data:
+        return SortiePlan(*fields, tuple(Sortie(**{**s, "cells": tuple(s["cells"])}) for s in data["sorties"]))
+    return Plan(*fields)
 
 
 def write_plans_json(path: Path, plans: list[Plan]) -> None:

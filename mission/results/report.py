@@ -27,6 +27,7 @@ from swarmsense.mission.model.grid import Grid, pad_cm
 from swarmsense.mission.model.mission_file import Mission, load_mission
 from swarmsense.mission.results.assemble import refresh_from_records
 from swarmsense.mission.results.mosaic import has_frames, mosaic_figure
+from swarmsense.mission.results.slots_figure import slots_figure
 from swarmsense.mission.results.timeline_figure import timeline_figure
 from swarmsense.mission.results.truth_figure import truth_figure, truth_rows
 
@@ -129,7 +130,8 @@ def global_cost_figure(path: Path, documents: dict[str, dict[str, Any]]) -> Path
     name = next(iter(documents.values()))["epos"]["global_cost_function"]
     ax.set_xlabel("EPOS iteration")
     ax.set_ylabel(f"global cost ({name})")
-    ax.set_yscale("log")
+    if any(c > 0 for document in documents.values() for c in document["epos"]["global_cost"]):
+        ax.set_yscale("log")  # (a cost of 0 all along, a perfect choice, has no log scale)
     ax.grid(True, alpha=0.3)
     if len(documents) > 1:
         ax.legend()
@@ -285,11 +287,15 @@ def write_report(run_dir: Path) -> Path:
     document = refresh_from_records(run_dir, mission, document)
     folder = run_dir / "report"
     folder.mkdir(exist_ok=True)
-    figures = {
-        "sensing map after each trip": sensing_map_figure(folder / "sensing_map.png", mission, document),
-        "global cost per EPOS iteration": global_cost_figure(folder / "global_cost.png", {"run": document}),
-        "energy per drone": energy_figure(folder / "energy.png", document),
-    }
+    figures: dict[str, Path] = {}
+    if document.get("slots"):  # (the map per slot: the trips' maps of one slot's cells would not add up)
+        slot_s = float(mission.mission.slot_s or 0.0)
+        slots = slots_figure(folder / "slots.png", document, mission.map.rows, mission.map.cols, slot_s)
+        figures["each slot's map, the batteries with their charges, the stations"] = slots
+    else:
+        figures["sensing map after each trip"] = sensing_map_figure(folder / "sensing_map.png", mission, document)
+    figures["global cost per EPOS iteration"] = global_cost_figure(folder / "global_cost.png", {"run": document})
+    figures["energy per drone"] = energy_figure(folder / "energy.png", document)
     if document.get("timeline", {}).get("drones"):
         figures["who was in the air when"] = timeline_figure(folder / "timeline.png", document)
     if has_frames(document):

@@ -153,7 +153,7 @@ def _sized(source: Path, label: str, spec: ExperimentSpec, out: Path) -> Iterato
         if spec.fly and mission.mission.slot_count > 1:
             raise SweepError(
                 f"experiment.fly: mission {label!r} ({source}) is over {mission.mission.slot_count} slots: "
-                "planned (fly = false), not yet flown"
+                "plan it (fly = false), or fly it with launch: a flown sweep over slots is not built"
             )
         target = folder / (f"{label}.toml" if n is None else f"{label}-drones{n}.toml")
         target.write_text(mission.effective_toml(), encoding="utf-8")

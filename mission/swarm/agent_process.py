@@ -398,6 +398,8 @@ class AgentProcess:
             # planned after the stop and its drone took off 22 s after it.
             return False
         chosen = {a.agent: self.plans[a.agent][a.selected] for a in agents}
+        if self.mission.mission.slot_count > 1:
+            return await self._fly_slots(run, chosen)
         flights = await self.hangar.fly(run, chosen, self.monitor.trip_order(self.members))
         if self.held:  # telemetry of the drones hovering in the air goes on until the next round plans
             self.between = asyncio.create_task(self._planning_telemetry(sorted(self.held)))
@@ -411,6 +413,19 @@ class AgentProcess:
         if self.stop is not None and self.stop.signum is not None:
             return False  # ours are down: the others' agents were told, or fly on without us
         return await self._next_round()
+
+    async def _fly_slots(self, run: int, chosen: dict[int, Plan]) -> bool:
+        """A mission over slots: its sorties slot after slot; no round follows (re-planning over
+        slots is not built: a fault ends the slots, and the drones held in the air are brought home)."""
+        from swarmsense.mission.model.sorties import SortiePlan
+        from swarmsense.mission.swarm.slot_flights import fly_slots
+
+        assert self.hangar is not None and self.monitor is not None
+        plans = {d: plan for d, plan in chosen.items() if isinstance(plan, SortiePlan)}
+        flown = await fly_slots(self.hangar, run, plans, self.monitor.trip_order(self.members))
+        for d, results in flown.items():
+            self.outcome.flights.setdefault(d, []).extend(results)
+        return False
 
     async def _replan_inputs(self) -> None:
         """Fewer drones: each hovers longer per cell so that the swarm keeps its sensing capacity;

@@ -129,7 +129,7 @@ def emulator_configs(
             pad_cm=pad_cm(mission, entry.id),
             scene=scene,
             video=entry.network == "ap",
-            pads=tuple(MissionPad(p.id, p.x_cm, p.y_cm) for p in mission.map.pads),
+            pads=floor_pads(mission),
             profile=PROFILES[spec.profile],
             seed=spec.seed,
             stations=stations,
@@ -137,6 +137,12 @@ def emulator_configs(
         for entry in sorted(mission.fleet.drones, key=lambda e: e.id)
         if drones is None or entry.id in drones
     ]
+
+
+def floor_pads(mission: Mission) -> tuple[MissionPad, ...]:
+    """The mission pads on the floor: the map's, and those lying on stations (``mission_pad``)."""
+    on_stations = [MissionPad(st.mission_pad, *st.pad_cm) for st in mission.stations if st.mission_pad is not None]
+    return (*(MissionPad(p.id, p.x_cm, p.y_cm) for p in mission.map.pads), *on_stations)
 
 
 def charge_spots(mission: Mission) -> tuple[ChargeSpot, ...]:

@@ -33,6 +33,7 @@ from swarmsense.mission.flight.trip_rules import FlightState
 from swarmsense.mission.flight.turns import TripGate
 from swarmsense.mission.model.mission_file import Mission
 from swarmsense.mission.model.plans import Plan, home_plan
+from swarmsense.mission.model.sorties import SortiePlaces
 from swarmsense.mission.results.records import RecordWriter, agent_dir, run_folder_of
 from swarmsense.mission.swarm.airspace_board import AirspaceBoard
 from swarmsense.mission.swarm.claims import DroneClaim
@@ -71,6 +72,23 @@ class Trip:
     flight: Flight | None = None
     """A flight held in the air since the last round (it continues), or None (a new one)."""
     board: AirspaceBoard | None = None
+    slot: int | None = None
+    """A mission over slots: the slot this trip is the sortie of (its events say it)."""
+    places: SortiePlaces | None = None
+    """A sortie's takeoff and landing places (its pad or a station), or None: its pad both."""
+    charge_s: float = 0.0
+    """A sortie taking off from a station: how long (drone s) it may wait there for its battery to
+    cover the plan and the reserve (the station's swap or charge not done yet); 0: no wait."""
+
+
+@dataclass(frozen=True)
+class SlotTrips:
+    """One slot's trips of a mission over slots: the slot, and each drone's takeoff and landing places."""
+
+    slot: int
+    places: dict[int, SortiePlaces]
+    charge_s: dict[int, float]
+    """Per drone on a station: the most it waits there for its charge before taking off."""
 
 
 class Hangar:
@@ -102,12 +120,16 @@ class Hangar:
         """Follows the mission (trip order, land-all, re-planning triggers, the shared airspace)."""
         self.held: dict[int, Flight] = {}
 
-    async def fly(self, run: int, selections: dict[int, Plan], order: list[int]) -> dict[int, FlightResult]:
-        """Fly each hosted drone's selected plan in its turn (``order``: the round's members)."""
+    async def fly(
+        self, run: int, selections: dict[int, Plan], order: list[int], sorties: SlotTrips | None = None
+    ) -> dict[int, FlightResult]:
+        """Fly each hosted drone's selected plan in its turn (``order``: the round's members); with
+        ``sorties``, the plans are one slot's sorties, each between its places."""
         mission, monitor = self.mission, self.monitor
         execution = mission.execution
         hosted = sorted(selections)
-        gate = monitor.start_round(run, order or mission.fleet.ids, execution.max_airborne)
+        slot = None if sorties is None else sorties.slot
+        gate = monitor.start_round(run, order or mission.fleet.ids, execution.max_airborne, slot)
         capture = execution.capture_frames if execution.capture_frames is not None else mission.fleet.driver != "none"
         results: dict[int, FlightResult] = {}
         link = self._link(hosted[0])
@@ -118,7 +140,9 @@ class Hangar:
                 drones[drone_id] = held.drone if held is not None else self._connect(drone_id, link)
             trips = [
                 Trip(run, d, drones[d], selections[d], gate, capture, lambda: monitor.trigger is not None,
-                     self.held.pop(d, None), monitor.airspace)
+                     self.held.pop(d, None), monitor.airspace, slot,
+                     None if sorties is None else sorties.places.get(d),
+                     0.0 if sorties is None else sorties.charge_s.get(d, 0.0))
                 for d in hosted
             ]  # fmt: skip
             outcomes = await asyncio.gather(*(self._fly_one(trip) for trip in trips))
@@ -200,7 +224,7 @@ class Hangar:
         document = result.to_json()  # every outcome is recorded: flown, skipped, failed before takeoff
         folder = agent_dir(self.out, trip.drone_id)
         (folder / "flight.json").write_text(json.dumps(document, indent=2) + "\n", encoding="utf-8")
-        writer.write("flight", run=trip.run, **document)
+        writer.write("flight", run=trip.run, **document, **({} if trip.slot is None else {"slot": trip.slot}))
         return result
 
     def _flight_of(self, trip: Trip) -> Flight:
@@ -212,6 +236,9 @@ class Hangar:
         if flight is None:
             io = FlightIO(publish_event, trip.capture)
             flight = Flight(trip.drone_id, trip.drone, self.mission, trip.plan, self.time_factor, io)
+            if trip.places is not None:
+                flight.between(trip.places.takeoff, trip.places.landing, trip.places.landing_pad)
+            flight.slot = trip.slot
         else:
             flight.on_event = publish_event
         flight.save_frame = self._frame_sink(trip, flight)
@@ -222,7 +249,8 @@ class Hangar:
             points = [flight.grid.centre_cm(c) for c in plan.route]
             hovers = [float(plan.hover[c]) for c in plan.route]
             start = flight.position if airborne else None
-            route = TripRoute(flight.pad, points, hovers, start, up=flight.parked_up)
+            takeoff = flight.pad if trip.places is None else trip.places.takeoff
+            route = TripRoute(takeoff, points, hovers, start, up=flight.parked_up, land=flight.pad)
             overhead, drift = flight.claim_terms()
             claimed = Claimed(trip_spans(route, flight.speed_cm_s, overhead_s=overhead, drift=drift), airborne)
             claim = DroneClaim(trip.board, self.mesh, self.keys, trip.run, trip.drone_id, claimed)
@@ -232,8 +260,10 @@ class Hangar:
 
     def _event_sink(self, trip: Trip) -> Callable[[str, dict[str, Any]], None]:
         writer, keys, run, drone_id = self.writers[trip.drone_id], self.keys, trip.run, trip.drone_id
+        slot = {} if trip.slot is None else {"slot": trip.slot}
 
         def publish_event(kind: str, fields: dict[str, Any]) -> None:
+            fields = {**fields, **slot}
             writer.write("flight-event", run=run, drone=drone_id, kind=kind, **fields)
             self.mesh.put(keys.event(drone_id), pack(keys.mission, run, 0, drone_id, {"kind": kind, **fields}))
 
@@ -246,7 +276,8 @@ class Hangar:
 
         def save_frame(cell: int, frame: Frame) -> tuple[str, Awaitable[None]]:
             """The frame as PNG in the run folder and as JPEG on the mesh, encoded off the event loop."""
-            path = frames / f"run{run}-cell{cell}.png"
+            slot = "" if trip.slot is None else f"-slot{trip.slot}"  # (a cell is sensed in every slot)
+            path = frames / f"run{run}{slot}-cell{cell}.png"
             time_s = flight.mission_s()
 
             async def keep() -> None:
@@ -295,6 +326,8 @@ async def _trip(trip: Trip, flight: Flight, wait_timeout: float) -> FlightResult
         flight.state = "failed"
         publish_event("failure", {"time_s": 0.0, "reason": str(exc)})
         return FlightResult(drone_id, "failed", battery_start=-1, error=str(exc))
+    if trip.charge_s > 0:
+        await _wait_for_charge(flight, trip.charge_s, trigger)
     stand_down = await _wait_for_takeoff_airspace(flight, trigger)
     if stand_down is not None:
         return await _skipped(flight, stand_down, stand_down)
@@ -343,6 +376,27 @@ async def _wait_for_takeoff_airspace(flight: Flight, trigger: Callable[[], bool]
             waited = flight.clock.now() - began  # drone seconds (a held clock holds this wait too)
             flight.takeoff_wait_s += waited
             flight.on_event("takeoff-clear", {"time_s": 0.0, "waited_s": waited})
+
+
+async def _wait_for_charge(flight: Flight, bound_s: float, trigger: Callable[[], bool] | None) -> None:
+    """On a station: until the battery covers the plan and the reserve (a swap or a charge that
+    the slot's start did not see done), ``bound_s`` drone seconds at most; then the preflight
+    decides (and names the battery if it is still short). A re-plan or a land-all ends the wait."""
+    capacity = flight.mission.drone.battery_energy_j
+    needed = flight.plan.energy_j + flight.reserve_percent / 100 * capacity
+    began = flight.clock.now()
+    told = False
+    while flight.clock.now() - began < bound_s and flight.stop_reason is None and not (trigger and trigger()):
+        battery = await flight.drone.battery()
+        if battery / 100 * capacity >= needed:
+            break
+        if not told:
+            flight.on_event("charging", {"time_s": 0.0, "battery": battery})
+            told = True
+        await asyncio.sleep(max(1.0 / flight.clock.factor, 0.1))  # (a query a drone second; 10 a real second at most)
+    if told:
+        flight.on_event("charged", {"time_s": 0.0, "battery": await flight.drone.battery(),
+                                    "waited_s": flight.clock.now() - began})  # fmt: skip
 
 
 def _encode(frame: Frame, path: Path) -> tuple[int, bytes]:

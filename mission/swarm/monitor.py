@@ -72,6 +72,8 @@ class MissionMonitor:
         self.fleet = list(fleet)
         self.cells = cells
         self.run = 0
+        self.slot: int | None = None
+        """A mission over slots: the slot whose sorties this round flies (its events say it), or None."""
         self.members: list[int] = list(fleet)
         self.finished: set[int] = set()
         self.airborne: set[int] = set()
@@ -93,8 +95,8 @@ class MissionMonitor:
         self._vanished: dict[int, int] = {}
         """Agents whose token is away, each with the number of its vanish (a later vanish has its own timer)."""
         self._vanishes = 0
-        self._early: list[tuple[int, int, dict[str, Any]]] = []
-        """(run, drone, body) of events of rounds not begun here yet (``start_round`` applies them)."""
+        self._early: list[tuple[tuple[int, int], int, dict[str, Any]]] = []
+        """((run, slot), drone, body) of events of rounds not begun here yet (``start_round`` applies them)."""
         self.requirements: list[float] | None = None
         self.land_all = False
         self.gate = TripGate(self.members)
@@ -111,15 +113,18 @@ class MissionMonitor:
         held = sorted(d for d in members if d in self.holding)
         return held + sorted(d for d in members if d not in self.holding)
 
-    def start_round(self, run: int, members: list[int], max_airborne: int) -> TripGate:
-        early = [(d, body) for r, d, body in self._early if r == run]
-        self.run, self.members = run, list(members)
+    def start_round(self, run: int, members: list[int], max_airborne: int, slot: int | None = None) -> TripGate:
+        """A round's trips begin (with ``slot``: one slot's sorties of a mission over slots, a round
+        of trips of their own within the EPOS round ``run``)."""
+        key = (run, slot or 0)
+        early = [(d, body) for r, d, body in self._early if r == key]
+        self.run, self.slot, self.members = run, slot, list(members)
         self.finished, self.trigger, self.departed = set(), None, set()
         self.flights = {}
-        self._early = [e for e in self._early if e[0] > run]
+        self._early = [e for e in self._early if e[0] > key]
         self.gate = TripGate(self.members, max_airborne)
         if self.airspace is not None:
-            self.airspace.start_round(str(run), self.members)
+            self.airspace.start_round(str(run) if slot is None else f"{run}.{slot}", self.members)
         for drone, body in early:  # what came before this round began here
             self._round_event(drone, body)
         return self.gate
@@ -252,15 +257,18 @@ class MissionMonitor:
             for flight in self.flights.values():
                 flight.known_serials.setdefault(body["serial"], drone)
             return
-        if envelope.run > self.run:
+        slot = body.get("slot")
+        trips, now = (envelope.run, slot if isinstance(slot, int) else 0), (self.run, self.slot or 0)
+        if trips > now:
             # Of a round that has not begun here yet: an agent that ended its planning first may
             # already have taken off, or skipped (a plan to stay). Dropped, that drone would never
             # count as finished here, and this agent would wait for it, then take its exit for a
-            # departure. Kept for ``start_round`` (bounded: a flood is dropped).
+            # departure. Kept for ``start_round`` (bounded: a flood is dropped). A slot's sorties
+            # are such a round too: a drone may take off for the next slot a moment before here.
             if len(self._early) < EARLY_LIMIT:
-                self._early.append((envelope.run, drone, body))
+                self._early.append((trips, drone, body))
             return
-        if envelope.run != self.run:
+        if trips != now:
             return
         self._round_event(drone, body)
 

@@ -1,0 +1,125 @@
+"""The flying phase of a mission over slots: each slot's sorties flown as a round of trips of its own.
+
+A plan over slots (``model.sorties``) says, per slot, whether the drone flies, which cells, and
+whether it lands on a station to charge. The hangar flies slot after slot: slot ``s`` begins
+``s * slot_s`` drone seconds after this agent's choice ended (every agent of an emulated fleet
+reads one clock; real Tellos fly at x1, so the agents' few real milliseconds apart are
+milliseconds), and not before every member's sortie of slot ``s - 1`` ended (the monitor's round),
+so a slot's sorties share the airspace only with each other. Each slot is a round of the trip
+order and of the airspace (``"<run>.<slot>"``): every member claims its spans, the sortie's
+takeoff at its pad or at the station it charged on and its landing at its station or its pad,
+and the same schedule keeps them apart; a drone that does not fly a slot claims none (the stay
+plan). The stations' places were shared out when the plans were drawn, so no two drones plan
+one place at one boundary.
+
+A failure, a land-all, an operator's stop or any other trigger ends the slots: the drones in the
+air land (held ones are brought home by the agent), and the slots left are not flown; re-planning
+over slots is not built (``mission.slots`` in the guide).
+"""
+
+from __future__ import annotations
+
+import asyncio
+from typing import Any
+
+from swarmsense.mission.flight.executor import FlightResult
+from swarmsense.mission.model.mission_file import Mission
+from swarmsense.mission.model.sorties import SortiePlan, slot_leg, slot_places, sortie_in, standing, station_wait_s
+from swarmsense.mission.results.records import RecordWriter
+from swarmsense.mission.swarm.flying_phase import Hangar, SlotTrips
+from swarmsense.mission.swarm.telemetry import Outlet, send_telemetry
+
+WAIT_LOOK_S = 0.25
+"""Real seconds between two looks while waiting for a slot's start (a stop ends the wait)."""
+
+
+async def fly_slots(
+    hangar: Hangar, run: int, plans: dict[int, SortiePlan], order: list[int]
+) -> dict[int, list[FlightResult]]:
+    """Fly every slot's sorties of the hosted drones' ``plans`` in turn; each drone's trips, in order."""
+    mission, monitor, clock = hangar.mission, hangar.monitor, hangar.clock
+    slot_s = float(mission.mission.slot_s or 0.0)
+    origin = clock.now()
+    flown: dict[int, list[FlightResult]] = {d: [] for d in plans}
+    for slot in range(mission.mission.slot_count):
+        if not await _until(hangar, run, plans, slot, origin + slot * slot_s):
+            break
+        legs = {d: slot_leg(mission, plan, slot) for d, plan in plans.items()}
+        places = {d: slot_places(mission, plan, slot, d) for d, plan in plans.items()}
+        charge = {d: station_wait_s(mission, k) for d, plan in plans.items() if (k := standing(plan, slot)) is not None}
+        results = await hangar.fly(run, legs, order, SlotTrips(slot, places, charge))
+        for drone, result in results.items():
+            flown[drone].append(result)
+            if legs[drone].route:
+                record = sortie_record(mission, plans[drone], slot, result, _took_off(hangar, drone, origin))
+                hangar.writers[drone].write("sortie", run=run, **record)
+        await monitor.wait_round_over(mission.execution.wait_timeout_s, clock)
+        ended = _why_slots_end(hangar, results)
+        if ended is not None:
+            for writer in hangar.writers.values():
+                writer.write("slots-ended", run=run, slot=slot, reason=ended)
+            break
+    return flown
+
+
+def _took_off(hangar: Hangar, drone: int, origin: float) -> float | None:
+    flight = hangar.monitor.flights.get(drone)
+    at = None if flight is None else flight.took_off_at
+    return None if at is None else at - origin
+
+
+def sortie_record(
+    mission: Mission, plan: SortiePlan, slot: int, result: FlightResult, takeoff_s: float | None
+) -> dict[str, Any]:
+    """One flown sortie as the records keep it: on the mission clock (drone seconds since the
+    choice ended), the batteries read at takeoff and landing, and the station it landed on (null:
+    its pad, or it did not land as planned)."""
+    planned = sortie_in(plan, slot)
+    assert planned is not None
+    landed = result.status == "landed"
+    return {
+        "slot": slot,
+        "status": result.status,
+        "cells": list(planned.cells),
+        "takeoff_s": takeoff_s,
+        "landing_s": None if takeoff_s is None or not landed else takeoff_s + result.time_s,
+        "battery_takeoff": result.battery_start if result.battery_start >= 0 else None,
+        "battery_landing": result.battery_end,
+        "station": planned.station if landed else None,
+        "energy_measured_j": result.energy_measured_j,
+        "energy_planned_j": planned.energy_j,
+    }
+
+
+def _why_slots_end(hangar: Hangar, results: dict[int, FlightResult]) -> str | None:
+    """Why no more slots are flown after this one (None: the next one is)."""
+    monitor = hangar.monitor
+    if monitor.land_all:
+        return "land-all"
+    if monitor.trigger is not None:
+        return monitor.trigger
+    failed = [d for d, r in results.items() if r.status not in ("landed", "skipped")]
+    if failed:
+        return f"drone {failed[0]}'s sortie ended {results[failed[0]].status}"
+    return None
+
+
+async def _until(hangar: Hangar, run: int, plans: dict[int, SortiePlan], slot: int, start: float) -> bool:
+    """Wait on the ground for the slot's start (drone time), each drone's telemetry saying whether
+    it charges (and on which station) or waits; False if the mission is stopped meanwhile."""
+    clock, monitor = hangar.clock, hangar.monitor
+    while (left := start - clock.now()) > 0:
+        if monitor.land_all:
+            return False
+        for drone, plan in plans.items():
+            _waiting_sample(hangar, run, drone, plan, slot, left)
+        await asyncio.sleep(min(WAIT_LOOK_S, max(left / clock.factor, 0.002)))
+    return not monitor.land_all
+
+
+def _waiting_sample(hangar: Hangar, run: int, drone: int, plan: SortiePlan, slot: int, left: float) -> None:
+    station = standing(plan, slot)
+    body = {"state": "waiting" if station is None else "charging", "station": station, "slot": slot,
+            "slot_in_s": round(left, 1), "map": hangar.mission.map_summary(slot)}  # fmt: skip
+    writer: RecordWriter = hangar.writers[drone]
+    send_telemetry(Outlet(hangar.mesh, hangar.keys, writer), run, drone, body)
