@@ -24,7 +24,7 @@ from collections.abc import Awaitable, Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any, Protocol
 
-from swarmsense.drivers.base import Drone, DroneError
+from swarmsense.drivers.base import Drone, DroneError, DroneUnresponsive
 from swarmsense.drivers.clock import Clock, FixedClock
 from swarmsense.drivers.downward import axes
 from swarmsense.drivers.frame import Frame
@@ -1050,7 +1050,13 @@ class Flight:
         alone landed 15-19 cm off. A pad out of sight (or lost meanwhile) leaves the landing where
         dead reckoning put it, and the event says so. Its seconds are hovering in no plan."""
         began = self.mission_s()
-        await self.drone.mission_pads(True)
+        try:
+            await self.drone.mission_pads(True)
+        except DroneUnresponsive:
+            raise
+        except DroneError as exc:  # (refused: it lands where it is, as without a pad)
+            self._event("station-pad", pad=pad.id, seen=False, centred=False, offset_cm=None, error=str(exc))
+            return
         looker = PadLocaliser(self.mission, (pad,))
         settled = time.monotonic() + self.mission.execution.frame_settle_s / self.time_factor
         fix, seen = await looker.look(self.drone, self._flown, settled)

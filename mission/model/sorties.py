@@ -17,11 +17,12 @@ as the end it leaves from (and, if it charges again, the end it returns to).
 
 A sortie's time and energy count what a flight spends beyond its hovers and travel
 (``CELL_ALLOWANCE_S`` a cell, ``SORTIE_ALLOWANCE_S`` a sortie: settling, fixes, takeoff and
-landing), as hovering. Planned as if each sortie takes off when its slot begins (a drone landing later charges less:
-with ``charge_w`` the charge is the power times the time left in the slot; a swap needs
-``swap_s`` of it). Each plan must keep its battery non-negative in usable energy, fit each
-sortie in its slot, and is drawn reproducibly from (seed, drone); ``plans.count`` of them,
-so the choice's input stays as large as a one-slot mission's.
+landing), as hovering. Planned as if each sortie takes off when its slot begins (a drone
+landing later charges less: with ``charge_w`` the charge is the power times the time left in
+the slot; a swap needs ``swap_s`` of it; flown, a drone waits on its station for the charge).
+Each plan must keep its battery non-negative in usable energy, fit each sortie in its slot,
+and is drawn reproducibly from (seed, drone); ``plans.count`` of them, so the choice's input
+stays as large as a one-slot mission's.
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ import numpy as np
 
 from swarmsense.mission.model.grid import Grid, pad_cm
 from swarmsense.mission.model.mission_file import TELLO_FULL_CHARGE_S, Mission, MissionError, StationSpec
-from swarmsense.mission.model.plans import MAX_DRAWS_PER_PLAN, Plan, agent_rng, draw_cells, make_plan
+from swarmsense.mission.model.plans import MAX_DRAWS_PER_PLAN, Plan, agent_rng, draw_cells, make_plan, stay_plan
 
 SHARED_P = 0.5
 """Chance that a drawn plan's sorties fly the drone's parts of one shared partition (the rest draw
@@ -253,7 +254,7 @@ def slot_leg(mission: Mission, plan: SortiePlan, slot: int) -> Plan:
     cells = mission.map.cells
     sortie = sortie_in(plan, slot)
     if sortie is None:
-        return Plan((), np.zeros(cells), 0.0, 0.0, 0.0, 0.0)
+        return stay_plan(cells)
     hover = np.array(plan.hover[slot * cells : (slot + 1) * cells], dtype=np.float64)
     return Plan(sortie.cells, hover, sortie.distance_m, sortie.travel_s, float(hover.sum()), sortie.energy_j)
 

@@ -381,22 +381,27 @@ async def _wait_for_takeoff_airspace(flight: Flight, trigger: Callable[[], bool]
 async def _wait_for_charge(flight: Flight, bound_s: float, trigger: Callable[[], bool] | None) -> None:
     """On a station: until the battery covers the plan and the reserve (a swap or a charge that
     the slot's start did not see done), ``bound_s`` drone seconds at most; then the preflight
-    decides (and names the battery if it is still short). A re-plan or a land-all ends the wait."""
+    decides (and names the battery if it is still short). A re-plan or a land-all ends the wait;
+    so does a drone that does not answer (the preflight asks again, and fails it in its records)."""
     capacity = flight.mission.drone.battery_energy_j
     needed = flight.plan.energy_j + flight.reserve_percent / 100 * capacity
     began = flight.clock.now()
-    told = False
-    while flight.clock.now() - began < bound_s and flight.stop_reason is None and not (trigger and trigger()):
-        battery = await flight.drone.battery()
-        if battery / 100 * capacity >= needed:
-            break
-        if not told:
-            flight.on_event("charging", {"time_s": 0.0, "battery": battery})
-            told = True
-        await asyncio.sleep(max(1.0 / flight.clock.factor, 0.1))  # (a query a drone second; 10 a real second at most)
-    if told:
-        flight.on_event("charged", {"time_s": 0.0, "battery": await flight.drone.battery(),
-                                    "waited_s": flight.clock.now() - began})  # fmt: skip
+    waited: int | None = None  # (the battery when the wait began; None: no wait)
+    try:
+        while flight.clock.now() - began < bound_s and flight.stop_reason is None and not (trigger and trigger()):
+            battery = await flight.drone.battery()
+            if battery / 100 * capacity >= needed:
+                break
+            if waited is None:
+                waited = battery
+                flight.on_event("charging", {"time_s": 0.0, "battery": battery})
+            await asyncio.sleep(
+                max(1.0 / flight.clock.factor, 0.1)
+            )  # (a query a drone second; 10 a real second at most)
+    except DroneError:
+        return
+    if waited is not None:
+        flight.on_event("charged", {"time_s": 0.0, "from": waited, "waited_s": flight.clock.now() - began})
 
 
 def _encode(frame: Frame, path: Path) -> tuple[int, bytes]:

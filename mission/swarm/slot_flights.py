@@ -54,7 +54,7 @@ async def fly_slots(
                 record = sortie_record(mission, plans[drone], slot, result, _took_off(hangar, drone, origin))
                 hangar.writers[drone].write("sortie", run=run, **record)
         await monitor.wait_round_over(mission.execution.wait_timeout_s, clock)
-        ended = _why_slots_end(hangar, results)
+        ended = _why_slots_end(hangar, results, {d for d, leg in legs.items() if leg.route})
         if ended is not None:
             for writer in hangar.writers.values():
                 writer.write("slots-ended", run=run, slot=slot, reason=ended)
@@ -91,16 +91,19 @@ def sortie_record(
     }
 
 
-def _why_slots_end(hangar: Hangar, results: dict[int, FlightResult]) -> str | None:
-    """Why no more slots are flown after this one (None: the next one is)."""
+def _why_slots_end(hangar: Hangar, results: dict[int, FlightResult], flying: set[int]) -> str | None:
+    """Why no more slots are flown after this one (None: the next one is). A hosted drone of
+    ``flying`` whose sortie did not land (skipped too: for want of the airspace's claims, say) is
+    not where the next slot's plan has it take off: flown from there, its dead reckoning would
+    start from the wrong place."""
     monitor = hangar.monitor
     if monitor.land_all:
         return "land-all"
     if monitor.trigger is not None:
         return monitor.trigger
-    failed = [d for d, r in results.items() if r.status not in ("landed", "skipped")]
-    if failed:
-        return f"drone {failed[0]}'s sortie ended {results[failed[0]].status}"
+    astray = [d for d, r in results.items() if r.status != ("landed" if d in flying else "skipped")]
+    if astray:
+        return f"drone {astray[0]}'s sortie ended {results[astray[0]].status}"
     return None
 
 
