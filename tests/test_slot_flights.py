@@ -144,3 +144,16 @@ def test_two_emulated_drones_on_one_address_are_refused_naming_the_field(tmp_pat
     assert "fleet.drones: drones 1 and 2 share host 127.0.0.1" in str(caught.value)
     path.write_text(text.replace("[fleet]\n", '[fleet]\ndriver = "tello"\n'))
     assert load_mission(path).fleet.driver == "tello"  # (real Tellos on their own access points may share one)
+
+
+def test_the_live_view_shows_the_slot_being_flown_and_a_charging_drone():
+    from swarmsense.mission.live.dashboard import Dashboard
+
+    mission = load_mission(CHARGING)
+    dashboard = Dashboard("charging")
+    body = {"state": "charging", "station": 0, "slot": 1, "slot_in_s": 12.0, "map": mission.map_summary(1)}
+    dashboard.feed("swarmsense/charging/drone/1/telemetry", pack("charging", 1, 0, 1, body))
+    state = dashboard.state()
+    assert state["drones"][0]["state"] == "charging"
+    assert (state["map"]["slot"], state["map"]["slots"]) == (1, 3)
+    assert state["map"]["required"] == mission.slot_requirements()[1]

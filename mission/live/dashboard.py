@@ -23,7 +23,7 @@ from swarmsense.transport.keys import KeySpace, agent_of
 
 EVENTS_KEPT = 50
 """The newest flight events the view keeps (the web view's event log)."""
-EVENT_FIELDS = ("cell", "time_s", "battery", "reason", "seconds", "span", "waiting_for", "where")
+EVENT_FIELDS = ("cell", "time_s", "battery", "reason", "seconds", "span", "waiting_for", "where", "slot")
 """What of an event the log shows (plain values only)."""
 COSTS_KEPT = 500
 
@@ -33,6 +33,7 @@ STATE_STYLE = {
     "flying": "bold yellow",
     "sensing": "bold green",
     "holding": "bold magenta",
+    "charging": "bold blue",
     "waiting-airspace": "bold red on yellow",
     "landed": "green",
     "failed": "bold red",
@@ -81,6 +82,8 @@ class Dashboard:
         self.events: deque[dict[str, Any]] = deque(maxlen=EVENTS_KEPT)
         self.width_cm = self.height_cm = 0.0
         self.reserve_percent: float | None = None
+        self.slot: tuple[int, int] | None = None
+        """A mission over slots: (the slot being flown, of how many), from the telemetry's map."""
         self.time_factor: tuple[float, float | None] | None = None
         """(asked, achieved) from the newest telemetry that says: the drones' world may run slower
         than asked on a busy machine (``drivers.clock``); None before any."""
@@ -156,6 +159,7 @@ class Dashboard:
             shape = (int(grid["rows"]), int(grid["cols"]), [float(r) for r in grid["required"]],
                      float(grid.get("width_cm") or 0.0), float(grid.get("height_cm") or 0.0),
                      None if reserve is None else float(reserve))  # fmt: skip
+            slot = (int(grid["slot"]), int(grid["slots"])) if grid.get("slots") else None
         factor = body.get("time_factor")
         if factor is not None:
             factor = (float(factor[0]), None if factor[1] is None else float(factor[1]))
@@ -167,6 +171,7 @@ class Dashboard:
             setattr(view, name, value)
         if isinstance(grid, dict):
             self.rows, self.cols, self.required, self.width_cm, self.height_cm, self.reserve_percent = shape
+            self.slot = slot
         if factor is not None:
             self.time_factor = factor
         if isinstance(epos, dict):
@@ -197,7 +202,8 @@ class Dashboard:
             })  # fmt: skip
         grid = {"rows": self.rows, "cols": self.cols, "width_cm": self.width_cm, "height_cm": self.height_cm,
                 "required": self.required, "sensed": [round(s, 2) for s in self.sensed_total()],
-                "reserve_percent": self.reserve_percent}  # fmt: skip
+                "reserve_percent": self.reserve_percent,
+                **({} if self.slot is None else {"slot": self.slot[0], "slots": self.slot[1]})}  # fmt: skip
         return {
             "mission": self.keys.mission,
             "drones": drones,
