@@ -364,13 +364,14 @@ class FleetSpec(_Section):
 
     @model_validator(mode="after")
     def _own_addresses(self) -> FleetSpec:
-        """Emulated drones each answer on their own address's port 8889: two on one address would
-        be one emulator answering for both (real Tellos on their own access points may share
-        192.168.10.1, each seen from its own computer)."""
+        """Emulated drones on this machine each answer on their own loopback address's port 8889:
+        two on one would be one emulator answering for both. (Elsewhere an address may be shared:
+        real Tellos on their own access points are all 192.168.10.1, each seen from its own
+        computer, and so are the emulated ones of the three-host demo, each in its namespace.)"""
         if self.driver == "emulator":
             hosts: dict[str, int] = {}
             for drone in self.drones:
-                if drone.host in hosts:
+                if drone.host in hosts and drone.host.startswith("127."):
                     raise ValueError(
                         f"drones: drones {hosts[drone.host]} and {drone.id} share host {drone.host}: each emulated "
                         "drone needs an address of its own (127.0.0.1, 127.0.0.2, ...)"
