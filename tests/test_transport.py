@@ -304,3 +304,22 @@ def test_a_drone_that_lost_its_position_flies_no_more_and_its_cells_are_re_plann
     landed = {"kind": "landed", "time_s": 90.0, "reason": None}  # a trip's own end: flies again if needed
     monitor.feed(keys.event(3), pack("m", 1, 0, 3, landed))
     assert 3 not in monitor.failed
+
+
+async def test_a_drone_that_ended_its_round_holding_stays_a_member_whatever_its_failsafe_did_since():
+    """Its hold's failsafe landing (the battery reserve) reaches its own agent first and the others
+    later: counted by some agents only, it split the next round's members."""
+    from swarmsense.mission.swarm.monitor import MissionMonitor
+
+    keys = KeySpace("m")
+    early, late = MissionMonitor(keys, [1, 2, 3], cells=4), MissionMonitor(keys, [1, 2, 3], cells=4)
+    for monitor in (early, late):
+        monitor.start_round(1, [1, 2, 3], max_airborne=1)
+        monitor.feed(keys.event(1), pack("m", 1, 0, 1, {"kind": "landed", "time_s": 9.0}))
+        monitor.feed(keys.event(2), pack("m", 1, 0, 2, {"kind": "failure", "time_s": 3.0, "reason": "no reply"}))
+        monitor.feed(keys.event(3), pack("m", 1, 0, 3, {"kind": "holding", "time_s": 5.0}))
+    early.feed(keys.event(3), pack("m", 1, 0, 3, {"kind": "landed", "time_s": 7.0, "reason": "battery reserve"}))
+    assert 3 in early.failed and 3 not in late.failed
+    assert early.usable({1, 2, 3}) == late.usable({1, 2, 3}) == [1, 3]  # (2 failed in the round: out)
+    early.start_round(2, [1, 3], max_airborne=1)
+    assert early.usable({1, 2, 3}) == [1]  # (next round: its landing counts)

@@ -547,7 +547,7 @@ class AgentProcess:
         self.reason = monitor.trigger
         settle_s = monitor.settle_s(self.mesh_config.lease_ms / 1000.0)
         live = await live_members(self.mesh, self.keys, settle_s)
-        usable = sorted((live & set(self.mission.fleet.ids)) - monitor.failed)
+        usable = monitor.usable(live)
         self.target = monitor.remaining(monitor.requirements or self.mission.requirements())
         remaining = float(self.target.sum())
         self.log_all("replan", run=self.run_id, reason=self.reason, usable=usable, remaining_s=remaining,

@@ -82,6 +82,9 @@ class MissionMonitor:
         lost, or their agent left."""
         self.holding: set[int] = set()
         """Drones hovering in the air at the end of their round, waiting for the next round's plan."""
+        self.ended_holding: set[int] = set()
+        """Members whose trip of this round ended holding: members of the next round whatever their
+        hold's failsafe does meanwhile (``usable``)."""
         self.sensed: dict[int, list[tuple[int, float]]] = {d: [] for d in fleet}
         self.trigger: str | None = None
         self.trigger_kinds: list[str] = []
@@ -119,7 +122,7 @@ class MissionMonitor:
         key = (run, slot or 0)
         early = [(d, body) for r, d, body in self._early if r == key]
         self.run, self.slot, self.members = run, slot, list(members)
-        self.finished, self.trigger, self.departed = set(), None, set()
+        self.finished, self.trigger, self.departed, self.ended_holding = set(), None, set(), set()
         self.flights = {}
         self._early = [e for e in self._early if e[0] > key]
         self.gate = TripGate(self.members, max_airborne)
@@ -168,6 +171,17 @@ class MissionMonitor:
             for flight in self.flights.values():
                 flight.request_hold()  # the drones in the air hover where they are for their new plans
         self._changed.set()
+
+    def usable(self, live: set[int]) -> list[int]:
+        """The next round's members: the live agents of the fleet whose drones can fly again.
+
+        A drone that ended this round holding is one of them even if its hold's failsafe brought
+        it down since (the battery reserve): that landing's event reaches each agent at its own
+        moment, its own agent first, and counted by some agents and not others it split the
+        members (its agent left the round the others waited for it in: a CI run of the energy
+        drift test). Its agent plans it from the ground, and the next round's trip says how it
+        came down (``Flight.resume``)."""
+        return sorted((live & set(self.fleet)) - (self.failed - self.ended_holding))
 
     def settle_s(self, lease_s: float) -> float:
         """How long to let tokens settle before reading the membership for the next round.
@@ -283,6 +297,8 @@ class MissionMonitor:
         elif kind in FINISHED:
             self._finish(drone)
             (self.holding.add if kind == "holding" else self.holding.discard)(drone)
+            if kind == "holding":
+                self.ended_holding.add(drone)
             if kind == "failure":
                 self.failed.add(drone)
                 self._replan(f"run {self.run}: drone {drone} failed: {body.get('reason', '')}")
