@@ -29,9 +29,6 @@ from swarmsense.mission.results.records import RecordWriter
 from swarmsense.mission.swarm.flying_phase import Hangar, SlotTrips
 from swarmsense.mission.swarm.telemetry import Outlet, send_telemetry
 
-WAIT_LOOK_S = 0.25
-"""Real seconds between two looks while waiting for a slot's start (a stop ends the wait)."""
-
 
 async def fly_slots(
     hangar: Hangar, run: int, plans: dict[int, SortiePlan], order: list[int]
@@ -108,15 +105,16 @@ def _why_slots_end(hangar: Hangar, results: dict[int, FlightResult], flying: set
 
 
 async def _until(hangar: Hangar, run: int, plans: dict[int, SortiePlan], slot: int, start: float) -> bool:
-    """Wait on the ground for the slot's start (drone time), each drone's telemetry saying whether
-    it charges (and on which station) or waits; False if the mission is stopped meanwhile."""
+    """Wait on the ground for the slot's start (drone time), each drone's telemetry (at the
+    mission's rate) saying whether it charges (and on which station) or waits; False if the
+    mission is stopped meanwhile (looked at with every sample)."""
     clock, monitor = hangar.clock, hangar.monitor
     while (left := start - clock.now()) > 0:
         if monitor.land_all:
             return False
         for drone, plan in plans.items():
             _waiting_sample(hangar, run, drone, plan, slot, left)
-        await asyncio.sleep(min(WAIT_LOOK_S, max(left / clock.factor, 0.002)))
+        await asyncio.sleep(min(1.0 / hangar.mission.execution.telemetry_hz, max(left / clock.factor, 0.002)))
     return not monitor.land_all
 
 
