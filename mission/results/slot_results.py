@@ -44,11 +44,9 @@ def add_slot_flights(document: dict[str, Any], records: dict[int, list[dict[str,
         drone["on_station_s"] = sum(s["on_station_s"] for s in drone["sorties"])
     document["on_station_s"] = sum(d["on_station_s"] for d in document["drones"])
     for station in document["stations"]:
-        stays = [(s["landing_s"], s["left_station_s"], d) for d, f in flown.items() for s in f
-                 if s["station"] == station["station"]]  # fmt: skip
-        station["landings"] = [{"slot": s["slot"], "drone": d} for d, f in flown.items() for s in f
-                               if s["station"] == station["station"]]  # fmt: skip
-        station["most_at_once"] = most_at_once(stays)
+        on = [(d, s) for d, f in flown.items() for s in f if s["station"] == station["station"]]
+        station["landings"] = [{"slot": s["slot"], "drone": d} for d, s in on]
+        station["most_at_once"] = most_at_once([(s["landing_s"], s["left_station_s"], d) for d, s in on])
 
 
 def _flown_sorties(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
