@@ -97,6 +97,8 @@ class BusReport:
     """CPU time of the whole process (every thread, Zenoh's included) from joined to finished."""
     returned: int = 0
     """Members whose token vanished and came back within the confirmation (not departures)."""
+    away_s: float = 0.0
+    """The longest such member stayed away (real s), to be read against ``CONFIRM_S``."""
     resent: int = 0
     """Messages sent once more after such a return (the receivers keep the first copy)."""
     unheard: int = 0
@@ -446,6 +448,7 @@ class MeshBus:
             return  # a join, or a vanish (a suspect until ``_confirm`` decides)
         # It was only slow: its links closed and reopened, and a message may have been lost with them.
         self.report.returned += 1
+        self.report.away_s = max(self.report.away_s, self.alive.away_s)
         for publisher, payload in self._last_sent.values():
             publisher.put(payload)
             self.report.resent += 1

@@ -225,8 +225,12 @@ def test_an_operator_replan_with_new_requirements_changes_where_the_drones_go(tm
     # A drone's second trip may end at its battery reserve (drone 1's, in a CI rehearsal: 52 % -> 15 %
     # at one run, 56 % -> 13 % at the next, ~2 kJ of it holding in the air), and a round follows it.
     assert all("landed at its battery reserve" in reason for reason in reasons[2:]), reasons
-    second = set().union(*(_cells_sensed_by(out, d, 2) for d in range(1, 11)))
-    assert second & {1, 2, 3} and not second & {8, 9, 10, 11}
+    # Where the drones went after the replan: its own run, and the reserve's rounds that re-planned what
+    # was left of it (a CI run: drone 1 flew run 2 first and landed at its reserve, the nine others
+    # were still waiting their turn and flew cells 1-3 in run 3).
+    after = range(2, len(reasons) + 1)
+    flown = set().union(*(_cells_sensed_by(out, d, run) for d in range(1, 11) for run in after))
+    assert flown & {1, 2, 3} and not flown & {8, 9, 10, 11}
     # Nobody left: no lease to wait for, the held drones hover for the EPOS round alone.
     assert {r["settle_s"] for r in _replan_records(out, range(1, 11))} == {0.0}
 

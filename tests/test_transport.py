@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import asyncio
+import json
+import time
 
 import msgpack
 import pytest
@@ -11,7 +13,7 @@ from hypothesis import strategies as st
 from meshkit import LOOPBACK, open_hub, open_peer
 
 from swarmsense.transport.bridge import Mesh
-from swarmsense.transport.config import DEFAULT_LEASE_MS, MeshConfig, MeshConfigError
+from swarmsense.transport.config import DEFAULT_LEASE_MS, RECONNECT_RETRY, MeshConfig, MeshConfigError
 from swarmsense.transport.envelope import MAX_PAYLOAD, Envelope, EnvelopeError, decode, encode, pack
 from swarmsense.transport.keys import Key, KeySpace, agent_of, parse
 from swarmsense.transport.membership import CONFIRM_S, Membership
@@ -112,6 +114,7 @@ def test_a_zenoh_config_file_is_read_and_explicit_endpoints_win(tmp_path):
     assert config.get_json("transport/link/tx/lease") == str(DEFAULT_LEASE_MS)
     assert config.get_json("scouting/multicast/enabled") == "false"
     assert config.get_json("transport/shared_memory/enabled") == "false"
+    assert json.loads(config.get_json("connect/retry"))["period_init_ms"] == RECONNECT_RETRY["period_init_ms"]
     broken = tmp_path / "broken.json5"
     broken.write_text("{ mode: ", encoding="utf-8")
     with pytest.raises(MeshConfigError, match=r"broken\.json5"):
@@ -212,6 +215,7 @@ def test_a_vanished_member_is_a_suspect_until_its_confirmation_runs_out():
     # Back in time: it was only slow, not a departure.
     members.update("swarmsense/m/alive/2", True)
     assert members.suspects == {} and members.returned == 1 and members.due(vanished + 10) == []
+    assert 0 < members.away_s < time.monotonic() - vanished + 1e-6  # how long it was away, kept
     assert members.next_due() is None and members.complete
     # A repeated vanish event of an absent member does not restart its confirmation.
     members.update("swarmsense/m/alive/3", False)

@@ -33,6 +33,11 @@ DEFAULT_LEASE_MS = 2000
 DEFAULT_KEEP_ALIVE = 4
 """Keep-alives per lease (Zenoh's default), so one lost keep-alive does not drop a link."""
 
+RECONNECT_RETRY = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
+"""How soon a closed link to a configured endpoint is tried again (Zenoh's default: 1 s, then 2,
+4). A member paused past the lease comes back by reconnecting, and must within ``CONFIRM_S``: a
+first try that fails under a busy host put the next one 1 s later and the one after 2 s more."""
+
 
 class MeshConfigError(ValueError):
     """A configuration Zenoh refuses; ``str()`` names the key."""
@@ -78,6 +83,7 @@ class MeshConfig:
             ("scouting/gossip/enabled", self.gossip_scouting),
             ("transport/link/tx/lease", self.lease_ms),
             ("transport/link/tx/keep_alive", DEFAULT_KEEP_ALIVE),
+            ("connect/retry", RECONNECT_RETRY),
             # A put blocked on a dead link gives up after one lease (Zenoh's default: 5 s).
             ("transport/link/tx/queue/congestion_control/block/wait_before_close", self.lease_ms * 1000),
             ("transport/shared_memory/enabled", False),  # (reliability over speed: see the module)

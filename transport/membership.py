@@ -45,6 +45,8 @@ class Membership:
     """Members whose token vanished and has not come back: monotonic time it vanished."""
     returned: int = 0
     """Tokens that vanished and came back (departures that were not: a slow or paused member)."""
+    away_s: float = 0.0
+    """The longest a returned token stayed away (real s): how close a return came to ``CONFIRM_S``."""
 
     @classmethod
     def of(cls, expected: Iterable[int]) -> Membership:
@@ -64,8 +66,10 @@ class Membership:
         if present:
             self.present.add(agent)
             self.seen.add(agent)
-            if self.suspects.pop(agent, None) is not None:
+            vanished = self.suspects.pop(agent, None)
+            if vanished is not None:
                 self.returned += 1
+                self.away_s = max(self.away_s, time.monotonic() - vanished)
             if self.complete_at is None and self.complete:
                 self.complete_at = time.monotonic()
         elif agent in self.present:

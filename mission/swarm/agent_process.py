@@ -676,6 +676,7 @@ def _report_fields(report: BusReport) -> dict[str, Any]:
         "dropped": dict(report.dropped),
         "drop_examples": report.drop_examples,
         "returned": report.returned,
+        "away_s": round(report.away_s, 3),
         "resent": report.resent,
         "unheard": report.unheard,
     }
