@@ -106,8 +106,10 @@ class CohdaBus(MeshBus):
     def _send(self, publications: list[Publication]) -> None:
         mission, run = self.keys.mission, self.config.run
         for publication in publications:
+            publisher = self._pub.get(publication.sender)
+            if publisher is None:
+                continue  # an agent without neighbours (a round of one, after a re-plan): nobody to tell
             payload = pack(mission, run, publication.step, publication.sender, publication_body(publication))
-            publisher = self._pub[publication.sender]
             publisher.put(payload)
             self._last_sent[publication.sender] = (publisher, payload)
             self._count_sent(payload)

@@ -131,3 +131,36 @@ def test_a_mission_over_slots_flown_in_real_time_lands_swaps_and_takes_off_from_
     assert centred["centred"] and centred["slot"] == 0
     pose = json.loads((out / "emulator.json").read_text())["127.0.0.1"]["pose_cm"]
     assert pose[2] == 0.0  # down, at the end
+
+
+@pytest.mark.slow
+def test_a_drone_lost_in_slot_0_is_re_planned_around_from_where_the_other_stands(tmp_path):
+    """Drone 2's battery drains twice as fast: its energy drifts, then it lands at its reserve in
+    slot 0. Nobody holds: slot 0 flies on, and at its end drone 1 re-plans slots 1 and 2 alone,
+    from where it stands (the station it landed on, charged), and flies them."""
+    out = tmp_path / "run"
+    document = _launch(CHARGING, out, "--speed", "50", "--method", "cohda", "--inject", "battery-sag:2:2")
+    mission = load_mission(CHARGING)
+    rounds = document["rounds"]
+    assert [r["completed"] for r in rounds] == [True, True] and "drone 2" in rounds[1]["reason"]
+    records = {d: read_records(out / "agents" / f"agent-{d}" / "records.jsonl") for d in (1, 2)}
+    sorties = {d: [r for r in records[d] if r["event"] == "sortie"] for d in (1, 2)}
+    assert [(s["run"], s["slot"]) for s in sorties[2]] == [(1, 0)]  # it flies no more
+    assert [(s["run"], s["slot"]) for s in sorties[1]] == [(1, 0), (2, 1), (2, 2)]
+    (replan,) = [r for r in records[1] if r["event"] == "replan"]
+    assert replan["slot"] == 1 and replan["usable"] == [1]
+    plans = json.loads((out / "agents" / "agent-1" / "plans-run2.json").read_text())
+    stood_on = sorties[1][0]["station"]
+    assert all(p.get("start") == stood_on and all(s["slot"] >= 1 for s in p["sorties"]) for p in plans)
+    if stood_on is not None:
+        assert all(p["sorties"] for p in plans)  # on a station: no stay, its place is another's later
+    reserve = mission.execution.battery_reserve_percent
+    assert all(s["battery_landing"] >= reserve for s in sorties[1] if s["status"] == "landed")
+    assert all(s["status"] == "landed" for s in sorties[1])
+    # Without the re-plan the slots would end here and slots 1 and 2 go unsensed.
+    assert all(slot["inefficiency"] < 1.0 for slot in document["slots"][1:]), document["slots"]
+    assert [e["drone"] for e in document["earlier_sorties"]] == [2]
+    for station in document["stations"]:
+        assert station["most_at_once"] <= station["capacity"]
+    emulator = json.loads((out / "emulator.json").read_text())
+    assert emulator["airspace"]["conflicts"] == []

@@ -231,6 +231,8 @@ class Flight:
         """Fixes taken while waiting for the airspace: ``_keep_position``."""
         self.landing_pad: MissionPad | None = None
         """The mission pad on the station this sortie lands on (``between``), or None."""
+        self.landing_station: int | None = None
+        """The station a sortie lands on (``between``), or None."""
         self.slot: int | None = None
         """A mission over slots: the slot this flight is the sortie of (its telemetry's map is that slot's)."""
 
@@ -290,14 +292,19 @@ class Flight:
     def _home_m(self) -> float:
         return math.dist(self.position, self.pad) / 100.0
 
-    def between(self, takeoff: tuple[float, float], landing: tuple[float, float], pad: int | None = None) -> None:
+    def between(
+        self, takeoff: tuple[float, float], landing: tuple[float, float], pad: int | None = None,
+        station: int | None = None,
+    ) -> None:  # fmt: skip
         """A sortie of a mission over slots, on the ground at ``takeoff`` (its pad, or the station it
         charged on) and landing at ``landing``: its way "home" (the battery reserve's, the trip's
         end) now leads there, and with ``pad`` (a mission pad on the station) it centres on the pad
-        before it lands. The geofence keeps the drone's own pad (stations lie inside it)."""
+        before it lands. The geofence keeps the drone's own pad (stations lie inside it). Its landing
+        event there names ``station``: every agent then knows who stands on which station."""
         self.position = self._flown = takeoff
         self.pad = landing
         self.landing_pad = None if pad is None else MissionPad(pad, *landing)
+        self.landing_station = station
 
     @property
     def took_off_at(self) -> float | None:
@@ -1041,8 +1048,12 @@ class Flight:
         result.energy_measured_j = self._measured_j(result.battery_start, result.battery_end)
         result.status = "landed"
         self.state = "landed"
-        self._event("landed", battery=result.battery_end, energy_measured_j=result.energy_measured_j)
+        self._event("landed", battery=result.battery_end, energy_measured_j=result.energy_measured_j,
+                    **self._on_station())  # fmt: skip
         return True
+
+    def _on_station(self) -> dict[str, int]:
+        return {} if self.landing_station is None else {"station": self.landing_station}
 
     async def _centre_on(self, pad: MissionPad) -> None:
         """Over a station's mission pad: centre on it before landing (``mon``, the pad's fix, ``go 0 0
@@ -1116,7 +1127,8 @@ class Flight:
         if battery is not None and result.battery_start >= 0:
             result.energy_measured_j = self._measured_j(result.battery_start, battery)
         self.state = "landed"
-        self._event("landed", reason=reason, battery=battery)
+        home = manner == "fly home and land"
+        self._event("landed", reason=reason, battery=battery, **(self._on_station() if home else {}))
 
     async def _come_down(self, manner: StopManner, reason: str, battery: int | None) -> None:
         """Land the way ``stop_manner`` chose (see ``trip_rules.StopManner``)."""

@@ -82,14 +82,38 @@ class SortiePlan(Plan):
     """A plan over the slots: ``hover`` is slots x cells long; ``route`` every sortie's cells in order."""
 
     sorties: tuple[Sortie, ...] = ()
+    start: int | None = None
+    """The station it stands on when its first slot begins (a re-planned plan's); None: its pad."""
 
 
-def station_places(mission: Mission) -> dict[tuple[int, int], int]:
-    """(drone, slot) -> station: who may charge after its sortie in that slot, and where."""
+@dataclass(frozen=True)
+class SlotStart:
+    """Where a re-planning round over slots starts a drone: the first slot still to fly, the usable
+    energy it will have when that slot begins (a drone on a station counts the charge it gets by
+    then), the station it stands on (None: its pad), the seconds still required per slot and cell
+    (slots x cells, the slots before ``slot`` unused), and the round's members (the stations'
+    places and the shared partitions are theirs)."""
+
+    slot: int
+    usable_j: float
+    station: int | None
+    remaining: tuple[tuple[float, ...], ...]
+    members: tuple[int, ...]
+    blocked: tuple[int, ...] = ()
+    """Stations a drone that flies no more stands on: one place fewer each, for the rest of the mission."""
+
+
+def station_places(
+    mission: Mission, ranks: list[int] | None = None, blocked: tuple[int, ...] = (), first: int = 0
+) -> dict[tuple[int, int], int]:
+    """(drone, slot) -> station: who may charge after its sortie in that slot, and where (from slot
+    ``first`` on, among ``ranks``: a re-planning round's members; ``blocked``: a place taken for good)."""
     places = [k for k, station in enumerate(mission.stations) for _ in range(station.capacity)]
-    ranks = mission.fleet.ids
+    for k in blocked:
+        places.remove(k)
+    ranks = mission.fleet.ids if ranks is None else ranks
     given: dict[tuple[int, int], int] = {}
-    for slot in range(mission.mission.slot_count - 1):
+    for slot in range(first, mission.mission.slot_count - 1):
         for j, station in enumerate(places[: len(ranks)]):
             given[ranks[(slot * len(places) + j) % len(ranks)], slot] = station
     return given
@@ -127,14 +151,17 @@ def _sortie_m(mission: Mission, tour: Plan, home: tuple[float, float], start: tu
     return inner + _leg_m(start, first) + _leg_m(last, end)
 
 
-def shared_part(mission: Mission, drone: int, slot: int, index: int, seed: int) -> list[int] | None:
+def shared_part(
+    mission: Mission, drone: int, slot: int, index: int, seed: int, start: SlotStart | None = None
+) -> list[int] | None:
     """Drone ``drone``'s part of the slot's partition ``index``: the slot's cells in sectors around the
     map's centre (from an angle drawn from the seed), one sector per drone in rank order. Every agent
     computes the same partitions on its own, so plans from one partition tile the slot between the
     drones (which the choice can then take together); None when the part's size is outside
-    ``plans.min_cells``..``max_cells``."""
-    candidates = [cell for cell, need in enumerate(mission.slot_requirements()[slot]) if need > 0]
-    ranks = mission.fleet.ids
+    ``plans.min_cells``..``max_cells`` (with ``start``: of what is left, among its members)."""
+    rows = mission.slot_requirements() if start is None else start.remaining
+    candidates = [cell for cell, need in enumerate(rows[slot]) if need > 1e-9]
+    ranks = mission.fleet.ids if start is None else list(start.members)
     if not candidates:
         return None
     grid = Grid.of(mission.map)
@@ -155,16 +182,21 @@ def shared_part(mission: Mission, drone: int, slot: int, index: int, seed: int) 
 class _Drawer:
     """Draws one drone's plans over the slots: what every draw needs, worked out once."""
 
-    def __init__(self, mission: Mission, drone: int, seed: int) -> None:
-        self.mission, self.drone, self.seed = mission, drone, seed
+    def __init__(self, mission: Mission, drone: int, seed: int, start: SlotStart | None = None) -> None:
+        self.mission, self.drone, self.seed, self.start = mission, drone, seed, start
         self.power = mission.power_of(drone)
         self.home = pad_cm(mission, drone)
         self.slots, self.slot_s = mission.mission.slot_count, float(mission.mission.slot_s or 0.0)
-        self.candidates = [[c for c, need in enumerate(row) if need > 0] for row in mission.slot_requirements()]
-        self.places = station_places(mission)
+        self.first = 0 if start is None else start.slot
+        rows = mission.slot_requirements() if start is None else start.remaining
+        self.candidates = [[c for c, need in enumerate(row) if need > 1e-9] for row in rows]
+        if start is None:
+            self.places = station_places(mission)
+        else:
+            self.places = station_places(mission, list(start.members), start.blocked, start.slot)
         self.parts = {
-            (slot, k): shared_part(mission, drone, slot, k, seed)
-            for slot in range(self.slots)
+            (slot, k): shared_part(mission, drone, slot, k, seed, start)
+            for slot in range(self.first, self.slots)
             for k in range(PARTITIONS)
         }
         self._tours: dict[tuple[int, ...], Plan] = {}
@@ -188,13 +220,15 @@ class _Drawer:
     def draw(self, rng: np.random.Generator) -> SortiePlan | None:
         """One plan over the slots (a slot whose drawn sortie does not fit is a slot on the ground), or
         None: no sortie at all, or a drone on a station with no sortie that fits its next slot."""
-        mission = self.mission
+        mission, start = self.mission, self.start
         battery, at = mission.drone.usable_energy_j, None  # (at: the station it stands on, or None: its pad)
+        if start is not None:
+            battery, at = start.usable_j, start.station
         hover = np.zeros(self.slots * mission.map.cells)
         sorties: list[Sortie] = []
         distance = travel = 0.0
         partition = int(rng.integers(PARTITIONS)) if rng.random() < SHARED_P else None
-        for slot in range(self.slots):
+        for slot in range(self.first, self.slots):
             tour = self.tour(slot, partition, rng) if at is not None or rng.random() < FLY_P else None
             flown = None if tour is None else self._sortie(slot, tour, battery, at, rng)
             if flown is None:
@@ -211,7 +245,8 @@ class _Drawer:
             return None  # (a plan that never flies: "stay" is a re-planning round's option, not a draw)
         route = tuple(c for sortie in sorties for c in sortie.cells)
         energy_j = float(sum(sortie.energy_j for sortie in sorties))
-        return SortiePlan(route, hover, distance, travel, float(hover.sum()), energy_j, tuple(sorties))
+        stands = None if start is None else start.station
+        return SortiePlan(route, hover, distance, travel, float(hover.sum()), energy_j, tuple(sorties), stands)
 
     def _sortie(
         self, slot: int, tour: Plan, battery: float, at: int | None, rng: np.random.Generator
@@ -260,9 +295,10 @@ def slot_leg(mission: Mission, plan: SortiePlan, slot: int) -> Plan:
 
 
 def standing(plan: SortiePlan, slot: int) -> int | None:
-    """The station the drone stands on when ``slot`` begins (its last sortie landed there), or None."""
+    """The station the drone stands on when ``slot`` begins (its last sortie landed there, or a
+    re-planned plan's start), or None."""
     before = [s for s in plan.sorties if s.slot < slot]
-    return before[-1].station if before else None
+    return before[-1].station if before else plan.start
 
 
 STATION_WAIT_MARGIN_S = 30.0
@@ -285,6 +321,8 @@ class SortiePlaces:
     takeoff: tuple[float, float]
     landing: tuple[float, float]
     landing_pad: int | None = None
+    station: int | None = None
+    """The station it lands on (index in ``[[stations]]``), or None: its pad."""
 
 
 def slot_places(mission: Mission, plan: SortiePlan, slot: int, drone: int) -> SortiePlaces:
@@ -297,7 +335,7 @@ def slot_places(mission: Mission, plan: SortiePlan, slot: int, drone: int) -> So
     if sortie is None or sortie.station is None:
         return SortiePlaces(takeoff, home)
     station = mission.stations[sortie.station]
-    return SortiePlaces(takeoff, station.pad_cm, station.mission_pad)
+    return SortiePlaces(takeoff, station.pad_cm, station.mission_pad, sortie.station)
 
 
 def sortie_plans(mission: Mission, drone: int, seed: int | None = None) -> list[SortiePlan]:
@@ -317,3 +355,30 @@ def sortie_plans(mission: Mission, drone: int, seed: int | None = None) -> list[
         f"mission.slot_s: only {len(plans)} of {spec.count} plans over the slots of drone {drone} fit its battery "
         f"and {mission.mission.slot_s:g} s slots after {MAX_DRAWS_PER_PLAN * spec.count} draws"
     )
+
+
+def replan_sortie_plans(mission: Mission, drone: int, seed: int, start: SlotStart) -> list[SortiePlan]:
+    """A re-planning round's plans over the slots still to fly, from where ``start`` has the drone:
+    "stay" (no sortie) first for a drone on its pad, then up to ``plans.count`` drawn plans (fewer
+    when few fit what is left of its battery). A drone on a station has no stay: its place there is
+    another drone's at a later boundary, so every plan of it flies the next slot; [] when none fits."""
+    cells = mission.map.cells * mission.mission.slot_count
+    plans: list[SortiePlan] = []
+    if start.station is None:
+        plans.append(SortiePlan((), np.zeros(cells), 0.0, 0.0, 0.0, 0.0))
+    rng = agent_rng(seed, drone)
+    drawer = _Drawer(mission, drone, seed, start)
+    drawn = 0
+    for _ in range(MAX_DRAWS_PER_PLAN * mission.plans.count):
+        plan = drawer.draw(rng)
+        if plan is not None:
+            plans.append(plan)
+            drawn += 1
+            if drawn == mission.plans.count:
+                break
+    return plans
+
+
+def usable_at(mission: Mission, battery_percent: float) -> float:
+    """The usable energy of a battery reading (% of the pack): ``_percent``'s inverse."""
+    return max(0.0, mission.drone.usable_energy_j - (100.0 - battery_percent) / 100.0 * mission.drone.battery_energy_j)

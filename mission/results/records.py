@@ -77,6 +77,8 @@ def plan_to_json(plan: Plan) -> dict[str, Any]:
     }
     if isinstance(plan, SortiePlan):
         document["sorties"] = [{**asdict(s), "cells": list(s.cells)} for s in plan.sorties]
+        if plan.start is not None:
+            document["start"] = plan.start
     return document
 
 
@@ -90,7 +92,8 @@ def plan_from_json(data: dict[str, Any]) -> Plan:
         float(data["energy_j"]),
     )
     if "sorties" in data:
-        return SortiePlan(*fields, tuple(Sortie(**{**s, "cells": tuple(s["cells"])}) for s in data["sorties"]))
+        sorties = tuple(Sortie(**{**s, "cells": tuple(s["cells"])}) for s in data["sorties"])
+        return SortiePlan(*fields, sorties, data.get("start"))
     return Plan(*fields)
 
 

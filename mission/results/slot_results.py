@@ -6,7 +6,8 @@ come from the agents' ``sortie`` records (one per sortie flown or tried: its sta
 and landing on the mission clock, the batteries read then, the station it landed on) and the
 seconds sensed per slot and cell from their ``sensed`` events. A station's occupancy is counted
 from the flown landings and the next takeoffs: the most drones it held at once, against its
-capacity.
+capacity. After a re-plan over slots the planned figures are the final round's (nothing planned
+in the slots flown before it), the flown ones every round's.
 """
 
 from __future__ import annotations
@@ -29,7 +30,11 @@ def add_slot_flights(document: dict[str, Any], records: dict[int, list[dict[str,
     slots = document["slots"]
     cells = len(slots[0]["required_s"])
     sensed = np.asarray(document["sensed_s"], dtype=np.float64).reshape(len(slots), cells)
-    flown = {d["id"]: _flown_sorties(records.get(d["id"], [])) for d in document["drones"]}
+    # Every drone that flew counts (one that flies no more after a re-plan is not in ``drones``,
+    # the final round's members: its sorties go to ``earlier_sorties``).
+    flown = {d: sorties for d in sorted(records) if (sorties := _flown_sorties(records[d]))}
+    members = {d["id"] for d in document["drones"]}
+    flown.update({d: [] for d in members - set(flown)})
     for slot in slots:
         k = slot["slot"]
         slot.setdefault("inefficiency_planned", slot["inefficiency"])
@@ -42,7 +47,10 @@ def add_slot_flights(document: dict[str, Any], records: dict[int, list[dict[str,
         drone.setdefault("sorties_planned", drone.get("sorties", []))
         drone["sorties"] = flown[drone["id"]]
         drone["on_station_s"] = sum(s["on_station_s"] for s in drone["sorties"])
-    document["on_station_s"] = sum(d["on_station_s"] for d in document["drones"])
+    earlier = [{"drone": d, **s} for d, sorties in flown.items() if d not in members for s in sorties]
+    if earlier:
+        document["earlier_sorties"] = earlier
+    document["on_station_s"] = sum(s["on_station_s"] for sorties in flown.values() for s in sorties)
     for station in document["stations"]:
         on = [(d, s) for d, f in flown.items() for s in f if s["station"] == station["station"]]
         station["landings"] = [{"slot": s["slot"], "drone": d} for d, s in on]

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import faulthandler
 import json
 import resource
 import signal
@@ -50,6 +51,7 @@ from swarmsense.transport.keys import KeySpace, agent_of
 if TYPE_CHECKING:  # (the flight's modules are imported by an agent that flies, once its mesh is open)
     from swarmsense.agents.cohda import CohdaStepper  # (and COHDA's by an agent that runs it)
     from swarmsense.mission.flight.executor import Flight, FlightResult
+    from swarmsense.mission.model.sorties import SlotStart
     from swarmsense.mission.swarm.flying_phase import Hangar
     from swarmsense.mission.swarm.monitor import MissionMonitor
 
@@ -181,6 +183,12 @@ class AgentProcess:
         """Each drone's measured energy over its planned energy in its last flight (at least 1):
         its next plans must fit in the battery left divided by it (``_budget``)."""
         self.planning_s = 0.0
+        self.next_slot = 0
+        """A mission over slots: the first slot the next round plans and flies (``_next_slots``)."""
+        self.slots_origin: float | None = None
+        """Drone time the slots count from (the first choice's end); slot ``s`` begins ``s * slot_s`` later."""
+        self.slot_starts: dict[int, SlotStart] = {}
+        """Where a re-planning round over slots starts each hosted drone."""
         self.between: asyncio.Task | None = None
         """Telemetry of the held drones between two rounds."""
         self.bus: MeshBus | None = None
@@ -312,6 +320,7 @@ class AgentProcess:
             board = AirspaceBoard(execution.clearance_cm, execution.max_airborne, self.time_factor, rooms=rooms)
         trips = listen_for_trips(self.mesh, self.keys)
         self.monitor = monitor = MissionMonitor(self.keys, self.mission.fleet.ids, self.mission.map.cells, board)
+        monitor.slotted = self.mission.mission.slot_count > 1
         self.hangar = Hangar(self.mission, self.mesh, self.writers, self.out, self.drone_clock, monitor)
         return asyncio.create_task(monitor.follow(trips))
 
@@ -415,22 +424,68 @@ class AgentProcess:
         return await self._next_round()
 
     async def _fly_slots(self, run: int, chosen: dict[int, Plan]) -> bool:
-        """A mission over slots: its sorties slot after slot; no round follows (re-planning over
-        slots is not built: a fault ends the slots, and the drones held in the air are brought home)."""
+        """A mission over slots: its sorties slot after slot, from the round's first slot; True if
+        a trigger re-plans the slots left (``slot_replan``), among whom ``_next_slots`` says."""
         from swarmsense.mission.model.sorties import SortiePlan
         from swarmsense.mission.swarm.slot_flights import fly_slots
 
         assert self.hangar is not None and self.monitor is not None
         plans = {d: plan for d, plan in chosen.items() if isinstance(plan, SortiePlan)}
-        flown = await fly_slots(self.hangar, run, plans, self.monitor.trip_order(self.members))
-        for d, results in flown.items():
+        if self.slots_origin is None:
+            self.slots_origin = self.drone_clock.now()
+        order = self.monitor.trip_order(self.members)
+        flown = await fly_slots(self.hangar, run, plans, order, self.slots_origin, self.next_slot)
+        for d, results in flown.flights.items():
             self.outcome.flights.setdefault(d, []).extend(results)
+        if flown.ended is None:
+            return False
+        slot, reason = flown.ended
+        if await self._next_slots(slot, reason):
+            return True
+        for writer in self.writers.values():
+            writer.write("slots-ended", run=run, slot=slot, reason=reason)
         return False
+
+    async def _next_slots(self, slot: int, reason: str) -> bool:
+        """After ``slot``'s sorties ended on a trigger: whether the swarm re-plans the slots left (as
+        ``_next_round`` decides for one slot), and each hosted drone's start (``slot_replan``)."""
+        from swarmsense.mission.model.sorties import SlotStart
+        from swarmsense.mission.swarm.slot_replan import battery_read, remaining_rows, slot_start
+
+        execution, monitor, mission = self.mission.execution, self.monitor, self.mission
+        assert monitor is not None
+        first = slot + 1
+        if (reason != monitor.trigger or monitor.land_all or self._stopped() or not execution.replan
+                or self.rounds_left <= 0 or first >= mission.mission.slot_count):  # fmt: skip
+            return False
+        self.rounds_left -= 1
+        self.reason = reason
+        settle_s = monitor.settle_s(self.mesh_config.lease_ms / 1000.0)
+        usable = monitor.usable(await live_members(self.mesh, self.keys, settle_s))
+        rows = remaining_rows(mission, first, monitor.requirements)
+        self.target = np.asarray([s for row in rows for s in row], dtype=np.float64)
+        remaining = float(self.target.sum())
+        self.log_all("replan", run=self.run_id, reason=reason, usable=usable, remaining_s=remaining,
+                     settle_s=settle_s, slot=first)  # fmt: skip
+        if not usable or remaining < 1e-6 or not set(self.drones) & set(usable):
+            return False
+        origin = self.slots_origin if self.slots_origin is not None else self.drone_clock.now()
+        left_s = max(0.0, origin + first * float(mission.mission.slot_s or 0.0) - self.drone_clock.now())
+        boundary = SlotStart(first, 0.0, None, rows, tuple(usable), monitor.blocked(usable))
+        self.drones = [d for d in self.drones if d in usable]
+        for d in self.drones:
+            percent = battery_read(self.outcome.flights.get(d, []))
+            self.slot_starts[d] = slot_start(mission, boundary, monitor.on_station.get(d), percent, left_s)
+        self.members, self.run_id, self.next_slot = usable, self.run_id + 1, first
+        return True
 
     async def _replan_inputs(self) -> None:
         """Fewer drones: each hovers longer per cell so that the swarm keeps its sensing capacity;
         plans cover only the cells still to sense, within the battery left."""
         mission, run, seed, target = self.mission, self.run_id, self.seed, self.target
+        if self.slot_starts:
+            self._replan_slots()
+            return
         hover = mission.plans.hover_seconds * len(mission.fleet.ids) / len(self.members)
         for d in self.drones:
             held = self.held.get(d)
@@ -451,6 +506,23 @@ class AgentProcess:
                 self.plans[d] = replan_plans(mission, d, seed + run, hover, Leftover(list(target), usable))
             else:
                 self.plans[d] = draw_plans(mission, d, seed + run, hover)
+            write_plans_json(agent_dir(self.out, d) / "plans.json", self.plans[d])
+        self.hosted = {d: epos_inputs(self.plans[d]) for d in self.drones}
+
+    def _replan_slots(self) -> None:
+        """Plans over the slots left for each hosted drone, from its start (``replan_sortie_plans``).
+        A drone on a station that no plan fits cannot leave it for the slot its place there ends:
+        the round is not run (``RoundFailed``), and every drone stays where it stands."""
+        from swarmsense.mission.model.sorties import replan_sortie_plans
+
+        for d in self.drones:
+            plans = replan_sortie_plans(self.mission, d, self.seed + self.run_id, self.slot_starts[d])
+            if not plans:
+                station = self.slot_starts[d].station
+                raise RoundFailed(
+                    f"run {self.run_id}: drone {d} on station {station} has no sortie that fits its battery"
+                )
+            self.plans[d] = list(plans)
             write_plans_json(agent_dir(self.out, d) / "plans.json", self.plans[d])
         self.hosted = {d: epos_inputs(self.plans[d]) for d in self.drones}
 
@@ -685,8 +757,11 @@ def _report_fields(report: BusReport) -> dict[str, Any]:
 def run_agents_blocking(
     mission: Mission, drones: list[int], mesh_config: MeshConfig, out: Path, options: AgentOptions
 ) -> AgentOutcome:
-    """``run_agents`` under ``asyncio.run``, with SIGINT and SIGTERM turned into a ``Stop``."""
+    """``run_agents`` under ``asyncio.run``, with SIGINT and SIGTERM turned into a ``Stop``.
 
+    A native crash prints every thread's Python stack to stderr (the agent's log): an agent here
+    died of SIGSEGV mid-flight at x1 (exit -11 in ``logs/exits.json``) and left an empty log."""
+    faulthandler.enable()
     stop = Stop()
 
     async def main() -> AgentOutcome:

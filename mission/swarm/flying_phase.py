@@ -138,8 +138,11 @@ class Hangar:
             for drone_id in hosted:
                 held = self.held.get(drone_id)
                 drones[drone_id] = held.drone if held is not None else self._connect(drone_id, link)
+            # A trigger skips a trip still on the ground for the re-planning round; over slots the
+            # slot flies on (``monitor.slotted``) and only the land-all and a stop end a trip early.
+            skips = None if monitor.slotted else (lambda: monitor.trigger is not None)
             trips = [
-                Trip(run, d, drones[d], selections[d], gate, capture, lambda: monitor.trigger is not None,
+                Trip(run, d, drones[d], selections[d], gate, capture, skips,
                      self.held.pop(d, None), monitor.airspace, slot,
                      None if sorties is None else sorties.places.get(d),
                      0.0 if sorties is None else sorties.charge_s.get(d, 0.0))
@@ -237,7 +240,8 @@ class Hangar:
             io = FlightIO(publish_event, trip.capture)
             flight = Flight(trip.drone_id, trip.drone, self.mission, trip.plan, self.time_factor, io)
             if trip.places is not None:
-                flight.between(trip.places.takeoff, trip.places.landing, trip.places.landing_pad)
+                places = trip.places
+                flight.between(places.takeoff, places.landing, places.landing_pad, places.station)
             flight.slot = trip.slot
         else:
             flight.on_event = publish_event

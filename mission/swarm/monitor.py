@@ -102,6 +102,12 @@ class MissionMonitor:
         """((run, slot), drone, body) of events of rounds not begun here yet (``start_round`` applies them)."""
         self.requirements: list[float] | None = None
         self.land_all = False
+        self.slotted = False
+        """A mission over slots: a trigger re-plans at the next slot's boundary, so the slot's sorties
+        fly on as planned (no holds, the gate stays open): a drone held, or kept waiting on a station,
+        would stand where the plans have another drone land."""
+        self.on_station: dict[int, int] = {}
+        """Drone -> the station it landed on and has not left (from every member's landing events)."""
         self.gate = TripGate(self.members)
         self.flights: dict[int, Flight] = {}
         self._changed = asyncio.Event()
@@ -167,10 +173,17 @@ class MissionMonitor:
                 return
             self.trigger = reason
             self.trigger_kinds.append(kind)
+            if self.slotted:
+                self._changed.set()
+                return
             self.gate.stop()  # the drones still waiting for their turn re-plan instead of flying
             for flight in self.flights.values():
                 flight.request_hold()  # the drones in the air hover where they are for their new plans
         self._changed.set()
+
+    def blocked(self, usable: list[int]) -> tuple[int, ...]:
+        """The stations a drone that flies no more stands on (one per such drone, in drone order)."""
+        return tuple(k for d, k in sorted(self.on_station.items()) if d not in usable)
 
     def usable(self, live: set[int]) -> list[int]:
         """The next round's members: the live agents of the fleet whose drones can fly again.
@@ -292,9 +305,12 @@ class MissionMonitor:
         if kind in ("takeoff", "continued"):
             self.airborne.add(drone)
             self.holding.discard(drone)
+            self.on_station.pop(drone, None)
         elif kind == "energy-drift":
             self._replan(f"run {self.run}: drone {drone}'s measured energy drifted beyond the plan")
         elif kind in FINISHED:
+            if kind == "landed" and isinstance(body.get("station"), int):
+                self.on_station[drone] = body["station"]
             self._finish(drone)
             (self.holding.add if kind == "holding" else self.holding.discard)(drone)
             if kind == "holding":

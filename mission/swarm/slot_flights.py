@@ -12,14 +12,18 @@ and the same schedule keeps them apart; a drone that does not fly a slot claims 
 plan). The stations' places were shared out when the plans were drawn, so no two drones plan
 one place at one boundary.
 
-A failure, a land-all, an operator's stop or any other trigger ends the slots: the drones in the
-air land (held ones are brought home by the agent), and the slots left are not flown; re-planning
-over slots is not built (``mission.slots`` in the guide).
+A re-planning trigger (a failure, a landing at the reserve, an agent lost, energy drift, an
+operator's ``replan``) does not hold anyone: the slot flies on as planned (``monitor.slotted``),
+and at its end the agents re-plan the slots left from where each drone stands
+(``slot_replan``). A land-all or a stop ends the slots, as does a drone of this process whose
+sortie did not land, or did not stay, where its plan has it: flown from there, its dead reckoning
+would start from the wrong place.
 """
 
 from __future__ import annotations
 
 import asyncio
+from dataclasses import dataclass
 from typing import Any
 
 from swarmsense.mission.flight.executor import FlightResult
@@ -30,15 +34,24 @@ from swarmsense.mission.swarm.flying_phase import Hangar, SlotTrips
 from swarmsense.mission.swarm.telemetry import Outlet, send_telemetry
 
 
+@dataclass
+class SlotsFlown:
+    """What ``fly_slots`` flew: each hosted drone's sorties in order, and where it stopped."""
+
+    flights: dict[int, list[FlightResult]]
+    ended: tuple[int, str] | None = None
+    """(the last slot flown, why no more are), or None: every slot was flown (or a stop came)."""
+
+
 async def fly_slots(
-    hangar: Hangar, run: int, plans: dict[int, SortiePlan], order: list[int]
-) -> dict[int, list[FlightResult]]:
-    """Fly every slot's sorties of the hosted drones' ``plans`` in turn; each drone's trips, in order."""
+    hangar: Hangar, run: int, plans: dict[int, SortiePlan], order: list[int], origin: float, first: int = 0
+) -> SlotsFlown:
+    """Fly the slots from ``first`` of the hosted drones' ``plans`` in turn (slot ``s`` begins
+    ``origin + s * slot_s`` on the drone clock): each drone's trips, in order."""
     mission, monitor, clock = hangar.mission, hangar.monitor, hangar.clock
     slot_s = float(mission.mission.slot_s or 0.0)
-    origin = clock.now()
-    flown: dict[int, list[FlightResult]] = {d: [] for d in plans}
-    for slot in range(mission.mission.slot_count):
+    flown = SlotsFlown({d: [] for d in plans})
+    for slot in range(first, mission.mission.slot_count):
         if not await _until(hangar, run, plans, slot, origin + slot * slot_s):
             break
         legs = {d: slot_leg(mission, plan, slot) for d, plan in plans.items()}
@@ -46,15 +59,14 @@ async def fly_slots(
         charge = {d: station_wait_s(mission, k) for d, plan in plans.items() if (k := standing(plan, slot)) is not None}
         results = await hangar.fly(run, legs, order, SlotTrips(slot, places, charge))
         for drone, result in results.items():
-            flown[drone].append(result)
+            flown.flights[drone].append(result)
             if legs[drone].route:
                 record = sortie_record(mission, plans[drone], slot, result, _took_off(hangar, drone, origin))
                 hangar.writers[drone].write("sortie", run=run, **record)
         await monitor.wait_round_over(mission.execution.wait_timeout_s, clock)
         ended = _why_slots_end(hangar, results, {d for d, leg in legs.items() if leg.route})
         if ended is not None:
-            for writer in hangar.writers.values():
-                writer.write("slots-ended", run=run, slot=slot, reason=ended)
+            flown.ended = (slot, ended)
             break
     return flown
 
@@ -89,19 +101,18 @@ def sortie_record(
 
 
 def _why_slots_end(hangar: Hangar, results: dict[int, FlightResult], flying: set[int]) -> str | None:
-    """Why no more slots are flown after this one (None: the next one is). A hosted drone of
-    ``flying`` whose sortie did not land (skipped too: for want of the airspace's claims, say) is
-    not where the next slot's plan has it take off: flown from there, its dead reckoning would
-    start from the wrong place."""
+    """Why no more slots are flown after this one, as planned (None: the next one is; a trigger: the
+    slots left are re-planned). A hosted drone of ``flying`` whose sortie did not land (skipped
+    too: for want of the airspace's claims, say) is not where any plan has it take off, and ends
+    them, unless it flies no more (``monitor.failed``: the reserve's landing, a failure)."""
     monitor = hangar.monitor
     if monitor.land_all:
         return "land-all"
-    if monitor.trigger is not None:
-        return monitor.trigger
-    astray = [d for d, r in results.items() if r.status != ("landed" if d in flying else "skipped")]
+    expected = {d: "landed" if d in flying else "skipped" for d in results}
+    astray = [d for d, r in results.items() if r.status != expected[d] and d not in monitor.failed]
     if astray:
         return f"drone {astray[0]}'s sortie ended {results[astray[0]].status}"
-    return None
+    return monitor.trigger  # (a drone that flies no more is not re-planned: where it came down is not a plan's)
 
 
 async def _until(hangar: Hangar, run: int, plans: dict[int, SortiePlan], slot: int, start: float) -> bool:
