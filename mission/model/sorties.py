@@ -110,7 +110,8 @@ def station_places(
     ``first`` on, among ``ranks``: a re-planning round's members; ``blocked``: a place taken for good)."""
     places = [k for k, station in enumerate(mission.stations) for _ in range(station.capacity)]
     for k in blocked:
-        places.remove(k)
+        if k in places:  # (more drones on a station than its places is not a plan's doing)
+            places.remove(k)
     ranks = mission.fleet.ids if ranks is None else ranks
     given: dict[tuple[int, int], int] = {}
     for slot in range(first, mission.mission.slot_count - 1):

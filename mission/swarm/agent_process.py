@@ -761,7 +761,8 @@ def run_agents_blocking(
 
     A native crash prints every thread's Python stack to stderr (the agent's log): an agent here
     died of SIGSEGV mid-flight at x1 (exit -11 in ``logs/exits.json``) and left an empty log."""
-    faulthandler.enable()
+    with contextlib.suppress(ValueError, OSError):  # (a stderr without a file: the CLI run in-process by a test)
+        faulthandler.enable()
     stop = Stop()
 
     async def main() -> AgentOutcome:

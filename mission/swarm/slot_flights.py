@@ -109,10 +109,15 @@ def _why_slots_end(hangar: Hangar, results: dict[int, FlightResult], flying: set
     if monitor.land_all:
         return "land-all"
     expected = {d: "landed" if d in flying else "skipped" for d in results}
-    astray = [d for d, r in results.items() if r.status != expected[d] and d not in monitor.failed]
-    if astray:
-        return f"drone {astray[0]}'s sortie ended {results[astray[0]].status}"
-    return monitor.trigger  # (a drone that flies no more is not re-planned: where it came down is not a plan's)
+    astray = [d for d, r in results.items() if r.status != expected[d]]
+    lost = [d for d in astray if d not in monitor.failed]
+    if lost:
+        return f"drone {lost[0]}'s sortie ended {results[lost[0]].status}"
+    if monitor.trigger is not None or not astray:
+        return monitor.trigger  # (a re-plan leaves out a drone that flies no more)
+    # One that flies no more and no re-plan to leave it out (a cascade did not trigger one): its
+    # plan's next sortie would take off from where it did not land.
+    return f"drone {astray[0]}'s sortie ended {results[astray[0]].status}"
 
 
 async def _until(hangar: Hangar, run: int, plans: dict[int, SortiePlan], slot: int, start: float) -> bool:
