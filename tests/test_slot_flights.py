@@ -88,9 +88,9 @@ def test_the_next_slots_events_wait_for_its_round_and_the_last_ones_do_not_count
 
 
 def test_a_stations_occupancy_counts_a_takeoff_before_a_landing_at_the_same_moment():
-    assert most_at_once([(10.0, 50.0, 1), (50.0, 90.0, 2)]) == 1
-    assert most_at_once([(10.0, 60.0, 1), (50.0, 90.0, 2)]) == 2
-    assert most_at_once([(10.0, None, 1), (20.0, None, 2), (None, None, 3)]) == 2
+    assert most_at_once([(10.0, 50.0), (50.0, 90.0)]) == 1
+    assert most_at_once([(10.0, 60.0), (50.0, 90.0)]) == 2
+    assert most_at_once([(10.0, None), (20.0, None), (None, None)]) == 2
 
 
 def test_flown_slots_are_summed_per_slot_from_the_sensed_events_and_sortie_records():

@@ -54,7 +54,7 @@ def add_slot_flights(document: dict[str, Any], records: dict[int, list[dict[str,
     for station in document["stations"]:
         on = [(d, s) for d, f in flown.items() for s in f if s["station"] == station["station"]]
         station["landings"] = [{"slot": s["slot"], "drone": d} for d, s in on]
-        station["most_at_once"] = most_at_once([(s["landing_s"], s["left_station_s"], d) for d, s in on])
+        station["most_at_once"] = most_at_once([(s["landing_s"], s["left_station_s"]) for _, s in on])
 
 
 def _flown_sorties(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -71,10 +71,10 @@ def _flown_sorties(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return sorties
 
 
-def most_at_once(stays: list[tuple[float | None, float | None, int]]) -> int:
-    """The most drones on a station at once, from (landing, leaving or None: stayed, drone)."""
-    landings = [(came, 1) for came, _, _ in stays if came is not None]
-    leavings = [(went, -1) for came, went, _ in stays if came is not None and went is not None]
+def most_at_once(stays: list[tuple[float | None, float | None]]) -> int:
+    """The most drones on a station at once, from each stay's (landing, leaving or None: stayed)."""
+    landings = [(came, 1) for came, _ in stays if came is not None]
+    leavings = [(went, -1) for came, went in stays if came is not None and went is not None]
     events = sorted(landings + leavings)  # (a takeoff before a landing at the same moment)
     most = now = 0
     for _, step in events:

@@ -51,7 +51,6 @@ from swarmsense.transport.keys import KeySpace, agent_of
 if TYPE_CHECKING:  # (the flight's modules are imported by an agent that flies, once its mesh is open)
     from swarmsense.agents.cohda import CohdaStepper  # (and COHDA's by an agent that runs it)
     from swarmsense.mission.flight.executor import Flight, FlightResult
-    from swarmsense.mission.model.sorties import SlotStart
     from swarmsense.mission.swarm.flying_phase import Hangar
     from swarmsense.mission.swarm.monitor import MissionMonitor
 
@@ -187,8 +186,6 @@ class AgentProcess:
         """A mission over slots: the first slot the next round plans and flies (``_next_slots``)."""
         self.slots_origin: float | None = None
         """Drone time the slots count from (the first choice's end); slot ``s`` begins ``s * slot_s`` later."""
-        self.slot_starts: dict[int, SlotStart] = {}
-        """Where a re-planning round over slots starts each hosted drone."""
         self.between: asyncio.Task | None = None
         """Telemetry of the held drones between two rounds."""
         self.bus: MeshBus | None = None
@@ -448,42 +445,28 @@ class AgentProcess:
 
     async def _next_slots(self, slot: int, reason: str) -> bool:
         """After ``slot``'s sorties ended on a trigger: whether the swarm re-plans the slots left (as
-        ``_next_round`` decides for one slot), and each hosted drone's start (``slot_replan``)."""
-        from swarmsense.mission.model.sorties import SlotStart
-        from swarmsense.mission.swarm.slot_replan import battery_read, remaining_rows, slot_start
+        ``_next_round`` decides for one slot); the round plans from slot ``slot + 1``."""
+        from swarmsense.mission.swarm.slot_replan import remaining_rows
 
         execution, monitor, mission = self.mission.execution, self.monitor, self.mission
         assert monitor is not None
+        self._log_cascades()
         first = slot + 1
         if (reason != monitor.trigger or monitor.land_all or self._stopped() or not execution.replan
                 or self.rounds_left <= 0 or first >= mission.mission.slot_count):  # fmt: skip
             return False
-        self.rounds_left -= 1
-        self.reason = reason
-        settle_s = monitor.settle_s(self.mesh_config.lease_ms / 1000.0)
-        usable = monitor.usable(await live_members(self.mesh, self.keys, settle_s))
         rows = remaining_rows(mission, first, monitor.requirements)
-        self.target = np.asarray([s for row in rows for s in row], dtype=np.float64)
-        remaining = float(self.target.sum())
-        self.log_all("replan", run=self.run_id, reason=reason, usable=usable, remaining_s=remaining,
-                     settle_s=settle_s, slot=first)  # fmt: skip
-        if not usable or remaining < 1e-6 or not set(self.drones) & set(usable):
+        target = np.asarray([s for row in rows for s in row], dtype=np.float64)
+        if not await self._replan_among(reason, target, slot=first):
             return False
-        origin = self.slots_origin if self.slots_origin is not None else self.drone_clock.now()
-        left_s = max(0.0, origin + first * float(mission.mission.slot_s or 0.0) - self.drone_clock.now())
-        boundary = SlotStart(first, 0.0, None, rows, tuple(usable), monitor.blocked(usable))
-        self.drones = [d for d in self.drones if d in usable]
-        for d in self.drones:
-            percent = battery_read(self.outcome.flights.get(d, []))
-            self.slot_starts[d] = slot_start(mission, boundary, monitor.on_station.get(d), percent, left_s)
-        self.members, self.run_id, self.next_slot = usable, self.run_id + 1, first
+        self.next_slot = first
         return True
 
     async def _replan_inputs(self) -> None:
         """Fewer drones: each hovers longer per cell so that the swarm keeps its sensing capacity;
         plans cover only the cells still to sense, within the battery left."""
         mission, run, seed, target = self.mission, self.run_id, self.seed, self.target
-        if self.slot_starts:
+        if mission.mission.slot_count > 1:
             self._replan_slots()
             return
         hover = mission.plans.hover_seconds * len(mission.fleet.ids) / len(self.members)
@@ -510,17 +493,29 @@ class AgentProcess:
         self.hosted = {d: epos_inputs(self.plans[d]) for d in self.drones}
 
     def _replan_slots(self) -> None:
-        """Plans over the slots left for each hosted drone, from its start (``replan_sortie_plans``).
-        A drone on a station that no plan fits cannot leave it for the slot its place there ends:
-        the round is not run (``RoundFailed``), and every drone stays where it stands."""
-        from swarmsense.mission.model.sorties import replan_sortie_plans
+        """Plans over the slots left for each hosted drone, from where it stands (``slot_replan``):
+        from ``next_slot`` (0: the first round lost a member while planning), for what ``target``
+        still asks, among the members. A drone on a station that no plan fits cannot leave it for
+        the slot its place there ends: the round is not run (``RoundFailed``), and every drone
+        stays where it stands."""
+        from swarmsense.mission.model.sorties import SlotStart, replan_sortie_plans
+        from swarmsense.mission.swarm.slot_replan import battery_read, slot_start
 
+        mission, monitor, first = self.mission, self.monitor, self.next_slot
+        rows = tuple(map(tuple, self.target.reshape(mission.mission.slot_count, mission.map.cells).tolist()))
+        blocked = monitor.blocked(self.members) if monitor is not None else ()
+        boundary = SlotStart(first, 0.0, None, rows, tuple(self.members), blocked)
+        standing = monitor.on_station if monitor is not None else {}
+        left_s = 0.0
+        if self.slots_origin is not None:
+            left_s = max(0.0, self.slots_origin + first * float(mission.mission.slot_s or 0.0) - self.drone_clock.now())
         for d in self.drones:
-            plans = replan_sortie_plans(self.mission, d, self.seed + self.run_id, self.slot_starts[d])
+            percent = battery_read(self.outcome.flights.get(d, []))
+            start = slot_start(mission, boundary, standing.get(d), percent, left_s)
+            plans = replan_sortie_plans(mission, d, self.seed + self.run_id, start)
             if not plans:
-                station = self.slot_starts[d].station
                 raise RoundFailed(
-                    f"run {self.run_id}: drone {d} on station {station} has no sortie that fits its battery"
+                    f"run {self.run_id}: drone {d} on station {start.station} has no sortie that fits its battery"
                 )
             self.plans[d] = list(plans)
             write_plans_json(agent_dir(self.out, d) / "plans.json", self.plans[d])
@@ -610,20 +605,32 @@ class AgentProcess:
         execution, monitor = self.mission.execution, self.monitor
         assert monitor is not None  # (after a flight)
         await monitor.wait_round_over(execution.wait_timeout_s, self.drone_clock)
+        self._log_cascades()
+        if monitor.land_all or monitor.trigger is None or not execution.replan or self.rounds_left <= 0:
+            return False
+        target = monitor.remaining(monitor.requirements or self.mission.requirements())
+        return await self._replan_among(monitor.trigger, target)
+
+    def _log_cascades(self) -> None:
+        monitor = self.monitor
+        assert monitor is not None
         for cascade in monitor.cascades[self._cascades_logged :]:
             self.log_all("cascade", **cascade, note=CASCADE_NOTE)
         self._cascades_logged = len(monitor.cascades)
-        if monitor.land_all or monitor.trigger is None or not execution.replan or self.rounds_left <= 0:
-            return False
+
+    async def _replan_among(self, reason: str, target: np.ndarray, **logged: Any) -> bool:
+        """A re-planning round follows, for ``target``: among the live members whose drones can
+        fly again (logged as ``replan``); False if nothing is left to sense or none of this
+        process's drones can help."""
+        monitor = self.monitor
+        assert monitor is not None
         self.rounds_left -= 1
-        self.reason = monitor.trigger
+        self.reason, self.target = reason, target
         settle_s = monitor.settle_s(self.mesh_config.lease_ms / 1000.0)
-        live = await live_members(self.mesh, self.keys, settle_s)
-        usable = monitor.usable(live)
-        self.target = monitor.remaining(monitor.requirements or self.mission.requirements())
-        remaining = float(self.target.sum())
-        self.log_all("replan", run=self.run_id, reason=self.reason, usable=usable, remaining_s=remaining,
-                     settle_s=settle_s)  # fmt: skip
+        usable = monitor.usable(await live_members(self.mesh, self.keys, settle_s))
+        remaining = float(target.sum())
+        self.log_all("replan", run=self.run_id, reason=reason, usable=usable, remaining_s=remaining,
+                     settle_s=settle_s, **logged)  # fmt: skip
         if not usable or remaining < 1e-6 or not set(self.drones) & set(usable):
             return False  # nothing left to sense, or none of this process's drones can help
         self.drones = [d for d in self.drones if d in usable]

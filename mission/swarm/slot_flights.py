@@ -110,14 +110,10 @@ def _why_slots_end(hangar: Hangar, results: dict[int, FlightResult], flying: set
         return "land-all"
     expected = {d: "landed" if d in flying else "skipped" for d in results}
     astray = [d for d, r in results.items() if r.status != expected[d]]
-    lost = [d for d in astray if d not in monitor.failed]
-    if lost:
-        return f"drone {lost[0]}'s sortie ended {results[lost[0]].status}"
-    if monitor.trigger is not None or not astray:
-        return monitor.trigger  # (a re-plan leaves out a drone that flies no more)
-    # One that flies no more and no re-plan to leave it out (a cascade did not trigger one): its
-    # plan's next sortie would take off from where it did not land.
-    return f"drone {astray[0]}'s sortie ended {results[astray[0]].status}"
+    # A re-plan leaves out a drone that flies no more; without one (a cascade raised no trigger)
+    # its plan's next sortie would take off from where it did not land.
+    ends = [d for d in astray if d not in monitor.failed] or (astray if monitor.trigger is None else [])
+    return f"drone {ends[0]}'s sortie ended {results[ends[0]].status}" if ends else monitor.trigger
 
 
 async def _until(hangar: Hangar, run: int, plans: dict[int, SortiePlan], slot: int, start: float) -> bool:
