@@ -9,7 +9,10 @@ frame so that a parser emits it at once.
 
 The forward camera (default) is 960x720; the downward one (``downvision 1``) is grey 320x240 and
 shows the part of the sensing-map image under the drone (``drivers.downward``: the geometry,
-which the flight's localisation shares).
+which the flight's localisation shares), with the map's traffic on it where it has some
+(``drivers.vehicles``): then every frame is drawn afresh, at the instant it shows, and the stream
+keeps how many vehicles were in view from which drone instant on (``seen``: the truth a drone's
+count is compared with).
 
 A stream runs in its own thread, in real time (it is the link's), off the event loop. It reads
 the drone's pose as the emulator updates it; it never writes to the drone.
@@ -29,6 +32,7 @@ import numpy as np
 from av.video.codeccontext import VideoCodecContext
 
 from swarmsense.drivers.downward import DOWNWARD_SIZE, FLOOR_GREY, CameraScene, render_downward
+from swarmsense.drivers.vehicles import TrafficClock, paint
 
 __all__ = ["CameraScene", "StreamSource", "VideoStream", "render_downward", "render_forward"]
 
@@ -96,14 +100,23 @@ class StreamSource:
     """(x_cm, y_cm, height_cm, yaw_deg) in the map frame."""
     sending: Callable[[], bool] = field(default=lambda: True)
     """False while the stream is lost (the ``video-loss`` fault): frames are made but not sent."""
+    drone_s: Callable[[], float] = field(default=lambda: 0.0)
+    """The drone's clock now: when a frame is made (the ``seen`` log's time)."""
+    shown_s: Callable[[], float] = field(default=lambda: 0.0)
+    """The drone instant the picture shows (``drone_s`` less the video's latency): the traffic's."""
 
 
 class VideoStream:
     """One drone's camera stream: a thread that renders, encodes and sends until ``stop()``."""
 
-    def __init__(self, source_host: str, source: StreamSource, scene: CameraScene | None) -> None:
+    def __init__(
+        self, source_host: str, source: StreamSource, scene: CameraScene | None, traffic: TrafficClock | None = None
+    ) -> None:
         self.source = source
         self.scene = scene
+        self.traffic = traffic
+        self.seen: list[tuple[float, int]] = []
+        """(drone s, vehicles in view) from each downward frame on whose count differs from the one before."""
         self.stats = StreamStats()
         self._stop = threading.Event()
         self._socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -140,9 +153,19 @@ class VideoStream:
     def _frame(self, downward: bool) -> av.VideoFrame:
         """This instant's picture as a frame; the last one again if the drone has not moved (cheap)."""
         x, y, height, yaw = self.source.pose()
-        key = (downward, round(x, 1), round(y, 1), round(height, 1), round(yaw, 1))
+        key: tuple = (downward, round(x, 1), round(y, 1), round(height, 1), round(yaw, 1))
+        moving = downward and self.scene is not None and self.traffic is not None
+        if moving:
+            assert self.traffic is not None
+            key = (*key, self.traffic.traffic_s(self.source.shown_s()))
         if key != self._last_key:
-            if downward and self.scene is not None:
+            if moving:
+                assert self.scene is not None and self.traffic is not None
+                picture = render_downward(self.scene, x, y, height, yaw)
+                picture, count = paint(picture, self.scene, (x, y, height, yaw), self.traffic.vehicles, key[-1])
+                if not self.seen or self.seen[-1][1] != count:
+                    self.seen.append((round(self.source.drone_s(), 4), count))
+            elif downward and self.scene is not None:
                 picture = render_downward(self.scene, x, y, height, yaw)
             elif downward:
                 picture = np.full(DOWNWARD_SIZE[::-1], FLOOR_GREY, dtype=np.uint8)

@@ -98,6 +98,7 @@ class EmulatedTello(asyncio.DatagramProtocol):
         self.sdk_mode = False
         self.downvision = False
         self.fps = FPS["high"]
+        self._seen_before: list[tuple[float, int]] = []
         self.station: tuple[str, str] | None = None
         self.clock: Clock = clock if clock is not None else FixedClock(config.time_factor)
         """The drone's clock: its fleet's (``drivers.clock``), which a stalled participant holds."""
@@ -276,6 +277,8 @@ class EmulatedTello(asyncio.DatagramProtocol):
             return motion
         now = self.virtual_s
         self.body.begin(motion, now, token)
+        if motion.takeoff and self.config.traffic is not None:
+            self.config.traffic.took_off(now)
         # A tick at the motion's very end: the clock's own may be up to a tick away (a whole drone
         # second at x50), and a short motion's ``ok`` must not wait for it.
         asyncio.get_running_loop().call_later(self.clock.real_s(self.body.until_motion_ends(now)), self._tick)
@@ -296,15 +299,23 @@ class EmulatedTello(asyncio.DatagramProtocol):
             # the picture of where the drone was a moment ago: a Tello's video arrives late
             pose=lambda: self.body.pose_at(self.virtual_s - self.body.video_latency_s, self.virtual_s),
             sending=self.body.video_alive,
+            drone_s=lambda: self.virtual_s,
+            shown_s=lambda: self.virtual_s - self.body.video_latency_s,
         )
-        self.stream = VideoStream(self.config.host, source, self.config.scene)
+        self.stream = VideoStream(self.config.host, source, self.config.scene, self.config.traffic)
         self.stream.start()
         self.streams_started += 1
 
     def stop_stream(self) -> None:
         if self.stream is not None:
             self.stream.stop()
+            self._seen_before.extend(self.stream.seen)
             self.stream = None
+
+    def vehicles_seen(self) -> list[tuple[float, int]]:
+        """How many vehicles the downward camera had in view from which drone instant on, over
+        every stream so far (``VideoStream.seen``): the truth beside a drone's counts."""
+        return [*self._seen_before, *(self.stream.seen if self.stream is not None else [])]
 
     # ------------------------------------------------------------------ clocks
     async def _clock(self) -> None:

@@ -23,6 +23,7 @@ from swarmsense.drivers.stations import ChargeSpot, ChargingFloor
 
 if TYPE_CHECKING:
     from swarmsense.drivers.downward import CameraScene
+    from swarmsense.drivers.vehicles import TrafficClock
 
 SDK_PORT = 8889
 RC_CM_S_PER_UNIT = 1.0
@@ -141,6 +142,8 @@ class EmulatorConfig:
     """Where it stands before takeoff, in the map frame (cm)."""
     scene: CameraScene | None = None
     """The sensing map the downward camera sees (None: a plain grey floor)."""
+    traffic: TrafficClock | None = None
+    """The vehicles moving on it (``[map] traffic``), shared by the fleet: their clock starts at its first takeoff."""
     profile: Profile = EXACT
     seed: int = 0
     """The drone's random stream is seeded by this and its name: a run is repeated by its seed."""

@@ -45,6 +45,7 @@ ALLOWED = {
     ("swarmsense.mission.model", "swarmsense.drivers.frame"),  # (through drivers.base: no heavy import)
     ("swarmsense.mission.model", "swarmsense.drivers.state"),  # (through drivers.base: no heavy import)
     ("swarmsense.mission.model", "swarmsense.drivers.downward"),  # the camera's geometry (numpy, Pillow)
+    ("swarmsense.mission.model", "swarmsense.drivers.vehicles"),  # a living map's vehicles (numpy, that geometry)
 }
 HEAVY = ("av", "matplotlib", "aiohttp", "zenoh", "mcap", "djitellopy", "rich")
 """Third-party packages the pure model (and what it imports) must not import at module level."""

@@ -117,7 +117,7 @@ async def test_the_same_hold_without_keepalives_ends_in_an_auto_land(tmp_path):
 def save_frame_in(folder):
     """A flight's frame sink: the cell's PNG in ``folder`` (the path returned is absolute here)."""
 
-    def save(cell: int, frame):
+    def save(cell: int, frame, extra):
         path = folder / f"cell{cell}.png"
 
         async def write() -> None:

@@ -30,7 +30,7 @@ async def test_a_lost_stream_leaves_the_later_cells_without_a_picture_and_the_tr
     plan = make_plan([4, 8, 12], mission, power, 13.0)  # the first column, 3 s apart: 0 -> 12 -> 8 -> 4
     saved: list[int] = []
 
-    def save(cell: int, frame):
+    def save(cell: int, frame, extra):
         saved.append(frame.index)
         path = tmp_path / f"cell{cell}.png"
 

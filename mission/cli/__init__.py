@@ -17,12 +17,12 @@ from swarmsense.mission.cli.common import UsageError, lazy_console
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from swarmsense.mission.cli import experiment, fleet, operator, planning, swarm
+    from swarmsense.mission.cli import experiment, fleet, operator, planning, swarm, traffic
 
     parser = argparse.ArgumentParser(prog="swarmsense", description="UAV swarm intelligence for distributed sensing.")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    for group in (planning, swarm, operator, fleet, experiment):
+    for group in (planning, swarm, operator, fleet, experiment, traffic):
         group.register(sub)
     return parser
 

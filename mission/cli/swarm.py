@@ -42,14 +42,16 @@ def cmd_demo(args: argparse.Namespace, console: Console) -> int:
     from swarmsense.mission.swarm.launcher import LaunchOptions, auto_agents_per_process
     from swarmsense.mission.swarm.stopping import Stop
 
-    path = example_mission("paper.toml")
+    path = Path(args.mission) if args.mission else example_mission("paper.toml")
     mission = load_mission(path)
     out = Path(args.out)
     speed = time_factor(args, mission)
     first = mesh_method(args, mission) if args.method else "beta 0"
+    drones = len(mission.fleet.ids)
     console.print(
-        f"[bold]The paper's mission[/bold] ({path.name}): 10 agents plan over Zenoh, then fly "
-        f"10 emulated Tello EDUs one trip at a time, time x{speed:g}; coordinated ({first}), then greedy (beta 1)"
+        f"[bold]{'The paper' if args.mission is None else 'The'}'s mission[/bold] ({path.name}): {drones} agents "
+        f"plan over Zenoh, then fly {drones} emulated Tello EDUs, time x{speed:g}; coordinated ({first}), "
+        "then greedy (beta 1)"
     )
     documents = {}
     per_process = auto_agents_per_process(len(mission.fleet.ids))
@@ -72,22 +74,8 @@ def cmd_demo(args: argparse.Namespace, console: Console) -> int:
             return late_stop(stop, code, "demo") if document is not None else code
         documents[name] = document
     coordinated, greedy = documents["coordinated"], documents["greedy"]
-    from rich.table import Table
 
-    table = Table(title="coordinated vs greedy (the paper's single run in brackets)")
-    for column in ("", "RSS", "inefficiency", "planned energy (kJ)", "measured energy (kJ)"):
-        table.add_column(column, justify="right")
-    paper = {"coordinated": ("0.0057", "2.22 %", "35.53"), "greedy": ("0.265", "26.11 %", "27.61")}
-    for name, document in documents.items():
-        measured = document.get("energy_measured_j")
-        table.add_row(
-            name,
-            f"{document['rss']:.4f} ({paper[name][0]})",
-            f"{document['inefficiency'] * 100:.2f} % ({paper[name][1]})",
-            f"{document['energy_planned_j'] / 1000:.2f} ({paper[name][2]})",
-            "-" if measured is None else f"{measured / 1000:.2f}",
-        )
-    console.print(table)
+    console.print(_comparison_table(documents, paper=args.mission is None))
     if "energy_measured_j" in coordinated:
         console.print(
             "measured energy = battery % drop x capacity x nominal voltage (1 % = "
@@ -103,6 +91,37 @@ def cmd_demo(args: argparse.Namespace, console: Console) -> int:
     index = write_comparison(out, list(documents))
     console.print(f"wrote {out}/coordinated and {out}/greedy; the report: {index}")
     exit_now(late_stop(stop, 0, "demo"))
+
+
+PAPER = {"coordinated": ("0.0057", "2.22 %", "35.53"), "greedy": ("0.265", "26.11 %", "27.61")}
+"""The paper's single run (RSS, inefficiency, planned kJ): in brackets beside the demo's own."""
+
+
+def _comparison_table(documents: dict[str, dict], paper: bool) -> Table:
+    """The demo's cases side by side; with traffic, what each saw (vehicles counted, true, accuracy)."""
+    from rich.table import Table
+
+    seen = all(d.get("detection") for d in documents.values())
+    table = Table(title="coordinated vs greedy" + (" (the paper's single run in brackets)" if paper else ""))
+    columns = ["", "RSS", "inefficiency", "planned energy (kJ)", "measured energy (kJ)"]
+    for column in columns + (["vehicles counted (true)", "counting accuracy"] if seen else []):
+        table.add_column(column, justify="right")
+    for name, document in documents.items():
+        said = [f" ({figure})" for figure in PAPER[name]] if paper else ["", "", ""]
+        measured = document.get("energy_measured_j")
+        row = [
+            name,
+            f"{document['rss']:.4f}{said[0]}",
+            f"{document['inefficiency'] * 100:.2f} %{said[1]}",
+            f"{document['energy_planned_j'] / 1000:.2f}{said[2]}",
+            "-" if measured is None else f"{measured / 1000:.2f}",
+        ]
+        if seen:
+            found = document["detection"]
+            accuracy = "-" if found["accuracy"] is None else f"{found['accuracy'] * 100:.1f} %"
+            row += [f"{found['vehicles_counted']} ({found['vehicles_true']})", accuracy]
+        table.add_row(*row)
+    return table
 
 
 def _attach_clock(spec: str):
@@ -568,6 +587,9 @@ def _register_demo(sub: argparse._SubParsersAction) -> None:
     demo.add_argument("--speed", type=float, default=50.0, help="time factor of the emulated flights (50)")
     demo.add_argument("--plan-only", action="store_true", help="plan over the mesh but do not fly")
     demo.add_argument("--method", help="the coordinated case's choice method (EPOS family; default epos at beta 0)")
+    demo.add_argument(
+        "--mission", help="another mission than the paper's (e.g. examples/traffic.toml: what each case saw, too)"
+    )
     demo.set_defaults(handler=cmd_demo)
 
 

@@ -29,6 +29,7 @@ from swarmsense.drivers.clock import Clock, FixedClock
 from swarmsense.drivers.downward import axes
 from swarmsense.drivers.frame import Frame
 from swarmsense.drivers.mission_pads import MissionPad
+from swarmsense.mission.flight.counting import VehicleCounter
 from swarmsense.mission.flight.deconflict import CELL_OVERHEAD_S, FIX_CM, LOCALISE_S, PARK_CLIMB_CM, Drift, leg_points
 from swarmsense.mission.flight.localise import (
     CORRECTION_SPEED_CM_S,
@@ -50,7 +51,7 @@ VERTICAL_SPEED_CM_S = 40
 """Speed of the climb or descent to the sensing height (the ``speed`` setting; ``go`` moves carry their own)."""
 
 EventSink = Callable[[str, dict[str, Any]], None]
-FrameSink = Callable[[int, Frame], tuple[str, Awaitable[None]]]
+FrameSink = Callable[[int, Frame, dict[str, Any]], tuple[str, Awaitable[None]]]
 """Keeps a cell's frame: returns its path relative to the run folder at once, and the work that
 writes it (and publishes it), which the flight runs meanwhile: the drone does not wait for it."""
 MIN_FRAME_WAIT_S = 0.05
@@ -115,6 +116,13 @@ class Visit:
     """With ``execution.localise``: what the frame before sensing said (``fix``: a ``localise.Fix``),
     the correction flown (``correction_cm``: the ``go``'s forward, left, up; None: none needed) and
     what the cell's own frame said after it (``frame_fix``)."""
+    vehicles: int | None = None
+    """With ``[map] traffic``: the vehicles counted in the cell's frame (``flight.counting``)."""
+    vehicles_missing: str | None = None
+    """Why a visit of a map with traffic has no count (no frame, a frame that could not be aligned)."""
+    frame_drone_s: float | None = None
+    """The drone instant the frame arrived (the fleet's clock): the emulator's true count is the one
+    its camera had in view then."""
 
 
 @dataclass
@@ -222,6 +230,10 @@ class Flight:
         """Drone seconds it waited on the ground for its takeoff (the schedule's delay, or later)."""
         self.localiser = Localiser(mission) if execution.localise and self.capture_frames else None
         """Registers frames against the map (``execution.localise``, with the camera on)."""
+        self.counter: VehicleCounter | None = None
+        """Counts the vehicles in each cell's frame (a map with ``traffic``, the camera on)."""
+        if mission.map.traffic is not None and self.capture_frames:
+            self.counter = VehicleCounter(mission.vehicle_size(), (self.localiser or Localiser(mission)).scene)
         by_pads = execution.localise and self._network() == "station" and bool(mission.map.pads)
         self.pad_localiser = PadLocaliser(mission) if by_pads else None
         """Without video (station mode): the mission pads fix the drone, where it sees one."""
@@ -675,13 +687,16 @@ class Flight:
     def _frame_wait(self) -> float:
         return max(self.mission.execution.frame_wait_s / self.time_factor, MIN_FRAME_WAIT_S)
 
-    async def _keep_frame(self, visit: Visit, grab: asyncio.Future[Frame | None] | None, settled: float) -> None:
+    async def _keep_frame(
+        self, visit: Visit, grab: asyncio.Future[Frame | None] | None, settled: float, settled_drone: float
+    ) -> None:
         """Take the grabbed frame (waiting at most ``frame_wait_s`` past the hover) into the visit.
 
         A wait past the hover is hovering in no plan: it counts as expected energy, like a hold.
         """
         if grab is None:
             visit.frame_missing = f"no video: {self.video_error}"
+            visit.vehicles_missing = visit.frame_missing if self.counter is not None else None
             return
         waited_from = self.mission_s()
         try:  # the wait past the hover is this bound, also after a hover cut short by a re-plan
@@ -694,20 +709,50 @@ class Flight:
             never = video is not None and video.get("frames") == 0
             # A Tello EDU in station mode sends no video at all (DJI's FAQ): say so rather than "lost".
             visit.frame_missing = "no frame (no video has arrived since streamon)" if never else "no frame"
+            visit.vehicles_missing = visit.frame_missing if self.counter is not None else None
             return
         visit.frame_delay_s = (frame.arrived - settled) * self.time_factor
         visit.frame_time = time.time() - (time.monotonic() - frame.arrived)
+        after: Fix | None = None
         if self.localiser is not None and visit.fix is not None:  # where the cell's own picture was taken
             after = await self.localiser.frame(frame, self._flown, search_window(self.rules.uncertainty_cm))
             visit.fix["frame_fix"] = after.to_json()
             if after.position is not None and after.registered:
                 self._flown = after.position
+        counting = None
+        if self.counter is not None:  # (off the trip: the drone flies on while its frame is counted)
+            visit.frame_drone_s = round(settled_drone + visit.frame_delay_s, 4)
+            counting = asyncio.ensure_future(self._count(visit, frame, self._flown, after))
+            self._saving.add(counting)
+            counting.add_done_callback(self._saving.discard)
         if self.save_frame is not None:
-            visit.frame, work = self.save_frame(visit.cell, frame)
-            saving = asyncio.ensure_future(self._save(visit, work))
+            extra: dict[str, Any] = {}  # (filled in by the count before the frame goes on the mesh)
+            visit.frame, work = self.save_frame(visit.cell, frame, extra)
+            saving = asyncio.ensure_future(self._save(visit, self._counted_first(counting, visit, extra, work)))
             self._saving.add(saving)
             saving.add_done_callback(self._saving.discard)
             self.frames_saved += 1
+
+    async def _count(self, visit: Visit, frame: Frame, belief: tuple[float, float], first: Fix | None) -> None:
+        """Count the vehicles in the cell's frame into ``visit`` (a failure costs the count, never the flight)."""
+        assert self.counter is not None
+        height = self.localiser.height_cm if self.localiser is not None else self.mission.map.sensing_height_cm
+        try:
+            count = await self.counter.count(frame.image, belief, height, first)
+        except Exception as exc:
+            visit.vehicles, visit.vehicles_missing = None, f"not counted: {exc}"
+            return
+        visit.vehicles, visit.vehicles_missing = count.vehicles, count.reason
+
+    @staticmethod
+    async def _counted_first(
+        counting: asyncio.Future[None] | None, visit: Visit, extra: dict[str, Any], work: Awaitable[None]
+    ) -> None:
+        """The frame's saving, after its count (which goes on the mesh with it)."""
+        if counting is not None:
+            await asyncio.shield(counting)
+            extra["vehicles"] = visit.vehicles
+        await work
 
     @staticmethod
     async def _save(visit: Visit, work: Awaitable[None]) -> None:
@@ -886,6 +931,8 @@ class Flight:
         await self._start_camera()
         if self.localiser is not None and self.video_error is None:
             await self.localiser.prepare()
+        if self.counter is not None and self.video_error is None:
+            await self.counter.scene()  # (the map's picture before the takeoff, as the localiser's)
         if self.pad_localiser is not None:
             await self.drone.mission_pads(True)
         if self.airspace is not None and self.localiser is not None and self._network() == "ap" and self.video_error:
@@ -1016,7 +1063,9 @@ class Flight:
         self.rules.hovered(hovered, planned=True)
         visit = Visit(cell, arrive, 0.0, battery_in, 0, sensed, sensing_from_s=sensing_from, fix=fix)
         if self.capture_frames:
-            await self._keep_frame(visit, grab, settled)
+            await self._keep_frame(
+                visit, grab, settled, began_drone + execution.frame_settle_s + execution.video_latency_s
+            )
         battery_out = await self.drone.battery()
         self._check_drift(battery_out)
         visit.leave_s, visit.battery_at_leave = self.mission_s(), battery_out

@@ -12,7 +12,7 @@ import itertools
 import math
 import sys
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
@@ -20,6 +20,10 @@ from swarmsense.agents.costs import GLOBAL_COSTS, LOCAL_COSTS, SCALINGS
 from swarmsense.agents.params import MAX_CHILDREN
 from swarmsense.drivers.base import AUTOLAND_S, LONGEST_SILENCE_S, SILENCE_MARGIN_S
 from swarmsense.mission.model.power import PowerModel, power_model
+
+if TYPE_CHECKING:  # (made on demand: a mission without traffic never imports them)
+    from swarmsense.drivers.vehicles import Vehicles
+    from swarmsense.mission.model.traffic import TrafficSource
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -95,6 +99,35 @@ class MapSpec(_Section):
     default: a generated city map. Its bottom-left corner is cell 0's outer corner."""
     pads: list[MapPad] = Field(default_factory=list)
     """Mission pads on the map: where a drone without video (station mode) fixes its position."""
+    traffic: str | None = None
+    """Vehicles moving over the map (``mission.model.traffic``): ``"builtin"`` (a seeded model on the
+    generated city's streets) or a CSV ``vehicle,t_s,x_cm,y_cm`` relative to the mission file."""
+    traffic_seed: int = 2022
+    """The built-in traffic's random seed: the same seed, the same vehicles."""
+    vehicle_cm: tuple[float, float] | None = Field(default=None)
+    """Every vehicle's (length, width) on the map; default: a 4.5 x 1.8 m car on a 7 m street, the
+    generated city's street width (``traffic.vehicle_size``)."""
+    from_traffic: bool = Field(default=False, exclude=True)
+    """``requirements = "traffic"``: each cell's seconds from the vehicles that pass it (equation 1)."""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _requirements_from_traffic(cls, data: Any) -> Any:
+        if isinstance(data, dict) and isinstance(data.get("requirements"), str):
+            if data["requirements"] != "traffic":
+                raise ValueError(
+                    f'requirements: {data["requirements"]!r}: give a list, one list per slot, or "traffic"'
+                )
+            data = {k: v for k, v in data.items() if k != "requirements"}
+            data["from_traffic"] = True
+        return data
+
+    @field_validator("vehicle_cm")
+    @classmethod
+    def _vehicle_size(cls, size: tuple[float, float] | None) -> tuple[float, float] | None:
+        if size is not None and not all(math.isfinite(v) and v > 0 for v in size):
+            raise ValueError(f"vehicle_cm: (length, width) must be positive numbers, got {list(size)}")
+        return size
 
     @field_validator("requirements")
     @classmethod
@@ -118,11 +151,21 @@ class MapSpec(_Section):
             raise ValueError(
                 f"base_cell: {self.base_cell} is outside the {self.rows} x {self.cols} grid (0..{cells - 1})"
             )
-        given = [self.requirements is not None, self.requirements_file is not None, self.density_file is not None]
+        given = [self.requirements is not None, self.requirements_file is not None, self.density_file is not None,
+                 self.from_traffic]  # fmt: skip
         if sum(given) != 1:
             raise ValueError(
-                "requirements: give one of 'requirements' (a list, or one per slot), 'requirements_file' "
-                "(a CSV slot,cell,seconds) or 'density_file' (with 'total_seconds')"
+                "requirements: give one of 'requirements' (a list, or one per slot, or \"traffic\"), "
+                "'requirements_file' (a CSV slot,cell,seconds) or 'density_file' (with 'total_seconds')"
+            )
+        if self.from_traffic and self.traffic is None:
+            raise ValueError('requirements: "traffic" needs map.traffic (the vehicles the seconds come from)')
+        if self.from_traffic and self.total_seconds is None:
+            raise ValueError('total_seconds: required with requirements = "traffic" (equation 1, per slot)')
+        if self.traffic == "builtin" and self.image is not None:
+            raise ValueError(
+                'traffic: "builtin" drives the generated city map\'s streets; a map.image has none known '
+                "(give a trajectory file)"
             )
         if self.requirements is not None:
             rows = self.requirement_rows()
@@ -603,9 +646,53 @@ class Mission(_Section):
         if self.map.requirements_file is not None:
             path = Path(self.source_dir) / self.map.requirements_file
             return [list(row) for row in _slot_csv_cached(path, slots, self.map.cells, _stamp(path))]
+        if self.map.from_traffic:
+            return self._traffic_seconds()
         if self.map.requirements is not None:
             return self.map.requirement_rows()
         return [self._density_seconds()] * slots  # (a density grid: the same seconds in every slot)
+
+    def traffic_source(self) -> TrafficSource | None:
+        """What the map's vehicles are made from (None: a map without ``traffic``)."""
+        from swarmsense.mission.model.traffic import HORIZON_S, TrafficSource
+
+        spec, slots = self.map, self.mission
+        if spec.traffic is None:
+            return None
+        where = "builtin" if spec.traffic == "builtin" else str(Path(self.source_dir) / spec.traffic)
+        horizon = slots.slot_count * slots.slot_s if slots.slot_s else HORIZON_S
+        return TrafficSource(where, spec.traffic_seed, spec.width_cm, spec.height_cm, spec.vehicle_cm, horizon)
+
+    def vehicles(self) -> Vehicles | None:
+        """The map's vehicles (``mission.model.traffic``), made once; a bad trajectory file is a ``MissionError``."""
+        from swarmsense.mission.model.traffic import load_traffic
+        from swarmsense.mission.model.traffic_files import TrajectoryError
+
+        source = self.traffic_source()
+        if source is None:
+            return None
+        try:
+            return load_traffic(source)
+        except TrajectoryError as exc:
+            raise MissionError(f"map.traffic: {exc}") from None
+
+    def vehicle_size(self) -> tuple[float, float]:
+        """A vehicle's (length, width) on the map, cm (``map.vehicle_cm`` or the default car)."""
+        from swarmsense.mission.model.traffic import vehicle_size
+
+        return vehicle_size(self.map.width_cm, self.map.height_cm, self.map.vehicle_cm)
+
+    def _traffic_seconds(self) -> list[list[float]]:
+        from swarmsense.mission.model.traffic import slot_windows, traffic_requirements
+
+        vehicles = self.vehicles()
+        assert vehicles is not None and self.map.total_seconds is not None
+        windows = slot_windows(self.mission.slot_count, self.mission.slot_s, vehicles)
+        shape = (self.map.rows, self.map.cols, self.map.width_cm, self.map.height_cm)
+        try:
+            return traffic_requirements(vehicles, windows, shape, self.map.total_seconds)
+        except ValueError as exc:
+            raise MissionError(f'map.requirements: "traffic": {exc}') from None
 
     def power_of(self, drone: int | None) -> PowerModel:
         """Drone ``drone``'s power figures: its calibrated ``power`` where it has one, else the model's."""
@@ -623,6 +710,8 @@ class Mission(_Section):
             return [need for row in self.slot_requirements() for need in row]
         if self.map.requirements is not None:
             return self.map.requirement_rows()[0]
+        if self.map.from_traffic:
+            return self.slot_requirements()[0]
         return self._density_seconds()
 
     def _density_seconds(self) -> list[float]:
@@ -697,6 +786,8 @@ class Mission(_Section):
             data.pop("stations", None)  # (a mission file without stations reads as it always did)
         slots = self.mission.slot_count
         data["map"]["requirements"] = self.slot_requirements() if slots > 1 else self.requirements()
+        if self.map.traffic not in (None, "builtin"):  # (the run folder's copy is traffic.csv; this reads anywhere)
+            data["map"]["traffic"] = str((Path(self.source_dir) / str(self.map.traffic)).resolve())
         return dump_toml(data)
 
 
@@ -822,7 +913,12 @@ def parse_mission(data: dict[str, Any], source: str = "<mission>", source_dir: s
         more = len(exc.errors()) - 1
         suffix = f" (and {more} more problem{'s' if more > 1 else ''})" if more else ""
         raise MissionError(f"{source}: {describe_error(dict(first))}{suffix}") from None
-    if mission.map.density_file is not None or mission.map.requirements_file is not None:
+    if mission.map.traffic is not None:
+        try:  # (a trajectory file's mistakes are the mission's: named now, not at the first frame)
+            mission.vehicles()
+        except MissionError as exc:
+            raise MissionError(f"{source}: {exc}") from None
+    if mission.map.density_file is not None or mission.map.requirements_file is not None or mission.map.from_traffic:
         try:
             mission.requirements()
         except MissionError as exc:

@@ -13,6 +13,7 @@ its **bottom-left** corner is cell 0's outer corner, the origin of the map frame
 from __future__ import annotations
 
 import itertools
+import math
 from pathlib import Path
 
 import numpy as np
@@ -20,17 +21,12 @@ from PIL import Image, ImageDraw, ImageFilter
 
 from swarmsense.drivers.downward import CameraScene
 from swarmsense.mission.model.mission_file import Mission, MissionError
-
-PX_PER_CM = 5.0
-LONGEST_PX = 2400
-SEED = 2022
+from swarmsense.mission.model.streets import SEED, STREET_UNITS, UNITS, picture_size, street_cuts
 
 
 def image_size(mission: Mission) -> tuple[int, int]:
     """(width, height) in pixels: 5 px per cm, at most 2400 px along the longer side."""
-    width_cm, height_cm = mission.map.width_cm, mission.map.height_cm
-    scale = min(PX_PER_CM, LONGEST_PX / max(width_cm, height_cm))
-    return max(32, round(width_cm * scale)), max(32, round(height_cm * scale))
+    return picture_size(mission.map.width_cm, mission.map.height_cm)
 
 
 def sensing_image(mission: Mission) -> np.ndarray:
@@ -52,9 +48,8 @@ def city_map(size: tuple[int, int], seed: int) -> np.ndarray:
     rng = np.random.default_rng(seed)
     picture = Image.new("L", size, 205)
     draw = ImageDraw.Draw(picture)
-    unit = max(width, height) / 40  # ~4 cm on the paper's map
-    xs = _cuts(rng, width, unit * 4, unit * 9)
-    ys = _cuts(rng, height, unit * 4, unit * 9)
+    unit = max(width, height) / UNITS  # ~4 cm on the paper's map
+    xs, ys = street_cuts(rng, size)
     for x0, x1 in itertools.pairwise(xs):
         for y0, y1 in itertools.pairwise(ys):
             inset = unit * 0.6
@@ -73,7 +68,7 @@ def city_map(size: tuple[int, int], seed: int) -> np.ndarray:
                 bw, bh = rng.uniform(unit * 0.8, unit * 3.0), rng.uniform(unit * 0.8, unit * 3.0)
                 bx, by = rng.uniform(box[0], max(box[0], box[2] - bw)), rng.uniform(box[1], max(box[1], box[3] - bh))
                 draw.rectangle((bx, by, min(bx + bw, box[2]), min(by + bh, box[3])), fill=int(rng.integers(30, 250)))
-    road = int(unit * 0.9)
+    road = int(unit * STREET_UNITS)
     for x in xs[1:-1]:
         draw.line((x, 0, x, height), fill=70, width=road)
     for y in ys[1:-1]:
@@ -87,14 +82,6 @@ def city_map(size: tuple[int, int], seed: int) -> np.ndarray:
     texture = np.asarray(grain, dtype=np.float64) - 127.5
     out = np.asarray(picture, dtype=np.float64) + texture * 0.9
     return np.clip(out, 0, 255).astype(np.uint8)
-
-
-def _cuts(rng: np.random.Generator, length: int, shortest: float, longest: float) -> list[float]:
-    cuts = [0.0]
-    while cuts[-1] < length:
-        cuts.append(cuts[-1] + rng.uniform(shortest, longest))
-    cuts[-1] = float(length)
-    return cuts
 
 
 def cell_crop(picture: np.ndarray, mission: Mission, cell: int) -> np.ndarray:
@@ -125,3 +112,51 @@ def camera_scene(mission: Mission, picture: np.ndarray | None = None) -> CameraS
         (spec.width_cm / spec.cols, spec.height_cm / spec.rows),
         spec.sensing_height_cm,
     )
+
+
+STRIP_FRAMES = 6
+STRIP_COLUMNS = 3
+STRIP_WIDTH_PX = 480
+
+
+def write_traffic_png(mission: Mission, path: Path) -> Path | None:
+    """``traffic.png``: the map with its vehicles at ``STRIP_FRAMES`` instants over the first slot's
+    window (one slot: the traffic's first ``WAVE_S``), three to a row, each labelled with its time."""
+    from swarmsense.mission.model.traffic import WAVE_S, slot_windows
+
+    vehicles = mission.vehicles()
+    if vehicles is None:
+        return None
+    spec = mission.map
+    base = Image.fromarray(sensing_image(mission), mode="L")
+    scale = STRIP_WIDTH_PX / base.width
+    size = (STRIP_WIDTH_PX, max(1, round(base.height * scale)))
+    start, end = slot_windows(mission.mission.slot_count, mission.mission.slot_s, vehicles)[0]
+    end = min(end, start + WAVE_S)
+    per_row = STRIP_COLUMNS
+    rows = -(-STRIP_FRAMES // per_row)
+    strip = Image.new("L", (size[0] * per_row, (size[1] + 16) * rows), 255)
+    for k in range(STRIP_FRAMES):
+        t = start + (end - start) * k / max(1, STRIP_FRAMES - 1)
+        picture = base.copy()
+        draw = ImageDraw.Draw(picture)
+        per_x, per_y = base.width / spec.width_cm, base.height / spec.height_cm
+        xy, heading, index = vehicles.at(t)
+        for (x, y), angle, i in zip(xy, heading, index, strict=True):
+            corners = _corners(x, y, angle, vehicles.size_cm)
+            draw.polygon([(cx * per_x, base.height - cy * per_y) for cx, cy in corners], fill=int(vehicles.shade[i]))
+        left, top = (k % per_row) * size[0], (k // per_row) * (size[1] + 16)
+        strip.paste(picture.resize(size), (left, top + 16))
+        ImageDraw.Draw(strip).text((left + 4, top + 2), f"t = {t:.0f} s: {len(xy)} vehicles", fill=0)
+    strip.save(path)
+    return path
+
+
+def _corners(x: float, y: float, angle: float, size_cm: tuple[float, float]) -> list[tuple[float, float]]:
+    """A vehicle's rectangle on the map (cm): ``size_cm`` along ``angle`` (radians from +x)."""
+    along, across = (math.cos(angle), math.sin(angle)), (-math.sin(angle), math.cos(angle))
+    half_l, half_w = size_cm[0] / 2, size_cm[1] / 2
+    return [
+        (x + along[0] * half_l * a + across[0] * half_w * b, y + along[1] * half_l * a + across[1] * half_w * b)
+        for a, b in ((1, 1), (1, -1), (-1, -1), (-1, 1))
+    ]

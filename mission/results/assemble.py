@@ -24,6 +24,7 @@ from swarmsense.mission.model.metrics import inefficiency
 from swarmsense.mission.model.mission_file import Mission
 from swarmsense.mission.model.plans import epos_params
 from swarmsense.mission.results.accounting import account_energy
+from swarmsense.mission.results.detection import add_true_counts, detection
 from swarmsense.mission.results.opendata import write_open_data
 from swarmsense.mission.results.records import agent_dir, read_plans_json, read_records
 from swarmsense.mission.results.round_holes import IncompleteRun, fill_holes, read_round
@@ -124,10 +125,19 @@ def _how_it_went(document: dict[str, Any], mission: Mission, out: Path, records:
     """Beside the flights: where each emulated drone truly was at its sensed cells (the track,
     beside the belief), the time factor achieved, and the faults that did not re-plan."""
     document["position_error"] = error_summary(position_errors(mission, out))
+    _detection(document, records, out)
     document["time_factor"] = time_factor_summary(out, records)
     said = [r for recs in records.values() for r in recs if r["event"] == "cascade"]
     cascades = {(r["run"], r["kind"], r["reason"]) for r in said}
     document["cascades"] = [{"run": r, "kind": k, "reason": why} for r, k, why in sorted(cascades)]
+
+
+def _detection(document: dict[str, Any], records: dict[int, list[dict[str, Any]]], out: Path) -> None:
+    """The visits' vehicle counts beside the emulator's (a map with traffic: ``results.detection``)."""
+    add_true_counts(records, out)
+    found = detection(records)
+    if found is not None:
+        document["detection"] = found
 
 
 def time_factor_summary(out: Path, records: dict[int, list[dict[str, Any]]]) -> dict[str, Any]:
@@ -286,6 +296,7 @@ def refresh_from_records(run_dir: Path, mission: Mission, document: dict[str, An
     add_flights(document, records, np.asarray(document["required_s"]))
     account_energy(document, mission)
     document["position_error"] = error_summary(position_errors(mission, run_dir))
+    _detection(document, records, run_dir)
     write_open_data(run_dir, records, run)
     (run_dir / "results.json").write_text(json.dumps(document, indent=2) + "\n", encoding="utf-8")
     return document

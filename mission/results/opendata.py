@@ -14,7 +14,10 @@ VISIT_COLUMNS = (
     "drone", "run", "cell", "arrive_s", "leave_s", "battery_at_arrival", "battery_at_leave", "sensed_s", "frame",
 )  # fmt: skip
 """``frame``: the cell's picture, relative to the run folder (empty where it is missing). A mission
-over slots has a ``slot`` column after ``run``."""
+over slots has a ``slot`` column after ``run``; one over a map with traffic has ``TRAFFIC_COLUMNS`` last."""
+TRAFFIC_COLUMNS = ("vehicles", "vehicles_true", "vehicles_missing")
+"""The vehicles counted in the cell's frame, those the emulated camera had in view then (empty on
+real drones), and why a visit has no count."""
 TELEMETRY_COLUMNS = (
     "drone", "run", "time", "mission_s", "state", "battery", "height_cm", "cell",
     "energy_planned_j", "energy_measured_j", "frame_age_s",
@@ -32,14 +35,17 @@ def write_open_data(out: Path, records: dict[int, list[dict[str, Any]]], run: in
     visits_path, telemetry_path = folder / "visits.csv", folder / "telemetry.csv"
     flights = {d: [r for r in records[d] if r["event"] == "flight"] for d in sorted(records)}
     slotted = any("slot" in f for trips in flights.values() for f in trips)  # (a mission over slots: a column more)
+    counted = any(v.get("vehicles") is not None or v.get("vehicles_missing") for t in flights.values()
+                  for f in t for v in f["visits"])  # fmt: skip
+    columns = (*VISIT_COLUMNS[2:], *(TRAFFIC_COLUMNS if counted else ()))
     with visits_path.open("w", newline="", encoding="utf-8") as handle:
         writer = csv.writer(handle)
-        writer.writerow((*VISIT_COLUMNS[:2], "slot", *VISIT_COLUMNS[2:]) if slotted else VISIT_COLUMNS)
+        writer.writerow((*VISIT_COLUMNS[:2], *(["slot"] if slotted else []), *columns))
         for drone, trips in flights.items():
             for flight in trips:
                 slot = [flight.get("slot", "")] if slotted else []
                 for visit in flight["visits"]:
-                    row = [visit.get(c) for c in VISIT_COLUMNS[2:]]
+                    row = [visit.get(c) for c in columns]
                     writer.writerow([drone, flight.get("run", run), *slot, *("" if v is None else v for v in row)])
     with telemetry_path.open("w", newline="", encoding="utf-8") as handle:
         writer = csv.writer(handle)

@@ -222,6 +222,14 @@ def totals(document: dict[str, Any]) -> list[tuple[str, str]]:
             ("measured energy", f"{document['energy_measured_j'] / 1000:.2f} kJ"),
             ("failed drones", ", ".join(map(str, document.get("failed_drones", []))) or "none"),
         ]
+    seen = document.get("detection")
+    if seen:
+        accuracy = "-" if seen["accuracy"] is None else f"{seen['accuracy'] * 100:.1f} %"
+        items += [
+            ("vehicles counted (true)", f"{seen['vehicles_counted']} ({seen['vehicles_true']}) over "
+             f"{seen['counted_visits']} of {seen['visits']} visits"),
+            ("counting accuracy", f"{accuracy}; {seen['misses']} missed, {seen['false_counts']} false"),
+        ]  # fmt: skip
     if document.get("mission_s"):
         items += [("mission time", f"{document['mission_s']:.0f} s (first takeoff to last landing, drone clock)")]
     items += [("EPOS", f"{document['epos']['iterations']} iterations, {document['epos']['seconds']:.3f} s")]
@@ -229,6 +237,17 @@ def totals(document: dict[str, Any]) -> list[tuple[str, str]]:
     if filled:
         items += [("EPOS records filled in", filled)]
     return items
+
+
+def detection_rows(detection: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
+    """``results.detection`` per cell: visits, vehicles counted and true, accuracy, misses, false counts."""
+    header = ["cell", "visits", "counted", "true", "accuracy", "missed", "false"]
+    rows = [
+        [str(c["cell"]), str(c["visits"]), str(c["vehicles_counted"]), str(c["vehicles_true"]),
+         "-" if c["accuracy"] is None else f"{c['accuracy'] * 100:.0f} %", str(c["misses"]), str(c["false_counts"])]
+        for c in detection["cells"]
+    ]  # fmt: skip
+    return header, rows
 
 
 def filled_in(document: dict[str, Any]) -> str:
@@ -320,6 +339,11 @@ def write_report(run_dir: Path) -> Path:
     if gaps:
         items = "".join(f"<li>{html.escape(g)}</li>" for g in gaps)
         sections.append(f"<h2>cells without a picture</h2><ul>{items}</ul>")
+    if document.get("detection"):
+        sections.append(
+            "<h2>vehicles counted per cell (the emulator's true count beside)</h2>"
+            + _html_table(*detection_rows(document["detection"]))
+        )
     truth_header, truth_table = truth_rows(document)
     if truth_table:
         sections.append(f"<h2>position error at each sensed cell</h2>{_html_table(truth_header, truth_table)}")
@@ -386,8 +410,9 @@ def write_comparison(demo_dir: Path, cases: list[str]) -> Path:
         f"<h2>global cost per EPOS iteration</h2><img src='{cost.name}' alt='global cost'>",
     ]
     index = folder / "index.html"
-    index.write_text(_page("the paper's mission: " + " vs ".join(cases), sections), encoding="utf-8")
-    markdown = ["# the paper's mission: " + " vs ".join(cases), "", _md_table(header, rows), ""]
+    title = f"{runs[cases[0]][0].mission.id}: " + " vs ".join(cases)
+    index.write_text(_page(title, sections), encoding="utf-8")
+    markdown = [f"# {title}", "", _md_table(header, rows), ""]
     markdown += [f"![final sensing maps]({final.name})", ""]
     markdown += [f"![{c}]({p.name})" for c, p in maps.items()]
     markdown += [f"![mosaic, {c}]({p.name})" for c, p in mosaics.items()]

@@ -8,6 +8,7 @@ output CSVs), ``epos.properties`` (to re-run the same dataset with ``swarmsense 
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -15,6 +16,7 @@ from swarmsense.agents.formats import write_plans, write_target
 from swarmsense.agents.outputs import write_outputs
 from swarmsense.mission.model.collective_plan import PlanningResult
 from swarmsense.mission.model.metrics import inefficiency, rss
+from swarmsense.mission.model.mission_file import Mission
 from swarmsense.mission.model.plans import Plan, epos_inputs
 from swarmsense.mission.model.power import power_model
 from swarmsense.mission.model.sorties import Sortie, SortiePlan
@@ -107,6 +109,17 @@ def _sorties(plan: Plan) -> tuple[Sortie, ...]:
     return plan.sorties if isinstance(plan, SortiePlan) else ()
 
 
+def _traffic_files(mission: Mission, out: Path) -> None:
+    """A map with traffic: its strip (``traffic.png``), and a trajectory file's copy (``traffic.csv``)."""
+    if mission.map.traffic is None:
+        return
+    from swarmsense.mission.model.sensing_image import write_traffic_png
+
+    write_traffic_png(mission, out / "traffic.png")
+    if mission.map.traffic != "builtin":
+        shutil.copyfile(Path(mission.source_dir) / mission.map.traffic, out / "traffic.csv")
+
+
 def write_run_folder(result: PlanningResult, out: Path, epos_extra: dict[str, Any] | None = None) -> dict[str, Any]:
     """Write the whole run folder; returns the ``results.json`` document.
 
@@ -117,6 +130,7 @@ def write_run_folder(result: PlanningResult, out: Path, epos_extra: dict[str, An
     from swarmsense.mission.model.sensing_image import write_map_png  # PIL: only when a folder is written
 
     write_map_png(result.mission, out / "map.png")  # the map seen from above; cell 0 at the bottom-left
+    _traffic_files(result.mission, out)
     plans_dir = out / "plans"
     plans_dir.mkdir(exist_ok=True)
     for index, member in enumerate(result.members):

@@ -22,6 +22,7 @@ from swarmsense.drivers.emulator import EmulatedFleet, EmulatorConfig, Faults, P
 from swarmsense.drivers.mission_pads import MissionPad
 from swarmsense.drivers.stations import ChargeSpot
 from swarmsense.drivers.tello_body import PROFILES
+from swarmsense.drivers.vehicles import TrafficClock
 from swarmsense.mission.model.grid import pad_cm
 from swarmsense.mission.model.mission_file import Mission
 from swarmsense.mission.model.power import power_model
@@ -115,6 +116,8 @@ def emulator_configs(
     if strangers:
         raise FaultSpecError(f"--drone {strangers[0]}: not in the mission's fleet {mission.fleet.ids}")
     scene = camera_scene(mission)
+    vehicles = mission.vehicles()
+    traffic = None if vehicles is None else TrafficClock(vehicles)  # (one for the fleet: one street)
     stations = charge_spots(mission)
     return [
         EmulatorConfig(
@@ -128,6 +131,7 @@ def emulator_configs(
             drone_id=entry.id,
             pad_cm=pad_cm(mission, entry.id),
             scene=scene,
+            traffic=traffic,
             video=entry.network == "ap",
             pads=floor_pads(mission),
             profile=PROFILES[spec.profile],
@@ -224,6 +228,7 @@ def fleet_log(fleet: EmulatedFleet) -> dict:
             # the truth beside the agents' belief: where the drone really was while airborne
             "track": drone.body.track(drone.virtual_s),
             "bad_datagrams": drone.bad_datagrams,
+            **_traffic_figures(drone),
             "video": None
             if drone.stream is None and drone.streams_started == 0
             else {"streams": drone.streams_started, **_stream_figures(drone)},
@@ -236,6 +241,14 @@ def fleet_log(fleet: EmulatedFleet) -> dict:
     }
     document["airspace"] = fleet.airspace.to_json()
     return document
+
+
+def _traffic_figures(drone) -> dict:
+    """What the camera saw of the traffic (``vehicles_seen``) and when it started; empty without traffic."""
+    traffic = drone.config.traffic
+    if traffic is None:
+        return {}
+    return {"vehicles_seen": drone.vehicles_seen(), "traffic_epoch_s": traffic.epoch_s}
 
 
 def _stream_figures(drone) -> dict:

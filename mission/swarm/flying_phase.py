@@ -273,13 +273,16 @@ class Hangar:
 
         return publish_event
 
-    def _frame_sink(self, trip: Trip, flight: Flight) -> Callable[[int, Frame], tuple[str, Awaitable[None]]]:
+    def _frame_sink(
+        self, trip: Trip, flight: Flight
+    ) -> Callable[[int, Frame, dict[str, Any]], tuple[str, Awaitable[None]]]:
         run_folder = run_folder_of(self.out)
         frames = run_folder / "frames" / f"drone-{trip.drone_id}"
         keys, run, drone_id = self.keys, trip.run, trip.drone_id
 
-        def save_frame(cell: int, frame: Frame) -> tuple[str, Awaitable[None]]:
-            """The frame as PNG in the run folder and as JPEG on the mesh, encoded off the event loop."""
+        def save_frame(cell: int, frame: Frame, extra: dict[str, Any]) -> tuple[str, Awaitable[None]]:
+            """The frame as PNG in the run folder and as JPEG on the mesh, encoded off the event loop;
+            ``extra`` goes with it on the mesh (the vehicles counted in it)."""
             slot = "" if trip.slot is None else f"-slot{trip.slot}"  # (a cell is sensed in every slot)
             path = frames / f"run{run}{slot}-cell{cell}.png"
             time_s = flight.mission_s()
@@ -287,7 +290,7 @@ class Hangar:
             async def keep() -> None:
                 png, jpeg = await asyncio.to_thread(_encode, frame, path)
                 body = {"cell": cell, "jpeg": jpeg, "width": frame.image.shape[1], "height": frame.image.shape[0],
-                        "time_s": time_s, "png_bytes": png}  # fmt: skip
+                        "time_s": time_s, "png_bytes": png, **extra}  # fmt: skip
                 self.mesh.put(keys.frame(drone_id), pack(keys.mission, run, 0, drone_id, body))
 
             return path.relative_to(run_folder).as_posix(), keep()
