@@ -1,8 +1,10 @@
 """The emulated camera's cost: render + encode + send per frame and CPU per streaming drone.
 
 Streams the downward (320x240) and the forward (960x720) camera of one emulated drone for a few
-seconds each to a local socket and reports the stream's own timing and the process's CPU.
-Usage: .venv/bin/python bench/video.py [--seconds S]
+seconds each to a local socket and reports the stream's own timing and the process's CPU. With
+``--traffic`` the mission's vehicles (``[map] traffic``) are painted into the downward frames,
+moving (the traffic's clock started).
+Usage: .venv/bin/python bench/video.py [--seconds S] [--mission FILE] [--traffic] [--hover]
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import socket
 import time
 
 from swarmsense.drivers.emulator import EmulatedFleet, EmulatorConfig, PowerFigures
+from swarmsense.drivers.vehicles import TrafficClock
 from swarmsense.mission.model.mission_file import load_mission
 from swarmsense.mission.model.sensing_image import camera_scene
 
@@ -20,9 +23,15 @@ POWER = PowerFigures(hover_w=31.8, maneuver_w=31.92, battery_j=15048.0)
 EXAMPLE = __file__.rsplit("/", 2)[0] + "/examples/paper.toml"
 
 
-async def measure(seconds: float) -> None:
-    scene = camera_scene(load_mission(EXAMPLE))
-    config = EmulatorConfig("127.0.95.1", POWER, time_factor=1.0, scene=scene, pad_cm=(21.0, 14.75))
+async def measure(seconds: float, mission_file: str, traffic: bool, hover: bool = False) -> None:
+    mission = load_mission(mission_file)
+    vehicles = mission.vehicles() if traffic else None
+    if traffic and vehicles is None:
+        raise SystemExit(f"{mission_file}: no [map] traffic to paint")
+    clock = None if vehicles is None else TrafficClock(vehicles, epoch_s=0.0)
+    config = EmulatorConfig(
+        "127.0.95.1", POWER, time_factor=1.0, scene=camera_scene(mission), pad_cm=(21.0, 14.75), traffic=clock
+    )
     with (
         socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as client,
         socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as video,
@@ -35,14 +44,16 @@ async def measure(seconds: float) -> None:
             for text in ("command", f"port {client.getsockname()[1]} {video.getsockname()[1]}", "streamon"):
                 client.sendto(text.encode(), (config.host, 8889))
                 await asyncio.sleep(0.05)
-            for label, downward in (("downward 320x240", True), ("forward 960x720", False)):
+            cameras = [("downward 320x240" + (", with traffic" if traffic else ""), True), ("forward 960x720", False)]
+            for label, downward in cameras[:1] if traffic else cameras:
                 drone.downvision = downward
                 await asyncio.sleep(0.5)
                 stats = drone.stream.stats
                 frames0, busy0, bytes0 = stats.frames, stats.busy_s, stats.bytes
                 cpu0, wall0 = time.process_time(), time.monotonic()
                 while time.monotonic() - wall0 < seconds:
-                    drone.pose.x += 0.5  # a moving drone: a new picture every frame
+                    if not hover:
+                        drone.pose.x += 0.5  # a moving drone: a new picture every frame
                     await asyncio.sleep(0.01)
                     try:
                         while True:
@@ -61,7 +72,13 @@ async def measure(seconds: float) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--seconds", type=float, default=5.0)
-    asyncio.run(measure(parser.parse_args().seconds))
+    parser.add_argument("--mission", default=EXAMPLE, help="whose map the camera sees (default the paper's)")
+    parser.add_argument("--traffic", action="store_true", help="paint the mission's vehicles into the frames")
+    parser.add_argument(
+        "--hover", action="store_true", help="the drone stands still (without traffic: the same picture, cached)"
+    )
+    args = parser.parse_args()
+    asyncio.run(measure(args.seconds, args.mission, args.traffic, args.hover))
 
 
 if __name__ == "__main__":

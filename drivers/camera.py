@@ -82,6 +82,26 @@ def _yuv420(grey: np.ndarray) -> av.VideoFrame:
     return av.VideoFrame.from_ndarray(np.concatenate([grey, chroma]), format="yuv420p")
 
 
+def h264_round_trip(pictures: list[np.ndarray]) -> list[np.ndarray]:
+    """Grey 320x240 pictures as a receiver decodes them from this stream's H.264 (its encoder's
+    settings, one frame after another): what a detector or a registration is tested against."""
+    encoder = av.CodecContext.create("libx264", "w")
+    encoder.width, encoder.height = DOWNWARD_SIZE
+    encoder.pix_fmt = "yuv420p"
+    encoder.time_base, encoder.framerate = Fraction(1, 30), Fraction(30)
+    encoder.options = dict(X264_OPTIONS)
+    decoder = av.CodecContext.create("h264", "r")
+    decoded: list[np.ndarray] = []
+    for index, picture in enumerate([*pictures, None]):
+        frame = None
+        if picture is not None:
+            frame = _yuv420(picture)
+            frame.pts = index
+        for packet in encoder.encode(frame):
+            decoded += [f.to_ndarray()[: DOWNWARD_SIZE[1]] for f in decoder.decode(packet)]
+    return decoded
+
+
 def datagrams(payload: bytes) -> list[bytes]:
     """One frame's Annex-B bytes as a Tello sends them: 1460-byte datagrams, the last one shorter."""
     if len(payload) % DATAGRAM == 0:

@@ -4,16 +4,14 @@ run's detection figures (no processes: the fast tier)."""
 
 from __future__ import annotations
 
-from fractions import Fraction
 from pathlib import Path
 
-import av
 import numpy as np
 import pytest
 import tomllib
 from conftest import EXAMPLES
 
-from swarmsense.drivers.camera import X264_OPTIONS, _yuv420
+from swarmsense.drivers.camera import h264_round_trip
 from swarmsense.drivers.downward import render_downward
 from swarmsense.drivers.vehicles import TrafficClock, in_view, paint
 from swarmsense.mission.flight.counting import count_vehicles
@@ -165,23 +163,6 @@ def test_the_traffic_clock_stands_still_until_the_first_takeoff():
     assert clock.traffic_s(100.0) == 40.0 and clock.traffic_s(55.0) == 0.0
 
 
-def _through_h264(pictures: list[np.ndarray]) -> list[np.ndarray]:
-    """The pictures as a Tello's stream carries them: H.264 at the emulator's settings, decoded."""
-    encoder = av.CodecContext.create("libx264", "w")
-    encoder.width, encoder.height, encoder.pix_fmt = 320, 240, "yuv420p"
-    encoder.time_base, encoder.framerate, encoder.options = Fraction(1, 30), Fraction(30), dict(X264_OPTIONS)
-    decoder = av.CodecContext.create("h264", "r")
-    decoded = []
-    for index, picture in enumerate(pictures):
-        frame = _yuv420(picture)
-        frame.pts = index
-        for packet in encoder.encode(frame):
-            decoded += [f.to_ndarray()[:240] for f in decoder.decode(packet)]
-    for packet in encoder.encode(None):
-        decoded += [f.to_ndarray()[:240] for f in decoder.decode(packet)]
-    return decoded
-
-
 def test_the_detector_counts_the_vehicles_of_h264_frames_from_a_height_it_misread_and_says_when_it_cannot():
     mission = load_mission(TRAFFIC)
     scene, vehicles = camera_scene(mission), mission.vehicles()
@@ -197,7 +178,7 @@ def test_the_detector_counts_the_vehicles_of_h264_frames_from_a_height_it_misrea
         truths.append(true)
         pictures.append(picture)
     counts = [count_vehicles(frame, scene, belief, 40.0, mission.vehicle_size()) for frame, belief in
-              zip(_through_h264(pictures), poses, strict=True)]  # fmt: skip
+              zip(h264_round_trip(pictures), poses, strict=True)]  # fmt: skip
     rows = [{"counted": c.vehicles, "true": t, "missing": c.reason} for c, t in zip(counts, truths, strict=True)]
     figures = totals(rows)
     assert figures["counted_visits"] >= 36 and figures["accuracy"] >= 0.9, figures

@@ -110,7 +110,7 @@ def cmd_methods(args: argparse.Namespace, console: Console) -> int:
     return 0
 
 
-EXAMPLES = ("paper", "charging")
+EXAMPLES = ("paper", "charging", "traffic")
 """The missions ``init --example`` writes (``examples/<name>.toml``, shipped in the package)."""
 
 
@@ -295,7 +295,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     init.add_argument(
         "--example", choices=EXAMPLES, default="paper",
-        help="which shipped mission: paper (default) or charging (3 slots, 2 stations: plans over time)",
+        help="which shipped mission: paper (default), charging (3 slots, 2 stations: plans over time) or traffic "
+        "(the paper's map with moving vehicles, counted)",
     )  # fmt: skip
     init.set_defaults(handler=cmd_init)
 

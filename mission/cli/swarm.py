@@ -47,11 +47,10 @@ def cmd_demo(args: argparse.Namespace, console: Console) -> int:
     out = Path(args.out)
     speed = time_factor(args, mission)
     first = mesh_method(args, mission) if args.method else "beta 0"
-    drones = len(mission.fleet.ids)
+    drones, whose = len(mission.fleet.ids), "The paper's" if args.mission is None else "The"
     console.print(
-        f"[bold]{'The paper' if args.mission is None else 'The'}'s mission[/bold] ({path.name}): {drones} agents "
-        f"plan over Zenoh, then fly {drones} emulated Tello EDUs, time x{speed:g}; coordinated ({first}), "
-        "then greedy (beta 1)"
+        f"[bold]{whose} mission[/bold] ({path.name}): {drones} agents plan over Zenoh, then fly {drones} emulated "
+        f"Tello EDUs, time x{speed:g}; coordinated ({first}), then greedy (beta 1)"
     )
     documents = {}
     per_process = auto_agents_per_process(len(mission.fleet.ids))

@@ -17,17 +17,34 @@ if TYPE_CHECKING:
     from rich.console import Console
 
 
+def map_size(path: str) -> tuple[float, float]:
+    """A mission file's ``map.width_cm`` and ``height_cm``, read without the rest: the file may name
+    the trajectory file this command is about to write as its ``traffic``."""
+    from swarmsense.mission.model.mission_file import tomllib
+
+    try:
+        spec = tomllib.loads(Path(path).read_text(encoding="utf-8"))["map"]
+        size = float(spec["width_cm"]), float(spec["height_cm"])
+    except OSError as exc:
+        raise UsageError(f"--mission: {path}: cannot read it ({exc.strerror or exc})") from None
+    except (ValueError, KeyError, TypeError) as exc:
+        said = f"--mission: {path}: no map.width_cm and map.height_cm to put the vehicles on ({exc})"
+        raise UsageError(said) from None
+    if not all(v > 0 for v in size):
+        raise UsageError(f"--mission: {path}: map.width_cm and map.height_cm must be positive")
+    return size
+
+
 def cmd_fcd(args: argparse.Namespace, console: Console) -> int:
-    from swarmsense.mission.model.mission_file import load_mission
     from swarmsense.mission.model.traffic_files import TrajectoryError, fcd_rows, read_trajectories, write_trajectories
 
-    mission = load_mission(args.mission)
+    width, height = map_size(args.mission)
     if args.cm_per_m is not None and not args.cm_per_m > 0:
         raise UsageError(f"--cm-per-m: must be positive, got {args.cm_per_m:g}")
     if not args.time_scale > 0:
         raise UsageError(f"--time-scale: must be positive, got {args.time_scale:g}")
     try:
-        rows = fcd_rows(Path(args.fcd), (mission.map.width_cm, mission.map.height_cm), args.cm_per_m, args.time_scale)
+        rows = fcd_rows(Path(args.fcd), (width, height), args.cm_per_m, args.time_scale)
     except TrajectoryError as exc:
         raise UsageError(str(exc)) from None
     out = Path(args.out)

@@ -186,14 +186,26 @@ def foreground(difference: np.ndarray, background: np.ndarray, opening: int = 3)
     then opened over ``opening`` x ``opening`` pixels (odd)."""
     from PIL import Image, ImageFilter
 
-    smooth = np.asarray(Image.fromarray(difference, mode="L").filter(ImageFilter.BoxBlur(1)), dtype=np.float64)
-    ground = Image.fromarray(background, mode="L")
-    edges = np.asarray(ground.filter(ImageFilter.MaxFilter(3)), dtype=np.float64) - np.asarray(
-        ground.filter(ImageFilter.MinFilter(3)), dtype=np.float64
-    )
-    mask = Image.fromarray(np.where(smooth > DIFF_GREY + EDGE_SHARE * edges, 255, 0).astype(np.uint8), mode="L")
-    opened = mask.filter(ImageFilter.MinFilter(opening)).filter(ImageFilter.MaxFilter(opening))
-    return np.asarray(opened, dtype=np.uint8) > 0
+    smooth = np.asarray(Image.fromarray(difference, mode="L").filter(ImageFilter.BoxBlur(1)), dtype=np.int16)
+    ground = background.astype(np.int16)
+    edges = spread(ground, 3, np.maximum) - spread(ground, 3, np.minimum)
+    mask = smooth > DIFF_GREY + EDGE_SHARE * edges
+    return spread(spread(mask, opening, np.minimum), opening, np.maximum)
+
+
+def spread(image: np.ndarray, size: int, pick: np.ufunc) -> np.ndarray:
+    """The minimum (``np.minimum``) or maximum (``np.maximum``) over ``size`` x ``size`` pixels (odd)
+    around each pixel, the edges repeated: two passes of shifted copies, a row's then a column's."""
+    reach = size // 2
+    out = image
+    for axis in (0, 1):
+        padded = np.pad(out, [(reach, reach) if a == axis else (0, 0) for a in (0, 1)], mode="edge")
+        length = out.shape[axis]
+        result = padded.take(range(0, length), axis=axis)
+        for shift in range(1, size):
+            result = pick(result, padded.take(range(shift, shift + length), axis=axis))
+        out = result
+    return out
 
 
 def blob_areas(mask: np.ndarray, difference: np.ndarray) -> list[int] | None:
@@ -201,7 +213,7 @@ def blob_areas(mask: np.ndarray, difference: np.ndarray) -> list[int] | None:
     those around it (grown by 2) that differ by at least half its strongest difference. The blob
     itself is wider than its vehicle (the smoothing spreads a strong edge); half the contrast is
     where a vehicle's edge is, whatever its shade."""
-    from PIL import Image, ImageDraw, ImageFilter
+    from PIL import Image, ImageDraw
 
     labels = Image.fromarray(np.where(mask, 255, 0).astype(np.uint8), mode="L").copy()  # (a copy: drawable)
     areas: list[int] = []
@@ -212,11 +224,14 @@ def blob_areas(mask: np.ndarray, difference: np.ndarray) -> list[int] | None:
             return areas
         row, col = divmod(int(found[0]), pixels.shape[1])
         ImageDraw.floodfill(labels, (col, row), 128, thresh=0)
-        blob = Image.fromarray(np.where(np.asarray(labels) == 128, 255, 0).astype(np.uint8), mode="L")
-        near = np.asarray(blob.filter(ImageFilter.MaxFilter(5))) > 0
-        strongest = float(np.percentile(difference[near], 95))
-        areas.append(int(np.count_nonzero(near & (difference >= strongest / 2))))
-        labels.paste(0, mask=blob)
+        blob = np.asarray(labels) == 128
+        rows, cols = np.nonzero(blob)
+        top, left = max(0, rows.min() - 2), max(0, cols.min() - 2)
+        window = (slice(top, rows.max() + 3), slice(left, cols.max() + 3))
+        near = spread(blob[window], 5, np.maximum)
+        strongest = float(np.percentile(difference[window][near], 95))
+        areas.append(int(np.count_nonzero(near & (difference[window] >= strongest / 2))))
+        labels.paste(0, mask=Image.fromarray(np.where(blob, 255, 0).astype(np.uint8), mode="L"))
     return None
 
 
