@@ -230,3 +230,19 @@ def test_the_traffic_picture_shows_the_map_with_its_vehicles(tmp_path):
     with Image.open(path) as picture:
         assert picture.size[0] == 3 * 480 and picture.size[1] > 2 * 16
     assert write_traffic_png(load_mission(EXAMPLES / "paper.toml"), tmp_path / "none.png") is None
+
+
+def test_a_frame_message_carries_its_count_to_the_live_views_and_a_malformed_one_is_counted():
+    from swarmsense.drivers.frame import Frame
+    from swarmsense.mission.live.dashboard import Dashboard
+    from swarmsense.transport.envelope import pack
+    from swarmsense.transport.keys import KeySpace
+
+    keys, jpeg = KeySpace("traffic"), Frame(np.full((240, 320), 90, np.uint8), 0.0, 1).jpeg()
+    dashboard = Dashboard(keys.mission)
+    dashboard.feed(keys.frame(2), pack(keys.mission, 1, 0, 2, {"cell": 6, "jpeg": jpeg, "vehicles": 3}))
+    dashboard.feed(keys.frame(2), pack(keys.mission, 1, 0, 2, {"cell": 7, "jpeg": jpeg, "vehicles": "many"}))
+    dashboard.feed(keys.frame(2), pack(keys.mission, 1, 0, 2, {"cell": 8, "jpeg": jpeg}))  # (a map without traffic)
+    frames = [d["frame"] for d in dashboard.state()["drones"]]
+    assert frames == [{"cell": 8, "time_s": None, "vehicles": None}] and dashboard.ignored == 1
+    assert dashboard.drones[2].frames == 2

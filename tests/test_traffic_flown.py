@@ -8,7 +8,6 @@ import json
 import os
 import subprocess
 import sys
-import textwrap
 from pathlib import Path
 
 import pytest
@@ -83,34 +82,55 @@ def _fcd(path: Path) -> None:
     path.write_text("\n".join(lines) + "\n")
 
 
-def test_a_sumo_trajectory_file_flies_in_real_time_and_its_counts_meet_the_truth(tmp_path):
-    _fcd(tmp_path / "fcd.xml")
+def _handmade(path: Path) -> None:
+    """A trajectory file in the documented format, two rows a car: cars on the paper map's street at
+    x = 70.4 cm (it crosses cells 1 and 5), up its right lane and down the other, 4 cm/s, one every
+    8 s each way for 400 s (on the map's own street: a car over a building of its own grey is one
+    no background subtraction sees)."""
+    rows = ["vehicle,t_s,x_cm,y_cm"]
+    for k, t in enumerate(range(0, 400, 8)):
+        rows += [f"up{k},{t},71.3,-10", f"up{k},{t + 20},71.3,70"]
+        rows += [f"down{k},{t + 4},69.5,70", f"down{k},{t + 24},69.5,-10"]
+    path.write_text("\n".join(rows) + "\n")
+
+
+MISSION = """\
+[mission]
+id = "trajectories"
+[map]
+width_cm = 168
+height_cm = 118
+rows = 4
+cols = 4
+traffic = "vehicles.csv"
+requirements = [0, 4, 0, 0, 0, 4, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0]
+[plans]
+count = 2
+min_cells = 2
+max_cells = 2
+hover_seconds = 4
+[fleet]
+driver = "emulator"
+drones = [{ id = 1, host = "127.0.0.1" }]
+"""
+
+
+@pytest.mark.parametrize(("source", "speed"), [("sumo", 1.0), ("handmade", 50.0)])
+def test_a_trajectory_file_flies_and_its_counts_meet_the_truth(tmp_path, source, speed):
+    """A SUMO FCD file converted by ``traffic fcd``, flown in real time (acceleration hides timing
+    bugs: the truth is looked up by the drone instant of each frame), and a file written by hand."""
     mission = tmp_path / "m.toml"
-    mission.write_text(textwrap.dedent("""\
-        [mission]
-        id = "sumo"
-        [map]
-        width_cm = 168
-        height_cm = 118
-        rows = 4
-        cols = 4
-        traffic = "vehicles.csv"
-        requirements = [0, 4, 0, 0, 0, 4, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0]
-        [plans]
-        count = 2
-        min_cells = 2
-        max_cells = 2
-        hover_seconds = 4
-        [fleet]
-        driver = "emulator"
-        drones = [{ id = 1, host = "127.0.0.1" }]
-        """))  # fmt: skip
-    assert main(["traffic", "fcd", str(tmp_path / "fcd.xml"), "--mission", str(mission), "--out",
-                 str(tmp_path / "vehicles.csv")]) == 0  # fmt: skip
+    mission.write_text(MISSION)
+    if source == "sumo":
+        _fcd(tmp_path / "fcd.xml")
+        assert main(["traffic", "fcd", str(tmp_path / "fcd.xml"), "--mission", str(mission), "--out",
+                     str(tmp_path / "vehicles.csv")]) == 0  # fmt: skip
+    else:
+        _handmade(tmp_path / "vehicles.csv")
     out = tmp_path / "run"
     done = subprocess.run(
-        [sys.executable, "-m", "swarmsense", "launch", str(mission), "--speed", "1", "--out", str(out), "--no-record"],
-        capture_output=True, text=True, timeout=300,
+        [sys.executable, "-m", "swarmsense", "launch", str(mission), "--speed", f"{speed:g}", "--out", str(out),
+         "--no-record"], capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert done.returncode == 0, done.stderr[-2000:]
     found = _detection(out)

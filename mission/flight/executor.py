@@ -121,8 +121,8 @@ class Visit:
     vehicles_missing: str | None = None
     """Why a visit of a map with traffic has no count (no frame, a frame that could not be aligned)."""
     frame_drone_s: float | None = None
-    """The drone instant the frame arrived (the fleet's clock): the emulator's true count is the one
-    its camera had in view then."""
+    """The drone instant the frame arrived (the fleet's clock, read as the grab ended, less the
+    real moment since): the emulator's true count is the one its camera had in view then."""
 
 
 @dataclass
@@ -684,11 +684,19 @@ class Flight:
         wait = hover_s / self.time_factor + self._frame_wait()
         return asyncio.ensure_future(self.drone.frame_after(settled, wait))
 
+    def _arrived(self, grab: asyncio.Future[Frame | None], into: list[float]) -> None:
+        """The drone instant the grabbed frame's last datagram came, into ``into``: the clock now,
+        less the few real milliseconds since at the factor (the loop may run the callback late;
+        a frame 33 ms late is the next one's, and the true count looked up would be the next's)."""
+        if grab.cancelled() or grab.exception() is not None or (frame := grab.result()) is None:
+            return
+        into.append(self.clock.now() - (time.monotonic() - frame.arrived) * self.time_factor)
+
     def _frame_wait(self) -> float:
         return max(self.mission.execution.frame_wait_s / self.time_factor, MIN_FRAME_WAIT_S)
 
     async def _keep_frame(
-        self, visit: Visit, grab: asyncio.Future[Frame | None] | None, settled: float, settled_drone: float
+        self, visit: Visit, grab: asyncio.Future[Frame | None] | None, settled: float, grabbed_at: list[float]
     ) -> None:
         """Take the grabbed frame (waiting at most ``frame_wait_s`` past the hover) into the visit.
 
@@ -721,7 +729,7 @@ class Flight:
                 self._flown = after.position
         counting = None
         if self.counter is not None:  # (off the trip: the drone flies on while its frame is counted)
-            visit.frame_drone_s = round(settled_drone + visit.frame_delay_s, 4)
+            visit.frame_drone_s = round(grabbed_at[0], 4) if grabbed_at else None
             counting = asyncio.ensure_future(self._count(visit, frame, self._flown, after))
             self._saving.add(counting)
             counting.add_done_callback(self._saving.discard)
@@ -1052,6 +1060,9 @@ class Flight:
         execution = self.mission.execution
         settled = began + (execution.frame_settle_s + execution.video_latency_s) / self.time_factor
         grab = self._grab(settled, hover) if self.capture_frames else None
+        grabbed_at: list[float] = []  # (the drone instant the frame came: a held clock holds it too)
+        if grab is not None:
+            grab.add_done_callback(lambda done: self._arrived(done, grabbed_at))
         try:
             hovered = await self._hover(hover)
         except BaseException:
@@ -1063,9 +1074,7 @@ class Flight:
         self.rules.hovered(hovered, planned=True)
         visit = Visit(cell, arrive, 0.0, battery_in, 0, sensed, sensing_from_s=sensing_from, fix=fix)
         if self.capture_frames:
-            await self._keep_frame(
-                visit, grab, settled, began_drone + execution.frame_settle_s + execution.video_latency_s
-            )
+            await self._keep_frame(visit, grab, settled, grabbed_at)
         battery_out = await self.drone.battery()
         self._check_drift(battery_out)
         visit.leave_s, visit.battery_at_leave = self.mission_s(), battery_out

@@ -133,8 +133,14 @@ class Dashboard:
         jpeg = body["jpeg"]
         if not isinstance(jpeg, bytes) or not jpeg.startswith(b"\xff\xd8") or len(jpeg) > MAX_FRAME_BYTES:
             raise ValueError("not a JPEG frame")
+        frame = {  # (a map with traffic: its count too; read whole before it is applied)
+            "cell": int(body["cell"]),
+            "jpeg": jpeg,
+            "time_s": _float(body.get("time_s")),
+            "vehicles": _int(body.get("vehicles")),
+        }
         view.frames += 1
-        view.last_frame = {"cell": int(body["cell"]), "jpeg": jpeg, "time_s": _float(body.get("time_s"))}
+        view.last_frame = frame
 
     def _telemetry(self, view: DroneView, body: dict[str, Any]) -> None:
         """Read the whole sample first, then apply it: a malformed one changes nothing (it raises)."""
@@ -198,7 +204,8 @@ class Dashboard:
                 "age_s": round(now - view.last_seen, 3) if view.last_seen else None,
                 "last_event": view.last_event, "frames": view.frames,
                 "frame": None if view.last_frame is None else {"cell": view.last_frame["cell"],
-                                                                "time_s": view.last_frame["time_s"]},
+                                                                "time_s": view.last_frame["time_s"],
+                                                                "vehicles": view.last_frame["vehicles"]},
             })  # fmt: skip
         grid = {"rows": self.rows, "cols": self.cols, "width_cm": self.width_cm, "height_cm": self.height_cm,
                 "required": self.required, "sensed": [round(s, 2) for s in self.sensed_total()],
