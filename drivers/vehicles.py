@@ -45,7 +45,7 @@ class Vehicles:
     size_cm: tuple[float, float]
     """(length, width) of every vehicle on the map."""
     names: tuple[str, ...] = ()
-    """Each vehicle's name (by index): a file's ``vehicle`` column, or ``v<k>``."""
+    """Each vehicle's name (by index): a file's ``vehicle`` column (none for the built-in model's)."""
 
     @property
     def count(self) -> int:

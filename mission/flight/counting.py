@@ -61,9 +61,10 @@ found to a pixel (their spread, 136 px, to 0.7 %), and from a better pose each t
 the best-correlating height at a fixed pose was the alternative: a pose 0.2 cm off moved its
 answer 0.6 cm (1.5 %) off the true height."""
 REFINE_CM = 5.0
+"""The registrations after the first look this far from its answer."""
 RETRY_BELOW = 0.85
 RETRY_HEIGHTS = (0.95, 1.05)
-"""The registrations after the first look this far from its answer."""
+"""A first registration poorer than ``RETRY_BELOW`` is tried again from these shares of the height."""
 MAX_BLOBS = 200
 """At most this many blobs are looked at in a frame (a frame that differs everywhere is no count)."""
 
@@ -91,9 +92,10 @@ def count_vehicles(
     """The vehicles in ``frame`` (grey 320x240 from ``height_cm``, believed taken at ``belief``).
 
     ``first``: this frame's registration where the flight made one (its localisation's
-    ``frame_fix``): the first alignment is then not done twice."""
+    ``frame_fix``): the first alignment is then not done twice, unless it was a poor one."""
     began = time.perf_counter()
-    fix = first if first is not None and first.registered else first_fix(frame, scene, belief, height_cm)
+    given = first is not None and first.registered and first.quality >= RETRY_BELOW
+    fix = first if given and first is not None else first_fix(frame, scene, belief, height_cm)
     if not fix.registered or fix.position is None:
         return Count(None, f"not aligned: {fix.reason}", ms=_ms(began))
     assert fix.yaw_deg is not None

@@ -49,6 +49,7 @@ HEADWAY_LENGTHS = 2.0
 HORIZON_S = 3600.0
 """The built-in traffic of a mission of one slot lasts this many drone seconds (slots: all of them)."""
 SAMPLE_S = 1.0
+MAX_SAMPLES = 3600
 BRIGHT = (185, 250)
 DARK = (5, 30)
 BRIGHT_SHARE = 0.55
@@ -188,15 +189,17 @@ mission, which the mission file's own requirements cannot import)."""
 
 
 def cell_vehicle_seconds(vehicles: Vehicles, shape: MapShape, window: tuple[float, float]) -> np.ndarray:
-    """Vehicle-seconds spent in each cell during ``window`` (sampled every ``SAMPLE_S``)."""
+    """Vehicle-seconds spent in each cell during ``window``: the vehicles sampled every ``SAMPLE_S``,
+    or at ``MAX_SAMPLES`` instants over a longer window (a day-long slot: every 24 s)."""
     rows, cols, width, height = shape
     seconds = np.zeros(rows * cols)
-    for t in np.arange(window[0], window[1], SAMPLE_S):
+    step = max(SAMPLE_S, (window[1] - window[0]) / MAX_SAMPLES)
+    for t in np.arange(window[0], window[1], step):
         xy, _, _ = vehicles.at(float(t))
         inside = (xy[:, 0] >= 0) & (xy[:, 0] < width) & (xy[:, 1] >= 0) & (xy[:, 1] < height)
         col = (xy[inside, 0] / width * cols).astype(int)
         row = (xy[inside, 1] / height * rows).astype(int)
-        np.add.at(seconds, row * cols + col, SAMPLE_S)
+        np.add.at(seconds, row * cols + col, step)
     return seconds
 
 
