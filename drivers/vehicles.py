@@ -103,8 +103,7 @@ def paint(
     if len(xy) == 0:
         return picture, 0
     centres = frame_points(scene, pose, xy)
-    length, width = vehicles.size_cm
-    reach = math.hypot(length, width) / min(scene.cm_per_px(pose[2]))  # (a vehicle this far off touches nothing)
+    reach = math.hypot(*vehicles.size_cm) / min(scene.cm_per_px(pose[2]))  # (a vehicle this far off touches nothing)
     near = np.flatnonzero(
         (centres[:, 0] > -reach) & (centres[:, 0] < DOWNWARD_SIZE[0] + reach)
         & (centres[:, 1] > -reach) & (centres[:, 1] < DOWNWARD_SIZE[1] + reach)
@@ -114,14 +113,19 @@ def paint(
     image = Image.fromarray(picture, mode="L")
     draw = ImageDraw.Draw(image)
     for k in near:
-        along = np.array([math.cos(heading[k]), math.sin(heading[k])])
-        across = np.array([-along[1], along[0]])
-        corners = np.array([
-            xy[k] + along * sx * length / 2 + across * sy * width / 2 for sx, sy in ((1, 1), (1, -1), (-1, -1), (-1, 1))
-        ])  # fmt: skip
-        pixels = frame_points(scene, pose, corners)
+        pixels = frame_points(scene, pose, corners(xy[k], float(heading[k]), vehicles.size_cm))
         draw.polygon([(float(u), float(v)) for u, v in pixels], fill=int(vehicles.shade[index[k]]))
     return np.asarray(image, dtype=np.uint8), int(_inside(centres).size)
+
+
+def corners(centre: np.ndarray, heading: float, size_cm: tuple[float, float]) -> np.ndarray:
+    """A vehicle's rectangle on the map (4 x 2, cm): ``size_cm`` (length, width) along ``heading``
+    (radians from +x) around ``centre``; the camera and the run folder's strip draw it alike."""
+    along = np.array([math.cos(heading), math.sin(heading)])
+    across = np.array([-along[1], along[0]])
+    length, width = size_cm
+    signs = ((1, 1), (1, -1), (-1, -1), (-1, 1))
+    return np.array([centre + along * a * length / 2 + across * b * width / 2 for a, b in signs])
 
 
 @dataclass

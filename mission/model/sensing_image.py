@@ -13,13 +13,13 @@ its **bottom-left** corner is cell 0's outer corner, the origin of the map frame
 from __future__ import annotations
 
 import itertools
-import math
 from pathlib import Path
 
 import numpy as np
 from PIL import Image, ImageDraw, ImageFilter
 
 from swarmsense.drivers.downward import CameraScene
+from swarmsense.drivers.vehicles import corners
 from swarmsense.mission.model.mission_file import Mission, MissionError
 from swarmsense.mission.model.streets import SEED, STREET_UNITS, UNITS, picture_size, street_cuts
 
@@ -143,20 +143,10 @@ def write_traffic_png(mission: Mission, path: Path) -> Path | None:
         per_x, per_y = base.width / spec.width_cm, base.height / spec.height_cm
         xy, heading, index = vehicles.at(t)
         for (x, y), angle, i in zip(xy, heading, index, strict=True):
-            corners = _corners(x, y, angle, vehicles.size_cm)
-            draw.polygon([(cx * per_x, base.height - cy * per_y) for cx, cy in corners], fill=int(vehicles.shade[i]))
+            shape = corners(np.array([x, y]), float(angle), vehicles.size_cm)
+            draw.polygon([(cx * per_x, base.height - cy * per_y) for cx, cy in shape], fill=int(vehicles.shade[i]))
         left, top = (k % per_row) * size[0], (k // per_row) * (size[1] + 16)
         strip.paste(picture.resize(size), (left, top + 16))
         ImageDraw.Draw(strip).text((left + 4, top + 2), f"t = {t:.0f} s: {len(xy)} vehicles", fill=0)
     strip.save(path)
     return path
-
-
-def _corners(x: float, y: float, angle: float, size_cm: tuple[float, float]) -> list[tuple[float, float]]:
-    """A vehicle's rectangle on the map (cm): ``size_cm`` along ``angle`` (radians from +x)."""
-    along, across = (math.cos(angle), math.sin(angle)), (-math.sin(angle), math.cos(angle))
-    half_l, half_w = size_cm[0] / 2, size_cm[1] / 2
-    return [
-        (x + along[0] * half_l * a + across[0] * half_w * b, y + along[1] * half_l * a + across[1] * half_w * b)
-        for a, b in ((1, 1), (1, -1), (-1, -1), (-1, 1))
-    ]
