@@ -15,6 +15,12 @@ from swarmsense.drivers.state import DroneState
 
 ACCESS_POINT = "192.168.10.1"
 """Where a Tello EDU is, out of the box: its own access point (the computer joins the drone's Wi-Fi)."""
+SDK_PORT = 8889
+"""The UDP port a Tello takes SDK commands on (an emulated drone may listen on any other)."""
+STATE_PORT = 8890
+VIDEO_PORT = 11111
+"""Where a Tello sends its state packets and its video, on the address it last heard from, until
+told ``port <state> <video>`` (SDK 3.0): what a stock djitellopy program binds."""
 
 MIN_GO_CM = 20
 """A ``go`` must exceed this on at least one axis (SDK: x, y, z in -500..500, not all of them in -20..20)."""

@@ -1,4 +1,5 @@
-"""A Tello SDK emulator: each emulated drone is a UDP endpoint ``<host>:8889`` that speaks the
+"""A Tello SDK emulator: each emulated drone is a UDP endpoint ``<host>:<port>`` (a Tello's port is
+8889; an emulated drone's may be any, ``port`` 0 taking a free one, see ``EmulatedTello.address``) that speaks the
 SDK 2.0/3.0 text protocol as a Tello EDU does, so the real djitellopy (ours, or a stock program)
 can fly it. ``docs/tello-facts.md`` lists what a Tello does; where the guides are silent, the
 choice made here is written next to the code (look for "Chosen:").
@@ -53,17 +54,18 @@ from dataclasses import dataclass
 from typing import cast
 
 from swarmsense.drivers.airspace import Airspace, AirspaceLimits
+from swarmsense.drivers.base import SDK_PORT, STATE_PORT, VIDEO_PORT
 from swarmsense.drivers.camera import StreamSource, VideoStream
 from swarmsense.drivers.clock import Clock, FixedClock, SharedClock
 from swarmsense.drivers.state import StatePacket
 from swarmsense.drivers.stations import ChargingFloor
-from swarmsense.drivers.tello_body import SDK_PORT, EmulatorConfig, Faults, Pose, PowerFigures, TelloBody, signed
+from swarmsense.drivers.tello_body import EmulatorConfig, Faults, Pose, PowerFigures, TelloBody, signed
 from swarmsense.drivers.tello_sdk import FPS, MOTIONS, QUERIES, SETTINGS, motion_of, rc_values
 
 __all__ = ["SDK_PORT", "EmulatedFleet", "EmulatedTello", "EmulatorConfig", "Faults", "LogEntry", "PowerFigures"]
 
-DEFAULT_STATE_PORT = 8890
-DEFAULT_VIDEO_PORT = 11111
+DEFAULT_STATE_PORT = STATE_PORT
+DEFAULT_VIDEO_PORT = VIDEO_PORT
 
 SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
 """Linux's socket option for a datagram's arrival time in ns (Python names it only on some builds)."""
@@ -140,6 +142,15 @@ class EmulatedTello(asyncio.DatagramProtocol):
     @property
     def name(self) -> str:
         return str(self.config.drone_id) if self.config.drone_id is not None else self.config.host
+
+    @property
+    def address(self) -> tuple[str, int]:
+        """Where it takes SDK commands: its host and the port it is bound to (``config.port`` 0: the one
+        the kernel gave). Only once started."""
+        if self.transport is None:
+            raise RuntimeError(f"emulated drone {self.name} is not started")
+        host, port = self.transport.get_extra_info("sockname")[:2]
+        return host, port
 
     @property
     def virtual_s(self) -> float:

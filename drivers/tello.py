@@ -37,13 +37,13 @@ import threading
 import time
 from collections.abc import AsyncIterator, Callable
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import djitellopy
 import djitellopy.tello as tello_module
 
-from swarmsense.drivers.base import AUTOLAND_S, LONGEST_SILENCE_S, DroneError, DroneUnresponsive
+from swarmsense.drivers.base import AUTOLAND_S, LONGEST_SILENCE_S, SDK_PORT, DroneError, DroneUnresponsive
 from swarmsense.drivers.clock import Clock, FixedClock
 from swarmsense.drivers.frame import Frame
 from swarmsense.drivers.frames import FrameGrabber
@@ -80,8 +80,22 @@ class _SdkTello(djitellopy.Tello):
         pass
 
 
+Address = tuple[str, int]
+"""A drone's (host, SDK port)."""
+
+
+@dataclass
+class Mailbox:
+    """One drone's replies as the link receives them, and the event a waiting command wakes on."""
+
+    responses: list[bytes] = field(default_factory=list)
+    arrived: threading.Event = field(default_factory=threading.Event)
+    on_state: Callable[[DroneState], None] = lambda state: None
+
+
 class TelloLink:
-    """This process's UDP sockets for every Tello it drives; replies and state by drone IP."""
+    """This process's UDP sockets for every Tello it drives; replies and state routed by the drone's
+    address *and* port (two drones may share a host: emulated ones on ports of their own)."""
 
     _current: TelloLink | None = None
 
@@ -90,12 +104,13 @@ class TelloLink:
             raise DroneError("djitellopy already bound its own sockets in this process")
         self.command_socket = _bind(bind_host, command_port, "command")
         self.state_socket = _bind(bind_host, state_port, "state")
-        # The ports really bound (0 = any free port, as in tests).
+        # The ports really bound (0 = any free port).
         self.command_port = self.command_socket.getsockname()[1]
         self.state_port = self.state_socket.getsockname()[1]
-        self._listeners: dict[str, Callable[[DroneState], None]] = {}
-        self._reply_events: dict[str, threading.Event] = {}
+        self._mailboxes: dict[Address, Mailbox] = {}
         self.bad_datagrams = 0
+        self.strangers = 0
+        """Datagrams from an address no drone of this link has (dropped)."""
         self._closed = False
         tello_module.client_socket = self.command_socket
         tello_module.threads_initialized = True
@@ -111,11 +126,29 @@ class TelloLink:
             return cls(command_port, state_port)
         return cls._current
 
-    def listen(self, host: str, on_state: Callable[[DroneState], None]) -> None:
-        self._listeners[host] = on_state
+    def register(self, address: Address, on_state: Callable[[DroneState], None]) -> Mailbox:
+        """A new mailbox for the drone at ``address``: its replies and state from now on (an earlier
+        driver of the same drone, a round before, gets nothing more)."""
+        box = self._mailboxes[address] = Mailbox(on_state=on_state)
+        return box
+
+    def forget(self, address: Address, box: Mailbox) -> None:
+        """Route nothing more to ``box`` (if it is still ``address``'s: a later driver's stays)."""
+        if self._mailboxes.get(address) is box:
+            del self._mailboxes[address]
+
+    def _route(self, address: Address) -> Mailbox | None:
+        """The mailbox a datagram from ``address`` belongs to: its drone's by host and port, or, for a
+        drone whose datagrams come from another port of its host (a real Tello's state may), the one
+        drone of this link at that host. None: nobody's."""
+        box = self._mailboxes.get(address)
+        if box is not None:
+            return box
+        same_host = [b for (host, _), b in list(self._mailboxes.items()) if host == address[0]]
+        return same_host[0] if len(same_host) == 1 else None
 
     def _datagrams(self, sock: socket.socket):
-        """(host, bytes) of every datagram until the socket is closed."""
+        """(address, bytes) of every datagram until the socket is closed."""
         while not self._closed:
             try:
                 data, address = sock.recvfrom(2048)
@@ -123,32 +156,29 @@ class TelloLink:
                 return
             if address is None:  # the socket was shut down
                 return
-            yield address[0], data
-
-    def replies_for(self, host: str) -> threading.Event:
-        """Set whenever a reply from ``host`` arrives: a waiting command wakes at once, not on a poll."""
-        return self._reply_events.setdefault(host, threading.Event())
+            yield (address[0], address[1]), data
 
     def _receive_replies(self) -> None:
-        for host, data in self._datagrams(self.command_socket):
-            drone = tello_module.drones.get(host)
-            if drone is not None:
-                drone["responses"].append(data)
-                self.replies_for(host).set()
+        for address, data in self._datagrams(self.command_socket):
+            box = self._route(address)
+            if box is None:
+                self.strangers += 1
+                continue
+            box.responses.append(data)
+            box.arrived.set()
 
     def _receive_state(self) -> None:
-        for host, data in self._datagrams(self.state_socket):
+        for address, data in self._datagrams(self.state_socket):
             try:
                 state = parse_state(data)
             except StateError:
                 self.bad_datagrams += 1  # one bad packet must not end the stream (djitellopy's would)
                 continue
-            drone = tello_module.drones.get(host)
-            if drone is not None:
-                drone["state"] = dict(state.values)
-            listener = self._listeners.get(host)
-            if listener is not None:
-                listener(state)
+            box = self._route(address)
+            if box is None:
+                self.strangers += 1
+                continue
+            box.on_state(state)
 
     def close(self) -> None:
         self._closed = True
@@ -210,22 +240,32 @@ class ReplyWait:
 
 
 class TelloDrone:
-    """One Tello (or emulated Tello) at ``host``, driven through djitellopy."""
+    """One Tello (or emulated Tello) at ``host``:``port``, driven through djitellopy."""
 
     def __init__(
-        self, name: str, host: str, link: TelloLink, video_port: int = 11111, timing: TelloTiming | None = None
+        self,
+        name: str,
+        address: str | Address,
+        link: TelloLink,
+        video_port: int = 0,
+        timing: TelloTiming | None = None,
     ) -> None:
         timing = timing or TelloTiming()
         self.name = name
-        self.host = host
+        self.address: Address = (address, SDK_PORT) if isinstance(address, str) else address
+        self.host = self.address[0]
         self.link = link
         self.video_port = video_port
+        """This end's video port (0: any free one, bound at ``connect`` and then told the drone)."""
+        self._reserved_video: FrameGrabber | None = None
+        """The video port's grabber, bound at ``connect`` (before ``port`` names it), started by ``start_video``."""
         self.time_factor = timing.time_factor
         self.clock: Clock = timing.clock if timing.clock is not None else FixedClock(timing.time_factor)
         self.response_timeout = timing.response_timeout
         self.stale_after_s = timing.stale_after_s
         self.keepalive_s = timing.keepalive_s
-        self.tello = _SdkTello(host, retry_count=1)
+        self.tello = _SdkTello(self.host, retry_count=1)
+        self.tello.address = self.address  # (djitellopy sends to its class's port otherwise: 8889)
         self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"tello-{name}")
         self._latest: DroneState | None = None
         self._subscribers: list[asyncio.Queue[DroneState]] = []
@@ -258,7 +298,7 @@ class TelloDrone:
         """Drone time at which the last lost reply's wait began (None: the next command is not behind one)."""
         self.longest_silence_s = 0.0
         """The longest gap, in drone seconds, between two commands sent while the keeper ran."""
-        link.listen(host, self._on_state)
+        self._mailbox = link.register(self.address, self._on_state)
 
     # ------------------------------------------------------------------ state
     def _on_state(self, state: DroneState) -> None:
@@ -362,8 +402,8 @@ class TelloDrone:
 
     def _exchange(self, command: str, wait: ReplyWait) -> str | None:
         """Drain, send once, and the first reply within ``wait`` (None: none, or abandoned)."""
-        responses = self.tello.get_own_udp_object()["responses"]
-        arrived = self.link.replies_for(self.host)
+        responses = self._mailbox.responses
+        arrived = self._mailbox.arrived
         arrived.clear()
         responses.clear()
         self._sent(command)
@@ -393,14 +433,14 @@ class TelloDrone:
                 return None  # a drone whose state went stale is silent: nothing to make sure of
         self.resyncs += 1
         reply = self._exchange("battery?", wait)
-        responses = self.tello.get_own_udp_object()["responses"]
+        responses = self._mailbox.responses
         began = self.clock.now()
         while reply is not None and not reply.strip().isdigit():
             self.late_replies.append(reply)
             while not responses:
                 if self._expired(wait, began) or self._abandon.is_set():
                     return None
-                self.link.replies_for(self.host).wait(self._poll_s())
+                self._mailbox.arrived.wait(self._poll_s())
             reply = responses.pop(0).decode("utf-8", errors="replace").strip()
         self._unsure = reply is None
         return reply
@@ -584,7 +624,7 @@ class TelloDrone:
                 return parse(reply)
             except ValueError:
                 pass
-            responses = self.tello.get_own_udp_object()["responses"]
+            responses = self._mailbox.responses
             while not responses:
                 if self._expired(timeout, began):
                     raise DroneError(f"{self.name}: {command!r} answered {reply!r}")
@@ -627,7 +667,12 @@ class TelloDrone:
 
     # ------------------------------------------------------------------ the interface
     async def connect(self) -> None:
+        """SDK mode, then ``port <state> <video>`` naming ports already bound (the video port's grabber
+        is bound here, started with the stream), then the first state packet."""
         self._loop = asyncio.get_running_loop()
+        if self._reserved_video is None and self._grabber is None:
+            with contextlib.suppress(DroneError):  # (a port another program holds: the stream fails, not the drone)
+                self._reserved_video = self._bind_video()
         await self._control("command")
         await self._control(f"port {self.link.state_port} {self.video_port}")
         deadline = time.monotonic() + 3.0
@@ -701,13 +746,20 @@ class TelloDrone:
         sent to a closed port. Starting it again only switches the camera.
         """
         if self._grabber is None:
-            try:
-                self._grabber = FrameGrabber(self.video_port, name=self.name).start()
-            except OSError as exc:
-                raise DroneError(f"{self.name}: cannot bind the video port {self.video_port}: {exc}") from None
+            grabber, self._reserved_video = self._reserved_video or self._bind_video(), None
+            self._grabber = grabber.start()
         await self._control(f"downvision {1 if downward else 0}")
         await self._control("streamon")
         return self._grabber
+
+    def _bind_video(self) -> FrameGrabber:
+        """A grabber bound to this end's video port (0: a free one, which becomes the port from then on)."""
+        try:
+            grabber = FrameGrabber(self.video_port, name=self.name)
+        except OSError as exc:
+            raise DroneError(f"{self.name}: cannot bind the video port {self.video_port}: {exc}") from None
+        self.video_port = grabber.port
+        return grabber
 
     async def frame_after(self, since: float, timeout: float) -> Frame | None:
         """The first frame that arrived after ``since`` (``time.monotonic()``), within ``timeout`` real s.
@@ -787,8 +839,11 @@ class TelloDrone:
             with contextlib.suppress(Exception):  # no reply awaited: closing must not wait on the drone
                 self._sent("streamoff")
             await asyncio.to_thread(grabber.stop)
+        if self._reserved_video is not None:
+            await asyncio.to_thread(self._reserved_video.stop)
+            self._reserved_video = None
         self._worker.shutdown(wait=False, cancel_futures=True)
-        self.link.listen(self.host, lambda state: None)
+        self.link.forget(self.address, self._mailbox)
         tello_module.drones.pop(self.host, None)
 
 

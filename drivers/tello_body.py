@@ -17,7 +17,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Literal
 
-from swarmsense.drivers.base import AUTOLAND_S
+from swarmsense.drivers.base import AUTOLAND_S, SDK_PORT
 from swarmsense.drivers.mission_pads import MissionPad, seen, to_pad
 from swarmsense.drivers.stations import ChargeSpot, ChargingFloor
 
@@ -25,7 +25,6 @@ if TYPE_CHECKING:
     from swarmsense.drivers.downward import CameraScene
     from swarmsense.drivers.vehicles import TrafficClock
 
-SDK_PORT = 8889
 RC_CM_S_PER_UNIT = 1.0
 """Chosen: a stick value of 100 is 100 cm/s (1 m/s) along its axis; yaw 100 is 100 deg/s. The
 guides give the range (-100..100), not the speeds."""

@@ -33,6 +33,96 @@ DATA = Path(__file__).resolve().parent / "data"
 EXAMPLES = ROOT / "examples"
 
 
+@pytest.fixture
+def world():
+    """A loopback block of this test's own (``tests/worlds.py``): its emulated drones' addresses."""
+    from worlds import world_of_its_own
+
+    with world_of_its_own() as claimed:
+        yield claimed
+
+
+WORKERS_ENV = "SWARMSENSE_TEST_WORKERS"
+"""How many pytest-xdist workers ``-n auto`` starts (default: two per usable core, at most 8)."""
+
+
+def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
+    """The suite's tests mostly wait (on emulated drones' clocks, on processes starting, on the
+    mesh): two workers per core keep both cores busy; the emulated worlds slow down, never break."""
+    if os.environ.get(WORKERS_ENV, "").isdigit():
+        return max(1, int(os.environ[WORKERS_ENV]))
+    return min(8, 2 * len(os.sched_getaffinity(0)))
+
+
+ALONE = "alone"
+"""The marker of a test that needs the machine to itself (network namespaces with fixed names and
+subnets, a stock djitellopy program on the Tello's ports, CPU hogs whose load is the point)."""
+WANTED_WAIT_S = 1800.0
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line("markers", f"{ALONE}: needs the machine alone (the other workers wait)")
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """The tests that need the machine alone run on one worker, one after another; so do the tests
+    that share a module's fixture (one flight looked at by many tests: flown once, not once a worker)."""
+    for item in items:
+        if item.get_closest_marker(ALONE) is not None:
+            item.add_marker(pytest.mark.xdist_group(ALONE))
+        elif _shares_a_module_fixture(item):
+            item.add_marker(pytest.mark.xdist_group(f"module:{item.nodeid.split('::')[0]}"))
+
+
+def _shares_a_module_fixture(item: pytest.Item) -> bool:
+    info = getattr(item, "_fixtureinfo", None)
+    if info is None:
+        return False
+    module = item.nodeid.split("::")[0]
+    for name in item.fixturenames:
+        definitions = info.name2fixturedefs.get(name) or ()
+        if definitions and definitions[-1].scope == "module" and definitions[-1].baseid.startswith(module):
+            return True
+    return False
+
+
+@contextlib.contextmanager
+def machine_share(alone: bool):
+    """The machine shared with the other workers' tests, or (``alone``) this test's alone: a lock
+    file of this run, held shared by every test and exclusively by an ``alone`` one, which first
+    says it wants it (so that the others stop taking it). Without workers: nothing to share."""
+    import fcntl
+    import tempfile
+
+    run = os.environ.get("PYTEST_XDIST_TESTRUNUID")
+    if run is None:
+        yield
+        return
+    base = Path(tempfile.gettempdir()) / f"swarmsense-tests-{run}"
+    wanted = base.with_suffix(".wanted")
+    with open(base.with_suffix(".lock"), "a") as handle:
+        if alone:
+            wanted.touch()
+            fcntl.flock(handle, fcntl.LOCK_EX)
+        else:
+            deadline = time.monotonic() + WANTED_WAIT_S
+            while wanted.exists() and time.monotonic() < deadline:
+                time.sleep(0.05)
+            fcntl.flock(handle, fcntl.LOCK_SH)
+        try:
+            yield
+        finally:
+            if alone:
+                wanted.unlink(missing_ok=True)
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+@pytest.fixture(autouse=True)
+def _the_machine(request: pytest.FixtureRequest):
+    with machine_share(request.node.get_closest_marker(ALONE) is not None):
+        yield
+
+
 @pytest.fixture(autouse=True, scope="session")
 def _pace_file_of_the_tests(tmp_path_factory: pytest.TempPathFactory) -> None:
     """The tests' launches keep their measure of this machine (``swarm.pace``) in a folder of

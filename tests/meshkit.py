@@ -1,6 +1,6 @@
 """Helpers for tests on real Zenoh sessions over loopback: a hub, rounds of in-process buses.
 
-Every session listens on ``tcp/127.0.0.1:0`` (an ephemeral loopback port) with multicast
+Every session listens on an ephemeral loopback port (``worlds.LOOPBACK_ANY``) with multicast
 scouting off; peers find each other through the hub by gossip.
 """
 
@@ -8,13 +8,14 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import socket
 import textwrap
 from collections.abc import AsyncIterator, Sequence
 from pathlib import Path
 
 import numpy as np
+import worlds
 from PIL import Image
+from worlds import LOOPBACK_ANY
 
 from swarmsense.agents.mesh_bus import BusReport, MeshBus, RoundConfig
 from swarmsense.agents.params import EposParams
@@ -30,16 +31,14 @@ from swarmsense.mission.model.sensing_image import camera_scene, cell_crop
 from swarmsense.transport.bridge import Mesh
 from swarmsense.transport.config import MeshConfig
 
-LOOPBACK = "tcp/127.0.0.1:0"
-
 
 async def open_hub() -> tuple[Mesh, tuple[str, ...]]:
-    hub = await Mesh.open(MeshConfig(listen=(LOOPBACK,), admin_space=True))
+    hub = await Mesh.open(MeshConfig(listen=(LOOPBACK_ANY,), admin_space=True))
     return hub, tuple(await hub.locators())
 
 
 async def open_peer(connect: Sequence[str]) -> Mesh:
-    return await Mesh.open(MeshConfig(listen=(LOOPBACK,), connect=tuple(connect)))
+    return await Mesh.open(MeshConfig(listen=(LOOPBACK_ANY,), connect=tuple(connect)))
 
 
 def random_problem(n: int, plans: int = 8, dim: int = 12, seed: int = 0, ties: bool = False):
@@ -99,22 +98,19 @@ def write_mission(
     mission_id: str = "meshtest",
     driver: str = "none",
     max_airborne: int = 1,
-    host_prefix: str = "127.0.0.",
-    port_base: int | None = None,
+    hosts: Sequence[str] | None = None,
     replan: bool = False,
     execution: str = "",
     profile: str | None = None,
 ) -> Path:
-    """A small mission (4 x 4 map, 8 plans per drone) with ``drones`` drones on loopback hosts;
-    ``execution``: more lines of its ``[execution]`` table; ``profile``: the emulated drones' (the
-    mission's default, ``"tello"``, when None)."""
+    """A small mission (4 x 4 map, 8 plans per drone) with ``drones`` drones; ``hosts``: theirs (a
+    test's ``world``; each on any free port), else left out (a launched fleet claims addresses of its
+    own); ``execution``: more lines of its ``[execution]`` table; ``profile``: the emulated drones'
+    (the mission's default, ``"tello"``, when None)."""
     entries = []
     for k in range(1, drones + 1):
-        ports = ""
-        if port_base is not None:
-            base = port_base + 3 * k
-            ports = f", command_port = {base}, state_port = {base + 1}, video_port = {base + 2}"
-        entries.append(f'  {{ id = {k}, host = "{host_prefix}{k}"{ports} }}')
+        host = "" if hosts is None else f', host = "{hosts[k - 1]}", sdk_port = 0'
+        entries.append(f"  {{ id = {k}{host} }}")
     fleet = ",\n".join(entries)
     text = textwrap.dedent(
         f"""\
@@ -161,27 +157,26 @@ async def emulated_drone(
     autoland_from: str = "finished",
     profile: Profile = EXACT,
     seed: int = 0,
+    video_port: int = 0,
 ) -> AsyncIterator[tuple[TelloDrone, EmulatedTello]]:
     """One emulated Tello at ``host`` on the first drone's pad, with the mission's power figures (5 %
     deviation) and its camera over the mission's map, and the real driver connected to it over UDP (its video on a
     free loopback port): for tests that drive a ``Flight`` in-process."""
     power = power_model(mission.drone)
     config = EmulatorConfig(
-        host, PowerFigures(power.hover_w, power.maneuver_w, mission.drone.battery_energy_j, 0.05),
+        host, port=0, power=PowerFigures(power.hover_w, power.maneuver_w, mission.drone.battery_energy_j, 0.05),
         battery_start=battery_start, time_factor=speed, faults=faults or Faults(), autoland_from=autoland_from,
         scene=camera_scene(mission), pad_cm=pad_cm(mission, mission.fleet.ids[0]), profile=profile, seed=seed,
         pads=tuple(MissionPad(p.id, p.x_cm, p.y_cm) for p in mission.map.pads),
         video=mission.fleet.drones[0].network == "ap",
     )  # fmt: skip
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        video_port = probe.getsockname()[1]
     async with EmulatedFleet([config]) as fleet:
-        link = TelloLink(0, 0, bind_host="127.0.0.1")
-        drone = TelloDrone("d1", host, link, video_port=video_port, timing=TelloTiming(speed))
+        emulated = fleet.drones[host]
+        link = TelloLink(0, 0, bind_host=worlds.LOOPBACK)
+        drone = TelloDrone("d1", emulated.address, link, video_port=video_port, timing=TelloTiming(speed))
         try:
             await drone.connect()
-            yield drone, fleet.drones[host]
+            yield drone, emulated
         finally:
             await drone.close()
             link.close()

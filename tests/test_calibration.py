@@ -97,8 +97,9 @@ def test_calibrate_writes_a_mission_whose_plans_use_each_drones_fit(tmp_path, ca
     expected = own.maneuver_w * travel_s + own.hover_w * (before.flight_s - travel_s) + own.takeoff_landing_j
     assert after.energy_j == pytest.approx(expected)
     # The emulator's physics stay the model's (calibrating changes the plans, not the world).
-    from swarmsense.mission.swarm.emulated_fleet import emulator_configs
+    from swarmsense.mission.swarm.emulated_fleet import emulator_configs, place_fleet
 
+    (calibrated, _a), (mission, _b) = place_fleet(calibrated), place_fleet(mission)
     assert emulator_configs(calibrated, 1.0)[3].power == emulator_configs(mission, 1.0)[3].power
 
 

@@ -32,7 +32,7 @@ def _run_folder(out: Path, drones=(1, 2)) -> Path:
     """A run that broke nothing: drones landed, records ending with outcomes, results, a report."""
     emulator = {"airspace": {"conflicts": []}}
     for drone in drones:
-        emulator[f"127.0.0.{drone}"] = {"drone": drone, "flying": False}
+        emulator[f"192.0.2.{drone}"] = {"drone": drone, "flying": False}
         records = out / "agents" / f"agent-{drone}" / "records.jsonl"
         records.parent.mkdir(parents=True)
         rows = [{"event": "flight-event", "kind": "sensed", "battery": 60}, {"event": "outcome", "code": 0}]
@@ -84,7 +84,7 @@ def test_each_invariant_catches_its_defect(chaos, tmp_path, defect, expected):
     if defect == "conflict":
         emulator["airspace"]["conflicts"] = [{"drones": [1, 2], "at_s": 12.0}]
     elif defect == "airborne":
-        emulator["127.0.0.2"]["flying"] = True
+        emulator["192.0.2.2"]["flying"] = True
     elif defect == "no-outcome":
         records.write_text(records.read_text().splitlines()[0] + "\n")
     elif defect == "torn-line":

@@ -22,6 +22,7 @@ import pytest
 from conftest import EXAMPLES
 from meshkit import open_hub
 from PIL import Image
+from worlds import LOOPBACK
 
 from swarmsense.mission.cli import main
 from swarmsense.mission.live.dashboard import Dashboard
@@ -340,10 +341,10 @@ async def _devtools(url: str, user_dir: Path):
             break
     else:
         raise AssertionError("Chromium did not say where its DevTools listen")
-    port = int(line.split(b"ws://127.0.0.1:")[1].split(b"/")[0])
+    port = int(line.split(f"ws://{LOOPBACK}:".encode())[1].split(b"/")[0])
     async with aiohttp.ClientSession() as http:
         for _ in range(50):
-            async with http.get(f"http://127.0.0.1:{port}/json/list") as response:
+            async with http.get(f"http://{LOOPBACK}:{port}/json/list") as response:
                 pages = [t for t in await response.json() if t["type"] == "page" and t["url"].startswith(url)]
             if pages:
                 return browser, pages[0]["webSocketDebuggerUrl"]
@@ -376,7 +377,7 @@ async def test_the_web_view_of_a_replayed_mission_shows_every_drone_and_updates_
     out, _ = demo
     run = out / "coordinated"
     with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
+        probe.bind((LOOPBACK, 0))
         port = probe.getsockname()[1]
     recording = tmp_path / "watch.mcap"
     hub, endpoints = await open_hub()
@@ -384,10 +385,10 @@ async def test_the_web_view_of_a_replayed_mission_shows_every_drone_and_updates_
     try:
         watcher = subprocess.Popen(
             [sys.executable, "-m", "swarmsense", "watch", "paper", "--connect", endpoints[0], "--duration", "22",
-             "--snapshot", "--web", f"127.0.0.1:{port}", "--record", str(recording)],
+             "--snapshot", "--web", f"{LOOPBACK}:{port}", "--record", str(recording)],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
-        url = f"http://127.0.0.1:{port}/"
+        url = f"http://{LOOPBACK}:{port}/"
         async with aiohttp.ClientSession() as http:
             for _ in range(100):  # until the view serves (bounded)
                 with contextlib.suppress(aiohttp.ClientError):
@@ -416,7 +417,7 @@ async def test_the_web_view_of_a_replayed_mission_shows_every_drone_and_updates_
             watcher.wait(10)
         await hub.close()
     assert watcher.returncode == 0, errors
-    assert f"web view: http://127.0.0.1:{port}/" in printed
+    assert f"web view: http://{LOOPBACK}:{port}/" in printed
     # /state.json during the replay: every drone with its battery, state and position.
     assert [d["id"] for d in state["drones"]] == list(range(1, 11))
     assert all(d["battery"] is not None and d["state"] and d["position_cm"] for d in state["drones"])

@@ -11,6 +11,8 @@ import time
 
 import numpy as np
 import pytest
+import worlds
+from worlds import LOOPBACK
 
 from swarmsense.drivers.base import DroneError, DroneUnresponsive
 from swarmsense.drivers.emulator import EmulatedFleet, EmulatorConfig, Faults, PowerFigures
@@ -18,11 +20,11 @@ from swarmsense.drivers.state import StateError, StatePacket, parse_state
 from swarmsense.drivers.tello import TelloDrone, TelloLink, TelloTiming
 
 POWER = PowerFigures(hover_w=31.8, maneuver_w=31.92, battery_j=15048.0, deviation=0.05)
-HOST = "127.0.77.1"
+HOST = worlds.host(1)
 
 
 def _config(**overrides) -> EmulatorConfig:
-    settings = {"host": HOST, "power": POWER, "time_factor": 20.0}
+    settings = {"host": HOST, "port": 0, "power": POWER, "time_factor": 20.0}
     settings.update(overrides)
     return EmulatorConfig(**settings)
 
@@ -37,8 +39,8 @@ class _Rig:
         self.fleet = EmulatedFleet([self.config])
         await self.fleet.__aenter__()
         self.emulator = self.fleet.drones[self.config.host]
-        self.link = TelloLink(0, 0, bind_host="127.0.0.1")
-        self.drone = TelloDrone("test", self.config.host, self.link, timing=TelloTiming(self.config.time_factor))
+        self.link = TelloLink(0, 0, bind_host=LOOPBACK)
+        self.drone = TelloDrone("test", self.emulator.address, self.link, timing=TelloTiming(self.config.time_factor))
         return self
 
     async def __aexit__(self, *exc):
@@ -72,7 +74,7 @@ async def test_the_driver_flies_an_emulated_drone_and_the_battery_drains():
         await asyncio.sleep(0.1)
         assert rig.emulator.height_cm == 0 and not rig.emulator.flying
         commands = [e.command for e in rig.emulator.log]
-        assert commands[:3] == ["command", f"port {rig.link.state_port} 11111", "speed 40"]
+        assert commands[:3] == ["command", f"port {rig.link.state_port} {rig.drone.video_port}", "speed 40"]
         assert commands.count("go 42 0 0 10") == 1 and commands.count("land") == 1
         assert await rig.drone.battery() < 100
         assert rig.emulator.energy_used_j > 0.9 * 32 * (3 + 1 + 4.2 + 20 + 4.2)
@@ -86,7 +88,7 @@ async def test_a_closed_drone_collected_later_does_not_unregister_the_next_drone
     async with _Rig() as rig:
         await rig.drone.connect()
         await rig.drone.close()
-        rig.drone = TelloDrone("round 2", HOST, rig.link, timing=TelloTiming(rig.config.time_factor))
+        rig.drone = TelloDrone("round 2", rig.emulator.address, rig.link, timing=TelloTiming(rig.config.time_factor))
         gc.collect()
         await rig.drone.connect()
         assert await rig.drone.query("sdk?") == "30"
@@ -224,14 +226,14 @@ async def test_a_malformed_state_datagram_does_not_end_the_state_stream():
         await rig.drone.connect()
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rogue:
             rogue.bind((HOST, 0))  # from the drone's address, as a corrupted packet would come
-            rogue.sendto(b"\xffgarbage;;;", ("127.0.0.1", rig.link.state_port))
+            rogue.sendto(b"\xffgarbage;;;", (LOOPBACK, rig.link.state_port))
         await asyncio.sleep(0.3)
         assert rig.link.bad_datagrams >= 1
         assert (await rig.drone.next_state()).battery == 100
 
 
-def _udp(sock: socket.socket, text: str) -> str:
-    sock.sendto(text.encode(), (HOST, 8889))
+def _udp(sock: socket.socket, text: str, to: tuple[str, int]) -> str:
+    sock.sendto(text.encode(), to)
     return sock.recv(1024).decode()
 
 
@@ -244,13 +246,13 @@ async def test_the_emulator_speaks_the_sdk_and_lands_by_itself_without_commands(
             socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock,
             socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as state,
         ):
-            sock.bind(("127.0.0.1", 0))
+            sock.bind((LOOPBACK, 0))
             sock.settimeout(2)
-            state.bind(("127.0.0.1", 0))
+            state.bind((LOOPBACK, 0))
             state.settimeout(2)
 
             def ask(text: str) -> str:
-                return _udp(sock, text)
+                return _udp(sock, text, emulator.address)
 
             assert await loop.run_in_executor(None, ask, "takeoff") == "error"  # not in SDK mode yet
             assert await loop.run_in_executor(None, ask, "command") == "ok"
@@ -329,10 +331,10 @@ async def test_a_busy_event_loop_does_not_silence_the_drone():
     config = _config(time_factor=50.0)
     fleet = EmulatedFleet([config])
     asyncio.run_coroutine_threadsafe(fleet.__aenter__(), loop).result(5.0)
-    link = TelloLink(0, 0, bind_host="127.0.0.1")
-    drone = TelloDrone("test", config.host, link, timing=TelloTiming(50.0))
+    link = TelloLink(0, 0, bind_host=LOOPBACK)
+    emulator = fleet.drones[config.host]
+    drone = TelloDrone("test", emulator.address, link, timing=TelloTiming(50.0))
     try:
-        emulator = fleet.drones[config.host]
         await drone.connect()
         await drone.takeoff()
         before = drone.keepalives
@@ -429,10 +431,10 @@ async def test_state_packets_come_at_10_hz_of_real_time_at_any_speed_and_only_af
             received.append(state.received)
             driver(state)
 
-        rig.link.listen(HOST, count)
+        rig.drone._mailbox.on_state = count
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-            sock.bind(("127.0.0.1", 0))
-            sock.sendto(f"port {rig.link.state_port} 11111".encode(), (HOST, 8889))  # not in SDK mode
+            sock.bind((LOOPBACK, 0))
+            sock.sendto(f"port {rig.link.state_port} 11111".encode(), rig.emulator.address)  # not in SDK mode
             await asyncio.sleep(0.5)
             assert not received
         await rig.drone.connect()

@@ -20,15 +20,18 @@ import time
 import av
 import numpy as np
 import pytest
+import worlds
 from conftest import ROOT
 from meshkit import write_mission
 from PIL import Image
+from worlds import LOOPBACK, emulated
 
 from swarmsense.drivers.airspace import AirspaceLimits
 from swarmsense.drivers.camera import DATAGRAM, datagrams
 from swarmsense.drivers.emulator import EmulatedFleet, EmulatorConfig, Faults, PowerFigures
 from swarmsense.drivers.state import parse_state
 from swarmsense.drivers.tello_sdk import arc_through
+from swarmsense.mission.model.addresses import read_addresses
 from swarmsense.mission.model.mission_file import load_mission
 from swarmsense.mission.model.sensing_image import cell_crop, sensing_image
 from swarmsense.mission.swarm.emulated_fleet import emulator_configs
@@ -39,18 +42,18 @@ POWER = PowerFigures(hover_w=31.8, maneuver_w=31.92, battery_j=15048.0, deviatio
 class Client:
     """A bare SDK client on loopback: commands from one socket, state and video on two more."""
 
-    def __init__(self, host: str) -> None:
-        self.host = host
+    def __init__(self, address: tuple[str, int]) -> None:
+        self.address = address
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
+        self.sock.bind((LOOPBACK, 0))
         self.state = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.state.bind(("127.0.0.1", 0))
+        self.state.bind((LOOPBACK, 0))
         self.video = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.video.bind(("127.0.0.1", 0))
+        self.video.bind((LOOPBACK, 0))
         self.video.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
 
     def send(self, text: str) -> None:
-        self.sock.sendto(text.encode(), (self.host, 8889))
+        self.sock.sendto(text.encode(), self.address)
 
     async def ask(self, text: str, timeout: float = 15.0) -> str | None:
         """Send and wait for the reply (None: no reply within ``timeout``)."""
@@ -93,7 +96,7 @@ def _drain(sock: socket.socket) -> None:
 async def _one_drone(config: EmulatorConfig):
     """One emulated drone and a bare client of it in SDK mode: yields (drone, client)."""
     async with EmulatedFleet([config]) as fleet:
-        client = Client(config.host)
+        client = Client(fleet.drones[config.host].address)
         try:
             await client.start()
             yield fleet.drones[config.host], client
@@ -102,7 +105,7 @@ async def _one_drone(config: EmulatorConfig):
 
 
 def _config(host: str, **overrides) -> EmulatorConfig:
-    settings = {"host": host, "power": POWER, "time_factor": 10.0}
+    settings = {"host": host, "port": 0, "power": POWER, "time_factor": 10.0}
     settings.update(overrides)
     return EmulatorConfig(**settings)
 
@@ -169,7 +172,7 @@ def _ncc(a: np.ndarray, b: np.ndarray) -> float:
 
 @pytest.mark.slow
 async def test_rc_and_emergency_are_not_answered_and_leave_no_stale_reply():
-    async with _one_drone(_config("127.0.91.1")) as (drone, client):
+    async with _one_drone(_config(worlds.host(1))) as (drone, client):
         assert await client.ask("takeoff") == "ok"
         assert await client.ask("rc 0 50 0 0", timeout=0.3) is None  # never answered
         before = drone.pose.y
@@ -188,7 +191,7 @@ async def test_rc_and_emergency_are_not_answered_and_leave_no_stale_reply():
 
 @pytest.mark.slow
 async def test_flip_curve_and_the_read_and_set_commands_answer_as_the_guides_say():
-    async with _one_drone(_config("127.0.91.2")) as (drone, client):
+    async with _one_drone(_config(worlds.host(2))) as (drone, client):
         assert await client.ask("flip f") == "error Motor stop"  # on the ground
         assert await client.ask("takeoff") == "ok"
         assert await client.ask("flip f") == "ok" and await client.ask("flip x") == "error"
@@ -223,21 +226,23 @@ async def test_flip_curve_and_the_read_and_set_commands_answer_as_the_guides_say
 
 @pytest.mark.slow
 async def test_takeoff_is_refused_on_a_battery_too_low_to_fly_and_bad_input_gets_the_tellos_reply():
-    async with EmulatedFleet([_config("127.0.91.3", battery_start=9), _config("127.0.91.4")]) as fleet:
-        low, other = Client("127.0.91.3"), Client("127.0.91.4")
+    async with EmulatedFleet([_config(worlds.host(3), battery_start=9), _config(worlds.host(4))]) as fleet:
+        low, other = Client(fleet.drones[worlds.host(3)].address), Client(fleet.drones[worlds.host(4)].address)
         try:
             assert await low.ask("streamon") == "error"  # no `command` first
             await low.start()
             assert await low.ask("takeoff") == "error"
-            low.sock.sendto(b"\xff\xfe\x00", ("127.0.91.3", 8889))  # a malformed datagram
+            low.sock.sendto(b"\xff\xfe\x00", fleet.drones[worlds.host(3)].address)  # a malformed datagram
             assert (await asyncio.to_thread(low.sock.recv, 64)) == b"error"
-            second = Client("127.0.91.3")  # a second client of the same drone gets its own replies
+            second = Client(
+                fleet.drones[worlds.host(3)].address
+            )  # a second client of the same drone gets its own replies
             assert await second.ask("command") == "ok" and await second.ask("battery?") == "9"
             second.close()
             await other.start()
             assert await other.ask("go 600 0 0 50") == "error Motor stop"
             assert await other.ask("takeoff") == "ok" and await other.ask("go 600 0 0 50") == "out of range"
-            assert fleet.drones["127.0.91.3"].bad_datagrams == 1
+            assert fleet.drones[worlds.host(3)].bad_datagrams == 1
         finally:
             low.close()
             other.close()
@@ -248,7 +253,7 @@ async def test_takeoff_is_refused_on_a_battery_too_low_to_fly_and_bad_input_gets
 
 @pytest.mark.slow
 async def test_the_stream_is_h264_in_1460_byte_datagrams_that_a_late_receiver_decodes_at_the_set_rate():
-    async with _one_drone(_config("127.0.92.1")) as (drone, client):
+    async with _one_drone(_config(worlds.host(5))) as (drone, client):
         assert await client.ask("streamon") == "ok"
         await asyncio.sleep(0.7)  # joins late: decodes from the next keyframe (SPS/PPS repeated)
         frames = await _frames(client, 1.5)
@@ -269,7 +274,7 @@ async def test_the_stream_is_h264_in_1460_byte_datagrams_that_a_late_receiver_de
 @pytest.mark.slow
 async def test_the_downward_camera_at_the_sensing_height_shows_the_drones_cell_of_the_map(tmp_path):
     # The camera's geometry, exactly: an exact drone (a Tello's takeoff ends anywhere in 70-100 cm).
-    mission = load_mission(write_mission(tmp_path, drones=1, driver="emulator", host_prefix="127.0.93.",
+    mission = load_mission(write_mission(tmp_path, drones=1, driver="emulator", hosts=[worlds.host(11)],
                                          profile="exact"))  # fmt: skip
     (config,) = emulator_configs(mission, 10.0)
     picture = sensing_image(mission)
@@ -291,7 +296,7 @@ async def test_the_downward_camera_at_the_sensing_height_shows_the_drones_cell_o
 
 @pytest.mark.slow
 async def test_a_lost_video_stream_sends_nothing_after_its_seconds_of_flight():
-    config = _config("127.0.92.2", faults=Faults(video_loss_after_s=5.0))
+    config = _config(worlds.host(6), faults=Faults(video_loss_after_s=5.0))
     async with _one_drone(config) as (_, client):
         assert await client.ask("streamon") == "ok"
         assert await _frames(client, 0.6)  # on the ground: streaming
@@ -307,12 +312,12 @@ async def test_a_lost_video_stream_sends_nothing_after_its_seconds_of_flight():
 @pytest.mark.slow
 async def test_two_drones_flown_into_each_other_are_logged_as_a_conflict_after_the_move_began():
     configs = [
-        _config("127.0.94.1", drone_id=1, pad_cm=(20.0, 20.0)),
-        _config("127.0.94.2", drone_id=2, pad_cm=(120.0, 20.0)),
+        _config(worlds.host(7), drone_id=1, pad_cm=(20.0, 20.0)),
+        _config(worlds.host(8), drone_id=2, pad_cm=(120.0, 20.0)),
     ]
     events: list[str] = []
     async with EmulatedFleet(configs, AirspaceLimits(25, 60), lambda kind, text: events.append(text)) as fleet:
-        one, two = Client("127.0.94.1"), Client("127.0.94.2")
+        one, two = Client(fleet.drones[worlds.host(7)].address), Client(fleet.drones[worlds.host(8)].address)
         try:
             await one.start()
             await two.start()
@@ -320,7 +325,7 @@ async def test_two_drones_flown_into_each_other_are_logged_as_a_conflict_after_t
             assert not fleet.airspace.conflicts and fleet.airspace.min_separation_cm == pytest.approx(100, abs=1)
             assert await one.ask("cw 90") == "ok"  # now facing +x, towards drone 2
             assert await one.ask("forward 150") == "ok"  # through drone 2's place
-            began = next(e for e in fleet.drones["127.0.94.1"].log if e.command == "forward 150").virtual_s
+            began = next(e for e in fleet.drones[worlds.host(7)].log if e.command == "forward 150").virtual_s
             await asyncio.sleep(0.1)  # a last look of the airspace, with drone 1 past drone 2
         finally:
             one.close()
@@ -335,9 +340,9 @@ async def test_two_drones_flown_into_each_other_are_logged_as_a_conflict_after_t
 
 @pytest.mark.slow
 async def test_drones_far_apart_log_no_conflict():
-    configs = [_config("127.0.94.3", pad_cm=(20.0, 20.0)), _config("127.0.94.4", pad_cm=(20.0, 100.0))]
+    configs = [_config(worlds.host(9), pad_cm=(20.0, 20.0)), _config(worlds.host(10), pad_cm=(20.0, 100.0))]
     async with EmulatedFleet(configs) as fleet:
-        one, two = Client("127.0.94.3"), Client("127.0.94.4")
+        one, two = Client(fleet.drones[worlds.host(9)].address), Client(fleet.drones[worlds.host(10)].address)
         try:
             await one.start()
             await two.start()
@@ -350,14 +355,21 @@ async def test_drones_far_apart_log_no_conflict():
 
 
 # ---------------------------------------------------------------------------------------- stock clients
+def _stock_program(script: str, *args: str) -> dict:
+    """A stock djitellopy program of ``tests/`` run in a process of its own: the JSON it printed last."""
+    done = subprocess.run([sys.executable, str(ROOT / "tests" / script), *args],
+                          capture_output=True, text=True, timeout=240)  # fmt: skip
+    assert done.returncode == 0, done.stderr[-3000:]
+    return json.loads(done.stdout.strip().splitlines()[-1])
 
 
 @pytest.mark.slow
 @pytest.mark.skipif(os.geteuid() != 0 or shutil.which("ip") is None, reason="network namespaces need root and iproute2")
+@pytest.mark.alone
 def test_stock_djitellopy_flies_drones_emulated_in_their_own_namespace(tmp_path):
     text = write_mission(tmp_path, drones=2, driver="emulator").read_text()
-    text = text.replace('host = "127.0.0.1"', 'host = "10.231.7.1"').replace(
-        'host = "127.0.0.2"', 'host = "10.231.7.2"'
+    text = text.replace("{ id = 1 }", '{ id = 1, host = "10.231.7.1" }').replace(
+        "{ id = 2 }", '{ id = 2, host = "10.231.7.2" }'
     )
     mission = tmp_path / "stock.toml"
     mission.write_text(text)
@@ -373,12 +385,7 @@ def test_stock_djitellopy_flies_drones_emulated_in_their_own_namespace(tmp_path)
             assert time.monotonic() < deadline and emulate.poll() is None, lines
             lines.append(emulate.stdout.readline())
         assert any(f"namespace {name}: drones at 10.231.7.1 10.231.7.2" in line for line in lines), lines
-        done = subprocess.run(
-            [sys.executable, str(ROOT / "tests" / "stock_client.py"), "10.231.7.1", "10.231.7.2"],
-            capture_output=True, text=True, timeout=240,
-        )  # fmt: skip
-        assert done.returncode == 0, done.stderr[-3000:]
-        results = json.loads(done.stdout.strip().splitlines()[-1])
+        results = _stock_program("stock_client.py", "10.231.7.1", "10.231.7.2")
     finally:
         emulate.terminate()
         emulate.wait(30)
@@ -409,23 +416,54 @@ def test_stock_djitellopy_flies_drones_emulated_in_their_own_namespace(tmp_path)
 async def test_an_emulator_whose_reader_is_gone_still_writes_its_log_once_its_drone_is_down(tmp_path):
     # A killed launcher leaves its emulator writing into a closed pipe; its "stopping: waiting for
     # drones ... to come down" once raised out of the shutdown and the run lost its truth.
-    mission = write_mission(tmp_path, drones=1, driver="emulator", host_prefix="127.0.84.")
-    log = tmp_path / "emulator.json"
-    command = [sys.executable, "-m", "swarmsense", "emulate", str(mission), "--speed", "50", "--log", str(log)]
+    mission = write_mission(tmp_path, drones=1, driver="emulator")
+    log, addresses = tmp_path / "emulator.json", tmp_path / "addresses.json"
+    command = [sys.executable, "-m", "swarmsense", "emulate", str(mission), "--speed", "50", "--log", str(log),
+               "--addresses", str(addresses)]  # fmt: skip
     emulator = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    client = Client("127.0.84.1")
+    client = None
     try:
         assert emulator.stdout.readline().startswith("emulating"), emulator.stderr.read()
+        where = read_addresses(addresses)[0]
+        client = Client((where.host, where.command_port))
         await client.start()
         assert await client.ask("takeoff") == "ok"
         emulator.stdout.close()  # the reader is gone
         emulator.terminate()
         assert emulator.wait(30) == 0, emulator.stderr.read()
     finally:
-        client.close()
+        if client is not None:
+            client.close()
         if emulator.poll() is None:
             emulator.kill()
             emulator.wait(10)
-    drone = json.loads(log.read_text())["127.0.84.1"]
+    drone = emulated(json.loads(log.read_text()), 1)
     commands = [c["command"] for c in drone["commands"]]
     assert commands[-2:] == ["takeoff", "(auto-land: no command for 15 s)"] and not drone["flying"]  # down by itself
+
+
+@pytest.mark.slow
+@pytest.mark.alone  # (a stock djitellopy program binds the Tello's ports 8889 and 8890 on every address)
+def test_a_stock_djitellopy_program_reaches_drone_3_through_the_addresses_file(tmp_path):
+    """``emulate --addresses``: where each drone listens (none on 8889), read by a stock program."""
+    mission = write_mission(tmp_path, drones=4, driver="emulator")
+    addresses, log = tmp_path / "addresses.json", tmp_path / "emulator.json"
+    command = [sys.executable, "-m", "swarmsense", "emulate", str(mission), "--speed", "10",
+               "--addresses", str(addresses), "--log", str(log)]  # fmt: skip
+    emulate = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert emulate.stdout.readline().startswith("emulating"), emulate.stderr.read()
+        rows = json.loads(addresses.read_text())
+        assert [r["id"] for r in rows] == [1, 2, 3, 4] and {r["model"] for r in rows} == {"tello-edu"}
+        assert len({r["host"] for r in rows}) == 4 and all(r["command_port"] != 8889 for r in rows)
+        results = _stock_program("stock_reach.py", str(addresses), "3")
+    finally:
+        emulate.terminate()
+        emulate.wait(30)
+    three = next(r for r in rows if r["id"] == 3)
+    assert results["address"] == [three["host"], three["command_port"]]
+    assert (results["battery"], results["sdk"], results["serial"]) == (100, "30", "0TQZEMU00003")
+    assert results["height"] >= 90
+    flown = json.loads(log.read_text())
+    assert {d: bool(emulated(flown, d)["commands"]) for d in (1, 2, 3, 4)} == {1: False, 2: False, 3: True, 4: False}
+    assert "takeoff" in [c["command"] for c in emulated(flown, 3)["commands"]] and not emulated(flown, 3)["flying"]

@@ -114,20 +114,30 @@ def test_an_experiment_runs_every_cell_in_workers_once_and_writes_its_table_and_
 
 
 @pytest.mark.slow
-def test_a_flown_experiment_launches_each_cell_and_tables_what_was_measured(tmp_path):
-    """Two drones (the fleet resized), COHDA over the mesh, flown at x50 (a cell is a ``launch``)."""
-    body = 'missions = ["paper"]\nmethods = ["cohda"]\nseeds = [1]\ndrones = [2]\nfly = true\n'
+def test_a_flown_experiment_launches_its_cells_at_once_and_tables_what_was_measured(tmp_path):
+    """Two drones (the fleet resized), COHDA over the mesh, two seeds flown at x50 at once (a cell is
+    a ``launch``, each with its own emulated world)."""
+    body = 'missions = ["paper"]\nmethods = ["cohda"]\nseeds = [1, 2]\ndrones = [2]\nfly = true\n'
     path, out = _sweep(tmp_path, body), tmp_path / "out"
-    assert main(["experiment", str(path), "--out", str(out)]) == 0
+    assert main(["experiment", str(path), "--out", str(out), "--workers", "2"]) == 0
     with open(out / "results.csv", encoding="utf-8") as handle:
-        rows = {r["method"]: r for r in csv.DictReader(handle)}
-    assert set(rows) == {"cohda"} and {r["drones"] for r in rows.values()} == {"2"}
-    for method, row in rows.items():
-        document = json.loads((out / "runs" / f"paper-{method}-seed1-drones2" / "results.json").read_text())
+        rows = {(r["method"], r["seed"]): r for r in csv.DictReader(handle)}
+    assert set(rows) == {("cohda", "1"), ("cohda", "2")} and {r["drones"] for r in rows.values()} == {"2"}
+    spans, hosts = [], []
+    for (method, seed), row in rows.items():
+        folder = out / "runs" / f"paper-{method}-seed{seed}-drones2"
+        log = json.loads((folder / "emulator.json").read_text())
+        times = [c["real_s"] for key, drone in log.items() if key != "airspace" for c in drone["commands"]]
+        spans.append((min(times), max(times)))
+        hosts.append({key for key in log if key != "airspace"})
+        document = json.loads((folder / "results.json").read_text())
         assert document["choice"]["method"] == method and [d["flight"] for d in document["drones"]] == ["landed"] * 2
         assert float(row["energy_measured_j"]) == document["energy_measured_j"] > 0
         assert float(row["final_inefficiency"]) == document["final_inefficiency"]
         assert document["time_factor"]["requested"] == 50
+    (a, b), (c, d) = spans
+    assert a < d and c < b  # flown at the same time
+    assert not hosts[0] & hosts[1]  # each on addresses of its own
     page = (out / "report" / "report.md").read_text()
     assert "measured energy" in page.lower() and "cohda" in page
 

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import pytest
 from meshkit import open_hub, write_mission
+from worlds import LOOPBACK_ANY
 
 pytestmark = pytest.mark.slow  # agent processes and namespaces
 
@@ -37,7 +38,7 @@ def _iterations(out: Path, drone: int) -> int:
 def _spawn(mission: Path, out: Path, endpoints: tuple[str, ...]) -> dict[int, subprocess.Popen]:
     processes = {}
     for drone in range(1, DRONES + 1):
-        command = [*CLI, "agent", str(mission), "--drone", str(drone), "--out", str(out), "--listen", "tcp/127.0.0.1:0"]
+        command = [*CLI, "agent", str(mission), "--drone", str(drone), "--out", str(out), "--listen", LOOPBACK_ANY]
         for endpoint in endpoints:
             command += ["--connect", endpoint]
         processes[drone] = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -159,6 +160,7 @@ def _hogs(count: int) -> list[subprocess.Popen]:
     return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(count)]
 
 
+@pytest.mark.alone
 def test_agents_paused_past_the_lease_beside_a_cpu_hog_are_not_departures(tmp_path):
     """A 10-drone round on a 2-core host with 3 CPU hogs beside it, and two agent processes paused
     mid-round (SIGSTOP, then SIGCONT): one for 1.5 s (longer than the old 1 s lease), one for
@@ -252,6 +254,7 @@ class _Namespaces:
 
 
 @pytest.mark.skipif(os.geteuid() != 0, reason="network namespaces need root")
+@pytest.mark.alone
 def test_a_cut_link_ends_the_round_on_both_sides_within_5_s(tmp_path):
     mission = write_mission(tmp_path, drones=DRONES, iterations=100_000)
     out = tmp_path / "agents"

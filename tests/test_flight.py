@@ -11,7 +11,8 @@ import time
 from pathlib import Path
 
 import pytest
-from meshkit import LOOPBACK, open_hub, write_mission
+from meshkit import open_hub, write_mission
+from worlds import LOOPBACK_ANY, emulated
 
 from swarmsense.mission.flight.trip_rules import split_move
 from swarmsense.mission.model.grid import Grid
@@ -41,12 +42,12 @@ class Mission:
         exact = "move_error_percent = 0\nhover_drift_cm_s = 0" if profile == "exact" else ""
         self.path = write_mission(
             tmp_path, drones=drones, iterations=10, driver="emulator", max_airborne=max_airborne,
-            host_prefix="127.0.78.", port_base=23000 + 30 * max_airborne, replan=replan, profile=profile,
-            execution=exact,
+            replan=replan, profile=profile, execution=exact,
         )  # fmt: skip
         self.mission = load_mission(self.path)
         self.out = tmp_path / "agents"
         self.log = tmp_path / "emulator.json"
+        self.addresses = tmp_path / "addresses.json"
         self.drones = drones
         self.emulator_flags = emulator_flags
         self.telemetry: dict[int, list[tuple[float, dict]]] = {d: [] for d in range(1, drones + 1)}
@@ -55,7 +56,18 @@ class Mission:
 
     async def run(self, timeout: float = 120.0, on_event=None) -> dict[int, tuple[int, str]]:
         emulator = subprocess.Popen(
-            [*CLI, "emulate", str(self.path), "--speed", SPEED, "--log", str(self.log), *self.emulator_flags],
+            [
+                *CLI,
+                "emulate",
+                str(self.path),
+                "--speed",
+                SPEED,
+                "--log",
+                str(self.log),
+                "--addresses",
+                str(self.addresses),
+                *self.emulator_flags,
+            ],
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
@@ -71,8 +83,9 @@ class Mission:
         try:
             assert emulator.stdout.readline().startswith("emulating"), emulator.stderr.read()
             for drone in range(1, self.drones + 1):
-                command = [*CLI, "agent", str(self.path), "--drone", str(drone), "--out", str(self.out)]
-                command += ["--speed", SPEED, "--listen", LOOPBACK, "--connect", endpoints[0]]
+                command = [*CLI, "agent", str(self.path), "--drone", str(drone), "--out", str(self.out),
+                           "--addresses", str(self.addresses)]  # fmt: skip
+                command += ["--speed", SPEED, "--listen", LOOPBACK_ANY, "--connect", endpoints[0]]
                 agents[drone] = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
             deadline = time.monotonic() + timeout
             while any(p.poll() is None for p in agents.values()):
@@ -110,7 +123,7 @@ class Mission:
         return json.loads((self.out / f"agent-{drone}" / "selection.json").read_text())
 
     def emulator_log(self, drone: int) -> dict:
-        return json.loads(self.log.read_text())[f"127.0.78.{drone}"]
+        return emulated(json.loads(self.log.read_text()), drone)
 
 
 async def test_two_agent_processes_fly_their_own_drones_one_trip_at_a_time_with_live_telemetry(tmp_path):

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from meshkit import write_mission
 from PIL import Image
+from worlds import LOOPBACK
 
 from swarmsense.drivers.camera import CameraScene, StreamSource, VideoStream, render_downward
 from swarmsense.drivers.frame import MAX_FRAME_BYTES, Frame
@@ -51,13 +52,13 @@ def best_cell(image: np.ndarray, crops: list[np.ndarray]) -> int:
 class Camera:
     """The emulator's camera stream, hovering over a cell we choose, sent to ``port`` (optionally lossy)."""
 
-    def __init__(self, mission, scene: CameraScene, port: int, host: str = "127.0.0.2") -> None:
+    def __init__(self, mission, scene: CameraScene, port: int, host: str = LOOPBACK) -> None:
         self.grid = Grid.of(mission.map)
         self.height = mission.map.sensing_height_cm
         self.cell = 0
         self.sending = True
         self.source = StreamSource(
-            destination=lambda: ("127.0.0.1", port),
+            destination=lambda: (LOOPBACK, port),
             fps=lambda: 30.0,
             downward=lambda: True,
             pose=self._pose,
@@ -79,7 +80,7 @@ class Camera:
 
 @pytest.fixture
 def grabber():
-    grabber = FrameGrabber(0, "127.0.0.1", name="test").start()
+    grabber = FrameGrabber(0, LOOPBACK, name="test").start()
     yield grabber
     grabber.stop()
 
@@ -90,7 +91,7 @@ def test_a_late_grabber_decodes_from_the_next_keyframe_and_keeps_only_the_newest
     with Camera(mission, scene, port) as camera:
         camera.cell = 6
         time.sleep(0.5)  # the stream is mid-GOP when the grabber joins
-        grabber = FrameGrabber(port, "127.0.0.1").start()
+        grabber = FrameGrabber(port, LOOPBACK).start()
         try:
             frame = grabber.wait_after(time.monotonic(), 3.0)
             assert frame is not None and frame.image.shape == (240, 320)
@@ -139,7 +140,7 @@ def test_lost_datagrams_and_garbage_are_survived_and_counted(world, grabber):
     mission, scene, crops = world
     garbage = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     for size in (1, 50, 1460):
-        garbage.sendto(os.urandom(size), ("127.0.0.1", grabber.port))
+        garbage.sendto(os.urandom(size), (LOOPBACK, grabber.port))
     relay = _LossyRelay(grabber.port, drop_every=9)
     with relay, Camera(mission, scene, relay.port) as camera:
         camera.cell = 11
@@ -157,7 +158,7 @@ def test_lost_datagrams_and_garbage_are_survived_and_counted(world, grabber):
 def test_stop_ends_the_thread_and_frees_the_port_even_while_a_stream_arrives(world):
     mission, scene, _ = world
     port = _free_port()
-    grabber = FrameGrabber(port, "127.0.0.1").start()
+    grabber = FrameGrabber(port, LOOPBACK).start()
     with Camera(mission, scene, port):
         assert grabber.wait_after(time.monotonic(), 3.0) is not None
         began = time.monotonic()
@@ -165,7 +166,7 @@ def test_stop_ends_the_thread_and_frees_the_port_even_while_a_stream_arrives(wor
         assert time.monotonic() - began < 1.0
         assert not grabber.running and not any(t.name == "grabber-video" for t in threading.enumerate())
         again = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        again.bind(("127.0.0.1", port))  # the port is free
+        again.bind((LOOPBACK, port))  # the port is free
         again.close()
     began = time.monotonic()
     assert grabber.wait_after(began, 5.0) is None and time.monotonic() - began < 0.5  # stopped: no wait
@@ -251,7 +252,7 @@ def _text(dashboard: Dashboard, now: float) -> str:
 
 def _free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.bind(("127.0.0.1", 0))
+        probe.bind((LOOPBACK, 0))
         return probe.getsockname()[1]
 
 
@@ -263,7 +264,7 @@ class _LossyRelay:
         self.drop_every = drop_every
         self.dropped = 0
         self._in = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._in.bind(("127.0.0.1", 0))
+        self._in.bind((LOOPBACK, 0))
         self._in.settimeout(0.1)
         self.port = self._in.getsockname()[1]
         self._out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -281,7 +282,7 @@ class _LossyRelay:
             if count % self.drop_every == 0:
                 self.dropped += 1
                 continue
-            self._out.sendto(data, ("127.0.0.1", self.target))
+            self._out.sendto(data, (LOOPBACK, self.target))
 
     def __enter__(self) -> _LossyRelay:
         self._thread.start()

@@ -8,6 +8,7 @@ import itertools
 import json
 
 import pytest
+import worlds
 from meshkit import write_mission
 from test_flight import Mission
 
@@ -21,7 +22,7 @@ from swarmsense.mission.results.records import read_records
 from swarmsense.transport.envelope import pack
 from swarmsense.transport.keys import KeySpace
 
-HOST = "127.0.80.1"
+HOST = worlds.host(1)
 
 
 def test_the_open_path_from_a_cell_to_the_base_is_the_shortest_of_all_orders(tmp_path):

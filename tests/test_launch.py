@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 from conftest import EXAMPLES, ROOT
 from meshkit import write_mission
+from worlds import LOOPBACK, LOOPBACK_ANY
 
 from swarmsense.mission.cli import main
 from swarmsense.mission.results.records import read_records
@@ -181,7 +182,7 @@ def test_launch_of_sixty_drones_sizes_itself_and_loses_no_member(tmp_path):
 
     text = PAPER.read_text(encoding="utf-8")
     start = text.index("drones = [")
-    fleet = "drones = [\n" + "".join(f'  {{ id = {k}, host = "127.0.0.{k}" }},\n' for k in range(1, 61)) + "]"
+    fleet = "drones = [\n" + "".join(f"  {{ id = {k} }},\n" for k in range(1, 61)) + "]"
     mission = tmp_path / "sixty.toml"
     mission.write_text(text[:start] + fleet + text[text.index("]", start) + 1 :], encoding="utf-8")
     planned = tmp_path / "planned"
@@ -200,7 +201,7 @@ def test_launch_of_sixty_drones_sizes_itself_and_loses_no_member(tmp_path):
 
 
 def _start_router(*extra: str) -> tuple[subprocess.Popen, str]:
-    command = [*CLI, "router", "--listen", "tcp/127.0.0.1:0", *extra]
+    command = [*CLI, "router", "--listen", LOOPBACK_ANY, *extra]
     router = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     line: list[str] = []
     reader = threading.Thread(target=lambda: line.append(router.stdout.readline()), daemon=True)
@@ -217,7 +218,7 @@ def test_launch_with_agents_as_clients_of_a_router_equals_plan(planned, tmp_path
     # The site router's deployment file, with its endpoint overridden to an ephemeral loopback port.
     router, endpoint = _start_router("--config", str(ROOT / "deploy" / "router-site.json5"))
     try:
-        assert endpoint.startswith("tcp/127.0.0.1:")
+        assert endpoint.startswith(f"tcp/{LOOPBACK}:")
         done = _launch(tmp_path / "run", "--mode", "client", "--connect", endpoint)
         assert done.returncode == 0, done.stderr
         assert _assert_same_run(planned, tmp_path / "run")["epos"]["mesh"]["mode"] == "client"
@@ -240,9 +241,9 @@ def test_launch_as_client_without_a_router_endpoint_is_a_usage_error(tmp_path, c
 
 def test_an_operator_command_to_an_endpoint_nobody_listens_on_is_one_line_not_a_traceback(capsys):
     with socket.socket() as probe:  # a loopback port that was free a moment ago: nothing listens there
-        probe.bind(("127.0.0.1", 0))
+        probe.bind((LOOPBACK, 0))
         port = probe.getsockname()[1]
-    assert main(["land-all", "paper", "--connect", f"tcp/127.0.0.1:{port}"]) == 1
+    assert main(["land-all", "paper", "--connect", f"tcp/{LOOPBACK}:{port}"]) == 1
     err = capsys.readouterr().err
     assert err.startswith("swarmsense land-all: could not open a Zenoh session") and "Traceback" not in err
 
@@ -263,7 +264,7 @@ def test_a_lone_agent_reports_the_members_that_never_joined(tmp_path):
             "--drone",
             "2",
             "--listen",
-            "tcp/127.0.0.1:0",
+            LOOPBACK_ANY,
             "--join-timeout",
             "1",
             "--out",
@@ -277,3 +278,33 @@ def test_a_lone_agent_reports_the_members_that_never_joined(tmp_path):
     assert "members 1, 3 did not join within 1 s" in done.stderr
     records = (tmp_path / "o" / "agent-2" / "records.jsonl").read_text().splitlines()
     assert [json.loads(r)["event"] for r in records[-2:]] == ["failed", "outcome"]  # (the process's exit last)
+
+
+@pytest.mark.slow
+def test_two_launches_of_one_mission_at_once_fly_their_own_worlds_into_their_own_folders(tmp_path):
+    """Issue "Worlds apart": the same mission launched twice at the same instant, the run folder left
+    to its default: each claims a loopback block and a folder of its own, and flies to the end."""
+    mission = write_mission(tmp_path, drones=3, iterations=10, driver="emulator", mission_id="twice")
+    command = [*CLI, "launch", str(mission), "--speed", "50"]
+    both = [subprocess.Popen(command, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            for _ in range(2)]  # fmt: skip
+    try:
+        ended = [p.communicate(timeout=300) for p in both]
+    finally:
+        for p in both:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    assert [p.returncode for p in both] == [0, 0], [e[1][-2000:] for e in ended]
+    folders = [tmp_path / "runs" / "twice-launch", tmp_path / "runs" / "twice-launch-2"]
+    assert any("this one writes" in e[1] and "twice-launch-2" in e[1] for e in ended)  # the second said where
+    worlds_of = []
+    for folder in folders:
+        document = json.loads((folder / "results.json").read_text())
+        assert [d["flight"] for d in document["drones"]] == ["landed"] * 3
+        addresses = {row["host"] for row in json.loads((folder / "addresses.json").read_text())}
+        log = json.loads((folder / "emulator.json").read_text())
+        assert set(log) - {"airspace"} == addresses and len(addresses) == 3  # its own three, nobody else's
+        assert (folder / "recording.mcap").is_file()
+        worlds_of.append(addresses)
+    assert not worlds_of[0] & worlds_of[1]

@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 
 import pytest
+import worlds
 from meshkit import emulated_drone, write_mission
 
 from swarmsense.drivers.tello_body import TELLO
@@ -25,7 +26,7 @@ async def _fly(
     """(visits, the true distance from each cell's centre when its picture was due, the events)."""
     folder = tmp_path / f"{'on' if localise else 'off'}-x{speed:g}"
     folder.mkdir()
-    mission = load_mission(write_mission(folder, drones=1, driver="emulator", host_prefix=host[:-1],
+    mission = load_mission(write_mission(folder, drones=1, driver="emulator",
                                          execution=f"localise = {'true' if localise else 'false'}"))  # fmt: skip
     plan = make_plan(list(route), mission, power_model(mission.drone), hover_s)
     events: list[tuple[str, dict]] = []
@@ -46,7 +47,7 @@ async def _fly(
 
 
 async def test_a_drone_that_localises_senses_each_cell_within_a_few_cm_and_one_that_does_not_drifts(tmp_path):
-    visits, errors, events = await _fly(tmp_path, True, "127.0.97.1")
+    visits, errors, events = await _fly(tmp_path, True, worlds.host(1))
     assert sorted(v.cell for v in visits) == sorted(ROUTE)  # (in the shortest tour's order)
     for visit in visits:
         assert visit.fix is not None and visit.fix["fix"]["registered"], visit.fix
@@ -59,14 +60,14 @@ async def test_a_drone_that_localises_senses_each_cell_within_a_few_cm_and_one_t
     for visit, error in zip(visits, errors, strict=True):
         assert visit.fix is not None and abs(visit.fix["frame_fix"]["offset_cm"] - error) < 2.0
 
-    blind_visits, blind_errors, blind_events = await _fly(tmp_path, False, "127.0.97.2")
+    blind_visits, blind_errors, blind_events = await _fly(tmp_path, False, worlds.host(2))
     assert all(v.fix is None for v in blind_visits) and "localised" not in {k for k, _ in blind_events}
     assert max(blind_errors) > max(errors) + 2.0, (blind_errors, errors)
 
 
 async def test_in_real_time_the_fix_and_its_correction_take_a_few_seconds_and_centre_the_cell(tmp_path):
     """At --speed 1, as real Tellos fly: one cell, the nearest to the pad."""
-    visits, errors, _ = await _fly(tmp_path, True, "127.0.97.3", speed=1.0, route=(4,), hover_s=2.0)
+    visits, errors, _ = await _fly(tmp_path, True, worlds.host(3), speed=1.0, route=(4,), hover_s=2.0)
     (visit,) = visits
     assert visit.fix is not None and visit.fix["fix"]["registered"] and visit.fix["frame_fix"]["registered"]
     assert errors[0] < 5.0, errors

@@ -146,7 +146,7 @@ BAD_MISSIONS = [
     ("unknown field", lambda t: t.replace("rotors = 4", "rotors = 4\nrotor = 4"), "drone.rotor: is not a known field"),
     (
         "duplicate drone",
-        lambda t: t.replace("{ id = 2,", "{ id = 1,"),
+        lambda t: t.replace("{ id = 2 }", "{ id = 1 }"),
         "fleet.drones: Value error, drone id 1 appears twice",
     ),
     ("bad toml", lambda t: t.replace("[map]", "[map"), "not valid TOML"),

@@ -7,6 +7,7 @@ import itertools
 import math
 
 import pytest
+import worlds
 from meshkit import emulated_drone, write_mission
 
 from swarmsense.mission.flight.executor import Flight
@@ -78,12 +79,11 @@ def test_a_plan_from_a_pad_counts_the_legs_to_and_from_it(tmp_path):
 @pytest.mark.slow
 async def test_a_trip_takes_off_from_its_pad_and_lands_back_on_it(tmp_path):
     document = _mission(tmp_path, drones=1, max_airborne=2)
-    document["fleet"]["drones"][0]["host"] = "127.0.89.1"
     mission = parse_mission(document)
     pad = own_pad(mission, 1)
     power = power_model(mission.drone)
     plan = make_plan([4, 5], mission, power, 13.0, pad=pad)
-    async with emulated_drone(mission, "127.0.89.1", 50.0) as (drone, emulator):
+    async with emulated_drone(mission, worlds.host(1), 50.0) as (drone, emulator):
         assert (emulator.pose.x, emulator.pose.y) == pytest.approx(pad)
         trip = await Flight(1, drone, mission, plan, 50.0).fly()
         assert trip.status == "landed", trip.error

@@ -7,6 +7,7 @@ import asyncio
 import math
 
 import pytest
+import worlds
 from meshkit import emulated_drone, write_mission
 
 from swarmsense.drivers.base import DroneError
@@ -21,9 +22,9 @@ pytestmark = pytest.mark.slow
 PADS = ((1, 9), (2, 14))  # pads at the centres of cells 9 and 14; cell 6 has none
 
 
-def _mission(tmp_path, host_prefix: str):
-    path = write_mission(tmp_path, drones=1, driver="emulator", host_prefix=host_prefix)
-    text = path.read_text().replace(f'host = "{host_prefix}1" }}', f'host = "{host_prefix}1", network = "station" }}')
+def _mission(tmp_path):
+    path = write_mission(tmp_path, drones=1, driver="emulator")
+    text = path.read_text().replace("{ id = 1 }", '{ id = 1, network = "station" }')
     grid = Grid.of(load_mission(path).map)
     for pad, cell in PADS:
         x, y = grid.centre_cm(cell)
@@ -33,9 +34,9 @@ def _mission(tmp_path, host_prefix: str):
 
 
 async def test_the_emulated_edu_reports_the_pad_in_sight_and_flies_by_it(tmp_path):
-    mission = _mission(tmp_path, "127.0.98.")
+    mission = _mission(tmp_path)
     grid = Grid.of(mission.map)
-    async with emulated_drone(mission, "127.0.98.1", 20.0, profile=TELLO, seed=2) as (drone, emulator):
+    async with emulated_drone(mission, worlds.host(1), 20.0, profile=TELLO, seed=2) as (drone, emulator):
         await drone.mission_pads(True)
         await drone.takeoff()
         height = await drone.height_cm()
@@ -56,11 +57,11 @@ async def test_the_emulated_edu_reports_the_pad_in_sight_and_flies_by_it(tmp_pat
 
 
 async def test_a_station_mode_flight_fixes_itself_on_the_pads_and_flies_on_by_dead_reckoning_elsewhere(tmp_path):
-    mission = _mission(tmp_path, "127.0.99.")
+    mission = _mission(tmp_path)
     grid = Grid.of(mission.map)
     plan = make_plan([9, 14, 6], mission, power_model(mission.drone), 4.0)
     events: list[tuple[str, dict]] = []
-    async with emulated_drone(mission, "127.0.99.1", 50.0, profile=TELLO, seed=4) as (drone, emulator):
+    async with emulated_drone(mission, worlds.host(2), 50.0, profile=TELLO, seed=4) as (drone, emulator):
         flight = Flight(1, drone, mission, plan, 50.0, FlightIO(lambda k, f: events.append((k, f)), True))
         trip = await flight.fly()
         assert trip.status == "landed", trip.error

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 from conftest import EXAMPLES
+from worlds import emulated
 
 from swarmsense.mission.model.grid import pad_cm
 from swarmsense.mission.model.mission_file import load_mission
@@ -50,8 +51,8 @@ iterations = 3
 [fleet]
 driver = "emulator"
 drones = [
-  {{ id = 1, host = "127.0.0.1", pad_cm = [-20.0, 20.0] }},
-  {{ id = 2, host = "127.0.0.2", pad_cm = [140.0, 20.0] }},
+  {{ id = 1, pad_cm = [-20.0, 20.0] }},
+  {{ id = 2, pad_cm = [140.0, 20.0] }},
 ]
 
 [execution]
@@ -108,10 +109,10 @@ def test_two_drones_meeting_head_on_one_waits_and_they_never_conflict(tmp_path):
     # Each flew exactly the pieces it claimed: one ``go`` a piece, every span but the takeoff; its
     # three legs are more than three pieces (60 cm between the cells are two, 110 cm three).
     log = json.loads((out / "emulator.json").read_text())
-    for drone, host in ((1, "127.0.0.1"), (2, "127.0.0.2")):
+    for drone in (1, 2):
         records = read_records(out / "agents" / f"agent-{drone}" / "records.jsonl")
         (claim,) = [r for r in records if r["event"] == "airspace"]
-        gos = [c["command"] for c in log[host]["commands"] if c["command"].startswith("go ")]
+        gos = [c["command"] for c in emulated(log, drone)["commands"] if c["command"].startswith("go ")]
         fixes = [r for r in records if r["event"] == "flight-event" and r["kind"] == "localised"]
         corrections = sum(1 for r in fixes if r["correction_cm"])  # (a go each, within the cell)
         assert claim["spans"] > 4 and len(gos) == claim["spans"] - 1 + corrections, gos

@@ -10,6 +10,7 @@ import math
 
 import numpy as np
 import pytest
+import worlds
 from meshkit import emulated_drone, write_mission
 from PIL import Image
 
@@ -21,7 +22,7 @@ from swarmsense.mission.model.plans import make_plan
 from swarmsense.mission.model.power import power_model
 from swarmsense.mission.model.sensing_image import cell_crop, sensing_image
 
-HOST = "127.0.81.1"
+HOST = worlds.host(1)
 
 
 def _autolands(emulator) -> list[float]:
@@ -64,8 +65,7 @@ async def _fly(
 ):
     """Fly ``cells`` (``hover_s`` each) on one emulated drone; with ``hold_s``, hold that long (drone s)
     at the first cell; with ``capture``, the downward camera's frame of each cell goes to ``tmp_path``."""
-    prefix = host.rsplit(".", 1)[0] + "."
-    written = write_mission(tmp_path, drones=1, driver="emulator", host_prefix=prefix, execution=execution)
+    written = write_mission(tmp_path, drones=1, driver="emulator", execution=execution)
     mission = load_mission(written)
     power = power_model(mission.drone)
     plan = make_plan(cells, mission, power, hover_s)
@@ -142,7 +142,7 @@ def assert_frames_show_their_cells(trip, mission) -> None:
 
 
 async def _trip(tmp_path, speed: float):
-    host = "127.0.82.1" if speed == 1.0 else "127.0.83.1"  # two drones: a socket is not free at once after close
+    host = worlds.host(2 if speed == 1.0 else 3)  # (two drones of the block)
     # Without the localisation: its registrations' CPU (~30 ms a cell) is 1.5 drone s of hover at x50
     # and 0.03 s at x1, a difference no clock that follows the host yet removes (issue "A time
     # factor the machine can keep"); its own real-time case is in test_localise_flight.py.

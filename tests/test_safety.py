@@ -8,6 +8,7 @@ import sys
 import time
 
 import pytest
+import worlds
 from meshkit import emulated_drone, write_mission
 from test_flight import Mission
 
@@ -18,7 +19,7 @@ from swarmsense.mission.flight.safety import Geofence
 from swarmsense.mission.model.mission_file import load_mission
 from swarmsense.mission.model.plans import generate_plans
 
-HOST = "127.0.79.1"
+HOST = worlds.host(1)
 
 
 def test_the_geofence_refuses_a_move_that_would_leave_the_map_plus_margin():
@@ -38,7 +39,7 @@ def test_the_geofence_refuses_a_move_that_would_leave_the_map_plus_margin():
 
 
 async def _fly_one_drone(tmp_path, battery_start=100, faults: Faults | None = None, speed=50.0):
-    mission = load_mission(write_mission(tmp_path, drones=1, driver="emulator", host_prefix="127.0.79."))
+    mission = load_mission(write_mission(tmp_path, drones=1, driver="emulator"))
     events = []
     async with emulated_drone(mission, HOST, speed, battery_start, faults) as (drone, emulator):
         plan = generate_plans(mission, 1)[0]

@@ -5,12 +5,13 @@ from __future__ import annotations
 import math
 
 import pytest
+import tomllib
 from conftest import EXAMPLES
 
 from swarmsense.mission.cli import main
-from swarmsense.mission.model.mission_file import PAD_SPACING, load_mission
+from swarmsense.mission.model.mission_file import PAD_SPACING, load_mission, parse_mission
 from swarmsense.mission.model.plans import generate_plans
-from swarmsense.mission.model.scaled import grid_for, host_of, scaled_mission
+from swarmsense.mission.model.scaled import grid_for, scaled_mission
 from swarmsense.mission.swarm.launcher import PROCESSES_PER_CORE, auto_agents_per_process, process_groups
 
 
@@ -32,7 +33,7 @@ def test_a_scaled_mission_has_its_fleet_its_map_and_a_supply_that_brackets_the_d
     assert (mission.map.rows, mission.map.cols) == (10, 10) == grid_for(100)
     assert (mission.map.width_cm / 10, mission.map.height_cm / 10) == (42, 29.5)  # the paper's cells
     assert mission.fleet.ids == list(range(1, 101))
-    assert len({d.host for d in mission.fleet.drones}) == 100
+    assert all(d.host is None for d in mission.fleet.drones)  # emulated: each gets one when its fleet starts
     demand = sum(mission.requirements())
     per_visit = mission.plans.hover_seconds
     assert 100 * mission.plans.min_cells * per_visit <= demand <= 100 * mission.plans.max_cells * per_visit
@@ -63,10 +64,16 @@ def test_too_many_pads_for_the_fence_is_one_line_naming_the_fix(tmp_path):
         load_mission(path)
 
 
-def test_hosts_stay_on_loopback_and_distinct_past_250_drones():
-    hosts = [host_of(k) for k in range(600)]
-    assert len(set(hosts)) == 600 and all(h.startswith("127.0.") for h in hosts)
-    assert hosts[0] == "127.0.0.1" and hosts[250] == "127.0.1.1"
+def test_a_scaled_fleet_leaves_its_hosts_out_and_600_drones_get_distinct_addresses():
+    from swarmsense.mission.swarm.emulated_fleet import place_fleet
+
+    mission = parse_mission(tomllib.loads(scaled_mission(600)))
+    assert all(entry.host is None for entry in mission.fleet.drones)
+    placed, held = place_fleet(mission)
+    assert held is not None and len(held.blocks) == 3  # 254 addresses a block
+    hosts = [entry.host for entry in placed.fleet.drones]
+    held.release()
+    assert len(set(hosts)) == 600 and all(h is not None and h.startswith("127.") for h in hosts)
 
 
 def test_init_writes_a_scaled_mission_and_refuses_bad_sizes(tmp_path, capsys):

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 from meshkit import write_mission
+from worlds import LOOPBACK
 
 from swarmsense.transport.bridge import Mesh, MeshError
 from swarmsense.transport.config import MeshConfig
@@ -29,7 +30,7 @@ KEYS = KeySpace("secure")
 async def secured(tmp_path: Path):
     """The profile for agents 1-3, and a router from it; yields (profile, router endpoint)."""
     profile = write_profile(
-        tmp_path / "profile", KEYS, [1, 2, 3], Reach(["127.0.0.1"], ["tls/127.0.0.1:7447"], ["tls/127.0.0.1:0"])
+        tmp_path / "profile", KEYS, [1, 2, 3], Reach([LOOPBACK], [f"tls/{LOOPBACK}:7447"], [f"tls/{LOOPBACK}:0"])
     )
     router = await Mesh.open(MeshConfig(mode="router", config_file=profile.config("router"), admin_space=True))
     endpoint = (await router.locators())[0]
@@ -194,7 +195,7 @@ def test_a_config_file_s_mode_holds_unless_mode_is_given(tmp_path):
     from swarmsense.mission.cli import build_parser
     from swarmsense.mission.cli.common import mesh_config_from
 
-    profile = write_profile(tmp_path / "p", KEYS, [1], Reach(["127.0.0.1"], ["tls/127.0.0.1:7447"], []))
+    profile = write_profile(tmp_path / "p", KEYS, [1], Reach([LOOPBACK], [f"tls/{LOOPBACK}:7447"], []))
     parser = build_parser()
     agent = ["agent", "m.toml", "--drone", "1", "--config", str(profile.config("agent-1"))]
     assert mesh_config_from(parser.parse_args(agent)).mode == "client"  # the file says client

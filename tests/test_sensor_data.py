@@ -11,6 +11,7 @@ import subprocess
 import sys
 
 import pytest
+import worlds
 from meshkit import best_cells, emulated_drone, write_mission
 
 from swarmsense.drivers.emulator import Faults
@@ -25,7 +26,7 @@ pytestmark = pytest.mark.slow  # flights
 
 
 async def test_a_lost_stream_leaves_the_later_cells_without_a_picture_and_the_trip_goes_on(tmp_path):
-    mission = load_mission(write_mission(tmp_path, drones=1, driver="emulator", host_prefix="127.0.87."))
+    mission = load_mission(write_mission(tmp_path, drones=1, driver="emulator"))
     power = power_model(mission.drone)
     plan = make_plan([4, 8, 12], mission, power, 13.0)  # the first column, 3 s apart: 0 -> 12 -> 8 -> 4
     saved: list[int] = []
@@ -41,7 +42,7 @@ async def test_a_lost_stream_leaves_the_later_cells_without_a_picture_and_the_tr
 
     # The stream dies 21 s into the flight: after cell 12's picture (~16 s, after its localisation),
     # before cell 8 (~31 s).
-    async with emulated_drone(mission, "127.0.87.1", 50.0, faults=Faults(video_loss_after_s=21.0)) as (drone, _):
+    async with emulated_drone(mission, worlds.host(1), 50.0, faults=Faults(video_loss_after_s=21.0)) as (drone, _):
         flight = Flight(1, drone, mission, plan, 50.0, FlightIO(None, True, save))
         trip = await flight.fly()
     assert trip.status == "landed", trip.error
@@ -68,7 +69,7 @@ async def test_a_lost_stream_leaves_the_later_cells_without_a_picture_and_the_tr
 
 
 def test_launch_with_video_loss_says_which_cells_lack_a_picture(tmp_path):
-    mission_path = write_mission(tmp_path, drones=3, driver="emulator", host_prefix="127.0.88.", mission_id="pics")
+    mission_path = write_mission(tmp_path, drones=3, driver="emulator", mission_id="pics")
     out = tmp_path / "run"
     done = subprocess.run(
         [sys.executable, "-m", "swarmsense", "launch", str(mission_path), "--speed", "50", "--out", str(out),
@@ -104,13 +105,14 @@ def test_launch_with_video_loss_says_which_cells_lack_a_picture(tmp_path):
 
 
 async def test_a_camera_that_cannot_start_costs_the_pictures_not_the_trip(tmp_path):
-    mission = load_mission(write_mission(tmp_path, drones=1, driver="emulator", host_prefix="127.0.90."))
+    mission = load_mission(write_mission(tmp_path, drones=1, driver="emulator"))
     power = power_model(mission.drone)
     plan = make_plan([4, 8], mission, power, 13.0)
     events: list[tuple[str, dict]] = []
-    async with emulated_drone(mission, "127.0.90.1", 50.0) as (drone, _):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
-            taken.bind(("", drone.video_port))  # another program holds the video port
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
+        taken.bind(("", 0))  # another program holds the port the mission names for the video
+        port = taken.getsockname()[1]
+        async with emulated_drone(mission, worlds.host(2), 50.0, video_port=port) as (drone, _):
             io = FlightIO(lambda kind, fields: events.append((kind, fields)), True)
             flight = Flight(1, drone, mission, plan, 50.0, io)
             trip = await flight.fly()

@@ -135,13 +135,16 @@ def test_the_live_map_of_a_mission_over_slots_is_the_slot_being_flown():
     assert mission.map_summary(2)["required"] == needs[2] and mission.map_summary()["slots"] == 3
 
 
-def test_two_emulated_drones_on_one_address_are_refused_naming_the_field(tmp_path: Path):
-    text = CHARGING.read_text().replace('host = "127.0.0.2"', 'host = "127.0.0.1"')
+def test_two_emulated_drones_on_one_address_are_refused_naming_the_field(tmp_path: Path, world):
+    one = world.host(1)
+    text = CHARGING.read_text().replace(
+        "drones = [{ id = 1 }, { id = 2 }]", f'drones = [{{ id = 1, host = "{one}" }}, {{ id = 2, host = "{one}" }}]'
+    )
     path = tmp_path / "m.toml"
     path.write_text(text)
     with pytest.raises(MissionError) as caught:
         load_mission(path)
-    assert "fleet.drones: drones 1 and 2 share host 127.0.0.1" in str(caught.value)
+    assert f"fleet.drones: drones 1 and 2 share host {one}" in str(caught.value)
     path.write_text(text.replace("[fleet]\n", '[fleet]\ndriver = "tello"\n'))
     assert load_mission(path).fleet.driver == "tello"  # (real Tellos on their own access points may share one)
 

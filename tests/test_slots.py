@@ -125,8 +125,8 @@ def test_station_places_never_give_a_station_more_drones_than_it_holds_at_any_bo
         .replace("slots = 3 ", "slots = 5 ")
         .replace("requirements = [\n", "requirements = [\n" + 2 * row)
     )
-    five = ", ".join(f'{{ id = {d}, host = "127.0.0.{d}" }}' for d in (1, 2, 3, 7, 9))
-    two = 'drones = [{ id = 1, host = "127.0.0.1" }, { id = 2, host = "127.0.0.2" }]'
+    five = ", ".join(f"{{ id = {d} }}" for d in (1, 2, 3, 7, 9))
+    two = "drones = [{ id = 1 }, { id = 2 }]"
     assert two in text
     text = text.replace(two, f"drones = [{five}]")
     text = text.replace("capacity = 1\nswap_s = 60.0", "capacity = 2\nswap_s = 60.0", 1)

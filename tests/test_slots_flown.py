@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 from conftest import EXAMPLES
+from worlds import emulated
 
 from swarmsense.mission.model.mission_file import load_mission
 from swarmsense.mission.results.records import read_records
@@ -107,7 +108,7 @@ min_cells = 1
 max_cells = 1
 
 [fleet]
-drones = [{ id = 1, host = "127.0.0.1" }]
+drones = [{ id = 1 }]
 
 [[stations]]
 pad_cm = [-20.0, 40.0]
@@ -129,7 +130,7 @@ def test_a_mission_over_slots_flown_in_real_time_lands_swaps_and_takes_off_from_
     assert [s["inefficiency"] for s in document["slots"]] == [0.0, 0.0]
     (centred,) = _events(out, 1, "station-pad")
     assert centred["centred"] and centred["slot"] == 0
-    pose = json.loads((out / "emulator.json").read_text())["127.0.0.1"]["pose_cm"]
+    pose = emulated(json.loads((out / "emulator.json").read_text()), 1)["pose_cm"]
     assert pose[2] == 0.0  # down, at the end
 
 

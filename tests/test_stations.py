@@ -7,6 +7,7 @@ import asyncio
 
 import pytest
 from conftest import EXAMPLES
+from worlds import LOOPBACK
 
 from swarmsense.drivers.emulator import EmulatedFleet
 from swarmsense.drivers.stations import STATION_RADIUS_CM, ChargeSpot, ChargingFloor
@@ -14,7 +15,7 @@ from swarmsense.drivers.tello import TelloDrone, TelloLink, TelloTiming
 from swarmsense.drivers.tello_body import EmulatorConfig, PowerFigures, TelloBody
 from swarmsense.drivers.tello_sdk import motion_of
 from swarmsense.mission.model.mission_file import load_mission
-from swarmsense.mission.swarm.emulated_fleet import charge_spots, emulator_configs
+from swarmsense.mission.swarm.emulated_fleet import charge_spots, emulator_configs, place_fleet
 
 POWER = PowerFigures(hover_w=30.0, maneuver_w=40.0, battery_j=15000.0, deviation=0.0)
 CHARGER = ChargeSpot(0.0, 0.0, capacity=1, charge_w=15.0)
@@ -22,7 +23,7 @@ SWAPPER = ChargeSpot(100.0, 0.0, capacity=1, swap_s=60.0)
 
 
 def _body(pad: tuple[float, float], battery: int, floor: ChargingFloor, name: str) -> TelloBody:
-    body = TelloBody(EmulatorConfig(f"127.0.0.{name}", POWER, pad_cm=pad, battery_start=battery, drone_id=int(name)))
+    body = TelloBody(EmulatorConfig(f"192.0.2.{name}", POWER, pad_cm=pad, battery_start=battery, drone_id=int(name)))
     body.floor = floor
     return body
 
@@ -89,7 +90,8 @@ def test_the_missions_stations_reach_the_emulated_drones_with_the_default_chargi
     spots = charge_spots(mission)
     assert spots[0].swap_s is None and spots[0].charge_w == pytest.approx(15048.0 / 5400.0)  # a 90 min charge
     assert spots[1] == ChargeSpot(188.0, 40.0, 1, None, 60.0)
-    assert all(config.stations == spots for config in emulator_configs(mission, 20.0))
+    placed, _claim = place_fleet(mission)
+    assert all(config.stations == spots for config in emulator_configs(placed, 20.0))
 
 
 @pytest.mark.slow
@@ -97,13 +99,13 @@ def test_the_missions_stations_reach_the_emulated_drones_with_the_default_chargi
 async def test_the_driver_lands_on_a_swap_station_and_reads_the_full_battery_over_udp(tmp_path, speed, swap_s, hover_s):
     path = tmp_path / "m.toml"
     path.write_text((EXAMPLES / "charging.toml").read_text().replace("swap_s = 60.0", f"swap_s = {swap_s}"))
-    mission = load_mission(path)
+    mission, _held = place_fleet(load_mission(path), [1])
     config = emulator_configs(mission, speed, drones=[1])[0]
     station = mission.stations[1].pad_cm  # (across the map from drone 1's pad)
     async with EmulatedFleet([config]) as fleet:
         emulator = fleet.drones[config.host]
-        link = TelloLink(0, 0, bind_host="127.0.0.1")
-        drone = TelloDrone("test", config.host, link, timing=TelloTiming(speed))
+        link = TelloLink(0, 0, bind_host=LOOPBACK)
+        drone = TelloDrone("test", emulator.address, link, timing=TelloTiming(speed))
         try:
             await drone.connect()
             await drone.takeoff()

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import pytest
 from conftest import EXAMPLES, sigterm_once
+from worlds import LOOPBACK
 
 from swarmsense.mission.results.records import read_records
 from swarmsense.mission.swarm.agent_process import STOPPED
@@ -260,11 +261,11 @@ def test_an_agent_stopped_while_it_waits_for_its_peers_ends_its_records_with_the
 def test_an_agent_stopped_while_its_mesh_opens_ends_its_records_with_the_stop(tmp_path):
     # A listener that takes the connection and never speaks Zenoh: the session's open waits.
     with socket.socket() as silent:
-        silent.bind(("127.0.0.1", 0))
+        silent.bind((LOOPBACK, 0))
         silent.listen()
         port = silent.getsockname()[1]
         code, records = _agent_stopped_after(
-            tmp_path, "planned", "--mode", "client", "--connect", f"tcp/127.0.0.1:{port}"
+            tmp_path, "planned", "--mode", "client", "--connect", f"tcp/{LOOPBACK}:{port}"
         )
     assert code == 143
     assert [r["event"] for r in records][-2:] == ["failed", "outcome"] and records[-1]["code"] == 143, records[-2:]
@@ -273,12 +274,12 @@ def test_an_agent_stopped_while_its_mesh_opens_ends_its_records_with_the_stop(tm
 @pytest.mark.slow
 def test_an_agent_whose_mesh_cannot_open_ends_its_records_with_the_outcome(tmp_path):
     with socket.socket() as closed:  # a port nobody listens on
-        closed.bind(("127.0.0.1", 0))
+        closed.bind((LOOPBACK, 0))
         port = closed.getsockname()[1]
     mission = tmp_path / "alone.toml"
     mission.write_text((EXAMPLES / "paper.toml").read_text())
     done = subprocess.run([sys.executable, "-m", "swarmsense", "agent", str(mission), "--drone", "1", "--plan-only",
-                           "--mode", "client", "--connect", f"tcp/127.0.0.1:{port}", "--out", str(tmp_path / "out")],
+                           "--mode", "client", "--connect", f"tcp/{LOOPBACK}:{port}", "--out", str(tmp_path / "out")],
                           capture_output=True, text=True, timeout=60)  # fmt: skip
     assert done.returncode == 3, done.stderr
     records = read_records(tmp_path / "out" / "agent-1" / "records.jsonl")

@@ -15,7 +15,7 @@ POWER = PowerFigures(hover_w=30.0, maneuver_w=40.0, battery_j=15000.0, deviation
 
 
 def _body(**config) -> TelloBody:
-    return TelloBody(EmulatorConfig("127.0.0.1", POWER, pad_cm=(100.0, 50.0), **config))
+    return TelloBody(EmulatorConfig("192.0.2.1", POWER, pad_cm=(100.0, 50.0), **config))
 
 
 def _fly(body: TelloBody, motion: Motion | str, now: float, token: object = "reply") -> float:

@@ -111,7 +111,7 @@ max_cells = 2
 hover_seconds = 4
 [fleet]
 driver = "emulator"
-drones = [{ id = 1, host = "127.0.0.1" }]
+drones = [{ id = 1 }]
 """
 
 

@@ -10,7 +10,8 @@ import msgpack
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from meshkit import LOOPBACK, open_hub, open_peer
+from meshkit import open_hub, open_peer
+from worlds import LOOPBACK, LOOPBACK_ANY
 
 from swarmsense.transport.bridge import Mesh
 from swarmsense.transport.config import DEFAULT_LEASE_MS, RECONNECT_RETRY, MeshConfig, MeshConfigError
@@ -108,9 +109,9 @@ def test_a_bad_zenoh_setting_names_the_key():
 
 def test_a_zenoh_config_file_is_read_and_explicit_endpoints_win(tmp_path):
     path = tmp_path / "zenoh.json5"
-    path.write_text('{ mode: "peer", connect: { endpoints: ["tcp/127.0.0.1:9"] } }', encoding="utf-8")
-    config = MeshConfig(config_file=path, listen=(LOOPBACK,)).to_zenoh()
-    assert '"tcp/127.0.0.1:9"' in config.get_json("connect/endpoints")
+    path.write_text(f'{{ mode: "peer", connect: {{ endpoints: ["tcp/{LOOPBACK}:9"] }} }}', encoding="utf-8")
+    config = MeshConfig(config_file=path, listen=(LOOPBACK_ANY,)).to_zenoh()
+    assert f'"tcp/{LOOPBACK}:9"' in config.get_json("connect/endpoints")
     assert config.get_json("transport/link/tx/lease") == str(DEFAULT_LEASE_MS)
     assert config.get_json("scouting/multicast/enabled") == "false"
     assert config.get_json("transport/shared_memory/enabled") == "false"

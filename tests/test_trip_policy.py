@@ -273,7 +273,7 @@ async def test_a_battery_at_the_reserve_while_holding_flies_home_without_waiting
 
 async def test_a_drone_in_station_mode_is_not_asked_for_video_and_every_visit_says_why(tmp_path):
     path = write_mission(tmp_path, drones=1, driver="emulator")
-    path.write_text(path.read_text().replace('host = "127.0.0.1"', 'host = "127.0.0.1", network = "station"'))
+    path.write_text(path.read_text().replace("{ id = 1 }", '{ id = 1, network = "station" }'))
     mission = load_mission(path)
     assert mission.fleet.entry(1).network == "station"
     drone, events = _fake(mission), []

@@ -22,7 +22,7 @@ def _run(tmp_path, track: list[list[float]]):
     ]
     (agent / "records.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
     commands = [{"virtual_s": 100.0, "command": "takeoff", "reply": "ok"}]
-    log = {"127.0.0.1": {"drone": 1, "commands": commands, "track": track}, "airspace": {}}
+    log = {"192.0.2.1": {"drone": 1, "commands": commands, "track": track}, "airspace": {}}
     (tmp_path / "emulator.json").write_text(json.dumps(log))
     return mission
 
@@ -41,5 +41,5 @@ def test_each_sensed_cell_is_compared_with_where_the_track_says_the_drone_was(tm
 
 def test_a_run_whose_emulator_log_was_cut_short_has_no_truth_and_loses_nothing_else(tmp_path):
     mission = load_mission(write_mission(tmp_path, drones=1, driver="emulator"))
-    (tmp_path / "emulator.json").write_text('{"127.0.0.1": {"drone": 1, "track": [[0.0, 1')
+    (tmp_path / "emulator.json").write_text('{"192.0.2.1": {"drone": 1, "track": [[0.0, 1')
     assert position_errors(mission, tmp_path) == [] and error_summary([]) == {"cells": 0}

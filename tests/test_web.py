@@ -18,6 +18,7 @@ import time
 import aiohttp
 import pytest
 from mcap.reader import make_reader
+from worlds import LOOPBACK
 
 from swarmsense.mission.live.dashboard import Dashboard
 from swarmsense.mission.live.mcap_recording import McapRecorder, read_recording
@@ -45,7 +46,7 @@ def _frame(drone: int, cell: int) -> tuple[str, bytes]:
 
 
 async def _served(dashboard: Dashboard) -> WebView:
-    site = WebView(dashboard, "127.0.0.1", 0)
+    site = WebView(dashboard, LOOPBACK, 0)
     await site.start()
     return site
 
@@ -84,7 +85,7 @@ async def test_events_stream_the_view_and_pictures_and_a_client_that_never_reads
     dashboard.feed(*_telemetry(1, 90, 21.0))
     site = await _served(dashboard)
     # A browser that opens the stream and never reads: its socket buffers fill, then its queue.
-    host, port = "127.0.0.1", site.port
+    host, port = LOOPBACK, site.port
     stuck = socket.create_connection((host, port))
     stuck.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
     stuck.sendall(f"GET /events HTTP/1.1\r\nHost: {host}\r\n\r\n".encode())
@@ -146,17 +147,17 @@ async def test_a_hundred_clients_all_get_the_view_and_the_feed_never_waits_for_t
 
 async def test_a_web_port_in_use_is_a_one_line_error():
     holder = socket.socket()
-    holder.bind(("127.0.0.1", 0))
+    holder.bind((LOOPBACK, 0))
     holder.listen()
     port = holder.getsockname()[1]
     try:
-        site = WebView(Dashboard("paper"), "127.0.0.1", port)
+        site = WebView(Dashboard("paper"), LOOPBACK, port)
         with pytest.raises(WebError) as caught:
             await site.start()
     finally:
         holder.close()
-    assert "\n" not in str(caught.value) and f"127.0.0.1:{port}" in str(caught.value)
-    assert parse_address("8080") == ("127.0.0.1", 8080) and parse_address("0.0.0.0:81") == ("0.0.0.0", 81)
+    assert "\n" not in str(caught.value) and f"{LOOPBACK}:{port}" in str(caught.value)
+    assert parse_address("8080") == (LOOPBACK, 8080) and parse_address("0.0.0.0:81") == ("0.0.0.0", 81)
     with pytest.raises(WebError):
         parse_address("localhost:eighty")
 
@@ -244,7 +245,7 @@ async def test_beyond_loopback_the_view_serves_only_with_its_token():
     await site.start()
     try:
         assert site.token and site.url.endswith(f"/?token={site.token}")
-        base = f"http://127.0.0.1:{site.port}"
+        base = f"http://{LOOPBACK}:{site.port}"
         async with aiohttp.ClientSession() as http:
             for path in ("/", "/state.json", "/events", "/frame/1.jpg"):
                 for query in ("", "?token=wrong", f"?token={site.token[:-1]}"):
@@ -259,7 +260,7 @@ async def test_beyond_loopback_the_view_serves_only_with_its_token():
         assert site.refused == 12
     finally:
         await site.stop()
-    assert WebView(dashboard, "127.0.0.1", 0).token is None  # on loopback: as before, no token
+    assert WebView(dashboard, LOOPBACK, 0).token is None  # on loopback: as before, no token
 
 
 async def test_with_a_deploy_profiles_certificate_the_view_serves_https_only(tmp_path):
@@ -269,7 +270,7 @@ async def test_with_a_deploy_profiles_certificate_the_view_serves_https_only(tmp
     from swarmsense.transport.keys import KeySpace
     from swarmsense.transport.security import Reach, write_profile
 
-    profile = write_profile(tmp_path / "profile", KeySpace("paper"), [1], Reach(["127.0.0.1"], [], []))
+    profile = write_profile(tmp_path / "profile", KeySpace("paper"), [1], Reach([LOOPBACK], [], []))
     address = web_address("0.0.0.0:0", str(profile.folder / "router.pem"))  # its key: router-key.pem
     dashboard = Dashboard("paper")
     dashboard.feed(*_telemetry(1, 90, 21.0))
@@ -279,13 +280,13 @@ async def test_with_a_deploy_profiles_certificate_the_view_serves_https_only(tmp
         assert site.url.startswith("https://") and site.token
         trusting = ssl.create_default_context(cafile=str(profile.ca))
         async with aiohttp.ClientSession() as http:
-            base = f"https://127.0.0.1:{site.port}"
+            base = f"https://{LOOPBACK}:{site.port}"
             async with http.get(f"{base}/state.json?token={site.token}", ssl=trusting) as response:
                 assert response.status == 200 and (await response.json())["drones"][0]["id"] == 1
             async with http.get(f"{base}/", ssl=trusting) as response:
                 assert response.status == 401  # HTTPS does not replace the token
             with pytest.raises(aiohttp.ClientError):  # plain HTTP: the server speaks TLS only
-                async with http.get(f"http://127.0.0.1:{site.port}/?token={site.token}") as response:
+                async with http.get(f"http://{LOOPBACK}:{site.port}/?token={site.token}") as response:
                     await response.read()
             with pytest.raises(aiohttp.ClientConnectorCertificateError):  # a client without the CA
                 async with http.get(f"{base}/?token={site.token}") as response:

@@ -142,6 +142,21 @@ def time_factor(args: argparse.Namespace, mission) -> float:
     return speed
 
 
+def placed_mission(mission, addresses: str | None, drones: list[int] | None, flying: bool):
+    """The mission with its drones' addresses from ``--addresses FILE`` (``swarmsense emulate
+    --addresses``); a flight refused up front when a drone it drives has no host still."""
+    from swarmsense.mission.model.addresses import read_addresses, unplaced, with_addresses
+
+    if addresses:
+        mission = with_addresses(mission, read_addresses(Path(addresses)))
+    if flying and mission.fleet.driver != "none" and (missing := unplaced(mission, drones)):
+        raise UsageError(
+            f"drone {missing[0]} has no host: an emulated drone gets its address when its fleet starts; give "
+            "--addresses FILE, as written by `swarmsense emulate MISSION --addresses FILE`"
+        )
+    return mission
+
+
 def mesh_method(args: argparse.Namespace, mission) -> str:
     """The choice method an agent process runs (``--method``, else the mission's): one of the EPOS
     family (``agents.choice.mesh_params``) or cohda (a round its messages can carry), and a

@@ -37,7 +37,7 @@ def cmd_experiment(args: argparse.Namespace, console: Console) -> int:
                 failed.append(f"{cell.name}: {error}")
             progress.advance(task)
 
-        run_sweep(sweep, out, done, workers=args.workers or 0)
+        run_sweep(sweep, out, done, workers=args.workers or _flown_workers(sweep, todo, console))
     rows = write_table(sweep, out)
     page = write_sweep_report(out, rows, f"experiment {Path(args.sweep).stem}") if rows else None
     from rich.table import Table
@@ -55,6 +55,23 @@ def cmd_experiment(args: argparse.Namespace, console: Console) -> int:
     return 1 if failed else 0
 
 
+def _flown_workers(sweep, todo, console: Console) -> int:
+    """Launches at once for a flown sweep without ``--workers``: what the last launch's measure of this
+    machine says it holds for the largest fleet of the sweep (``swarm.pace``); 0 for a plan-only one."""
+    if not sweep.fly or not todo:
+        return 0
+    from swarmsense.mission.model.mission_file import load_mission
+    from swarmsense.mission.swarm import pace
+    from swarmsense.mission.swarm.launcher import usable_cores
+
+    largest = max(len(load_mission(cell.path).fleet.ids) for cell in todo)
+    measured = pace.load()
+    held = min(len(todo), pace.launches_held(measured, largest, sweep.speed, usable_cores()))
+    why = "no launch measured this machine yet" if measured is None else "as the last launch's measure says"
+    console.print(f"flying {held} cells at once ({why}; --workers N to choose)", highlight=False)
+    return held
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``experiment`` to the ``swarmsense`` parser."""
     experiment = sub.add_parser(
@@ -62,5 +79,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     experiment.add_argument("sweep", help="the sweep file (TOML, an [experiment] table)")
     experiment.add_argument("--out", required=True, help="the sweep's folder (a run already in it is not run again)")
-    experiment.add_argument("--workers", type=int, help="worker processes of a plan-only sweep (default: the cores)")
+    experiment.add_argument(
+        "--workers",
+        type=int,
+        help="plan-only: worker processes (default: the cores); flown: launches at once (default: what this "
+        "machine's last launch measured it holds)",
+    )
     experiment.set_defaults(handler=cmd_experiment)

@@ -100,10 +100,11 @@ def skipped_checks(names: list[str]) -> set[str]:
 
 
 def cmd_check(args: argparse.Namespace, console: Console) -> int:
+    from swarmsense.mission.cli.common import placed_mission
     from swarmsense.mission.model.mission_file import load_mission
     from swarmsense.mission.swarm.fleet_check import check_fleet
 
-    mission = load_mission(args.mission)
+    mission = placed_mission(load_mission(args.mission), args.addresses, None, True)
     skip = skipped_checks(args.skip_check)
     reports = asyncio.run(check_fleet(mission, skip=skip, timeout_s=args.timeout))
     failures = [f for r in reports for f in r.failures]
@@ -151,6 +152,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     check = group.add_parser("check", help="go/no-go of every drone of a mission, on the ground (no motor starts)")
     check.add_argument("mission", help="mission file (TOML)")
     check.add_argument("--json", action="store_true", help="print JSON instead of lines")
+    check.add_argument("--addresses", metavar="FILE", help="emulated drones: where they are (`emulate --addresses`)")
     check.add_argument("--skip-check", action="append", default=[], metavar="NAME", help="leave out a check")
     check.add_argument("--timeout", type=float, default=1.0, help="seconds to wait for each reply (default 1)")
     check.set_defaults(handler=cmd_check)

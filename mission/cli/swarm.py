@@ -18,6 +18,7 @@ from swarmsense.mission.cli.common import (
     lazy_console,
     mesh_config_from,
     mesh_method,
+    placed_mission,
     rich_console,
     round_config,
     round_flags,
@@ -44,9 +45,9 @@ def cmd_demo(args: argparse.Namespace, console: Console) -> int:
 
     path = Path(args.mission) if args.mission else example_mission("paper.toml")
     mission = load_mission(path)
-    out = Path(args.out)
     speed = time_factor(args, mission)
     first = mesh_method(args, mission) if args.method else "beta 0"
+    out = _claimed(Path(args.out), args.out == DEMO_OUT)
     drones, whose = len(mission.fleet.ids), "The paper's" if args.mission is None else "The"
     console.print(
         f"[bold]{whose} mission[/bold] ({path.name}): {drones} agents plan over Zenoh, then fly {drones} emulated "
@@ -141,7 +142,7 @@ def cmd_agent(args: argparse.Namespace, console: Console) -> int:
     from swarmsense.mission.swarm.children import die_with_parent
 
     die_with_parent()
-    mission = load_mission(args.mission)
+    mission = placed_mission(load_mission(args.mission), args.addresses, args.drone, not args.plan_only)
     mesh_config = mesh_config_from(args)
     out = Path(args.out) if args.out else Path("runs") / f"{mission.mission.id}-agents"
     speed = time_factor(args, mission)
@@ -469,6 +470,10 @@ def cmd_launch(args: argparse.Namespace, console: Console) -> int:
     out = Path(args.out) if args.out else Path("runs") / f"{mission.mission.id}-launch"
     options = _launch_options(args, mission, out)
     skip = skipped_checks(args.skip_check)  # (a misspelt name is an error whatever the fleet)
+    claimed = _claimed(out, not args.out)  # (once the command line is known good)
+    if claimed != out:
+        options.record = claimed / RECORDING if options.record == out / RECORDING else options.record
+        options.out = out = claimed
     if mission.fleet.driver == "tello" and not options.plan_only:
         _check_fleet_first(mission, skip, console)
     from swarmsense.mission.swarm.stopping import Stop
@@ -481,6 +486,25 @@ def cmd_launch(args: argparse.Namespace, console: Console) -> int:
         index = write_report(out)
         console.print(f"wrote {out}/ (report: {index})")
     exit_now(late_stop(stop, code, "launch") if document is not None else code)
+
+
+def _claimed(folder: Path, numbered: bool) -> Path:
+    """The run folder, held for this process alone (``run_folder.claim_folder``): the default one, when
+    another launch writes it now, becomes ``FOLDER-2``, ...; one the user named is refused then."""
+    from swarmsense.mission.swarm.folder_claim import FolderInUse, claim_folder
+
+    try:
+        claim = claim_folder(folder, numbered)
+    except FolderInUse as exc:
+        raise UsageError(str(exc)) from None
+    _HELD.append(claim)  # (held until this process ends)
+    if claim.folder != folder:
+        print(f"{folder} is being written by another launch: this one writes {claim.folder}", file=sys.stderr)
+    return claim.folder
+
+
+_HELD: list = []
+DEMO_OUT = "runs/demo"
 
 
 def late_stop(stop, code: int, command: str) -> int:
@@ -524,10 +548,18 @@ def cmd_emulate(args: argparse.Namespace, console: Console) -> int:
     )
 
     mission = load_mission(args.mission)
+    if args.netns and (unnamed := [d.id for d in mission.fleet.drones if d.host is None]):
+        raise UsageError(
+            f"--netns: drone {unnamed[0]} has no host: the namespace's drones need the addresses it routes"
+        )
+    from swarmsense.drivers.loopback import LoopbackError
+    from swarmsense.mission.swarm.emulated_fleet import addresses_of, place_fleet
+
     try:
+        mission, _claim = place_fleet(mission, args.drone or None)  # (held until this process ends)
         faults = parse_faults(args.drop_reply, args.silent, args.sag, args.silent_trip, args.drain, args.video_loss)
         configs = emulator_configs(mission, time_factor(args, mission), faults, args.drone or None)
-    except FaultSpecError as exc:
+    except (FaultSpecError, LoopbackError) as exc:
         raise UsageError(str(exc)) from None
     if args.netns:
         from swarmsense.mission.swarm.netns import NetnsError, emulate_in_namespace
@@ -538,8 +570,13 @@ def cmd_emulate(args: argparse.Namespace, console: Console) -> int:
             raise UsageError(f"--netns: {exc}") from None
 
     def ready(fleet) -> None:
-        hosts = " ".join(c.host for c in configs)
-        print(f"emulating {len(configs)} Tello drones at speed {configs[0].time_factor:g}: {hosts}", flush=True)
+        addresses = addresses_of(fleet)
+        if args.addresses:
+            from swarmsense.mission.model.addresses import write_addresses
+
+            write_addresses(Path(args.addresses), addresses)
+        where = " ".join(f"{a.id}={a.host}:{a.command_port}" for a in addresses)
+        print(f"emulating {len(configs)} Tello drones at speed {configs[0].time_factor:g}: {where}", flush=True)
 
     clock = None
     if args.clock:
@@ -582,7 +619,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _register_demo(sub: argparse._SubParsersAction) -> None:
     demo = sub.add_parser("demo", help="the paper's mission end to end on 10 emulated drones, coordinated and greedy")
-    demo.add_argument("--out", default="runs/demo", help="output folder (default runs/demo)")
+    demo.add_argument(
+        "--out", default=DEMO_OUT, help="output folder (default runs/demo; runs/demo-2, ... while another runs)"
+    )
     demo.add_argument("--speed", type=float, default=50.0, help="time factor of the emulated flights (50)")
     demo.add_argument("--plan-only", action="store_true", help="plan over the mesh but do not fly")
     demo.add_argument("--method", help="the coordinated case's choice method (EPOS family; default epos at beta 0)")
@@ -604,6 +643,10 @@ def _register_agent(sub: argparse._SubParsersAction) -> None:
         "its parent gets frames/)",
     )
     agent.add_argument("--plan-only", action="store_true", help="stop after planning (do not fly)")
+    agent.add_argument(
+        "--addresses", metavar="FILE", help="where the drones are (`swarmsense emulate --addresses FILE`): their "
+        "hosts and ports over the mission's (needed for emulated drones whose host the mission leaves out)",
+    )  # fmt: skip
     agent.add_argument("--speed", type=float, default=1.0, help="time factor of an emulated fleet (1)")
     agent.add_argument("--beta", type=float, help="override epos.beta (1 = the greedy baseline)")
     agent.add_argument("--method", help="an EPOS-family method over the mission's [choice] method")
@@ -645,7 +688,9 @@ def _register_launch(sub: argparse._SubParsersAction) -> None:
         help="drones per agent process (default: one per drone up to 5 processes per CPU core, then groups of "
         "consecutive ids)",
     )
-    launch.add_argument("--out", help="run folder (default runs/<mission>-launch)")
+    launch.add_argument(
+        "--out", help="run folder (default runs/<mission>-launch, or -2, -3, ... while another launch writes it)"
+    )
     launch.add_argument(
         "--record", metavar="FILE", help="record the mission's messages here (default: the run folder's recording.mcap)"
     )
@@ -662,8 +707,17 @@ def _register_launch(sub: argparse._SubParsersAction) -> None:
 
 
 def _register_emulate(sub: argparse._SubParsersAction) -> None:
-    emulate = sub.add_parser("emulate", help="Tello SDK emulators for the mission's fleet (UDP, 127.0.0.x:8889)")
+    emulate = sub.add_parser(
+        "emulate",
+        help="Tello SDK emulators for the mission's fleet (UDP; hosts left out: loopback addresses of its own)",
+    )
     emulate.add_argument("mission", help="mission file (TOML)")
+    emulate.add_argument(
+        "--addresses",
+        metavar="FILE",
+        help="once every drone listens, write where each is (JSON: id, model, host, command_port, state_port, "
+        "video_port), for `agent --addresses` and for Tello programs",
+    )
     emulate.add_argument("--speed", type=float, default=1.0, help="time factor: motions take 1/X of real time (1)")
     emulate.add_argument("--log", help="write every drone's command log (JSON) here on exit")
     emulate.add_argument(

@@ -28,17 +28,22 @@ def network_of(host: str, known: Network) -> Network:
 
 
 def merged_fleet(mission: Mission, found: list[tuple[str, str]]) -> list[DroneEntry]:
-    """The file's drones and the ``(host, serial)`` found, as the new ``fleet.drones``."""
+    """The file's drones and the ``(host, serial)`` found, as the new ``fleet.drones``. A drone found
+    that the file knows (by serial, else by host) keeps its table; one it does not takes the first
+    table with neither (an emulated drone's, its host left out: its id, pad and ports), else a new id."""
     entries = [e.model_copy() for e in mission.fleet.drones]
     by_serial = {e.serial: e for e in entries if e.serial is not None}
-    by_host = {e.host: e for e in entries if e.serial is None}
+    by_host = {e.host: e for e in entries if e.serial is None and e.host is not None}
+    free = sorted((e for e in entries if e.serial is None and e.host is None), key=lambda e: e.id)
     used = {e.id for e in entries}
     for host, serial in sorted(found, key=lambda pair: pair[1]):
         known = by_serial.get(serial)
         if known is None and host in by_host:
             known = by_host.pop(host)
-            known.serial = serial
+        if known is None and free:
+            known = free.pop(0)
         if known is not None:
+            known.serial = serial
             known.host, known.network = host, network_of(host, known.network)
             continue
         new_id = next(k for k in range(1, 65536) if k not in used)
@@ -50,7 +55,8 @@ def merged_fleet(mission: Mission, found: list[tuple[str, str]]) -> list[DroneEn
 def _table(entry: DroneEntry) -> tomlkit.items.Table:
     table = tomlkit.table()
     table["id"] = entry.id
-    table["host"] = entry.host
+    if entry.host is not None:
+        table["host"] = entry.host
     if entry.serial is not None:
         table["serial"] = entry.serial
     if entry.pad_cm is not None:
@@ -59,7 +65,7 @@ def _table(entry: DroneEntry) -> tomlkit.items.Table:
         table["network"] = entry.network
     if entry.airspace != "shared":
         table["airspace"] = entry.airspace
-    for name in ("command_port", "state_port", "video_port"):
+    for name in ("sdk_port", "command_port", "state_port", "video_port"):
         value = getattr(entry, name)
         if value is not None:
             table[name] = value

@@ -18,7 +18,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from swarmsense.agents.costs import GLOBAL_COSTS, LOCAL_COSTS, SCALINGS
 from swarmsense.agents.params import MAX_CHILDREN
-from swarmsense.drivers.base import AUTOLAND_S, LONGEST_SILENCE_S, SILENCE_MARGIN_S
+from swarmsense.drivers.base import AUTOLAND_S, LONGEST_SILENCE_S, SDK_PORT, SILENCE_MARGIN_S
 from swarmsense.mission.model.power import PowerModel, power_model
 
 if TYPE_CHECKING:  # (made on demand: a mission without traffic never imports them)
@@ -316,7 +316,14 @@ Network = Literal["ap", "station"]
 
 class DroneEntry(_Section):
     id: int = Field(ge=0, le=65535)
-    host: str = "127.0.0.1"
+    host: str | None = Field(default=None, min_length=1, max_length=253)
+    """The drone's address. Left out for an emulated drone: when its fleet starts it gets a free
+    loopback address of a block of its own (``drivers.loopback``: two launches on one machine never
+    share one), announced in the fleet's addresses file (``emulate --addresses``). A real Tello needs
+    one (``fleet scan --write`` fills it in); so does an emulated drone behind ``emulate --netns``."""
+    sdk_port: int | None = Field(default=None, ge=0, le=65535)
+    """The UDP port the drone takes SDK commands on: a Tello's is 8889 (the default with a host). An
+    emulated drone whose host is left out listens on a free one (what 0 asks for anywhere)."""
     pad_cm: tuple[float, float] | None = None
     """Where the drone takes off and lands, in the map frame (x along the columns, y along the rows,
     from cell 0's outer corner); default: the base cell's centre. May lie outside the map, inside
@@ -335,10 +342,19 @@ class DroneEntry(_Section):
     leave a drone waiting for word from a room it cannot meet)."""
     power: DronePower | None = None
     """This drone's calibrated figures; default: the ``[drone]`` model's, with no takeoff/landing energy."""
-    command_port: int | None = Field(default=None, ge=1025, le=65535)
-    """Local UDP port the agent sends commands from (default 9000 + 3 x the drone's rank in the fleet)."""
-    state_port: int | None = Field(default=None, ge=1025, le=65535)
-    video_port: int | None = Field(default=None, ge=1025, le=65535)
+    command_port: int | None = Field(default=None, ge=0, le=65535)
+    """Local UDP port the agent sends commands from: real Tellos 9000 + 3 x the drone's rank in the
+    fleet by default (a Tello EDU keeps answering the first port it heard from: a fixed one); emulated
+    drones any free port (0). Ports are bound before the drone is told them (``port <state> <video>``)."""
+    state_port: int | None = Field(default=None, ge=0, le=65535)
+    video_port: int | None = Field(default=None, ge=0, le=65535)
+
+    @field_validator("command_port", "state_port", "video_port")
+    @classmethod
+    def _not_privileged(cls, port: int | None) -> int | None:
+        if port is not None and 0 < port < 1025:
+            raise ValueError(f"port {port}: give 0 (any free port) or 1025..65535 (a Tello's `port` refuses less)")
+        return port
 
 
 class EmulatorSpec(_Section):
@@ -407,19 +423,23 @@ class FleetSpec(_Section):
 
     @model_validator(mode="after")
     def _own_addresses(self) -> FleetSpec:
-        """Emulated drones on this machine each answer on their own loopback address's port 8889:
-        two on one would be one emulator answering for both. (Elsewhere an address may be shared:
-        real Tellos on their own access points are all 192.168.10.1, each seen from its own
-        computer, and so are the emulated ones of the three-host demo, each in its namespace.)"""
-        if self.driver == "emulator":
-            hosts: dict[str, int] = {}
-            for drone in self.drones:
-                if drone.host in hosts and drone.host.startswith("127."):
-                    raise ValueError(
-                        f"drones: drones {hosts[drone.host]} and {drone.id} share host {drone.host}: each emulated "
-                        "drone needs an address of its own (127.0.0.1, 127.0.0.2, ...)"
-                    )
-                hosts[drone.host] = drone.id
+        """Emulated drones on this machine each answer on a loopback address of their own: two on one
+        would be one emulator answering for both (leave the hosts out and each gets its own). Elsewhere
+        an address may be shared: real Tellos on their own access points are all 192.168.10.1, each
+        seen from its own computer, and so are the emulated ones of the three-host demo, each in its
+        namespace. A real Tello must be named: nothing can find it an address."""
+        hosts: dict[str, int] = {}
+        for drone in self.drones:
+            if drone.host is None:
+                if self.driver == "tello":
+                    raise ValueError(f"drones: drone {drone.id} has no host: a real Tello needs its address")
+                continue
+            if self.driver == "emulator" and drone.host in hosts and drone.host.startswith("127."):
+                raise ValueError(
+                    f"drones: drones {hosts[drone.host]} and {drone.id} share host {drone.host}: each emulated "
+                    "drone needs an address of its own (leave the hosts out: each then gets a free one)"
+                )
+            hosts[drone.host] = drone.id
         return self
 
     @property
@@ -434,10 +454,24 @@ class FleetSpec(_Section):
         return next(d for d in self.drones if d.id == drone)
 
     def ports(self, drone: int) -> tuple[int, int, int]:
-        """(command, state, video) UDP ports of the agent driving ``drone``: fixed, per drone."""
+        """(command, state, video) UDP ports of the agent driving ``drone``: real Tellos' fixed per drone
+        (9000 + 3 x its rank), emulated drones' any free port (0), unless the mission names them."""
         entry = self.entry(drone)
-        base = 9000 + 3 * self.ids.index(drone)
-        return (entry.command_port or base, entry.state_port or base + 1, entry.video_port or base + 2)
+        base = 9000 + 3 * self.ids.index(drone) if self.driver == "tello" else None
+        defaults = (0, 0, 0) if base is None else (base, base + 1, base + 2)
+        given = (entry.command_port, entry.state_port, entry.video_port)
+        return tuple(d if g is None else g for g, d in zip(given, defaults, strict=True))  # type: ignore[return-value]
+
+    def address(self, drone: int) -> tuple[str, int]:
+        """Where ``drone`` takes its SDK commands: (host, port). ``MissionError``-worthy ``ValueError``
+        when its host was left out and no addresses file gave it one (``model.addresses``)."""
+        entry = self.entry(drone)
+        if entry.host is None:
+            raise ValueError(
+                f"fleet.drones: drone {drone} has no host: an emulated drone gets its address when its fleet "
+                "starts (`swarmsense emulate MISSION --addresses FILE`; then `agent ... --addresses FILE`)"
+            )
+        return entry.host, SDK_PORT if entry.sdk_port is None else entry.sdk_port
 
 
 class ExecutionSpec(_Section):

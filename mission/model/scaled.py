@@ -4,8 +4,8 @@ Researchers try an algorithm on many more emulated drones than they own. ``scale
 writes the TOML of such a mission (``swarmsense init FILE --drones N``, ``bench/scale.py``):
 the paper's cell size (42 x 29.5 cm) on a grid of about one cell per drone, the same
 requirement on every cell but the base, plans sized so that the fleet's supply brackets the
-demand, emulated drones on ``127.0.x.y`` and, with several drones in the air, pads on rings
-around the map (``Mission._lay_out_pads``) inside a geofence wide enough to hold them.
+demand, emulated drones (hosts left out: each gets one when its fleet starts) and, with several
+drones in the air, pads on rings around the map (``Mission._lay_out_pads``) inside a geofence wide enough to hold them.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from swarmsense.mission.model.mission_file import PAD_SPACING, ExecutionSpec, pa
 CELL_CM = (42.0, 29.5)
 """The paper's cell (168 x 118 cm in 4 x 4)."""
 MAX_DRONES = 4000
-"""Hosts ``127.0.0.1`` .. ``127.0.15.250`` and the agents' UDP ports (9000 + 3 x rank) stay in range."""
+"""The largest fleet ``init --drones`` writes (a host's processes and loopback blocks hold many more)."""
 
 
 def grid_for(drones: int) -> tuple[int, int]:
@@ -26,11 +26,6 @@ def grid_for(drones: int) -> tuple[int, int]:
     rows = max(2, round(math.sqrt(drones)))
     cols = max(2, math.ceil(drones / rows))
     return rows, cols
-
-
-def host_of(rank: int) -> str:
-    """The loopback address of the ``rank``-th drone (from 0): 127.0.0.1 .. 127.0.0.250, 127.0.1.1 ..."""
-    return f"127.0.{rank // 250}.{rank % 250 + 1}"
 
 
 def scaled_mission(
@@ -69,7 +64,7 @@ def scaled_mission(
     waves = math.ceil(drones / max_airborne)
     wait_timeout = max(3600, 600 * waves)
     values = ", ".join(f"{r:g}" for r in requirements)
-    fleet = "\n".join(f'  {{ id = {k + 1}, host = "{host_of(k)}" }},' for k in range(drones))
+    fleet = "\n".join(f"  {{ id = {k + 1} }}," for k in range(drones))
     name = mission_id or f"scale{drones}"
     return f"""\
 # {drones} drones on a {rows} x {cols} map (swarmsense init --drones {drones}): the paper's cells,

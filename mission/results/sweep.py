@@ -4,13 +4,15 @@ fleet sizes, each cell a run folder, and one tidy table of them all.
 The sweep file's ``[experiment]`` table names ``missions`` (example names such as ``"paper"`` or
 paths relative to the sweep file), ``methods`` and ``seeds``, and optionally ``betas`` (EPOS's beta
 for the methods that take one; none: the mission's), ``drones`` (fleet sizes: the mission's fleet
-replaced by drones 1..N on 127.0.0.1..N, pads laid out by default; none: the mission's fleet),
+replaced by drones 1..N, emulated, each on a loopback address of its own, pads laid out by default;
+none: the mission's fleet),
 ``fly`` (false: plan-only) and ``speed`` (the time factor of a flown cell, 50).
 
 Each cell is ``DIR/runs/<mission>-<method>-seed<S>[-beta<B>][-drones<N>]/``, a ``plan`` (or
 ``launch``) run folder; a cell whose folder holds ``results.json`` is done and is not run again,
 so an interrupted sweep goes on where it stopped. Plan-only cells run in worker processes, as many
-as the machine has cores; flown cells one after another (an emulated fleet holds the Tello ports).
+as the machine has cores; flown cells as ``--workers`` launches at once (each emulated world on
+addresses of its own; the command's default: what the machine's last launch measured it holds).
 ``DIR/results.csv`` has a row per cell: ``mission``, ``method``, ``seed``, ``beta``, ``drones``,
 then every number of its ``results.json`` (nested keys joined with dots: ``epos.seconds``).
 """
@@ -23,7 +25,7 @@ import os
 import subprocess
 import sys
 from collections.abc import Callable, Iterator
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -148,7 +150,7 @@ def _sized(source: Path, label: str, spec: ExperimentSpec, out: Path) -> Iterato
         if isinstance(data.get("map", {}).get("image"), str):  # (the copy lives elsewhere: its picture's path whole)
             data["map"]["image"] = str((source.parent / data["map"]["image"]).resolve())
         if n is not None:
-            data["fleet"]["drones"] = [{"id": k, "host": f"127.0.0.{k}"} for k in range(1, n + 1)]
+            data["fleet"]["drones"] = [{"id": k} for k in range(1, n + 1)]
         mission = parse_mission(data, f"{source}" + (f" with {n} drones" if n else ""), str(source.parent))
         if spec.fly and mission.mission.slot_count > 1:
             raise SweepError(
@@ -168,9 +170,11 @@ def pending(sweep: Sweep, out: Path) -> list[Cell]:
 def run_sweep(sweep: Sweep, out: Path, on_done: Callable[[Cell, str | None], None], workers: int = 0) -> None:
     """Run every pending cell; ``on_done(cell, error)`` after each (error: None, or why it failed)."""
     todo = pending(sweep, out)
-    if sweep.fly:
-        for cell in todo:
-            on_done(cell, _fly_cell(cell, out / "runs" / cell.name, sweep.speed))
+    if sweep.fly:  # (each cell a ``launch`` process: threads wait on them)
+        with ThreadPoolExecutor(max_workers=workers or 1) as threads:
+            flown = {threads.submit(_fly_cell, cell, out / "runs" / cell.name, sweep.speed): cell for cell in todo}
+            for future in as_completed(flown):
+                on_done(flown[future], future.result())
         return
     with ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1) as pool:
         futures = {pool.submit(plan_cell, cell, out / "runs" / cell.name): cell for cell in todo}

@@ -1,8 +1,10 @@
-"""``swarmsense emulate``: the mission's fleet as Tello SDK emulators on their hosts (127.0.0.x).
+"""``swarmsense emulate``: the mission's fleet as Tello SDK emulators, each on an address of its own.
 
 This is the glue that gives the emulator what it must not compute itself (it knows no mission):
 the power figures of the mission's model, each drone's pad and id, the sensing-map picture its
-downward camera sees, the airspace's separations, and the fault-injection flags.
+downward camera sees, the airspace's separations, and the fault-injection flags; and, for drones
+whose host the mission leaves out, a loopback block of this fleet's own (``place_fleet``), whose
+bound addresses it announces once every drone listens (``addresses_of``: the addresses file).
 """
 
 from __future__ import annotations
@@ -16,13 +18,15 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from swarmsense.drivers.airspace import AirspaceLimits
-from swarmsense.drivers.base import AUTOLAND_S
+from swarmsense.drivers.base import AUTOLAND_S, SDK_PORT, STATE_PORT, VIDEO_PORT
 from swarmsense.drivers.clock import Clock, SharedClock
 from swarmsense.drivers.emulator import EmulatedFleet, EmulatorConfig, Faults, PowerFigures
+from swarmsense.drivers.loopback import Claim, claim
 from swarmsense.drivers.mission_pads import MissionPad
 from swarmsense.drivers.stations import ChargeSpot
 from swarmsense.drivers.tello_body import PROFILES
 from swarmsense.drivers.vehicles import TrafficClock
+from swarmsense.mission.model.addresses import DroneAddress
 from swarmsense.mission.model.grid import pad_cm
 from swarmsense.mission.model.mission_file import Mission
 from swarmsense.mission.model.power import power_model
@@ -101,6 +105,37 @@ def airspace_limits(mission: Mission) -> AirspaceLimits:
     return AirspaceLimits(mission.execution.separation_cm, mission.execution.separation_vertical_cm)
 
 
+def place_fleet(mission: Mission, drones: list[int] | None = None) -> tuple[Mission, Claim | None]:
+    """The mission with an address for each of its emulated drones (of ``drones``, default all) whose
+    host it leaves out: a loopback block claimed for this fleet alone (held until the claim is
+    released or this process ends), any free port unless the mission names one. None: all were named."""
+    wanted = mission.fleet.ids if drones is None else drones
+    missing = [d for d in wanted if mission.fleet.entry(d).host is None]
+    if not missing:
+        return mission, None
+    held = claim(len(missing))
+    hosts = dict(zip(missing, held.hosts(len(missing)), strict=True))
+    placed = [
+        d.model_copy(update={"host": hosts[d.id], "sdk_port": 0 if d.sdk_port is None else d.sdk_port})
+        if d.id in hosts
+        else d
+        for d in mission.fleet.drones
+    ]
+    fleet = mission.fleet.model_copy(update={"drones": placed})
+    return mission.model_copy(update={"fleet": fleet}), held
+
+
+def addresses_of(fleet: EmulatedFleet) -> list[DroneAddress]:
+    """Where each drone of a started fleet is (the addresses file's rows), by drone id."""
+    rows: list[DroneAddress] = []
+    for drone in fleet.drones.values():
+        host, port = drone.address
+        identity = drone.config.drone_id if drone.config.drone_id is not None else len(rows)
+        rows.append(DroneAddress(id=identity, host=host, command_port=port, state_port=STATE_PORT,
+                                 video_port=VIDEO_PORT))  # fmt: skip
+    return sorted(rows, key=lambda row: row.id)
+
+
 def emulator_configs(
     mission: Mission, speed: float, faults: dict[int, Faults] | None = None, drones: list[int] | None = None
 ) -> list[EmulatorConfig]:
@@ -121,7 +156,8 @@ def emulator_configs(
     stations = charge_spots(mission)
     return [
         EmulatorConfig(
-            host=entry.host,
+            host=_placed(entry.host, entry.id),
+            port=SDK_PORT if entry.sdk_port is None else entry.sdk_port,
             power=figures,
             battery_start=spec.battery_start,
             time_factor=speed,
@@ -141,6 +177,12 @@ def emulator_configs(
         for entry in sorted(mission.fleet.drones, key=lambda e: e.id)
         if drones is None or entry.id in drones
     ]
+
+
+def _placed(host: str | None, drone: int) -> str:
+    if host is None:
+        raise ValueError(f"drone {drone} has no host: place the fleet first (place_fleet)")
+    return host
 
 
 def floor_pads(mission: Mission) -> tuple[MissionPad, ...]:

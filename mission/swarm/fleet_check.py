@@ -115,9 +115,10 @@ async def _check_drone(
     mission: Mission, drone: int, link: TelloLink, skip: Collection[str], timeout_s: float
 ) -> DroneReport:
     entry = mission.fleet.entry(drone)
-    report = DroneReport(drone, entry.host, network=entry.network)
+    address = mission.fleet.address(drone)
+    report = DroneReport(drone, address[0], network=entry.network)
     timing = TelloTiming(response_timeout=timeout_s)
-    driver = TelloDrone(f"drone {drone}", entry.host, link, video_port=mission.fleet.ports(drone)[2], timing=timing)
+    driver = TelloDrone(f"drone {drone}", address, link, video_port=mission.fleet.ports(drone)[2], timing=timing)
     try:
         try:
             await driver.connect()
@@ -139,20 +140,20 @@ async def _check_drone(
             except ValueError:
                 report.fail(check, f"{query} answered {answer!r}")
         if "video" not in skip and entry.network == "ap":  # (in station mode a Tello has none to check)
-            await _check_video(driver, report, mission.fleet.ports(drone)[2])
+            await _check_video(driver, report)
     finally:
         await driver.close()
     return report
 
 
-async def _check_video(driver: TelloDrone, report: DroneReport, port: int) -> None:
+async def _check_video(driver: TelloDrone, report: DroneReport) -> None:
     """A first frame from the downward camera within ``VIDEO_WAIT_S`` of ``streamon``."""
     began = time.monotonic()
     try:
         await driver.start_video(downward=True)
         frame = await driver.frame_after(began, VIDEO_WAIT_S)
         if frame is None:
-            report.fail("video", f"no frame on port {port} within {VIDEO_WAIT_S:g} s")
+            report.fail("video", f"no frame on port {driver.video_port} within {VIDEO_WAIT_S:g} s")
         else:
             report.frame_s = round(frame.arrived - began, 3)
     except DroneError as exc:

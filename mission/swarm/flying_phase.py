@@ -176,10 +176,9 @@ class Hangar:
     def _connect(self, drone_id: int, link: TelloLink) -> TelloDrone:
         from swarmsense.drivers.tello import TelloDrone, TelloTiming
 
-        entry = self.mission.fleet.entry(drone_id)
         return TelloDrone(
             f"drone {drone_id}",
-            entry.host,
+            self.mission.fleet.address(drone_id),
             link,
             video_port=self.mission.fleet.ports(drone_id)[2],
             timing=TelloTiming(self.time_factor, keepalive_s=self.mission.execution.keepalive_s, clock=self.clock),

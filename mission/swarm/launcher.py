@@ -42,6 +42,8 @@ from swarmsense.transport.keys import KeySpace
 from swarmsense.transport.membership import Membership
 
 LOOPBACK_ANY_PORT = "tcp/127.0.0.1:0"
+ADDRESSES = "addresses.json"
+"""The run folder's addresses file: where each emulated drone was (``model.addresses``)."""
 
 
 AGENT_FAULTS = {"kill-agent": signal.SIGKILL, "freeze-agent": signal.SIGSTOP}
@@ -198,6 +200,11 @@ class LaunchOptions:
     def clock_file(self) -> Path:
         return self.out / "logs" / "clock"
 
+    @property
+    def addresses_file(self) -> Path:
+        """Where the emulated fleet says its drones are (``emulate --addresses``), in the run folder."""
+        return self.out / ADDRESSES
+
     def clock_flag(self, number: int | None) -> list[str]:
         """``--clock FILE:N``: the emulator's (N: the agent processes) or agent process N's; [] for none."""
         if not self.shared_clock or self.plan_only or number is None:
@@ -273,6 +280,8 @@ def agent_command(
     else:
         command += ["--speed", str(options.speed)]
         command += options.clock_flag(slot)
+        if options.addresses_file.is_file():
+            command += ["--addresses", str(options.addresses_file.resolve())]
     if options.beta is not None:
         command += ["--beta", str(options.beta)]
     return [*command, "--method", options.method]
@@ -286,6 +295,7 @@ async def start_emulator(
     ``processes``: the agent processes that will follow the fleet's shared clock (None: no shared clock)."""
     command = [sys.executable, "-m", "swarmsense", "emulate", str(mission_path.resolve())]
     command += ["--speed", str(options.speed), "--log", str((options.out / "emulator.json").resolve())]
+    command += ["--addresses", str(options.addresses_file.resolve())]
     command += options.emulator_args + emulator_flags(options.inject) + options.clock_flag(processes)
     with (logs / "emulator.log").open("wb") as sink:
         proc = await asyncio.create_subprocess_exec(
@@ -344,6 +354,7 @@ async def _launch(mission: Mission, options: LaunchOptions, stop: Stop, watchers
     options.out.mkdir(parents=True, exist_ok=True)
     logs = options.out / "logs"
     logs.mkdir(exist_ok=True)
+    options.addresses_file.unlink(missing_ok=True)  # (an earlier run's: never read as this fleet's)
     emulator = None
     began, cpu_before = time.monotonic(), _children_cpu_s()
     if flying and mission.fleet.driver == "emulator":

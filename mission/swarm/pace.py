@@ -50,6 +50,14 @@ class Pace:
         )
 
 
+def launches_held(pace: Pace | None, drones: int, factor: float, cores: int) -> int:
+    """How many launches of ``drones`` at ``factor`` this machine holds at once at full speed, by the
+    last measure (at least 1; 1 with no measure yet: nothing is guessed)."""
+    if pace is None:
+        return 1
+    return max(1, int(cores // (pace.cores_per_drone * max(1, drones) * factor)))
+
+
 def measure(cpu_s: float, wall_s: float, drones: int, requested: float, achieved: float | None) -> Pace | None:
     """The measure of a launch whose children used ``cpu_s`` over ``wall_s`` (None if it says nothing)."""
     if achieved is None or achieved <= 0 or wall_s <= 0 or drones <= 0 or cpu_s <= 0:
@@ -80,6 +88,8 @@ def save(pace: Pace, path: Path | None = None) -> None:
     path = path or pace_file()
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(asdict(pace)) + "\n", encoding="utf-8")
+        part = path.with_name(f"{path.name}.{os.getpid()}.part")  # (launches at once: each writes whole)
+        part.write_text(json.dumps(asdict(pace)) + "\n", encoding="utf-8")
+        part.replace(path)
     except OSError:
         pass
