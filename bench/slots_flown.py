@@ -5,8 +5,8 @@ Each case is one ``swarmsense launch`` (a run folder under ``--out``); the table
 inefficiency of each slot (sensed against required), the measured energy, the time on stations,
 the lowest battery at a landing, the stations' most drones at once, the airspace's conflicts and
 the mission's drone seconds; then whether the two time factors flew the same sorties (slot, cells,
-station) and visits (slot, cell, in order) for every drone. Nothing else may use the emulator's
-ports (127.0.0.x:8889) meanwhile.
+station) and visits (slot, cell, in order) for every drone. Each launch's emulated world is on
+addresses of its own (issue "Worlds apart"): anything else may run beside it.
 
     python bench/slots_flown.py --mission examples/charging.toml --out /tmp/slots-bench
 """

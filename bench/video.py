@@ -15,6 +15,7 @@ import socket
 import time
 
 from swarmsense.drivers.emulator import EmulatedFleet, EmulatorConfig, PowerFigures
+from swarmsense.drivers.loopback import claim
 from swarmsense.drivers.vehicles import TrafficClock
 from swarmsense.mission.model.mission_file import load_mission
 from swarmsense.mission.model.sensing_image import camera_scene
@@ -29,8 +30,9 @@ async def measure(seconds: float, mission_file: str, traffic: bool, hover: bool 
     if traffic and vehicles is None:
         raise SystemExit(f"{mission_file}: no [map] traffic to paint")
     clock = None if vehicles is None else TrafficClock(vehicles, epoch_s=0.0)
+    held = claim(1)  # (a loopback address of this run's own, any free port: beside anything else)
     config = EmulatorConfig(
-        "127.0.95.1", POWER, time_factor=1.0, scene=camera_scene(mission), pad_cm=(21.0, 14.75), traffic=clock
+        held.host(1), POWER, port=0, time_factor=1.0, scene=camera_scene(mission), pad_cm=(21.0, 14.75), traffic=clock
     )
     with (
         socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as client,
@@ -42,7 +44,7 @@ async def measure(seconds: float, mission_file: str, traffic: bool, hover: bool 
         async with EmulatedFleet([config]) as fleet:
             drone = fleet.drones[config.host]
             for text in ("command", f"port {client.getsockname()[1]} {video.getsockname()[1]}", "streamon"):
-                client.sendto(text.encode(), (config.host, 8889))
+                client.sendto(text.encode(), drone.address)
                 await asyncio.sleep(0.05)
             cameras = [("downward 320x240" + (", with traffic" if traffic else ""), True), ("forward 960x720", False)]
             for label, downward in cameras[:1] if traffic else cameras:

@@ -54,22 +54,22 @@ def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
     return min(8, 2 * len(os.sched_getaffinity(0)))
 
 
-ALONE = "alone"
-"""The marker of a test that needs the machine to itself (network namespaces with fixed names and
-subnets, a stock djitellopy program on the Tello's ports, CPU hogs whose load is the point)."""
-WANTED_WAIT_S = 1800.0
+MACHINE = "machine_wide"
+"""The marker of a test that uses what is the machine's own: network namespaces (their names and
+subnets), a stock djitellopy program (the Tello's ports 8889 and 8890 on every address), CPU hogs
+(whose load is the point). They run one after another on one worker; the others run beside them."""
 
 
 def pytest_configure(config: pytest.Config) -> None:
-    config.addinivalue_line("markers", f"{ALONE}: needs the machine alone (the other workers wait)")
+    config.addinivalue_line("markers", f"{MACHINE}: uses machine-wide resources (one such test at a time)")
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """The tests that need the machine alone run on one worker, one after another; so do the tests
-    that share a module's fixture (one flight looked at by many tests: flown once, not once a worker)."""
+    """The machine-wide tests run on one worker, one after another; so do the tests that share a
+    module's fixture (one flight looked at by many tests: flown once, not once a worker)."""
     for item in items:
-        if item.get_closest_marker(ALONE) is not None:
-            item.add_marker(pytest.mark.xdist_group(ALONE))
+        if item.get_closest_marker(MACHINE) is not None:
+            item.add_marker(pytest.mark.xdist_group(MACHINE))
         elif _shares_a_module_fixture(item):
             item.add_marker(pytest.mark.xdist_group(f"module:{item.nodeid.split('::')[0]}"))
 
@@ -84,43 +84,6 @@ def _shares_a_module_fixture(item: pytest.Item) -> bool:
         if definitions and definitions[-1].scope == "module" and definitions[-1].baseid.startswith(module):
             return True
     return False
-
-
-@contextlib.contextmanager
-def machine_share(alone: bool):
-    """The machine shared with the other workers' tests, or (``alone``) this test's alone: a lock
-    file of this run, held shared by every test and exclusively by an ``alone`` one, which first
-    says it wants it (so that the others stop taking it). Without workers: nothing to share."""
-    import fcntl
-    import tempfile
-
-    run = os.environ.get("PYTEST_XDIST_TESTRUNUID")
-    if run is None:
-        yield
-        return
-    base = Path(tempfile.gettempdir()) / f"swarmsense-tests-{run}"
-    wanted = base.with_suffix(".wanted")
-    with open(base.with_suffix(".lock"), "a") as handle:
-        if alone:
-            wanted.touch()
-            fcntl.flock(handle, fcntl.LOCK_EX)
-        else:
-            deadline = time.monotonic() + WANTED_WAIT_S
-            while wanted.exists() and time.monotonic() < deadline:
-                time.sleep(0.05)
-            fcntl.flock(handle, fcntl.LOCK_SH)
-        try:
-            yield
-        finally:
-            if alone:
-                wanted.unlink(missing_ok=True)
-            fcntl.flock(handle, fcntl.LOCK_UN)
-
-
-@pytest.fixture(autouse=True)
-def _the_machine(request: pytest.FixtureRequest):
-    with machine_share(request.node.get_closest_marker(ALONE) is not None):
-        yield
 
 
 @pytest.fixture(autouse=True, scope="session")

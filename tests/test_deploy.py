@@ -17,7 +17,7 @@ from conftest import ROOT
 
 pytestmark = [
     pytest.mark.slow,  # network namespaces and processes
-    pytest.mark.alone,  # (the demo's namespaces and subnets are fixed)
+    pytest.mark.machine_wide,  # (the demo's namespaces and subnets are fixed)
     pytest.mark.skipif(
         os.geteuid() != 0 or shutil.which("ip") is None, reason="network namespaces need root and iproute2"
     ),

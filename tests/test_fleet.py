@@ -20,8 +20,9 @@ from swarmsense.mission.swarm.emulated_fleet import emulator_configs
 from swarmsense.mission.swarm.fleet_check import check_fleet
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "paper.toml"
-# (The scan and the check reach drones on a Tello's own port, 8889, as in a lab: never beside a stock
-# djitellopy program, which binds 8889 on every address: that test runs alone.)
+pytestmark = pytest.mark.machine_wide
+"""The scan and the check reach drones on a Tello's own port, 8889, as in a lab: never beside a stock
+djitellopy program, which binds 8889 on every address."""
 
 
 def _paper_at(world, tmp_path: Path, replace: tuple[str, str] | None = None, driver: str = "emulator") -> Path:

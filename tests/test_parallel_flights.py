@@ -171,7 +171,7 @@ def test_the_papers_ten_drones_fly_at_once_without_a_conflict(tmp_path, paper_al
     mission = load_mission(out / "mission.toml")
     log = json.loads((out / "emulator.json").read_text())
     for entry in mission.fleet.drones:
-        x, y, z = log[entry.host]["pose_cm"]
+        x, y, z = emulated(log, entry.id)["pose_cm"]
         assert z == 0 and math.dist((x, y), pad_cm(mission, entry.id)) <= 15.0, (entry.id, x, y)
 
 
