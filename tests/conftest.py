@@ -60,8 +60,63 @@ subnets), a stock djitellopy program (the Tello's ports 8889 and 8890 on every a
 (whose load is the point). They run one after another on one worker; the others run beside them."""
 
 
+HEAVY = "heavy"
+"""The marker of a test that keeps cores busy (a whole launch of ten drones, a wheel built, a fuzzer):
+at most ``heavy_slots()`` of them run at once across the workers, so that the emulated worlds of
+the suite slow down together without one test's flights starving another's of the CPU."""
+HEAVY_ENV = "SWARMSENSE_TEST_HEAVY"
+
+
 def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line("markers", f"{MACHINE}: uses machine-wide resources (one such test at a time)")
+    config.addinivalue_line("markers", f"{HEAVY}: keeps cores busy (a few such tests at a time)")
+
+
+def heavy_slots() -> int:
+    """Heavy tests at once: one per usable core (``SWARMSENSE_TEST_HEAVY`` overrides)."""
+    if os.environ.get(HEAVY_ENV, "").isdigit():
+        return max(1, int(os.environ[HEAVY_ENV]))
+    return max(1, len(os.sched_getaffinity(0)))
+
+
+@contextlib.contextmanager
+def heavy_slot():
+    """One of this run's heavy slots, held until the test ends: a lock file per slot, the first free
+    one taken (polled: a slot frees when its test ends). Without workers nothing runs beside."""
+    import fcntl
+    import tempfile
+
+    run = os.environ.get("PYTEST_XDIST_TESTRUNUID")
+    if run is None:
+        yield
+        return
+    paths = [Path(tempfile.gettempdir()) / f"swarmsense-tests-{run}-heavy{k}.lock" for k in range(heavy_slots())]
+    deadline = time.monotonic() + 3600.0
+    while True:
+        for path in paths:
+            handle = open(path, "a")  # noqa: SIM115 (held while the test runs)
+            try:
+                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                handle.close()
+                continue
+            try:
+                yield
+            finally:
+                handle.close()
+            return
+        if time.monotonic() > deadline:
+            raise RuntimeError("no heavy slot came free in an hour")
+        time.sleep(0.1)
+
+
+@pytest.fixture(autouse=True)
+def _heavy(request: pytest.FixtureRequest):
+    if request.node.get_closest_marker(HEAVY) is None:
+        yield
+        return
+    with heavy_slot():
+        yield
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

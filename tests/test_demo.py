@@ -19,7 +19,7 @@ from pathlib import Path
 import aiohttp
 import numpy as np
 import pytest
-from conftest import EXAMPLES
+from conftest import EXAMPLES, heavy_slot
 from meshkit import open_hub
 from PIL import Image
 from worlds import LOOPBACK
@@ -37,9 +37,10 @@ from swarmsense.transport.envelope import pack
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo")
-    done = subprocess.run(
-        [sys.executable, "-m", "swarmsense", "demo", "--out", str(out)], capture_output=True, text=True, timeout=600
-    )
+    with heavy_slot():  # (a module's fixture runs before a test's slot is taken)
+        done = subprocess.run(
+            [sys.executable, "-m", "swarmsense", "demo", "--out", str(out)], capture_output=True, text=True, timeout=600
+        )
     assert done.returncode == 0, done.stderr[-2000:]
     return out, done.stdout
 
@@ -249,6 +250,7 @@ def test_a_cases_report_comes_from_its_recording_alone(demo, case, tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.heavy
 def test_a_mission_calibrated_on_the_coordinated_run_plans_within_5_percent_of_what_it_measures(demo, tmp_path):
     """Uncalibrated, each drone's plan is 10-14 % below its battery's drop (takeoff and landing
     are in no plan, the emulated drones draw 5 % more than the model)."""

@@ -161,6 +161,7 @@ def _hogs(count: int) -> list[subprocess.Popen]:
 
 
 @pytest.mark.machine_wide
+@pytest.mark.heavy
 def test_agents_paused_past_the_lease_beside_a_cpu_hog_are_not_departures(tmp_path):
     """A 10-drone round on a 2-core host with 3 CPU hogs beside it, and two agent processes paused
     mid-round (SIGSTOP, then SIGCONT): one for 1.5 s (longer than the old 1 s lease), one for

@@ -13,7 +13,7 @@ import zipfile
 from pathlib import Path
 
 import pytest
-from conftest import ROOT
+from conftest import ROOT, heavy_slot
 
 pytestmark = pytest.mark.slow
 
@@ -32,6 +32,11 @@ def _run(command: list[str], cwd: Path, timeout: float = 600) -> subprocess.Comp
 def installed(tmp_path_factory) -> tuple[Path, Path]:
     """(the wheel, the fresh environment's python) for this tree."""
     work = tmp_path_factory.mktemp("install")
+    with heavy_slot():  # (pip builds and installs: a module's fixture runs before a test's slot is taken)
+        return _build_and_install(work)
+
+
+def _build_and_install(work: Path) -> tuple[Path, Path]:
     source = work / "source"
     shutil.copytree(ROOT, source, ignore=SKIP)  # build from a copy: nothing written into the checkout
     wheels = work / "wheels"

@@ -174,6 +174,7 @@ def test_a_final_round_with_a_members_iterations_missing_is_filled_in_and_said(p
 
 
 @pytest.mark.slow
+@pytest.mark.heavy
 def test_launch_of_sixty_drones_sizes_itself_and_loses_no_member(tmp_path):
     """The paper's map with a 60-drone fleet and default options. One process per drone lost
     living members here (their links' 1 s leases ran out under the start-up load of 60 processes);

@@ -26,9 +26,7 @@ ODD = st.one_of(
 )  # fmt: skip
 """Values of any type and far out of range (None deletes the key)."""
 SEEN = {"cases": 0, "refused": 0}
-pytestmark = (
-    pytest.mark.slow
-)  # (400 files and three commands on each refused one: a few seconds; the fast tier is full)
+pytestmark = [pytest.mark.slow, pytest.mark.heavy]  # (400 files and three commands on each refused one)
 
 
 def _paths(data: Any, prefix: tuple = ()) -> list[tuple]:

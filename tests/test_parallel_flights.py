@@ -140,6 +140,7 @@ def paper_all_at_once(tmp_path: Path) -> Path:
     return path
 
 
+@pytest.mark.heavy
 def test_the_papers_ten_drones_fly_at_once_without_a_conflict(tmp_path, paper_all_at_once):
     out = tmp_path / "run"
     done = _launch(paper_all_at_once, out, "50")
@@ -175,6 +176,7 @@ def test_the_papers_ten_drones_fly_at_once_without_a_conflict(tmp_path, paper_al
         assert z == 0 and math.dist((x, y), pad_cm(mission, entry.id)) <= 15.0, (entry.id, x, y)
 
 
+@pytest.mark.heavy
 def test_a_drone_gone_silent_keeps_its_space_and_the_others_finish(tmp_path, paper_all_at_once):
     out = tmp_path / "run"
     done = _launch(paper_all_at_once, out, "50", "--inject", "drone-silent:5:20")

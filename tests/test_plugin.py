@@ -21,6 +21,7 @@ CLI = [sys.executable, "-m", "swarmsense"]
 
 
 @pytest.mark.slow
+@pytest.mark.heavy
 def test_the_example_plugin_installed_from_its_folder_is_listed_and_planned_and_launched_with(tmp_path):
     source = tmp_path / "plugin"
     shutil.copytree(ROOT / "examples" / "plugin", source)  # (its build leaves files beside its sources)

@@ -19,7 +19,7 @@ from conftest import EXAMPLES, sigterm_once
 from swarmsense.mission.results.records import read_records
 from swarmsense.transport.config import DEFAULT_LEASE_MS
 
-pytestmark = pytest.mark.slow  # whole launches
+pytestmark = [pytest.mark.slow, pytest.mark.heavy]  # whole launches of ten drones
 
 SPEED = "100"  # planning and failure detection run in real time; only the trips are accelerated
 
@@ -32,9 +32,13 @@ def paper_300(tmp_path: Path) -> Path:
     return path
 
 
-def _launch(mission: Path, out: Path, *inject: str, method: str = "epos") -> subprocess.CompletedProcess:
+def _launch(
+    mission: Path, out: Path, *inject: str, method: str = "epos", per_process: int = 1
+) -> subprocess.CompletedProcess:
+    """A launch with ``inject``ed faults; ``per_process``: agents per process (a fault of a drone, not of an
+    agent's process, is the same fault in a process of several agents: 2 cost the machine less CPU)."""
     command = [sys.executable, "-m", "swarmsense", "launch", str(mission), "--speed", SPEED, "--out", str(out),
-               "--method", method]  # fmt: skip
+               "--method", method, "--agents-per-process", str(per_process)]  # fmt: skip
     for fault in inject:
         command += ["--inject", fault]
     return subprocess.run(command, capture_output=True, text=True, timeout=300)
@@ -123,7 +127,7 @@ def _replan_records(out: Path, drones) -> list[dict]:
 
 def test_a_silent_drone_is_marked_failed_and_the_others_re_plan_its_cells(tmp_path):
     out = tmp_path / "run"
-    done = _launch(PAPER, out, "drone-silent:2:40")
+    done = _launch(PAPER, out, "drone-silent:2:40", per_process=2)
     assert done.returncode == 4, done.stderr[-2000:]  # a drone failed, the mission still completed
     document = _rounds_and_coverage(out)
     assert document["failed_drones"] == [2] and "drone 2 failed" in document["rounds"][1]["reason"]
@@ -135,7 +139,7 @@ def test_a_silent_drone_is_marked_failed_and_the_others_re_plan_its_cells(tmp_pa
 
 def test_a_silent_drone_under_cohda_is_re_planned_around_by_cohda_over_the_mesh(tmp_path):
     out = tmp_path / "run"
-    done = _launch(PAPER, out, "drone-silent:2:40", method="cohda")
+    done = _launch(PAPER, out, "drone-silent:2:40", method="cohda", per_process=2)
     assert done.returncode == 4, done.stderr[-2000:]
     document = json.loads((out / "results.json").read_text())
     # COHDA's second-round plans may use a battery's budget to the full: a drone then landing at its
@@ -157,7 +161,7 @@ def test_a_battery_sag_lands_the_drone_at_its_reserve_and_the_others_cover_the_r
     mission = tmp_path / "paper.toml"
     mission.write_text(PAPER.read_text() + "\n[execution]\nenergy_drift_percent = 1000.0\n")
     out = tmp_path / "run"
-    done = _launch(mission, out, "battery-sag:3:4")
+    done = _launch(mission, out, "battery-sag:3:4", per_process=2)
     assert done.returncode == 0, done.stderr[-2000:]
     events = [r for r in read_records(out / "agents" / "agent-3" / "records.jsonl") if r["event"] == "flight-event"]
     kinds = [r["kind"] for r in events]
@@ -169,7 +173,7 @@ def test_a_battery_sag_lands_the_drone_at_its_reserve_and_the_others_cover_the_r
 
 def test_a_battery_draining_fast_is_noticed_as_energy_drift_and_the_drone_still_lands(tmp_path):
     out = tmp_path / "run"
-    done = _launch(PAPER, out, "battery-sag:3:4")
+    done = _launch(PAPER, out, "battery-sag:3:4", per_process=2)
     assert done.returncode == 0, done.stderr[-2000:]
     document = json.loads((out / "results.json").read_text())
     rounds = document["rounds"]

@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import EXAMPLES
+from conftest import EXAMPLES, heavy_slot
 from worlds import emulated
 
 from swarmsense.mission.model.mission_file import load_mission
@@ -41,7 +41,8 @@ def _events(out: Path, drone: int, kind: str) -> list[dict]:
 @pytest.fixture(scope="module")
 def charging(tmp_path_factory) -> tuple[Path, dict]:
     out = tmp_path_factory.mktemp("charging") / "run"
-    return out, _launch(CHARGING, out, "--speed", "50", "--method", "cohda")
+    with heavy_slot():  # (a module's fixture runs before a test's slot is taken)
+        return out, _launch(CHARGING, out, "--speed", "50", "--method", "cohda")
 
 
 @pytest.mark.slow
@@ -135,6 +136,7 @@ def test_a_mission_over_slots_flown_in_real_time_lands_swaps_and_takes_off_from_
 
 
 @pytest.mark.slow
+@pytest.mark.heavy
 def test_a_drone_lost_in_slot_0_is_re_planned_around_from_where_the_other_stands(tmp_path):
     """Drone 2's battery drains twice as fast: its energy drifts, then it lands at its reserve in
     slot 0. Nobody holds: slot 0 flies on, and at its end drone 1 re-plans slots 1 and 2 alone,

@@ -38,6 +38,7 @@ def _emulator_pid(out: Path) -> int | None:
 
 
 @pytest.mark.slow
+@pytest.mark.heavy
 def test_an_emulator_stopped_for_two_seconds_mid_flight_at_x50_fails_no_drone(tmp_path):
     """The emulator gets no CPU for 2 real seconds (SIGSTOP) while drones fly at x50: 100 drone
     seconds on a fixed clock, past every reply wait and the state's 1.5 s. No drone fails; the

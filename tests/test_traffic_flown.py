@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import EXAMPLES
+from conftest import EXAMPLES, heavy_slot
 
 from swarmsense.mission.cli import main
 from swarmsense.mission.results.opendata import TRAFFIC_COLUMNS
@@ -22,10 +22,12 @@ pytestmark = pytest.mark.slow
 @pytest.fixture(scope="module")
 def traffic_demo(tmp_path_factory):
     out = tmp_path_factory.mktemp("traffic-demo")
-    done = subprocess.run(
-        [sys.executable, "-m", "swarmsense", "demo", "--mission", str(EXAMPLES / "traffic.toml"), "--out", str(out)],
-        capture_output=True, text=True, timeout=900, env={**os.environ, "COLUMNS": "200"},  # (a table a line per row)
-    )  # fmt: skip
+    with heavy_slot():  # (a module's fixture runs before a test's slot is taken)
+        command = [sys.executable, "-m", "swarmsense", "demo", "--mission", str(EXAMPLES / "traffic.toml")]
+        done = subprocess.run(
+            [*command, "--out", str(out)],
+            capture_output=True, text=True, timeout=900, env={**os.environ, "COLUMNS": "200"},  # (a line per row)
+        )  # fmt: skip
     assert done.returncode == 0, done.stderr[-2000:]
     return out, " ".join(done.stdout.split())
 
