@@ -54,10 +54,13 @@ def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
     return min(8, 2 * len(os.sched_getaffinity(0)))
 
 
-MACHINE = "machine_wide"
-"""The marker of a test that uses what is the machine's own: network namespaces (their names and
-subnets), a stock djitellopy program (the Tello's ports 8889 and 8890 on every address), CPU hogs
-(whose load is the point). They run one after another on one worker; the others run beside them."""
+MACHINE = "machine"
+"""The xdist group of the tests that use what is the machine's own: network namespaces (their names
+and subnets), a stock djitellopy program (the Tello's ports 8889 and 8890 on every address), CPU
+hogs (whose load is the point): ``@pytest.mark.xdist_group("machine")`` runs them one after another
+on one worker, the others beside them. Tests that share a flight their module flies once (a
+session-scoped fixture of the module: a worker tears a module's fixtures down whenever its next
+test is another module's) are grouped by module the same way (``xdist_group("<module>")``)."""
 
 
 HEAVY = "heavy"
@@ -68,7 +71,6 @@ HEAVY_ENV = "SWARMSENSE_TEST_HEAVY"
 
 
 def pytest_configure(config: pytest.Config) -> None:
-    config.addinivalue_line("markers", f"{MACHINE}: uses machine-wide resources (one such test at a time)")
     config.addinivalue_line("markers", f"{HEAVY}: keeps cores busy (a few such tests at a time)")
 
 
@@ -120,13 +122,13 @@ def _heavy(request: pytest.FixtureRequest):
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """The machine-wide tests run on one worker, one after another; so do the tests that share a
-    module's fixture (one flight looked at by many tests: flown once, not once a worker)."""
-    for item in items:
-        if item.get_closest_marker(MACHINE) is not None:
-            item.add_marker(pytest.mark.xdist_group(MACHINE))
-        elif _shares_a_module_fixture(item):
-            item.add_marker(pytest.mark.xdist_group(f"module:{item.nodeid.split('::')[0]}"))
+    """A test that shares a fixture its module defines (a flight flown once, looked at by many
+    tests) must be in an xdist group, or each worker would fly it again: refused at collection."""
+    loose = [
+        item.nodeid for item in items if _shares_a_module_fixture(item) and not item.get_closest_marker("xdist_group")
+    ]
+    if loose:
+        raise pytest.UsageError("these tests share their module's fixture but no xdist_group: " + ", ".join(loose[:5]))
 
 
 def _shares_a_module_fixture(item: pytest.Item) -> bool:
@@ -136,7 +138,7 @@ def _shares_a_module_fixture(item: pytest.Item) -> bool:
     module = item.nodeid.split("::")[0]
     for name in item.fixturenames:
         definitions = info.name2fixturedefs.get(name) or ()
-        if definitions and definitions[-1].scope == "module" and definitions[-1].baseid.startswith(module):
+        if definitions and definitions[-1].scope in ("module", "session") and definitions[-1].baseid.startswith(module):
             return True
     return False
 

@@ -14,10 +14,13 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.xdist_group("chaos")  # (the tests share a fixture of this module)
+
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")  # (once a worker: its tests are grouped on one)
 def chaos():
     spec = importlib.util.spec_from_file_location("chaos", ROOT / "bench" / "chaos.py")
     assert spec is not None and spec.loader is not None

@@ -158,7 +158,7 @@ print(zeros[0])
 
 
 @pytest.mark.slow
-@pytest.mark.machine_wide
+@pytest.mark.xdist_group("machine")
 def test_a_reader_never_sees_the_clock_half_written_beside_cpu_hogs(tmp_path):
     """``struct.pack_into`` zero-fills before it writes: an owner preempted in between (two CPU
     hogs beside it) showed readers the latest write's number as 0 for 1000 reads in a row, and an

@@ -33,8 +33,10 @@ from swarmsense.mission.results.centring import frame_offsets
 from swarmsense.mission.results.opendata import VISIT_COLUMNS
 from swarmsense.transport.envelope import pack
 
+pytestmark = pytest.mark.xdist_group("demo")  # (the tests share a fixture of this module)
 
-@pytest.fixture(scope="module")
+
+@pytest.fixture(scope="session")  # (once a worker: its tests are grouped on one)
 def demo(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo")
     with heavy_slot():  # (a module's fixture runs before a test's slot is taken)

@@ -17,7 +17,7 @@ from conftest import ROOT
 
 pytestmark = [
     pytest.mark.slow,  # network namespaces and processes
-    pytest.mark.machine_wide,  # (the demo's namespaces and subnets are fixed)
+    pytest.mark.xdist_group("machine"),  # (the demo's namespaces and subnets are fixed)
     pytest.mark.heavy,  # (seven drones, three routers)
     pytest.mark.skipif(
         os.geteuid() != 0 or shutil.which("ip") is None, reason="network namespaces need root and iproute2"

@@ -365,7 +365,7 @@ def _stock_program(script: str, *args: str) -> dict:
 
 @pytest.mark.slow
 @pytest.mark.skipif(os.geteuid() != 0 or shutil.which("ip") is None, reason="network namespaces need root and iproute2")
-@pytest.mark.machine_wide
+@pytest.mark.xdist_group("machine")
 def test_stock_djitellopy_flies_drones_emulated_in_their_own_namespace(tmp_path):
     text = write_mission(tmp_path, drones=2, driver="emulator").read_text()
     text = text.replace("{ id = 1 }", '{ id = 1, host = "10.231.7.1" }').replace(
@@ -443,7 +443,9 @@ async def test_an_emulator_whose_reader_is_gone_still_writes_its_log_once_its_dr
 
 
 @pytest.mark.slow
-@pytest.mark.machine_wide  # (a stock djitellopy program binds the Tello's ports 8889 and 8890 on every address)
+@pytest.mark.xdist_group(
+    "machine"
+)  # (a stock djitellopy program binds the Tello's ports 8889 and 8890 on every address)
 def test_a_stock_djitellopy_program_reaches_drone_3_through_the_addresses_file(tmp_path):
     """``emulate --addresses``: where each drone listens (none on 8889), read by a stock program."""
     mission = write_mission(tmp_path, drones=4, driver="emulator")

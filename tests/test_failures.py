@@ -160,7 +160,7 @@ def _hogs(count: int) -> list[subprocess.Popen]:
     return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(count)]
 
 
-@pytest.mark.machine_wide
+@pytest.mark.xdist_group("machine")
 @pytest.mark.heavy
 def test_agents_paused_past_the_lease_beside_a_cpu_hog_are_not_departures(tmp_path):
     """A 10-drone round on a 2-core host with 3 CPU hogs beside it, and two agent processes paused
@@ -255,7 +255,7 @@ class _Namespaces:
 
 
 @pytest.mark.skipif(os.geteuid() != 0, reason="network namespaces need root")
-@pytest.mark.machine_wide
+@pytest.mark.xdist_group("machine")
 def test_a_cut_link_ends_the_round_on_both_sides_within_5_s(tmp_path):
     mission = write_mission(tmp_path, drones=DRONES, iterations=100_000)
     out = tmp_path / "agents"

@@ -20,7 +20,7 @@ from swarmsense.mission.swarm.emulated_fleet import emulator_configs
 from swarmsense.mission.swarm.fleet_check import check_fleet
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "paper.toml"
-pytestmark = pytest.mark.machine_wide
+pytestmark = pytest.mark.xdist_group("machine")
 """The scan and the check reach drones on a Tello's own port, 8889, as in a lab: never beside a stock
 djitellopy program, which binds 8889 on every address."""
 

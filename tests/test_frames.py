@@ -30,8 +30,10 @@ from swarmsense.mission.results.records import read_records
 from swarmsense.transport.envelope import MAX_BINARY, EnvelopeError, decode, pack
 from swarmsense.transport.keys import KeySpace
 
+pytestmark = pytest.mark.xdist_group("frames")  # (the tests share a fixture of this module)
 
-@pytest.fixture(scope="module")
+
+@pytest.fixture(scope="session")  # (once a worker: its tests are grouped on one)
 def world(tmp_path_factory):
     """The test mission's map: (mission, camera scene, 320x240 crops of every cell)."""
     mission = load_mission(write_mission(tmp_path_factory.mktemp("frames"), drones=1, driver="emulator"))

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 from conftest import ROOT, heavy_slot
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.xdist_group("install"), pytest.mark.slow]
 
 SKIP = shutil.ignore_patterns(
     ".venv", ".git", "build", "dist", "*.egg-info", "__pycache__", ".*_cache", ".hypothesis", "runs"
@@ -28,7 +28,7 @@ def _run(command: list[str], cwd: Path, timeout: float = 600) -> subprocess.Comp
     return done
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")  # (once a worker: its tests are grouped on one)
 def installed(tmp_path_factory) -> tuple[Path, Path]:
     """(the wheel, the fresh environment's python) for this tree."""
     work = tmp_path_factory.mktemp("install")

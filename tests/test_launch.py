@@ -22,7 +22,7 @@ PAPER = EXAMPLES / "paper.toml"
 CLI = [sys.executable, "-m", "swarmsense"]
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")  # (once a worker: its tests are grouped on one)
 def planned(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("plan") / "run"
     assert main(["plan", str(PAPER), "--out", str(out)]) == 0
@@ -51,6 +51,7 @@ def _assert_same_run(planned: Path, launched: Path) -> dict:
     return b
 
 
+@pytest.mark.xdist_group("launch-planned")
 @pytest.mark.slow
 def test_launch_with_one_process_per_drone_equals_plan(planned, tmp_path):
     done = _launch(tmp_path / "run", "--agents-per-process", "1")
@@ -75,7 +76,7 @@ def test_launch_with_one_process_per_drone_equals_plan(planned, tmp_path):
     assert {(p["exit"], p["injected"]) for p in exits} == {(0, False)}
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")  # (once a worker: its tests are grouped on one)
 def grouped(tmp_path_factory) -> Path:
     """A plan-only launch with four agents per process (three processes)."""
     out = tmp_path_factory.mktemp("grouped") / "run"
@@ -84,6 +85,7 @@ def grouped(tmp_path_factory) -> Path:
     return out
 
 
+@pytest.mark.xdist_group("launch-planned")
 @pytest.mark.slow
 def test_launch_with_several_agents_per_process_equals_plan(planned, grouped):
     assert _assert_same_run(planned, grouped)["epos"]["mesh"]["processes"] == 3
@@ -138,6 +140,7 @@ def _without_iterations(launched: Path, out: Path, *drones: int) -> Path:
     return out
 
 
+@pytest.mark.xdist_group("launch-planned")
 @pytest.mark.slow
 def test_a_final_round_with_a_members_iterations_missing_is_filled_in_and_said(planned, grouped, tmp_path):
     from swarmsense.mission.model.mission_file import load_mission
@@ -214,6 +217,7 @@ def _start_router(*extra: str) -> tuple[subprocess.Popen, str]:
     return router, line[0].split("listening on", 1)[1].split()[0]
 
 
+@pytest.mark.xdist_group("launch-planned")
 @pytest.mark.slow
 def test_launch_with_agents_as_clients_of_a_router_equals_plan(planned, tmp_path):
     # The site router's deployment file, with its endpoint overridden to an ephemeral loopback port.

@@ -21,8 +21,10 @@ from swarmsense.mission.model.grid import Grid
 from swarmsense.mission.model.mission_file import load_mission
 from swarmsense.mission.model.sensing_image import camera_scene
 
+pytestmark = pytest.mark.xdist_group("localise")  # (the tests share a fixture of this module)
 
-@pytest.fixture(scope="module")
+
+@pytest.fixture(scope="session")  # (once a worker: its tests are grouped on one)
 def scene_and_grid(tmp_path_factory):
     mission = load_mission(write_mission(tmp_path_factory.mktemp("map"), drones=1, driver="emulator"))
     return camera_scene(mission), Grid.of(mission.map)

@@ -38,13 +38,14 @@ def _events(out: Path, drone: int, kind: str) -> list[dict]:
     return [r for r in records if r["event"] == "flight-event" and r.get("kind") == kind]
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")  # (once a worker: its tests are grouped on one)
 def charging(tmp_path_factory) -> tuple[Path, dict]:
     out = tmp_path_factory.mktemp("charging") / "run"
     with heavy_slot():  # (a module's fixture runs before a test's slot is taken)
         return out, _launch(CHARGING, out, "--speed", "50", "--method", "cohda")
 
 
+@pytest.mark.xdist_group("charging-flown")
 @pytest.mark.slow
 def test_the_charging_example_flown_senses_every_slot_within_the_reserve_and_the_stations(charging):
     out, document = charging
@@ -71,6 +72,7 @@ def test_the_charging_example_flown_senses_every_slot_within_the_reserve_and_the
     assert document["on_station_s"] == sum(d["on_station_s"] for d in document["drones"]) > 0
 
 
+@pytest.mark.xdist_group("charging-flown")
 @pytest.mark.slow
 def test_a_flown_mission_over_slots_leaves_its_slots_figure_and_a_slot_column(charging):
     out, document = charging

@@ -16,10 +16,10 @@ from conftest import EXAMPLES, heavy_slot
 from swarmsense.mission.cli import main
 from swarmsense.mission.results.opendata import TRAFFIC_COLUMNS
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.xdist_group("traffic-flown"), pytest.mark.slow]
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")  # (once a worker: its tests are grouped on one)
 def traffic_demo(tmp_path_factory):
     out = tmp_path_factory.mktemp("traffic-demo")
     with heavy_slot():  # (a module's fixture runs before a test's slot is taken)
