@@ -64,60 +64,88 @@ test is another module's) are grouped by module the same way (``xdist_group("<mo
 
 
 HEAVY = "heavy"
-"""The marker of a test that keeps cores busy (a whole launch of ten drones, a wheel built, a fuzzer):
-at most ``heavy_slots()`` of them run at once across the workers, so that the emulated worlds of
-the suite slow down together without one test's flights starving another's of the CPU."""
-HEAVY_ENV = "SWARMSENSE_TEST_HEAVY"
+"""The marker of a test that keeps a core busy or more (a whole launch of ten drones, a wheel built,
+a fuzzer): it takes two of the run's CPU slots. Every other slow test (a flight of a drone or two,
+accelerated: its drone time flows while its registrations and decoders wait for a core) takes one;
+``light`` ones (real time, a few drones: they wait, not compute) and the fast tier none. The slots
+are one per usable core, so the suite's emulated worlds never run on a machine short of cores,
+where an accelerated drone's hover lengthens with the CPU its agent waits for."""
+LIGHT = "light"
+CPU_SLOTS_ENV = "SWARMSENSE_TEST_CPU_SLOTS"
 
 
 def pytest_configure(config: pytest.Config) -> None:
-    config.addinivalue_line("markers", f"{HEAVY}: keeps cores busy (a few such tests at a time)")
+    config.addinivalue_line("markers", f"{HEAVY}: keeps a core busy or more (two CPU slots)")
+    config.addinivalue_line("markers", f"{LIGHT}: a slow test that waits more than it computes (no CPU slot)")
 
 
-def heavy_slots() -> int:
-    """Heavy tests at once: one per usable core (``SWARMSENSE_TEST_HEAVY`` overrides)."""
-    if os.environ.get(HEAVY_ENV, "").isdigit():
-        return max(1, int(os.environ[HEAVY_ENV]))
+def cpu_slots() -> int:
+    """The run's CPU slots: one per usable core (``SWARMSENSE_TEST_CPU_SLOTS`` overrides)."""
+    if os.environ.get(CPU_SLOTS_ENV, "").isdigit():
+        return max(1, int(os.environ[CPU_SLOTS_ENV]))
     return max(1, len(os.sched_getaffinity(0)))
 
 
 @contextlib.contextmanager
-def heavy_slot():
-    """One of this run's heavy slots, held until the test ends: a lock file per slot, the first free
-    one taken (polled: a slot frees when its test ends). Without workers nothing runs beside."""
+def cpu_share(weight: int = 2):
+    """``weight`` of this run's CPU slots (at most all of them), held until the block ends: a lock file
+    per slot. A test wanting more than one says so first (a flag file), and those wanting one wait
+    while it is up, so a heavy test is not starved by a stream of light ones. Without workers: nothing."""
     import fcntl
     import tempfile
 
     run = os.environ.get("PYTEST_XDIST_TESTRUNUID")
-    if run is None:
+    if run is None or weight <= 0:
         yield
         return
-    paths = [Path(tempfile.gettempdir()) / f"swarmsense-tests-{run}-heavy{k}.lock" for k in range(heavy_slots())]
+    base = Path(tempfile.gettempdir()) / f"swarmsense-tests-{run}"
+    paths = [base.with_name(f"{base.name}-cpu{k}.lock") for k in range(cpu_slots())]
+    weight, wanted = min(weight, len(paths)), base.with_name(f"{base.name}-wanted")
+    if weight > 1:
+        wanted.touch()
     deadline = time.monotonic() + 3600.0
     while True:
-        for path in paths:
-            handle = open(path, "a")  # noqa: SIM115 (held while the test runs)
-            try:
-                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except OSError:
-                handle.close()
-                continue
-            try:
-                yield
-            finally:
-                handle.close()
-            return
+        if weight > 1 or not wanted.exists():
+            held = _take(paths, weight, fcntl)
+            if held:
+                break
         if time.monotonic() > deadline:
-            raise RuntimeError("no heavy slot came free in an hour")
-        time.sleep(0.1)
+            raise RuntimeError("no CPU slot came free in an hour")
+        time.sleep(0.05)
+    if weight > 1:
+        wanted.unlink(missing_ok=True)
+    try:
+        yield
+    finally:
+        for handle in held:
+            handle.close()
+
+
+def _take(paths: list[Path], weight: int, fcntl) -> list:
+    """``weight`` slots taken at once, or none (what was taken is let go again)."""
+    held = []
+    for path in paths:
+        handle = open(path, "a")  # noqa: SIM115 (held while the test runs)
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            handle.close()
+            continue
+        held.append(handle)
+        if len(held) == weight:
+            return held
+    for handle in held:
+        handle.close()
+    return []
 
 
 @pytest.fixture(autouse=True)
-def _heavy(request: pytest.FixtureRequest):
-    if request.node.get_closest_marker(HEAVY) is None:
-        yield
-        return
-    with heavy_slot():
+def _cpu(request: pytest.FixtureRequest):
+    node = request.node
+    weight = 2 if node.get_closest_marker(HEAVY) else 0 if node.get_closest_marker(LIGHT) else 1
+    if node.get_closest_marker("slow") is None:
+        weight = 0
+    with cpu_share(weight):
         yield
 
 

@@ -19,7 +19,7 @@ from pathlib import Path
 import aiohttp
 import numpy as np
 import pytest
-from conftest import EXAMPLES, heavy_slot
+from conftest import EXAMPLES, cpu_share
 from meshkit import open_hub
 from PIL import Image
 from worlds import LOOPBACK
@@ -39,7 +39,7 @@ pytestmark = pytest.mark.xdist_group("demo")  # (the tests share a fixture of th
 @pytest.fixture(scope="session")  # (once a worker: its tests are grouped on one)
 def demo(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo")
-    with heavy_slot():  # (a module's fixture runs before a test's slot is taken)
+    with cpu_share():  # (a module's fixture runs before a test's slot is taken)
         done = subprocess.run(
             [sys.executable, "-m", "swarmsense", "demo", "--out", str(out)], capture_output=True, text=True, timeout=600
         )

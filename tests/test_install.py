@@ -13,7 +13,7 @@ import zipfile
 from pathlib import Path
 
 import pytest
-from conftest import ROOT, heavy_slot
+from conftest import ROOT, cpu_share
 
 pytestmark = [pytest.mark.xdist_group("install"), pytest.mark.slow]
 
@@ -32,7 +32,7 @@ def _run(command: list[str], cwd: Path, timeout: float = 600) -> subprocess.Comp
 def installed(tmp_path_factory) -> tuple[Path, Path]:
     """(the wheel, the fresh environment's python) for this tree."""
     work = tmp_path_factory.mktemp("install")
-    with heavy_slot():  # (pip builds and installs: a module's fixture runs before a test's slot is taken)
+    with cpu_share():  # (pip builds and installs: a module's fixture runs before a test's slot is taken)
         return _build_and_install(work)
 
 

@@ -124,6 +124,7 @@ def test_the_same_drones_without_deconfliction_conflict(tmp_path):
     assert {tuple(c["drones"]) for c in airspace["conflicts"]} == {(1, 2)}
 
 
+@pytest.mark.light  # (real time)
 def test_two_drones_meeting_head_on_in_real_time_never_conflict(tmp_path):
     """At --speed 1 (as real Tellos fly): short hovers and 30 cm/s legs keep it under a minute."""
     airspace, out = _head_on(tmp_path, deconflict=True, speed="1", hover=3.0, ground_mps=0.3)

@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import EXAMPLES, heavy_slot
+from conftest import EXAMPLES, cpu_share
 from worlds import emulated
 
 from swarmsense.mission.model.mission_file import load_mission
@@ -41,7 +41,7 @@ def _events(out: Path, drone: int, kind: str) -> list[dict]:
 @pytest.fixture(scope="session")  # (once a worker: its tests are grouped on one)
 def charging(tmp_path_factory) -> tuple[Path, dict]:
     out = tmp_path_factory.mktemp("charging") / "run"
-    with heavy_slot():  # (a module's fixture runs before a test's slot is taken)
+    with cpu_share():  # (a module's fixture runs before a test's slot is taken)
         return out, _launch(CHARGING, out, "--speed", "50", "--method", "cohda")
 
 
@@ -122,6 +122,7 @@ mission_pad = 1
 
 
 @pytest.mark.slow
+@pytest.mark.light  # (real time: one drone that waits, 90 s)
 def test_a_mission_over_slots_flown_in_real_time_lands_swaps_and_takes_off_from_its_station(tmp_path):
     mission = tmp_path / "x1.toml"
     mission.write_text(X1_MISSION)

@@ -131,6 +131,7 @@ def test_sigterm_to_launch_lands_the_drone_in_the_air_and_writes_the_run(tmp_pat
 
 
 @pytest.mark.slow
+@pytest.mark.light  # (real time)
 def test_ctrl_c_in_a_terminal_lands_the_drone_in_real_time(tmp_path):
     # A terminal's Ctrl-C goes to its whole foreground process group; the agents have sessions of
     # their own, so the launcher alone gets it, and stops them in order.

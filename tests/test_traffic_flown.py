@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import EXAMPLES, heavy_slot
+from conftest import EXAMPLES, cpu_share
 
 from swarmsense.mission.cli import main
 from swarmsense.mission.results.opendata import TRAFFIC_COLUMNS
@@ -22,7 +22,7 @@ pytestmark = [pytest.mark.xdist_group("traffic-flown"), pytest.mark.slow]
 @pytest.fixture(scope="session")  # (once a worker: its tests are grouped on one)
 def traffic_demo(tmp_path_factory):
     out = tmp_path_factory.mktemp("traffic-demo")
-    with heavy_slot():  # (a module's fixture runs before a test's slot is taken)
+    with cpu_share():  # (a module's fixture runs before a test's slot is taken)
         command = [sys.executable, "-m", "swarmsense", "demo", "--mission", str(EXAMPLES / "traffic.toml")]
         done = subprocess.run(
             [*command, "--out", str(out)],
