@@ -64,12 +64,15 @@ test is another module's) are grouped by module the same way (``xdist_group("<mo
 
 
 HEAVY = "heavy"
-"""The marker of a test that keeps a core busy or more (a whole launch of ten drones, a wheel built,
-a fuzzer): it takes two of the run's CPU slots. Every other slow test (a flight of a drone or two,
-accelerated: its drone time flows while its registrations and decoders wait for a core) takes one;
-``light`` ones (real time, a few drones: they wait, not compute) and the fast tier none. The slots
-are one per usable core, so the suite's emulated worlds never run on a machine short of cores,
-where an accelerated drone's hover lengthens with the CPU its agent waits for."""
+"""The marker of a test that keeps most of a core busy (a whole launch of ten drones: ~0.65 cores
+measured; a wheel built, a fuzzer): it takes ``HEAVY_SLOTS`` of the run's CPU slots. Every other
+slow test (a flight of a drone or two, accelerated: its drone time flows while its registrations
+and decoders wait for a core) takes one; ``light`` ones (real time, a few drones: they wait, not
+compute) and the fast tier none. There are ``SLOTS_PER_CORE`` slots a usable core, so the suite's
+emulated worlds never run on a machine short of cores, where an accelerated drone's hover
+lengthens with the CPU its agent waits for."""
+HEAVY_SLOTS = 3
+SLOTS_PER_CORE = 3
 LIGHT = "light"
 CPU_SLOTS_ENV = "SWARMSENSE_TEST_CPU_SLOTS"
 
@@ -80,14 +83,14 @@ def pytest_configure(config: pytest.Config) -> None:
 
 
 def cpu_slots() -> int:
-    """The run's CPU slots: one per usable core (``SWARMSENSE_TEST_CPU_SLOTS`` overrides)."""
+    """The run's CPU slots: ``SLOTS_PER_CORE`` per usable core (``SWARMSENSE_TEST_CPU_SLOTS`` overrides)."""
     if os.environ.get(CPU_SLOTS_ENV, "").isdigit():
         return max(1, int(os.environ[CPU_SLOTS_ENV]))
-    return max(1, len(os.sched_getaffinity(0)))
+    return SLOTS_PER_CORE * max(1, len(os.sched_getaffinity(0)))
 
 
 @contextlib.contextmanager
-def cpu_share(weight: int = 2):
+def cpu_share(weight: int = HEAVY_SLOTS):
     """``weight`` of this run's CPU slots (at most all of them), held until the block ends: a lock file
     per slot. A test wanting more than one says so first (a flag file), and those wanting one wait
     while it is up, so a heavy test is not starved by a stream of light ones. Without workers: nothing."""
@@ -142,7 +145,7 @@ def _take(paths: list[Path], weight: int, fcntl) -> list:
 @pytest.fixture(autouse=True)
 def _cpu(request: pytest.FixtureRequest):
     node = request.node
-    weight = 2 if node.get_closest_marker(HEAVY) else 0 if node.get_closest_marker(LIGHT) else 1
+    weight = HEAVY_SLOTS if node.get_closest_marker(HEAVY) else 0 if node.get_closest_marker(LIGHT) else 1
     if node.get_closest_marker("slow") is None:
         weight = 0
     with cpu_share(weight):
