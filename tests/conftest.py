@@ -43,15 +43,16 @@ def world():
 
 
 WORKERS_ENV = "SWARMSENSE_TEST_WORKERS"
-"""How many pytest-xdist workers ``-n auto`` starts (default: two per usable core, at most 8)."""
+"""How many pytest-xdist workers ``-n auto`` starts (default: one per usable core, at most 8)."""
 
 
 def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
-    """The suite's tests mostly wait (on emulated drones' clocks, on processes starting, on the
-    mesh): two workers per core keep both cores busy; the emulated worlds slow down, never break."""
+    """A worker per usable core (at most 8). Measured on 2 cores: four workers kept both cores at
+    100 % and the accelerated flights then ran short of CPU (hovers longer than planned, a drone's
+    keepalive late enough for its 15 s auto-land): see docs/benchmarks.md, "The suite in parallel"."""
     if os.environ.get(WORKERS_ENV, "").isdigit():
         return max(1, int(os.environ[WORKERS_ENV]))
-    return min(8, 2 * len(os.sched_getaffinity(0)))
+    return min(8, len(os.sched_getaffinity(0)))
 
 
 MACHINE = "machine"
@@ -71,7 +72,7 @@ and decoders wait for a core) takes one; ``light`` ones (real time, a few drones
 compute) and the fast tier none. There are ``SLOTS_PER_CORE`` slots a usable core, so the suite's
 emulated worlds never run on a machine short of cores, where an accelerated drone's hover
 lengthens with the CPU its agent waits for."""
-HEAVY_SLOTS = 3
+HEAVY_SLOTS = 4
 SLOTS_PER_CORE = 3
 LIGHT = "light"
 CPU_SLOTS_ENV = "SWARMSENSE_TEST_CPU_SLOTS"
