@@ -43,16 +43,18 @@ def world():
 
 
 WORKERS_ENV = "SWARMSENSE_TEST_WORKERS"
-"""How many pytest-xdist workers ``-n auto`` starts (default: one per usable core, at most 8)."""
+"""How many pytest-xdist workers ``-n auto`` starts (default: one per two usable cores, at most 8)."""
 
 
 def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
-    """A worker per usable core (at most 8). Measured on 2 cores: four workers kept both cores at
-    100 % and the accelerated flights then ran short of CPU (hovers longer than planned, a drone's
-    keepalive late enough for its 15 s auto-land): see docs/benchmarks.md, "The suite in parallel"."""
+    """A worker per two usable cores (at most 8); one on 2 cores. Measured on 2 cores: two or four
+    workers kept both cores near 100 % and the accelerated flights then ran short of CPU (hovers
+    longer than planned, a drone's keepalive late enough for its 15 s auto-land): docs/benchmarks.md,
+    "Worlds apart". ``SWARMSENSE_TEST_WORKERS`` (or ``-n N``) runs more."""
     if os.environ.get(WORKERS_ENV, "").isdigit():
         return max(1, int(os.environ[WORKERS_ENV]))
-    return min(8, len(os.sched_getaffinity(0)))
+    cores = len(os.sched_getaffinity(0))
+    return 1 if cores <= 2 else min(8, cores // 2)
 
 
 MACHINE = "machine"
