@@ -489,7 +489,7 @@ def cmd_launch(args: argparse.Namespace, console: Console) -> int:
 
 
 def _claimed(folder: Path, numbered: bool) -> Path:
-    """The run folder, held for this process alone (``run_folder.claim_folder``): the default one, when
+    """The run folder, held for this process alone (``swarm.folder_claim``): the default one, when
     another launch writes it now, becomes ``FOLDER-2``, ...; one the user named is refused then."""
     from swarmsense.mission.swarm.folder_claim import FolderInUse, claim_folder
 
