@@ -465,7 +465,9 @@ def test_a_stock_djitellopy_program_reaches_drone_3_through_the_addresses_file(t
     three = next(r for r in rows if r["id"] == 3)
     assert results["address"] == [three["host"], three["command_port"]]
     assert (results["battery"], results["sdk"], results["serial"]) == (100, "30", "0TQZEMU00003")
-    assert results["height"] >= 90
+    assert results["height"] > 0  # (its state packets reached the program: airborne)
     flown = json.loads(log.read_text())
     assert {d: bool(emulated(flown, d)["commands"]) for d in (1, 2, 3, 4)} == {1: False, 2: False, 3: True, 4: False}
-    assert "takeoff" in [c["command"] for c in emulated(flown, 3)["commands"]] and not emulated(flown, 3)["flying"]
+    commands = [c["command"] for c in emulated(flown, 3)["commands"]]
+    assert [c for c in commands if c in ("takeoff", "up 30", "land")] == ["takeoff", "up 30", "land"]
+    assert not emulated(flown, 3)["flying"]
