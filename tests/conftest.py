@@ -54,6 +54,8 @@ def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
     if os.environ.get(WORKERS_ENV, "").isdigit():
         return max(1, int(os.environ[WORKERS_ENV]))
     cores = len(os.sched_getaffinity(0))
+    if config.getoption("markexpr", "").replace(" ", "") == "notslow":
+        return min(8, cores)  # the fast tier flies nothing: a worker per core
     return 1 if cores <= 2 else min(8, cores // 2)
 
 
