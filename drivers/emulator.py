@@ -64,8 +64,6 @@ from swarmsense.drivers.tello_sdk import FPS, MOTIONS, QUERIES, SETTINGS, motion
 
 __all__ = ["SDK_PORT", "EmulatedFleet", "EmulatedTello", "EmulatorConfig", "Faults", "LogEntry", "PowerFigures"]
 
-DEFAULT_STATE_PORT = STATE_PORT
-DEFAULT_VIDEO_PORT = VIDEO_PORT
 
 SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
 """Linux's socket option for a datagram's arrival time in ns (Python names it only on some builds)."""
@@ -95,8 +93,8 @@ class EmulatedTello(asyncio.DatagramProtocol):
         self.body: TelloBody = TelloBody(config)
         self.transport: asyncio.DatagramTransport | None = None
         self.client: tuple[str, int] | None = None
-        self.state_port = DEFAULT_STATE_PORT
-        self.video_port = DEFAULT_VIDEO_PORT
+        self.state_port = STATE_PORT
+        self.video_port = VIDEO_PORT
         self.sdk_mode = False
         self.downvision = False
         self.fps = FPS["high"]

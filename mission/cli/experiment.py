@@ -64,7 +64,7 @@ def _flown_workers(sweep, todo, console: Console) -> int:
     from swarmsense.mission.swarm import pace
     from swarmsense.mission.swarm.launcher import usable_cores
 
-    largest = max(len(load_mission(cell.path).fleet.ids) for cell in todo)
+    largest = max(len(load_mission(path).fleet.ids) for path in {cell.path for cell in todo})
     measured = pace.load()
     held = min(len(todo), pace.launches_held(measured, largest, sweep.speed, usable_cores()))
     why = "no launch measured this machine yet" if measured is None else "as the last launch's measure says"

@@ -548,7 +548,9 @@ def cmd_emulate(args: argparse.Namespace, console: Console) -> int:
     )
 
     mission = load_mission(args.mission)
-    if args.netns and (unnamed := [d.id for d in mission.fleet.drones if d.host is None]):
+    from swarmsense.mission.model.addresses import unplaced
+
+    if args.netns and (unnamed := unplaced(mission)):
         raise UsageError(
             f"--netns: drone {unnamed[0]} has no host: the namespace's drones need the addresses it routes"
         )

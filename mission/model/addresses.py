@@ -73,8 +73,13 @@ def with_addresses(mission: Mission, addresses: list[DroneAddress]) -> Mission:
         raise MissionError(
             f"addresses: drone {strangers[0]} is not in mission {mission.mission.id!r}'s fleet {mission.fleet.ids}"
         )
+    return placed_at(mission, {a.id: (a.host, a.command_port) for a in addresses})
+
+
+def placed_at(mission: Mission, places: dict[int, tuple[str, int]]) -> Mission:
+    """The mission with drone ``k`` at host and SDK port ``places[k]`` (the others as they were)."""
     drones = [
-        d if (a := by_id.get(d.id)) is None else d.model_copy(update={"host": a.host, "sdk_port": a.command_port})
+        d if (place := places.get(d.id)) is None else d.model_copy(update={"host": place[0], "sdk_port": place[1]})
         for d in mission.fleet.drones
     ]
     return mission.model_copy(update={"fleet": mission.fleet.model_copy(update={"drones": drones})})

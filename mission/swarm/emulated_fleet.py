@@ -18,7 +18,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from swarmsense.drivers.airspace import AirspaceLimits
-from swarmsense.drivers.base import AUTOLAND_S, SDK_PORT, STATE_PORT, VIDEO_PORT
+from swarmsense.drivers.base import AUTOLAND_S, STATE_PORT, VIDEO_PORT
 from swarmsense.drivers.clock import Clock, SharedClock
 from swarmsense.drivers.emulator import EmulatedFleet, EmulatorConfig, Faults, PowerFigures
 from swarmsense.drivers.loopback import Claim, claim
@@ -26,7 +26,7 @@ from swarmsense.drivers.mission_pads import MissionPad
 from swarmsense.drivers.stations import ChargeSpot
 from swarmsense.drivers.tello_body import PROFILES
 from swarmsense.drivers.vehicles import TrafficClock
-from swarmsense.mission.model.addresses import DroneAddress
+from swarmsense.mission.model.addresses import DroneAddress, placed_at, unplaced
 from swarmsense.mission.model.grid import pad_cm
 from swarmsense.mission.model.mission_file import Mission
 from swarmsense.mission.model.power import power_model
@@ -109,20 +109,13 @@ def place_fleet(mission: Mission, drones: list[int] | None = None) -> tuple[Miss
     """The mission with an address for each of its emulated drones (of ``drones``, default all) whose
     host it leaves out: a loopback block claimed for this fleet alone (held until the claim is
     released or this process ends), any free port unless the mission names one. None: all were named."""
-    wanted = mission.fleet.ids if drones is None else drones
-    missing = [d for d in wanted if mission.fleet.entry(d).host is None]
+    missing = unplaced(mission, drones)
     if not missing:
         return mission, None
     held = claim(len(missing))
-    hosts = dict(zip(missing, held.hosts(len(missing)), strict=True))
-    placed = [
-        d.model_copy(update={"host": hosts[d.id], "sdk_port": 0 if d.sdk_port is None else d.sdk_port})
-        if d.id in hosts
-        else d
-        for d in mission.fleet.drones
-    ]
-    fleet = mission.fleet.model_copy(update={"drones": placed})
-    return mission.model_copy(update={"fleet": fleet}), held
+    ports = [mission.fleet.entry(d).sdk_port or 0 for d in missing]
+    places = dict(zip(missing, zip(held.hosts(len(missing)), ports, strict=True), strict=True))
+    return placed_at(mission, places), held
 
 
 def addresses_of(fleet: EmulatedFleet) -> list[DroneAddress]:
@@ -154,10 +147,12 @@ def emulator_configs(
     vehicles = mission.vehicles()
     traffic = None if vehicles is None else TrafficClock(vehicles)  # (one for the fleet: one street)
     stations = charge_spots(mission)
+    chosen = [e for e in sorted(mission.fleet.drones, key=lambda e: e.id) if drones is None or e.id in drones]
+    places = {entry.id: mission.fleet.address(entry.id) for entry in chosen}  # (a drone not placed: an error)
     return [
         EmulatorConfig(
-            host=_placed(entry.host, entry.id),
-            port=SDK_PORT if entry.sdk_port is None else entry.sdk_port,
+            host=places[entry.id][0],
+            port=places[entry.id][1],
             power=figures,
             battery_start=spec.battery_start,
             time_factor=speed,
@@ -174,15 +169,8 @@ def emulator_configs(
             seed=spec.seed,
             stations=stations,
         )
-        for entry in sorted(mission.fleet.drones, key=lambda e: e.id)
-        if drones is None or entry.id in drones
+        for entry in chosen
     ]
-
-
-def _placed(host: str | None, drone: int) -> str:
-    if host is None:
-        raise ValueError(f"drone {drone} has no host: place the fleet first (place_fleet)")
-    return host
 
 
 def floor_pads(mission: Mission) -> tuple[MissionPad, ...]:
